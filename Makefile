@@ -1,0 +1,45 @@
+# Set-up, main job and tests of dea-fenicsx. Every target installs what it needs (idempotent).
+SHELL := /bin/bash
+PYTHON := /usr/bin/python3
+VENV := .venv
+BIN := $(VENV)/bin
+DEB_PACKAGES := python3-dolfinx python3-gmsh python3-pytest python3-venv python3-scipy \
+                python3-matplotlib openmpi-bin libgl1 libxrender1 libosmesa6
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+export OMPI_ALLOW_RUN_AS_ROOT := 1
+export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
+export OMPI_MCA_rmaps_base_oversubscribe := 1
+MPIRUN := mpirun -n 2
+
+.PHONY: setup run test lint clean
+
+setup: $(VENV)/.installed
+
+# Debian packages (DOLFINx 0.5.2 stack), then a venv that sees them; numpy stays Debian's.
+$(VENV)/.installed: pyproject.toml Makefile
+	@missing=""; for p in $(DEB_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  $(SUDO) apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq --no-install-recommends $$missing; \
+	fi
+	[ -x $(BIN)/python ] || $(PYTHON) -m venv --system-site-packages $(VENV)
+	$(PYTHON) -c "import numpy; print('numpy==' + numpy.__version__)" > $(VENV)/constraints.txt
+	$(BIN)/python -m pip install -q --upgrade "pip>=23" -c $(VENV)/constraints.txt
+	$(BIN)/python -m pip install -q -c $(VENV)/constraints.txt -e ".[test]"
+	$(BIN)/python -c "import dolfinx, pyvista, skfmm, ezdxf; print('dolfinx', dolfinx.__version__)"
+	touch $@
+
+# The main job: the built-in default case (Case I) at 6 kV.
+run: setup
+	$(BIN)/dea-fenicsx solve case1
+
+# The whole suite: serial, then the MPI-marked tests under mpirun -n 2.
+test: setup
+	$(BIN)/python -m pytest -q
+	$(MPIRUN) $(BIN)/python -m pytest -q -m mpi -p no:cacheprovider
+
+lint: setup
+	$(BIN)/ruff check dea_fenicsx forms meshes tests demos
+
+clean:
+	rm -rf $(VENV) .pytest_cache
