@@ -1,0 +1,404 @@
+"""Nonlinear electromechanical state of the framed membrane, solved by PETSc SNES.
+
+Unknowns: in-plane displacement ``u`` (vector Lagrange, degree k) and thickness stretch
+``lambda3`` (discontinuous, degree k-1, so that the plane-stress condition holds cell by
+cell). Residual and tangent are ``ufl.derivative`` of one Gibbs free energy
+(``dea_fenicsx.forms``). Load path: the equibiaxial prestretch by continuation (stored as
+the reference of the voltage-induced displacement), then the voltage by continuation with
+step halving. Every solver setting is a PETSc option under the configured prefix.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import dolfinx
+import dolfinx.fem.petsc
+import numpy as np
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from dea_fenicsx import forms
+from dea_fenicsx.config import Config
+
+DEFAULT_PETSC_OPTIONS = {
+    "snes_type": "newtonls",
+    "snes_linesearch_type": "bt",
+    "snes_rtol": 1e-10,
+    "snes_atol": 1e-11,
+    "snes_stol": 1e-12,
+    "snes_max_it": 25,
+    "ksp_type": "preonly",
+    "pc_type": "lu",
+    "pc_factor_mat_solver_type": "mumps",
+}
+
+SNES_REASONS = {
+    v: k for k, v in PETSc.SNES.ConvergedReason.__dict__.items() if not k.startswith("_")
+}
+
+
+class SolverDivergedError(RuntimeError):
+    """SNES failed even after step halving; the last converged state is kept.
+
+    Attributes:
+        voltage_reached: Last voltage (V) at which the state converged.
+        voltage_tried: Voltage (V) of the failed attempt.
+        reason: PETSc's converged-reason name of the failed solve.
+        iterations: Newton iterations of the failed solve.
+    """
+
+    def __init__(self, voltage_reached: float, voltage_tried: float, reason: str, iterations: int):
+        self.voltage_reached = voltage_reached
+        self.voltage_tried = voltage_tried
+        self.reason = reason
+        self.iterations = iterations
+        super().__init__(
+            f"SNES diverged at {voltage_tried / 1e3:.4g} kV ({reason} after {iterations} "
+            f"Newton iterations); last converged voltage {voltage_reached / 1e3:.4g} kV, "
+            "whose state is kept"
+        )
+
+
+@dataclass
+class SolveInfo:
+    """Summary of a (continuation) solve."""
+
+    voltage: float
+    snes_iterations: int
+    steps: int
+    halvings: int
+    wall_s: float
+
+
+class PointFunctional:
+    """Exact point values ``u(p_i)`` as linear functionals of the mixed state vector.
+
+    For each point the owning rank stores the coefficients of the local degrees of freedom
+    (the basis functions evaluated at the point), so that values and derivatives are exact
+    for any element and any point, vertex or not.
+    """
+
+    def __init__(self, V: fem.FunctionSpace, points: np.ndarray, to_parent: np.ndarray) -> None:
+        """Locate the points and tabulate the basis there.
+
+        Args:
+            V: The (collapsed) vector space of ``u``.
+            points: Points (m), shape (M, 2).
+            to_parent: Map from the local dofs of ``V`` to those of the mixed space.
+        """
+        mesh = V.mesh
+        comm = mesh.comm
+        tdim = mesh.topology.dim
+        n_owned_cells = mesh.topology.index_map(tdim).size_local
+        tree = dolfinx.geometry.BoundingBoxTree(mesh, tdim, np.arange(n_owned_cells, dtype=np.int32))
+        p3 = np.zeros((len(points), 3))
+        p3[:, :2] = points
+        candidates = dolfinx.geometry.compute_collisions(tree, p3)
+        colliding = dolfinx.geometry.compute_colliding_cells(mesh, candidates, p3)
+        found = np.array([len(colliding.links(i)) > 0 for i in range(len(points))])
+        rank = np.where(found, comm.rank, comm.size)
+        owner = np.empty_like(rank)
+        comm.Allreduce(rank, owner, op=MPI.MIN)
+        if np.any(owner == comm.size):
+            missing = points[owner == comm.size] * 1e3
+            raise ValueError(f"target points {missing.tolist()} mm are outside the mesh")
+        self.comm = comm
+        self.npoints = len(points)
+        # dofs[i], basis[i]: local dof indices and basis values (n_dofs, value_size) of point i
+        self.local: list[tuple[int, np.ndarray, np.ndarray]] = []
+        probe = fem.Function(V)
+        for i in np.flatnonzero(owner == comm.rank):
+            cell = colliding.links(i)[0]
+            dofs = V.dofmap.cell_dofs(cell)
+            bs = V.dofmap.bs
+            idx = (bs * np.repeat(dofs, bs) + np.tile(np.arange(bs), len(dofs))).astype(np.int32)
+            values = []
+            for d in idx:
+                probe.x.array[:] = 0.0
+                probe.x.array[d] = 1.0
+                values.append(probe.eval(p3[i], np.array([cell], dtype=np.int32)).reshape(-1))
+            self.local.append((int(i), to_parent[idx], np.array(values)))
+
+    def values(self, x: np.ndarray, components: int = 2) -> np.ndarray:
+        """Point values of the first ``components`` components, shape (npoints, components)."""
+        out = np.zeros((self.npoints, components))
+        for i, idx, basis in self.local:
+            out[i] = x[idx] @ basis[:, :components]
+        total = np.empty_like(out)
+        self.comm.Allreduce(out, total, op=MPI.SUM)
+        return total
+
+    def add_gradient(self, g: np.ndarray, weights: np.ndarray) -> None:
+        """Add ``d/dx sum_i weights_i . u(p_i)`` into a local dof array (owned + ghosts).
+
+        Ghost entries must be accumulated by a reverse scatter afterwards.
+        """
+        for i, idx, basis in self.local:
+            g[idx] += basis[:, : weights.shape[1]] @ weights[i]
+
+
+class MembraneState:
+    """The framed, prestretched membrane with an electrode indicator, and its SNES solver."""
+
+    def __init__(self, cfg: Config, mesh_data, electrode: str = "levelset") -> None:
+        """Set up spaces, forms (compiled once) and the solver.
+
+        Args:
+            cfg: Validated configuration.
+            mesh_data: ``dea_fenicsx.meshes.MeshData`` with a facet group named ``frame``.
+            electrode: ``"levelset"``: the indicator is the smoothed Heaviside of a scalar
+                Lagrange field ``design`` (interpolated from the grid); ``"cells"``: a sharp
+                cell-wise indicator ``design`` in DG0 (for conforming meshes).
+        """
+        self.cfg = cfg
+        self.mesh_data = mesh_data
+        mesh = mesh_data.mesh
+        self.mesh = mesh
+        self.comm = mesh.comm
+        k = cfg.degree
+        cell = mesh.ufl_cell()
+        Ue = ufl.VectorElement("Lagrange", cell, k)
+        Le = ufl.FiniteElement("DG", cell, k - 1)
+        self.W = fem.FunctionSpace(mesh, ufl.MixedElement([Ue, Le]))
+        self.V, V_to_W = self.W.sub(0).collapse()
+        self.V_to_W = np.asarray(V_to_W, dtype=np.int32)
+        self.L, L_to_W = self.W.sub(1).collapse()
+        self.L_to_W = np.asarray(L_to_W, dtype=np.int32)
+        self.w = fem.Function(self.W, name="state")
+        u, lam3 = ufl.split(self.w)
+
+        if electrode == "levelset":
+            self.Q = fem.FunctionSpace(mesh, ("Lagrange", k))
+            self.design = fem.Function(self.Q, name="phi")
+            self.eps = fem.Constant(mesh, PETSc.ScalarType(cfg.smoothing))
+            self.chi = forms.heaviside(self.design, self.eps)
+        elif electrode == "cells":
+            self.Q = fem.FunctionSpace(mesh, ("DG", 0))
+            self.design = fem.Function(self.Q, name="chi")
+            self.chi = self.design
+        else:
+            raise ValueError(f"electrode must be 'levelset' or 'cells', not {electrode!r}")
+        self.electrode = electrode
+
+        self.E = fem.Constant(mesh, PETSc.ScalarType(0.0))
+        self.voltage = 0.0
+        F = forms.deformation_gradient(u, lam3)
+        self.F = F
+        dx = ufl.dx(metadata={"quadrature_degree": max(2 * k, 2) + 2})
+        self.dx = dx
+        energy = forms.gibbs_energy(
+            F, cfg.material, cfg.constants, cfg.permittivity, self.E, self.chi, cfg.thickness, dx
+        )
+        self.energy_form = fem.form(energy)
+        R = ufl.derivative(energy, self.w, ufl.TestFunction(self.W))
+        self.residual_form = fem.form(R)
+        self.jacobian_form = fem.form(ufl.derivative(R, self.w, ufl.TrialFunction(self.W)))
+        # Sensitivity of the residual to the design field, contracted with an adjoint state.
+        self.adjoint = fem.Function(self.W, name="adjoint")
+        R_adj = ufl.derivative(energy, self.w, self.adjoint)
+        self.sensitivity_form = fem.form(
+            ufl.derivative(R_adj, self.design, ufl.TestFunction(self.Q))
+        )
+        self.area_form = fem.form(self.chi * dx)
+
+        # Frame: u = (lambda_p - 1) X scaled by the prestretch load factor.
+        fdim = mesh.topology.dim - 1
+        frame = mesh_data.facets("frame")
+        self.u_frame = fem.Function(self.V)
+        bdofs = fem.locate_dofs_topological((self.W.sub(0), self.V), fdim, frame)
+        self.bcs = [fem.dirichletbc(self.u_frame, bdofs, self.W.sub(0))]
+        self._bc_rows = bdofs[0]
+
+        self.A = dolfinx.fem.petsc.create_matrix(self.jacobian_form)
+        self.b = dolfinx.fem.petsc.create_vector(self.residual_form)
+        self.x = self.w.vector.copy()
+        self.snes = self._create_snes()
+        self.adjoint_rhs = self.w.vector.copy()
+
+        self.targets = PointFunctional(
+            self.V, np.array([t.point for t in cfg.targets]), self.V_to_W
+        )
+        self.directions = np.array([t.direction for t in cfg.targets])
+        self.w_pre = None
+        self.u_pre_targets = None
+        self._last_converged = self.w.x.array.copy()
+        self.total_snes_iterations = 0
+
+    # -- solver plumbing ---------------------------------------------------------------
+    def _create_snes(self) -> PETSc.SNES:
+        prefix = self.cfg.petsc_prefix
+        opts = PETSc.Options()
+        for key, value in {**DEFAULT_PETSC_OPTIONS, **self.cfg.petsc_options}.items():
+            if not opts.hasName(prefix + key) or key in self.cfg.petsc_options:
+                opts[prefix + key] = value
+        snes = PETSc.SNES().create(self.comm)
+        snes.setOptionsPrefix(prefix)
+        snes.setFunction(self._assemble_residual, self.b)
+        snes.setJacobian(self._assemble_jacobian, self.A)
+        snes.setFromOptions()
+        snes.getKSP().setFromOptions()
+        return snes
+
+    def _assemble_residual(self, snes, x, b) -> None:
+        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        x.copy(self.w.vector)
+        self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        with b.localForm() as b_local:
+            b_local.set(0.0)
+        dolfinx.fem.petsc.assemble_vector(b, self.residual_form)
+        dolfinx.fem.petsc.apply_lifting(b, [self.jacobian_form], [self.bcs], x0=[x], scale=-1.0)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
+
+    def _assemble_jacobian(self, snes, x, A, P) -> None:
+        A.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(A, self.jacobian_form, self.bcs)
+        A.assemble()
+
+    def _snes_solve(self) -> tuple[bool, int, str]:
+        """One SNES solve from the current ``w`` (with the BC values imposed)."""
+        self.w.vector.copy(self.x)
+        dolfinx.fem.petsc.set_bc(self.x, self.bcs)
+        self.snes.solve(None, self.x)
+        reason = self.snes.getConvergedReason()
+        its = self.snes.getIterationNumber()
+        ok = reason > 0 and bool(np.isfinite(self.x.norm()))
+        if ok:
+            self.x.copy(self.w.vector)
+            self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        self.total_snes_iterations += its
+        return ok, its, SNES_REASONS.get(reason, str(reason))
+
+    def _store(self) -> None:
+        self._last_converged[:] = self.w.x.array
+
+    def _restore(self) -> None:
+        self.w.x.array[:] = self._last_converged
+
+    def _set_voltage(self, voltage: float) -> None:
+        self.E.value = voltage / self.cfg.thickness
+
+    # -- design ------------------------------------------------------------------------
+    def set_design_values(self, values: np.ndarray) -> None:
+        """Set the local (owned + ghost) values of the design field."""
+        self.design.x.array[:] = values
+
+    def area(self) -> float:
+        """Electrode area ``int chi dA`` on the mesh (m^2, reference configuration)."""
+        return self.comm.allreduce(fem.assemble_scalar(self.area_form), op=MPI.SUM)
+
+    # -- load path ---------------------------------------------------------------------
+    def _homogeneous_guess(self, stretch: float) -> None:
+        """Homogeneous equibiaxial state: u = (stretch - 1) X, lambda3 = stretch^-2."""
+        self.u_frame.interpolate(lambda X: np.vstack([(stretch - 1) * X[0], (stretch - 1) * X[1]]))
+        self.w.x.array[self.V_to_W] = self.u_frame.x.array
+        self.w.x.array[self.L_to_W] = stretch**-2
+
+    def solve_prestretch(self) -> SolveInfo:
+        """Apply the equibiaxial prestretch by continuation at zero voltage.
+
+        The converged state is stored as the reference of voltage-induced displacements.
+        """
+        t0 = time.perf_counter()
+        self._set_voltage(0.0)
+        self.voltage = 0.0
+        lp = self.cfg.prestretch
+        its = 0
+        steps = self.cfg.prestretch_steps
+        for s in range(1, steps + 1):
+            stretch = 1 + (lp - 1) * s / steps
+            self._homogeneous_guess(stretch)
+            ok, n, reason = self._snes_solve()
+            its += n
+            if not ok:
+                raise SolverDivergedError(0.0, 0.0, f"prestretch {stretch:.3g}: {reason}", n)
+        self._store()
+        self.w_pre = self.w.x.array.copy()
+        self.u_pre_targets = self.targets.values(self.w.x.array)
+        return SolveInfo(0.0, its, steps, 0, time.perf_counter() - t0)
+
+    def solve(self, voltage: float | None = None, warm: bool = True) -> SolveInfo:
+        """Solve at ``voltage`` (V; default: the configured one).
+
+        With ``warm`` the current state (e.g. the previous design's solution) is the initial
+        guess of a direct solve at the target voltage; if that fails, or without ``warm``,
+        the voltage is ramped from the prestretched state in ``voltage_steps`` steps, each
+        halved on failure up to ``max_halvings`` times.
+
+        Raises:
+            SolverDivergedError: naming the voltage reached; the state is the last converged.
+        """
+        t0 = time.perf_counter()
+        target = self.cfg.voltage if voltage is None else float(voltage)
+        if self.w_pre is None:
+            self.solve_prestretch()
+        its = 0
+        if warm and self.voltage > 0:
+            self._store()
+            self._set_voltage(target)
+            ok, n, _ = self._snes_solve()
+            its += n
+            if ok:
+                self.voltage = target
+                self._store()
+                return SolveInfo(target, its, 1, 0, time.perf_counter() - t0)
+        self.w.x.array[:] = self.w_pre
+        self.voltage = 0.0
+        self._store()
+        dv = target / self.cfg.voltage_steps
+        steps = halvings = 0
+        while self.voltage < target:
+            trial = min(self.voltage + dv, target)
+            self._set_voltage(trial)
+            ok, n, reason = self._snes_solve()
+            its += n
+            steps += 1
+            if ok:
+                self.voltage = trial
+                self._store()
+                continue
+            self._restore()
+            halvings += 1
+            if halvings > self.cfg.max_halvings:
+                self._set_voltage(self.voltage)
+                raise SolverDivergedError(self.voltage, trial, reason, n)
+            dv /= 2
+        return SolveInfo(target, its, steps, halvings, time.perf_counter() - t0)
+
+    # -- quantities --------------------------------------------------------------------
+    def target_displacements(self) -> np.ndarray:
+        """Voltage-induced displacements ``u(p_i) - u_pre(p_i)`` (m), shape (M, 2)."""
+        return self.targets.values(self.w.x.array) - self.u_pre_targets
+
+    def directional_displacements(self) -> np.ndarray:
+        """``T_i . (u(p_i) - u_pre(p_i))`` (m), shape (M,)."""
+        return np.sum(self.target_displacements() * self.directions, axis=1)
+
+    def objective(self) -> float:
+        """``J = -sum_i T_i . (u(p_i) - u_pre(p_i))`` (m)."""
+        return -float(np.sum(self.directional_displacements()))
+
+    def energy(self) -> float:
+        """Total Gibbs free energy (J)."""
+        return self.comm.allreduce(fem.assemble_scalar(self.energy_form), op=MPI.SUM)
+
+    def ndofs(self) -> int:
+        """Global number of state unknowns."""
+        im = self.W.dofmap.index_map
+        return im.size_global * self.W.dofmap.index_map_bs
+
+    def ncells(self) -> int:
+        """Global number of cells."""
+        return self.mesh.topology.index_map(self.mesh.topology.dim).size_global
+
+    def split(self) -> tuple[fem.Function, fem.Function]:
+        """Collapsed copies of ``u`` (m) and ``lambda3``."""
+        u = fem.Function(self.V, name="u")
+        u.x.array[:] = self.w.x.array[self.V_to_W]
+        lam3 = fem.Function(self.L, name="lambda3")
+        lam3.x.array[:] = self.w.x.array[self.L_to_W]
+        return u, lam3

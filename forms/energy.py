@@ -1,0 +1,64 @@
+"""Electrical Gibbs free energy (paper eq. 9-10) and the total energy density."""
+
+import ufl
+from dea_fenicsx.forms.materials import mechanical_energy
+
+
+def heaviside(phi, eps):
+    """C1 smoothed Heaviside of a level-set value: 0 below -eps, 1 above eps.
+
+    ``H(x) = 1/2 + 3/4 (x/eps) - 1/4 (x/eps)^3`` on ``|x| < eps``.
+    """
+    s = phi / eps
+    smooth = 0.5 + 0.75 * s - 0.25 * s**3
+    return ufl.conditional(ufl.le(s, -1.0), 0.0, ufl.conditional(ufl.ge(s, 1.0), 1.0, smooth))
+
+
+def electrical_gibbs(F, permittivity, E):
+    """Electrical Gibbs free energy density ``W_e = -1/2 eps J (C^-1)_33 E^2`` (eq. 9).
+
+    Args:
+        F: 3 x 3 deformation gradient.
+        permittivity: Permittivity (F/m).
+        E: Nominal through-thickness field ``Phi / H`` (V/m).
+    """
+    J = ufl.det(F)
+    Cinv = ufl.inv(F.T * F)
+    return -0.5 * permittivity * J * Cinv[2, 2] * E**2
+
+
+def total_energy_density(F, material, constants, permittivity, E, chi):
+    """``W = W_u(F) + chi W_e(F, E)``: the Gibbs free energy density (J/m^3).
+
+    Args:
+        F: 3 x 3 deformation gradient.
+        material: Material name, a key of ``MATERIALS``.
+        constants: Material constants (``mu``, ``kappa`` and model extras) in SI.
+        permittivity: Permittivity (F/m).
+        E: Nominal field (V/m).
+        chi: Electrode indicator in [0, 1] (1 inside the electrode).
+    """
+    return mechanical_energy(material, F, **constants) + chi * electrical_gibbs(F, permittivity, E)
+
+
+def gibbs_energy(F, material, constants, permittivity, E, chi, thickness, dx):
+    """Total Gibbs free energy of the membrane ``int_D H W dA`` (a UFL form)."""
+    return thickness * total_energy_density(F, material, constants, permittivity, E, chi) * dx
+
+
+def nominal_stress(F, material, constants, permittivity, E, chi):
+    """Nominal (first Piola-Kirchhoff) stress ``s = dW/dF`` by ``ufl.diff``.
+
+    Returns:
+        The 3 x 3 UFL stress tensor, evaluated at ``F``.
+    """
+    Fv = ufl.variable(F)
+    W = total_energy_density(Fv, material, constants, permittivity, E, chi)
+    return ufl.diff(W, Fv)
+
+
+def material_tangent(F, material, constants, permittivity, E, chi):
+    """Material tangent ``C = ds/dF = d^2 W / dF dF`` (a 4th-order UFL tensor) at ``F``."""
+    Fv = ufl.variable(F)
+    W = total_energy_density(Fv, material, constants, permittivity, E, chi)
+    return ufl.diff(ufl.diff(W, Fv), Fv)
