@@ -259,7 +259,8 @@ def from_dict(raw: dict[str, Any]) -> Config:
                 raise ConfigError(f"config key 'targets[{i}].{key}' is required")
         p = _vector(f"targets[{i}].point_mm", t["point_mm"])
         if max(abs(p[0]), abs(p[1])) >= half:
-            _fail(f"targets[{i}].point_mm", t["point_mm"], f"must lie inside (-{half:g}, {half:g})^2")
+            inside = f"must lie inside (-{half:g}, {half:g})^2 mm"
+            _fail(f"targets[{i}].point_mm", t["point_mm"], inside)
         d = _unit(_vector(f"targets[{i}].direction", t["direction"], nonzero=True))
         targets.append(Target(point=(p[0] * 1e-3, p[1] * 1e-3), direction=d))
 

@@ -94,7 +94,8 @@ class PointFunctional:
         comm = mesh.comm
         tdim = mesh.topology.dim
         n_owned_cells = mesh.topology.index_map(tdim).size_local
-        tree = dolfinx.geometry.BoundingBoxTree(mesh, tdim, np.arange(n_owned_cells, dtype=np.int32))
+        owned = np.arange(n_owned_cells, dtype=np.int32)
+        tree = dolfinx.geometry.BoundingBoxTree(mesh, tdim, owned)
         p3 = np.zeros((len(points), 3))
         p3[:, :2] = points
         candidates = dolfinx.geometry.compute_collisions(tree, p3)
