@@ -5,12 +5,13 @@ from dea_fenicsx.forms.materials import mechanical_energy
 
 
 def heaviside(phi, eps):
-    """C1 smoothed Heaviside of a level-set value: 0 below -eps, 1 above eps.
+    """C2 smoothed Heaviside of a level-set value: 0 below -eps, 1 above eps.
 
-    ``H(x) = 1/2 + 3/4 (x/eps) - 1/4 (x/eps)^3`` on ``|x| < eps``.
+    ``H(s) = 1/2 + 15/16 s - 5/8 s^3 + 3/16 s^5`` with ``s = x/eps`` on ``|s| < 1``; twice
+    continuously differentiable so that Taylor tests of the gradient show a clean rate 2.
     """
     s = phi / eps
-    smooth = 0.5 + 0.75 * s - 0.25 * s**3
+    smooth = 0.5 + s * (15 / 16 - s**2 * (5 / 8 - 3 / 16 * s**2))
     return ufl.conditional(ufl.le(s, -1.0), 0.0, ufl.conditional(ufl.ge(s, 1.0), 1.0, smooth))
 
 
