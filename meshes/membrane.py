@@ -1,0 +1,521 @@
+"""Meshes of the square, framed membrane D = [-L/2, L/2]^2 (SI units, metres).
+
+Builders have the signature ``(comm, params, ...) -> MeshData``. The gmsh work happens on
+rank 0 only; the mesh is distributed with :func:`dolfinx.io.gmshio.model_to_mesh`. Physical
+groups are named; the name -> (dim, tag) map is broadcast from rank 0 and stored in
+:attr:`MeshData.names`, so callers look tags up by name (never by number).
+
+Physical groups:
+
+* :func:`square_membrane`: ``"membrane"`` (2, 1) and ``"frame"`` (1, 2), the whole outer
+  boundary (the rigid frame, Dirichlet).
+* :func:`conforming_membrane`: ``"electrode"`` (2, 1), ``"passive"`` (2, 2), ``"frame"``
+  (1, 3) and ``"interface"`` (1, 4), the interior facets between electrode and passive
+  material. A group whose set is empty (e.g. no passive region) is left out of ``names``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import dolfinx
+import dolfinx.io.gmshio
+import dolfinx.mesh
+import numpy as np
+import ufl
+from mpi4py import MPI
+
+__all__ = [
+    "ELECTRODE",
+    "FRAME",
+    "INTERFACE",
+    "MEMBRANE",
+    "PASSIVE",
+    "MembraneMeshParams",
+    "MeshData",
+    "conforming_membrane",
+    "square_membrane",
+]
+
+MEMBRANE = "membrane"
+FRAME = "frame"
+ELECTRODE = "electrode"
+PASSIVE = "passive"
+INTERFACE = "interface"
+
+_CELL_TYPES = ("triangle", "quadrilateral")
+_DIAGONALS = ("left", "right", "crossed", "left/right", "right/left")
+
+
+def _as_points(points, what: str) -> np.ndarray:
+    arr = np.asarray(points, dtype=float)
+    if arr.size == 0:
+        return np.zeros((0, 2))
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"{what} must have shape (k, 2), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} contains non-finite coordinates")
+    return arr
+
+
+@dataclass(frozen=True)
+class MembraneMeshParams:
+    """Parameters of the membrane meshes (lengths in metres).
+
+    ``targets`` and ``boundary`` are normalised to tuples of float tuples, so the
+    parameters stay hashable and comparable; numpy arrays are accepted as input.
+    """
+
+    length: float = 0.04
+    n: int = 40
+    cell_type: str = "triangle"
+    structured: bool = False
+    diagonal: str = "right"
+    targets: tuple[tuple[float, float], ...] = ()
+    target_refinement: float = 1.0
+    target_radius: float = 0.003
+    boundary: tuple = ()
+    boundary_refinement: float = 1.0
+    boundary_width: float = 0.001
+    degree: int = 1
+
+    def __post_init__(self):
+        if not self.length > 0:
+            raise ValueError(f"length must be positive, got {self.length}")
+        if int(self.n) != self.n or self.n < 1:
+            raise ValueError(f"n must be a positive integer, got {self.n}")
+        object.__setattr__(self, "n", int(self.n))
+        if self.cell_type not in _CELL_TYPES:
+            raise ValueError(f"cell_type must be one of {_CELL_TYPES}, got {self.cell_type!r}")
+        if self.diagonal not in _DIAGONALS:
+            raise ValueError(f"diagonal must be one of {_DIAGONALS}, got {self.diagonal!r}")
+        if self.degree not in (1, 2):
+            raise ValueError(f"degree must be 1 or 2, got {self.degree}")
+        for name in ("target_refinement", "target_radius", "boundary_refinement",
+                     "boundary_width"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        targets = _as_points(self.targets, "targets")
+        half = 0.5 * self.length * (1 + 1e-12)
+        if np.any(np.abs(targets) > half):
+            raise ValueError(f"targets must lie in the square [-L/2, L/2]^2, got {targets}")
+        object.__setattr__(self, "targets", tuple((float(x), float(y)) for x, y in targets))
+        lines = self.boundary
+        if isinstance(lines, np.ndarray) and lines.ndim == 2:
+            lines = (lines,)
+        polylines = []
+        for k, line in enumerate(lines):
+            pts = _as_points(line, f"boundary[{k}]")
+            if len(pts) >= 2:
+                polylines.append(tuple((float(x), float(y)) for x, y in pts))
+        object.__setattr__(self, "boundary", tuple(polylines))
+
+    @property
+    def size(self) -> float:
+        """Characteristic element size h = length / n."""
+        return self.length / self.n
+
+
+@dataclass
+class MeshData:
+    """A distributed mesh with its tags and the physical names ``name -> (dim, tag)``."""
+
+    mesh: dolfinx.mesh.Mesh
+    cell_tags: dolfinx.mesh.MeshTagsMetaClass | None
+    facet_tags: dolfinx.mesh.MeshTagsMetaClass
+    names: dict[str, tuple[int, int]]
+    info: dict = field(default_factory=dict)
+
+    def tag(self, name: str) -> int:
+        """The integer tag of the physical group ``name``."""
+        return self._lookup(name)[1]
+
+    def _lookup(self, name: str) -> tuple[int, int]:
+        try:
+            return self.names[name]
+        except KeyError:
+            raise KeyError(f"no physical group {name!r}; this mesh has {sorted(self.names)}")\
+                from None
+
+    def _entities(self, name: str, dim: int, tags, owned_only: bool) -> np.ndarray:
+        gdim, tag = self._lookup(name)
+        if gdim != dim:
+            raise ValueError(f"physical group {name!r} has dimension {gdim}, not {dim}")
+        if tags is None:
+            return np.zeros(0, dtype=np.int32)
+        idx = np.asarray(tags.indices[tags.values == tag], dtype=np.int32)
+        if owned_only:
+            idx = idx[idx < self.mesh.topology.index_map(dim).size_local]
+        return idx
+
+    def cells(self, name: str, owned_only: bool = False) -> np.ndarray:
+        """Local cell indices (ghosts included unless ``owned_only``) of group ``name``."""
+        return self._entities(name, self.mesh.topology.dim, self.cell_tags, owned_only)
+
+    def facets(self, name: str, owned_only: bool = False) -> np.ndarray:
+        """Local facet indices (ghosts included unless ``owned_only``) of group ``name``."""
+        return self._entities(name, self.mesh.topology.dim - 1, self.facet_tags, owned_only)
+
+    @property
+    def dx(self) -> ufl.Measure:
+        """Cell measure with the cell tags as subdomain data: ``data.dx(data.tag(name))``."""
+        return ufl.Measure("dx", domain=self.mesh, subdomain_data=self.cell_tags)
+
+    @property
+    def ds(self) -> ufl.Measure:
+        """Exterior facet measure with the facet tags: ``data.ds(data.tag("frame"))``."""
+        return ufl.Measure("ds", domain=self.mesh, subdomain_data=self.facet_tags)
+
+    @property
+    def dS(self) -> ufl.Measure:  # noqa: N802 (UFL's name)
+        """Interior facet measure with the facet tags: ``data.dS(data.tag("interface"))``."""
+        return ufl.Measure("dS", domain=self.mesh, subdomain_data=self.facet_tags)
+
+    @property
+    def num_cells(self) -> int:
+        """Global number of cells."""
+        imap = self.mesh.topology.index_map(self.mesh.topology.dim)
+        return imap.size_global
+
+
+# --------------------------------------------------------------------------- gmsh session
+
+
+def _run_gmsh(comm: MPI.Comm, build: Callable, params: MembraneMeshParams) -> MeshData:
+    """Run ``build(gmsh) -> names`` on rank 0, then distribute the model to ``comm``.
+
+    Errors on rank 0 are broadcast, so every rank raises instead of deadlocking.
+    """
+    t0 = time.perf_counter()
+    names, error, model, gmsh = None, None, None, None
+    if comm.rank == 0:
+        import gmsh
+
+        gmsh.initialize(readConfigFiles=False)
+        try:
+            gmsh.option.setNumber("General.Terminal", 0)
+            gmsh.model.add("dea_membrane")
+            names = build(gmsh)
+            model = gmsh.model
+        except Exception as exc:  # noqa: BLE001 (re-raised on every rank below)
+            error = f"{type(exc).__name__}: {exc}"
+    try:
+        names, error = comm.bcast((names, error), root=0)
+        if error is not None:
+            raise RuntimeError(f"gmsh mesh generation failed on rank 0: {error}")
+        t1 = time.perf_counter()
+        mesh, cell_tags, facet_tags = dolfinx.io.gmshio.model_to_mesh(model, comm, 0, gdim=2)
+    finally:
+        if gmsh is not None:
+            gmsh.finalize()
+    t2 = time.perf_counter()
+    mesh.name = "mesh"
+    cell_tags.name = "cell_tags"
+    facet_tags.name = "facet_tags"
+    data = MeshData(mesh, cell_tags, facet_tags, dict(names))
+    data.info.update(builder="gmsh", gmsh_s=comm.bcast(t1 - t0, root=0), distribute_s=t2 - t1,
+                     wall_s=t2 - t0, size=params.size)
+    return data
+
+
+def _mesh_options(gmsh, params: MembraneMeshParams, surfaces: Sequence[int]):
+    gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+    gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+    gmsh.option.setNumber("Mesh.MeshSizeMax", params.size)
+    gmsh.option.setNumber("Mesh.ElementOrder", 1)
+    if params.cell_type == "quadrilateral":
+        # Blossom full-quad: gmsh meshes at size 2h, recombines and splits once, so every
+        # cell is a quadrilateral of size ~h (model_to_mesh would silently drop the
+        # triangles of a mixed mesh). Mesh.Algorithm 8 segfaults in Debian gmsh 4.8.4.
+        gmsh.option.setNumber("Mesh.Algorithm", 6)
+        gmsh.option.setNumber("Mesh.RecombinationAlgorithm", 3)
+        for s in surfaces:
+            gmsh.model.mesh.setRecombine(2, s)
+    else:
+        gmsh.option.setNumber("Mesh.Algorithm", 6)
+
+
+def _size_fields(gmsh, params: MembraneMeshParams, point_tags: Sequence[int],
+                 curve_tags: Sequence[int], curve_lengths: Sequence[float]):
+    """Background size: h, refined to h*factor within the radius/width of points/curves."""
+    h = params.size
+    fmesh = gmsh.model.mesh.field
+    thresholds = []
+
+    def threshold(dist_field: int, factor: float, radius: float):
+        fid = fmesh.add("Threshold")
+        fmesh.setNumber(fid, "InField", dist_field)
+        fmesh.setNumber(fid, "SizeMin", h * factor)
+        fmesh.setNumber(fid, "SizeMax", h)
+        fmesh.setNumber(fid, "DistMin", radius)
+        # linear grading of slope ~1/3 back to h
+        fmesh.setNumber(fid, "DistMax", radius + 3.0 * h * abs(1.0 - factor))
+        thresholds.append(fid)
+
+    if point_tags and params.target_refinement != 1.0:
+        fid = fmesh.add("Distance")
+        fmesh.setNumbers(fid, "PointsList", list(point_tags))
+        threshold(fid, params.target_refinement, params.target_radius)
+    if curve_tags and params.boundary_refinement != 1.0:
+        fid = fmesh.add("Distance")
+        fmesh.setNumbers(fid, "CurvesList", list(curve_tags))
+        spacing = 0.25 * h * min(1.0, params.boundary_refinement)
+        npts = int(np.clip(np.ceil(max(curve_lengths) / spacing) + 1, 2, 4000))
+        fmesh.setNumber(fid, "NumPointsPerCurve", npts)
+        threshold(fid, params.boundary_refinement, params.boundary_width)
+    if not thresholds:
+        fid = fmesh.add("MathEval")
+        fmesh.setString(fid, "F", repr(h))
+        thresholds.append(fid)
+    fmin = fmesh.add("Min")
+    fmesh.setNumbers(fmin, "FieldsList", thresholds)
+    fmesh.setAsBackgroundMesh(fmin)
+
+
+def _generate(gmsh, params: MembraneMeshParams):
+    gmsh.model.mesh.generate(2)
+    if params.degree > 1:
+        gmsh.model.mesh.setOrder(params.degree)
+    types = set(gmsh.model.mesh.getElementTypes(2))
+    wanted = {("triangle", 1): 2, ("triangle", 2): 9, ("quadrilateral", 1): 3,
+              ("quadrilateral", 2): 10}[(params.cell_type, params.degree)]
+    if types != {wanted}:
+        raise RuntimeError(f"gmsh produced element types {sorted(types)}, expected {wanted}")
+
+
+def _fragment_targets(occ, base: list[tuple[int, int]], tools: list[tuple[int, int]],
+                      targets) -> list[int]:
+    """Fragment the surfaces ``base`` with ``tools`` and the target points.
+
+    Returns the point tags of the targets in the fragmented model.
+    """
+    pts = [(0, occ.addPoint(x, y, 0.0)) for x, y in targets]
+    if not pts and not tools:
+        return []
+    _, out_map = occ.fragment(base, tools + pts)
+    target_tags = []
+    for k in range(len(pts)):
+        children = [t for d, t in out_map[len(base) + len(tools) + k] if d == 0]
+        if len(children) != 1:
+            raise RuntimeError(f"target {targets[k]} was lost in the OCC fragment")
+        target_tags.append(children[0])
+    return target_tags
+
+
+def _curve_length(gmsh, tag: int) -> float:
+    return float(gmsh.model.occ.getMass(1, tag))
+
+
+def _boundary_curves(gmsh) -> list[int]:
+    """Curves bounding exactly one surface: the outer boundary of a tiling of the square."""
+    out = []
+    for _, c in gmsh.model.getEntities(1):
+        up, _ = gmsh.model.getAdjacencies(1, c)
+        if len(up) == 1:
+            out.append(int(c))
+    return out
+
+
+def _add_group(gmsh, dim: int, entities: Sequence[int], tag: int, name: str, names: dict):
+    if len(entities) == 0:
+        return
+    gmsh.model.addPhysicalGroup(dim, list(entities), tag)
+    gmsh.model.setPhysicalName(dim, tag, name)
+    names[name] = (dim, tag)
+
+
+def _check_targets_on_grid(comm, mesh, targets, tol):
+    x = mesh.geometry.x[:, :2]
+    for p in targets:
+        hit = int(np.any(np.linalg.norm(x - np.asarray(p), axis=1) < tol)) if len(x) else 0
+        if not comm.allreduce(hit, op=MPI.MAX):
+            raise ValueError(f"target {p} is not a vertex of the structured mesh; use "
+                             "structured=False to embed targets as vertices")
+
+
+def _structured(comm: MPI.Comm, params: MembraneMeshParams) -> MeshData:
+    if params.degree != 1:
+        raise ValueError("structured meshes are affine (degree=1) only")
+    if params.targets and params.target_refinement != 1.0:
+        raise ValueError("structured meshes cannot be refined near targets (structured=False)")
+    if params.boundary and params.boundary_refinement != 1.0:
+        raise ValueError("structured meshes cannot be refined along a boundary (structured=False)")
+    t0 = time.perf_counter()
+    half = 0.5 * params.length
+    cell_type = getattr(dolfinx.mesh.CellType, params.cell_type)
+    diagonal = getattr(dolfinx.mesh.DiagonalType, params.diagonal.replace("/", "_"))
+    mesh = dolfinx.mesh.create_rectangle(
+        comm, [np.array([-half, -half]), np.array([half, half])], [params.n, params.n],
+        cell_type=cell_type, diagonal=diagonal)
+    mesh.name = "mesh"
+    tdim = mesh.topology.dim
+    _check_targets_on_grid(comm, mesh, params.targets, 1e-9 * params.length)
+    imap = mesh.topology.index_map(tdim)
+    cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
+    cell_tags = dolfinx.mesh.meshtags(mesh, tdim, cells, np.full(len(cells), 1, np.int32))
+    atol = 1e-9 * params.length
+
+    def on_frame(x):
+        return np.isclose(np.abs(x[0]), half, rtol=0, atol=atol) | np.isclose(
+            np.abs(x[1]), half, rtol=0, atol=atol)
+
+    facets = np.sort(dolfinx.mesh.locate_entities_boundary(mesh, tdim - 1, on_frame))
+    facet_tags = dolfinx.mesh.meshtags(mesh, tdim - 1, facets.astype(np.int32),
+                                       np.full(len(facets), 2, np.int32))
+    mesh.topology.create_connectivity(tdim - 1, tdim)
+    cell_tags.name = "cell_tags"
+    facet_tags.name = "facet_tags"
+    data = MeshData(mesh, cell_tags, facet_tags, {MEMBRANE: (2, 1), FRAME: (1, 2)})
+    data.info.update(builder="structured", wall_s=time.perf_counter() - t0, size=params.size)
+    return data
+
+
+# --------------------------------------------------------------------------- builders
+
+
+def square_membrane(comm: MPI.Comm, params: MembraneMeshParams | None = None) -> MeshData:
+    """Mesh of the square membrane with groups ``"membrane"`` (2, 1) and ``"frame"`` (1, 2).
+
+    Unstructured (gmsh OCC): ``params.targets`` are mesh vertices, refined within
+    ``target_radius`` by ``target_refinement``; the mesh is refined to
+    ``h * boundary_refinement`` within ``boundary_width`` of the ``boundary`` polylines
+    (the mesh does not follow them; see :func:`conforming_membrane`). Structured
+    (``params.structured``): :func:`dolfinx.mesh.create_rectangle` with ``params.diagonal``;
+    targets must then be grid vertices (checked) and no refinement is possible.
+    """
+    params = MembraneMeshParams() if params is None else params
+    if params.structured:
+        return _structured(comm, params)
+
+    def build(gmsh) -> dict:
+        occ = gmsh.model.occ
+        half = 0.5 * params.length
+        rect = occ.addRectangle(-half, -half, 0.0, params.length, params.length)
+        target_tags = _fragment_targets(occ, [(2, rect)], [], params.targets)
+        helpers = []  # curves of the boundary polylines, only used by the size field
+        for line in params.boundary:
+            pts = [occ.addPoint(x, y, 0.0) for x, y in line]
+            helpers += [occ.addLine(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)
+                        if a != b]
+        occ.synchronize()
+        surfaces = [t for _, t in gmsh.model.getEntities(2)]
+        frame = [c for c in _boundary_curves(gmsh) if c not in set(helpers)]
+        lengths = [_curve_length(gmsh, c) for c in helpers]
+        _mesh_options(gmsh, params, surfaces)
+        _size_fields(gmsh, params, target_tags, helpers, lengths)
+        _generate(gmsh, params)
+        if helpers:
+            # drop the helper curves and their nodes; model_to_mesh needs contiguous nodes
+            gmsh.model.removeEntities([(1, c) for c in helpers], recursive=True)
+            gmsh.model.mesh.renumberNodes()
+            gmsh.model.mesh.renumberElements()
+        names: dict = {}
+        _add_group(gmsh, 2, surfaces, 1, MEMBRANE, names)
+        _add_group(gmsh, 1, frame, 2, FRAME, names)
+        return names
+
+    return _run_gmsh(comm, build, params)
+
+
+def _prepare_contour(points, half: float, min_spacing: float) -> np.ndarray | None:
+    """Open polygon (k, 2) from a closed polyline: snapped to the frame, thinned."""
+    p = _as_points(points, "contour").copy()
+    if len(p) > 1 and np.linalg.norm(p[0] - p[-1]) < 1e-12 * half:
+        p = p[:-1]
+    snap = 0.5 * min_spacing
+    for d in range(2):
+        near = np.abs(np.abs(p[:, d]) - half) < snap
+        p[near, d] = np.sign(p[near, d]) * half
+    kept = [p[0]] if len(p) else []
+    for q in p[1:]:
+        if np.linalg.norm(q - kept[-1]) >= min_spacing:
+            kept.append(q)
+    while len(kept) > 2 and np.linalg.norm(kept[-1] - kept[0]) < min_spacing:
+        kept.pop()
+    if len(kept) < 3:
+        return None
+    poly = np.array(kept)
+    x, y = poly[:, 0], poly[:, 1]
+    area = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    if area < min_spacing**2:
+        return None
+    return poly
+
+
+def conforming_membrane(comm: MPI.Comm, params: MembraneMeshParams,
+                        contours: Sequence[np.ndarray],
+                        inside: Callable[[np.ndarray], np.ndarray]) -> MeshData:
+    """Mesh whose edges follow the closed electrode ``contours`` (polylines (k, 2), m).
+
+    The contours may touch or leave the square; they are clipped to it (OCC intersection),
+    points closer than h_b/4 (h_b = h * boundary_refinement) are dropped, then the square
+    is fragmented by the polygons (and the target points). Each resulting surface is
+    ``"electrode"`` (2, 1) when ``inside(points (k, 2)) -> bool (k,)`` holds at the majority
+    of its cell midpoints, else ``"passive"`` (2, 2). Groups ``"frame"`` (1, 3) and
+    ``"interface"`` (1, 4, electrode/passive curves) tag the facets. The mesh is refined
+    to h_b within ``boundary_width`` of the contours (in addition to ``params.boundary``
+    polylines, if any, which are only used for refinement).
+    """
+    if params.structured:
+        raise ValueError("conforming meshes are made with gmsh (structured=False)")
+    half = 0.5 * params.length
+    hb = params.size * min(1.0, params.boundary_refinement)
+    polygons = [q for q in (_prepare_contour(c, half, 0.25 * hb) for c in contours)
+                if q is not None]
+
+    def build(gmsh) -> dict:
+        occ = gmsh.model.occ
+        rect = occ.addRectangle(-half, -half, 0.0, params.length, params.length)
+        pieces = []
+        for poly in polygons:
+            pts = [occ.addPoint(x, y, 0.0) for x, y in poly]
+            lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+            surf = occ.addPlaneSurface([occ.addCurveLoop(lines)])
+            clip = occ.addRectangle(-half, -half, 0.0, params.length, params.length)
+            out, _ = occ.intersect([(2, surf)], [(2, clip)])
+            pieces += [dt for dt in out if dt[0] == 2]
+        target_tags = _fragment_targets(occ, [(2, rect)], pieces, params.targets)
+        occ.synchronize()
+        surfaces = [t for _, t in gmsh.model.getEntities(2)]
+        frame = _boundary_curves(gmsh)
+        contour_curves = [c for _, c in gmsh.model.getEntities(1) if c not in set(frame)]
+        helpers = []
+        for line in params.boundary:
+            pts = [occ.addPoint(x, y, 0.0) for x, y in line]
+            helpers += [occ.addLine(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)]
+        occ.synchronize()
+        refine = contour_curves + helpers
+        lengths = [_curve_length(gmsh, c) for c in refine]
+        _mesh_options(gmsh, params, surfaces)
+        _size_fields(gmsh, params, target_tags, refine, lengths)
+        _generate(gmsh, params)
+        if helpers:
+            gmsh.model.removeEntities([(1, c) for c in helpers], recursive=True)
+            gmsh.model.mesh.renumberNodes()
+            gmsh.model.mesh.renumberElements()
+        is_electrode = {}
+        for s in surfaces:
+            votes = []
+            for etype in gmsh.model.mesh.getElementTypes(2, s):
+                mid = gmsh.model.mesh.getBarycenters(etype, s, False, True).reshape(-1, 3)
+                votes.append(np.asarray(inside(mid[:, :2]), dtype=bool).reshape(-1))
+            votes = np.concatenate(votes)
+            is_electrode[s] = bool(votes.mean() > 0.5)
+        interface = []
+        for c in contour_curves:
+            up, _ = gmsh.model.getAdjacencies(1, c)
+            if len({is_electrode[int(s)] for s in up}) == 2:
+                interface.append(c)
+        names: dict = {}
+        _add_group(gmsh, 2, [s for s in surfaces if is_electrode[s]], 1, ELECTRODE, names)
+        _add_group(gmsh, 2, [s for s in surfaces if not is_electrode[s]], 2, PASSIVE, names)
+        _add_group(gmsh, 1, frame, 3, FRAME, names)
+        _add_group(gmsh, 1, interface, 4, INTERFACE, names)
+        return names
+
+    data = _run_gmsh(comm, build, params)
+    data.info["polygons"] = [len(p) for p in polygons]
+    return data
