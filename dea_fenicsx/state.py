@@ -145,7 +145,9 @@ class PointFunctional:
 class MembraneState:
     """The framed, prestretched membrane with an electrode indicator, and its SNES solver."""
 
-    def __init__(self, cfg: Config, mesh_data, electrode: str = "levelset") -> None:
+    def __init__(
+        self, cfg: Config, mesh_data, electrode: str = "levelset", support: str = "frame"
+    ) -> None:
         """Set up spaces, forms (compiled once) and the solver.
 
         Args:
@@ -154,6 +156,9 @@ class MembraneState:
             electrode: ``"levelset"``: the indicator is the smoothed Heaviside of a scalar
                 Lagrange field ``design`` (interpolated from the grid); ``"cells"``: a sharp
                 cell-wise indicator ``design`` in DG0 (for conforming meshes).
+            support: ``"frame"``: the rigid frame holds ``u = (lambda_p - 1) X`` on the facet
+                group ``frame``; ``"free"``: an unframed membrane held only on its symmetry
+                lines (``u_x = 0`` on ``X = 0``, ``u_y = 0`` on ``Y = 0``), for verification.
         """
         self.cfg = cfg
         self.mesh_data = mesh_data
@@ -206,13 +211,8 @@ class MembraneState:
         )
         self.area_form = fem.form(self.chi * dx)
 
-        # Frame: u = (lambda_p - 1) X scaled by the prestretch load factor.
-        fdim = mesh.topology.dim - 1
-        frame = mesh_data.facets("frame")
         self.u_frame = fem.Function(self.V)
-        bdofs = fem.locate_dofs_topological((self.W.sub(0), self.V), fdim, frame)
-        self.bcs = [fem.dirichletbc(self.u_frame, bdofs, self.W.sub(0))]
-        self._bc_rows = bdofs[0]
+        self.bcs = self._supports(support, mesh_data)
 
         self.A = dolfinx.fem.petsc.create_matrix(self.jacobian_form)
         self.b = dolfinx.fem.petsc.create_vector(self.residual_form)
@@ -228,6 +228,25 @@ class MembraneState:
         self.u_pre_targets = None
         self._last_converged = self.w.x.array.copy()
         self.total_snes_iterations = 0
+
+    def _supports(self, support: str, mesh_data) -> list:
+        fdim = self.mesh.topology.dim - 1
+        if support == "frame":
+            # u = (lambda_p - 1) X on the frame, scaled by the prestretch load factor
+            frame = mesh_data.facets("frame")
+            dofs = fem.locate_dofs_topological((self.W.sub(0), self.V), fdim, frame)
+            return [fem.dirichletbc(self.u_frame, dofs, self.W.sub(0))]
+        if support == "free":
+            bcs = []
+            for i in range(2):
+                Wi = self.W.sub(0).sub(i)
+                Vi, _ = Wi.collapse()
+                dofs = fem.locate_dofs_geometrical(
+                    (Wi, Vi), lambda X, i=i: np.isclose(X[i], 0.0, atol=1e-12)
+                )
+                bcs.append(fem.dirichletbc(fem.Function(Vi), dofs, Wi))
+            return bcs
+        raise ValueError(f"support must be 'frame' or 'free', not {support!r}")
 
     # -- solver plumbing ---------------------------------------------------------------
     def _create_snes(self) -> PETSc.SNES:

@@ -1,0 +1,122 @@
+"""The SNES state solver against closed-form membrane results, and its failure handling."""
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+from scipy.optimize import brentq
+
+from dea_fenicsx import config
+from dea_fenicsx.meshes import MembraneMeshParams, square_membrane
+from dea_fenicsx.state import MembraneState, SolverDivergedError
+
+MU, EPS, H = 45e3, 4.0e-11, 1e-3
+
+
+def _cfg(**changes):
+    raw = {
+        "name": "test",
+        "membrane": {"prestretch": changes.pop("prestretch", 3.0)},
+        "material": {"bulk_modulus_kPa": changes.pop("kappa_kPa", 2350.0)},
+        "loading": {"voltage_kV": changes.pop("voltage_kV", 6.0), "voltage_steps": 4},
+        "targets": [{"point_mm": [10.0, 0.0], "direction": [1.0, 0.0]}],
+        "mesh": {"n": changes.pop("n", 8)},
+        "solver": {"petsc": {"snes_rtol": 1e-12, "snes_atol": 1e-12}},
+    }
+    return config.from_dict(raw)
+
+
+def _fully_electroded(cfg, support):
+    data = square_membrane(
+        MPI.COMM_WORLD, MembraneMeshParams(n=cfg.mesh_n, structured=True, diagonal="crossed")
+    )
+    st = MembraneState(cfg, data, support=support)
+    st.set_design_values(np.full_like(st.design.x.array, 1.0))  # phi = 1 m: chi = 1 everywhere
+    return st
+
+
+def zhao_suo_stretch(e: float) -> float:
+    """Stable-branch root of e^2 = lambda^-2 - lambda^-8 (ideal neo-Hookean, free membrane)."""
+    return brentq(lambda lam: lam**-2 - lam**-8 - e**2, 1.0, 2 ** (1 / 3))
+
+
+@pytest.mark.mpi
+def test_free_membrane_reproduces_zhao_suo_curve():
+    cfg = _cfg(prestretch=1.0, kappa_kPa=45e4, n=4)  # kappa = 1e4 mu: near incompressible
+    st = _fully_electroded(cfg, "free")
+    st.solve_prestretch()
+    for e in [0.3, 0.5, 0.6, 0.65]:
+        voltage = e * H / np.sqrt(EPS / MU)
+        st.solve(voltage)
+        stretch = 1 + st.target_displacements()[0, 0] / 0.01
+        expected = zhao_suo_stretch(e)
+        assert stretch > 1.0
+        assert abs(stretch - expected) / (expected - 1) < 0.005, (e, stretch, expected)
+
+
+def plane_stress_lambda3(lp, kappa, E):
+    """Thickness stretch from s33 = 0 of eq. (24) for F = diag(lp, lp, lambda3)."""
+
+    def s33(l3):
+        J = lp * lp * l3
+        I1bar = (2 * lp**2 + l3**2) / J ** (2 / 3)
+        mech = MU * (l3 / J ** (2 / 3) - I1bar / (3 * l3)) + kappa * J * (J - 1) / l3
+        return mech - 0.5 * EPS * J * E**2 / l3**2 * (1 / l3 - 2 / l3)
+
+    return brentq(s33, 0.01, 1.0)
+
+
+@pytest.mark.mpi
+def test_framed_full_electrode_keeps_in_plane_state_and_matches_plane_stress():
+    cfg = _cfg(n=4)
+    st = _fully_electroded(cfg, "frame")
+    st.solve_prestretch()
+    lam3_pre = st.w.x.array[st.L_to_W]
+    np.testing.assert_allclose(lam3_pre, plane_stress_lambda3(3.0, 2.35e6, 0.0), rtol=1e-9)
+    for kv in [2.0, 6.0, 8.0]:
+        st.solve(kv * 1e3)
+        u = st.w.x.array[st.V_to_W].reshape(-1, 2)
+        X = st.V.tabulate_dof_coordinates()[:, :2]
+        np.testing.assert_allclose(u, 2.0 * X, atol=1e-12)
+        np.testing.assert_allclose(np.abs(st.target_displacements()), 0.0, atol=1e-12)
+        lam3 = st.w.x.array[st.L_to_W]
+        expected = plane_stress_lambda3(3.0, 2.35e6, kv * 1e3 / H)
+        np.testing.assert_allclose(lam3, expected, rtol=1e-9)
+        assert expected < lam3_pre[0]  # the field thins the membrane
+
+
+@pytest.mark.mpi
+def test_divergence_names_voltage_and_keeps_last_converged_state():
+    cfg = config.replace(_cfg(prestretch=1.0, kappa_kPa=45e4, n=4), max_halvings=3)
+    st = _fully_electroded(cfg, "free")
+    # beyond the Zhao-Suo peak (e_max = 0.687) there is no equilibrium
+    beyond = 0.9 * H / np.sqrt(EPS / MU)
+    with pytest.raises(SolverDivergedError, match=r"kV \(DIVERGED_") as info:
+        st.solve(beyond)
+    err = info.value
+    assert 0 < err.voltage_reached < beyond and err.voltage_tried > err.voltage_reached
+    assert np.all(np.isfinite(st.w.x.array))
+    # the kept state is the converged one at the voltage reached
+    kept = st.target_displacements().copy()
+    st.solve(err.voltage_reached, warm=False)
+    np.testing.assert_allclose(st.target_displacements(), kept, rtol=1e-8)
+
+
+@pytest.mark.mpi
+def test_point_values_are_exact_off_vertices():
+    """At a point inside a cell the point functional is the P1 interpolant."""
+    cfg = config.from_dict(
+        {
+            "name": "t",
+            "targets": [{"point_mm": [1.3, -2.7], "direction": [0.0, 1.0]}],
+            "mesh": {"n": 8},
+        }
+    )
+    data = square_membrane(MPI.COMM_WORLD, MembraneMeshParams(n=8, structured=True))
+    st = MembraneState(cfg, data)
+    st.u_frame.interpolate(lambda X: np.vstack([X[0] ** 2 + 3 * X[1], 2 * X[0] - X[1]]))
+    st.w.x.array[st.V_to_W] = st.u_frame.x.array
+    value = st.targets.values(st.w.x.array)[0]
+    x, y = 1.3e-3, -2.7e-3
+    # linear part exact; the quadratic part is interpolated: bounded by h^2
+    assert abs(value[1] - (2 * x - y)) < 1e-14
+    assert abs(value[0] - (x**2 + 3 * y)) < (0.04 / 8) ** 2
