@@ -196,6 +196,10 @@ def _run_gmsh(comm: MPI.Comm, build: Callable, params: MembraneMeshParams) -> Me
         gmsh.initialize(readConfigFiles=False)
         try:
             gmsh.option.setNumber("General.Terminal", 0)
+            # errors are collected by the logger and raised in Python (_generate): an
+            # exception thrown inside gmsh's OpenMP meshing loop would abort the process
+            gmsh.option.setNumber("General.AbortOnError", 0)
+            gmsh.logger.start()
             gmsh.model.add("dea_membrane")
             names = build(gmsh)
             model = gmsh.model
@@ -220,28 +224,32 @@ def _run_gmsh(comm: MPI.Comm, build: Callable, params: MembraneMeshParams) -> Me
     return data
 
 
-def _mesh_options(gmsh, params: MembraneMeshParams, surfaces: Sequence[int]):
+def _mesh_options(gmsh, params: MembraneMeshParams, surfaces: Sequence[int]) -> float:
+    """Set the meshing options; returns the factor applied to all sizes of the size field."""
+    scale = 1.0
+    if params.cell_type == "quadrilateral":
+        # Blossom recombination at size 2h, then one all-quad subdivision, so every cell is
+        # a quadrilateral of size ~h (model_to_mesh would silently drop the triangles of a
+        # mixed mesh). Not the "full-quad" recombination algorithms: they abort on curves
+        # meshed with an odd number of segments, and Mesh.Algorithm 8 segfaults (gmsh 4.8).
+        scale = 2.0
+        gmsh.option.setNumber("Mesh.RecombinationAlgorithm", 1)
+        gmsh.option.setNumber("Mesh.SubdivisionAlgorithm", 1)
+        for s in surfaces:
+            gmsh.model.mesh.setRecombine(2, s)
+    gmsh.option.setNumber("Mesh.Algorithm", 6)
     gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
     gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
     gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
-    gmsh.option.setNumber("Mesh.MeshSizeMax", params.size)
+    gmsh.option.setNumber("Mesh.MeshSizeMax", scale * params.size)
     gmsh.option.setNumber("Mesh.ElementOrder", 1)
-    if params.cell_type == "quadrilateral":
-        # Blossom full-quad: gmsh meshes at size 2h, recombines and splits once, so every
-        # cell is a quadrilateral of size ~h (model_to_mesh would silently drop the
-        # triangles of a mixed mesh). Mesh.Algorithm 8 segfaults in Debian gmsh 4.8.4.
-        gmsh.option.setNumber("Mesh.Algorithm", 6)
-        gmsh.option.setNumber("Mesh.RecombinationAlgorithm", 3)
-        for s in surfaces:
-            gmsh.model.mesh.setRecombine(2, s)
-    else:
-        gmsh.option.setNumber("Mesh.Algorithm", 6)
+    return scale
 
 
 def _size_fields(gmsh, params: MembraneMeshParams, point_tags: Sequence[int],
-                 curve_tags: Sequence[int], curve_lengths: Sequence[float]):
+                 curve_tags: Sequence[int], curve_lengths: Sequence[float], scale: float):
     """Background size: h, refined to h*factor within the radius/width of points/curves."""
-    h = params.size
+    h = scale * params.size
     fmesh = gmsh.model.mesh.field
     thresholds = []
 
@@ -277,6 +285,9 @@ def _size_fields(gmsh, params: MembraneMeshParams, point_tags: Sequence[int],
 
 def _generate(gmsh, params: MembraneMeshParams):
     gmsh.model.mesh.generate(2)
+    errors = [m for m in gmsh.logger.get() if m.startswith("Error")]
+    if errors:
+        raise RuntimeError("; ".join(errors))
     if params.degree > 1:
         gmsh.model.mesh.setOrder(params.degree)
     types = set(gmsh.model.mesh.getElementTypes(2))
@@ -404,8 +415,8 @@ def square_membrane(comm: MPI.Comm, params: MembraneMeshParams | None = None) ->
         surfaces = [t for _, t in gmsh.model.getEntities(2)]
         frame = [c for c in _boundary_curves(gmsh) if c not in set(helpers)]
         lengths = [_curve_length(gmsh, c) for c in helpers]
-        _mesh_options(gmsh, params, surfaces)
-        _size_fields(gmsh, params, target_tags, helpers, lengths)
+        scale = _mesh_options(gmsh, params, surfaces)
+        _size_fields(gmsh, params, target_tags, helpers, lengths, scale)
         _generate(gmsh, params)
         if helpers:
             # drop the helper curves and their nodes; model_to_mesh needs contiguous nodes
@@ -489,8 +500,8 @@ def conforming_membrane(comm: MPI.Comm, params: MembraneMeshParams,
         occ.synchronize()
         refine = contour_curves + helpers
         lengths = [_curve_length(gmsh, c) for c in refine]
-        _mesh_options(gmsh, params, surfaces)
-        _size_fields(gmsh, params, target_tags, refine, lengths)
+        scale = _mesh_options(gmsh, params, surfaces)
+        _size_fields(gmsh, params, target_tags, refine, lengths, scale)
         _generate(gmsh, params)
         if helpers:
             gmsh.model.removeEntities([(1, c) for c in helpers], recursive=True)
