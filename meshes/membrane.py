@@ -316,6 +316,17 @@ def _fragment_targets(occ, base: list[tuple[int, int]], tools: list[tuple[int, i
     return target_tags
 
 
+def _add_polylines(occ, polylines, tol: float) -> list[int]:
+    """OCC line segments of open polylines (consecutive duplicate points dropped)."""
+    curves = []
+    for line in polylines:
+        pts = np.asarray(line, dtype=float)
+        keep = np.r_[True, np.linalg.norm(np.diff(pts, axis=0), axis=1) > tol]
+        tags = [occ.addPoint(x, y, 0.0) for x, y in pts[keep]]
+        curves += [occ.addLine(a, b) for a, b in zip(tags[:-1], tags[1:], strict=True)]
+    return curves
+
+
 def _curve_length(gmsh, tag: int) -> float:
     return float(gmsh.model.occ.getMass(1, tag))
 
@@ -406,11 +417,8 @@ def square_membrane(comm: MPI.Comm, params: MembraneMeshParams | None = None) ->
         half = 0.5 * params.length
         rect = occ.addRectangle(-half, -half, 0.0, params.length, params.length)
         target_tags = _fragment_targets(occ, [(2, rect)], [], params.targets)
-        helpers = []  # curves of the boundary polylines, only used by the size field
-        for line in params.boundary:
-            pts = [occ.addPoint(x, y, 0.0) for x, y in line]
-            helpers += [occ.addLine(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)
-                        if a != b]
+        # curves of the boundary polylines, only used by the size field
+        helpers = _add_polylines(occ, params.boundary, 1e-9 * params.length)
         occ.synchronize()
         surfaces = [t for _, t in gmsh.model.getEntities(2)]
         frame = [c for c in _boundary_curves(gmsh) if c not in set(helpers)]
@@ -493,10 +501,7 @@ def conforming_membrane(comm: MPI.Comm, params: MembraneMeshParams,
         surfaces = [t for _, t in gmsh.model.getEntities(2)]
         frame = _boundary_curves(gmsh)
         contour_curves = [c for _, c in gmsh.model.getEntities(1) if c not in set(frame)]
-        helpers = []
-        for line in params.boundary:
-            pts = [occ.addPoint(x, y, 0.0) for x, y in line]
-            helpers += [occ.addLine(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)]
+        helpers = _add_polylines(occ, params.boundary, 1e-9 * params.length)
         occ.synchronize()
         refine = contour_curves + helpers
         lengths = [_curve_length(gmsh, c) for c in refine]

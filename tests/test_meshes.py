@@ -51,6 +51,11 @@ def area(data: MeshData, name: str | None = None) -> float:
 
 
 def frame_length(data: MeshData) -> float:
+    """Length of the "frame" facets, checked to be exactly the facets on the square boundary."""
+    facets = data.facets("frame")
+    mid = dolfinx.mesh.compute_midpoints(data.mesh, 1, facets)[:, :2]
+    assert np.allclose(np.max(np.abs(mid), axis=1), HALF, rtol=0, atol=1e-12)
+    assert integrate(data, data.ds) == pytest.approx(integrate(data, data.ds(data.tag("frame"))))
     return integrate(data, data.ds(data.tag("frame")))
 
 
@@ -119,13 +124,9 @@ def test_square_area_names_and_cell_type(square):
 @pytest.mark.mpi
 def test_square_frame_facets_on_boundary(square):
     _, data = square
+    # frame_length checks that the "frame" facets are exactly those on the boundary
     assert frame_length(data) == pytest.approx(4 * L, rel=1e-12)
-    # every exterior facet is "frame", and every "frame" facet lies on the square boundary
     assert integrate(data, data.ds) == pytest.approx(4 * L, rel=1e-12)
-    facets = data.facets("frame")
-    mid = dolfinx.mesh.compute_midpoints(data.mesh, 1, facets)[:, :2]
-    on_edge = np.isclose(np.max(np.abs(mid), axis=1), HALF, rtol=0, atol=1e-12)
-    assert np.all(on_edge)
     assert global_count(data, "frame", 1) > 0
 
 
