@@ -1,0 +1,120 @@
+"""One electrode design analysed: mesh, state, grid transfer, and the result record.
+
+``Problem`` wires config -> mesh -> state -> transfer once (forms are compiled here and
+nowhere else), so that the optimiser, the sweeps and the CLI solve many designs with the
+same compiled objects.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from mpi4py import MPI
+
+from dea_fenicsx import levelset
+from dea_fenicsx.cases import intuitive_levelset
+from dea_fenicsx.config import Config
+from dea_fenicsx.meshes import MembraneMeshParams, MeshData, square_membrane
+from dea_fenicsx.state import MembraneState, SolveInfo
+from dea_fenicsx.transfer import GridTransfer
+
+
+def mesh_params(cfg: Config) -> MembraneMeshParams:
+    """Mesh parameters of a configuration.
+
+    gmsh meshes embed the targets as vertices; structured meshes need not (point values
+    are exact anywhere, see ``state.PointFunctional``).
+    """
+    return MembraneMeshParams(
+        length=cfg.side,
+        n=cfg.mesh_n,
+        cell_type=cfg.cell_type,
+        structured=cfg.structured,
+        diagonal="crossed",
+        targets=() if cfg.structured else tuple(t.point for t in cfg.targets),
+    )
+
+
+def design_grid(cfg: Config) -> levelset.Grid:
+    """The level-set grid over the membrane."""
+    return levelset.Grid.square(cfg.half, cfg.grid_n)
+
+
+@dataclass
+class Problem:
+    """Compiled state problem plus the grid and its transfer to the mesh."""
+
+    cfg: Config
+    mesh_data: MeshData
+    state: MembraneState
+    grid: levelset.Grid
+    transfer: GridTransfer
+
+    @classmethod
+    def build(cls, cfg: Config, comm: MPI.Comm = MPI.COMM_WORLD) -> Problem:
+        """Mesh, spaces, forms and solver for a configuration."""
+        data = square_membrane(comm, mesh_params(cfg))
+        state = MembraneState(cfg, data)
+        grid = design_grid(cfg)
+        return cls(cfg, data, state, grid, GridTransfer(grid.x, grid.y, state.Q))
+
+    def set_levelset(self, phi: np.ndarray) -> None:
+        """Project a grid level set onto the mesh design field."""
+        self.transfer.to_mesh(phi, self.state.design.x.array)
+
+    def solve(self, phi: np.ndarray, voltage: float | None = None, warm: bool = True) -> SolveInfo:
+        """Solve the state for a level-set design at ``voltage`` (V)."""
+        self.set_levelset(phi)
+        return self.state.solve(voltage, warm=warm)
+
+    def intuitive(self) -> np.ndarray:
+        """The case's intuitive design on the grid."""
+        return intuitive_levelset(self.cfg, self.grid.X, self.grid.Y)
+
+    def record(self, phi: np.ndarray, design: str, info: SolveInfo, wall_s: float) -> dict:
+        """The ``solve`` JSON record (mm, kV) of the current state."""
+        st = self.state
+        disp = st.target_displacements()
+        directional = st.directional_displacements()
+        targets = [
+            {
+                "point_mm": [round(float(c) * 1e3, 12) for c in t.point],
+                "direction": [float(c) for c in t.direction],
+                "displacement_mm": float(d) * 1e3,
+                "displacement_vector_mm": [float(c) * 1e3 for c in v],
+            }
+            for t, d, v in zip(self.cfg.targets, directional, disp, strict=True)
+        ]
+        return {
+            "case": self.cfg.name,
+            "design": design,
+            "voltage_kV": st.voltage / 1e3,
+            "targets": targets,
+            "objective_mm": float(np.sum(directional)) * 1e3,
+            "mean_displacement_mm": float(np.mean(directional)) * 1e3,
+            "area_fraction": levelset.exact_area(phi, self.grid) / self.cfg.side**2,
+            "snes_iterations": int(info.snes_iterations),
+            "dofs": st.ndofs(),
+            "cells": st.ncells(),
+            "wall_s": wall_s,
+        }
+
+
+def analyse(
+    cfg: Config,
+    phi: np.ndarray | None = None,
+    design: str = "intuitive",
+    voltage: float | None = None,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> tuple[Problem, dict]:
+    """Build the problem, solve one design (default: the intuitive one) and report it."""
+    t0 = time.perf_counter()
+    problem = Problem.build(cfg, comm)
+    if phi is None:
+        phi = problem.intuitive()
+    elif phi.shape != problem.grid.shape:
+        raise ValueError(f"level set of shape {phi.shape} does not match grid {problem.grid.shape}")
+    info = problem.solve(phi, voltage)
+    return problem, problem.record(phi, design, info, time.perf_counter() - t0)

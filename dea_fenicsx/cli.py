@@ -1,0 +1,151 @@
+"""Command line front end: ``dea-fenicsx solve ...``.
+
+Bad input (config, files) exits with status 2 and one message naming the problem;
+``--debug`` shows the traceback. Only rank 0 prints and writes shared files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from mpi4py import MPI
+
+EXAMPLES = {
+    "solve": "dea-fenicsx solve case1 --voltage 6 --json\n"
+    "  mpirun -n 2 dea-fenicsx solve my_case.toml --design run/levelset.npz --out run",
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="dea-fenicsx",
+        description="Electrode design of dielectric elastomer actuators on FEniCSx.",
+        epilog="example: " + EXAMPLES["solve"],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser(
+        "solve",
+        help="voltage-induced displacement of one electrode design",
+        description="Solve the prestretched membrane at the design voltage for one electrode "
+        "design and report the voltage-induced displacement of the target points (mm).",
+        epilog="examples:\n  " + EXAMPLES["solve"],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    s.add_argument("case", help="case1, case2, case3 or a TOML config file")
+    s.add_argument(
+        "--design",
+        default="intuitive",
+        help="'intuitive' (the case's intuitive design) or a levelset.npz file",
+    )
+    s.add_argument("--voltage", type=float, metavar="KV", help="voltage (kV)")
+    s.add_argument("--mesh", type=int, metavar="N", help="elements per side")
+    s.add_argument(
+        "--json",
+        nargs="?",
+        const="-",
+        metavar="FILE",
+        help="write the result as JSON to FILE (stdout without FILE)",
+    )
+    s.add_argument("--out", type=Path, metavar="DIR", help="write XDMF fields and a PNG to DIR")
+    return p
+
+
+def _config(args):
+    from dea_fenicsx import config
+
+    cfg = config.load(args.case)
+    changes = {}
+    if getattr(args, "mesh", None) is not None:
+        if args.mesh < 4:
+            raise config.ConfigError(f"--mesh {args.mesh}: must be at least 4 elements per side")
+        changes["mesh_n"] = args.mesh
+    if getattr(args, "voltage", None) is not None:
+        if not 0 <= args.voltage <= 100:
+            raise config.ConfigError(f"--voltage {args.voltage}: must lie in [0, 100] kV")
+        changes["voltage"] = args.voltage * 1e3
+    return config.replace(cfg, **changes) if changes else cfg
+
+
+def _design(args, cfg):
+    """The grid level set named by ``--design`` (None: the intuitive design)."""
+    from dea_fenicsx import levelset
+    from dea_fenicsx.analysis import design_grid
+
+    if args.design == "intuitive":
+        return None, "intuitive"
+    grid_file, phi = levelset.load_npz(args.design)
+    grid = design_grid(cfg)
+    if phi.shape != grid.shape or not (
+        abs(grid_file.x[0] - grid.x[0]) < 1e-12 and abs(grid_file.x[-1] - grid.x[-1]) < 1e-12
+    ):
+        phi = levelset.resample(grid_file, phi, grid)
+    return phi, str(args.design)
+
+
+def cmd_solve(args) -> int:
+    """``solve``: one design, one voltage."""
+    from dea_fenicsx.analysis import analyse
+
+    comm = MPI.COMM_WORLD
+    cfg = _config(args)
+    phi, name = _design(args, cfg)
+    problem, record = analyse(cfg, phi, name, comm=comm)
+    if args.out is not None:
+        from dea_fenicsx import post, render
+
+        if comm.rank == 0:
+            args.out.mkdir(parents=True, exist_ok=True)
+        comm.barrier()
+        post.write_xdmf(problem.state, args.out / "state.xdmf")
+        title = f"{cfg.name} {name}: {record['objective_mm']:.3f} mm at {record['voltage_kV']} kV"
+        render.deformed_membrane_png(problem.state, args.out / "deformed.png", title)
+    if comm.rank == 0:
+        text = json.dumps(record, indent=2)
+        if args.json == "-":
+            print(text)
+        elif args.json:
+            Path(args.json).write_text(text + "\n")
+        if args.json != "-":
+            for t in record["targets"]:
+                print(
+                    f"{cfg.name} ({name}, {record['voltage_kV']:g} kV): target "
+                    f"{t['point_mm']} mm along {[round(c, 4) for c in t['direction']]}: "
+                    f"{t['displacement_mm']:.4f} mm"
+                )
+            print(
+                f"objective (sum of directional displacements): {record['objective_mm']:.4f} mm;"
+                f" area fraction {record['area_fraction']:.3f}; {record['dofs']} dofs, "
+                f"{record['snes_iterations']} Newton iterations, {record['wall_s']:.2f} s"
+            )
+    return 0
+
+
+COMMANDS = {"solve": cmd_solve}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``dea-fenicsx`` console script."""
+    logging.getLogger().setLevel(logging.WARNING)
+    args = _parser().parse_args(argv)
+    from dea_fenicsx.config import ConfigError
+    from dea_fenicsx.levelset import LevelSetFileError
+    from dea_fenicsx.state import SolverDivergedError
+
+    try:
+        return COMMANDS[args.command](args)
+    except (ConfigError, LevelSetFileError, SolverDivergedError, FileNotFoundError) as err:
+        if args.debug:
+            raise
+        if MPI.COMM_WORLD.rank == 0:
+            print(f"dea-fenicsx: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

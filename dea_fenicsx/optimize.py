@@ -1,0 +1,267 @@
+r"""Level-set optimisation of the electrode pattern (paper Section IV, eq. 14-18).
+
+Minimise :math:`J = -\sum_i T_i\cdot(u(p_i) - u_{pre}(p_i))` subject to the state equation
+and :math:`|\Omega| = f|D|`. With the scaled objective :math:`\tilde J = J/|J_0|` and the
+scaled constraint :math:`c = (|\Omega| - f|D|)/|D|`, each iteration
+
+1. solves the state for the current level set (warm start from the previous iterate),
+2. evaluates :math:`L = \tilde J + \lambda c + \tfrac{\xi}{2} c^2` and its exact grid
+   gradient (adjoint for :math:`\tilde J`, smoothed Heaviside for the area),
+3. rejects the step and retries with half the move if the state failed or :math:`L` rose
+   by more than ``reject_tol``; otherwise updates :math:`\lambda_{k+1} = \lambda_k + \xi_k c_k`,
+   :math:`\xi_{k+1} = \min(\gamma\xi_k, \xi_{max})` (eq. 18),
+4. moves the level set by the Hamilton-Jacobi equation with the normal velocity
+   :math:`V_n = -\partial L/\partial\phi` (a descent direction), extended off the interface,
+   and reinitialises it every ``reinit_every`` iterations.
+
+Stops after ``max_iter`` iterations, or once ``min_iter`` are done, the relative change of
+J stayed below ``rel_tol`` over the last 5 iterations and the area fraction is within 1 %
+of f. Every iteration writes a checkpoint atomically; ``resume`` continues from it.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dea_fenicsx import checkpoint, levelset
+from dea_fenicsx.adjoint import Adjoint
+from dea_fenicsx.analysis import Problem
+from dea_fenicsx.config import Config
+from dea_fenicsx.state import SolverDivergedError
+
+HISTORY_FIELDS = (
+    "iteration",
+    "objective_mm",
+    "area_fraction",
+    "lagrange_multiplier",
+    "penalty",
+    "snes_iterations",
+    "step_s",
+)
+STALL_WINDOW = 5
+CHECKPOINT = "checkpoint.npz"
+
+
+@dataclass
+class OptimizationResult:
+    """What an optimisation returns."""
+
+    phi: np.ndarray
+    grid: levelset.Grid
+    history: list[dict] = field(default_factory=list)
+    converged: bool = False
+    reason: str = ""
+    snapshots: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def iterations(self) -> int:
+        """Accepted iterations."""
+        return len(self.history)
+
+
+def initial_design(cfg: Config, grid: levelset.Grid) -> np.ndarray:
+    """Fig. 4d: an electrode perforated by a regular array of small holes."""
+    opt = cfg.optimization
+    return levelset.holes(grid, opt["holes_x"], opt["holes_y"], opt["hole_radius_mm"] * 1e-3)
+
+
+def history_csv(history: list[dict]) -> str:
+    """The history as CSV text (the columns of ``HISTORY_FIELDS``)."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=HISTORY_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    for row in history:
+        writer.writerow({k: row[k] for k in HISTORY_FIELDS})
+    return buf.getvalue()
+
+
+class Optimizer:
+    """The optimisation loop on a compiled ``Problem``."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.problem = problem
+        self.cfg = problem.cfg
+        self.grid = problem.grid
+        self.adjoint = Adjoint(problem.state)
+        self.domain_area = self.cfg.side**2
+
+    def _evaluate(self, phi: np.ndarray, jref: float):
+        """Objective (m), area fraction, scaled constraint and the two grid gradients."""
+        eps = self.cfg.smoothing
+        J = self.problem.state.objective()
+        frac = levelset.smoothed_area(phi, self.grid, eps) / self.domain_area
+        gJ = self.adjoint.grid_gradient(self.problem.transfer) / jref
+        gA = levelset.smoothed_area_gradient(phi, self.grid, eps) / self.domain_area
+        return J, frac, frac - self.cfg.area_fraction, gJ, gA
+
+    def velocity(self, phi: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Normal velocity (max 1) from the Lagrangian gradient, extended to the whole grid.
+
+        ``dphi/dt = |grad phi| V_n`` with ``V_n = -g`` decreases L to first order; the
+        values in the interface band are extended along the normals.
+        """
+        vn = -g
+        scale = np.abs(vn).max()
+        if scale == 0.0:
+            return vn
+        band = np.abs(phi) < self.cfg.smoothing
+        return levelset.extend_velocity(vn / scale, phi, self.grid, band=band)
+
+    def move(self, phi: np.ndarray, vn: np.ndarray, step: float) -> np.ndarray:
+        """Advance the level set so that the fastest boundary point moves by ``step`` (m)."""
+        vmax = np.abs(vn).max()
+        if vmax == 0.0:
+            return phi.copy()
+        opt = self.cfg.optimization
+        h = min(self.grid.dx, self.grid.dy)
+        substeps = max(opt["substeps"], int(np.ceil(step * vmax / (opt["cfl"] * h))))
+        return levelset.evolve(phi, vn, self.grid, steps=substeps, dt=step / (vmax * substeps))
+
+    def run(
+        self,
+        phi0: np.ndarray | None = None,
+        out: Path | None = None,
+        resume: bool = False,
+        max_iter: int | None = None,
+        callback: Callable[[dict], None] | None = None,
+        snapshot_every: int = 5,
+    ) -> OptimizationResult:
+        """Optimise from ``phi0`` (default: the holes pattern) and return the history.
+
+        Args:
+            phi0: Initial level set on the grid.
+            out: Folder for ``checkpoint.npz``; rank 0 writes it atomically every iteration.
+            resume: Continue from ``out/checkpoint.npz`` if it exists.
+            max_iter: Override of ``optimization.max_iter``.
+            callback: Called with each accepted history row (e.g. a progress bar).
+            snapshot_every: Keep the level set every k iterations (animation).
+        """
+        opt = self.cfg.optimization
+        max_iter = opt["max_iter"] if max_iter is None else max_iter
+        comm = self.problem.state.comm
+        phi = initial_design(self.cfg, self.grid) if phi0 is None else phi0.copy()
+        lam, xi, step0 = opt["lagrange_init"], opt["penalty_init"], opt["step_mm"] * 1e-3
+        step, rejections, jref = step0, 0, None
+        result = OptimizationResult(phi=phi, grid=self.grid)
+        ckpt = Path(out) / CHECKPOINT if out is not None else None
+        if resume and ckpt is not None and ckpt.exists():
+            data = checkpoint.read_npz(ckpt)
+            phi = data["phi"]
+            lam, xi, step, jref = (float(data[k]) for k in ("lam", "xi", "step", "jref"))
+            rejections = int(data["rejections"])
+            for values in data["history"]:
+                row = dict(zip(HISTORY_FIELDS, values.tolist(), strict=True))
+                row["iteration"] = int(row["iteration"])
+                row["snes_iterations"] = int(row["snes_iterations"])
+                result.history.append(row)
+            result.snapshots = list(data["snapshots"])
+        prev = None  # (phi, L, g, lam, xi) of the last accepted iterate
+        if resume and ckpt is not None and ckpt.exists() and "prev_phi" in data:
+            prev = (data["prev_phi"], float(data["prev_L"]), data["prev_g"], *data["prev_lx"])
+        t_iter = time.perf_counter()
+        while len(result.history) < max_iter:
+            k = len(result.history)
+            try:
+                info = self.problem.solve(phi)
+                ok = True
+            except SolverDivergedError:
+                ok = False
+            if ok:
+                if jref is None:
+                    jref = max(abs(self.problem.state.objective()), 1e-12)
+                J, frac, c, gJ, gA = self._evaluate(phi, jref)
+                if prev is not None:
+                    L_check = J / jref + prev[3] * c + 0.5 * prev[4] * c * c
+                    ok = L_check <= prev[1] + opt["reject_tol"] * abs(prev[1])
+            if not ok:
+                rejections += 1
+                if prev is None or rejections > opt["max_rejections"]:
+                    result.reason = "too many rejected steps" if prev else "initial state failed"
+                    if prev is not None:
+                        phi = prev[0]
+                    break
+                step *= 0.5
+                phi = self.move(prev[0], self.velocity(prev[0], prev[2]), step)
+                continue
+            rejections = 0
+            step = min(step * 1.25, step0)
+            row = {
+                "iteration": k,
+                "objective_mm": -J * 1e3,
+                "area_fraction": frac,
+                "lagrange_multiplier": lam,
+                "penalty": xi,
+                "snes_iterations": int(info.snes_iterations),
+                "step_s": time.perf_counter() - t_iter,
+            }
+            t_iter = time.perf_counter()
+            result.history.append(row)
+            if callback is not None:
+                callback(row)
+            if k % snapshot_every == 0:
+                result.snapshots.append(phi.copy())
+            g = gJ + (lam + xi * c) * gA
+            prev = (phi, J / jref + lam * c + 0.5 * xi * c * c, g, lam, xi)
+            if self._converged(result.history, frac):
+                result.converged = True
+                result.reason = "converged"
+                break
+            lam = lam + xi * c
+            xi = min(xi * opt["penalty_growth"], opt["penalty_max"])
+            phi = self.move(phi, self.velocity(phi, g), step)
+            if (k + 1) % opt["reinit_every"] == 0:
+                phi = levelset.reinitialize(phi, self.grid)
+            if ckpt is not None and comm.rank == 0:
+                self._checkpoint(ckpt, phi, lam, xi, step, jref, rejections, result, prev)
+        else:
+            result.reason = "maximum iterations"
+        if prev is not None and not result.converged and result.reason == "maximum iterations":
+            phi = prev[0]
+        result.phi = phi
+        if ckpt is not None and comm.rank == 0:
+            self._checkpoint(ckpt, phi, lam, xi, step, jref or 1.0, rejections, result, prev)
+        return result
+
+    def _converged(self, history: list[dict], frac: float) -> bool:
+        opt = self.cfg.optimization
+        if len(history) < max(opt["min_iter"], STALL_WINDOW + 1):
+            return False
+        J = np.array([r["objective_mm"] for r in history[-STALL_WINDOW - 1 :]])
+        change = np.abs(np.diff(J)) / np.maximum(np.abs(J[1:]), 1e-30)
+        area_ok = abs(frac - self.cfg.area_fraction) <= 0.01 * self.cfg.area_fraction
+        return bool(np.all(change < opt["rel_tol"]) and area_ok)
+
+    def _checkpoint(self, path, phi, lam, xi, step, jref, rejections, result, prev) -> None:
+        extra = {}
+        if prev is not None:
+            extra = {
+                "prev_phi": prev[0],
+                "prev_L": np.float64(prev[1]),
+                "prev_g": prev[2],
+                "prev_lx": np.array(prev[3:5], dtype=float),
+            }
+        hist = np.array([[r[k] for k in HISTORY_FIELDS] for r in result.history], dtype=float)
+        checkpoint.write_npz(
+            path,
+            phi=phi,
+            lam=np.float64(lam),
+            xi=np.float64(xi),
+            step=np.float64(step),
+            jref=np.float64(jref),
+            rejections=np.int64(rejections),
+            history=hist.reshape(-1, len(HISTORY_FIELDS)),
+            snapshots=np.array(result.snapshots).reshape(-1, *phi.shape),
+            **extra,
+        )
+
+
+def optimize(cfg: Config, **kwargs) -> OptimizationResult:
+    """Build the problem for ``cfg`` and run the optimiser (see ``Optimizer.run``)."""
+    return Optimizer(Problem.build(cfg)).run(**kwargs)

@@ -1,0 +1,134 @@
+"""The command line: solve, JSON record, files, errors, and serial == mpirun -n 2."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dea_fenicsx import levelset
+from dea_fenicsx.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+JSON_KEYS = {
+    "case",
+    "design",
+    "voltage_kV",
+    "targets",
+    "objective_mm",
+    "mean_displacement_mm",
+    "area_fraction",
+    "snes_iterations",
+    "dofs",
+    "cells",
+    "wall_s",
+}
+
+
+def _run(args, nproc=1):
+    cmd = [sys.executable, "-m", "dea_fenicsx", *args]
+    if nproc > 1:
+        cmd = ["mpirun", "-n", str(nproc), *cmd]
+    env = {**os.environ, "OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+
+
+def test_solve_case1_json_fields(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["solve", "case1", "--mesh", "16", "--json", str(out)]) == 0
+    rec = json.loads(out.read_text())
+    assert JSON_KEYS <= set(rec)
+    assert rec["case"] == "case1" and rec["design"] == "intuitive" and rec["voltage_kV"] == 6.0
+    t = rec["targets"][0]
+    assert t["point_mm"] == [0.0, 0.0] and t["direction"] == [1.0, 0.0]
+    # a few mm towards +x, nothing sideways (the design is symmetric about y = 0)
+    assert 3.0 < t["displacement_mm"] < 10.0
+    assert abs(t["displacement_vector_mm"][1]) < 1e-8
+    assert rec["objective_mm"] == pytest.approx(t["displacement_mm"])
+    assert rec["area_fraction"] == pytest.approx(0.5, abs=1e-3)
+    assert "mm" in capsys.readouterr().out
+
+
+def test_solve_levelset_file_and_out_dir(tmp_path):
+    grid = levelset.Grid.square(0.02, 81)
+    phi = -grid.X  # the left half again, given as a file
+    levelset.save_npz(tmp_path / "levelset.npz", grid, phi)
+    rc = main(
+        [
+            "solve",
+            "case1",
+            "--mesh",
+            "16",
+            "--design",
+            str(tmp_path / "levelset.npz"),
+            "--json",
+            str(tmp_path / "a.json"),
+            "--out",
+            str(tmp_path / "run"),
+        ]
+    )
+    assert rc == 0
+    main(["solve", "case1", "--mesh", "16", "--json", str(tmp_path / "b.json")])
+    a = json.loads((tmp_path / "a.json").read_text())
+    b = json.loads((tmp_path / "b.json").read_text())
+    assert a["objective_mm"] == pytest.approx(b["objective_mm"], rel=1e-9)
+    assert (tmp_path / "run" / "state.xdmf").exists() and (tmp_path / "run" / "state.h5").exists()
+    png = tmp_path / "run" / "deformed.png"
+    assert png.exists() and png.stat().st_size > 10_000
+
+
+def test_voltage_zero_gives_no_displacement(tmp_path):
+    main(["solve", "case2", "--mesh", "8", "--voltage", "0", "--json", str(tmp_path / "z.json")])
+    rec = json.loads((tmp_path / "z.json").read_text())
+    assert abs(rec["objective_mm"]) < 1e-12
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["solve", "case9"], "config file 'case9' not found"),
+        (["solve", "case1", "--voltage", "-1"], "--voltage -1.0: must lie in [0, 100] kV"),
+        (["solve", "case1", "--mesh", "2"], "--mesh 2"),
+        (["solve", "case1", "--design", "missing.npz"], "missing.npz"),
+    ],
+)
+def test_bad_input_exits_2_with_message(args, message, capsys):
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_bad_config_key_is_named(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(
+        'name = "x"\n[material]\nshear_modulus_kPa = -3\n'
+        '[[targets]]\npoint_mm = [0, 0]\ndirection = [1, 0]\n'
+    )
+    assert main(["solve", str(cfg)]) == 2
+    assert "material.shear_modulus_kPa" in capsys.readouterr().err
+    cfg.write_text('name = "x"\n[membrane]\nprestrech = 3\n')
+    assert main(["solve", str(cfg)]) == 2
+    assert "did you mean 'prestretch'" in capsys.readouterr().err
+
+
+def test_console_script_and_help():
+    res = _run(["--help"])
+    assert res.returncode == 0 and "solve" in res.stdout
+    res = _run(["solve", "--help"])
+    assert res.returncode == 0 and "example" in res.stdout
+
+
+@pytest.mark.parametrize("case", ["case1", "case3"])
+def test_serial_equals_mpirun_2(case):
+    args = ["solve", case, "--mesh", "16", "--json"]
+    serial = json.loads(_run(args).stdout)
+    res = _run(args, nproc=2)
+    assert res.returncode == 0, res.stderr
+    parallel = json.loads(res.stdout)
+    s = np.array([t["displacement_mm"] for t in serial["targets"]])
+    p = np.array([t["displacement_mm"] for t in parallel["targets"]])
+    np.testing.assert_allclose(p, s, rtol=1e-6)
+    assert parallel["dofs"] == serial["dofs"]
