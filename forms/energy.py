@@ -1,6 +1,7 @@
 """Electrical Gibbs free energy (paper eq. 9-10) and the total energy density."""
 
 import ufl
+
 from dea_fenicsx.forms.materials import mechanical_energy
 
 
