@@ -11,9 +11,10 @@ from dolfinx import fem
 from dea_fenicsx.state import MembraneState
 
 
-def nodal(state: MembraneState, expr, name: str, shape: tuple[int, ...] = ()) -> fem.Function:
-    """Interpolate a UFL expression into the degree-1 Lagrange space of the mesh."""
+def nodal(state: MembraneState, expr, name: str) -> fem.Function:
+    """Interpolate a scalar or vector UFL expression into degree-1 Lagrange on the mesh."""
     cell = state.mesh.ufl_cell()
+    shape = ufl.shape(expr)
     if shape:
         element = ufl.VectorElement("Lagrange", cell, 1, dim=shape[0])
     else:
@@ -32,7 +33,7 @@ def write_xdmf(state: MembraneState, path: Path) -> Path:
     """
     u, lam3 = ufl.split(state.w)
     fields = [
-        nodal(state, 1e3 * u, "u_mm", (2,)),
+        nodal(state, 1e3 * u, "u_mm"),
         nodal(state, lam3, "lambda3"),
         nodal(state, state.chi, "chi"),
     ]
