@@ -59,6 +59,7 @@ class OptimizationResult:
     converged: bool = False
     reason: str = ""
     snapshots: list[np.ndarray] = field(default_factory=list)
+    intuitive: dict | None = None
 
     @property
     def iterations(self) -> int:
@@ -67,9 +68,26 @@ class OptimizationResult:
 
 
 def initial_design(cfg: Config, grid: levelset.Grid) -> np.ndarray:
-    """Fig. 4d: an electrode perforated by a regular array of small holes."""
+    """Fig. 4d: a regular array of small holes in the electrode (or of small electrode disks).
+
+    With ``hole_radius_mm = 0`` the radius is chosen so that the initial area fraction is
+    f (capped below touching), which leaves the optimiser to rearrange, not to resize.
+    """
     opt = cfg.optimization
-    return levelset.holes(grid, opt["holes_x"], opt["holes_y"], opt["hole_radius_mm"] * 1e-3)
+    nx, ny = opt["holes_x"], opt["holes_y"]
+    count = nx * ny
+    disks = opt["initial"] == "circles"
+    radius = opt["hole_radius_mm"] * 1e-3
+    if radius == 0.0:
+        covered = cfg.area_fraction if disks else 1 - cfg.area_fraction
+        radius = np.sqrt(covered * cfg.side**2 / (count * np.pi))
+        radius = min(radius, 0.45 * cfg.side / max(nx, ny))
+    if not disks:
+        return levelset.holes(grid, nx, ny, radius)
+    cx = -cfg.half + (np.arange(nx) + 0.5) * cfg.side / nx
+    cy = -cfg.half + (np.arange(ny) + 0.5) * cfg.side / ny
+    centers = np.array([(x, y) for y in cy for x in cx])
+    return levelset.circles(grid, centers, radius)
 
 
 def history_csv(history: list[dict]) -> str:
@@ -162,6 +180,15 @@ class Optimizer:
                 row["snes_iterations"] = int(row["snes_iterations"])
                 result.history.append(row)
             result.snapshots = list(data["snapshots"])
+        if jref is None:
+            # J is scaled by the intuitive design's objective: L then reads "relative to the
+            # intuitive design", whatever the initial pattern (symmetric holes give J = 0)
+            t0 = time.perf_counter()
+            info = self.problem.solve(self.problem.intuitive())
+            result.intuitive = self.problem.record(
+                self.problem.intuitive(), "intuitive", info, time.perf_counter() - t0
+            )
+            jref = max(abs(self.problem.state.objective()), 1e-9)
         prev = None  # (phi, L, g, lam, xi) of the last accepted iterate
         if resume and ckpt is not None and ckpt.exists() and "prev_phi" in data:
             prev = (data["prev_phi"], float(data["prev_L"]), data["prev_g"], *data["prev_lx"])
@@ -174,8 +201,6 @@ class Optimizer:
             except SolverDivergedError:
                 ok = False
             if ok:
-                if jref is None:
-                    jref = max(abs(self.problem.state.objective()), 1e-12)
                 J, frac, c, gJ, gA = self._evaluate(phi, jref)
                 if prev is not None:
                     L_check = J / jref + prev[3] * c + 0.5 * prev[4] * c * c
