@@ -17,6 +17,12 @@ from mpi4py import MPI
 EXAMPLES = {
     "solve": "dea-fenicsx solve case1 --voltage 6 --json\n"
     "  mpirun -n 2 dea-fenicsx solve my_case.toml --design run/levelset.npz --out run",
+    "optimize": "dea-fenicsx optimize case1 --out runs/case1\n"
+    "  mpirun -n 2 dea-fenicsx optimize case2 --out runs/case2 --max-iter 300 --resume",
+    "sweep": "dea-fenicsx sweep voltage runs/case1 --to 8 --steps 16\n"
+    "  dea-fenicsx sweep area case1 --fractions 0.2:0.5:0.05 --out runs/area",
+    "report": "dea-fenicsx report runs/case1",
+    "bench": "dea-fenicsx bench --mesh 40 160 --iterations 10 --json bench.json",
 }
 
 
@@ -53,6 +59,25 @@ def _parser() -> argparse.ArgumentParser:
         help="write the result as JSON to FILE (stdout without FILE)",
     )
     s.add_argument("--out", type=Path, metavar="DIR", help="write XDMF fields and a PNG to DIR")
+
+    o = sub.add_parser(
+        "optimize",
+        help="optimise the electrode pattern of a case",
+        description="Level-set topology optimisation of the electrode pattern: maximise the "
+        "voltage-induced directional displacement of the targets at a fixed area fraction. "
+        "Writes history.csv, levelset.npz, result.json and checkpoint.npz to DIR.",
+        epilog="examples:\n  " + EXAMPLES["optimize"],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    o.add_argument("case", help="case1, case2, case3 or a TOML config file")
+    o.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/CASE)")
+    o.add_argument("--max-iter", type=int, metavar="N", help="maximum iterations")
+    o.add_argument("--mesh", type=int, metavar="N", help="elements per side")
+    o.add_argument("--grid", type=int, metavar="N", help="level-set grid nodes per side")
+    o.add_argument("--area-fraction", type=float, metavar="F", help="electrode area fraction")
+    o.add_argument("--voltage", type=float, metavar="KV", help="voltage (kV)")
+    o.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
+    o.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
 
@@ -65,6 +90,14 @@ def _config(args):
         if args.mesh < 4:
             raise config.ConfigError(f"--mesh {args.mesh}: must be at least 4 elements per side")
         changes["mesh_n"] = args.mesh
+    if getattr(args, "grid", None) is not None:
+        if args.grid < 11:
+            raise config.ConfigError(f"--grid {args.grid}: must be at least 11 nodes per side")
+        changes["grid_n"] = args.grid
+    if getattr(args, "area_fraction", None) is not None:
+        if not 0 < args.area_fraction < 1:
+            raise config.ConfigError(f"--area-fraction {args.area_fraction}: must lie in (0, 1)")
+        changes["area_fraction"] = args.area_fraction
     if getattr(args, "voltage", None) is not None:
         if not 0 <= args.voltage <= 100:
             raise config.ConfigError(f"--voltage {args.voltage}: must lie in [0, 100] kV")
@@ -126,7 +159,17 @@ def cmd_solve(args) -> int:
     return 0
 
 
-COMMANDS = {"solve": cmd_solve}
+def cmd_optimize(args) -> int:
+    """``optimize``: the whole design loop, then the comparison and the verification."""
+    from dea_fenicsx.run import optimize_case
+
+    cfg = _config(args)
+    out = args.out if args.out is not None else Path("runs") / cfg.name
+    optimize_case(cfg, out, resume=args.resume, max_iter=args.max_iter, quiet=args.quiet)
+    return 0
+
+
+COMMANDS = {"solve": cmd_solve, "optimize": cmd_optimize}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,65 @@
+"""Verification of a final design on a gmsh mesh that conforms to its electrode boundary.
+
+The optimiser sees a smoothed electrode on a mesh independent of the design; here the zero
+contour of the level set becomes mesh edges (refined along them) and the electrode is the
+sharp cell indicator of the ``electrode`` surfaces.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+from mpi4py import MPI
+
+from dea_fenicsx import levelset
+from dea_fenicsx.analysis import mesh_params
+from dea_fenicsx.config import Config
+from dea_fenicsx.meshes import conforming_membrane
+from dea_fenicsx.state import MembraneState
+from dea_fenicsx.transfer import bilinear_matrix
+
+
+def conforming_solve(
+    cfg: Config,
+    grid: levelset.Grid,
+    phi: np.ndarray,
+    refinement: float = 0.5,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> dict:
+    """Solve a design with a sharp electrode on a conforming, boundary-refined mesh.
+
+    Returns:
+        ``targets`` (directional voltage-induced displacements, mm), ``objective_mm``,
+        ``electrode_area_fraction`` (of the mesh), ``cells``, ``dofs``, ``wall_s``.
+    """
+    t0 = time.perf_counter()
+    params = replace(
+        mesh_params(cfg),
+        structured=False,
+        targets=tuple(t.point for t in cfg.targets),
+        boundary_refinement=refinement,
+        boundary_width=2 * cfg.side / cfg.mesh_n,
+    )
+
+    def inside(points: np.ndarray) -> np.ndarray:
+        return bilinear_matrix(grid.x, grid.y, np.asarray(points)[:, :2]) @ phi.ravel() > 0
+
+    data = conforming_membrane(comm, params, levelset.contours(phi, grid), inside)
+    state = MembraneState(cfg, data, electrode="cells")
+    if "electrode" in data.names:
+        dofs = state.Q.dofmap.list.array.reshape(-1)[data.cells("electrode")]
+        state.design.x.array[dofs] = 1.0
+    state.design.x.scatter_forward()
+    info = state.solve(warm=False)
+    directional = state.directional_displacements() * 1e3
+    return {
+        "targets_mm": [float(d) for d in directional],
+        "objective_mm": float(np.sum(directional)),
+        "electrode_area_fraction": state.area() / cfg.side**2,
+        "cells": state.ncells(),
+        "dofs": state.ndofs(),
+        "snes_iterations": info.snes_iterations,
+        "wall_s": time.perf_counter() - t0,
+    }
