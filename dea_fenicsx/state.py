@@ -26,7 +26,9 @@ from dea_fenicsx.config import Config
 
 DEFAULT_PETSC_OPTIONS = {
     "snes_type": "newtonls",
-    "snes_linesearch_type": "bt",
+    # critical-point line search: the residual is the gradient of the Gibbs energy, and the
+    # residual-norm merit of "bt" stalls on the stiff volumetric term of free membranes
+    "snes_linesearch_type": "cp",
     "snes_rtol": 1e-10,
     "snes_atol": 1e-11,
     "snes_stol": 1e-12,
@@ -239,11 +241,13 @@ class MembraneState:
         if support == "free":
             bcs = []
             for i in range(2):
+                # mesh edges on the symmetry line X_i = 0 (topological: robust in parallel)
+                edges = dolfinx.mesh.locate_entities(
+                    self.mesh, fdim, lambda X, i=i: np.isclose(X[i], 0.0, atol=1e-12)
+                )
                 Wi = self.W.sub(0).sub(i)
                 Vi, _ = Wi.collapse()
-                dofs = fem.locate_dofs_geometrical(
-                    (Wi, Vi), lambda X, i=i: np.isclose(X[i], 0.0, atol=1e-12)
-                )
+                dofs = fem.locate_dofs_topological((Wi, Vi), fdim, edges)
                 bcs.append(fem.dirichletbc(fem.Function(Vi), dofs, Wi))
             return bcs
         raise ValueError(f"support must be 'frame' or 'free', not {support!r}")

@@ -1,0 +1,100 @@
+"""Taylor tests of the exact discrete gradient dJ/dphi for Cases I-III and of the Lagrangian.
+
+Remainders of J(phi + h dphi) - J(phi) - h <g, dphi> must fall at rate ~2 (about 1 without
+the gradient term), with a fixed seed and an asymmetric perturbation.
+"""
+
+import numpy as np
+import pytest
+
+from dea_fenicsx import config, levelset
+from dea_fenicsx.adjoint import Adjoint
+from dea_fenicsx.analysis import Problem
+from dea_fenicsx.optimize import Optimizer, initial_design
+
+TIGHT = {"snes_rtol": 1e-13, "snes_atol": 1e-11, "snes_stol": 0.0, "snes_max_it": 50}
+
+
+def _problem(case, n=12, grid=41):
+    cfg = config.load(case)
+    cfg = config.replace(cfg, mesh_n=n, grid_n=grid, smoothing=1.5e-3, petsc_options=TIGHT)
+    return Problem.build(cfg)
+
+
+def _perturbation(grid, seed=1):
+    rng = np.random.default_rng(seed)
+    X, Y = grid.X / 0.04, grid.Y / 0.04
+    return 1e-3 * (1 + X + 0.5 * Y + 0.3 * rng.uniform(-1, 1, grid.shape))
+
+
+def _rates(f, g, phi, dphi, hs):
+    f0 = f(phi)
+    r0, r1 = [], []
+    for h in hs:
+        fh = f(phi + h * dphi)
+        r0.append(abs(fh - f0))
+        r1.append(abs(fh - f0 - h * np.sum(g * dphi)))
+    print("remainders without / with gradient:", r0, r1)
+    return np.log2(np.array(r0[:-1]) / r0[1:]), np.log2(np.array(r1[:-1]) / r1[1:])
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("case", ["case1", "case2", "case3"])
+def test_taylor_objective_gradient(case):
+    problem = _problem(case)
+    # a holes pattern tilted off every symmetry of the cases
+    grid = problem.grid
+    phi = initial_design(problem.cfg, grid) - 1e-3 * (grid.X + 0.3 * grid.Y) / 0.02
+
+    def J(p):
+        problem.solve(p)
+        return problem.state.objective()
+
+    J(phi)
+    g = Adjoint(problem.state).grid_gradient(problem.transfer)
+    assert np.abs(g).max() > 0
+    rate0, rate1 = _rates(J, g, phi, _perturbation(grid), [0.04, 0.02, 0.01, 0.005])
+    assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
+    assert np.all(rate1 > 1.9), rate1
+
+
+def test_taylor_area_and_lagrangian_gradient():
+    """The optimiser's gradient of L = J/J0 + lam c + xi/2 c^2 (objective + area)."""
+    problem = _problem("case1")
+    opt = Optimizer(problem)
+    phi = initial_design(problem.cfg, problem.grid)
+    lam, xi, jref = 0.7, 3.0, 6e-3
+
+    def parts(p):
+        problem.solve(p)
+        return opt._evaluate(p, jref)
+
+    J, frac, c, gJ, gA = parts(phi)
+    g = gJ + (lam + xi * c) * gA
+
+    def L(p):
+        Jp, _, cp, _, _ = parts(p)
+        return Jp / jref + lam * cp + 0.5 * xi * cp * cp
+
+    _, rate1 = _rates(L, g, phi, _perturbation(problem.grid, 2), [0.08, 0.04, 0.02, 0.01])
+    assert np.all(rate1 > 1.9), rate1
+    area = lambda p: levelset.smoothed_area(p, problem.grid, problem.cfg.smoothing)  # noqa: E731
+    _, rate_area = _rates(area, gA * problem.cfg.side**2, phi, _perturbation(problem.grid, 3),
+                          [0.08, 0.04, 0.02, 0.01])
+    assert np.all(rate_area > 1.9), rate_area
+
+
+@pytest.mark.mpi
+def test_gradient_identical_on_every_rank_and_deterministic():
+    from mpi4py import MPI
+
+    problem = _problem("case2")
+    phi = initial_design(problem.cfg, problem.grid)
+    problem.solve(phi)
+    adj = Adjoint(problem.state)
+    g1 = adj.grid_gradient(problem.transfer)
+    g2 = adj.grid_gradient(problem.transfer)
+    np.testing.assert_array_equal(g1, g2)
+    gathered = MPI.COMM_WORLD.allgather(g1)
+    for other in gathered:
+        np.testing.assert_array_equal(other, g1)
