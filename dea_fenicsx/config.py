@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -133,11 +134,11 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "step_mm": (float, 0.5, _range(0.0, 10.0, lo_open=True), "max boundary move per iter (mm)"),
         "reinit_every": (int, 5, _range(1, 100000), "reinitialise every k iterations"),
         "lagrange_init": (float, 0.0, _range(-1e9, 1e9), "initial Lagrange multiplier"),
-        "penalty_init": (float, 1.0, _range(0.0, 1e12), "initial penalty xi"),
-        "penalty_growth": (float, 1.05, _range(1.0, 10.0), "penalty growth gamma (>= 1)"),
-        "penalty_max": (float, 100.0, _range(0.0, 1e12), "cap of the penalty xi"),
-        "holes_x": (int, 6, _range(0, 200), "initial holes per row"),
-        "holes_y": (int, 6, _range(0, 200), "initial holes per column"),
+        "penalty_init": (float, 10.0, _range(0.0, 1e12), "initial penalty xi"),
+        "penalty_growth": (float, 1.02, _range(1.0, 10.0), "penalty growth gamma (>= 1)"),
+        "penalty_max": (float, 200.0, _range(0.0, 1e12), "cap of the penalty xi"),
+        "holes_x": (int, 6, _range(1, 200), "initial holes per row"),
+        "holes_y": (int, 6, _range(1, 200), "initial holes per column"),
         "initial": (str, "holes", ("holes", "circles"), "initial design: holes or disks"),
         "hole_radius_mm": (float, 0.0, _range(0.0, 1e3), "initial radius (mm); 0: area = f"),
         "max_rejections": (int, 8, _range(0, 1000), "rejected steps before stopping"),
@@ -150,41 +151,75 @@ SCHEMA: dict[str, dict[str, tuple]] = {
 }
 
 
+#: Keys of [material] that only make sense with one model (a silent no-op otherwise).
+MODEL_KEYS = {"gent_jm": "gent", "mooney_rivlin_ratio": "mooney-rivlin"}
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]{0,99}$")
+_IDENT_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+_TYPE_NAMES = {
+    float: "a number",
+    int: "an integer",
+    bool: "true or false",
+    str: "a string",
+    list: "an array",
+    dict: "a table",
+}
+
+
+def _show(value: Any) -> str:
+    """The value as written in a message (long values shortened)."""
+    text = repr(value)
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
 def _fail(key: str, value: Any, allowed: str) -> None:
-    raise ConfigError(f"config key '{key}' = {value!r}: {allowed}")
+    raise ConfigError(f"config key '{key}' = {_show(value)}: {allowed}")
 
 
-def _suggest(name: str, known) -> str:
-    close = difflib.get_close_matches(name, list(known), n=1)
+def _suggest(name: str, known, cutoff: float = 0.6) -> str:
+    close = difflib.get_close_matches(str(name), [str(k) for k in known], n=1, cutoff=cutoff)
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
-def _check_value(key: str, value: Any, typ, check) -> Any:
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _check_value(key: str, value: Any, typ, check, help: str = "") -> Any:
+    about = f" ({help})" if help else ""
+    given = value
     if typ is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            _fail(key, value, "must be a number")
+        if not _number(value):
+            _fail(key, value, f"must be a number{about}")
         value = float(value)
         if not math.isfinite(value):
-            _fail(key, value, "must be finite")
+            _fail(key, given, f"must be a finite number{about}")
     elif typ is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            _fail(key, value, "must be an integer")
+            _fail(key, value, f"must be an integer{about}")
     elif typ is bool:
         if not isinstance(value, bool):
-            _fail(key, value, "must be true or false")
+            _fail(key, value, f"must be true or false{about}")
     elif not isinstance(value, typ):
-        _fail(key, value, f"must be a {typ.__name__}")
+        _fail(key, value, f"must be {_TYPE_NAMES.get(typ, typ.__name__)}{about}")
     if isinstance(check, tuple) and check and isinstance(check[0], str):
         if value not in check:
-            _fail(key, value, f"must be one of {list(check)}{_suggest(str(value), check)}")
+            _fail(key, value, f"must be one of {list(check)}{_suggest(value, check)}")
     elif isinstance(check, tuple):
         lo, hi, lo_open, hi_open = check
         bad = value < lo or value > hi or (lo_open and value == lo) or (hi_open and value == hi)
         if bad:
             left = "(" if lo_open else "["
             right = ")" if hi_open else "]"
-            _fail(key, value, f"must lie in {left}{lo:g}, {hi:g}{right}")
+            _fail(key, given, f"must lie in {left}{lo:g}, {hi:g}{right}{about}")
     return value
+
+
+def _unknown(key: str, value: Any, where: str, known) -> None:
+    known = [str(k) for k in known if k]
+    raise ConfigError(
+        f"unknown config key '{key}' = {_show(value)}{_suggest(key.split('.')[-1], known)}; "
+        f"allowed {where}: {', '.join(known)}"
+    )
 
 
 def _section(raw: dict, section: str) -> dict[str, Any]:
@@ -192,37 +227,418 @@ def _section(raw: dict, section: str) -> dict[str, Any]:
     data = raw if section == "" else raw.get(section, {})
     where = section + "." if section else ""
     if not isinstance(data, dict):
-        _fail(section, data, "must be a table")
+        _fail(section, data, f"must be a table [{section}] with keys {', '.join(schema)}")
     out = {}
     for key, value in data.items():
-        if section == "" and key in SCHEMA:
+        if section == "" and key in SCHEMA and key != "":
             continue
         if key not in schema:
-            known = schema if section else list(schema) + list(SCHEMA)
-            raise ConfigError(f"unknown config key '{where}{key}'{_suggest(key, known)}")
-        typ, _, check, _ = schema[key]
-        out[key] = _check_value(where + key, value, typ, check)
-    for key, (_, default, _, _) in schema.items():
+            if section:
+                _unknown(f"{where}{key}", value, f"in [{section}]", schema)
+            _unknown(str(key), value, "at the top level", list(schema) + list(SCHEMA))
+        typ, _, check, help = schema[key]
+        out[key] = _check_value(where + key, value, typ, check, help)
+    for key, (typ, default, _, help) in schema.items():
         if key not in out:
             if default is None:
-                raise ConfigError(f"config key '{where}{key}' is required")
+                raise ConfigError(
+                    f"config key '{where}{key}' is required (missing): "
+                    f"{help}, {_TYPE_NAMES.get(typ, typ.__name__)}"
+                )
             out[key] = default
     return out
 
 
 def _vector(key: str, value: Any, nonzero: bool = False) -> tuple[float, float]:
-    ok = isinstance(value, list | tuple) and len(value) == 2
-    ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    ok = isinstance(value, list | tuple) and len(value) == 2 and all(_number(v) for v in value)
     if not ok or not all(math.isfinite(v) for v in value):
-        _fail(key, value, "must be a list of two finite numbers")
-    if nonzero and math.hypot(*value) == 0.0:
-        _fail(key, value, "must be a non-zero vector")
+        _fail(key, value, "must be an array of two finite numbers")
+    if nonzero and max(abs(value[0]), abs(value[1])) == 0.0:
+        _fail(key, value, "must be a non-zero vector (a direction)")
     return float(value[0]), float(value[1])
 
 
 def _unit(v: tuple[float, float]) -> tuple[float, float]:
-    n = math.hypot(*v)
-    return v[0] / n, v[1] / n
+    m = max(abs(v[0]), abs(v[1]))  # scale first: no overflow or underflow in hypot
+    x, y = v[0] / m, v[1] / m
+    n = math.hypot(x, y)
+    return x / n, y / n
+
+
+# -- PETSc options ---------------------------------------------------------------------
+# Known options: name -> (kind, lower bound or choices). Unknown names pass through to
+# PETSc unless they are close to a known one (then they are a typo: did-you-mean).
+_LINESEARCH = ("bt", "basic", "none", "l2", "cp", "nleqerr")
+_MAT_SOLVERS = {
+    "mumps": "mumps",
+    "superlu": "superlu",
+    "superlu_dist": "superlu_dist",
+    "umfpack": "suitesparse",
+    "cholmod": "suitesparse",
+    "klu": "suitesparse",
+    "mkl_pardiso": "mkl_pardiso",
+    "strumpack": "strumpack",
+    "pastix": "pastix",
+    "petsc": None,
+}
+PETSC_OPTIONS: dict[str, tuple[str, Any]] = {
+    **{
+        k: ("int", lo)
+        for k, lo in {
+            "snes_max_it": 1,
+            "snes_max_funcs": 1,
+            "snes_max_fail": 0,
+            "snes_max_linear_solve_fail": 0,
+            "snes_lag_jacobian": -2,
+            "snes_lag_preconditioner": -2,
+            "snes_linesearch_max_it": 0,
+            "snes_linesearch_order": 0,
+            "snes_ngmres_m": 1,
+            "snes_qn_m": 1,
+            "ksp_max_it": 1,
+            "ksp_gmres_restart": 1,
+            "pc_factor_levels": 0,
+            "pc_asm_overlap": 0,
+        }.items()
+    },
+    **{
+        k: ("real", lo)
+        for k, lo in {
+            "snes_rtol": 0.0,
+            "snes_atol": 0.0,
+            "snes_stol": 0.0,
+            "snes_trtol": 0.0,
+            "snes_divergence_tolerance": None,
+            "snes_linesearch_damping": 0.0,
+            "snes_linesearch_minlambda": 0.0,
+            "snes_linesearch_maxstep": 0.0,
+            "snes_linesearch_alpha": 0.0,
+            "snes_linesearch_rtol": 0.0,
+            "snes_linesearch_atol": 0.0,
+            "snes_linesearch_ltol": 0.0,
+            "ksp_rtol": 0.0,
+            "ksp_atol": 0.0,
+            "ksp_dtol": 0.0,
+            "pc_factor_shift_amount": 0.0,
+        }.items()
+    },
+    **{
+        k: ("bool", None)
+        for k in (
+            "snes_ksp_ew",
+            "snes_force_iteration",
+            "snes_mf",
+            "snes_mf_operator",
+            "ksp_initial_guess_nonzero",
+        )
+    },
+    **{
+        k: ("viewer", None)
+        for k in (
+            "snes_monitor",
+            "snes_view",
+            "snes_converged_reason",
+            "snes_linesearch_monitor",
+            "ksp_monitor",
+            "ksp_monitor_true_residual",
+            "ksp_view",
+            "ksp_converged_reason",
+        )
+    },
+    "snes_type": ("type", "SNES"),
+    "ksp_type": ("type", "KSP"),
+    "pc_type": ("type", "PC"),
+    "snes_linesearch_type": ("choice", _LINESEARCH),
+    "pc_factor_mat_solver_type": ("choice", tuple(_MAT_SOLVERS)),
+    "pc_factor_mat_ordering_type": (
+        "choice",
+        ("natural", "nd", "1wd", "rcm", "qmd", "rowlength", "wbm", "spectral", "amd"),
+    ),
+    "pc_factor_shift_type": ("choice", ("none", "nonzero", "positive_definite", "inblocks")),
+    "ksp_norm_type": (
+        "choice",
+        ("default", "none", "preconditioned", "unpreconditioned", "natural"),
+    ),
+    "snes_error_if_not_converged": ("refused", None),
+    "ksp_error_if_not_converged": ("refused", None),
+}
+_PETSC_FAMILIES = (
+    (re.compile(r"^mat_mumps_icntl_\d+$"), "int"),
+    (re.compile(r"^mat_mumps_cntl_\d+$"), "real"),
+)
+_INT_RE = re.compile(r"^[+-]?\d+$")
+_BOOL_WORDS = ("true", "false", "yes", "no", "on", "off", "1", "0")
+
+
+def _petsc_types(kind: str) -> list[str]:
+    """Types of a PETSc object class that this PETSc build can create."""
+    from petsc4py import PETSc
+
+    cls = getattr(PETSc, kind)
+    names = sorted(
+        v for k, v in vars(cls.Type).items() if not k.startswith("_") and isinstance(v, str)
+    )
+    return [n for n in names if n not in ("python", "shell")]
+
+
+def _petsc_type_ok(kind: str, name: str) -> bool:
+    from petsc4py import PETSc
+
+    obj = getattr(PETSc, kind)().create(PETSc.COMM_SELF)
+    try:
+        obj.setType(name)
+        return True
+    except PETSc.Error:
+        return False
+    finally:
+        obj.destroy()
+
+
+def _check_petsc_value(key: str, name: str, value: Any) -> None:
+    kind, arg = PETSC_OPTIONS.get(name, (None, None))
+    for pattern, family in _PETSC_FAMILIES:
+        if pattern.match(name):
+            kind, arg = family, None
+    if not isinstance(value, str | int | float | bool):
+        _fail(key, value, "must be a string, number or boolean (a PETSc option value)")
+    if isinstance(value, float) and not math.isfinite(value):
+        _fail(key, value, "must be finite")
+    if kind == "int":
+        ok = (isinstance(value, int) and not isinstance(value, bool)) or (
+            isinstance(value, str) and _INT_RE.match(value.strip())
+        )
+        if not ok or (arg is not None and int(value) < arg):
+            bound = f" >= {arg}" if arg is not None else ""
+            _fail(key, value, f"must be an integer{bound} (PETSc option -{name})")
+    elif kind == "real":
+        try:
+            number = float(value) if not isinstance(value, bool) else math.nan
+        except ValueError:
+            number = math.nan
+        if not math.isfinite(number) or (arg is not None and number < arg):
+            bound = f" >= {arg:g}" if arg is not None else ""
+            _fail(key, value, f"must be a finite number{bound} (PETSc option -{name})")
+    elif kind == "bool":
+        ok = isinstance(value, bool) or (isinstance(value, str) and value.lower() in _BOOL_WORDS)
+        if not ok:
+            _fail(key, value, f"must be true or false (PETSc option -{name})")
+    elif kind == "viewer":
+        if not isinstance(value, bool | str):
+            _fail(key, value, f"must be true, false or a PETSc viewer string (-{name})")
+    elif kind in ("type", "choice"):
+        choices = _petsc_types(arg) if kind == "type" else list(arg)
+        text = value.lower() if isinstance(value, str) else value
+        ok = text in choices and (kind == "choice" or _petsc_type_ok(arg, text))
+        if ok and name == "pc_factor_mat_solver_type" and _MAT_SOLVERS[text] is not None:
+            from petsc4py import PETSc
+
+            if not PETSc.Sys.hasExternalPackage(_MAT_SOLVERS[text]):
+                _fail(key, value, f"this PETSc build has no {_MAT_SOLVERS[text]}")
+        if not ok:
+            _fail(key, value, f"must be one of {choices}{_suggest(str(value), choices)}")
+    elif kind == "refused":
+        _fail(
+            key,
+            value,
+            "is not supported: divergence must come back to the solver, which halves the "
+            "voltage step and keeps the last converged state",
+        )
+
+
+def check_petsc_options(prefix: str, options: dict[str, Any]) -> None:
+    """Validate PETSc option names (typos, prefixes, dashes) and the values of known ones.
+
+    Raises:
+        ConfigError: naming ``solver.prefix`` or ``solver.petsc.<option>``.
+    """
+    if not isinstance(prefix, str) or not (prefix == "" or _IDENT_RE.match(prefix)):
+        _fail("solver.prefix", prefix, "must be a PETSc options prefix: letters, digits, '_'")
+    known = list(PETSC_OPTIONS)
+    for name, value in options.items():
+        key = f"solver.petsc.{name}"
+        if not isinstance(name, str) or not _IDENT_RE.match(name):
+            hint = " without the leading '-'" if str(name).startswith("-") else ""
+            _fail(
+                key, value, f"the option name must be letters, digits and '_'{hint}, e.g. snes_rtol"
+            )
+        if prefix and name.startswith(prefix) and name[len(prefix) :] in PETSC_OPTIONS:
+            _fail(
+                key,
+                value,
+                f"write the option without the prefix '{prefix}' (added by solver.prefix)",
+            )
+        known_name = name in PETSC_OPTIONS or any(p.match(name) for p, _ in _PETSC_FAMILIES)
+        if not known_name:
+            hint = _suggest(name, known, cutoff=0.88)
+            if hint:
+                raise ConfigError(
+                    f"unknown PETSc option 'solver.petsc.{name}' = {_show(value)}{hint}"
+                )
+        _check_petsc_value(key, name, value)
+
+
+# -- relations between keys ------------------------------------------------------------
+def _mm(x: float) -> str:
+    return f"{x * 1e3:g} mm"
+
+
+def initial_hole_radius(cfg: Config) -> float:
+    """Radius (m) of the initial holes or disks (``optimization.hole_radius_mm``, 0: auto).
+
+    With 0 the radius gives the initial area fraction f, capped below touching.
+    """
+    opt = {**_defaults("optimization"), **cfg.optimization}
+    nx, ny = opt["holes_x"], opt["holes_y"]
+    radius = opt["hole_radius_mm"] * 1e-3
+    if radius == 0.0:
+        covered = cfg.area_fraction if opt["initial"] == "circles" else 1 - cfg.area_fraction
+        radius = math.sqrt(covered * cfg.side**2 / (nx * ny * math.pi))
+        radius = min(radius, 0.45 * cfg.side / max(nx, ny))
+    return radius
+
+
+def _defaults(section: str) -> dict[str, Any]:
+    return {k: v[1] for k, v in SCHEMA[section].items() if v[1] is not None}
+
+
+def _r(x: float) -> float:
+    """A value converted back to the user's unit, without the round-off of the conversion."""
+    return float(f"{x:.12g}")
+
+
+def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
+    """Check the relations between keys of a (possibly modified) configuration.
+
+    Called by ``from_dict`` and ``replace``, so that command line overrides (mesh, grid,
+    area fraction, voltage) are held to the same rules as the TOML file.
+
+    Args:
+        cfg: The configuration (SI).
+        given: Values as the user wrote them, by dotted key, shown in the messages.
+
+    Raises:
+        ConfigError: naming the key, its value and what is allowed.
+    """
+    given = given or {}
+
+    def fail(key: str, value: Any, allowed: str) -> None:
+        _fail(key, given.get(key, value), allowed)
+
+    half = cfg.side / 2
+    if not 4 <= cfg.mesh_n <= 4096:
+        fail("mesh.n", cfg.mesh_n, "must lie in [4, 4096] elements per side")
+    if not 11 <= cfg.grid_n <= 4097:
+        fail("levelset.grid", cfg.grid_n, "must lie in [11, 4097] nodes per side")
+    if not 0.0 < cfg.area_fraction < 1.0:
+        fail("optimization.area_fraction", cfg.area_fraction, "must lie in (0, 1)")
+    if not (math.isfinite(cfg.voltage) and 0.0 <= cfg.voltage <= 1e5):
+        fail("loading.voltage_kV", _r(cfg.voltage / 1e3), "must lie in [0, 100] kV")
+    if cfg.thickness >= cfg.side:
+        fail(
+            "membrane.thickness_mm",
+            _r(cfg.thickness * 1e3),
+            f"must be smaller than membrane.side_mm = {cfg.side * 1e3:g} (a thin membrane)",
+        )
+    for i, t in enumerate(cfg.targets):
+        if max(abs(t.point[0]), abs(t.point[1])) >= half:
+            fail(
+                f"targets[{i}].point_mm",
+                [_r(p * 1e3) for p in t.point],
+                f"must lie inside the membrane (-{half * 1e3:g}, {half * 1e3:g})^2 mm, "
+                "not on the frame",
+            )
+    d = cfg.intuitive
+    if d.kind == "half-plane" and max(abs(d.point[0]), abs(d.point[1])) >= half:
+        fail(
+            "design.point_mm",
+            [_r(p * 1e3) for p in d.point],
+            f"must lie inside the membrane (-{half * 1e3:g}, {half * 1e3:g})^2 mm, else the "
+            "intuitive half-plane electrode is empty or covers everything",
+        )
+    if d.kind == "outside-disk":
+        if max(abs(d.point[0]), abs(d.point[1])) > half:
+            fail(
+                "design.point_mm",
+                [_r(p * 1e3) for p in d.point],
+                f"the disk centre must lie in the membrane [-{half * 1e3:g}, {half * 1e3:g}]^2 mm",
+            )
+        far = max(
+            math.hypot(d.point[0] - sx * half, d.point[1] - sy * half)
+            for sx in (-1, 1)
+            for sy in (-1, 1)
+        )
+        if d.radius >= far:
+            fail(
+                "design.radius_mm",
+                _r(d.radius * 1e3),
+                f"must be below {far * 1e3:g} mm, else the disk covers the membrane and the "
+                "intuitive electrode is empty",
+            )
+    if cfg.material == "gent":
+        lp = cfg.prestretch
+        lock = 2 * lp**2 + lp**-4 - 3
+        if cfg.constants.get("jm", math.inf) <= lock:
+            fail(
+                "material.gent_jm",
+                cfg.constants.get("jm"),
+                f"must exceed I1 - 3 = {lock:.4g} of the prestretch {lp:g} (the Gent chains "
+                "lock before the frame is reached)",
+            )
+    opt = {**_defaults("optimization"), **cfg.optimization}
+    if opt["min_iter"] > opt["max_iter"]:
+        fail(
+            "optimization.min_iter",
+            opt["min_iter"],
+            f"must not exceed optimization.max_iter = {opt['max_iter']}",
+        )
+    if opt["penalty_max"] < opt["penalty_init"]:
+        fail(
+            "optimization.penalty_max",
+            opt["penalty_max"],
+            f"must be at least optimization.penalty_init = {opt['penalty_init']:g}",
+        )
+    grid_h = cfg.side / (cfg.grid_n - 1)
+    if cfg.smoothing < 0.5 * grid_h * (1 - 1e-12):
+        fail(
+            "levelset.smoothing_mm",
+            _r(cfg.smoothing * 1e3),
+            f"must be at least half a grid spacing ({0.5 * grid_h * 1e3:g} mm with "
+            f"levelset.grid = {cfg.grid_n}) to resolve the interface",
+        )
+    if cfg.smoothing > cfg.side / 8:
+        fail(
+            "levelset.smoothing_mm",
+            _r(cfg.smoothing * 1e3),
+            f"must be at most membrane.side_mm / 8 = {cfg.side / 8 * 1e3:g} mm",
+        )
+    spacing = cfg.side / max(opt["holes_x"], opt["holes_y"])
+    radius = initial_hole_radius(cfg)
+    if opt["hole_radius_mm"] > 0 and radius >= 0.5 * spacing:
+        fail(
+            "optimization.hole_radius_mm",
+            opt["hole_radius_mm"],
+            f"must be below half the hole spacing ({_mm(0.5 * spacing)}), else the initial "
+            "holes merge",
+        )
+    if radius < grid_h:
+        key = "optimization.hole_radius_mm" if opt["hole_radius_mm"] > 0 else "optimization.holes_x"
+        value = opt["hole_radius_mm"] if opt["hole_radius_mm"] > 0 else opt["holes_x"]
+        fail(
+            key,
+            value,
+            f"the initial holes (radius {_mm(radius)}) must be at least one level-set grid "
+            f"spacing ({_mm(grid_h)}) wide: use fewer holes, larger ones or a finer levelset.grid",
+        )
+    if cfg.degree > 1 and cfg.cell_type == "quadrilateral" and not cfg.structured:
+        fail("mesh.degree", cfg.degree, "gmsh quadrilateral meshes support degree 1 only")
+    if not _NAME_RE.match(cfg.name):
+        fail(
+            "name",
+            cfg.name,
+            "must be 1-100 letters, digits, '.', '_', '+' or '-' (it names the run folder)",
+        )
+    check_petsc_options(cfg.petsc_prefix, cfg.petsc_options)
+    return cfg
 
 
 def from_dict(raw: dict[str, Any]) -> Config:
@@ -232,7 +648,7 @@ def from_dict(raw: dict[str, Any]) -> Config:
         ConfigError: naming the offending key, its value and what is allowed.
     """
     if not isinstance(raw, dict):
-        raise ConfigError("config must be a TOML table")
+        raise ConfigError(f"config must be a TOML table, not {_show(raw)}")
     top = _section(raw, "")
     mem = _section(raw, "membrane")
     mat = _section(raw, "material")
@@ -242,26 +658,36 @@ def from_dict(raw: dict[str, Any]) -> Config:
     des = _section(raw, "design")
     opt = _section(raw, "optimization")
     sol = _section(raw, "solver")
-    half = mem["side_mm"] / 2
+    if not isinstance(top["name"], str) or not _NAME_RE.match(top["name"]):
+        _fail("name", top["name"], "must be 1-100 letters, digits, '.', '_', '+' or '-'")
+    for key, model in MODEL_KEYS.items():
+        if key in raw.get("material", {}) and mat["model"] != model:
+            _fail(
+                f"material.{key}",
+                raw["material"][key],
+                f"is only used with material.model = '{model}', not '{mat['model']}'",
+            )
 
     raw_targets = raw.get("targets")
     if not isinstance(raw_targets, list) or not raw_targets:
-        raise ConfigError("config key 'targets' must be a non-empty array of tables [[targets]]")
+        _fail(
+            "targets",
+            raw_targets,
+            "must be a non-empty array of tables [[targets]] with point_mm and direction",
+        )
+    if len(raw_targets) > 1000:
+        _fail("targets", raw_targets, f"at most 1000 targets, not {len(raw_targets)}")
     targets = []
     for i, t in enumerate(raw_targets):
         if not isinstance(t, dict):
             _fail(f"targets[{i}]", t, "must be a table with point_mm and direction")
-        for key in t:
+        for key, value in t.items():
             if key not in SCHEMA["targets"]:
-                known = SCHEMA["targets"]
-                raise ConfigError(f"unknown config key 'targets[{i}].{key}'{_suggest(key, known)}")
-        for key in SCHEMA["targets"]:
+                _unknown(f"targets[{i}].{key}", value, "in [[targets]]", SCHEMA["targets"])
+        for key, (_, _, _, help) in SCHEMA["targets"].items():
             if key not in t:
-                raise ConfigError(f"config key 'targets[{i}].{key}' is required")
+                raise ConfigError(f"config key 'targets[{i}].{key}' is required (missing): {help}")
         p = _vector(f"targets[{i}].point_mm", t["point_mm"])
-        if max(abs(p[0]), abs(p[1])) >= half:
-            inside = f"must lie inside (-{half:g}, {half:g})^2 mm"
-            _fail(f"targets[{i}].point_mm", t["point_mm"], inside)
         d = _unit(_vector(f"targets[{i}].direction", t["direction"], nonzero=True))
         targets.append(Target(point=(p[0] * 1e-3, p[1] * 1e-3), direction=d))
 
@@ -273,20 +699,8 @@ def from_dict(raw: dict[str, Any]) -> Config:
         normal=dnormal,
         radius=des["radius_mm"] * 1e-3,
     )
-    if opt["min_iter"] > opt["max_iter"]:
-        _fail("optimization.min_iter", opt["min_iter"], "must not exceed optimization.max_iter")
-    grid_h = mem["side_mm"] / (ls["grid"] - 1)
-    if ls["smoothing_mm"] < 0.5 * grid_h:
-        _fail(
-            "levelset.smoothing_mm",
-            ls["smoothing_mm"],
-            f"must be at least half a grid spacing ({0.5 * grid_h:g} mm) to resolve the interface",
-        )
-    if mesh["degree"] > 1 and mesh["cell_type"] == "quadrilateral" and not mesh["structured"]:
-        _fail("mesh.degree", mesh["degree"], "gmsh quadrilateral meshes support degree 1 only")
-    for key, value in sol["petsc"].items():
-        if not isinstance(value, str | int | float | bool):
-            _fail(f"solver.petsc.{key}", value, "must be a string, number or boolean")
+    if not isinstance(sol["petsc"], dict):
+        _fail("solver.petsc", sol["petsc"], "must be a table of PETSc options")
 
     constants = {
         "mu": mat["shear_modulus_kPa"] * 1e3,
@@ -297,7 +711,7 @@ def from_dict(raw: dict[str, Any]) -> Config:
     if mat["model"] == "mooney-rivlin":
         constants["mr_ratio"] = mat["mooney_rivlin_ratio"]
     area_fraction = opt.pop("area_fraction")
-    return Config(
+    cfg = Config(
         name=top["name"],
         side=mem["side_mm"] * 1e-3,
         thickness=mem["thickness_mm"] * 1e-3,
@@ -322,10 +736,21 @@ def from_dict(raw: dict[str, Any]) -> Config:
         petsc_prefix=sol["prefix"],
         petsc_options=dict(sol["petsc"]),
     )
+    given: dict[str, Any] = {}
+    for section in SCHEMA:
+        if section and isinstance(raw.get(section), dict):
+            given.update({f"{section}.{k}": v for k, v in raw[section].items()})
+    given.update({f"targets[{i}].{k}": v for i, t in enumerate(raw_targets) for k, v in t.items()})
+    given["name"] = top["name"]
+    return check(cfg, given)
 
 
 def load(case_or_path: str | Path) -> Config:
-    """Load a built-in case (``case1``, ``case2``, ``case3``) or a TOML file."""
+    """Load a built-in case (``case1``, ``case2``, ``case3``) or a TOML file.
+
+    Raises:
+        ConfigError: for a missing or unreadable file, malformed TOML or a bad value.
+    """
     name = str(case_or_path)
     if name in BUILTIN_CASES:
         text = resources.files("dea_fenicsx.cases").joinpath(f"{name}.toml").read_text()
@@ -333,18 +758,25 @@ def load(case_or_path: str | Path) -> Config:
     else:
         path = Path(name)
         if not path.is_file():
+            what = "is a directory, not a file" if path.is_dir() else "not found"
             raise ConfigError(
-                f"config file '{name}' not found (give case1, case2, case3 or a TOML path)"
+                f"config file '{name}' {what} (give case1, case2, case3 or a TOML path)"
             )
-        text = path.read_text()
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as err:
+            raise ConfigError(f"config file '{name}' cannot be read: {err}") from err
         source = str(path)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: malformed TOML: {err}") from err
-    return from_dict(raw)
+    try:
+        return from_dict(raw)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from None
 
 
 def replace(cfg: Config, **changes: Any) -> Config:
-    """A copy of ``cfg`` with some fields changed (SI values)."""
-    return dataclasses.replace(cfg, **changes)
+    """A copy of ``cfg`` with some fields changed (SI values), checked again (``check``)."""
+    return check(dataclasses.replace(cfg, **changes))
