@@ -109,6 +109,7 @@ class Optimizer:
         self.grid = problem.grid
         self.adjoint = Adjoint(problem.state)
         self.domain_area = self.cfg.side**2
+        self.scale: float | None = None
 
     def _evaluate(self, phi: np.ndarray, jref: float):
         """Objective (m), area fraction, scaled constraint and the two grid gradients."""
@@ -119,28 +120,36 @@ class Optimizer:
         gA = levelset.smoothed_area_gradient(phi, self.grid, eps) / self.domain_area
         return J, frac, frac - self.cfg.area_fraction, gJ, gA
 
-    def velocity(self, phi: np.ndarray, g: np.ndarray) -> np.ndarray:
-        """Normal velocity (max 1) from the Lagrangian gradient, extended to the whole grid.
+    def velocity(self, phi: np.ndarray, gJ: np.ndarray, lam: float, xi: float, c: float):
+        """Normal velocity ``V_n = -(j / j_0 + lam + xi c)``, clipped to [-1, 1].
 
-        ``dphi/dt = |grad phi| V_n`` with ``V_n = -g`` decreases L to first order; the
-        values in the interface band are extended along the normals.
+        ``j`` is the shape-gradient density of the scaled objective on the interface, read
+        off the exact grid gradient as ``dJ/dphi_ij / (dA/dphi_ij)`` (the area's density is
+        1) and extended along the normals; ``j_0`` is a fixed scale (95th percentile of
+        ``|j|`` at the first iteration), so that ``lam`` and ``xi`` are dimensionless and the
+        motion slows down as the optimality condition ``j + lam = 0`` is approached.
         """
-        vn = -g
-        scale = np.abs(vn).max()
-        if scale == 0.0:
-            return vn
-        band = np.abs(phi) < self.cfg.smoothing
-        return levelset.extend_velocity(vn / scale, phi, self.grid, band=band)
+        dA = levelset.smoothed_area_gradient(phi, self.grid, self.cfg.smoothing)
+        band = dA > 0.25 * dA.max()
+        j = np.where(band, gJ / np.where(band, dA, 1.0), 0.0) * self.domain_area
+        if self.scale is None:
+            self.scale = float(np.percentile(np.abs(j[band]), 95)) or 1.0
+        j = levelset.extend_velocity(j / self.scale, phi, self.grid, band=band)
+        return np.clip(-(j + lam + xi * c), -1.0, 1.0)
+
+    def lagrangian(self, J: float, c: float, lam: float, xi: float, jref: float) -> float:
+        """``L = J / (|J_ref| j_0) + lam c + xi/2 c^2``, whose descent direction is ``velocity``."""
+        return J / (jref * self.scale) + lam * c + 0.5 * xi * c * c
 
     def move(self, phi: np.ndarray, vn: np.ndarray, step: float) -> np.ndarray:
-        """Advance the level set so that the fastest boundary point moves by ``step`` (m)."""
-        vmax = np.abs(vn).max()
-        if vmax == 0.0:
-            return phi.copy()
+        """Advance the level set for a pseudo-time ``step``: a point moves by ``|V_n| step``.
+
+        The sub-steps respect the CFL number (``|V_n| <= 1``).
+        """
         opt = self.cfg.optimization
         h = min(self.grid.dx, self.grid.dy)
-        substeps = max(opt["substeps"], int(np.ceil(step * vmax / (opt["cfl"] * h))))
-        return levelset.evolve(phi, vn, self.grid, steps=substeps, dt=step / (vmax * substeps))
+        substeps = max(opt["substeps"], int(np.ceil(step / (opt["cfl"] * h))))
+        return levelset.evolve(phi, vn, self.grid, steps=substeps, dt=step / substeps)
 
     def run(
         self,
@@ -189,9 +198,10 @@ class Optimizer:
                 self.problem.intuitive(), "intuitive", info, time.perf_counter() - t0
             )
             jref = max(abs(self.problem.state.objective()), 1e-9)
-        prev = None  # (phi, L, g, lam, xi) of the last accepted iterate
+        prev = None  # (phi, L, V_n, lam, xi) of the last accepted iterate
         if resume and ckpt is not None and ckpt.exists() and "prev_phi" in data:
-            prev = (data["prev_phi"], float(data["prev_L"]), data["prev_g"], *data["prev_lx"])
+            prev = (data["prev_phi"], float(data["prev_L"]), data["prev_v"], *data["prev_lx"])
+            self.scale = float(data["scale"])
         t_iter = time.perf_counter()
         while len(result.history) < max_iter:
             k = len(result.history)
@@ -201,9 +211,9 @@ class Optimizer:
             except SolverDivergedError:
                 ok = False
             if ok:
-                J, frac, c, gJ, gA = self._evaluate(phi, jref)
+                J, frac, c, gJ, _ = self._evaluate(phi, jref)
                 if prev is not None:
-                    L_check = J / jref + prev[3] * c + 0.5 * prev[4] * c * c
+                    L_check = self.lagrangian(J, c, prev[3], prev[4], jref)
                     ok = L_check <= prev[1] + opt["reject_tol"] * abs(prev[1])
             if not ok:
                 rejections += 1
@@ -213,7 +223,7 @@ class Optimizer:
                         phi = prev[0]
                     break
                 step *= 0.5
-                phi = self.move(prev[0], self.velocity(prev[0], prev[2]), step)
+                phi = self.move(prev[0], prev[2], step)
                 continue
             rejections = 0
             step = min(step * 1.25, step0)
@@ -232,15 +242,15 @@ class Optimizer:
                 callback(row)
             if k % snapshot_every == 0:
                 result.snapshots.append(phi.copy())
-            g = gJ + (lam + xi * c) * gA
-            prev = (phi, J / jref + lam * c + 0.5 * xi * c * c, g, lam, xi)
+            vn = self.velocity(phi, gJ, lam, xi, c)
+            prev = (phi, self.lagrangian(J, c, lam, xi, jref), vn, lam, xi)
             if self._converged(result.history, frac):
                 result.converged = True
                 result.reason = "converged"
                 break
             lam = lam + xi * c
             xi = min(xi * opt["penalty_growth"], opt["penalty_max"])
-            phi = self.move(phi, self.velocity(phi, g), step)
+            phi = self.move(phi, vn, step)
             if (k + 1) % opt["reinit_every"] == 0:
                 phi = levelset.reinitialize(phi, self.grid)
             if ckpt is not None and comm.rank == 0:
@@ -269,7 +279,8 @@ class Optimizer:
             extra = {
                 "prev_phi": prev[0],
                 "prev_L": np.float64(prev[1]),
-                "prev_g": prev[2],
+                "prev_v": prev[2],
+                "scale": np.float64(self.scale),
                 "prev_lx": np.array(prev[3:5], dtype=float),
             }
         hist = np.array([[r[k] for k in HISTORY_FIELDS] for r in result.history], dtype=float)
