@@ -29,9 +29,9 @@ $(VENV)/.installed: pyproject.toml Makefile
 	$(BIN)/python -c "import dolfinx, pyvista, skfmm, ezdxf; print('dolfinx', dolfinx.__version__)"
 	touch $@
 
-# The main job: the built-in default case (Case I) at 6 kV.
+# The main job: the Case I optimisation end to end, on both cores.
 run: setup
-	$(BIN)/dea-fenicsx solve case1
+	$(MPIRUN) $(BIN)/dea-fenicsx optimize case1 --out runs/case1
 
 # The whole suite: serial, then the MPI-marked tests under mpirun -n 2.
 test: setup
