@@ -655,7 +655,9 @@ def _linear_seeds(phi: np.ndarray, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
         ld = np.full(n, np.inf)
         ld[a_idx] = h * fa / (fa - fb)
         ld[b_idx] = np.minimum(ld[b_idx], h * fb / (fb - fa))
-        hit = np.union1d(a_idx, b_idx)
+        hit = np.zeros(n, dtype=bool)
+        hit[a_idx] = True
+        hit[b_idx] = True
         inv2[hit] += 1.0 / ld[hit] ** 2
     nodes = np.flatnonzero(inv2 > 0)
     return nodes, 1.0 / np.sqrt(inv2[nodes])
@@ -795,8 +797,9 @@ def extend_velocity(
         band: Trusted nodes: ``None`` for the nodes adjacent to the zero contour
             (:func:`interface_mask`), a distance (m) for ``|phi| <= band``, or a boolean mask.
         method: ``"fmm"`` (default) solves ``grad V . grad phi = 0`` by fast marching
-            (``skfmm.extension_velocities``; the speed on the contour is interpolated from the
-            trusted nodes next to it, then carried along the normals). ``"nearest"`` gives
+            (``skfmm.extension_velocities``; the speed on the contour is interpolated
+            linearly between the nodes on either side of it, which are always trusted, then
+            carried along the normals). ``"nearest"`` gives
             every node the speed of the nearest trusted node (exact Euclidean distance
             transform); trusted nodes keep their values.
 
@@ -818,6 +821,11 @@ def extend_velocity(
         raise ValueError("no trusted nodes: phi has no zero contour and the band is empty")
     if method == "fmm" and _has_contour(phi):
         skfmm = _skfmm()
+        # the contour values are interpolated between the nodes on either side of it, so
+        # these nodes are always used
+        trusted = trusted | interface_mask(phi)
+        if not np.all(np.isfinite(vn[trusted])):
+            raise ValueError("vn_band contains non-finite values next to the zero contour")
         ext_mask = None if band is None else ~trusted
         speed = np.where(trusted, vn, 0.0)
         _, f = skfmm.extension_velocities(
