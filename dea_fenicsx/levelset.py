@@ -251,18 +251,16 @@ def _pad_odd(phi: np.ndarray, out: np.ndarray) -> np.ndarray:
     """
     out[2:-2, 2:-2] = phi
     c = out[2:-2]
-    np.subtract(2.0 * c[:, 2], c[:, 3], out=c[:, 1])
-    np.subtract(2.0 * c[:, 2], c[:, 4], out=c[:, 0])
-    np.subtract(2.0 * c[:, -3], c[:, -4], out=c[:, -2])
-    np.subtract(2.0 * c[:, -3], c[:, -5], out=c[:, -1])
-    np.subtract(2.0 * out[2], out[3], out=out[1])
-    np.subtract(2.0 * out[2], out[4], out=out[0])
-    np.subtract(2.0 * out[-3], out[-4], out=out[-2])
-    np.subtract(2.0 * out[-3], out[-5], out=out[-1])
+    np.subtract(2.0 * c[:, 2:3], c[:, 4:2:-1], out=c[:, 0:2])  # columns 0, 1 from 4, 3
+    np.subtract(2.0 * c[:, -3:-2], c[:, -4:-6:-1], out=c[:, -2:])  # -2, -1 from -4, -5
+    np.subtract(2.0 * out[2:3], out[4:2:-1], out=out[0:2])
+    np.subtract(2.0 * out[-3:-2], out[-4:-6:-1], out=out[-2:])
     return out
 
 
-def _upwind_sq(f: np.ndarray, k: int, s: np.ndarray, ms: np.ndarray, out: np.ndarray) -> None:
+def _upwind_sq(
+    f: np.ndarray, k: int, s: np.ndarray, ms: np.ndarray, out: np.ndarray, zero: np.ndarray
+) -> None:
     """Squared Godunov-upwind ENO2 difference of a flattened array along stride ``k``.
 
     The padded grid is processed as one contiguous 1-D array ``f``; a shift by ``k = 1`` is
@@ -274,6 +272,7 @@ def _upwind_sq(f: np.ndarray, k: int, s: np.ndarray, ms: np.ndarray, out: np.nda
         k: Stride of the difference direction.
         s: Sign of the normal speed (+1 or -1) at nodes ``2k ... L - 2k - 1``.
         ms: ``-s``.
+        zero: Zeros, at least as long as ``f`` (binary ufuncs are faster than with scalars).
         out: Receives, for those nodes, ``max(s D+, -s D-, 0)^2`` where ``D-``/``D+`` are the
             second-order ENO backward/forward differences times the spacing (Osher-Sethian
             switch: ``minmod`` of the adjacent second differences). For ``s = +1`` this is
@@ -285,16 +284,17 @@ def _upwind_sq(f: np.ndarray, k: int, s: np.ndarray, ms: np.ndarray, out: np.nda
     d2 = d1[k:] - d1[:-k]  # d2[p]: second difference at node p + k
     a = d2[:-k]
     b = d2[k:]
-    m = np.minimum(b, 0.0)  # minmod(a, b) = clip(a, min(b, 0), max(b, 0))
+    z = zero[: b.size]
+    m = np.minimum(b, z)  # minmod(a, b) = clip(a, min(b, 0), max(b, 0))
     np.maximum(a, m, out=m)
-    np.minimum(m, np.maximum(b, 0.0), out=m)
+    np.minimum(m, np.maximum(b, z), out=m)
     m *= 0.5  # m[p]: half the switch at interface p + 3k/2
     dm = d1[k : k + n] + m[:n]  # backward difference at node i = p + 2k
     dp = d1[2 * k : 2 * k + n] - m[k : k + n]  # forward difference at node i
     dp *= s
     dm *= ms
     np.maximum(dp, dm, out=dp)
-    np.maximum(dp, 0.0, out=dp)
+    np.maximum(dp, zero[:n], out=dp)
     np.multiply(dp, dp, out=out)
 
 
@@ -324,6 +324,7 @@ class _HJOperator:
         size = (self.rows + 4) * w
         self.qx = np.zeros(size)
         self.qy = np.zeros(size)
+        self.zero = np.zeros(size)
 
     def increment(self, phi: np.ndarray, out: np.ndarray) -> np.ndarray:
         """``out = phi + dt * V_n * |grad phi|_upwind`` (one forward-Euler stage)."""
@@ -335,9 +336,10 @@ class _HJOperator:
             f = P[lo:hi]
             L = hi - lo
             qx, qy = self.qx[:L], self.qy[:L]
-            _upwind_sq(f, 1, self.s[lo + 2 : hi - 2], self.ms[lo + 2 : hi - 2], qx[2 : L - 2])
+            z = self.zero
+            _upwind_sq(f, 1, self.s[lo + 2 : hi - 2], self.ms[lo + 2 : hi - 2], qx[2 : L - 2], z)
             k = 2 * w
-            _upwind_sq(f, w, self.s[lo + k : hi - k], self.ms[lo + k : hi - k], qy[k : L - k])
+            _upwind_sq(f, w, self.s[lo + k : hi - k], self.ms[lo + k : hi - k], qy[k : L - k], z)
             gx, gy = qx[k : L - k], qy[k : L - k]  # padded rows r0 + 2 .. r1 + 1
             if not self.iso:
                 gx *= self.wx
