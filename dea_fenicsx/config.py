@@ -433,7 +433,7 @@ def _check_petsc_value(key: str, name: str, value: Any) -> None:
             from petsc4py import PETSc
 
             if not PETSc.Sys.hasExternalPackage(_MAT_SOLVERS[text]):
-                _fail(key, value, f"this PETSc build has no {_MAT_SOLVERS[text]}")
+                _fail(key, value, f"must be a solver of this PETSc build, which has no {text}")
         if not ok:
             _fail(key, value, f"must be one of {choices}{_suggest(str(value), choices)}")
     elif kind == "refused":
@@ -465,7 +465,8 @@ def check_petsc_options(prefix: str, options: dict[str, Any]) -> None:
             _fail(
                 key,
                 value,
-                f"write the option without the prefix '{prefix}' (added by solver.prefix)",
+                f"must be written without the prefix '{prefix}' (solver.prefix adds it): "
+                f"{name[len(prefix) :]}",
             )
         known_name = name in PETSC_OPTIONS or any(p.match(name) for p, _ in _PETSC_FAMILIES)
         if not known_name:
@@ -522,7 +523,9 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
     given = given or {}
 
     def fail(key: str, value: Any, allowed: str) -> None:
-        _fail(key, given.get(key, value), allowed)
+        if key in given or not given:
+            _fail(key, given.get(key, value), allowed)
+        raise ConfigError(f"config key '{key}' = {_show(value)} (default): {allowed}")
 
     half = cfg.side / 2
     if not 4 <= cfg.mesh_n <= 4096:
