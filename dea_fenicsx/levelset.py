@@ -793,49 +793,46 @@ def extend_velocity(
     """Extend a normal speed known near the zero contour to the whole grid.
 
     Args:
-        vn_band: Speed at the nodes, shape ``(ny, nx)``; only the trusted nodes are used.
+        vn_band: Speed at the nodes, shape ``(ny, nx)``; only the trusted nodes are used
+            (other values may be anything, even NaN).
         phi: Level set, shape ``(ny, nx)``, positive inside.
         grid: The level-set grid.
-        band: Trusted nodes: ``None`` for the nodes adjacent to the zero contour
-            (:func:`interface_mask`), a distance (m) for ``|phi| <= band``, or a boolean mask.
+        band: Trusted nodes for ``"nearest"``: ``None`` for the nodes next to the zero contour
+            (:func:`interface_mask`), a distance (m) for ``|phi| <= band`` (plus the nodes next
+            to the contour), or a boolean mask. ``"fmm"`` always uses exactly the nodes next
+            to the contour.
         method: ``"fmm"`` (default) solves ``grad V . grad phi = 0`` by fast marching
-            (``skfmm.extension_velocities``; the speed on the contour is interpolated
-            linearly between the nodes on either side of it, which are always trusted, then
-            carried along the normals). ``"nearest"`` gives
-            every node the speed of the nearest trusted node (exact Euclidean distance
-            transform); trusted nodes keep their values.
+            (``skfmm.extension_velocities``): the speed on the contour is interpolated
+            linearly between the two nodes on either side of each crossing and carried along
+            the normals. ``"nearest"`` gives every node the speed of the nearest trusted
+            node (exact Euclidean distance transform, several times faster); trusted nodes
+            keep their values.
 
     Returns:
-        The extended speed, shape ``(ny, nx)``, constant along normals to the contour.
+        The extended speed, shape ``(ny, nx)``, (nearly) constant along the normals to the
+        contour. Without a zero contour and without trusted nodes the finite values of
+        ``vn_band`` are returned unchanged (NaN -> 0).
     """
     phi = grid.check(phi)
     vn = grid.check(vn_band, "vn_band")
-    if band is None:
-        trusted = interface_mask(phi)
+    if method not in ("fmm", "nearest"):
+        raise ValueError(f"unknown method {method!r}; use 'fmm' or 'nearest'")
+    near = interface_mask(phi)
+    if method == "fmm" or band is None:
+        trusted = near
     elif isinstance(band, np.ndarray) and band.dtype == bool:
         trusted = grid.check(band.astype(float), "band") > 0
     else:
-        trusted = np.abs(phi) <= float(band)
-        trusted |= interface_mask(phi)
+        trusted = (np.abs(phi) <= float(band)) | near
     if not np.all(np.isfinite(vn[trusted])):
         raise ValueError("vn_band contains non-finite values on the trusted nodes")
     if not trusted.any():
-        raise ValueError("no trusted nodes: phi has no zero contour and the band is empty")
+        return np.where(np.isfinite(vn), vn, 0.0)
     if method == "fmm" and _has_contour(phi):
         skfmm = _skfmm()
-        # the contour values are interpolated between the nodes on either side of it, so
-        # these nodes are always used
-        trusted = trusted | interface_mask(phi)
-        if not np.all(np.isfinite(vn[trusted])):
-            raise ValueError("vn_band contains non-finite values next to the zero contour")
-        ext_mask = None if band is None else ~trusted
         speed = np.where(trusted, vn, 0.0)
-        _, f = skfmm.extension_velocities(
-            phi, speed, dx=[grid.dy, grid.dx], ext_mask=ext_mask
-        )
+        _, f = skfmm.extension_velocities(phi, speed, dx=[grid.dy, grid.dx])
         return np.asarray(np.ma.filled(f, 0.0), dtype=float)
-    if method not in ("fmm", "nearest"):
-        raise ValueError(f"unknown method {method!r}; use 'fmm' or 'nearest'")
     from scipy import ndimage
 
     iy, ix = ndimage.distance_transform_edt(
@@ -899,20 +896,12 @@ def exact_area(phi: np.ndarray, grid: Grid) -> float:
     cell with the shoelace formula (vectorised over the cut cells).
     """
     phi = grid.check(phi)
-    f = np.stack([phi[:-1, :-1], phi[:-1, 1:], phi[1:, 1:], phi[1:, :-1]], axis=-1)
-    pos = f > 0
-    npos = pos.sum(axis=-1)
-    full = int(np.count_nonzero(npos == 4))
-    cut = (npos > 0) & (npos < 4)
-    F = f[cut]  # (m, 4), corners counter-clockwise from (x_i, y_j)
-    P = pos[cut]
+    pos = phi > 0
+    full = int(np.count_nonzero(pos[:-1, :-1] & pos[:-1, 1:] & pos[1:, 1:] & pos[1:, :-1]))
+    _, _, F, P = _cut_cells(phi)  # corners counter-clockwise from (x_i, y_j)
     if F.shape[0] == 0:
         return full * grid.cell_area
-    Fn = np.roll(F, -1, axis=1)
-    Pn = np.roll(P, -1, axis=1)
-    cross = P != Pn
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(cross, F / (F - Fn), 0.0)  # crossing fraction along edge k -> k+1
+    cross, t = _edge_fractions(F, P)  # crossing fraction along edge k -> k + 1
     edge_pts = _CORNERS[None] + t[..., None] * (np.roll(_CORNERS, -1, axis=0) - _CORNERS)[None]
     cand = np.empty((F.shape[0], 8, 2))
     cand[:, 0::2] = _CORNERS[None]
@@ -927,8 +916,7 @@ def exact_area(phi: np.ndarray, grid: Grid) -> float:
     pts = np.take_along_axis(cand, idx[..., None], axis=1)
     nxt = np.roll(pts, -1, axis=1)
     a = 0.5 * np.sum(pts[..., 0] * nxt[..., 1] - nxt[..., 0] * pts[..., 1], axis=1)
-    saddle = (npos[cut] == 2) & (P[:, 0] == P[:, 2])
-    separate = saddle & (F.mean(axis=1) <= 0)
+    separate = cross.all(axis=1) & (F.mean(axis=1) <= 0)  # saddles read as two corners
     if np.any(separate):
         # two corner triangles: legs t_k and 1 - t_{k-1} at each positive corner k
         tri = 0.5 * t * (1.0 - np.roll(t, 1, axis=1))

@@ -369,6 +369,12 @@ def test_extend_velocity_constant_along_normals(grid):
     assert np.max(np.abs(fm - target)[away]) < 0.2
     with pytest.raises(ValueError):
         ls.extend_velocity(noisy, phi, grid, method="magic")
+    with pytest.raises(ValueError, match="non-finite"):
+        ls.extend_velocity(np.full(grid.shape, np.nan), phi, grid)
+    garbage = np.where(np.abs(phi) > 2 * grid.h, np.nan, target)  # NaN off the band is fine
+    np.testing.assert_allclose(ls.extend_velocity(garbage, phi, grid), fmm, atol=1e-12)
+    full = np.ones(grid.shape)  # no contour: nothing to extend
+    np.testing.assert_array_equal(ls.extend_velocity(garbage, full, grid), np.nan_to_num(garbage))
 
 
 def test_normal_speed_of_rigid_motion(grid):
