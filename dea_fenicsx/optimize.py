@@ -47,6 +47,12 @@ HISTORY_FIELDS = (
 )
 STALL_WINDOW = 5
 CHECKPOINT = "checkpoint.npz"
+#: Reasons after which a resumed run does not iterate again.
+FINAL_REASONS = ("converged", "too many rejected steps")
+
+
+class CheckpointError(ValueError):
+    """``checkpoint.npz`` cannot be resumed from (unreadable, or another grid or case)."""
 
 
 @dataclass
@@ -60,6 +66,7 @@ class OptimizationResult:
     reason: str = ""
     snapshots: list[np.ndarray] = field(default_factory=list)
     intuitive: dict | None = None
+    rejected: int = 0  # rejected steps (failed state solve, non-finite values, L rose)
 
     @property
     def iterations(self) -> int:
@@ -178,8 +185,9 @@ class Optimizer:
         step, rejections, jref = step0, 0, None
         result = OptimizationResult(phi=phi, grid=self.grid)
         ckpt = Path(out) / CHECKPOINT if out is not None else None
+        data = None
         if resume and ckpt is not None and ckpt.exists():
-            data = checkpoint.read_npz(ckpt)
+            data = self._read_checkpoint(ckpt)
             phi = data["phi"]
             lam, xi, step, jref = (float(data[k]) for k in ("lam", "xi", "step", "jref"))
             rejections = int(data["rejections"])
@@ -189,6 +197,7 @@ class Optimizer:
                 row["snes_iterations"] = int(row["snes_iterations"])
                 result.history.append(row)
             result.snapshots = list(data["snapshots"])
+            result.rejected = int(data.get("rejected", 0))
         if jref is None:
             # J is scaled by the intuitive design's objective: L then reads "relative to the
             # intuitive design", whatever the initial pattern (symmetric holes give J = 0)
@@ -199,28 +208,50 @@ class Optimizer:
             )
             jref = max(abs(self.problem.state.objective()), 1e-9)
         prev = None  # (phi, L, V_n, lam, xi) of the last accepted iterate
-        if resume and ckpt is not None and ckpt.exists() and "prev_phi" in data:
+        if data is not None and "prev_phi" in data:
             prev = (data["prev_phi"], float(data["prev_L"]), data["prev_v"], *data["prev_lx"])
             self.scale = float(data["scale"])
+            if str(data.get("reason", "")) in FINAL_REASONS:
+                # a finished run: nothing to continue, the result is the last accepted design
+                result.reason = str(data["reason"])
+                result.converged = result.reason == "converged"
+                result.phi = prev[0]
+                return result
         t_iter = time.perf_counter()
         while len(result.history) < max_iter:
             k = len(result.history)
+            failure = None
             try:
                 info = self.problem.solve(phi)
                 ok = True
-            except SolverDivergedError:
-                ok = False
+            except SolverDivergedError as err:
+                ok, failure = False, err
             if ok:
                 J, frac, c, gJ, _ = self._evaluate(phi, jref)
-                if prev is not None:
-                    L_check = self.lagrangian(J, c, prev[3], prev[4], jref)
-                    ok = L_check <= prev[1] + opt["reject_tol"] * abs(prev[1])
+                # a NaN or Inf (e.g. from a singular tangent) is a failed step, never a value
+                ok = bool(np.isfinite(J) and np.isfinite(frac) and np.all(np.isfinite(gJ)))
+                if not ok:
+                    failure = SolverDivergedError(
+                        self.problem.state.voltage,
+                        self.problem.state.voltage,
+                        "non-finite objective or gradient",
+                        int(info.snes_iterations),
+                    )
+            if ok and prev is not None:
+                L_check = self.lagrangian(J, c, prev[3], prev[4], jref)
+                ok = bool(np.isfinite(L_check)) and L_check <= prev[1] + opt["reject_tol"] * abs(
+                    prev[1]
+                )
             if not ok:
+                if prev is None:
+                    # nothing accepted yet: no design to fall back on
+                    failure.args = (f"{failure} (initial design, iteration {k})",)
+                    raise failure
                 rejections += 1
-                if prev is None or rejections > opt["max_rejections"]:
-                    result.reason = "too many rejected steps" if prev else "initial state failed"
-                    if prev is not None:
-                        phi = prev[0]
+                result.rejected += 1
+                if rejections > opt["max_rejections"]:
+                    result.reason = "too many rejected steps"
+                    phi = prev[0]
                     break
                 step *= 0.5
                 phi = self.move(prev[0], prev[2], step)
@@ -257,12 +288,46 @@ class Optimizer:
                 self._checkpoint(ckpt, phi, lam, xi, step, jref, rejections, result, prev)
         else:
             result.reason = "maximum iterations"
-        if prev is not None and not result.converged and result.reason == "maximum iterations":
-            phi = prev[0]
-        result.phi = phi
+        # the result is the last accepted design; the checkpoint keeps the loop state (the
+        # next design to evaluate), so that a resume with a larger max_iter carries on
+        result.phi = prev[0] if prev is not None else phi
         if ckpt is not None and comm.rank == 0:
             self._checkpoint(ckpt, phi, lam, xi, step, jref or 1.0, rejections, result, prev)
         return result
+
+    def _read_checkpoint(self, path: Path) -> dict[str, np.ndarray]:
+        """The checkpoint's arrays, checked against this problem.
+
+        Raises:
+            CheckpointError: unreadable, incomplete, non-finite, or from another grid.
+        """
+        try:
+            data = checkpoint.read_npz(path)
+        except (OSError, ValueError, EOFError) as err:
+            raise CheckpointError(
+                f"{path}: cannot be read ({err}); start again without --resume"
+            ) from err
+        missing = [
+            k
+            for k in ("phi", "lam", "xi", "step", "jref", "rejections", "history", "snapshots")
+            if k not in data
+        ]
+        if missing:
+            raise CheckpointError(f"{path}: incomplete, missing {missing}")
+        if data["phi"].shape != self.grid.shape:
+            raise CheckpointError(
+                f"{path}: level set of shape {data['phi'].shape} does not match the grid "
+                f"{self.grid.shape} of this configuration (levelset.grid = {self.cfg.grid_n}); "
+                "resume with the configuration of the run or use another --out"
+            )
+        if data["history"].ndim != 2 or data["history"].shape[1] != len(HISTORY_FIELDS):
+            raise CheckpointError(
+                f"{path}: history has {data['history'].shape}, expected (n, {len(HISTORY_FIELDS)})"
+            )
+        for key, value in data.items():
+            if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
+                raise CheckpointError(f"{path}: '{key}' contains NaN or Inf")
+        return data
 
     def _converged(self, history: list[dict], frac: float) -> bool:
         opt = self.cfg.optimization
@@ -294,6 +359,8 @@ class Optimizer:
             rejections=np.int64(rejections),
             history=hist.reshape(-1, len(HISTORY_FIELDS)),
             snapshots=np.array(result.snapshots).reshape(-1, *phi.shape),
+            rejected=np.int64(result.rejected),
+            reason=np.array(result.reason),
             **extra,
         )
 
