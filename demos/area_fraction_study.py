@@ -1,0 +1,213 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Case I: how the optimised displacement depends on the area fraction (paper Fig. 5)
+#
+# The paper optimises Case I (move the centre $O$ along $+x$) for electrode area
+# fractions $f = 0.20, 0.25, \dots, 0.50$ and observes that the displacement of $O$ at
+# 6 kV grows with $f$ up to $f = 0.45$, with a marginal gain from 0.40 to 0.45, and
+# *drops* from 0.45 to 0.50: extra electrode far from $O$ relaxes the tension of the
+# already active region. That is why Case I uses $f = 0.45$.
+#
+# This demo repeats the study with our optimiser and checks those three statements
+# against our own numbers.
+#
+# ```bash
+# python demos/area_fraction_study.py                          # 7 fractions x 150 iterations
+# mpirun -n 2 python demos/area_fraction_study.py --max-iter 300
+# python demos/area_fraction_study.py --fractions 0.40 0.45 0.50 --mesh 60
+# python demos/area_fraction_study.py --small                  # seconds (used by the tests)
+# ```
+#
+# ## The optimisation problem (paper eq. 14)
+#
+# For each $f$, with the electrode $\Omega = \{\phi > 0\}$ described by a level set on a
+# Cartesian grid,
+#
+# $$
+# \min_{\phi}\; J(\phi) = -T \cdot \big(u(O; \Phi) - u(O; 0)\big)
+# \quad \text{subject to the state equation and} \quad |\Omega| = f\,|D|,
+# $$
+#
+# solved by the adjoint gradient, the Hamilton-Jacobi update and the augmented Lagrangian
+# of eq. (18) for the area constraint, starting from the array of holes of Fig. 4d whose
+# size gives area fraction $f$. The intuitive design (left half, always $f = 0.5$) is
+# the common yardstick; the improvement is $\alpha = (J_{opt} - J_{int}) / J_{int}$
+# (paper eq. 22, displacements counted positive along $T$).
+#
+# Each fraction's run folder `f0.XX/` holds `history.csv`, `levelset.npz` and
+# `result.json` as written by `dea-fenicsx optimize`; `area_fraction.csv` and
+# `area_fraction.png` collect them.
+
+# %%
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+try:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+except NameError:  # in a notebook: run from the demos folder
+    pass
+import _common  # noqa: E402  (imports dea_fenicsx first: VTK/DOLFINx load order)
+from _common import say
+
+from dea_fenicsx import config  # noqa: E402
+from dea_fenicsx.run import optimize_case  # noqa: E402
+
+p = _common.parser("Case I optimisation for area fractions 0.20 ... 0.50 (paper Fig. 5)")
+p.add_argument("--case", default="case1", help="built-in case or TOML file")
+p.add_argument("--fractions", type=float, nargs="+", default=None, help="area fractions f")
+p.add_argument("--max-iter", type=int, default=None, help="iterations per fraction")
+p.add_argument("--mesh", type=int, default=None, help="elements per side (default: case's)")
+p.add_argument("--grid", type=int, default=None, help="level-set grid nodes per side")
+p.add_argument("--voltage", type=float, default=None, help="voltage (kV); default: case's")
+p.add_argument("--no-verify", action="store_true", help="skip the conforming-mesh check")
+args = _common.parse(p, "area_fraction_study")
+if args.small:
+    defaults = {"fractions": [0.40, 0.45], "max_iter": 3, "mesh": 16, "grid": 41}
+    args.no_verify = True
+else:
+    defaults = {"fractions": [0.20, 0.25, 0.30, 0.35, 0.40, 0.45, 0.50], "max_iter": 150}
+for key, value in defaults.items():
+    if getattr(args, key) is None:
+        setattr(args, key, value)
+fractions = sorted(set(args.fractions))
+
+base = config.load(args.case)
+changes = {}
+if args.mesh is not None:
+    changes["mesh_n"] = args.mesh
+if args.grid is not None:
+    changes["grid_n"] = args.grid
+if args.voltage is not None:
+    changes["voltage"] = args.voltage * 1e3
+base = config.replace(base, **changes)
+say(
+    f"{base.name}: {len(fractions)} area fractions x {args.max_iter} iterations, mesh "
+    f"{base.mesh_n}, grid {base.grid_n}, {base.voltage / 1e3:g} kV, "
+    f"{_common.COMM.size} MPI process(es)"
+)
+
+# %% [markdown]
+# ## One optimisation per area fraction
+
+# %%
+rows = []
+for f in fractions:
+    cfg = config.replace(base, area_fraction=f)
+    t0 = time.perf_counter()
+    res = optimize_case(
+        cfg, args.out / f"f{f:.2f}", max_iter=args.max_iter, quiet=True, verify=not args.no_verify
+    )
+    row = {
+        "area_fraction_target": f,
+        "area_fraction": res["area_fraction"],
+        "displacement_mm": res["objective_mm"],
+        "intuitive_mm": res["intuitive"]["objective_mm"],
+        "improvement_percent": res["improvement_percent"],
+        "conforming_mm": res.get("conforming", {}).get("objective_mm", math.nan),
+        "iterations": res["iterations"],
+        "reason": res["reason"],
+        "wall_s": time.perf_counter() - t0,
+    }
+    rows.append(row)
+    say(
+        f"  f = {f:.2f}: J = {row['displacement_mm']:.4f} mm (area fraction "
+        f"{row['area_fraction']:.4f}), {row['improvement_percent']:+.2f} % vs intuitive, "
+        f"{row['iterations']} iterations ({row['reason']}), {row['wall_s']:.0f} s"
+    )
+
+# %% [markdown]
+# ## Table, plot and the paper's observation checked
+
+# %%
+out: Path = args.out
+J_int = rows[0]["intuitive_mm"]
+say(f"\nintuitive design (left half, f = 0.50): {J_int:.4f} mm\n")
+say(
+    f"{'f':>5} {'achieved f':>10} {'J_opt [mm]':>11} {'vs intuitive':>13} {'conforming':>11} "
+    f"{'iterations':>10}"
+)
+for r in rows:
+    say(
+        f"{r['area_fraction_target']:>5.2f} {r['area_fraction']:>10.4f} "
+        f"{r['displacement_mm']:>11.4f} {r['improvement_percent']:>+12.2f}% "
+        f"{r['conforming_mm']:>11.4f} {r['iterations']:>10}"
+    )
+
+J = {round(r["area_fraction_target"], 2): r["displacement_mm"] for r in rows}
+f_best = max(J, key=J.get)
+say(f"\nlargest displacement at f = {f_best:.2f} ({J[f_best]:.4f} mm); the paper: f = 0.45")
+checks = []
+fs = sorted(J)
+below = [f for f in fs if f <= 0.45 + 1e-9]
+if len(below) > 1:
+    rising = all(J[b] > J[a] for a, b in zip(below, below[1:], strict=False))
+    checks.append(("J grows with f up to 0.45", rising))
+if {0.35, 0.40, 0.45} <= set(J):
+    gain_early = J[0.40] - J[0.35]
+    gain_late = J[0.45] - J[0.40]
+    checks.append(
+        (
+            f"the gain 0.40 -> 0.45 ({gain_late:+.4f} mm) is smaller than 0.35 -> 0.40 "
+            f"({gain_early:+.4f} mm): saturation",
+            gain_late < gain_early,
+        )
+    )
+if {0.45, 0.50} <= set(J):
+    checks.append((f"J drops from 0.45 to 0.50 ({J[0.50] - J[0.45]:+.4f} mm)", J[0.50] < J[0.45]))
+for text, ok in checks:
+    say(f"  paper: {text}: {'holds' if ok else 'does NOT hold'} in our numbers")
+if not checks:
+    say("  (too few fractions to check the paper's observation)")
+
+fields = [
+    "area_fraction_target",
+    "area_fraction",
+    "displacement_mm",
+    "intuitive_mm",
+    "improvement_percent",
+    "conforming_mm",
+    "iterations",
+    "reason",
+    "wall_s",
+]
+_common.write_csv(out / "area_fraction.csv", rows, fields)
+if _common.COMM.rank == 0:
+    plt = _common.pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    ax.plot(fs, [J[f] for f in fs], "o-", label="optimised (smoothed electrode)")
+    conf = [(r["area_fraction_target"], r["conforming_mm"]) for r in rows]
+    conf = [c for c in conf if math.isfinite(c[1])]
+    if conf:
+        ax.plot(*zip(*conf, strict=True), "x", ms=8, label="optimised, conforming mesh")
+    ax.axhline(J_int, color="k", ls="--", lw=1, label=f"intuitive, f = 0.50 ({J_int:.2f} mm)")
+    ax.plot([f_best], [J[f_best]], "*", ms=14, color="C3", label=f"best: f = {f_best:.2f}")
+    ax.set_xlabel("area fraction $f$")
+    ax.set_ylabel("displacement of O along +x at %g kV [mm]" % (base.voltage / 1e3))
+    ax.set_title(f"{base.name}: {args.max_iter} iterations per fraction, mesh {base.mesh_n}")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out / "area_fraction.png", dpi=120)
+say(f"\nfiles in {out}/: area_fraction.csv area_fraction.png f*/ (per-fraction runs)")
+
+# %% [markdown]
+# ## What we found
+#
+# See `demos/README.md` for the numbers of the default run at the time of writing and
+# how they compare with the paper's Fig. 5.
