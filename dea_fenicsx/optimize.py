@@ -202,7 +202,11 @@ class Optimizer:
             # J is scaled by the intuitive design's objective: L then reads "relative to the
             # intuitive design", whatever the initial pattern (symmetric holes give J = 0)
             t0 = time.perf_counter()
-            info = self.problem.solve(self.problem.intuitive())
+            try:
+                info = self.problem.solve(self.problem.intuitive())
+            except SolverDivergedError as err:
+                err.args = (f"{err} (intuitive design, the reference of the objective)",)
+                raise
             result.intuitive = self.problem.record(
                 self.problem.intuitive(), "intuitive", info, time.perf_counter() - t0
             )
