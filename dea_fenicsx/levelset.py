@@ -1031,11 +1031,13 @@ def circles(
     for (cx, cy), ri in zip(c, r, strict=True):
         np.maximum(phi, ri - np.hypot(X - cx, Y - cy), out=phi)
     if c.shape[0] > 1:
-        dc = np.hypot(*(c[:, None, :] - c[None, :, :]).transpose(2, 0, 1))
-        rr = r[:, None] + r[None, :]
-        np.fill_diagonal(dc, np.inf)
-        if np.any(dc < rr):
-            phi = reinitialize(phi, grid)
+        from scipy.spatial import cKDTree
+
+        pairs = cKDTree(c).query_pairs(2.0 * float(r.max()), output_type="ndarray")
+        if pairs.size:
+            i, j = pairs[:, 0], pairs[:, 1]
+            if np.any(np.hypot(*(c[i] - c[j]).T) < r[i] + r[j]):
+                phi = reinitialize(phi, grid)
     return phi
 
 
