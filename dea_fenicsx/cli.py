@@ -178,16 +178,25 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from dea_fenicsx.config import ConfigError
     from dea_fenicsx.levelset import LevelSetFileError
+    from dea_fenicsx.optimize import CheckpointError
     from dea_fenicsx.state import SolverDivergedError
 
+    # bad input or a solver failure: one message, exit status 2 (--debug: the traceback)
+    expected = (ConfigError, LevelSetFileError, SolverDivergedError, CheckpointError, OSError)
     try:
         return COMMANDS[args.command](args)
-    except (ConfigError, LevelSetFileError, SolverDivergedError, FileNotFoundError) as err:
+    except expected as err:
         if args.debug:
             raise
         if MPI.COMM_WORLD.rank == 0:
             print(f"dea-fenicsx: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        if MPI.COMM_WORLD.rank == 0:
+            print("dea-fenicsx: interrupted (optimize continues with --resume)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
