@@ -59,6 +59,7 @@ def _parser() -> argparse.ArgumentParser:
         help="write the result as JSON to FILE (stdout without FILE)",
     )
     s.add_argument("--out", type=Path, metavar="DIR", help="write XDMF fields and a PNG to DIR")
+    _comfort(s)
 
     o = sub.add_parser(
         "optimize",
@@ -77,8 +78,91 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--area-fraction", type=float, metavar="F", help="electrode area fraction")
     o.add_argument("--voltage", type=float, metavar="KV", help="voltage (kV)")
     o.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
-    o.add_argument("--quiet", action="store_true", help="no progress output")
+    _comfort(o)
+    _results_parsers(sub)
+
     return p
+
+
+def _comfort(parser: argparse.ArgumentParser) -> None:
+    """``--quiet`` and ``--verbose`` of a subcommand (console only; run.log gets everything)."""
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", help="no progress bar, warnings only")
+    g.add_argument(
+        "-v", "--verbose", action="store_true", help="more detail (files written, timings)"
+    )
+
+
+def _results_parsers(sub) -> None:
+    """``report`` and ``sweep voltage|area`` (``dea_fenicsx.report``, ``dea_fenicsx.sweep``)."""
+    from dea_fenicsx.report import PARTS
+
+    fmt = argparse.RawDescriptionHelpFormatter
+    r = sub.add_parser(
+        "report",
+        help="regenerate pictures, field maps, animation and masks of a run folder",
+        description="Regenerate everything 'optimize' draws, from the files of a run folder "
+        "(levelset.npz, history.csv, snapshots.npz, config.json): pattern.png (reference and "
+        "prestretched configuration), deformed.png (optimised vs intuitive at the design "
+        "voltage), fields.png + fields.xdmf (strain, stress, true field maps), history.png, "
+        "evolution.gif (+ .mp4 with imageio-ffmpeg), mask.svg + mask.dxf (mm).",
+        epilog="examples:\n  " + EXAMPLES["report"] + "\n  dea-fenicsx report runs/case1 "
+        "--only mask --min-feature 0.5\n  dea-fenicsx report runs/case1 --only mask --reference",
+        formatter_class=fmt,
+    )
+    r.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="run folder of 'optimize'")
+    r.add_argument("--only", nargs="+", choices=PARTS, metavar="PART", help=f"any of {PARTS}")
+    r.add_argument(
+        "--reference", action="store_true", help="mask in the reference configuration "
+        "(default: prestretched, where the electrode is painted)"
+    )
+    r.add_argument(
+        "--min-feature", type=float, default=0.0, metavar="MM",
+        help="mask: remove electrode parts and gaps narrower than MM (mask configuration)",
+    )
+    r.add_argument("--config", metavar="CASE", help="case or TOML (default RUN_DIR/config.json)")
+    _comfort(r)
+
+    w = sub.add_parser(
+        "sweep",
+        help="voltage sweep of a run, or one optimisation per area fraction",
+        description="Parameter sweeps: 'sweep voltage' (Fig. 10) and 'sweep area' (Fig. 5).",
+        epilog="examples:\n  " + EXAMPLES["sweep"],
+        formatter_class=fmt,
+    )
+    ws = w.add_subparsers(dest="sweep_command", required=True, metavar="{voltage,area}")
+    v = ws.add_parser(
+        "voltage",
+        help="directional displacement and improvement alpha from 0 to --to kV",
+        description="Solve the optimised design of RUN_DIR and its intuitive counterpart at "
+        "N+1 voltages from 0 to KV; stop a design cleanly at its last converged voltage when "
+        "the membrane loses stability. Writes sweep_voltage.csv (voltage_kV, optimized_mm, "
+        "intuitive_mm, alpha_percent), sweep_voltage.png and sweep_voltage.json.",
+        epilog="example:\n  dea-fenicsx sweep voltage runs/case1 --to 8 --steps 16",
+        formatter_class=fmt,
+    )
+    v.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="run folder of 'optimize'")
+    v.add_argument("--to", type=float, default=8.0, metavar="KV", help="last voltage (default 8)")
+    v.add_argument("--steps", type=int, default=16, metavar="N", help="voltage steps (default 16)")
+    v.add_argument("--out", type=Path, metavar="DIR", help="output folder (default RUN_DIR)")
+    v.add_argument("--config", metavar="CASE", help="case or TOML (default RUN_DIR/config.json)")
+    _comfort(v)
+    a = ws.add_parser(
+        "area",
+        help="one optimisation per area fraction (Fig. 5)",
+        description="Optimise CASE once per area fraction and tabulate/plot the objective.",
+        epilog="example:\n  dea-fenicsx sweep area case1 --fractions 0.2:0.5:0.05 --out runs/area",
+        formatter_class=fmt,
+    )
+    a.add_argument("case", help="case1, case2, case3 or a TOML config file")
+    a.add_argument(
+        "--fractions", default="0.2:0.5:0.05", metavar="A:B:STEP",
+        help="area fractions, start:stop:step (inclusive) or a comma list",
+    )
+    a.add_argument("--out", type=Path, metavar="DIR", help="output folder")
+    a.add_argument("--max-iter", type=int, metavar="N", help="maximum iterations per run")
+    a.add_argument("--mesh", type=int, metavar="N", help="elements per side")
+    _comfort(a)
 
 
 def _config(args):
@@ -130,11 +214,12 @@ def cmd_solve(args) -> int:
     phi, name = _design(args, cfg)
     problem, record = analyse(cfg, phi, name, comm=comm)
     if args.out is not None:
-        from dea_fenicsx import post, render
+        from dea_fenicsx import logs, post, render
 
         if comm.rank == 0:
             args.out.mkdir(parents=True, exist_ok=True)
         comm.barrier()
+        logs.log_to(args.out, comm)
         post.write_xdmf(problem.state, args.out / "state.xdmf")
         title = f"{cfg.name} {name}: {record['objective_mm']:.3f} mm at {record['voltage_kV']} kV"
         render.deformed_membrane_png(problem.state, args.out / "deformed.png", title)
@@ -161,10 +246,12 @@ def cmd_solve(args) -> int:
 
 def cmd_optimize(args) -> int:
     """``optimize``: the whole design loop, then the comparison and the verification."""
+    from dea_fenicsx import logs
     from dea_fenicsx.run import optimize_case
 
     cfg = _config(args)
     out = args.out if args.out is not None else Path("runs") / cfg.name
+    logs.log_to(out)
     optimize_case(cfg, out, resume=args.resume, max_iter=args.max_iter, quiet=args.quiet)
     return 0
 
@@ -172,10 +259,36 @@ def cmd_optimize(args) -> int:
 COMMANDS = {"solve": cmd_solve, "optimize": cmd_optimize}
 
 
+def cmd_report(args) -> int:
+    """``report``: pictures, fields, animation and masks of a run folder."""
+    from dea_fenicsx.report import cmd_report as run
+
+    return run(args)
+
+
+def cmd_sweep(args) -> int:
+    """``sweep voltage`` / ``sweep area``."""
+    from dea_fenicsx import sweep
+
+    run = {"voltage": sweep.cmd_sweep_voltage, "area": sweep.cmd_sweep_area}[args.sweep_command]
+    try:
+        return run(args)
+    except NotImplementedError as err:
+        if MPI.COMM_WORLD.rank == 0:
+            print(f"dea-fenicsx: error: {err}", file=sys.stderr)
+        return 2
+
+
+COMMANDS.update(report=cmd_report, sweep=cmd_sweep)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``dea-fenicsx`` console script."""
     logging.getLogger().setLevel(logging.WARNING)
     args = _parser().parse_args(argv)
+    from dea_fenicsx import logs
+
+    logs.configure(verbose=getattr(args, "verbose", False), quiet=getattr(args, "quiet", False))
     from dea_fenicsx.config import ConfigError
     from dea_fenicsx.levelset import LevelSetFileError
     from dea_fenicsx.optimize import CheckpointError

@@ -1,14 +1,43 @@
-"""Derived fields of a converged state and their XDMF output for ParaView."""
+"""Derived fields of a converged state (paper Fig. 8) and their XDMF output for ParaView.
+
+All derived quantities are UFL expressions of the state (``state.F``, ``state.E``,
+``state.chi``) and of the UFL nominal stress ``forms.nominal_stress``; dolfinx interpolates
+them. Definitions (plane-stress membrane, ``C = F^T F``):
+
+- in-plane principal nominal strains ``lambda_{1,2} - 1``, where ``lambda_{1,2}^2`` are the
+  eigenvalues of the in-plane block of ``C`` (closed form of a symmetric 2 x 2 tensor);
+- thickness strain ``lambda3 - 1``;
+- in-plane principal nominal stresses ``s_i = J sigma_i / lambda_i`` with the in-plane
+  principal Cauchy stresses ``sigma_i`` of ``sigma = P F^T / J`` (``P`` the nominal stress).
+  For an isotropic energy ``s_i = dW/dlambda_i``: the principal values of the Biot stress,
+  i.e. force per reference length and thickness along a principal direction;
+- true electric field ``chi E / lambda3`` (nominal field ``E = Phi / H``, zero outside the
+  electrode).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import dolfinx.geometry
 import dolfinx.io
+import numpy as np
 import ufl
 from dolfinx import fem
+from mpi4py import MPI
 
+from dea_fenicsx import forms
 from dea_fenicsx.state import MembraneState
+
+# name -> (label with unit, factor from SI to that unit)
+FIELD_MAPS = {
+    "strain_max": ("max. principal nominal strain (-)", 1.0),
+    "strain_min": ("min. principal nominal strain (-)", 1.0),
+    "thickness_strain": ("thickness strain lambda3 - 1 (-)", 1.0),
+    "stress_max_kPa": ("max. principal nominal stress (kPa)", 1e-3),
+    "stress_min_kPa": ("min. principal nominal stress (kPa)", 1e-3),
+    "true_field_MV_m": ("true electric field (MV/m)", 1e-6),
+}
 
 
 def nodal(state: MembraneState, expr, name: str) -> fem.Function:
@@ -25,21 +54,115 @@ def nodal(state: MembraneState, expr, name: str) -> fem.Function:
     return f
 
 
-def write_xdmf(state: MembraneState, path: Path) -> Path:
-    """Write the total displacement ``u_mm`` (mm), ``lambda3`` and ``chi`` as XDMF.
+def cellwise(state: MembraneState, expr, name: str) -> fem.Function:
+    """Interpolate a scalar UFL expression into DG0 (its value at each cell's midpoint)."""
+    V = fem.FunctionSpace(state.mesh, ("DG", 0))
+    f = fem.Function(V, name=name)
+    f.interpolate(fem.Expression(expr, V.element.interpolation_points()))
+    return f
 
-    The mesh is the reference configuration (m); ``u_mm`` includes the prestretch so that
-    ParaView's Warp By Vector (scale 1e-3) shows the actuated membrane.
+
+def _eig2(A):
+    """Eigenvalues (larger, smaller) of a symmetric 2 x 2 UFL tensor, in closed form."""
+    m = 0.5 * (A[0, 0] + A[1, 1])
+    d = ufl.sqrt(ufl.max_value(0.25 * (A[0, 0] - A[1, 1]) ** 2 + A[0, 1] * A[1, 0], 0.0))
+    return m + d, m - d
+
+
+def prestretched_split(state: MembraneState):
+    """UFL ``(u_pre, lambda3_pre)`` of the stored prestretched state (a copy of it)."""
+    if state.w_pre is None:
+        raise RuntimeError("the prestretched state is not solved yet")
+    pre = fem.Function(state.W)
+    pre.x.array[:] = state.w_pre
+    return ufl.split(pre), pre
+
+
+def field_expressions(state: MembraneState) -> dict:
+    """UFL expressions of the Fig. 8 fields (SI), keyed as ``FIELD_MAPS``."""
+    cfg = state.cfg
+    _, lam3 = ufl.split(state.w)
+    F = state.F
+    F2 = forms.in_plane(F)
+    c_max, c_min = _eig2(F2.T * F2)
+    l_max, l_min = ufl.sqrt(c_max), ufl.sqrt(c_min)
+    P = forms.nominal_stress(F, cfg.material, cfg.constants, cfg.permittivity, state.E, state.chi)
+    J = ufl.det(F)
+    s_max, s_min = _eig2(forms.in_plane(P * F.T) / J)
+    s1, s2 = J * s_max / l_max, J * s_min / l_min
+    return {
+        "strain_max": l_max - 1.0,
+        "strain_min": l_min - 1.0,
+        "thickness_strain": lam3 - 1.0,
+        "stress_max_kPa": ufl.max_value(s1, s2),
+        "stress_min_kPa": ufl.min_value(s1, s2),
+        "true_field_MV_m": state.chi * state.E / lam3,
+    }
+
+
+def field_maps(state: MembraneState) -> dict[str, fem.Function]:
+    """The Fig. 8 fields as DG0 functions, in the units of their names (``FIELD_MAPS``).
+
+    Collective.
+    """
+    out = {}
+    for name, expr in field_expressions(state).items():
+        out[name] = cellwise(state, FIELD_MAPS[name][1] * expr, name)
+    return out
+
+
+def write_xdmf(state: MembraneState, path: Path, fields: bool = False) -> Path:
+    """Write ``u_mm`` (mm), ``u_induced_mm``, ``lambda3`` and ``chi`` (and the Fig. 8 maps).
+
+    The mesh is the reference configuration (m); ``u_mm`` is the total displacement
+    including the prestretch, so that ParaView's Warp By Vector (scale 1e-3) shows the
+    actuated membrane; ``u_induced_mm = u - u_pre`` is the voltage-induced part.
+    ``lambda3`` and the field maps are cell data (DG0); the others are point data (P1).
+    With ``fields`` the maps of ``FIELD_MAPS`` are added. Collective.
     """
     u, lam3 = ufl.split(state.w)
-    fields = [
-        nodal(state, 1e3 * u, "u_mm"),
-        nodal(state, lam3, "lambda3"),
-        nodal(state, state.chi, "chi"),
-    ]
+    out = [nodal(state, 1e3 * u, "u_mm")]
+    if state.w_pre is not None:
+        (u_pre, _), _ = prestretched_split(state)
+        out.append(nodal(state, 1e3 * (u - u_pre), "u_induced_mm"))
+    out += [cellwise(state, lam3, "lambda3"), nodal(state, state.chi, "chi")]
+    if fields:
+        out += list(field_maps(state).values())
     path = Path(path)
     with dolfinx.io.XDMFFile(state.comm, str(path), "w") as xdmf:
         xdmf.write_mesh(state.mesh)
-        for f in fields:
+        for f in out:
             xdmf.write_function(f)
     return path
+
+
+def point_values(f: fem.Function, points: np.ndarray) -> np.ndarray:
+    """Values of ``f`` at points ``(n, 2)`` (m) of the reference configuration, on all ranks.
+
+    Each point is evaluated on the lowest rank owning a cell that contains it. Points found
+    in no cell are NaN. Collective.
+    """
+    mesh = f.function_space.mesh
+    comm = mesh.comm
+    tdim = mesh.topology.dim
+    n = len(points)
+    vs = int(np.prod(f.ufl_shape)) if f.ufl_shape else 1
+    p3 = np.zeros((n, 3))
+    p3[:, :2] = points
+    owned = np.arange(mesh.topology.index_map(tdim).size_local, dtype=np.int32)
+    tree = dolfinx.geometry.BoundingBoxTree(mesh, tdim, owned)
+    cand = dolfinx.geometry.compute_collisions(tree, p3)
+    coll = dolfinx.geometry.compute_colliding_cells(mesh, cand, p3)
+    found = np.array([len(coll.links(i)) > 0 for i in range(n)], dtype=bool)
+    rank = np.where(found, comm.rank, comm.size).astype(np.int64)
+    owner = np.empty_like(rank)
+    comm.Allreduce(rank, owner, op=MPI.MIN)
+    mine = np.flatnonzero(owner == comm.rank)
+    local = np.zeros((n, vs))
+    if len(mine):
+        cells = np.array([coll.links(i)[0] for i in mine], dtype=np.int32)
+        local[mine] = f.eval(p3[mine], cells).reshape(len(mine), vs)
+    total = np.empty_like(local)
+    comm.Allreduce(local, total, op=MPI.SUM)
+    total[owner == comm.size] = np.nan
+    return total

@@ -1,28 +1,46 @@
-"""Off-screen pyvista pictures of the actuated membrane and its electrode pattern."""
+"""Pictures of a design and its actuated membrane: pyvista (off screen) and matplotlib.
+
+Collective functions (``gather_p1``, ``membrane_view``, ``deformed_membrane_png``) must be
+called on every rank; they gather the distributed fields on rank 0. The drawing functions
+(``comparison_png``, ``fields_png``, ``pattern_png``, ``history_png``, ``animation``)
+work on gathered, plain numpy data and are called on rank 0 only.
+
+Lengths are drawn in millimetres; the deformed pictures show the actuated membrane
+``x = X + u`` (prestretch included), whose frame is the prestretched square.
+"""
 
 from __future__ import annotations
 
+import logging
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import ufl
 from dolfinx import plot
 
-from dea_fenicsx.post import nodal
+from dea_fenicsx.post import FIELD_MAPS, nodal, prestretched_split
 from dea_fenicsx.state import MembraneState
 
+log = logging.getLogger(__name__)
 
-def gather_p1(state: MembraneState, fields: dict) -> tuple | None:
+ELECTRODE_COLOUR = "#c8a028"
+MEMBRANE_COLOUR = "#e8eef4"
+
+
+def gather_p1(state: MembraneState, fields: dict, cell_fields: dict | None = None) -> tuple | None:
     """Gather the P1 mesh and nodal fields on rank 0 (owned cells only).
 
     Args:
         state: The state (its mesh is distributed).
         fields: name -> UFL expression, interpolated into P1 before gathering.
+        cell_fields: name -> DG0 ``fem.Function``, gathered as one value per cell.
 
     Returns:
-        On rank 0 ``(points (n, 3), cells (m, k), vtk_cell_type, k, {name: values (n, c)})``;
-        None on the other ranks.
+        On rank 0 ``(points (n, 3), cells (m, k), vtk_cell_type, k, {name: values (n, c)},
+        {name: cell values (m,)})``; None on the other ranks.
     """
+    cell_fields = cell_fields or {}
     arrays = {name: nodal(state, expr, name) for name, expr in fields.items()}
     V = next(iter(arrays.values())).function_space
     topology, cell_types, geometry = plot.create_vtk_mesh(V)
@@ -31,64 +49,433 @@ def gather_p1(state: MembraneState, fields: dict) -> tuple | None:
     k = topology[0]
     cells = topology.reshape(-1, k + 1)[:n_owned, 1:]
     values = {name: f.x.array.reshape(len(geometry), -1) for name, f in arrays.items()}
-    gathered = state.comm.gather((geometry, cells, values), root=0)
+    cvalues = {}
+    for name, f in cell_fields.items():
+        dofs = f.function_space.dofmap.list.array.reshape(-1)[:n_owned]
+        cvalues[name] = f.x.array[dofs]
+    gathered = state.comm.gather((geometry, cells, values, cvalues), root=0)
     if state.comm.rank != 0:
         return None
     points, conn, vals, offset = [], [], {n: [] for n in fields}, 0
-    for geo, cel, val in gathered:
+    cvals = {n: [] for n in cell_fields}
+    for geo, cel, val, cval in gathered:
         points.append(geo)
         conn.append(cel + offset)
         offset += len(geo)
         for n in fields:
             vals[n].append(val[n])
+        for n in cell_fields:
+            cvals[n].append(cval[n])
     merged = {n: np.concatenate(v) for n, v in vals.items()}
-    return np.concatenate(points), np.concatenate(conn), int(cell_types[0]), k, merged
+    cmerged = {n: np.concatenate(v) for n, v in cvals.items()}
+    return np.concatenate(points), np.concatenate(conn), int(cell_types[0]), k, merged, cmerged
 
 
-def deformed_membrane_png(state: MembraneState, path: Path, title: str = "") -> Path | None:
-    """PNG of the actuated membrane (mm) coloured by the first target's directional
-    voltage-induced displacement, with the deformed electrode boundary and the targets.
+@dataclass
+class MembraneView:
+    """Gathered plain data of one actuated membrane (rank 0), lengths in mm."""
 
-    Collective: every rank must call it; rank 0 writes the file.
+    title: str
+    x: np.ndarray  # (n, 3) actuated positions (mm)
+    cells: np.ndarray  # (m, k) vertex indices
+    cell_type: int  # VTK cell type
+    colour: np.ndarray  # (n,) the colour field (mm)
+    colour_label: str
+    chi: np.ndarray  # (n,) electrode indicator
+    targets: np.ndarray  # (M, 2) actuated target positions (mm)
+    targets_pre: np.ndarray  # (M, 2) prestretched target positions (mm)
+    directions: np.ndarray  # (M, 2)
+    half_mm: float  # half side of the prestretched membrane (mm)
+    cell_data: dict = field(default_factory=dict)
+
+    def triangles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Triangles (for matplotlib) and the cell of each triangle."""
+        k = self.cells.shape[1]
+        if k == 3:
+            return self.cells, np.arange(len(self.cells))
+        # VTK quadrilaterals are counter-clockwise: split along the 0-2 diagonal
+        c = self.cells
+        tri = np.vstack([c[:, [0, 1, 2]], c[:, [0, 2, 3]]])
+        return tri, np.concatenate([np.arange(len(c))] * 2)
+
+
+def colour_field(state: MembraneState):
+    """The displacement shown as colour: ``T . (u - u_pre)`` when all targets share one
+    direction, else ``|u - u_pre|``; returns ``(UFL expression (m), label)``."""
+    u, _ = ufl.split(state.w)
+    (u_pre, _), _ = prestretched_split(state)
+    du = u - u_pre
+    T = state.directions
+    if np.allclose(T, T[0], atol=1e-12):
+        t = ufl.as_vector([float(T[0][0]), float(T[0][1])])
+        return ufl.dot(du, t), "U_T = T.(u - u_pre) (mm)"
+    return ufl.sqrt(ufl.dot(du, du)), "|u - u_pre| (mm)"
+
+
+def membrane_view(
+    state: MembraneState, title: str = "", cell_fields: dict | None = None
+) -> MembraneView | None:
+    """Gather the actuated membrane of the current state on rank 0 (None elsewhere).
+
+    Collective.
+    """
+    u, _ = ufl.split(state.w)
+    colour, label = colour_field(state)
+    data = gather_p1(state, {"u": u, "colour": colour, "chi": state.chi}, cell_fields)
+    points_ref = np.array([t.point for t in state.cfg.targets])
+    targets = points_ref + state.targets.values(state.w.x.array)
+    targets_pre = points_ref + state.u_pre_targets
+    if state.comm.rank != 0:
+        return None
+    points, cells, cell_type, _, vals, cvals = data
+    x = points.copy()
+    x[:, :2] += vals["u"][:, :2]
+    return MembraneView(
+        title=title,
+        x=x * 1e3,
+        cells=cells,
+        cell_type=cell_type,
+        colour=vals["colour"][:, 0] * 1e3,
+        colour_label=label,
+        chi=vals["chi"][:, 0],
+        targets=targets * 1e3,
+        targets_pre=targets_pre * 1e3,
+        directions=np.array(state.directions, dtype=float),
+        half_mm=state.cfg.half * state.cfg.prestretch * 1e3,
+        cell_data=cvals,
+    )
+
+
+def _pv_grid(view: MembraneView):
+    import pyvista as pv
+
+    k = view.cells.shape[1]
+    vtk_cells = np.hstack([np.full((len(view.cells), 1), k), view.cells]).ravel()
+    grid = pv.UnstructuredGrid(vtk_cells, np.full(len(view.cells), view.cell_type), view.x)
+    grid.point_data[view.colour_label] = view.colour
+    grid.point_data["chi"] = view.chi
+    return grid
+
+
+def _quiet_vtk() -> None:
+    """Off-screen rendering: no VTK warnings about a missing X display on stderr."""
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    try:
+        from vtkmodules.vtkCommonCore import vtkLogger
+
+        vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_ERROR)
+    except ImportError:  # pragma: no cover - older VTK
+        pass
+
+
+def render_panel(view: MembraneView, clim: tuple[float, float], size: int = 800) -> np.ndarray:
+    """pyvista (off screen) picture of one actuated membrane, as an RGB array. Rank 0.
+
+    The colour field on the actuated membrane, the actuated electrode boundary (chi = 1/2,
+    red), the targets (white: actuated, black: prestretched position) and their directions
+    (white arrows); the view spans ``1.05 x`` the prestretched membrane.
     """
     import pyvista as pv
 
-    u, _ = ufl.split(state.w)
-    T = state.directions[0]
-    u_pre = state.w_pre
-    pre = state.w.copy()
-    pre.x.array[:] = u_pre
-    u0, _ = ufl.split(pre)
-    induced = ufl.dot(u - u0, ufl.as_vector([float(T[0]), float(T[1])]))
-    data = gather_p1(state, {"u": u, "induced": induced, "chi": state.chi})
-    points_ref = np.array([t.point for t in state.cfg.targets])
-    targets = points_ref + state.targets.values(state.w.x.array)
-    if state.comm.rank != 0:
-        return None
-    points, cells, cell_type, k, vals = data
-    x = points.copy()
-    x[:, :2] += vals["u"][:, :2]
-    x *= 1e3
-    vtk_cells = np.hstack([np.full((len(cells), 1), k), cells]).ravel()
-    grid = pv.UnstructuredGrid(vtk_cells, np.full(len(cells), cell_type), x)
-    grid.point_data["U_T (mm)"] = vals["induced"][:, 0] * 1e3
-    grid.point_data["chi"] = vals["chi"][:, 0]
-    pv.OFF_SCREEN = True
-    plotter = pv.Plotter(off_screen=True, window_size=(900, 800))
-    plotter.add_mesh(grid, scalars="U_T (mm)", cmap="viridis", show_edges=False)
+    _quiet_vtk()
+    plotter = pv.Plotter(off_screen=True, window_size=(size, size), border=False)
+    plotter.set_background("white")
+    grid = _pv_grid(view)
+    plotter.add_mesh(
+        grid, scalars=view.colour_label, cmap="viridis", clim=clim, show_scalar_bar=False
+    )
     boundary = grid.contour([0.5], scalars="chi")
     if boundary.n_points:
         plotter.add_mesh(boundary, color="red", line_width=3)
-    targets = np.hstack([targets * 1e3, np.zeros((len(targets), 1))])
-    tp = pv.PolyData(targets)
-    plotter.add_mesh(tp, color="white", point_size=14, render_points_as_spheres=True)
-    scale = 0.15 * state.cfg.side * 1e3 * state.cfg.prestretch
-    dirs = np.array([[*t.direction, 0.0] for t in state.cfg.targets])
-    plotter.add_arrows(targets, dirs, mag=scale, color="white")
-    plotter.add_text(title, font_size=12)
-    plotter.view_xy()
+    z = np.zeros((len(view.targets), 1))
+    pre = pv.PolyData(np.hstack([view.targets_pre, z + 0.02]))
+    plotter.add_mesh(pre, color="black", point_size=10, render_points_as_spheres=True)
+    act = np.hstack([view.targets, z + 0.04])
+    plotter.add_mesh(pv.PolyData(act), color="white", point_size=14, render_points_as_spheres=True)
+    plotter.add_arrows(act, np.hstack([view.directions, z]), mag=0.18 * view.half_mm, color="white")
     plotter.enable_parallel_projection()
-    path = Path(path)
-    plotter.screenshot(str(path))
+    plotter.camera_position = [(0.0, 0.0, 10 * view.half_mm), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0)]
+    plotter.camera.parallel_scale = 1.05 * view.half_mm
+    image = plotter.screenshot(return_img=True)
     plotter.close()
+    return np.asarray(image)
+
+
+def comparison_png(
+    views: list[MembraneView],
+    path: Path,
+    clim: tuple[float, float] | None = None,
+    size: int = 700,
+    title: str = "",
+) -> Path:
+    """Actuated membranes side by side on one colour scale (paper Fig. 4-7 e/f). Rank 0.
+
+    Each panel is a pyvista rendering (``render_panel``); matplotlib adds the titles, the
+    axes in mm and one shared colour bar.
+    """
+    from matplotlib import cm, colors
+
+    if clim is None:
+        lo = min(float(v.colour.min()) for v in views)
+        hi = max(float(v.colour.max()) for v in views)
+        clim = (lo, hi if hi > lo else lo + 1e-9)
+    n = len(views)
+    fig = _figure(4.6 * n + 0.9, 5.0)
+    axes = fig.subplots(1, n, squeeze=False)[0]
+    for ax, view in zip(axes, views, strict=True):
+        image = render_panel(view, clim, size)
+        e = 1.05 * view.half_mm
+        ax.imshow(image, extent=(-e, e, -e, e), interpolation="antialiased")
+        ax.set_title(view.title, fontsize=10)
+        ax.set_xlabel("x (mm)")
+    axes[0].set_ylabel("y (mm)")
+    sm = cm.ScalarMappable(norm=colors.Normalize(*clim), cmap="viridis")
+    fig.colorbar(sm, ax=list(axes), shrink=0.85, label=views[0].colour_label)
+    if title:
+        fig.suptitle(title, fontsize=12)
+    path = Path(path)
+    fig.savefig(path)
     return path
+
+
+def deformed_membrane_png(state: MembraneState, path: Path, title: str = "") -> Path | None:
+    """PNG of the actuated membrane coloured by the directional voltage-induced displacement,
+    with the deformed electrode boundary and the targets. Collective; rank 0 writes."""
+    view = membrane_view(state, title)
+    if state.comm.rank != 0:
+        return None
+    return comparison_png([view], path)
+
+
+# --------------------------------------------------------------------------------------
+# matplotlib pictures (rank 0)
+# --------------------------------------------------------------------------------------
+
+
+def _figure(w: float, h: float):
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(w, h), dpi=100, layout="constrained")
+
+
+def _targets_on(ax, points_mm: np.ndarray, directions: np.ndarray, length: float) -> None:
+    ax.plot(points_mm[:, 0], points_mm[:, 1], "o", ms=5, mfc="white", mec="red", zorder=5)
+    ax.quiver(
+        points_mm[:, 0],
+        points_mm[:, 1],
+        directions[:, 0] * length,
+        directions[:, 1] * length,
+        angles="xy",
+        scale_units="xy",
+        scale=1,
+        color="red",
+        width=0.008,
+        zorder=6,
+    )
+
+
+def fields_png(view: MembraneView, path: Path, title: str = "") -> Path:
+    """The Fig. 8 maps (six panels of ``FIELD_MAPS``) on the actuated membrane. Rank 0."""
+    from matplotlib.tri import Triangulation
+
+    tri, cell_of = view.triangles()
+    t = Triangulation(view.x[:, 0], view.x[:, 1], tri)
+    names = [n for n in FIELD_MAPS if n in view.cell_data]
+    ncol = 3
+    nrow = int(np.ceil(len(names) / ncol))
+    fig = _figure(4.2 * ncol, 3.7 * nrow + 0.3)
+    axes = fig.subplots(nrow, ncol, squeeze=False)
+    for ax, name in zip(axes.ravel(), names, strict=False):
+        values = view.cell_data[name][cell_of]
+        cmap = "inferno" if name.startswith("true_field") else "viridis"
+        pc = ax.tripcolor(t, facecolors=values, cmap=cmap, shading="flat", rasterized=True)
+        ax.tricontour(t, view.chi, levels=[0.5], colors="white", linewidths=0.8)
+        fig.colorbar(pc, ax=ax, shrink=0.85)
+        ax.set_title(FIELD_MAPS[name][0], fontsize=10)
+        ax.set_aspect("equal")
+        ax.set_xlim(-view.half_mm, view.half_mm)
+        ax.set_ylim(-view.half_mm, view.half_mm)
+        ax.tick_params(labelsize=8)
+    for ax in axes.ravel()[len(names) :]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("x (mm)", fontsize=9)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("y (mm)", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=12)
+    path = Path(path)
+    fig.savefig(path)
+    return path
+
+
+def _draw_mask(ax, mask, targets: bool = True) -> None:
+    """Electrode of a ``mask.Mask`` (mm) filled on the membrane square."""
+    from matplotlib.patches import PathPatch, Rectangle
+    from matplotlib.path import Path as MPath
+
+    a = mask.frame_half_mm
+    ax.add_patch(Rectangle((-a, -a), 2 * a, 2 * a, fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
+    rings = mask.rings
+    if rings:
+        verts = np.vstack(rings)
+        codes = np.concatenate(
+            [[MPath.MOVETO] + [MPath.LINETO] * (len(r) - 2) + [MPath.CLOSEPOLY] for r in rings]
+        )
+        ax.add_patch(PathPatch(MPath(verts, codes), fc=ELECTRODE_COLOUR, ec="k", lw=0.6))
+    ax.set_xlim(-1.04 * a, 1.04 * a)
+    ax.set_ylim(-1.04 * a, 1.04 * a)
+    ax.set_aspect("equal")
+
+
+def pattern_png(masks: list, directions: np.ndarray, path: Path, title: str = "") -> Path:
+    """The electrode pattern, one panel per ``mask.Mask`` (e.g. reference and prestretched
+    configuration, each in its own millimetres), with targets and directions. Rank 0."""
+    fig = _figure(4.6 * len(masks), 4.9)
+    axes = fig.subplots(1, len(masks), squeeze=False)[0]
+    for ax, m in zip(axes, masks, strict=True):
+        _draw_mask(ax, m)
+        _targets_on(ax, m.targets_mm, directions, 0.2 * m.frame_half_mm)
+        frac = m.area_mm2 / (2 * m.frame_half_mm) ** 2
+        ax.set_title(
+            f"{m.configuration} configuration\narea {m.area_mm2:.1f} mm² (fraction {frac:.3f})",
+            fontsize=10,
+        )
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+    if title:
+        fig.suptitle(title, fontsize=12)
+    path = Path(path)
+    fig.savefig(path)
+    return path
+
+
+def _pattern_ax(ax, grid, phi, half_mm: float, label: str = "") -> None:
+    """A small picture of ``{phi > 0}`` (reference configuration, mm)."""
+    X, Y = grid.X * 1e3, grid.Y * 1e3
+    ax.set_facecolor(MEMBRANE_COLOUR)
+    if np.any(phi > 0):
+        top = max(float(phi.max()), 1e-12) * 2
+        ax.contourf(X, Y, phi, levels=[0.0, top], colors=[ELECTRODE_COLOUR])
+        ax.contour(X, Y, phi, levels=[0.0], colors="k", linewidths=0.5)
+    ax.set_xlim(-half_mm, half_mm)
+    ax.set_ylim(-half_mm, half_mm)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    if label:
+        ax.set_title(label, fontsize=8)
+
+
+def history_png(
+    history: dict[str, np.ndarray],
+    snapshots: list[tuple[int, np.ndarray]],
+    grid,
+    half_mm: float,
+    path: Path,
+    area_target: float | None = None,
+    title: str = "",
+) -> Path:
+    """Objective, area fraction and Lagrange multiplier against iteration, with a strip of
+    the pattern at a few iterations (paper Fig. 4-7 d). Rank 0.
+
+    Args:
+        history: Columns of ``history.csv`` (``iteration``, ``objective_mm``,
+            ``area_fraction``, ``lagrange_multiplier``).
+        snapshots: ``(iteration, phi)`` pairs to show in the strip (at most 6 are used).
+    """
+    it = history["iteration"]
+    nstrip = min(len(snapshots), 6)
+    fig = _figure(9.0, 7.6 if nstrip else 6.0)
+    nrows = 4 if nstrip else 3
+    gs = fig.add_gridspec(nrows, max(nstrip, 1), height_ratios=[1, 1, 1, 1.25][:nrows])
+    rows = [
+        ("objective_mm", "objective J (mm)", "C0"),
+        ("area_fraction", "area fraction", "C1"),
+        ("lagrange_multiplier", "Lagrange multiplier", "C2"),
+    ]
+    first = None
+    for r, (key, label, colour) in enumerate(rows):
+        ax = fig.add_subplot(gs[r, :], sharex=first)
+        first = first or ax
+        if r == 2:
+            ax.set_xlabel("iteration")
+        ax.plot(it, history[key], color=colour, lw=1.5)
+        if key == "area_fraction" and area_target is not None:
+            ax.axhline(area_target, color="k", ls="--", lw=0.8, label=f"target {area_target:g}")
+            ax.legend(fontsize=8, loc="best")
+        ax.set_ylabel(label, fontsize=9)
+        ax.grid(alpha=0.3)
+        if r < 2:
+            ax.tick_params(labelbottom=False)
+        for k, _ in snapshots[:nstrip] if key == "objective_mm" else []:
+            ax.axvline(k, color="0.6", lw=0.6, ls=":")
+    if nstrip:
+        pick = np.unique(np.linspace(0, len(snapshots) - 1, nstrip).round().astype(int))
+        for c, i in enumerate(pick):
+            k, phi = snapshots[i]
+            ax = fig.add_subplot(gs[3, c])
+            _pattern_ax(ax, grid, phi, half_mm, f"iteration {k}")
+    if title:
+        fig.suptitle(title, fontsize=12)
+    path = Path(path)
+    fig.savefig(path)
+    return path
+
+
+def _frame(grid, phi, half_mm: float, label: str, size: int) -> np.ndarray:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(size / 100, size / 100), dpi=100)
+    ax = fig.add_axes([0.02, 0.02, 0.96, 0.88])
+    _pattern_ax(ax, grid, phi, half_mm)
+    fig.text(0.5, 0.95, label, ha="center", va="center", fontsize=10)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def animation(
+    frames: list[tuple[str, np.ndarray]],
+    grid,
+    half_mm: float,
+    gif: Path,
+    mp4: Path | None = None,
+    fps: float = 8.0,
+    size: int = 400,
+    max_frames: int = 150,
+) -> list[Path]:
+    """Evolution animation of the pattern (paper videos S1-S3): a GIF, and an MP4 when
+    imageio has a video writer (imageio-ffmpeg or PyAV); rank 0.
+
+    Args:
+        frames: ``(label, phi)`` per frame; subsampled to at most ``max_frames``, keeping
+            the first and last.
+        size: Frame width and height in pixels (a multiple of 16 suits video codecs).
+
+    Returns:
+        The files written.
+    """
+    import imageio.v3 as iio
+
+    if len(frames) > max_frames:
+        keep = np.unique(np.linspace(0, len(frames) - 1, max_frames).round().astype(int))
+        frames = [frames[i] for i in keep]
+    images = np.stack([_frame(grid, phi, half_mm, label, size) for label, phi in frames])
+    # hold the final design for a second
+    hold = max(1, int(fps))
+    images = np.concatenate([images, np.repeat(images[-1:], hold, axis=0)])
+    gif = Path(gif)
+    iio.imwrite(gif, images, extension=".gif", duration=int(1000 / fps), loop=0)
+    written = [gif]
+    if mp4 is not None:
+        try:
+            iio.imwrite(Path(mp4), images, extension=".mp4", fps=fps)
+            written.append(Path(mp4))
+        except Exception as err:  # noqa: BLE001 - any missing backend: skip the video
+            Path(mp4).unlink(missing_ok=True)
+            log.info("no MP4 written (no video writer: pip install imageio-ffmpeg): %s", err)
+    return written

@@ -195,4 +195,9 @@ def optimize_case(
                 + (f"; conforming mesh {conforming:.4f} mm" if conforming is not None else "")
             )
             print(f"files in {out}/: history.csv levelset.npz result.json checkpoint.npz")
+    # pictures, field maps + XDMF, animation and masks (collective; rank 0 writes)
+    from dea_fenicsx.report import produce
+
+    comm.barrier()
+    produce(problem, out, phi=result.phi)
     return record

@@ -1,0 +1,300 @@
+"""Fabrication masks of the electrode: closed polylines in millimetres, as SVG and DXF.
+
+The electrodes are painted on the prestretched membrane (paper Section VI-B), so by default
+the outline is mapped from the reference configuration by ``x = X + u_pre(X)``; for the
+rigid-frame equibiaxial prestretch that is ``lambda_p X`` (see ``prestretch_map``). Outer
+boundaries are counter-clockwise, holes separate clockwise closed polylines. A minimum
+feature size removes electrode slivers and islands, and gaps and holes, narrower than it
+(morphological opening then closing of the signed distance function).
+
+DXF layers: ``ELECTRODE`` (outer boundaries), ``HOLES`` (holes), ``FRAME`` (the membrane's
+edge, i.e. the inner edge of the frame) and ``TARGETS`` (small crosses at the target points).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dea_fenicsx import levelset
+from dea_fenicsx.config import Config
+
+log = logging.getLogger(__name__)
+
+CONFIGURATIONS = ("prestretched", "reference")
+Mapping = Callable[[np.ndarray], np.ndarray]
+
+
+def ring_area(r: np.ndarray) -> float:
+    """Signed (shoelace) area of a closed ring ``(k, 2)``: positive counter-clockwise."""
+    x, y = r[:, 0], r[:, 1]
+    return 0.5 * float(np.sum(x[:-1] * y[1:] - x[1:] * y[:-1]))
+
+
+def signed_distance(phi: np.ndarray, grid: levelset.Grid) -> np.ndarray:
+    """Signed distance (m) of the grid nodes to the marching-squares contour of ``phi``.
+
+    The contour segments are sampled every 1/20 grid spacing and the nearest sample found
+    with a k-d tree (error below 1/40 of a spacing). Unlike fast marching this has no
+    first-order error next to the contour, which matters when a level set is shifted by
+    less than a spacing. Contour pieces along the edge of the grid are not boundaries of
+    features (the electrode runs up to the frame) and are left out.
+    """
+    from scipy.spatial import cKDTree
+
+    phi = grid.check(phi)
+    far = float(np.hypot(grid.x[-1] - grid.x[0], grid.y[-1] - grid.y[0]))
+    rings = levelset.contours(phi, grid)
+    a = np.vstack([r[:-1] for r in rings]) if rings else np.zeros((0, 2))
+    b = np.vstack([r[1:] for r in rings]) if rings else np.zeros((0, 2))
+    h = min(grid.dx, grid.dy)
+    edge = np.zeros(len(a), dtype=bool)
+    for k, (lo, hi) in enumerate(((grid.x[0], grid.x[-1]), (grid.y[0], grid.y[-1]))):
+        for v in (lo, hi):
+            edge |= (np.abs(a[:, k] - v) < 1e-9 * h) & (np.abs(b[:, k] - v) < 1e-9 * h)
+    a, b = a[~edge], b[~edge]
+    if len(a) == 0:
+        return np.where(phi > 0, far, -far)
+    n = np.maximum(1, np.ceil(20 * np.linalg.norm(b - a, axis=1) / h).astype(int))
+    seg = np.repeat(np.arange(len(a)), n + 1)
+    t = np.concatenate([np.linspace(0.0, 1.0, k + 1) for k in n])
+    samples = a[seg] + t[:, None] * (b - a)[seg]
+    dist, _ = cKDTree(samples).query(np.column_stack([grid.X.ravel(), grid.Y.ravel()]))
+    return np.where(phi > 0, 1.0, -1.0) * dist.reshape(phi.shape)
+
+
+def opening(phi: np.ndarray, grid: levelset.Grid, radius: float) -> np.ndarray:
+    """Morphological opening of ``{phi > 0}`` by a disk of ``radius`` (m).
+
+    The eroded set ``{d > r}`` (``d`` the exact signed distance) is dilated by ``r`` through
+    its own signed distance ``d_E``. Nodes of the original set with
+    ``g = d_E + r + tol < 0`` (``tol`` a quarter grid spacing) take the value ``g``; all other
+    nodes keep ``phi``, so that the boundary stays exactly where it was wherever a disk of
+    radius ``r`` fits inside, and nothing is added.
+    """
+    if radius <= 0 or not np.any(phi > 0):
+        return phi
+    tol = 0.25 * min(grid.dx, grid.dy)
+    eroded = signed_distance(phi, grid) - radius
+    if not np.any(eroded > 0):
+        return np.minimum(phi, -tol)
+    g = signed_distance(eroded, grid) + radius + tol
+    return np.where((phi > 0) & (g < 0), g, phi)
+
+
+def open_close(phi: np.ndarray, grid: levelset.Grid, radius: float) -> np.ndarray:
+    """Remove features narrower than ``2 radius`` (m) from ``{phi > 0}``.
+
+    Opening removes electrode islands and slivers; closing (the opening of the complement)
+    fills holes and gaps. Parts of the boundary that no feature touches keep their place.
+    """
+    return -opening(-opening(phi, grid, radius), grid, radius)
+
+
+@dataclass
+class Mask:
+    """An electrode outline in millimetres, in one configuration."""
+
+    configuration: str
+    outers: list[np.ndarray] = field(default_factory=list)  # closed, counter-clockwise
+    holes: list[np.ndarray] = field(default_factory=list)  # closed, clockwise
+    frame_half_mm: float = 20.0
+    targets_mm: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    min_feature_mm: float = 0.0
+
+    @property
+    def area_mm2(self) -> float:
+        """Enclosed electrode area (mm^2): outer areas minus hole areas."""
+        return sum(abs(ring_area(r)) for r in self.outers) - sum(
+            abs(ring_area(r)) for r in self.holes
+        )
+
+    @property
+    def rings(self) -> list[np.ndarray]:
+        """All closed polylines, outer boundaries first."""
+        return self.outers + self.holes
+
+
+def homogeneous_map(prestretch: float) -> Mapping:
+    """``x = lambda_p X``: the prestretched configuration of the framed membrane."""
+    return lambda X: prestretch * np.asarray(X)
+
+
+def prestretch_map(state) -> Mapping:
+    """``x = X + u_pre(X)`` with the solved prestretched displacement of ``state``.
+
+    Collective: the returned function must be called on all ranks with the same points.
+    Points found in no cell (round-off at the edge) use the homogeneous prestretch.
+    """
+    from dolfinx import fem
+
+    from dea_fenicsx.post import point_values
+
+    if state.w_pre is None:
+        state.solve_prestretch()
+    u_pre = fem.Function(state.V)
+    u_pre.x.array[:] = state.w_pre[state.V_to_W]
+    lp = state.cfg.prestretch
+
+    def mapping(X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=float)
+        u = point_values(u_pre, X)[:, :2]
+        x = X + u
+        bad = ~np.all(np.isfinite(x), axis=1)
+        x[bad] = lp * X[bad]
+        return x
+
+    return mapping
+
+
+def electrode_mask(
+    grid: levelset.Grid,
+    phi: np.ndarray,
+    cfg: Config,
+    configuration: str = "prestretched",
+    min_feature_mm: float = 0.0,
+    mapping: Mapping | None = None,
+) -> Mask:
+    """The electrode ``{phi > 0}`` as closed polylines (mm) in ``configuration``.
+
+    Args:
+        grid, phi: The design (reference configuration, m).
+        cfg: The configuration (prestretch, membrane size, targets).
+        configuration: ``"prestretched"`` (default; where the electrode is painted) or
+            ``"reference"``.
+        min_feature_mm: Minimum feature size (mm, in the mask's configuration): electrode
+            parts and gaps narrower than it are removed; islands and holes of smaller area
+            than a disk of that diameter are dropped. 0 keeps the design as is.
+        mapping: Reference (m) -> prestretched (m) point map; default ``lambda_p X``. A
+            collective mapping (``prestretch_map``) must be used on all ranks.
+    """
+    if configuration not in CONFIGURATIONS:
+        raise ValueError(f"configuration must be one of {CONFIGURATIONS}, not {configuration!r}")
+    if min_feature_mm < 0:
+        raise ValueError(f"minimum feature size must be >= 0 mm, got {min_feature_mm}")
+    pre = configuration == "prestretched"
+    scale = cfg.prestretch if pre else 1.0
+    if mapping is None or not pre:
+        mapping = homogeneous_map(scale)
+    radius_ref = 0.5 * min_feature_mm * 1e-3 / scale
+    if radius_ref > 0:
+        phi = open_close(phi, grid, radius_ref)
+    min_area = np.pi * (0.5 * min_feature_mm) ** 2
+    polys = levelset.polygons(phi, grid)
+    # one call of the (possibly collective) mapping for all points
+    rings = [r for outer, hs in polys for r in [outer, *hs]]
+    sizes = [len(r) for r in rings]
+    pts = np.vstack(rings) if rings else np.zeros((0, 2))
+    mapped = mapping(pts) * 1e3 if len(pts) else pts
+    mapped_rings = np.split(mapped, np.cumsum(sizes)[:-1]) if rings else []
+    out = Mask(
+        configuration=configuration,
+        frame_half_mm=cfg.half * scale * 1e3,
+        targets_mm=np.array([t.point for t in cfg.targets]) * scale * 1e3,
+        min_feature_mm=min_feature_mm,
+    )
+    k = 0
+    dropped = 0
+    for _, hs in polys:
+        outer = mapped_rings[k]
+        holes = mapped_rings[k + 1 : k + 1 + len(hs)]
+        k += 1 + len(hs)
+        if min_area > 0 and abs(ring_area(outer)) < min_area:
+            dropped += 1
+            continue
+        outer = outer if ring_area(outer) > 0 else outer[::-1]
+        out.outers.append(outer)
+        for h in holes:
+            if min_area > 0 and abs(ring_area(h)) < min_area:
+                dropped += 1
+                continue
+            out.holes.append(h if ring_area(h) < 0 else h[::-1])
+    if dropped:
+        log.debug("mask: dropped %d contours smaller than %g mm", dropped, min_feature_mm)
+    return out
+
+
+def write_svg(mask: Mask, path: Path) -> Path:
+    """SVG in millimetres (y up, as in the design), even-odd filled electrode, frame outline."""
+    a = mask.frame_half_mm
+    margin = 0.05 * a
+    size = 2 * (a + margin)
+
+    def coords(r: np.ndarray) -> str:
+        # SVG's y axis points down: flip, origin at the top-left corner of the view box
+        pts = [f"{x + a + margin:.4f},{a + margin - y:.4f}" for x, y in r[:-1]]
+        return "M " + " L ".join(pts) + " Z"
+
+    d = " ".join(coords(r) for r in mask.rings)
+    cross = 0.02 * a
+    marks = "".join(
+        f'<path d="M {x + a + margin - cross:.4f},{a + margin - y:.4f} h {2 * cross:.4f} '
+        f'M {x + a + margin:.4f},{a + margin - y - cross:.4f} v {2 * cross:.4f}" />'
+        for x, y in mask.targets_mm
+    )
+    svg = (
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{size:.4f}mm" height="{size:.4f}mm" '
+        f'viewBox="0 0 {size:.4f} {size:.4f}">\n'
+        f"  <title>electrode mask, {mask.configuration} configuration, mm; "
+        f"area {mask.area_mm2:.3f} mm^2</title>\n"
+        f'  <rect id="frame" x="{margin:.4f}" y="{margin:.4f}" width="{2 * a:.4f}" '
+        f'height="{2 * a:.4f}" fill="none" stroke="#888" stroke-width="{0.004 * a:.4f}" />\n'
+        f'  <path id="electrode" d="{d}" fill="black" fill-rule="evenodd" stroke="none" />\n'
+        f'  <g id="targets" stroke="red" stroke-width="{0.004 * a:.4f}" fill="none">{marks}</g>\n'
+        "</svg>\n"
+    )
+    path = Path(path)
+    path.write_text(svg)
+    return path
+
+
+def write_dxf(mask: Mask, path: Path) -> Path:
+    """DXF (R2010, millimetres) of the closed polylines on layers ELECTRODE and HOLES."""
+    import ezdxf
+
+    doc = ezdxf.new("R2010", setup=False)
+    doc.units = ezdxf.units.MM
+    doc.header["$MEASUREMENT"] = 1
+    for name, colour in (("ELECTRODE", 7), ("HOLES", 1), ("FRAME", 8), ("TARGETS", 3)):
+        doc.layers.add(name, color=colour)
+    msp = doc.modelspace()
+    for layer, rings in (("ELECTRODE", mask.outers), ("HOLES", mask.holes)):
+        for r in rings:
+            msp.add_lwpolyline(r[:-1].tolist(), close=True, dxfattribs={"layer": layer})
+    a = mask.frame_half_mm
+    msp.add_lwpolyline(
+        [(-a, -a), (a, -a), (a, a), (-a, a)], close=True, dxfattribs={"layer": "FRAME"}
+    )
+    c = 0.02 * a
+    for x, y in mask.targets_mm:
+        msp.add_line((x - c, y), (x + c, y), dxfattribs={"layer": "TARGETS"})
+        msp.add_line((x, y - c), (x, y + c), dxfattribs={"layer": "TARGETS"})
+    path = Path(path)
+    doc.saveas(path)
+    return path
+
+
+def read_dxf_area(path: Path) -> float:
+    """Electrode area (mm^2) of a mask DXF: closed ELECTRODE polylines minus HOLES."""
+    import ezdxf
+
+    doc = ezdxf.readfile(str(path))
+    total = 0.0
+    for e in doc.modelspace().query("LWPOLYLINE"):
+        if e.dxf.layer not in ("ELECTRODE", "HOLES") or not e.closed:
+            continue
+        pts = np.array([(p[0], p[1]) for p in e.get_points("xy")])
+        area = abs(ring_area(np.vstack([pts, pts[:1]])))
+        total += area if e.dxf.layer == "ELECTRODE" else -area
+    return total
+
+
+def write_masks(mask: Mask, folder: Path, stem: str = "mask") -> list[Path]:
+    """``stem.svg`` and ``stem.dxf`` in ``folder`` (call on one rank)."""
+    folder = Path(folder)
+    return [write_svg(mask, folder / f"{stem}.svg"), write_dxf(mask, folder / f"{stem}.dxf")]

@@ -1,0 +1,367 @@
+"""Everything a researcher looks at, from a run folder: ``dea-fenicsx report DIR``.
+
+``produce`` is called at the end of ``optimize`` and by ``report``; it writes to the run
+folder (rank 0; the solves and field computations are collective):
+
+============================  ==========================================================
+``config.json``               the resolved configuration (SI), so the run can be re-read
+``pattern.png``               electrode pattern, reference and prestretched configuration
+``deformed.png``              actuated membranes at the design voltage, optimised and
+                              intuitive side by side on one colour scale (Fig. 4-7 e/f)
+``fields.png``, ``fields.xdmf``  Fig. 8 maps of the optimised design; XDMF (+ .h5) with
+                              u, u_induced, lambda3, chi and the maps, for ParaView
+``history.png``               objective, area fraction, Lagrange multiplier vs iteration,
+                              with a strip of patterns (Fig. 4-7 d)
+``evolution.gif`` (``.mp4``)  the pattern over the iterations (videos S1-S3)
+``mask.svg``, ``mask.dxf``    fabrication mask, closed polylines in mm
+============================  ==========================================================
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from dea_fenicsx import checkpoint, levelset, mask, post, render
+from dea_fenicsx.config import Config, ConfigError, IntuitiveDesign, Target
+from dea_fenicsx.state import SolverDivergedError
+
+log = logging.getLogger(__name__)
+
+PARTS = ("pattern", "deformed", "fields", "history", "animation", "mask")
+CONFIG_FILE = "config.json"
+
+
+# --------------------------------------------------------------------------------------
+# The run folder
+# --------------------------------------------------------------------------------------
+
+
+def config_to_dict(cfg: Config) -> dict:
+    """The configuration as a JSON-able dictionary (SI units, ``Config`` field names)."""
+    return dataclasses.asdict(cfg)
+
+
+def config_from_dict(raw: dict) -> Config:
+    """Inverse of ``config_to_dict``."""
+    names = {f.name for f in dataclasses.fields(Config)}
+    d = {k: v for k, v in raw.items() if k in names}
+    try:
+        d["targets"] = tuple(
+            Target(point=tuple(t["point"]), direction=tuple(t["direction"])) for t in d["targets"]
+        )
+        i = d["intuitive"]
+        d["intuitive"] = IntuitiveDesign(
+            kind=i["kind"], point=tuple(i["point"]), normal=tuple(i["normal"]), radius=i["radius"]
+        )
+        return Config(**d)
+    except (KeyError, TypeError) as err:
+        raise ConfigError(f"{CONFIG_FILE}: incomplete or malformed ({err})") from err
+
+
+def read_config(run_dir: Path, config: str | None = None) -> Config:
+    """The configuration of a run folder.
+
+    ``config`` (a case name or TOML file) wins; otherwise ``config.json``; otherwise the
+    built-in case named in ``result.json``.
+    """
+    from dea_fenicsx import config as config_mod
+
+    run_dir = Path(run_dir)
+    if config is not None:
+        return config_mod.load(config)
+    if (run_dir / CONFIG_FILE).is_file():
+        try:
+            raw = json.loads((run_dir / CONFIG_FILE).read_text())
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"{run_dir / CONFIG_FILE}: not JSON ({err})") from err
+        return config_from_dict(raw)
+    result = run_dir / "result.json"
+    if result.is_file():
+        case = json.loads(result.read_text()).get("case")
+        if case in config_mod.BUILTIN_CASES:
+            log.warning("%s has no %s: using built-in %s", run_dir, CONFIG_FILE, case)
+            return config_mod.load(case)
+    raise ConfigError(
+        f"cannot tell the configuration of {run_dir}: no {CONFIG_FILE}; pass --config CASE_OR_TOML"
+    )
+
+
+def read_design(run_dir: Path) -> tuple[levelset.Grid, np.ndarray]:
+    """``levelset.npz`` of a run folder."""
+    path = Path(run_dir) / "levelset.npz"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no design in this folder (run 'dea-fenicsx optimize')")
+    return levelset.load_npz(path)
+
+
+def on_grid(grid_from: levelset.Grid, phi: np.ndarray, grid_to: levelset.Grid) -> np.ndarray:
+    """``phi`` on ``grid_to`` (resampled unless the grids agree)."""
+    if phi.shape == grid_to.shape and grid_from == grid_to:
+        return phi
+    return levelset.resample(grid_from, phi, grid_to)
+
+
+def read_history(run_dir: Path) -> dict[str, np.ndarray] | None:
+    """Columns of ``history.csv`` (None if missing or empty)."""
+    path = Path(run_dir) / "history.csv"
+    if not path.is_file():
+        return None
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+def read_snapshots(
+    run_dir: Path, grid: levelset.Grid, final: np.ndarray, history: dict | None, every: int = 5
+) -> list[tuple[int, np.ndarray]]:
+    """``(iteration, phi)`` of ``snapshots.npz`` (every ``every`` iterations from 0) plus
+    the final design at the last iteration."""
+    path = Path(run_dir) / "snapshots.npz"
+    out: list[tuple[int, np.ndarray]] = []
+    if path.is_file():
+        phis = checkpoint.read_npz(path).get("phi", np.zeros((0,)))
+        if phis.ndim == 3 and phis.shape[1:] == grid.shape:
+            out = [(every * i, p) for i, p in enumerate(phis)]
+    last = int(history["iteration"][-1]) if history is not None else (out[-1][0] if out else 0)
+    if not out or out[-1][0] != last or not np.array_equal(out[-1][1], final):
+        out.append((last, final))
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Producing the pictures
+# --------------------------------------------------------------------------------------
+
+
+def _solve(problem, phi, name: str) -> tuple[str, float]:
+    """Cold solve at the design voltage; on divergence keep the last converged state."""
+    try:
+        problem.solve(phi, warm=False)
+        note = ""
+    except SolverDivergedError as err:
+        note = f" (diverged; shown at {err.voltage_reached / 1e3:.3g} kV)"
+        log.warning("%s design: %s", name, err)
+    volts = problem.state.voltage / 1e3
+    j = -problem.state.objective() * 1e3
+    return f"{name}: J = {j:.3f} mm at {volts:.3g} kV{note}", j
+
+
+def produce(
+    problem,
+    out: Path,
+    phi: np.ndarray | None = None,
+    parts: tuple[str, ...] | None = None,
+    mask_configuration: str = "prestretched",
+    min_feature_mm: float = 0.0,
+    run_dir: Path | None = None,
+) -> dict[str, list[str]]:
+    """Write the pictures, fields, animation and masks of a design to ``out``.
+
+    Collective: call on all ranks; rank 0 writes.
+
+    Args:
+        problem: A built ``analysis.Problem`` of the run's configuration.
+        out: Folder for the files.
+        phi: The design on ``problem.grid``; default: ``run_dir/levelset.npz``.
+        parts: Subset of ``PARTS`` (default all).
+        mask_configuration: ``"prestretched"`` or ``"reference"`` for ``mask.svg/.dxf``.
+        min_feature_mm: Minimum feature size of the mask (mm, mask configuration).
+        run_dir: Folder with ``history.csv`` and ``snapshots.npz`` (default ``out``).
+
+    Returns:
+        part -> list of files written (names relative to ``out``).
+    """
+    comm: MPI.Comm = problem.state.comm
+    out = Path(out)
+    run_dir = Path(run_dir) if run_dir is not None else out
+    parts = tuple(PARTS if parts is None else parts)
+    unknown = set(parts) - set(PARTS)
+    if unknown:
+        raise ValueError(f"unknown report parts {sorted(unknown)}; choose from {PARTS}")
+    cfg = problem.cfg
+    grid = problem.grid
+    if phi is None:
+        g, p = read_design(run_dir)
+        phi = on_grid(g, p, grid)
+    rank0 = comm.rank == 0
+    if rank0:
+        out.mkdir(parents=True, exist_ok=True)
+        checkpoint.write_json(out / CONFIG_FILE, config_to_dict(cfg))
+    files: dict[str, list[str]] = {}
+    times: dict[str, float] = {}
+    directions = np.array([t.direction for t in cfg.targets])
+    pre_map = mask.prestretch_map(problem.state)  # collective
+
+    if "pattern" in parts or "mask" in parts:
+        t0 = time.perf_counter()
+        m_ref = mask.electrode_mask(grid, phi, cfg, "reference")
+        m_pre = mask.electrode_mask(grid, phi, cfg, "prestretched", mapping=pre_map)
+        if "pattern" in parts and rank0:
+            title = f"{cfg.name}: electrode pattern"
+            render.pattern_png([m_ref, m_pre], directions, out / "pattern.png", title)
+            files["pattern"] = ["pattern.png"]
+        if "mask" in parts:
+            if mask_configuration == "reference":
+                m = mask.electrode_mask(grid, phi, cfg, "reference", min_feature_mm)
+            elif min_feature_mm > 0:
+                m = mask.electrode_mask(
+                    grid, phi, cfg, "prestretched", min_feature_mm, mapping=pre_map
+                )
+            else:
+                m = m_pre
+            if rank0:
+                mask.write_masks(m, out)
+                files["mask"] = ["mask.svg", "mask.dxf"]
+                log.info(
+                    "mask (%s configuration, min feature %g mm): %d outlines, %d holes, "
+                    "area %.2f mm^2",
+                    m.configuration,
+                    min_feature_mm,
+                    len(m.outers),
+                    len(m.holes),
+                    m.area_mm2,
+                )
+        times["pattern+mask"] = time.perf_counter() - t0
+
+    if "deformed" in parts or "fields" in parts:
+        t0 = time.perf_counter()
+        title_int, j_int = _solve(problem, problem.intuitive(), "intuitive")
+        view_int = render.membrane_view(problem.state, title_int) if "deformed" in parts else None
+        title_opt, j_opt = _solve(problem, phi, "optimized")
+        if j_int:
+            title_int += f"  (alpha = {100 * (j_opt - j_int) / abs(j_int):+.1f} %)"
+            if view_int is not None:
+                view_int.title = title_int
+        maps = post.field_maps(problem.state) if "fields" in parts else {}
+        view_opt = render.membrane_view(problem.state, title_opt, cell_fields=maps)
+        times["solves"] = time.perf_counter() - t0
+        if "fields" in parts:
+            post.write_xdmf(problem.state, out / "fields.xdmf", fields=True)
+            files["fields"] = ["fields.png", "fields.xdmf", "fields.h5"]
+        if rank0:
+            t0 = time.perf_counter()
+            if "deformed" in parts:
+                render.comparison_png([view_opt, view_int], out / "deformed.png")
+                files["deformed"] = ["deformed.png"]
+            times["deformed.png"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            if "fields" in parts:
+                volts = problem.state.voltage / 1e3
+                render.fields_png(
+                    view_opt, out / "fields.png", f"{cfg.name}, optimized design at {volts:g} kV"
+                )
+            times["fields.png"] = time.perf_counter() - t0
+
+    if rank0 and ("history" in parts or "animation" in parts):
+        history = read_history(run_dir)
+        g_run, phi_run = grid, phi
+        if (run_dir / "levelset.npz").is_file():
+            g_run, phi_run = read_design(run_dir)
+        snaps = read_snapshots(run_dir, g_run, phi_run, history)
+        half = cfg.half * 1e3
+        if "history" in parts:
+            t0 = time.perf_counter()
+            if history is None:
+                log.warning("no history.csv in %s: no history.png", run_dir)
+            else:
+                render.history_png(
+                    history,
+                    snaps,
+                    g_run,
+                    half,
+                    out / "history.png",
+                    area_target=cfg.area_fraction,
+                    title=f"{cfg.name}: optimisation history",
+                )
+                files["history"] = ["history.png"]
+            times["history.png"] = time.perf_counter() - t0
+        if "animation" in parts:
+            t0 = time.perf_counter()
+            objective = {}
+            if history is not None:
+                its = history["iteration"].astype(int)
+                objective = dict(zip(its, history["objective_mm"], strict=True))
+            frames = []
+            for k, p in snaps:
+                label = f"{cfg.name}  iteration {k}"
+                if k in objective:
+                    label += f"  J = {objective[k]:.3f} mm"
+                frames.append((label, p))
+            written = render.animation(
+                frames, g_run, half, out / "evolution.gif", out / "evolution.mp4"
+            )
+            files["animation"] = [p.name for p in written]
+            times["evolution"] = time.perf_counter() - t0
+    comm.barrier()
+    files = comm.bcast(files, root=0)
+    for part, t in times.items():
+        log.debug("report: %s in %.2f s", part, t)
+    if rank0:
+        names = [n for fs in files.values() for n in fs]
+        log.info("wrote to %s/: %s", out, " ".join(names))
+    return files
+
+
+def report(
+    run_dir: Path,
+    config: str | None = None,
+    parts: tuple[str, ...] | None = None,
+    mask_configuration: str = "prestretched",
+    min_feature_mm: float = 0.0,
+    mesh_n: int | None = None,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> dict[str, list[str]]:
+    """Regenerate the pictures, fields, animation and masks of an existing run folder."""
+    from dea_fenicsx.analysis import Problem
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"{run_dir}: no such run folder")
+    cfg = read_config(run_dir, config)
+    if mesh_n is not None:
+        cfg = dataclasses.replace(cfg, mesh_n=mesh_n)
+    grid, phi = read_design(run_dir)
+    problem = Problem.build(cfg, comm)
+    phi = on_grid(grid, phi, problem.grid)
+    return produce(
+        problem,
+        run_dir,
+        phi,
+        parts=parts,
+        mask_configuration=mask_configuration,
+        min_feature_mm=min_feature_mm,
+    )
+
+
+def cmd_report(args) -> int:
+    """``report``: regenerate everything (or ``--only`` some parts) in a run folder."""
+    from dea_fenicsx import logs
+
+    comm = MPI.COMM_WORLD
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"{run_dir}: no such run folder")
+    logs.log_to(run_dir, comm)
+    if args.min_feature < 0:
+        raise ConfigError(f"--min-feature {args.min_feature}: must be >= 0 mm")
+    files = report(
+        run_dir,
+        config=args.config,
+        parts=tuple(args.only) if args.only else None,
+        mask_configuration="reference" if args.reference else "prestretched",
+        min_feature_mm=args.min_feature,
+        comm=comm,
+    )
+    if comm.rank == 0 and not args.quiet:
+        print(f"{run_dir}/: " + " ".join(n for fs in files.values() for n in fs))
+    return 0

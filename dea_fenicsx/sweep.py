@@ -1,0 +1,302 @@
+"""Parameter sweeps: ``dea-fenicsx sweep voltage RUN_DIR`` (paper Fig. 10) and the hook of
+``dea-fenicsx sweep area CASE`` (paper Fig. 5).
+
+The voltage sweep solves the optimised design of a run folder and its intuitive
+counterpart from 0 to ``--to`` kV, each voltage warm-started from the previous one. When
+the membrane loses stability (SNES fails even after step halving) the sweep of that design
+stops at the last converged voltage, which is recorded and reported. The improvement is
+``alpha(V) = (J_opt - J_int) / J_int`` (eq. 22) wherever both designs converged.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from dea_fenicsx import checkpoint
+from dea_fenicsx.config import ConfigError
+from dea_fenicsx.state import SolverDivergedError
+
+log = logging.getLogger(__name__)
+
+VOLTAGE_CSV = "sweep_voltage.csv"
+VOLTAGE_PNG = "sweep_voltage.png"
+VOLTAGE_JSON = "sweep_voltage.json"
+
+
+@dataclass
+class DesignSweep:
+    """Objective (mm) of one design against voltage (kV)."""
+
+    name: str
+    voltages_kV: list[float] = field(default_factory=list)
+    objective_mm: list[float] = field(default_factory=list)
+    snes_iterations: list[int] = field(default_factory=list)
+    stopped: str = ""  # why the sweep stopped early ("" when it reached the end)
+    last_converged_kV: float = 0.0
+
+
+def sweep_design(
+    problem, phi: np.ndarray, name: str, voltages: np.ndarray, step=None
+) -> DesignSweep:
+    """Solve one design at increasing ``voltages`` (V), warm-starting each from the last.
+
+    ``step(name, volts, objective_mm)`` is called after each converged voltage (progress).
+    Collective.
+    """
+    out = DesignSweep(name)
+    first = True
+    for v in voltages:
+        if v == 0.0:
+            j, its = 0.0, 0
+            problem.set_levelset(phi)
+        else:
+            try:
+                info = problem.solve(phi, voltage=float(v), warm=not first)
+            except SolverDivergedError as err:
+                reached = err.voltage_reached
+                if reached > (out.voltages_kV[-1] * 1e3 if out.voltages_kV else 0.0) + 1e-9:
+                    out.voltages_kV.append(reached / 1e3)
+                    out.objective_mm.append(-problem.state.objective() * 1e3)
+                    out.snes_iterations.append(int(err.iterations))
+                out.stopped = (
+                    f"{name} design: no equilibrium at {err.voltage_tried / 1e3:.4g} kV "
+                    f"({err.reason}); last converged voltage {reached / 1e3:.4g} kV"
+                )
+                break
+            first = False
+            j, its = -problem.state.objective() * 1e3, int(info.snes_iterations)
+        out.voltages_kV.append(float(v) / 1e3)
+        out.objective_mm.append(j)
+        out.snes_iterations.append(its)
+        if step is not None:
+            step(name, float(v), j)
+    out.last_converged_kV = out.voltages_kV[-1] if out.voltages_kV else 0.0
+    return out
+
+
+def improvement(opt: DesignSweep, ref: DesignSweep) -> list[dict]:
+    """Rows over the union of voltages: objective of each design (None where it did not
+    converge) and ``alpha_percent = 100 (J_opt - J_int) / |J_int|`` where both exist."""
+    a = dict(zip(np.round(opt.voltages_kV, 9), opt.objective_mm, strict=True))
+    b = dict(zip(np.round(ref.voltages_kV, 9), ref.objective_mm, strict=True))
+    rows = []
+    for v in sorted(set(a) | set(b)):
+        jo, ji = a.get(v), b.get(v)
+        alpha = None
+        if jo is not None and ji is not None and abs(ji) > 1e-12:
+            alpha = 100.0 * (jo - ji) / abs(ji)
+        rows.append(
+            {"voltage_kV": float(v), "optimized_mm": jo, "intuitive_mm": ji, "alpha_percent": alpha}
+        )
+    return rows
+
+
+def rows_csv(rows: list[dict]) -> str:
+    """CSV text of ``improvement`` rows (empty cells where a value is missing)."""
+    buf = io.StringIO()
+    keys = ["voltage_kV", "optimized_mm", "intuitive_mm", "alpha_percent"]
+    w = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: "" if r[k] is None else f"{r[k]:.10g}" for k in keys})
+    return buf.getvalue()
+
+
+def voltage_png(rows: list[dict], path: Path, title: str = "", notes: tuple[str, ...] = ()) -> Path:
+    """Directional displacement of both designs and alpha(V) against voltage (Fig. 10)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10.5, 4.4), dpi=100, layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    for key, label, style in (
+        ("optimized_mm", "optimized", "o-"),
+        ("intuitive_mm", "intuitive", "s--"),
+    ):
+        pts = [(r["voltage_kV"], r[key]) for r in rows if r[key] is not None]
+        if pts:
+            v, j = np.array(pts).T
+            ax1.plot(v, j, style, ms=4, label=label)
+            ax1.plot(v[-1:], j[-1:], "x", color="k", ms=8)
+    ax1.set_xlabel("voltage (kV)")
+    ax1.set_ylabel("directional displacement J (mm)")
+    ax1.grid(alpha=0.3)
+    ax1.legend()
+    pts = [(r["voltage_kV"], r["alpha_percent"]) for r in rows if r["alpha_percent"] is not None]
+    if pts:
+        v, a = np.array(pts).T
+        ax2.plot(v, a, "o-", color="C2", ms=4)
+    ax2.axhline(0.0, color="k", lw=0.6)
+    ax2.set_xlabel("voltage (kV)")
+    ax2.set_ylabel("improvement alpha (%)")
+    ax2.grid(alpha=0.3)
+    if notes:
+        ax1.set_title("x: last converged voltage", fontsize=9)
+        ax2.set_title("\n".join(notes), fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=12)
+    path = Path(path)
+    fig.savefig(path)
+    return path
+
+
+def sweep_voltage(
+    run_dir: Path,
+    to_kV: float = 8.0,
+    steps: int = 16,
+    config: str | None = None,
+    out: Path | None = None,
+    quiet: bool = False,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> dict:
+    """Voltage sweep of a run folder's optimised design and its intuitive counterpart.
+
+    Writes ``sweep_voltage.csv``, ``sweep_voltage.png`` and ``sweep_voltage.json`` to
+    ``out`` (default ``run_dir``); rank 0 writes, the solves are collective.
+
+    Returns:
+        The JSON summary: ``rows`` (``voltage_kV``, ``optimized_mm``, ``intuitive_mm``,
+        ``alpha_percent``), per design the ``last_converged_kV`` and ``stopped`` message.
+    """
+    from dea_fenicsx.analysis import Problem
+    from dea_fenicsx.report import on_grid, read_config, read_design
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"{run_dir}: no such run folder")
+    if not 0 < to_kV <= 100:
+        raise ConfigError(f"--to {to_kV}: must lie in (0, 100] kV")
+    if steps < 1:
+        raise ConfigError(f"--steps {steps}: must be at least 1")
+    out = Path(out) if out is not None else run_dir
+    cfg = read_config(run_dir, config)
+    grid, phi = read_design(run_dir)
+    problem = Problem.build(cfg, comm)
+    phi = on_grid(grid, phi, problem.grid)
+    voltages = np.linspace(0.0, to_kV * 1e3, steps + 1)
+    bar = None
+    if not quiet and comm.rank == 0:
+        from tqdm import tqdm
+
+        bar = tqdm(total=2 * steps, unit="V", desc="sweep voltage", dynamic_ncols=True)
+
+    def step(name: str, volts: float, j: float) -> None:
+        log.debug("sweep %s: %.4g kV -> %.5f mm", name, volts / 1e3, j)
+        if bar is not None and volts > 0:
+            bar.update(1)
+            bar.set_postfix(design=name, V=f"{volts / 1e3:.2f} kV", J=f"{j:.3f} mm")
+
+    sweeps = [
+        sweep_design(problem, phi, "optimized", voltages, step),
+        sweep_design(problem, problem.intuitive(), "intuitive", voltages, step),
+    ]
+    if bar is not None:
+        bar.close()
+    rows = improvement(*sweeps)
+    notes = tuple(s.stopped for s in sweeps if s.stopped)
+    for note in notes:
+        log.warning("%s", note)
+    summary = {
+        "case": cfg.name,
+        "to_kV": to_kV,
+        "steps": steps,
+        "rows": rows,
+        "designs": {
+            s.name: {"last_converged_kV": s.last_converged_kV, "stopped": s.stopped} for s in sweeps
+        },
+    }
+    if comm.rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        checkpoint.write_text(out / VOLTAGE_CSV, rows_csv(rows))
+        checkpoint.write_json(out / VOLTAGE_JSON, summary)
+        voltage_png(rows, out / VOLTAGE_PNG, f"{cfg.name}: voltage sweep", notes)
+        log.info("wrote to %s/: %s %s %s", out, VOLTAGE_CSV, VOLTAGE_PNG, VOLTAGE_JSON)
+    return summary
+
+
+def cmd_sweep_voltage(args) -> int:
+    """``sweep voltage``: the Fig. 10 sweep of a run folder."""
+    from dea_fenicsx import logs
+
+    comm = MPI.COMM_WORLD
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"{run_dir}: no such run folder")
+    logs.log_to(args.out or run_dir, comm)
+    summary = sweep_voltage(
+        run_dir,
+        to_kV=args.to,
+        steps=args.steps,
+        config=args.config,
+        out=args.out,
+        quiet=args.quiet,
+        comm=comm,
+    )
+    if comm.rank == 0 and not args.quiet:
+        print(f"{'kV':>7} {'optimized mm':>13} {'intuitive mm':>13} {'alpha %':>9}")
+        for r in summary["rows"]:
+            cells = [
+                f"{r['voltage_kV']:7.3f}",
+                *(
+                    f"{r[k]:13.4f}" if r[k] is not None else f"{'-':>13}"
+                    for k in ("optimized_mm", "intuitive_mm")
+                ),
+                f"{r['alpha_percent']:+9.2f}" if r["alpha_percent"] is not None else f"{'-':>9}",
+            ]
+            print(" ".join(cells))
+        for name, d in summary["designs"].items():
+            if d["stopped"]:
+                print(f"stopped early: {d['stopped']}")
+            else:
+                print(f"{name}: converged up to {d['last_converged_kV']:g} kV")
+        print(f"files in {args.out or run_dir}/: {VOLTAGE_CSV} {VOLTAGE_PNG} {VOLTAGE_JSON}")
+    return 0
+
+
+# --------------------------------------------------------------------------------------
+# Area sweep (paper Fig. 5): implemented by another module owner
+# --------------------------------------------------------------------------------------
+
+
+def sweep_area(case: str, fractions: list[float], out: Path, **options) -> dict:
+    """One optimisation per area fraction; the table and plot of Fig. 5.
+
+    Hook for ``dea-fenicsx sweep area CASE --fractions 0.2:0.5:0.05 --out DIR``: the CLI
+    calls ``cmd_sweep_area(args)`` with ``args.case``, ``args.fractions`` (the raw
+    ``start:stop:step`` string, see ``parse_fractions``), ``args.out``, ``args.max_iter``,
+    ``args.mesh``, ``args.quiet``, ``args.verbose``.
+    """
+    raise NotImplementedError("sweep area is not implemented yet")
+
+
+def parse_fractions(text: str) -> list[float]:
+    """``"0.2:0.5:0.05"`` (inclusive of the end) or ``"0.2,0.3,0.45"`` -> fractions."""
+    try:
+        if ":" in text:
+            start, stop, inc = (float(t) for t in text.split(":"))
+            if inc <= 0:
+                raise ValueError
+            values = list(np.arange(start, stop + 0.5 * inc, inc))
+        else:
+            values = [float(t) for t in text.split(",") if t.strip()]
+    except ValueError as err:
+        raise ConfigError(
+            f"--fractions {text!r}: give start:stop:step or a comma list, e.g. 0.2:0.5:0.05"
+        ) from err
+    if not values or not all(0 < f < 1 for f in values):
+        raise ConfigError(f"--fractions {text!r}: every fraction must lie in (0, 1)")
+    return [round(float(f), 12) for f in values]
+
+
+def cmd_sweep_area(args) -> int:
+    """``sweep area``: one optimisation per area fraction (Fig. 5)."""
+    fractions = parse_fractions(args.fractions)
+    out = Path(args.out) if args.out is not None else Path("runs") / f"{args.case}_area"
+    sweep_area(args.case, fractions, out, max_iter=args.max_iter, mesh=args.mesh, quiet=args.quiet)
+    return 0
