@@ -1409,6 +1409,8 @@ def benchmark(
         "extend_nearest_median_s": float(np.median(ext_near)),
         "smoothed_area_and_gradient_median_s": float(np.median(area)),
         "exact_area_median_s": float(np.median(ex_area)),
+        # derived: the same iteration when the reinitialisation is due every 5th iteration
+        "derived_reinit_every_5_s": float(np.median(hj)) + float(np.median(ri)) / 5.0,
     }
 
 
