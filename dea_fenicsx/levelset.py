@@ -1359,19 +1359,24 @@ def benchmark(
     timed separately, as are :func:`extend_velocity` and the area evaluations.
 
     Returns:
-        A JSON-serialisable dict; times in seconds (``median_s``/``min_s`` for the iteration).
+        A JSON-serialisable dict; times in seconds (``median_s``/``min_s`` wall-clock and
+        ``median_cpu_s``/``min_cpu_s`` process CPU time of the iteration).
     """
     grid, phi, vn = _benchmark_design(int(n))
     vn = extend_velocity(vn, phi, grid)
     eps = 1.5 * grid.h
 
-    def timeit(fn, k: int) -> list[float]:
+    cpu: list[float] = []
+
+    def timeit(fn, k: int, record_cpu: bool = False) -> list[float]:
         fn()  # warm-up
         ts = []
         for _ in range(max(1, k)):
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             fn()
             ts.append(time.perf_counter() - t0)
+            if record_cpu:
+                cpu.append(time.process_time() - c0)
         return ts
 
     def iteration() -> None:
@@ -1379,7 +1384,7 @@ def benchmark(
         if reinit:
             reinitialize(p, grid, band=band)
 
-    it = timeit(iteration, repeats)
+    it = timeit(iteration, repeats, record_cpu=True)
     k = max(1, min(repeats, 10))
     hj = timeit(lambda: evolve(phi, vn, grid, steps=substeps), k)
     ri = timeit(lambda: reinitialize(phi, grid, band=band), k)
@@ -1401,6 +1406,9 @@ def benchmark(
         "band_m": band,
         "median_s": med,
         "min_s": float(np.min(it)),
+        # CPU time of the process: insensitive to other processes competing for the cores
+        "median_cpu_s": float(np.median(cpu)),
+        "min_cpu_s": float(np.min(cpu)),
         "hj_substeps_median_s": float(np.median(hj)),
         "hj_per_substep_s": float(np.median(hj)) / max(1, substeps),
         "reinit_median_s": float(np.median(ri)),
