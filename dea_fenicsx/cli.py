@@ -288,7 +288,11 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from dea_fenicsx import logs
 
-    logs.configure(verbose=getattr(args, "verbose", False), quiet=getattr(args, "quiet", False))
+    logs.configure(
+        verbose=getattr(args, "verbose", False),
+        quiet=getattr(args, "quiet", False),
+        argv=sys.argv[1:] if argv is None else list(argv),
+    )
     from dea_fenicsx.config import ConfigError
     from dea_fenicsx.levelset import LevelSetFileError
     from dea_fenicsx.optimize import CheckpointError

@@ -17,14 +17,25 @@ from mpi4py import MPI
 LOGGER = "dea_fenicsx"
 LOG_FILE = "run.log"
 _FORMAT_FILE = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
+_COMMAND: list[str] | None = None  # the command line of this session (set by configure)
 
 
 def _loggers() -> list[logging.Logger]:
     return [logging.getLogger(LOGGER), logging.getLogger("py.warnings")]
 
 
-def configure(verbose: bool = False, quiet: bool = False, comm: MPI.Comm = MPI.COMM_WORLD) -> None:
-    """Console handler on rank 0 (stderr); nothing is logged on the other ranks."""
+def configure(
+    verbose: bool = False,
+    quiet: bool = False,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    argv: list[str] | None = None,
+) -> None:
+    """Console handler on rank 0 (stderr); nothing is logged on the other ranks.
+
+    ``argv`` (the arguments after ``dea-fenicsx``) is recorded at the top of ``run.log``.
+    """
+    global _COMMAND
+    _COMMAND = ["dea-fenicsx", *argv] if argv is not None else None
     level = logging.WARNING if quiet else (logging.DEBUG if verbose else logging.INFO)
     logging.captureWarnings(True)
     for logger in _loggers():
@@ -65,7 +76,7 @@ def log_to(folder: Path, comm: MPI.Comm = MPI.COMM_WORLD, argv: list[str] | None
         logger.setLevel(logging.DEBUG)
     from dea_fenicsx import __version__
 
-    cmd = " ".join(argv if argv is not None else sys.argv)
+    cmd = " ".join(argv if argv is not None else (_COMMAND or sys.argv))
     logging.getLogger(LOGGER).debug(
         "dea-fenicsx %s, %d process(es), %s: %s",
         __version__,

@@ -66,9 +66,17 @@ def gather_p1(state: MembraneState, fields: dict, cell_fields: dict | None = Non
             vals[n].append(val[n])
         for n in cell_fields:
             cvals[n].append(cval[n])
+    points, conn = np.concatenate(points), np.concatenate(conn)
     merged = {n: np.concatenate(v) for n, v in vals.items()}
     cmerged = {n: np.concatenate(v) for n, v in cvals.items()}
-    return np.concatenate(points), np.concatenate(conn), int(cell_types[0]), k, merged, cmerged
+    if len(gathered) > 1:
+        # vertices shared by several ranks appear once each: merge them (continuous fields)
+        scale = max(float(np.abs(points).max()), 1e-300)
+        key = np.round(points / scale * 1e9).astype(np.int64)
+        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        points, conn = points[first], inverse.reshape(-1)[conn]
+        merged = {n: v[first] for n, v in merged.items()}
+    return points, conn, int(cell_types[0]), k, merged, cmerged
 
 
 @dataclass
@@ -203,6 +211,13 @@ def render_panel(view: MembraneView, clim: tuple[float, float], size: int = 800)
     return np.asarray(image)
 
 
+def shared_clim(views: list[MembraneView]) -> tuple[float, float]:
+    """One colour range covering the colour fields of all views."""
+    lo = min(float(v.colour.min()) for v in views)
+    hi = max(float(v.colour.max()) for v in views)
+    return lo, hi if hi > lo else lo + 1e-9
+
+
 def comparison_png(
     views: list[MembraneView],
     path: Path,
@@ -217,10 +232,7 @@ def comparison_png(
     """
     from matplotlib import cm, colors
 
-    if clim is None:
-        lo = min(float(v.colour.min()) for v in views)
-        hi = max(float(v.colour.max()) for v in views)
-        clim = (lo, hi if hi > lo else lo + 1e-9)
+    clim = shared_clim(views) if clim is None else clim
     n = len(views)
     fig = _figure(4.6 * n + 0.9, 5.0)
     axes = fig.subplots(1, n, squeeze=False)[0]
@@ -425,13 +437,15 @@ def history_png(
     return path
 
 
-def _frame(grid, phi, half_mm: float, label: str, size: int) -> np.ndarray:
+def _frame(grid, phi, half_mm: float, label: str, size: int, targets=None) -> np.ndarray:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(size / 100, size / 100), dpi=100)
     ax = fig.add_axes([0.02, 0.02, 0.96, 0.88])
     _pattern_ax(ax, grid, phi, half_mm)
+    if targets is not None:
+        _targets_on(ax, targets[0], targets[1], 0.2 * half_mm)
     fig.text(0.5, 0.95, label, ha="center", va="center", fontsize=10)
     canvas = FigureCanvasAgg(fig)
     canvas.draw()
@@ -447,6 +461,7 @@ def animation(
     fps: float = 8.0,
     size: int = 400,
     max_frames: int = 150,
+    targets: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> list[Path]:
     """Evolution animation of the pattern (paper videos S1-S3): a GIF, and an MP4 when
     imageio has a video writer (imageio-ffmpeg or PyAV); rank 0.
@@ -455,6 +470,7 @@ def animation(
         frames: ``(label, phi)`` per frame; subsampled to at most ``max_frames``, keeping
             the first and last.
         size: Frame width and height in pixels (a multiple of 16 suits video codecs).
+        targets: ``(points (M, 2) mm, directions (M, 2))`` to mark on every frame.
 
     Returns:
         The files written.
@@ -464,7 +480,7 @@ def animation(
     if len(frames) > max_frames:
         keep = np.unique(np.linspace(0, len(frames) - 1, max_frames).round().astype(int))
         frames = [frames[i] for i in keep]
-    images = np.stack([_frame(grid, phi, half_mm, label, size) for label, phi in frames])
+    images = np.stack([_frame(grid, phi, half_mm, lab, size, targets) for lab, phi in frames])
     # hold the final design for a second
     hold = max(1, int(fps))
     images = np.concatenate([images, np.repeat(images[-1:], hold, axis=0)])
@@ -472,10 +488,17 @@ def animation(
     iio.imwrite(gif, images, extension=".gif", duration=int(1000 / fps), loop=0)
     written = [gif]
     if mp4 is not None:
+        import importlib.util
+
+        plugin = next((p for p in ("imageio_ffmpeg", "av") if importlib.util.find_spec(p)), None)
+        if plugin is None:
+            log.info("%s skipped: no video writer (pip install imageio-ffmpeg)", Path(mp4).name)
+            return written
         try:
-            iio.imwrite(Path(mp4), images, extension=".mp4", fps=fps)
+            kwargs = {"plugin": "pyav", "codec": "libx264"} if plugin == "av" else {}
+            iio.imwrite(Path(mp4), images, extension=".mp4", fps=fps, **kwargs)
             written.append(Path(mp4))
-        except Exception as err:  # noqa: BLE001 - any missing backend: skip the video
+        except Exception as err:  # noqa: BLE001 - a broken video backend must not stop a run
             Path(mp4).unlink(missing_ok=True)
-            log.info("no MP4 written (no video writer: pip install imageio-ffmpeg): %s", err)
+            log.warning("%s skipped: %s", Path(mp4).name, err)
     return written

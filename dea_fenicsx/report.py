@@ -222,7 +222,7 @@ def produce(
             if rank0:
                 mask.write_masks(m, out)
                 files["mask"] = ["mask.svg", "mask.dxf"]
-                log.info(
+                log.debug(
                     "mask (%s configuration, min feature %g mm): %d outlines, %d holes, "
                     "area %.2f mm^2",
                     m.configuration,
@@ -297,8 +297,14 @@ def produce(
                 if k in objective:
                     label += f"  J = {objective[k]:.3f} mm"
                 frames.append((label, p))
+            points = np.array([t.point for t in cfg.targets]) * 1e3
             written = render.animation(
-                frames, g_run, half, out / "evolution.gif", out / "evolution.mp4"
+                frames,
+                g_run,
+                half,
+                out / "evolution.gif",
+                out / "evolution.mp4",
+                targets=(points, directions),
             )
             files["animation"] = [p.name for p in written]
             times["evolution"] = time.perf_counter() - t0

@@ -251,9 +251,8 @@ def cmd_sweep_voltage(args) -> int:
             ]
             print(" ".join(cells))
         for name, d in summary["designs"].items():
-            if d["stopped"]:
-                print(f"stopped early: {d['stopped']}")
-            else:
+            # an early stop was logged as a warning (stderr, run.log)
+            if not d["stopped"]:
                 print(f"{name}: converged up to {d['last_converged_kV']:g} kV")
         print(f"files in {args.out or run_dir}/: {VOLTAGE_CSV} {VOLTAGE_PNG} {VOLTAGE_JSON}")
     return 0

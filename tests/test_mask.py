@@ -1,0 +1,120 @@
+"""Fabrication masks: closed polylines in mm, DXF read back with ezdxf, minimum feature size."""
+
+import xml.etree.ElementTree as ET
+
+import ezdxf
+import numpy as np
+import pytest
+
+from dea_fenicsx import config, levelset, mask
+
+CFG = config.load("case1")
+
+
+def _design(grid):
+    """Electrode on most of the membrane, with a big and a small hole, a small island inside
+    the big hole and a thin sliver sticking out of the electrode into the big hole."""
+    X, Y = grid.X, grid.Y
+    body = levelset.intersection(0.015 - np.abs(X), 0.015 - np.abs(Y))  # 30 x 30 mm square
+    big_hole = np.hypot(X - 0.005, Y) - 0.006  # positive outside the hole
+    small_hole = np.hypot(X + 0.009, Y + 0.009) - 0.0004
+    island = 0.0004 - np.hypot(X - 0.007, Y - 0.002)
+    sliver = levelset.intersection(0.0002 - np.abs(Y + 0.003), 0.004 - np.abs(X - 0.002))
+    phi = levelset.intersection(body, big_hole, small_hole)
+    return levelset.union(phi, island, sliver)
+
+
+@pytest.fixture(scope="module")
+def grid():
+    return levelset.Grid.square(0.02, 161)
+
+
+def test_dxf_area_matches_design_area_times_prestretch_squared(grid, tmp_path):
+    phi = _design(grid)
+    area_ref_mm2 = levelset.exact_area(phi, grid) * 1e6
+    for configuration, ratio in (("prestretched", CFG.prestretch**2), ("reference", 1.0)):
+        m = mask.electrode_mask(grid, phi, CFG, configuration)
+        path = mask.write_dxf(m, tmp_path / f"{configuration}.dxf")
+        area = mask.read_dxf_area(path)
+        assert area == pytest.approx(area_ref_mm2 * ratio, rel=0.01)
+        # exact, in fact: the same marching-squares polygons as exact_area
+        assert area == pytest.approx(area_ref_mm2 * ratio, rel=1e-9)
+        doc = ezdxf.readfile(path)
+        assert doc.units == ezdxf.units.MM
+        polylines = list(doc.modelspace().query("LWPOLYLINE"))
+        assert all(p.closed for p in polylines)
+        layers = [p.dxf.layer for p in polylines]
+        # the body with the sliver, the island; the two holes as separate contours; the frame
+        assert layers.count("ELECTRODE") == 2 and layers.count("HOLES") == 2
+        assert layers.count("FRAME") == 1
+        frame = next(p for p in polylines if p.dxf.layer == "FRAME")
+        xy = np.array([(q[0], q[1]) for q in frame.get_points("xy")])
+        assert np.abs(xy).max() == pytest.approx(20.0 * np.sqrt(ratio))
+
+
+def test_holes_are_clockwise_outers_counter_clockwise(grid):
+    m = mask.electrode_mask(grid, _design(grid), CFG)
+    assert all(mask.ring_area(r) > 0 for r in m.outers)
+    assert all(mask.ring_area(r) < 0 for r in m.holes)
+    assert all(np.array_equal(r[0], r[-1]) for r in m.rings)
+
+
+def test_min_feature_removes_slivers_islands_and_small_holes(grid, tmp_path):
+    phi = _design(grid)
+    m0 = mask.electrode_mask(grid, phi, CFG, "reference")
+    m1 = mask.electrode_mask(grid, phi, CFG, "reference", min_feature_mm=1.0)
+    assert (len(m0.outers), len(m0.holes)) == (2, 2)
+    # island (0.8 mm) and small hole (0.8 mm) gone, sliver (0.4 mm wide) shaved off
+    assert (len(m1.outers), len(m1.holes)) == (1, 1)
+    body = 30.0**2 - np.pi * 6.0**2
+    assert m1.area_mm2 == pytest.approx(body, rel=2e-3)
+    # the sliver's 6.2 mm x 0.4 mm peninsula into the big hole is gone (island and small
+    # hole have the same area and cancel)
+    peninsula = 0.4 * (6.0 - (5.0 - np.sqrt(6.0**2 - 3.0**2)))
+    assert m0.area_mm2 - m1.area_mm2 == pytest.approx(peninsula, abs=0.3)
+    # the boundary of features larger than the minimum stays where it was (only the convex
+    # corners of the square are rounded, by at most (4 - pi) r^2 each)
+    outer1 = max(m1.outers, key=lambda r: abs(mask.ring_area(r)))
+    corners = 4 * (4 - np.pi) * 0.5**2
+    assert 30.0**2 - corners <= abs(mask.ring_area(outer1)) <= 30.0**2 + 1e-9
+    # in the prestretched configuration the size is measured there: 3 mm there = 1 mm here
+    m3 = mask.electrode_mask(grid, phi, CFG, "prestretched", min_feature_mm=3.0)
+    assert (len(m3.outers), len(m3.holes)) == (1, 1)
+    assert m3.area_mm2 == pytest.approx(m1.area_mm2 * 9, rel=1e-9)
+    # without small features the mask does not change
+    smooth = levelset.intersection(0.015 - np.abs(grid.X), 0.015 - np.abs(grid.Y))
+    a = mask.electrode_mask(grid, smooth, CFG, min_feature_mm=2.0).area_mm2
+    assert a == pytest.approx(mask.electrode_mask(grid, smooth, CFG).area_mm2, rel=1e-12)
+
+
+def test_svg_is_millimetres_and_even_odd(grid, tmp_path):
+    m = mask.electrode_mask(grid, _design(grid), CFG)
+    path = mask.write_svg(m, tmp_path / "mask.svg")
+    root = ET.parse(path).getroot()
+    width = root.get("width")
+    assert width.endswith("mm") and float(width[:-2]) == pytest.approx(2 * 60 * 1.05)
+    ns = {"s": "http://www.w3.org/2000/svg"}
+    electrode = root.find("s:path[@id='electrode']", ns)
+    assert electrode.get("fill-rule") == "evenodd"
+    assert electrode.get("d").count("M ") == len(m.rings) == 4
+
+
+def test_prestretch_map_is_the_solved_prestretch():
+    """x = X + u_pre(X) from the solved state equals lambda_p X (homogeneous frame)."""
+    from dea_fenicsx.analysis import Problem
+
+    cfg = config.replace(CFG, mesh_n=8)
+    problem = Problem.build(cfg)
+    mapping = mask.prestretch_map(problem.state)
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-0.02, 0.02, size=(50, 2))
+    X[:4] = [[-0.02, -0.02], [0.02, 0.0], [0.0, 0.02], [0.013, -0.02]]  # on the frame too
+    np.testing.assert_allclose(mapping(X), cfg.prestretch * X, atol=1e-12)
+
+
+def test_bad_options():
+    grid = levelset.Grid.square(0.02, 21)
+    with pytest.raises(ValueError, match="configuration"):
+        mask.electrode_mask(grid, -grid.X, CFG, "deformed")
+    with pytest.raises(ValueError, match="minimum feature"):
+        mask.electrode_mask(grid, -grid.X, CFG, min_feature_mm=-1)

@@ -1,0 +1,151 @@
+"""Field maps (Fig. 8) against closed-form principal values, XDMF content, and the pictures."""
+
+import xml.etree.ElementTree as ET
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+import ufl
+
+from dea_fenicsx import config, levelset, post, render
+from dea_fenicsx.analysis import Problem
+from dea_fenicsx.report import produce
+
+CFG = config.replace(config.load("case1"), mesh_n=8)
+
+
+def _energy(l1, l2, l3, chi, E, mu=45e3, kappa=2.35e6, eps=4.0e-11):
+    """Neo-Hookean + electrical Gibbs energy in principal stretches (paper eq. 7-10)."""
+    J = l1 * l2 * l3
+    I1bar = (l1**2 + l2**2 + l3**2) / J ** (2 / 3)
+    return mu / 2 * (I1bar - 3) + kappa / 2 * (J - 1) ** 2 - 0.5 * eps * chi * l1 * l2 / l3 * E**2
+
+
+def _principal_nominal_stress(l1, l2, l3, chi, E, h=1e-6):
+    """``s_i = dW/dlambda_i`` by central differences."""
+    s1 = (_energy(l1 + h, l2, l3, chi, E) - _energy(l1 - h, l2, l3, chi, E)) / (2 * h)
+    s2 = (_energy(l1, l2 + h, l3, chi, E) - _energy(l1, l2 - h, l3, chi, E)) / (2 * h)
+    return s1, s2
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return Problem.build(CFG)
+
+
+def test_field_maps_of_a_homogeneous_state(problem):
+    """Full electrode in the rigid frame: the state stays homogeneous, lambda = 3."""
+    full = np.full(problem.grid.shape, 0.01)
+    problem.solve(full, voltage=6e3, warm=False)
+    lam3 = problem.state.w.x.array[problem.state.L_to_W]
+    assert np.ptp(lam3) < 1e-9
+    l3 = float(lam3[0])
+    maps = {k: f.x.array for k, f in post.field_maps(problem.state).items()}
+    np.testing.assert_allclose(maps["strain_max"], 2.0, atol=1e-10)
+    np.testing.assert_allclose(maps["strain_min"], 2.0, atol=1e-10)
+    np.testing.assert_allclose(maps["thickness_strain"], l3 - 1, atol=1e-12)
+    E = 6e3 / CFG.thickness
+    np.testing.assert_allclose(maps["true_field_MV_m"], E / l3 * 1e-6, rtol=1e-12)
+    s1, _ = _principal_nominal_stress(3.0, 3.0, l3, 1.0, E)
+    np.testing.assert_allclose(maps["stress_max_kPa"], s1 * 1e-3, rtol=1e-5)
+    np.testing.assert_allclose(maps["stress_min_kPa"], s1 * 1e-3, rtol=1e-5)
+
+
+def test_field_maps_match_principal_values_of_a_general_state(problem):
+    """Intuitive design at 6 kV: principal strains from numpy eigenvalues of C and principal
+    nominal stresses dW/dlambda_i (finite differences of the energy in principal stretches)
+    agree with the UFL maps cell by cell."""
+    problem.solve(problem.intuitive(), warm=False)
+    st = problem.state
+    F = st.F
+    comp = {
+        f"F{i}{j}": post.cellwise(st, F[i, j], f"F{i}{j}").x.array for i in (0, 1) for j in (0, 1)
+    }
+    _, lam3 = ufl.split(st.w)
+    l3 = post.cellwise(st, lam3, "l3").x.array
+    chi = post.cellwise(st, st.chi, "chi").x.array
+    F2 = np.stack(
+        [np.stack([comp["F00"], comp["F01"]], -1), np.stack([comp["F10"], comp["F11"]], -1)], -2
+    )
+    C = np.einsum("nki,nkj->nij", F2, F2)
+    w, _ = np.linalg.eigh(C)
+    l_min, l_max = np.sqrt(w[:, 0]), np.sqrt(w[:, 1])
+    maps = {k: f.x.array for k, f in post.field_maps(st).items()}
+    np.testing.assert_allclose(maps["strain_max"], l_max - 1, atol=1e-10)
+    np.testing.assert_allclose(maps["strain_min"], l_min - 1, atol=1e-10)
+    E = CFG.voltage / CFG.thickness
+    s_a, s_b = _principal_nominal_stress(l_max, l_min, l3, chi, E)
+    tol = 1e-5 * np.abs(s_a).max()
+    np.testing.assert_allclose(maps["stress_max_kPa"] * 1e3, np.maximum(s_a, s_b), atol=tol)
+    np.testing.assert_allclose(maps["stress_min_kPa"] * 1e3, np.minimum(s_a, s_b), atol=tol)
+    np.testing.assert_allclose(maps["true_field_MV_m"], chi * E / l3 * 1e-6, rtol=1e-12)
+    # the electrode side is thinner, so the true field exceeds the nominal field
+    assert maps["true_field_MV_m"].max() > E * 1e-6
+
+
+def test_xdmf_has_state_and_maps(problem, tmp_path):
+    problem.solve(problem.intuitive(), warm=False)
+    post.write_xdmf(problem.state, tmp_path / "f.xdmf", fields=True)
+    attributes = ET.parse(tmp_path / "f.xdmf").iter("Attribute")
+    names = {a.get("Name"): a.get("Center") for a in attributes}
+    assert names["u_mm"] == "Node" and names["u_induced_mm"] == "Node" and names["chi"] == "Node"
+    assert names["lambda3"] == "Cell"
+    assert set(post.FIELD_MAPS) <= set(names)
+    assert (tmp_path / "f.h5").stat().st_size > 1000
+
+
+def _fake_run(tmp_path, problem):
+    """A run folder without running the optimiser: a design, a history and snapshots."""
+    grid = problem.grid
+    phi = levelset.union(-(grid.X + 0.004), 0.006 - np.hypot(grid.X - 0.01, grid.Y))
+    levelset.save_npz(tmp_path / "levelset.npz", grid, phi)
+    head = "iteration,objective_mm,area_fraction,lagrange_multiplier,penalty,snes_iterations"
+    rows = [head + ",step_s"]
+    rows += [f"{k},{1 + 0.1 * k},{0.45 + 0.01 / (k + 1)},{-0.01 * k},1.0,3,0.1" for k in range(11)]
+    (tmp_path / "history.csv").write_text("\n".join(rows) + "\n")
+    snaps = np.array([-grid.X, -(grid.X + 0.002), phi])
+    np.savez(tmp_path / "snapshots.npz", phi=snaps)
+    return phi
+
+
+def test_produce_writes_every_picture(problem, tmp_path):
+    phi = _fake_run(tmp_path, problem)
+    files = produce(problem, tmp_path, phi)
+    expected = {
+        "pattern": ["pattern.png"],
+        "mask": ["mask.svg", "mask.dxf"],
+        "fields": ["fields.png", "fields.xdmf", "fields.h5"],
+        "deformed": ["deformed.png"],
+        "history": ["history.png"],
+        "animation": ["evolution.gif"],
+    }
+    for part, names in expected.items():
+        assert set(names) <= set(files[part]), part
+    for name in ("pattern.png", "deformed.png", "fields.png", "history.png"):
+        image = iio.imread(tmp_path / name)
+        assert image.shape[0] > 300 and image.shape[1] > 300, name
+        assert image[..., :3].std() > 20, f"{name} looks blank"
+    deformed = iio.imread(tmp_path / "deformed.png")
+    assert deformed.shape[1] > 1.6 * deformed.shape[0]  # two panels side by side
+    gif = iio.imread(tmp_path / "evolution.gif", index=None)
+    assert gif.shape[0] >= 3 and gif.shape[1:3] == (400, 400)
+    assert (tmp_path / "config.json").is_file()
+
+
+def test_shared_colour_scale():
+    def view(lo, hi):
+        return render.MembraneView(
+            title="",
+            x=np.zeros((2, 3)),
+            cells=np.zeros((0, 3), dtype=int),
+            cell_type=5,
+            colour=np.array([lo, hi]),
+            colour_label="c",
+            chi=np.zeros(2),
+            targets=np.zeros((1, 2)),
+            targets_pre=np.zeros((1, 2)),
+            directions=np.array([[1.0, 0.0]]),
+            half_mm=60.0,
+        )
+
+    assert render.shared_clim([view(-1.0, 2.0), view(0.5, 7.0)]) == (-1.0, 7.0)

@@ -1,0 +1,133 @@
+"""optimize -> pictures and masks; report, sweep voltage, quiet/verbose/run.log; mpirun -n 2."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dea_fenicsx import levelset, logs, mask
+from dea_fenicsx.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+PICTURES = ("pattern.png", "deformed.png", "fields.png", "history.png", "evolution.gif")
+FILES = (*PICTURES, "fields.xdmf", "fields.h5", "mask.svg", "mask.dxf", "config.json", "run.log")
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "case1"
+    args = ["optimize", "case1", "--max-iter", "3", "--mesh", "10", "--grid", "41"]
+    assert main([*args, "--out", str(out), "--quiet"]) == 0
+    logs.close_file()
+    return out
+
+
+def test_optimize_writes_pictures_masks_and_log(run_dir):
+    for name in FILES:
+        assert (run_dir / name).is_file(), name
+    log = (run_dir / "run.log").read_text()
+    assert "optimize case1 --max-iter 3" in log and "1 process(es)" in log
+    assert "wrote to" in log
+    cfg = json.loads((run_dir / "config.json").read_text())
+    assert cfg["mesh_n"] == 10 and cfg["grid_n"] == 41 and cfg["name"] == "case1"
+
+
+def test_report_regenerates_and_mask_options(run_dir, capsys):
+    for name in ("pattern.png", "mask.svg", "mask.dxf"):
+        (run_dir / name).unlink()
+    args = ["report", str(run_dir), "--only", "pattern", "mask", "--reference"]
+    assert main(args) == 0
+    assert (run_dir / "pattern.png").is_file() and (run_dir / "mask.svg").is_file()
+    assert "mask.dxf" in capsys.readouterr().out
+    grid, phi = levelset.load_npz(run_dir / "levelset.npz")
+    area = levelset.exact_area(phi, grid) * 1e6
+    assert mask.read_dxf_area(run_dir / "mask.dxf") == pytest.approx(area, rel=0.01)
+    # prestretched (default) with a minimum feature size, quietly
+    assert main(["report", str(run_dir), "--only", "mask", "--min-feature", "0.5", "-q"]) == 0
+    assert capsys.readouterr().out == ""
+    pre = mask.read_dxf_area(run_dir / "mask.dxf")
+    assert pre == pytest.approx(9 * area, rel=0.05)
+    logs.close_file()
+
+
+def test_report_errors(tmp_path, capsys):
+    assert main(["report", str(tmp_path / "nope")]) == 2
+    assert "no such run folder" in capsys.readouterr().err
+    assert main(["report", str(tmp_path)]) == 2  # empty folder: no config, no design
+    assert "config" in capsys.readouterr().err
+    logs.close_file()
+
+
+def test_sweep_voltage_csv_and_alpha(run_dir, capsys):
+    assert main(["sweep", "voltage", str(run_dir), "--to", "4", "--steps", "2", "-q"]) == 0
+    with open(run_dir / "sweep_voltage.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["voltage_kV"]) for r in rows] == [0.0, 2.0, 4.0]
+    for r in rows[1:]:
+        jo, ji, alpha = (float(r[k]) for k in ("optimized_mm", "intuitive_mm", "alpha_percent"))
+        assert ji > 0
+        assert alpha == pytest.approx(100 * (jo - ji) / ji)
+    assert float(rows[2]["intuitive_mm"]) > float(rows[1]["intuitive_mm"])
+    assert (run_dir / "sweep_voltage.png").stat().st_size > 10_000
+    logs.close_file()
+
+
+def test_sweep_voltage_stops_at_last_converged_voltage(run_dir, tmp_path, capsys):
+    out = tmp_path / "sweep"
+    args = ["sweep", "voltage", str(run_dir), "--to", "12", "--steps", "2", "--out", str(out)]
+    assert main(args) == 0
+    captured = capsys.readouterr()
+    assert "last converged voltage" in captured.err
+    summary = json.loads((out / "sweep_voltage.json").read_text())
+    for d in summary["designs"].values():
+        # the membrane loses stability between 6 and 12 kV (about 7.7 kV for Case I)
+        assert 6.0 < d["last_converged_kV"] < 12.0
+        assert "last converged voltage" in d["stopped"]
+    volts = [r["voltage_kV"] for r in summary["rows"]]
+    assert volts[:2] == [0.0, 6.0] and max(volts) < 12.0
+    assert "last converged voltage" in (out / "run.log").read_text()
+    logs.close_file()
+
+
+def test_verbose_and_help(run_dir, capsys):
+    assert main(["report", str(run_dir), "--only", "mask", "-v"]) == 0
+    err = capsys.readouterr().err
+    assert "report: pattern+mask in" in err  # timings only with --verbose
+    logs.close_file()
+    for sub in (["report"], ["sweep"], ["sweep", "voltage"], ["sweep", "area"]):
+        with pytest.raises(SystemExit):
+            main([*sub, "--help"])
+        text = capsys.readouterr().out
+        assert "example" in text and "dea-fenicsx" in text
+
+
+def test_report_under_mpirun_2_matches_serial(run_dir, tmp_path):
+    """Collective field computations, rank-0 files: the same mask and fields under MPI."""
+    par = tmp_path / "par"
+    par.mkdir()
+    for name in ("levelset.npz", "config.json", "history.csv", "snapshots.npz"):
+        (par / name).write_bytes((run_dir / name).read_bytes())
+    env = {**os.environ, "OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
+    cmd = ["mpirun", "-n", "2", sys.executable, "-m", "dea_fenicsx", "report", str(par), "-q"]
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    assert res.returncode == 0, res.stderr
+    for name in FILES:
+        assert (par / name).is_file(), name
+    a_par = mask.read_dxf_area(par / "mask.dxf")
+    assert main(["report", str(run_dir), "--only", "mask", "-q"]) == 0
+    logs.close_file()
+    assert a_par == pytest.approx(mask.read_dxf_area(run_dir / "mask.dxf"), rel=1e-12)
+    log = (par / "run.log").read_text()
+    assert "2 process(es)" in log and log.count("dea-fenicsx 0.1.0") == 1
+    import h5py
+
+    with h5py.File(par / "fields.h5") as fp, h5py.File(run_dir / "fields.h5") as fs:
+        for name in ("strain_max", "true_field_MV_m"):
+            vp = np.sort(np.ravel(fp[f"Function/{name}/0"][()]))
+            vs = np.sort(np.ravel(fs[f"Function/{name}/0"][()]))
+            np.testing.assert_allclose(vp, vs, rtol=1e-6, atol=1e-9)
