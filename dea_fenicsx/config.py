@@ -633,7 +633,11 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
             f"spacing ({_mm(grid_h)}) wide: use fewer holes, larger ones or a finer levelset.grid",
         )
     if cfg.degree > 1 and cfg.cell_type == "quadrilateral" and not cfg.structured:
-        fail("mesh.degree", cfg.degree, "gmsh quadrilateral meshes support degree 1 only")
+        fail(
+            "mesh.degree",
+            cfg.degree,
+            "must be 1 on gmsh quadrilateral meshes (mesh.structured = false)",
+        )
     if not _NAME_RE.match(cfg.name):
         fail(
             "name",
@@ -679,7 +683,7 @@ def from_dict(raw: dict[str, Any]) -> Config:
             "must be a non-empty array of tables [[targets]] with point_mm and direction",
         )
     if len(raw_targets) > 1000:
-        _fail("targets", raw_targets, f"at most 1000 targets, not {len(raw_targets)}")
+        _fail("targets", raw_targets, f"must hold at most 1000 targets, not {len(raw_targets)}")
     targets = []
     for i, t in enumerate(raw_targets):
         if not isinstance(t, dict):

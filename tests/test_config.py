@@ -19,9 +19,7 @@ from dea_fenicsx.config import SCHEMA, Config, ConfigError
 
 BASE = {"name": "t", "targets": [{"point_mm": [1.0, 2.0], "direction": [1.0, 0.0]}]}
 SECTIONS = [s for s in SCHEMA if s not in ("", "targets")]
-ALLOWED = re.compile(
-    r"must|allowed|did you mean|is required|only used|not supported|at most|no \w+$"
-)
+ALLOWED = re.compile(r"must|allowed|did you mean|is required|only used|not supported")
 KEY_PATTERNS = (
     re.compile(r"unknown config key '([^']+)' = "),
     re.compile(r"unknown PETSc option '([^']+)' = "),
@@ -315,6 +313,11 @@ def test_accepted_configs_build_and_solve(raw):
         ({"mesh__n": 3}, "mesh.n", "must lie in [4, 4096]"),
         ({"levelset__grid": 5}, "levelset.grid", "must lie in [11, 4097]"),
         ({"levelset__grid": 21}, "levelset.smoothing_mm", "half a grid spacing"),
+        (
+            {"mesh__cell_type": "quadrilateral", "mesh__structured": False, "mesh__degree": 2},
+            "mesh.degree",
+            "must be 1 on gmsh quadrilateral meshes",
+        ),
         ({"mesh__cell_type": "quadrilaterl"}, "mesh.cell_type", "did you mean 'quadrilateral'"),
         ({"design__point_mm": [25.0, 0.0]}, "design.point_mm", "inside the membrane"),
         ({"design__normal": [0, 0]}, "design.normal", "non-zero"),

@@ -315,7 +315,6 @@ def _small_case1(**opt) -> config.Config:
     return config.replace(cfg, mesh_n=8, optimization=opt)
 
 
-@pytest.mark.mpi
 def test_failed_step_is_retried_with_half_the_step(monkeypatch):
     cfg = _small_case1(max_iter=8)
     problem = analysis.Problem.build(cfg)
@@ -380,7 +379,6 @@ def test_too_many_rejections_stop_cleanly_with_best_design(shared_tmp, monkeypat
     _no_nan_inf(out)
 
 
-@pytest.mark.mpi
 def test_nan_never_reaches_a_result_file(shared_tmp, monkeypatch, no_report):
     """A NaN objective at one iteration is a rejected step, not a history row."""
     cfg = _small_case1(max_iter=6)
