@@ -293,6 +293,8 @@ def main(argv: list[str] | None = None) -> int:
         quiet=getattr(args, "quiet", False),
         argv=sys.argv[1:] if argv is None else list(argv),
     )
+    from petsc4py import PETSc
+
     from dea_fenicsx.config import ConfigError
     from dea_fenicsx.levelset import LevelSetFileError
     from dea_fenicsx.optimize import CheckpointError
@@ -307,6 +309,16 @@ def main(argv: list[str] | None = None) -> int:
             raise
         if MPI.COMM_WORLD.rank == 0:
             print(f"dea-fenicsx: error: {err}", file=sys.stderr)
+        return 2
+    except PETSc.Error as err:  # e.g. a preconditioner that cannot factor the tangent
+        if args.debug:
+            raise
+        if MPI.COMM_WORLD.rank == 0:
+            print(
+                f"dea-fenicsx: error: PETSc failed with error code {err.ierr}; check the "
+                "[solver.petsc] options of the config (--debug shows PETSc's traceback)",
+                file=sys.stderr,
+            )
         return 2
     except KeyboardInterrupt:
         if args.debug:
