@@ -253,9 +253,8 @@ def runnable_config(draw) -> dict:
     }
 
 
-@settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck))
-@given(runnable_config())
-def test_accepted_configs_build_and_solve(raw):
+def _tiny_run(raw: dict) -> None:
+    """Accepted (else the message is checked and the example dropped): build and solve."""
     from dea_fenicsx.analysis import Problem
     from dea_fenicsx.state import SolverDivergedError
 
@@ -264,17 +263,36 @@ def test_accepted_configs_build_and_solve(raw):
     except ConfigError as err:
         assert_good_message(err, raw)
         assume(False)
-    problem = Problem.build(cfg)
+    from petsc4py import PETSc
+
+    before = set(PETSc.Options().getAll())
     try:
+        problem = Problem.build(config.replace(cfg, mesh_n=4))
         info = problem.solve(problem.intuitive())
     except SolverDivergedError as err:
         # a clear failure is a valid outcome (e.g. pull-in); the message says where
         assert "kV" in str(err) and err.voltage_reached <= err.voltage_tried
         return
+    finally:  # the state leaves its PETSc options in the global database
+        opts = PETSc.Options()
+        for name in set(opts.getAll()) - before:
+            opts.delValue(name)
     assert info.voltage == pytest.approx(cfg.voltage)
     record = problem.record(problem.intuitive(), "intuitive", info, 0.0)
     assert np.isfinite(record["objective_mm"])
     assert np.all(np.isfinite(problem.state.w.x.array))
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck))
+@given(runnable_config())
+def test_accepted_physical_configs_build_and_solve(raw):
+    _tiny_run(raw)
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck))
+@given(any_config())
+def test_accepted_random_configs_build_and_solve(raw):
+    _tiny_run(raw)
 
 
 # -- one example per rule --------------------------------------------------------------

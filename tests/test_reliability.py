@@ -270,6 +270,17 @@ def test_snes_failure_is_a_clear_error(tmp_path, capsys):
     assert "Traceback" not in err
 
 
+def test_petsc_error_is_one_message(tmp_path, capsys):
+    """An accepted but unsuitable preconditioner: PETSc's error, not a traceback."""
+    path = _toml(
+        tmp_path / "c.toml", 'name = "bddc"\n' + TARGET + '[solver.petsc]\npc_type = "bddc"\n'
+    )
+    assert main(["solve", str(path), "--mesh", "4"]) == 2
+    err = capsys.readouterr().err
+    assert "PETSc failed with error code" in err and "[solver.petsc]" in err
+    assert "Traceback" not in err and err.count("\n") == 1
+
+
 @pytest.mark.mpi
 def test_divergence_writes_last_converged_state(shared_tmp, no_report):
     """Far beyond pull-in: the run stops with the state of the last converged voltage."""
@@ -420,6 +431,23 @@ def test_voltage_sweep_reports_loss_of_stability():
     assert 0 < res.last_converged_kV < 40
     assert np.all(np.isfinite(res.objective_mm))
     assert res.voltages_kV == sorted(res.voltages_kV)
+
+
+def test_voltage_sweep_command_reports_it(tmp_path, capsys):
+    """``sweep voltage`` on a run folder: exits 0, says where it stopped, files finite."""
+    pytest.importorskip("dea_fenicsx.sweep")
+    report = pytest.importorskip("dea_fenicsx.report")
+    cfg = config.replace(config.load("case1"), mesh_n=4, max_halvings=2)
+    grid = analysis.design_grid(cfg)
+    run = tmp_path / "run"
+    run.mkdir()
+    levelset.save_npz(run / "levelset.npz", grid, -grid.X)
+    checkpoint.write_json(run / report.CONFIG_FILE, report.config_to_dict(cfg))
+    assert main(["sweep", "voltage", str(run), "--to", "40", "--steps", "4", "--quiet"]) == 0
+    summary = json.loads((run / "sweep_voltage.json").read_text())
+    for design in summary["designs"].values():
+        assert design["stopped"] and 0 < design["last_converged_kV"] < 40
+    _no_nan_inf(run)
 
 
 # ---------------------------------------------------------------------------------------
