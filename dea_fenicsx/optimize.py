@@ -22,7 +22,9 @@ of f. Every iteration writes a checkpoint atomically; ``resume`` continues from 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
+import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -51,8 +53,20 @@ CHECKPOINT = "checkpoint.npz"
 FINAL_REASONS = ("converged", "too many rejected steps")
 
 
+#: Settings that may change between a run and its resume (they only decide when to stop).
+RESUMABLE_CHANGES = ("max_iter", "min_iter", "rel_tol")
+
+
 class CheckpointError(ValueError):
     """``checkpoint.npz`` cannot be resumed from (unreadable, or another grid or case)."""
+
+
+def config_fingerprint(cfg: Config) -> dict:
+    """The configuration as JSON-able data, without the settings a resume may change."""
+    data = json.loads(json.dumps(dataclasses.asdict(cfg), default=list))
+    for key in RESUMABLE_CHANGES:
+        data["optimization"].pop(key, None)
+    return data
 
 
 @dataclass
@@ -331,6 +345,15 @@ class Optimizer:
         for key, value in data.items():
             if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
                 raise CheckpointError(f"{path}: '{key}' contains NaN or Inf")
+        if "config" in data:
+            then, now = json.loads(str(data["config"])), config_fingerprint(self.cfg)
+            changed = sorted(k for k in set(then) | set(now) if then.get(k) != now.get(k))
+            if changed:
+                raise CheckpointError(
+                    f"{path}: written with another configuration (differences in "
+                    f"{', '.join(changed)}); resume with the configuration and options of the "
+                    "run, or start again without --resume"
+                )
         return data
 
     def _converged(self, history: list[dict], frac: float) -> bool:
@@ -365,6 +388,7 @@ class Optimizer:
             snapshots=np.array(result.snapshots).reshape(-1, *phi.shape),
             rejected=np.int64(result.rejected),
             reason=np.array(result.reason),
+            config=np.array(json.dumps(config_fingerprint(self.cfg), sort_keys=True)),
             **extra,
         )
 

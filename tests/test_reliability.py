@@ -251,6 +251,22 @@ def test_bad_checkpoint_on_resume_exits_2(tmp_path, capsys):
     assert "does not match the grid" in capsys.readouterr().err
 
 
+def test_resume_with_another_configuration_exits_2(tmp_path, capsys, no_report):
+    run = tmp_path / "run"
+    cfg = config.replace(config.load("case1"), mesh_n=4)
+    optimize_case(cfg, run, max_iter=2, quiet=True, verify=False)
+    args = ["optimize", "case1", "--mesh", "4", "--out", str(run), "--quiet", "--resume"]
+    assert main([*args, "--area-fraction", "0.3"]) == 2
+    err = capsys.readouterr().err
+    assert "written with another configuration (differences in area_fraction)" in err
+    assert main([*args[:3], "6", *args[4:]]) == 2
+    assert "differences in mesh_n" in capsys.readouterr().err
+    # the stopping settings may change: more iterations carry on from the checkpoint
+    record = optimize_case(cfg, run, resume=True, max_iter=4, quiet=True, verify=False)
+    assert record["iterations"] == 4
+    np.testing.assert_array_equal(_history(run)["iteration"], np.arange(4))
+
+
 # ---------------------------------------------------------------------------------------
 # Solver failure: a clear error, the last converged state in the run folder
 # ---------------------------------------------------------------------------------------
