@@ -400,9 +400,11 @@ def history_png(
     """
     it = history["iteration"]
     nstrip = min(len(snapshots), 6)
-    fig = _figure(9.0, 7.6 if nstrip else 6.0)
+    pick = np.unique(np.linspace(0, len(snapshots) - 1, nstrip).round().astype(int))
+    shown = [snapshots[i] for i in pick] if nstrip else []
+    fig = _figure(9.0, 7.2 if nstrip else 6.0)
     nrows = 4 if nstrip else 3
-    gs = fig.add_gridspec(nrows, max(nstrip, 1), height_ratios=[1, 1, 1, 1.25][:nrows])
+    gs = fig.add_gridspec(nrows, max(nstrip, 1), height_ratios=[1, 1, 1, 1.05][:nrows])
     rows = [
         ("objective_mm", "objective J (mm)", "C0"),
         ("area_fraction", "area fraction", "C1"),
@@ -422,12 +424,10 @@ def history_png(
         ax.grid(alpha=0.3)
         if r < 2:
             ax.tick_params(labelbottom=False)
-        for k, _ in snapshots[:nstrip] if key == "objective_mm" else []:
+        for k, _ in shown:
             ax.axvline(k, color="0.6", lw=0.6, ls=":")
     if nstrip:
-        pick = np.unique(np.linspace(0, len(snapshots) - 1, nstrip).round().astype(int))
-        for c, i in enumerate(pick):
-            k, phi = snapshots[i]
+        for c, (k, phi) in enumerate(shown):
             ax = fig.add_subplot(gs[3, c])
             _pattern_ax(ax, grid, phi, half_mm, f"iteration {k}")
     if title:

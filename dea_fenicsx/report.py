@@ -360,14 +360,12 @@ def cmd_report(args) -> int:
     logs.log_to(run_dir, comm)
     if args.min_feature < 0:
         raise ConfigError(f"--min-feature {args.min_feature}: must be >= 0 mm")
-    files = report(
+    report(
         run_dir,
         config=args.config,
         parts=tuple(args.only) if args.only else None,
         mask_configuration="reference" if args.reference else "prestretched",
         min_feature_mm=args.min_feature,
         comm=comm,
-    )
-    if comm.rank == 0 and not args.quiet:
-        print(f"{run_dir}/: " + " ".join(n for fs in files.values() for n in fs))
+    )  # the files written are logged ("wrote to DIR/: ...", not with --quiet)
     return 0

@@ -109,8 +109,15 @@ def rows_csv(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
-def voltage_png(rows: list[dict], path: Path, title: str = "", notes: tuple[str, ...] = ()) -> Path:
-    """Directional displacement of both designs and alpha(V) against voltage (Fig. 10)."""
+def voltage_png(
+    rows: list[dict], path: Path, title: str = "", stopped: dict[str, float] | None = None
+) -> Path:
+    """Directional displacement of both designs and alpha(V) against voltage (Fig. 10).
+
+    ``stopped``: design name -> last converged voltage (kV) of the designs that lost
+    stability; marked with x and named in the legend.
+    """
+    stopped = stopped or {}
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(10.5, 4.4), dpi=100, layout="constrained")
@@ -122,8 +129,10 @@ def voltage_png(rows: list[dict], path: Path, title: str = "", notes: tuple[str,
         pts = [(r["voltage_kV"], r[key]) for r in rows if r[key] is not None]
         if pts:
             v, j = np.array(pts).T
+            if label in stopped:
+                label += f" (no equilibrium beyond {stopped[label]:.3g} kV: x)"
+                ax1.plot(v[-1:], j[-1:], "x", color="k", ms=9)
             ax1.plot(v, j, style, ms=4, label=label)
-            ax1.plot(v[-1:], j[-1:], "x", color="k", ms=8)
     ax1.set_xlabel("voltage (kV)")
     ax1.set_ylabel("directional displacement J (mm)")
     ax1.grid(alpha=0.3)
@@ -136,9 +145,6 @@ def voltage_png(rows: list[dict], path: Path, title: str = "", notes: tuple[str,
     ax2.set_xlabel("voltage (kV)")
     ax2.set_ylabel("improvement alpha (%)")
     ax2.grid(alpha=0.3)
-    if notes:
-        ax1.set_title("x: last converged voltage", fontsize=9)
-        ax2.set_title("\n".join(notes), fontsize=8)
     if title:
         fig.suptitle(title, fontsize=12)
     path = Path(path)
@@ -199,9 +205,10 @@ def sweep_voltage(
     if bar is not None:
         bar.close()
     rows = improvement(*sweeps)
-    notes = tuple(s.stopped for s in sweeps if s.stopped)
-    for note in notes:
-        log.warning("%s", note)
+    for s in sweeps:
+        if s.stopped:
+            log.warning("%s", s.stopped)
+    stopped = {s.name: s.last_converged_kV for s in sweeps if s.stopped}
     summary = {
         "case": cfg.name,
         "to_kV": to_kV,
@@ -215,7 +222,7 @@ def sweep_voltage(
         out.mkdir(parents=True, exist_ok=True)
         checkpoint.write_text(out / VOLTAGE_CSV, rows_csv(rows))
         checkpoint.write_json(out / VOLTAGE_JSON, summary)
-        voltage_png(rows, out / VOLTAGE_PNG, f"{cfg.name}: voltage sweep", notes)
+        voltage_png(rows, out / VOLTAGE_PNG, f"{cfg.name}: voltage sweep", stopped)
         log.info("wrote to %s/: %s %s %s", out, VOLTAGE_CSV, VOLTAGE_PNG, VOLTAGE_JSON)
     return summary
 

@@ -43,13 +43,13 @@ def test_report_regenerates_and_mask_options(run_dir, capsys):
     args = ["report", str(run_dir), "--only", "pattern", "mask", "--reference"]
     assert main(args) == 0
     assert (run_dir / "pattern.png").is_file() and (run_dir / "mask.svg").is_file()
-    assert "mask.dxf" in capsys.readouterr().out
+    assert "mask.dxf" in capsys.readouterr().err  # "wrote to DIR/: ..." (log, stderr)
     grid, phi = levelset.load_npz(run_dir / "levelset.npz")
     area = levelset.exact_area(phi, grid) * 1e6
     assert mask.read_dxf_area(run_dir / "mask.dxf") == pytest.approx(area, rel=0.01)
     # prestretched (default) with a minimum feature size, quietly
     assert main(["report", str(run_dir), "--only", "mask", "--min-feature", "0.5", "-q"]) == 0
-    assert capsys.readouterr().out == ""
+    assert capsys.readouterr() == ("", "")
     pre = mask.read_dxf_area(run_dir / "mask.dxf")
     assert pre == pytest.approx(9 * area, rel=0.05)
     logs.close_file()
@@ -131,3 +131,24 @@ def test_report_under_mpirun_2_matches_serial(run_dir, tmp_path):
             vp = np.sort(np.ravel(fp[f"Function/{name}/0"][()]))
             vs = np.sort(np.ravel(fs[f"Function/{name}/0"][()]))
             np.testing.assert_allclose(vp, vs, rtol=1e-6, atol=1e-9)
+
+
+def test_readme_documents_every_config_key_with_its_default():
+    import tomllib
+
+    from dea_fenicsx.config import SCHEMA
+
+    rows = {}
+    for line in (ROOT / "README.md").read_text().splitlines():
+        if line.startswith("| `"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            rows[cells[0].strip("`")] = cells[1]
+    for section, keys in SCHEMA.items():
+        for key, (_, default, _, _) in keys.items():
+            name = f"{section}.{key}" if section else key
+            assert name in rows, f"README config table lacks {name}"
+            if default is None:
+                assert rows[name] == "required", name
+            else:
+                documented = tomllib.loads(f"v = {rows[name]}")["v"]
+                assert documented == default, f"{name}: README {rows[name]}, code {default!r}"
