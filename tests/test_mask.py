@@ -99,6 +99,7 @@ def test_svg_is_millimetres_and_even_odd(grid, tmp_path):
     assert electrode.get("d").count("M ") == len(m.rings) == 4
 
 
+@pytest.mark.mpi
 def test_prestretch_map_is_the_solved_prestretch():
     """x = X + u_pre(X) from the solved state equals lambda_p X (homogeneous frame)."""
     from dea_fenicsx.analysis import Problem

@@ -2,14 +2,12 @@
 
 import xml.etree.ElementTree as ET
 
-import imageio.v3 as iio
 import numpy as np
 import pytest
 import ufl
 
-from dea_fenicsx import config, levelset, post, render
+from dea_fenicsx import config, post, render
 from dea_fenicsx.analysis import Problem
-from dea_fenicsx.report import produce
 
 CFG = config.replace(config.load("case1"), mesh_n=8)
 
@@ -33,6 +31,7 @@ def problem():
     return Problem.build(CFG)
 
 
+@pytest.mark.mpi
 def test_field_maps_of_a_homogeneous_state(problem):
     """Full electrode in the rigid frame: the state stays homogeneous, lambda = 3."""
     full = np.full(problem.grid.shape, 0.01)
@@ -51,6 +50,7 @@ def test_field_maps_of_a_homogeneous_state(problem):
     np.testing.assert_allclose(maps["stress_min_kPa"], s1 * 1e-3, rtol=1e-5)
 
 
+@pytest.mark.mpi
 def test_field_maps_match_principal_values_of_a_general_state(problem):
     """Intuitive design at 6 kV: principal strains from numpy eigenvalues of C and principal
     nominal stresses dW/dlambda_i (finite differences of the energy in principal stretches)
@@ -92,44 +92,6 @@ def test_xdmf_has_state_and_maps(problem, tmp_path):
     assert names["lambda3"] == "Cell"
     assert set(post.FIELD_MAPS) <= set(names)
     assert (tmp_path / "f.h5").stat().st_size > 1000
-
-
-def _fake_run(tmp_path, problem):
-    """A run folder without running the optimiser: a design, a history and snapshots."""
-    grid = problem.grid
-    phi = levelset.union(-(grid.X + 0.004), 0.006 - np.hypot(grid.X - 0.01, grid.Y))
-    levelset.save_npz(tmp_path / "levelset.npz", grid, phi)
-    head = "iteration,objective_mm,area_fraction,lagrange_multiplier,penalty,snes_iterations"
-    rows = [head + ",step_s"]
-    rows += [f"{k},{1 + 0.1 * k},{0.45 + 0.01 / (k + 1)},{-0.01 * k},1.0,3,0.1" for k in range(11)]
-    (tmp_path / "history.csv").write_text("\n".join(rows) + "\n")
-    snaps = np.array([-grid.X, -(grid.X + 0.002), phi])
-    np.savez(tmp_path / "snapshots.npz", phi=snaps)
-    return phi
-
-
-def test_produce_writes_every_picture(problem, tmp_path):
-    phi = _fake_run(tmp_path, problem)
-    files = produce(problem, tmp_path, phi)
-    expected = {
-        "pattern": ["pattern.png"],
-        "mask": ["mask.svg", "mask.dxf"],
-        "fields": ["fields.png", "fields.xdmf", "fields.h5"],
-        "deformed": ["deformed.png"],
-        "history": ["history.png"],
-        "animation": ["evolution.gif"],
-    }
-    for part, names in expected.items():
-        assert set(names) <= set(files[part]), part
-    for name in ("pattern.png", "deformed.png", "fields.png", "history.png"):
-        image = iio.imread(tmp_path / name)
-        assert image.shape[0] > 300 and image.shape[1] > 300, name
-        assert image[..., :3].std() > 20, f"{name} looks blank"
-    deformed = iio.imread(tmp_path / "deformed.png")
-    assert deformed.shape[1] > 1.6 * deformed.shape[0]  # two panels side by side
-    gif = iio.imread(tmp_path / "evolution.gif", index=None)
-    assert gif.shape[0] >= 3 and gif.shape[1:3] == (400, 400)
-    assert (tmp_path / "config.json").is_file()
 
 
 def test_shared_colour_scale():

@@ -28,8 +28,18 @@ def run_dir(tmp_path_factory):
 
 
 def test_optimize_writes_pictures_masks_and_log(run_dir):
+    import imageio.v3 as iio
+
     for name in FILES:
         assert (run_dir / name).is_file(), name
+    for name in PICTURES[:-1]:
+        image = iio.imread(run_dir / name)
+        assert image.shape[0] > 300 and image.shape[1] > 300, name
+        assert image[..., :3].std() > 20, f"{name} looks blank"
+    deformed = iio.imread(run_dir / "deformed.png")
+    assert deformed.shape[1] > 1.6 * deformed.shape[0]  # optimised and intuitive side by side
+    gif = iio.imread(run_dir / "evolution.gif", index=None)
+    assert gif.shape[0] >= 2 and gif.shape[1:3] == (400, 400)
     log = (run_dir / "run.log").read_text()
     assert "optimize case1 --max-iter 3" in log and "1 process(es)" in log
     assert "wrote to" in log
@@ -114,9 +124,10 @@ def test_report_under_mpirun_2_matches_serial(run_dir, tmp_path):
         (par / name).write_bytes((run_dir / name).read_bytes())
     env = {**os.environ, "OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
     cmd = ["mpirun", "-n", "2", sys.executable, "-m", "dea_fenicsx", "report", str(par), "-q"]
+    cmd += ["--only", "deformed", "fields", "mask"]  # the collective parts
     res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
     assert res.returncode == 0, res.stderr
-    for name in FILES:
+    for name in ("deformed.png", "fields.png", "fields.xdmf", "mask.dxf", "run.log"):
         assert (par / name).is_file(), name
     a_par = mask.read_dxf_area(par / "mask.dxf")
     assert main(["report", str(run_dir), "--only", "mask", "-q"]) == 0
@@ -124,8 +135,7 @@ def test_report_under_mpirun_2_matches_serial(run_dir, tmp_path):
     assert a_par == pytest.approx(mask.read_dxf_area(run_dir / "mask.dxf"), rel=1e-12)
     log = (par / "run.log").read_text()
     assert "2 process(es)" in log and log.count("dea-fenicsx 0.1.0") == 1
-    import h5py
-
+    h5py = pytest.importorskip("h5py")  # Debian's python3-h5py; not a hard dependency
     with h5py.File(par / "fields.h5") as fp, h5py.File(run_dir / "fields.h5") as fs:
         for name in ("strain_max", "true_field_MV_m"):
             vp = np.sort(np.ravel(fp[f"Function/{name}/0"][()]))
