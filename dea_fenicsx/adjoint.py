@@ -41,10 +41,17 @@ class Adjoint:
         dolfinx.fem.petsc.set_bc(self.rhs, st.bcs, scale=0.0)
 
     def design_gradient(self) -> np.ndarray:
-        """``dJ/dd`` on the owned dofs of the design space (m per unit of ``d``)."""
+        """``dJ/dd`` on the owned dofs of the design space (m per unit of ``d``).
+
+        The transposed solve reuses the factorisation of the last Newton step when that
+        tangent is the one at the solution (``MembraneState.tangent_is_current``: same
+        design and voltage, assembled within ``adjoint_reuse_rtol`` of the converged state);
+        otherwise the tangent is assembled at the current state and factorised.
+        """
         st = self.state
-        st._assemble_jacobian(None, st.w.vector, st.A, st.A)
-        self.ksp.setOperators(st.A)
+        if not st.tangent_is_current():
+            st._assemble_jacobian(None, st.w.vector, st.A, st.A)
+            self.ksp.setOperators(st.A)
         self._objective_derivative()
         self.ksp.solveTranspose(self.rhs, st.adjoint.vector)
         st.adjoint.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)

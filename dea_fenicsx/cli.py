@@ -81,6 +81,27 @@ def _parser() -> argparse.ArgumentParser:
     _comfort(o)
     _results_parsers(sub)
 
+    b = sub.add_parser(
+        "bench",
+        help="time the optimisation iteration (JSON)",
+        description="Run optimisation iterations of a case (default case1) at each mesh size "
+        "after an untimed warm-up and print JSON: cells, dofs, median and minimum seconds per "
+        "iteration and its median split (state solve with mean SNES iterations, adjoint, "
+        "gradient/projection, level-set update, I/O), and the MPI size. Works under mpirun.",
+        epilog="examples:\n  " + EXAMPLES["bench"],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    b.add_argument("--mesh", type=int, nargs="+", default=[40], metavar="N",
+                   help="elements per side, one benchmark each (default 40)")
+    b.add_argument("--grid", type=int, metavar="N", help="level-set grid nodes per side")
+    b.add_argument("--iterations", type=int, default=10, metavar="K",
+                   help="timed iterations per mesh (default 10)")
+    b.add_argument("--warmup", type=int, default=2, metavar="W",
+                   help="untimed iterations before them (default 2)")
+    b.add_argument("--case", default="case1", help="case1, case2, case3 or a TOML config file")
+    b.add_argument("--startup", action="store_true",
+                   help="also time 'dea-fenicsx solve CASE' in a fresh process (serial)")
+    b.add_argument("--json", metavar="FILE", help="also write the JSON to FILE")
     return p
 
 
@@ -256,7 +277,23 @@ def cmd_optimize(args) -> int:
     return 0
 
 
-COMMANDS = {"solve": cmd_solve, "optimize": cmd_optimize}
+def cmd_bench(args) -> int:
+    """``bench``: seconds per optimisation iteration at each mesh size, as JSON."""
+    from dea_fenicsx import bench
+
+    for n in args.mesh:
+        if n < 4:
+            from dea_fenicsx.config import ConfigError
+
+            raise ConfigError(f"--mesh {n}: must be at least 4 elements per side")
+    if args.iterations < 1 or args.warmup < 0:
+        from dea_fenicsx.config import ConfigError
+
+        raise ConfigError("--iterations must be >= 1 and --warmup >= 0")
+    return bench.main(args)
+
+
+COMMANDS = {"solve": cmd_solve, "optimize": cmd_optimize, "bench": cmd_bench}
 
 
 def cmd_report(args) -> int:

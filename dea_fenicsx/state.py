@@ -38,6 +38,21 @@ DEFAULT_PETSC_OPTIONS = {
     "pc_factor_mat_solver_type": "mumps",
 }
 
+# C flags of the generated kernels: -fno-math-errno lets the compiler share the many identical
+# pow() calls of the UFL tangent (J^(-2/3), ...), which makes the Jacobian kernel about a third
+# faster with bit-identical results (pow has no side effect left to keep).
+JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-g0", "-fno-math-errno"]}
+
+# Options of this module read from the PETSc options database under the prefix (they can be
+# set in the ``solver.petsc`` table like the PETSc ones):
+# - ``predictor`` (bool): before a warm-started solve, one chord step with the last factorised
+#   tangent, ``w <- w - K^-1 R(w)`` (the linear predictor ``dw = -K^-1 dR/dd . delta_d`` plus
+#   the nonlinear design terms, at the cost of one residual and one back-substitution);
+# - ``adjoint_reuse_rtol`` (float): the adjoint reuses the last factorised tangent if it was
+#   assembled at the current design and voltage, at a state within this relative (max-norm)
+#   distance of the solution, i.e. the Jacobian of the last Newton step; 0 always reassembles.
+STATE_OPTIONS = {"predictor": True, "adjoint_reuse_rtol": 1e-6}
+
 SNES_REASONS = {
     v: k for k, v in PETSc.SNES.ConvergedReason.__dict__.items() if not k.startswith("_")
 }
@@ -201,17 +216,19 @@ class MembraneState:
         energy = forms.gibbs_energy(
             F, cfg.material, cfg.constants, cfg.permittivity, self.E, self.chi, cfg.thickness, dx
         )
-        self.energy_form = fem.form(energy)
+        self.energy_form = fem.form(energy, jit_params=JIT_OPTIONS)
         R = ufl.derivative(energy, self.w, ufl.TestFunction(self.W))
-        self.residual_form = fem.form(R)
-        self.jacobian_form = fem.form(ufl.derivative(R, self.w, ufl.TrialFunction(self.W)))
+        self.residual_form = fem.form(R, jit_params=JIT_OPTIONS)
+        self.jacobian_form = fem.form(
+            ufl.derivative(R, self.w, ufl.TrialFunction(self.W)), jit_params=JIT_OPTIONS
+        )
         # Sensitivity of the residual to the design field, contracted with an adjoint state.
         self.adjoint = fem.Function(self.W, name="adjoint")
         R_adj = ufl.derivative(energy, self.w, self.adjoint)
         self.sensitivity_form = fem.form(
-            ufl.derivative(R_adj, self.design, ufl.TestFunction(self.Q))
+            ufl.derivative(R_adj, self.design, ufl.TestFunction(self.Q)), jit_params=JIT_OPTIONS
         )
-        self.area_form = fem.form(self.chi * dx)
+        self.area_form = fem.form(self.chi * dx, jit_params=JIT_OPTIONS)
 
         self.u_frame = fem.Function(self.V)
         self.bcs = self._supports(support, mesh_data)
@@ -219,6 +236,13 @@ class MembraneState:
         self.A = dolfinx.fem.petsc.create_matrix(self.jacobian_form)
         self.b = dolfinx.fem.petsc.create_vector(self.residual_form)
         self.x = self.w.vector.copy()
+        self._dx = self.w.vector.copy()
+        # where the Jacobian in ``A`` (factorised by the KSP) was assembled
+        self._x_jac = self.w.vector.copy()
+        self._jac_design: np.ndarray | None = None
+        self._jac_field = 0.0
+        self.residual_assemblies = 0
+        self.jacobian_assemblies = 0
         self.snes = self._create_snes()
         self.adjoint_rhs = self.w.vector.copy()
 
@@ -267,21 +291,98 @@ class MembraneState:
         snes.getKSP().setFromOptions()
         return snes
 
+    def _bcs_hold(self, x: PETSc.Vec) -> bool:
+        """Whether ``x`` has exactly the Dirichlet values (on every rank)."""
+        gap = self._dx
+        with gap.localForm() as local:
+            local.set(0.0)
+        dolfinx.fem.petsc.set_bc(gap, self.bcs, x, 1.0)  # g - x on the Dirichlet rows
+        return gap.norm(PETSc.NormType.NORM_INFINITY) == 0.0
+
     def _assemble_residual(self, snes, x, b) -> None:
+        self.residual_assemblies += 1
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         x.copy(self.w.vector)
         self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         with b.localForm() as b_local:
             b_local.set(0.0)
         dolfinx.fem.petsc.assemble_vector(b, self.residual_form)
-        dolfinx.fem.petsc.apply_lifting(b, [self.jacobian_form], [self.bcs], x0=[x], scale=-1.0)
+        # The lifting adds K (g - x) on the columns of the Dirichlet dofs: exactly zero when x
+        # carries the Dirichlet values, as every Newton iterate here does (the tangent has
+        # identity rows there). Skipping it then saves a tangent kernel per boundary cell.
+        if not self._bcs_hold(x):
+            dolfinx.fem.petsc.apply_lifting(
+                b, [self.jacobian_form], [self.bcs], x0=[x], scale=-1.0
+            )
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
 
     def _assemble_jacobian(self, snes, x, A, P) -> None:
+        self.jacobian_assemblies += 1
+        if x.handle != self.w.vector.handle:
+            x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+            x.copy(self.w.vector)
+            self.w.vector.ghostUpdate(
+                addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD
+            )
         A.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(A, self.jacobian_form, self.bcs)
         A.assemble()
+        x.copy(self._x_jac)
+        self._jac_design = self.design.x.array.copy()
+        self._jac_field = float(self.E.value)
+
+    def _option(self, key: str):
+        """A ``STATE_OPTIONS`` value, overridden by the PETSc options database (prefix)."""
+        default = STATE_OPTIONS[key]
+        opts = PETSc.Options(self.cfg.petsc_prefix)
+        if isinstance(default, bool):
+            return opts.getBool(key, default)
+        return opts.getReal(key, default)
+
+    def tangent_is_current(self, rtol: float | None = None) -> bool:
+        """Whether the factorised tangent in ``A`` is the one at the current state.
+
+        True when it was assembled at the current design and voltage at a state within
+        ``rtol`` (default: option ``adjoint_reuse_rtol``) of the current one in the relative
+        max-norm: after a converged Newton solve, the last step's Jacobian, whose distance to
+        the solution is that last (tiny) step. Collective.
+        """
+        rtol = self._option("adjoint_reuse_rtol") if rtol is None else rtol
+        ok = (
+            rtol > 0
+            and self._jac_design is not None
+            and self._jac_field == float(self.E.value)
+            and np.array_equal(self._jac_design, self.design.x.array)
+        )
+        if not self.comm.allreduce(ok, op=MPI.LAND):
+            return False
+        diff = self._dx
+        self.w.vector.copy(diff)
+        diff.axpy(-1.0, self._x_jac)
+        scale = self.w.vector.norm(PETSc.NormType.NORM_INFINITY)
+        return diff.norm(PETSc.NormType.NORM_INFINITY) <= rtol * scale
+
+    def _predict(self) -> bool:
+        """Chord step ``w <- w - K^-1 R(w)`` with the last factorised tangent, if there is one.
+
+        With the state converged for the previous design, ``R(w)`` at the new design is
+        ``dR/dd . delta_d`` to first order: this is the linear (tangent) predictor of the
+        design change, computed without assembling ``dR/dd``. Returns whether a step was
+        taken (the result is finite).
+        """
+        if self._jac_design is None:
+            return False
+        self.w.vector.copy(self.x)
+        dolfinx.fem.petsc.set_bc(self.x, self.bcs)
+        self._assemble_residual(None, self.x, self.b)
+        self.snes.getKSP().solve(self.b, self._dx)
+        self.x.axpy(-1.0, self._dx)
+        if not np.isfinite(self.x.norm()):
+            return False
+        self.x.copy(self.w.vector)
+        self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        return True
 
     def _snes_solve(self) -> tuple[bool, int, str]:
         """One SNES solve from the current ``w`` (with the BC values imposed)."""
@@ -364,8 +465,13 @@ class MembraneState:
         if warm and self.voltage > 0:
             self._store()
             self._set_voltage(target)
+            predicted = self._option("predictor") and self._predict()
             ok, n, _ = self._snes_solve()
             its += n
+            if not ok and predicted:  # the predictor can overshoot: retry from w itself
+                self._restore()
+                ok, n, _ = self._snes_solve()
+                its += n
             if ok:
                 self.voltage = target
                 self._store()

@@ -1,0 +1,321 @@
+"""``dea-fenicsx bench``: seconds per optimisation iteration of a case, as JSON.
+
+For each mesh size the case (Case I by default) is compiled once (``Problem.build``), the
+optimiser's own loop (``Optimizer.run``, checkpoint written every iteration as in a real
+run) does ``warmup`` iterations that are not counted (first factorisation, caches) and then
+``iterations`` timed ones. The pieces of an iteration are timed by wrapping the objects'
+methods on the instances, so the benchmark measures the real loop without hooks in it:
+
+- ``state``: ``MembraneState.solve`` (warm-started SNES), with the mean SNES iterations;
+- ``adjoint``: ``Adjoint.design_gradient`` (transposed tangent solve, sensitivity vector);
+- ``gradient``: the rest of ``Optimizer._evaluate`` (objective, mesh -> grid transpose,
+  smoothed area and its gradient) plus the grid -> mesh projection of the level set;
+- ``levelset``: ``Optimizer.velocity`` (extension), ``Optimizer.move`` (Hamilton-Jacobi)
+  and ``levelset.reinitialize``;
+- ``io``: ``Optimizer._checkpoint`` (rank 0 writes the checkpoint atomically);
+- ``other``: the remainder of the iteration (bookkeeping in the loop).
+
+Times are wall-clock seconds (``*_cpu_s``: CPU seconds of the process, which a busy shared
+machine disturbs less); under MPI every iteration counts with its slowest rank. The medians
+of the parts need not add up to the median iteration.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+PARTS = ("state", "adjoint", "gradient", "levelset", "io", "other")
+
+
+class _Timers:
+    """Per-iteration accumulators of wall time by part, filled by method wrappers."""
+
+    def __init__(self) -> None:
+        self.acc: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+        self.solves = 0
+        self.snes = 0
+        self._depth: dict[str, int] = {}
+
+    def wrap(self, obj, name: str, part: str, on_result=None) -> None:
+        """Replace ``obj.name`` (on the instance or module) by a timed call."""
+        if not hasattr(obj, name):
+            return
+        fn = getattr(obj, name)
+
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            depth = self._depth.get(part, 0)
+            self._depth[part] = depth + 1
+            t0, c0 = time.perf_counter(), time.process_time()
+            try:
+                result = fn(*args, **kwargs)
+            finally:
+                self._depth[part] = depth
+                if depth == 0:  # recursion/nesting of the same part counts once
+                    self.acc[part] = self.acc.get(part, 0.0) + time.perf_counter() - t0
+                    self.cpu[part] = self.cpu.get(part, 0.0) + time.process_time() - c0
+            if on_result is not None:
+                on_result(result)
+            return result
+
+        setattr(obj, name, timed)
+
+    def take(self) -> tuple[dict[str, float], dict[str, float]]:
+        acc, self.acc = self.acc, {}
+        cpu, self.cpu = self.cpu, {}
+        return acc, cpu
+
+
+def _split(accs: list[dict[str, float]], totals: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-iteration times of ``PARTS`` from the wrapper accumulators."""
+    k = len(accs)
+    parts = {p: np.zeros(k) for p in PARTS}
+    for i, a in enumerate(accs):
+        parts["state"][i] = a.get("state", 0.0)
+        parts["adjoint"][i] = a.get("adjoint", 0.0)
+        # the objective, transposed transfer and area terms, plus the grid -> mesh projection
+        parts["gradient"][i] = (
+            a.get("evaluate", 0.0) - a.get("adjoint", 0.0) + a.get("projection", 0.0)
+        )
+        parts["levelset"][i] = a.get("levelset", 0.0)
+        parts["io"][i] = a.get("io", 0.0)
+        parts["other"][i] = max(totals[i] - sum(parts[p][i] for p in PARTS[:-1]), 0.0)
+    return parts
+
+
+def _max_over_ranks(comm: MPI.Comm, a: np.ndarray) -> np.ndarray:
+    out = np.empty_like(a)
+    comm.Allreduce(np.ascontiguousarray(a), out, op=MPI.MAX)
+    return out
+
+
+def _count_snes(timers: _Timers, info) -> None:
+    timers.solves += 1
+    timers.snes += int(getattr(info, "snes_iterations", 0))
+
+
+def bench_mesh(
+    case: str,
+    n: int,
+    iterations: int,
+    warmup: int,
+    grid: int | None,
+    comm: MPI.Comm,
+    workdir: Path,
+) -> dict:
+    """Benchmark one mesh size; the returned dict is identical on every rank."""
+    from dea_fenicsx import config, levelset
+    from dea_fenicsx.analysis import Problem
+    from dea_fenicsx.optimize import Optimizer
+
+    cfg = config.load(case)
+    total = warmup + iterations
+    opt = {**cfg.optimization, "max_iter": total, "min_iter": total}
+    changes = {"mesh_n": n, "optimization": opt}
+    if grid is not None:
+        changes["grid_n"] = grid
+    cfg = config.replace(cfg, **changes)
+
+    t0 = time.perf_counter()
+    problem = Problem.build(cfg, comm)
+    build_s = time.perf_counter() - t0
+    optimizer = Optimizer(problem)
+    state = problem.state
+
+    timers = _Timers()
+    timers.wrap(problem, "set_levelset", "projection")
+    timers.wrap(state, "solve", "state", on_result=functools.partial(_count_snes, timers))
+    timers.wrap(optimizer.adjoint, "design_gradient", "adjoint")
+    timers.wrap(optimizer, "_evaluate", "evaluate")
+    timers.wrap(optimizer, "velocity", "levelset")
+    timers.wrap(optimizer, "move", "levelset")
+    timers.wrap(optimizer, "_checkpoint", "io")
+    reinitialize = levelset.reinitialize
+    timers.wrap(levelset, "reinitialize", "levelset")
+
+    rows: list[dict] = []
+    last = [0.0]
+    last_cpu = [0.0]
+
+    def callback(row: dict) -> None:
+        now = time.perf_counter()
+        cpu = time.process_time()
+        acc, acc_cpu = timers.take()
+        rows.append(
+            {
+                "wall": now - last[0],
+                "cpu": cpu - last_cpu[0],
+                "acc": acc,
+                "acc_cpu": acc_cpu,
+                "solves": timers.solves,
+                "snes": timers.snes,
+                "objective_mm": float(row.get("objective_mm", np.nan)),
+            }
+        )
+        timers.solves = timers.snes = 0
+        last_cpu[0] = time.process_time()
+        last[0] = time.perf_counter()
+
+    def start(*args, **kwargs):
+        # the intuitive reference solve precedes the first iteration: not an iteration
+        timers.take()
+        timers.solves = timers.snes = 0
+        last_cpu[0] = time.process_time()
+        last[0] = time.perf_counter()
+
+    # ``Problem.record`` follows the reference solve inside ``run``: the clock starts there
+    record = problem.record
+
+    @functools.wraps(record)
+    def record_then_start(*args, **kwargs):
+        result = record(*args, **kwargs)
+        start()
+        return result
+
+    problem.record = record_then_start
+    last_cpu[0] = time.process_time()
+    t0 = last[0] = time.perf_counter()
+    try:
+        result = optimizer.run(out=workdir / f"mesh{n}", max_iter=total, callback=callback)
+    finally:
+        levelset.reinitialize = reinitialize
+    run_s = time.perf_counter() - t0
+
+    timed = rows[warmup:]
+    k = len(timed)
+    walls = np.array([r["wall"] for r in timed])
+    cpus = np.array([r["cpu"] for r in timed])
+    parts = _split([r["acc"] for r in timed], walls)
+    parts_cpu = _split([r["acc_cpu"] for r in timed], cpus)
+    # every iteration counts with its slowest rank
+    walls = _max_over_ranks(comm, walls)
+    cpus = _max_over_ranks(comm, cpus)
+    for p in PARTS:
+        parts[p] = _max_over_ranks(comm, parts[p])
+        parts_cpu[p] = _max_over_ranks(comm, parts_cpu[p])
+    solves = sum(r["solves"] for r in timed)
+    snes = sum(r["snes"] for r in timed)
+    rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    med = float(np.median(walls)) if k else float("nan")
+    return {
+        "n": n,
+        "cells": state.ncells(),
+        "dofs": state.ndofs(),
+        "grid": list(problem.grid.shape),
+        "build_s": comm.allreduce(build_s, op=MPI.MAX),
+        "run_s": comm.allreduce(run_s, op=MPI.MAX),
+        "iterations": k,
+        "median_s": med,
+        "min_s": float(np.min(walls)) if k else float("nan"),
+        "mean_s": float(np.mean(walls)) if k else float("nan"),
+        "median_cpu_s": float(np.median(cpus)) if k else float("nan"),
+        "iterations_per_s": 1.0 / med if k and med > 0 else float("nan"),
+        "split_median_s": {p: float(np.median(parts[p])) if k else float("nan") for p in PARTS},
+        "split_median_cpu_s": {
+            p: float(np.median(parts_cpu[p])) if k else float("nan") for p in PARTS
+        },
+        "state_solves": solves,
+        "snes_iterations_mean": snes / solves if solves else float("nan"),
+        "objective_mm": timed[-1]["objective_mm"] if k else float("nan"),
+        "stop_reason": result.reason,
+        "peak_rss_mib": comm.allreduce(rss_mib, op=MPI.SUM),
+    }
+
+
+def startup(case: str = "case1") -> dict:
+    """Wall time of ``dea-fenicsx solve CASE --json`` in a fresh process (serial).
+
+    ``startup_s`` is that time less the solve itself (the record's ``wall_s`` covers mesh,
+    forms and solve): imports, JIT cache look-ups and interpreter start-up.
+    """
+    cmd = [sys.executable, "-m", "dea_fenicsx", "solve", case, "--json"]
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_"))}
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    total = time.perf_counter() - t0
+    if res.returncode != 0:
+        return {"command": " ".join(cmd[1:]), "error": res.stderr.strip()[-500:]}
+    record = json.loads(res.stdout)
+    return {
+        "command": "dea-fenicsx solve " + case + " --json",
+        "total_s": total,
+        "solve_wall_s": record["wall_s"],
+        "startup_s": total - record["wall_s"],
+    }
+
+
+def run(
+    meshes: list[int],
+    iterations: int = 10,
+    warmup: int = 2,
+    grid: int | None = None,
+    case: str = "case1",
+    with_startup: bool = False,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> dict:
+    """Benchmark the optimisation iteration at each mesh size; the JSON-ready record."""
+    import dolfinx
+    from petsc4py import PETSc
+
+    from dea_fenicsx import __version__, config
+    from dea_fenicsx.state import DEFAULT_PETSC_OPTIONS
+
+    cfg = config.load(case)
+    with tempfile.TemporaryDirectory(prefix="dea-bench-") as tmp:
+        workdir = Path(comm.bcast(tmp if comm.rank == 0 else None, root=0))
+        out = [bench_mesh(case, n, iterations, warmup, grid, comm, workdir) for n in meshes]
+        comm.barrier()
+    record = {
+        "benchmark": "optimisation iteration",
+        "case": cfg.name,
+        "voltage_kV": cfg.voltage / 1e3,
+        "mpi_size": comm.size,
+        "iterations": iterations,
+        "warmup": warmup,
+        "petsc_options": {**DEFAULT_PETSC_OPTIONS, **cfg.petsc_options},
+        "petsc_prefix": cfg.petsc_prefix,
+        "meshes": out,
+        "versions": {
+            "dea_fenicsx": __version__,
+            "dolfinx": dolfinx.__version__,
+            "petsc": ".".join(str(v) for v in PETSc.Sys.getVersion()),
+            "python": platform.python_version(),
+        },
+        "machine": {"cpus": os.cpu_count(), "processor": platform.machine()},
+    }
+    if with_startup and comm.rank == 0:
+        record["startup"] = startup(case)
+    return record
+
+
+def main(args) -> int:
+    """The ``bench`` subcommand (arguments from ``cli``)."""
+    comm = MPI.COMM_WORLD
+    record = run(
+        list(args.mesh),
+        iterations=args.iterations,
+        warmup=args.warmup,
+        grid=args.grid,
+        case=args.case,
+        with_startup=args.startup,
+        comm=comm,
+    )
+    if comm.rank == 0:
+        text = json.dumps(record, indent=2)
+        print(text)
+        if args.json:
+            Path(args.json).write_text(text + "\n")
+    return 0

@@ -1,0 +1,63 @@
+"""``dea-fenicsx bench`` at small settings: the JSON's structure and sanity (no timings)."""
+
+import json
+import math
+
+import pytest
+
+from dea_fenicsx import bench
+from dea_fenicsx.cli import main
+
+PARTS = {"state", "adjoint", "gradient", "levelset", "io", "other"}
+
+
+def _check_mesh(m, n, iterations, moved=True):
+    assert m["n"] == n
+    assert m["cells"] == 4 * n * n or m["cells"] == 2 * n * n
+    assert m["dofs"] > 2 * (n + 1) ** 2
+    assert m["iterations"] == iterations
+    assert set(m["split_median_s"]) == PARTS
+    for key in ("median_s", "min_s", "mean_s", "median_cpu_s", "build_s"):
+        assert math.isfinite(m[key]) and m[key] >= 0, key
+    assert 0 < m["min_s"] <= m["median_s"]
+    assert all(v >= 0 for v in m["split_median_s"].values())
+    # the state solve is the bulk of an iteration and is inside it
+    assert 0 < m["split_median_s"]["state"] <= m["median_s"] * 1.5
+    assert m["split_median_s"]["adjoint"] > 0
+    # an iteration counts from the previous one's end: the very first has no level-set move
+    assert m["split_median_s"]["levelset"] > 0 or not moved
+    assert m["state_solves"] >= iterations
+    assert 0 < m["snes_iterations_mean"] < 25
+    assert math.isfinite(m["objective_mm"])
+    assert m["peak_rss_mib"] > 0
+
+
+@pytest.mark.mpi
+def test_bench_record_structure():
+    rec = bench.run([8], iterations=2, warmup=1, grid=41)
+    assert rec["case"] == "case1" and rec["iterations"] == 2 and rec["warmup"] == 1
+    assert rec["mpi_size"] >= 1
+    assert len(rec["meshes"]) == 1
+    _check_mesh(rec["meshes"][0], 8, 2)
+    assert rec["meshes"][0]["grid"] == [41, 41]
+    assert "dolfinx" in rec["versions"] and rec["petsc_prefix"]
+    json.dumps(rec)  # JSON-serialisable
+
+
+def test_bench_cli_json(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    args = ["bench", "--mesh", "6", "8", "--grid", "41", "--iterations", "1", "--warmup", "0",
+            "--json", str(out)]
+    assert main(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    rec = json.loads(out.read_text())
+    assert printed == rec
+    assert [m["n"] for m in rec["meshes"]] == [6, 8]
+    for m, n in zip(rec["meshes"], (6, 8), strict=True):
+        _check_mesh(m, n, 1, moved=False)
+    assert rec["meshes"][1]["dofs"] > rec["meshes"][0]["dofs"]
+
+
+def test_bench_rejects_bad_arguments(capsys):
+    assert main(["bench", "--mesh", "2"]) == 2
+    assert "--mesh" in capsys.readouterr().err
