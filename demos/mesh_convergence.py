@@ -131,6 +131,7 @@ p.add_argument("--smoothing-mm", type=float, default=None, help="Heaviside half 
 p.add_argument("--voltage", type=float, default=None, help="voltage (kV); default: case's")
 p.add_argument("--cell-type", default="triangle", choices=("triangle", "quadrilateral"))
 p.add_argument("--reference", default="richardson", choices=("richardson", "finest"))
+p.add_argument("--reference-degree", type=int, default=None, help="family of the reference")
 args = _common.parse(p, "mesh_convergence")
 if args.small:
     # wide transition so that the coarse meshes are already asymptotic
@@ -207,8 +208,26 @@ def family(k: int) -> list[dict]:
     return [r for r in rows if r["degree"] == k]
 
 
-# the most accurate family: the one whose two finest values differ least
-best = min(
+orders = {}
+for k in degrees:
+    fam = family(k)
+    ratios = {fam[i]["n"] / fam[i - 1]["n"] for i in range(1, len(fam))}
+    ratio = ratios.pop() if len(ratios) == 1 else math.nan
+    orders[k] = observed_order([r["displacement_mm"] for r in fam], ratio)
+
+
+def richardson(k: int) -> tuple[float, float]:
+    """Richardson extrapolation of the two finest P_k values and the order used."""
+    fam = family(k)
+    if len(fam) < 2:
+        return math.nan, math.nan
+    p_k = orders[k] if math.isfinite(orders[k]) and orders[k] > 0 else k + 1
+    coarse, fine = fam[-2]["displacement_mm"], fam[-1]["displacement_mm"]
+    return fine + (fine - coarse) / ((fam[-1]["n"] / fam[-2]["n"]) ** p_k - 1), p_k
+
+
+# the reference family: the one whose two finest values agree best (or --reference-degree)
+best = args.reference_degree or min(
     degrees,
     key=lambda k: (
         abs(family(k)[-1]["displacement_mm"] - family(k)[-2]["displacement_mm"])
@@ -216,25 +235,17 @@ best = min(
         else math.inf
     ),
 )
-orders = {}
-for k in degrees:
-    fam = family(k)
-    ratios = {fam[i]["n"] / fam[i - 1]["n"] for i in range(1, len(fam))}
-    ratio = ratios.pop() if len(ratios) == 1 else math.nan
-    orders[k] = observed_order([r["displacement_mm"] for r in fam], ratio)
 fine = family(best)
-J_fine = fine[-1]["displacement_mm"]
 if args.reference == "richardson" and len(fine) > 1:
-    p_ref = orders[best] if math.isfinite(orders[best]) and orders[best] > 0 else best + 1
-    r_fine = fine[-1]["n"] / fine[-2]["n"]
-    J_ref = J_fine + (J_fine - fine[-2]["displacement_mm"]) / (r_fine**p_ref - 1)
+    J_ref, p_ref = richardson(best)
     how = (
         f"Richardson extrapolation of P{best}, n = {fine[-2]['n']}, {fine[-1]['n']}, "
         f"p = {p_ref:.2f}"
     )
 else:
-    J_ref = J_fine
+    J_ref = fine[-1]["displacement_mm"]
     how = f"finest solution, P{best}, n = {fine[-1]['n']}"
+extrapolated = {k: richardson(k) for k in degrees}
 
 for k in degrees:
     fam = family(k)
@@ -247,7 +258,11 @@ for k in degrees:
                 fam[i - 1]["h_mm"] / r["h_mm"]
             )
 
-say(f"\nreference J = {J_ref:.10f} mm ({how})\n")
+say(f"\nreference J = {J_ref:.10f} mm ({how})")
+for k, (J_k, p_k) in extrapolated.items():
+    if math.isfinite(J_k):
+        say(f"  Richardson P{k} (p = {p_k:.2f}): {J_k:.10f} mm, {J_k - J_ref:+.2e} mm from it")
+say("")
 say(
     f"{'P':>2} {'n':>5} {'h [mm]':>8} {'dofs':>8} {'J_h [mm]':>15} {'|J_h - J| [mm]':>15} "
     f"{'rel. error':>11} {'rate':>6}"
@@ -259,7 +274,12 @@ for r in rows:
         f"{r['displacement_mm']:>15.10f} {r['error_mm']:>15.3e} {r['rel_error']:>11.2e} {rate}"
     )
 say("")
-summary = {"reference_mm": J_ref, "reference": how, "smoothing_mm": args.smoothing_mm}
+summary = {
+    "reference_mm": J_ref,
+    "reference": how,
+    "smoothing_mm": args.smoothing_mm,
+    "richardson_mm": {f"P{k}": v[0] for k, v in extrapolated.items()},
+}
 for k in degrees:
     fam = family(k)
     finest_rate = fam[-1]["rate"] if len(fam) > 1 else math.nan
@@ -313,15 +333,9 @@ if _common.COMM.rank == 0:
         h = [r["h_mm"] for r in fam]
         e = [r["error_mm"] for r in fam]
         (line,) = ax.loglog(h, e, marker=markers.get(k, "o"), label=f"$P_{k}$")
-        slope = 2 if k == 1 else 3
-        ax.loglog(
-            h,
-            [e[-1] * (hi / h[-1]) ** slope for hi in h],
-            "--",
-            color=line.get_color(),
-            alpha=0.6,
-            label=f"$h^{slope}$",
-        )
+        for slope, style in [(2, "--")] if k == 1 else [(3, "--"), (4, ":")]:
+            guide = [e[-1] * (hi / h[-1]) ** slope for hi in h]
+            ax.loglog(h, guide, style, color=line.get_color(), alpha=0.6, label=f"$h^{slope}$")
         bx.semilogx(
             [r["h_mm"] for r in family(k)],
             [r["displacement_mm"] for r in family(k)],
