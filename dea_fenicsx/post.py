@@ -5,8 +5,10 @@ All derived quantities are UFL expressions of the state (``state.F``, ``state.E`
 them. Definitions (plane-stress membrane, ``C = F^T F``):
 
 - in-plane principal nominal strains ``lambda_{1,2} - 1``, where ``lambda_{1,2}^2`` are the
-  eigenvalues of the in-plane block of ``C`` (closed form of a symmetric 2 x 2 tensor);
-- thickness strain ``lambda3 - 1``;
+  eigenvalues of the in-plane block of ``C`` (closed form of a symmetric 2 x 2 tensor) of the
+  deformation from the prestretched state, ``F F_pre^-1`` (the paper's Fig. 8 takes the
+  prestretched configuration as the reference: what the voltage does);
+- thickness strain ``lambda3 / lambda3_pre - 1``, from the prestretched state too;
 - in-plane principal nominal stresses ``s_i = J sigma_i / lambda_i`` with the in-plane
   principal Cauchy stresses ``sigma_i`` of ``sigma = P F^T / J`` (``P`` the nominal stress).
   For an isotropic energy ``s_i = dW/dlambda_i``: the principal values of the Biot stress,
@@ -33,7 +35,7 @@ from dea_fenicsx.state import MembraneState
 FIELD_MAPS = {
     "strain_max": ("max. principal nominal strain (-)", 1.0),
     "strain_min": ("min. principal nominal strain (-)", 1.0),
-    "thickness_strain": ("thickness strain lambda3 - 1 (-)", 1.0),
+    "thickness_strain": ("thickness strain (-)", 1.0),
     "stress_max_kPa": ("max. principal nominal stress (kPa)", 1e-3),
     "stress_min_kPa": ("min. principal nominal stress (kPa)", 1e-3),
     "true_field_MV_m": ("true electric field (MV/m)", 1e-6),
@@ -82,18 +84,21 @@ def field_expressions(state: MembraneState) -> dict:
     """UFL expressions of the Fig. 8 fields (SI), keyed as ``FIELD_MAPS``."""
     cfg = state.cfg
     _, lam3 = ufl.split(state.w)
+    (u_pre, lam3_pre), _ = prestretched_split(state)
     F = state.F
     F2 = forms.in_plane(F)
     c_max, c_min = _eig2(F2.T * F2)
     l_max, l_min = ufl.sqrt(c_max), ufl.sqrt(c_min)
+    F_rel = F2 * ufl.inv(forms.in_plane(forms.deformation_gradient(u_pre, lam3_pre)))
+    r_max, r_min = (ufl.sqrt(c) for c in _eig2(F_rel.T * F_rel))
     P = forms.nominal_stress(F, cfg.material, cfg.constants, cfg.permittivity, state.E, state.chi)
     J = ufl.det(F)
     s_max, s_min = _eig2(forms.in_plane(P * F.T) / J)
     s1, s2 = J * s_max / l_max, J * s_min / l_min
     return {
-        "strain_max": l_max - 1.0,
-        "strain_min": l_min - 1.0,
-        "thickness_strain": lam3 - 1.0,
+        "strain_max": r_max - 1.0,
+        "strain_min": r_min - 1.0,
+        "thickness_strain": lam3 / lam3_pre - 1.0,
         "stress_max_kPa": ufl.max_value(s1, s2),
         "stress_min_kPa": ufl.min_value(s1, s2),
         "true_field_MV_m": state.chi * state.E / lam3,

@@ -39,10 +39,13 @@ def test_field_maps_of_a_homogeneous_state(problem):
     lam3 = problem.state.w.x.array[problem.state.L_to_W]
     assert np.ptp(lam3) < 1e-9
     l3 = float(lam3[0])
+    l3_pre = float(problem.state.w_pre[problem.state.L_to_W][0])
     maps = {k: f.x.array for k, f in post.field_maps(problem.state).items()}
-    np.testing.assert_allclose(maps["strain_max"], 2.0, atol=1e-10)
-    np.testing.assert_allclose(maps["strain_min"], 2.0, atol=1e-10)
-    np.testing.assert_allclose(maps["thickness_strain"], l3 - 1, atol=1e-12)
+    # strains are measured from the prestretched state: in-plane nothing moves
+    np.testing.assert_allclose(maps["strain_max"], 0.0, atol=1e-10)
+    np.testing.assert_allclose(maps["strain_min"], 0.0, atol=1e-10)
+    np.testing.assert_allclose(maps["thickness_strain"], l3 / l3_pre - 1, atol=1e-12)
+    assert l3 / l3_pre - 1 < -0.01  # the field thins the membrane
     E = 6e3 / CFG.thickness
     np.testing.assert_allclose(maps["true_field_MV_m"], E / l3 * 1e-6, rtol=1e-12)
     s1, _ = _principal_nominal_stress(3.0, 3.0, l3, 1.0, E)
@@ -70,9 +73,11 @@ def test_field_maps_match_principal_values_of_a_general_state(problem):
     C = np.einsum("nki,nkj->nij", F2, F2)
     w, _ = np.linalg.eigh(C)
     l_min, l_max = np.sqrt(w[:, 0]), np.sqrt(w[:, 1])
+    # strains relative to the (homogeneous) prestretched state: F F_pre^-1 = F / 3 in-plane
+    w_rel, _ = np.linalg.eigh(C / CFG.prestretch**2)
     maps = {k: f.x.array for k, f in post.field_maps(st).items()}
-    np.testing.assert_allclose(maps["strain_max"], l_max - 1, atol=1e-10)
-    np.testing.assert_allclose(maps["strain_min"], l_min - 1, atol=1e-10)
+    np.testing.assert_allclose(maps["strain_max"], np.sqrt(w_rel[:, 1]) - 1, atol=1e-10)
+    np.testing.assert_allclose(maps["strain_min"], np.sqrt(w_rel[:, 0]) - 1, atol=1e-10)
     E = CFG.voltage / CFG.thickness
     s_a, s_b = _principal_nominal_stress(l_max, l_min, l3, chi, E)
     tol = 1e-5 * np.abs(s_a).max()
