@@ -176,8 +176,10 @@ def optimize_case(
             conf = conforming_solve(cfg, result.grid, result.phi, comm=comm)
             diff = conf["objective_mm"] - j_opt
             conf["difference_percent"] = 100 * diff / abs(j_opt) if j_opt else None
-        except SolverDivergedError as err:
-            conf = {"error": f"conforming-mesh solve failed: {err}"}
+        except (SolverDivergedError, RuntimeError) as err:
+            # gmsh can fail on a raw, early design (a contour that self-touches): the check
+            # is then reported as missing, the optimisation result stands
+            conf = {"error": f"conforming-mesh check failed: {err}"}
         record["conforming"] = conf
     bad: list[str] = []
     record = finite(record, bad=bad)

@@ -1,4 +1,4 @@
-"""Parameter sweeps: ``dea-fenicsx sweep voltage RUN_DIR`` (paper Fig. 10) and the hook of
+"""Parameter sweeps: ``dea-fenicsx sweep voltage RUN_DIR`` (paper Fig. 10) and
 ``dea-fenicsx sweep area CASE`` (paper Fig. 5).
 
 The voltage sweep solves the optimised design of a run folder and its intuitive
@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import io
 import logging
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -270,15 +271,109 @@ def cmd_sweep_voltage(args) -> int:
 # --------------------------------------------------------------------------------------
 
 
-def sweep_area(case: str, fractions: list[float], out: Path, **options) -> dict:
-    """One optimisation per area fraction; the table and plot of Fig. 5.
+AREA_CSV = "area_fraction.csv"
+AREA_PNG = "area_fraction.png"
+AREA_FIELDS = (
+    "area_fraction_target",
+    "area_fraction",
+    "displacement_mm",
+    "intuitive_mm",
+    "improvement_percent",
+    "conforming_mm",
+    "iterations",
+    "reason",
+    "wall_s",
+)
 
-    Hook for ``dea-fenicsx sweep area CASE --fractions 0.2:0.5:0.05 --out DIR``: the CLI
-    calls ``cmd_sweep_area(args)`` with ``args.case``, ``args.fractions`` (the raw
-    ``start:stop:step`` string, see ``parse_fractions``), ``args.out``, ``args.max_iter``,
-    ``args.mesh``, ``args.quiet``, ``args.verbose``.
+
+def sweep_area(
+    cfg,
+    fractions: list[float],
+    out: Path,
+    max_iter: int | None = None,
+    quiet: bool = True,
+    verify: bool = True,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> list[dict]:
+    """One optimisation per area fraction: the table and plot of the paper's Fig. 5.
+
+    Each fraction's run folder is ``out/f0.45`` etc. (the files of ``optimize``); the
+    table goes to ``out/area_fraction.csv``, the plot to ``out/area_fraction.png``.
+
+    Returns:
+        One row per fraction with the fields of ``AREA_FIELDS``.
     """
-    raise NotImplementedError("sweep area is not implemented yet")
+    from dea_fenicsx.config import replace
+    from dea_fenicsx.run import optimize_case
+
+    out = Path(out)
+    rows = []
+    for f in sorted(set(fractions)):
+        t0 = time.perf_counter()
+        res = optimize_case(
+            replace(cfg, area_fraction=f),
+            out / f"f{f:.2f}",
+            max_iter=max_iter,
+            quiet=True,
+            comm=comm,
+            verify=verify,
+        )
+        rows.append(
+            {
+                "area_fraction_target": f,
+                "area_fraction": res["area_fraction"],
+                "displacement_mm": res["objective_mm"],
+                "intuitive_mm": res["intuitive"]["objective_mm"],
+                "improvement_percent": res["improvement_percent"],
+                "conforming_mm": res.get("conforming", {}).get("objective_mm", ""),
+                "iterations": res["iterations"],
+                "reason": res["reason"],
+                "wall_s": time.perf_counter() - t0,
+            }
+        )
+        if not quiet and comm.rank == 0:
+            r = rows[-1]
+            print(
+                f"f = {f:.2f}: {r['displacement_mm']:.4f} mm (area fraction "
+                f"{r['area_fraction']:.4f}, {r['improvement_percent']:+.2f} % vs intuitive), "
+                f"{r['iterations']} iterations ({r['reason']}), {r['wall_s']:.0f} s",
+                flush=True,
+            )
+    if comm.rank == 0:
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=AREA_FIELDS, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        checkpoint.write_text(out / AREA_CSV, buf.getvalue())
+        area_png(rows, out / AREA_PNG, f"{cfg.name}, {cfg.voltage / 1e3:g} kV")
+    return rows
+
+
+def area_png(rows: list[dict], path: Path, title: str) -> Path:
+    """Displacement against area fraction (optimised, conforming check, intuitive)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fs = [r["area_fraction_target"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    ax.plot(fs, [r["displacement_mm"] for r in rows], "o-", label="optimised")
+    conf = [(f, r["conforming_mm"]) for f, r in zip(fs, rows, strict=True)]
+    conf = [c for c in conf if c[1] != ""]
+    if conf:
+        ax.plot(*zip(*conf, strict=True), "x", ms=8, label="optimised, conforming mesh")
+    j_int = rows[0]["intuitive_mm"]
+    ax.axhline(j_int, color="k", ls="--", lw=1, label=f"intuitive ({j_int:.2f} mm)")
+    ax.set_xlabel("area fraction f")
+    ax.set_ylabel("objective: sum of directional displacements (mm)")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def parse_fractions(text: str) -> list[float]:
@@ -302,7 +397,18 @@ def parse_fractions(text: str) -> list[float]:
 
 def cmd_sweep_area(args) -> int:
     """``sweep area``: one optimisation per area fraction (Fig. 5)."""
+    from dea_fenicsx import config
+
     fractions = parse_fractions(args.fractions)
-    out = Path(args.out) if args.out is not None else Path("runs") / f"{args.case}_area"
-    sweep_area(args.case, fractions, out, max_iter=args.max_iter, mesh=args.mesh, quiet=args.quiet)
+    cfg = config.load(args.case)
+    if args.mesh is not None:
+        cfg = config.replace(cfg, mesh_n=args.mesh)
+    out = Path(args.out) if args.out is not None else Path("runs") / f"{cfg.name}_area"
+    rows = sweep_area(cfg, fractions, out, max_iter=args.max_iter, quiet=args.quiet)
+    if MPI.COMM_WORLD.rank == 0 and not args.quiet:
+        best = max(rows, key=lambda r: r["displacement_mm"])
+        print(
+            f"largest displacement at f = {best['area_fraction_target']:.2f}: "
+            f"{best['displacement_mm']:.4f} mm; files in {out}/: {AREA_CSV} {AREA_PNG}"
+        )
     return 0

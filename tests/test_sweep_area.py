@@ -1,0 +1,34 @@
+"""``sweep area``: one optimisation per area fraction, table and plot (paper Fig. 5)."""
+
+import csv
+
+import pytest
+
+from dea_fenicsx import config
+from dea_fenicsx.cli import main
+from dea_fenicsx.sweep import AREA_FIELDS, parse_fractions, sweep_area
+
+
+def test_parse_fractions():
+    assert parse_fractions("0.2:0.5:0.05") == pytest.approx([0.2 + 0.05 * k for k in range(7)])
+    assert parse_fractions("0.3,0.45") == [0.3, 0.45]
+    with pytest.raises(config.ConfigError, match="--fractions"):
+        parse_fractions("0.2:0.5:-1")
+
+
+def test_sweep_area_table_and_plot(tmp_path):
+    cfg = config.replace(config.load("case1"), mesh_n=8, grid_n=41, smoothing=1.5e-3)
+    rows = sweep_area(cfg, [0.45, 0.3], tmp_path, max_iter=2, verify=False)
+    assert [r["area_fraction_target"] for r in rows] == [0.3, 0.45]
+    with open(tmp_path / "area_fraction.csv") as f:
+        table = list(csv.DictReader(f))
+    assert list(table[0]) == list(AREA_FIELDS) and len(table) == 2
+    assert all("nan" not in v.lower() for row in table for v in row.values())
+    assert rows[0]["intuitive_mm"] == pytest.approx(rows[1]["intuitive_mm"])
+    assert (tmp_path / "area_fraction.png").stat().st_size > 10_000
+    assert (tmp_path / "f0.30" / "result.json").exists()
+
+
+def test_sweep_area_cli_rejects_bad_fractions(capsys):
+    assert main(["sweep", "area", "case1", "--fractions", "0.2:1.2:0.5"]) == 2
+    assert "--fractions" in capsys.readouterr().err
