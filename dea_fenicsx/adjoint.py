@@ -20,6 +20,9 @@ from petsc4py import PETSc
 from dea_fenicsx.state import MembraneState
 from dea_fenicsx.transfer import GridTransfer
 
+REFINE_RTOL = 1e-11
+MAX_REFINEMENTS = 4
+
 
 class Adjoint:
     """Adjoint solves on the state's tangent, reusing its matrix and KSP (LU by default)."""
@@ -29,6 +32,9 @@ class Adjoint:
         self.ksp = state.snes.getKSP()
         self.rhs = state.w.vector.copy()
         self.sensitivity = dolfinx.fem.petsc.create_vector(state.sensitivity_form)
+        self._action = state.w.vector.copy()
+        self._correction = state.w.vector.copy()
+        self.refinements = 0
 
     def _objective_derivative(self) -> None:
         """``dJ/dw`` into ``self.rhs`` (zero on Dirichlet rows)."""
@@ -44,17 +50,37 @@ class Adjoint:
         """``dJ/dd`` on the owned dofs of the design space (m per unit of ``d``).
 
         The transposed solve reuses the factorisation of the last Newton step when that
-        tangent is the one at the solution (``MembraneState.tangent_is_current``: same
-        design and voltage, assembled within ``adjoint_reuse_rtol`` of the converged state);
-        otherwise the tangent is assembled at the current state and factorised.
+        tangent was assembled at the same design and voltage within ``adjoint_reuse_rtol``
+        (relative) of the converged state (``MembraneState.tangent_distance``), and then
+        refines the solution with the exact tangent action at the converged state until the
+        correction is below ``REFINE_RTOL``; otherwise the tangent is assembled at the
+        current state and factorised. Either way the adjoint is that of the tangent at the
+        converged state.
         """
         st = self.state
-        if not st.tangent_is_current():
+        dist = st.tangent_distance()
+        if not dist <= st._option("adjoint_reuse_rtol"):
             st._assemble_jacobian(None, st.w.vector, st.A, st.A)
             self.ksp.setOperators(st.A)
+            dist = 0.0
         self._objective_derivative()
-        self.ksp.solveTranspose(self.rhs, st.adjoint.vector)
-        st.adjoint.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        a = st.adjoint.vector
+        self.ksp.solveTranspose(self.rhs, a)
+        a.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        for _ in range(MAX_REFINEMENTS if dist > 0 else 0):
+            # r = b - K(w)^T a with the exact action; a += K_near^-T r
+            with self._action.localForm() as local:
+                local.set(0.0)
+            dolfinx.fem.petsc.assemble_vector(self._action, st.tangent_action_form)
+            self._action.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            dolfinx.fem.petsc.set_bc(self._action, st.bcs, scale=0.0)
+            self._action.aypx(-1.0, self.rhs)
+            self.ksp.solveTranspose(self._action, self._correction)
+            a.axpy(1.0, self._correction)
+            a.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+            self.refinements += 1
+            if self._correction.norm() <= REFINE_RTOL * a.norm():
+                break
         with self.sensitivity.localForm() as local:
             local.set(0.0)
         dolfinx.fem.petsc.assemble_vector(self.sensitivity, st.sensitivity_form)

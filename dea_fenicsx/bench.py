@@ -115,6 +115,7 @@ def bench_mesh(
     grid: int | None,
     comm: MPI.Comm,
     workdir: Path,
+    petsc: dict | None = None,
 ) -> dict:
     """Benchmark one mesh size; the returned dict is identical on every rank."""
     from dea_fenicsx import config, levelset
@@ -127,6 +128,8 @@ def bench_mesh(
     changes = {"mesh_n": n, "optimization": opt}
     if grid is not None:
         changes["grid_n"] = grid
+    if petsc:
+        changes["petsc_options"] = {**cfg.petsc_options, **petsc}
     cfg = config.replace(cfg, **changes)
 
     t0 = time.perf_counter()
@@ -265,8 +268,12 @@ def run(
     case: str = "case1",
     with_startup: bool = False,
     comm: MPI.Comm = MPI.COMM_WORLD,
+    petsc: dict | None = None,
 ) -> dict:
-    """Benchmark the optimisation iteration at each mesh size; the JSON-ready record."""
+    """Benchmark the optimisation iteration at each mesh size; the JSON-ready record.
+
+    ``petsc`` adds PETSc options (without prefix) to the case's ``solver.petsc`` table.
+    """
     import dolfinx
     from petsc4py import PETSc
 
@@ -276,7 +283,9 @@ def run(
     cfg = config.load(case)
     with tempfile.TemporaryDirectory(prefix="dea-bench-") as tmp:
         workdir = Path(comm.bcast(tmp if comm.rank == 0 else None, root=0))
-        out = [bench_mesh(case, n, iterations, warmup, grid, comm, workdir) for n in meshes]
+        out = [
+            bench_mesh(case, n, iterations, warmup, grid, comm, workdir, petsc) for n in meshes
+        ]
         comm.barrier()
     record = {
         "benchmark": "optimisation iteration",
@@ -285,7 +294,7 @@ def run(
         "mpi_size": comm.size,
         "iterations": iterations,
         "warmup": warmup,
-        "petsc_options": {**DEFAULT_PETSC_OPTIONS, **cfg.petsc_options},
+        "petsc_options": {**DEFAULT_PETSC_OPTIONS, **cfg.petsc_options, **(petsc or {})},
         "petsc_prefix": cfg.petsc_prefix,
         "meshes": out,
         "versions": {
@@ -301,9 +310,24 @@ def run(
     return record
 
 
+def parse_options(items: list[str] | None) -> dict:
+    """``KEY=VALUE`` strings (PETSc options without prefix or dash) as a dict."""
+    from dea_fenicsx.config import ConfigError
+
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        key = key.strip().lstrip("-")
+        if not key:
+            raise ConfigError(f"--petsc {item!r}: expected KEY=VALUE")
+        out[key] = value if sep else ""
+    return out
+
+
 def main(args) -> int:
     """The ``bench`` subcommand (arguments from ``cli``)."""
     comm = MPI.COMM_WORLD
+    petsc = parse_options(getattr(args, "petsc", None))
     record = run(
         list(args.mesh),
         iterations=args.iterations,
@@ -312,6 +336,7 @@ def main(args) -> int:
         case=args.case,
         with_startup=args.startup,
         comm=comm,
+        petsc=petsc,
     )
     if comm.rank == 0:
         text = json.dumps(record, indent=2)

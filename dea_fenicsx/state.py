@@ -50,8 +50,87 @@ JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-g0", "-fno-math-errno"]}
 #   the nonlinear design terms, at the cost of one residual and one back-substitution);
 # - ``adjoint_reuse_rtol`` (float): the adjoint reuses the last factorised tangent if it was
 #   assembled at the current design and voltage, at a state within this relative (max-norm)
-#   distance of the solution, i.e. the Jacobian of the last Newton step; 0 always reassembles.
-STATE_OPTIONS = {"predictor": True, "adjoint_reuse_rtol": 1e-6}
+#   distance of the solution (the Jacobian of the last Newton step), and removes the
+#   difference by iterative refinement with the exact tangent action; 0 always reassembles.
+# - ``condense`` (bool): for degree 1 (lambda3 in DG0, whose tangent block is diagonal) the
+#   linear solves eliminate lambda3 exactly (``CondensedPC``): the ``ksp_*``/``pc_*`` options
+#   then configure the solver of the displacement Schur complement, half the size.
+STATE_OPTIONS = {"predictor": True, "adjoint_reuse_rtol": 1e-4, "condense": True}
+
+
+class CondensedPC:
+    """Exact elimination of cell-wise unknowns with a diagonal tangent block (python PC).
+
+    With the unknowns split into ``u`` and ``l`` (lambda3 in DG0: one per cell, coupled to
+    no other lambda3, so ``K_ll = D`` is diagonal), ``K x = b`` is solved as
+
+        S x_u = b_u - K_ul D^-1 b_l,   S = K_uu - K_ul D^-1 K_lu,
+        x_l = D^-1 (b_l - K_lu x_u),
+
+    with ``S`` (the pattern of ``K_uu``, half the unknowns) solved by an inner KSP configured
+    from the options under the state's prefix (LU by default). Exact up to round-off; the
+    tangent is symmetric, so the transposed solve (adjoint) is the same elimination.
+    """
+
+    def __init__(self, comm, is_u: PETSc.IS, is_l: PETSc.IS, prefix: str) -> None:
+        self.is_u, self.is_l = is_u, is_l
+        self.ksp = PETSc.KSP().create(comm)
+        self.ksp.setOptionsPrefix(prefix)
+        self.ksp.setFromOptions()
+        self.Kuu = self.Kul = self.Klu = self.S = self.P = self.B = None
+        self.dinv = None
+
+    def setUp(self, pc) -> None:  # noqa: N802 - PETSc's name
+        _, K = pc.getOperators()
+        self.Kuu = K.createSubMatrix(self.is_u, self.is_u, submat=self.Kuu)
+        self.Kul = K.createSubMatrix(self.is_u, self.is_l, submat=self.Kul)
+        self.Klu = K.createSubMatrix(self.is_l, self.is_u, submat=self.Klu)
+        diag = K.getDiagonal()
+        d = diag.getSubVector(self.is_l)
+        if self.dinv is None:
+            self.dinv = d.duplicate()
+        d.copy(self.dinv)
+        diag.restoreSubVector(self.is_l, d)
+        self.dinv.reciprocal()
+        if self.B is None:
+            self.B = self.Klu.duplicate(copy=True)
+        else:
+            self.Klu.copy(self.B, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        self.B.diagonalScale(L=self.dinv)  # D^-1 K_lu
+        self.P = self.Kul.matMult(self.B, result=self.P)
+        if self.S is None:
+            self.S = self.Kuu.duplicate(copy=True)
+        else:
+            self.Kuu.copy(self.S, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        self.S.axpy(-1.0, self.P, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+        self.ksp.setOperators(self.S)
+        self._bu = self.S.createVecLeft()
+        self._xu = self.S.createVecRight()
+        self._tl = self.dinv.duplicate()
+
+    def apply(self, pc, b, x) -> None:
+        bu = b.getSubVector(self.is_u)
+        bl = b.getSubVector(self.is_l)
+        self._tl.pointwiseMult(self.dinv, bl)
+        self.Kul.mult(self._tl, self._bu)
+        self._bu.aypx(-1.0, bu)  # b_u - K_ul D^-1 b_l
+        self.ksp.solve(self._bu, self._xu)
+        failed = self.ksp.getConvergedReason() < 0
+        self.Klu.mult(self._xu, self._tl)
+        self._tl.aypx(-1.0, bl)
+        b.restoreSubVector(self.is_u, bu)
+        b.restoreSubVector(self.is_l, bl)
+        xu = x.getSubVector(self.is_u)
+        self._xu.copy(xu)
+        x.restoreSubVector(self.is_u, xu)
+        xl = x.getSubVector(self.is_l)
+        xl.pointwiseMult(self.dinv, self._tl)
+        x.restoreSubVector(self.is_l, xl)
+        if failed:  # a failed inner solve shows as a non-finite Newton step
+            x.set(np.nan)
+
+    def applyTranspose(self, pc, b, x) -> None:  # noqa: N802 - PETSc's name
+        self.apply(pc, b, x)
 
 SNES_REASONS = {
     v: k for k, v in PETSc.SNES.ConvergedReason.__dict__.items() if not k.startswith("_")
@@ -228,6 +307,11 @@ class MembraneState:
         self.sensitivity_form = fem.form(
             ufl.derivative(R_adj, self.design, ufl.TestFunction(self.Q)), jit_params=JIT_OPTIONS
         )
+        # K(w) . adjoint (symmetric tangent: also K^T . adjoint), for the refinement of adjoint
+        # solves done with the factorisation of the tangent at a nearby state
+        self.tangent_action_form = fem.form(
+            ufl.derivative(R, self.w, self.adjoint), jit_params=JIT_OPTIONS
+        )
         self.area_form = fem.form(self.chi * dx, jit_params=JIT_OPTIONS)
 
         self.u_frame = fem.Function(self.V)
@@ -289,7 +373,28 @@ class MembraneState:
         snes.setJacobian(self._assemble_jacobian, self.A)
         snes.setFromOptions()
         snes.getKSP().setFromOptions()
+        self.condensed = None
+        if self.cfg.degree == 1 and self._option("condense"):
+            self.condensed = self._condense(snes.getKSP())
         return snes
+
+    def _condense(self, ksp: PETSc.KSP) -> CondensedPC:
+        """Make the outer linear solve the exact elimination of lambda3 (``CondensedPC``)."""
+        im = self.W.dofmap.index_map
+        owned = im.size_local * self.W.dofmap.index_map_bs
+        lo = im.local_range[0] * self.W.dofmap.index_map_bs
+        is_l_local = np.zeros(owned, dtype=bool)
+        lam = self.L_to_W[self.L_to_W < owned]
+        is_l_local[lam] = True
+        to_is = lambda mask: PETSc.IS().createGeneral(  # noqa: E731
+            (np.flatnonzero(mask) + lo).astype(PETSc.IntType), comm=self.comm
+        )
+        ctx = CondensedPC(self.comm, to_is(~is_l_local), to_is(is_l_local), self.cfg.petsc_prefix)
+        ksp.setType(PETSc.KSP.Type.PREONLY)
+        pc = ksp.getPC()
+        pc.setType(PETSc.PC.Type.PYTHON)
+        pc.setPythonContext(ctx)
+        return ctx
 
     def _bcs_hold(self, x: PETSc.Vec) -> bool:
         """Whether ``x`` has exactly the Dirichlet values (on every rank)."""
@@ -340,28 +445,30 @@ class MembraneState:
             return opts.getBool(key, default)
         return opts.getReal(key, default)
 
-    def tangent_is_current(self, rtol: float | None = None) -> bool:
-        """Whether the factorised tangent in ``A`` is the one at the current state.
+    def tangent_distance(self) -> float:
+        """Relative max-norm distance of the state to where the tangent in ``A`` was assembled.
 
-        True when it was assembled at the current design and voltage at a state within
-        ``rtol`` (default: option ``adjoint_reuse_rtol``) of the current one in the relative
-        max-norm: after a converged Newton solve, the last step's Jacobian, whose distance to
-        the solution is that last (tiny) step. Collective.
+        ``inf`` if there is none or it was assembled at another design or voltage. After a
+        converged Newton solve it is the size of the last Newton step. Collective.
         """
-        rtol = self._option("adjoint_reuse_rtol") if rtol is None else rtol
         ok = (
-            rtol > 0
-            and self._jac_design is not None
+            self._jac_design is not None
             and self._jac_field == float(self.E.value)
             and np.array_equal(self._jac_design, self.design.x.array)
         )
         if not self.comm.allreduce(ok, op=MPI.LAND):
-            return False
+            return np.inf
         diff = self._dx
         self.w.vector.copy(diff)
         diff.axpy(-1.0, self._x_jac)
         scale = self.w.vector.norm(PETSc.NormType.NORM_INFINITY)
-        return diff.norm(PETSc.NormType.NORM_INFINITY) <= rtol * scale
+        return diff.norm(PETSc.NormType.NORM_INFINITY) / max(scale, np.finfo(float).tiny)
+
+    def tangent_is_current(self, rtol: float | None = None) -> bool:
+        """Whether the factorised tangent may serve at the current state (see
+        ``tangent_distance``; ``rtol`` defaults to option ``adjoint_reuse_rtol``)."""
+        rtol = self._option("adjoint_reuse_rtol") if rtol is None else rtol
+        return rtol > 0 and self.tangent_distance() <= rtol
 
     def _predict(self) -> bool:
         """Chord step ``w <- w - K^-1 R(w)`` with the last factorised tangent, if there is one.
