@@ -53,6 +53,7 @@
 # %%
 from __future__ import annotations
 
+import json
 import math
 import sys
 import time
@@ -76,6 +77,7 @@ p.add_argument("--mesh", type=int, default=None, help="elements per side (defaul
 p.add_argument("--grid", type=int, default=None, help="level-set grid nodes per side")
 p.add_argument("--voltage", type=float, default=None, help="voltage (kV); default: case's")
 p.add_argument("--no-verify", action="store_true", help="skip the conforming-mesh check")
+p.add_argument("--replot", action="store_true", help="table and plot from an earlier run's files")
 args = _common.parse(p, "area_fraction_study")
 if args.small:
     defaults = {"fractions": [0.40, 0.45], "max_iter": 3, "mesh": 16, "grid": 41}
@@ -105,15 +107,11 @@ say(
 # %% [markdown]
 # ## One optimisation per area fraction
 
+
 # %%
-rows = []
-for f in fractions:
-    cfg = config.replace(base, area_fraction=f)
-    t0 = time.perf_counter()
-    res = optimize_case(
-        cfg, args.out / f"f{f:.2f}", max_iter=args.max_iter, quiet=True, verify=not args.no_verify
-    )
-    row = {
+def summary_row(f: float, res: dict, wall_s: float) -> dict:
+    """One line of the table from a run's ``result.json`` content."""
+    return {
         "area_fraction_target": f,
         "area_fraction": res["area_fraction"],
         "displacement_mm": res["objective_mm"],
@@ -122,9 +120,22 @@ for f in fractions:
         "conforming_mm": res.get("conforming", {}).get("objective_mm", math.nan),
         "iterations": res["iterations"],
         "reason": res["reason"],
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall_s,
     }
-    rows.append(row)
+
+
+rows = []
+for f in fractions:
+    run_dir = args.out / f"f{f:.2f}"
+    t0 = time.perf_counter()
+    if args.replot:
+        res = json.loads((run_dir / "result.json").read_text())
+    else:
+        cfg = config.replace(base, area_fraction=f)
+        verify = not args.no_verify
+        res = optimize_case(cfg, run_dir, max_iter=args.max_iter, quiet=True, verify=verify)
+    rows.append(summary_row(f, res, res.get("total_wall_s", time.perf_counter() - t0)))
+    row = rows[-1]
     say(
         f"  f = {f:.2f}: J = {row['displacement_mm']:.4f} mm (area fraction "
         f"{row['area_fraction']:.4f}), {row['improvement_percent']:+.2f} % vs intuitive, "
@@ -163,9 +174,9 @@ if {0.35, 0.40, 0.45} <= set(J):
     gain_late = J[0.45] - J[0.40]
     checks.append(
         (
-            f"the gain 0.40 -> 0.45 ({gain_late:+.4f} mm) is smaller than 0.35 -> 0.40 "
-            f"({gain_early:+.4f} mm): saturation",
-            gain_late < gain_early,
+            f"the gain 0.40 -> 0.45 ({gain_late:+.4f} mm) is positive but smaller than "
+            f"0.35 -> 0.40 ({gain_early:+.4f} mm): saturation",
+            0.0 <= gain_late < gain_early,
         )
     )
 if {0.45, 0.50} <= set(J):
@@ -188,8 +199,12 @@ fields = [
 ]
 _common.write_csv(out / "area_fraction.csv", rows, fields)
 if _common.COMM.rank == 0:
+    import numpy as np
+
     plt = _common.pyplot()
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig = plt.figure(figsize=(2.0 + 1.25 * max(len(fs), 4), 6.6))
+    grid = fig.add_gridspec(2, len(fs), height_ratios=[3.2, 1.0])
+    ax = fig.add_subplot(grid[0, :])
     ax.plot(fs, [J[f] for f in fs], "o-", label="optimised (smoothed electrode)")
     conf = [(r["area_fraction_target"], r["conforming_mm"]) for r in rows]
     conf = [c for c in conf if math.isfinite(c[1])]
@@ -197,11 +212,41 @@ if _common.COMM.rank == 0:
         ax.plot(*zip(*conf, strict=True), "x", ms=8, label="optimised, conforming mesh")
     ax.axhline(J_int, color="k", ls="--", lw=1, label=f"intuitive, f = 0.50 ({J_int:.2f} mm)")
     ax.plot([f_best], [J[f_best]], "*", ms=14, color="C3", label=f"best: f = {f_best:.2f}")
-    ax.set_xlabel("area fraction $f$")
+    for r in rows:  # flag fractions whose constraint is missed by more than 1 %
+        f, got = r["area_fraction_target"], r["area_fraction"]
+        if abs(got - f) > 0.01 * f:
+            ax.annotate(
+                f"reached {got:.3f}",
+                (f, r["displacement_mm"]),
+                fontsize=8,
+                xytext=(6, -12),
+                textcoords="offset points",
+                color="C3",
+            )
+    ax.set_xlabel("area fraction $f$ (target)")
     ax.set_ylabel("displacement of O along +x at %g kV [mm]" % (base.voltage / 1e3))
     ax.set_title(f"{base.name}: {args.max_iter} iterations per fraction, mesh {base.mesh_n}")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right")
+    ax.legend(loc="lower right", fontsize=9)
+    # the optimised electrodes (reference configuration), as the insets of Fig. 5
+    half = base.half * 1e3
+    for i, f in enumerate(fs):
+        bx = fig.add_subplot(grid[1, i])
+        data = np.load(out / f"f{f:.2f}" / "levelset.npz")
+        bx.imshow(
+            data["phi"] > 0,
+            origin="lower",
+            cmap="Greys",
+            vmin=0,
+            vmax=1.6,
+            extent=(-half, half, -half, half),
+            interpolation="nearest",
+        )
+        bx.plot([0], [0], "r+", ms=8)
+        bx.annotate("", xy=(8, 0), xytext=(0, 0), arrowprops={"arrowstyle": "->", "color": "r"})
+        bx.set_title(f"f = {f:.2f}\n{J[f]:.2f} mm", fontsize=8)
+        bx.set_xticks([])
+        bx.set_yticks([])
     fig.tight_layout()
     fig.savefig(out / "area_fraction.png", dpi=120)
 say(f"\nfiles in {out}/: area_fraction.csv area_fraction.png f*/ (per-fraction runs)")
