@@ -299,6 +299,7 @@ PETSC_OPTIONS: dict[str, tuple[str, Any]] = {
             "ksp_gmres_restart": 1,
             "pc_factor_levels": 0,
             "pc_asm_overlap": 0,
+            "pc_gasm_overlap": 0,
         }.items()
     },
     **{
@@ -329,6 +330,8 @@ PETSC_OPTIONS: dict[str, tuple[str, Any]] = {
             "snes_force_iteration",
             "snes_mf",
             "snes_mf_operator",
+            "snes_fd",
+            "snes_fd_color",
             "ksp_initial_guess_nonzero",
         )
     },
@@ -394,8 +397,24 @@ def _petsc_type_ok(kind: str, name: str) -> bool:
         obj.destroy()
 
 
-def _check_petsc_value(key: str, name: str, value: Any) -> None:
-    kind, arg = PETSC_OPTIONS.get(name, (None, None))
+def _known_options() -> dict[str, tuple[str, Any]]:
+    """``PETSC_OPTIONS`` plus the state solver's own switches (``state.STATE_OPTIONS``),
+    which are read from the same options database."""
+    try:
+        from dea_fenicsx.state import STATE_OPTIONS
+    except ImportError:  # pragma: no cover - the state module always has them
+        STATE_OPTIONS = {}
+    extra = {}
+    for name, default in STATE_OPTIONS.items():
+        if isinstance(default, bool):
+            extra[name] = ("bool", None)
+        elif isinstance(default, int | float):
+            extra[name] = ("real", 0.0)
+    return {**PETSC_OPTIONS, **extra}
+
+
+def _check_petsc_value(key: str, name: str, value: Any, known: dict | None = None) -> None:
+    kind, arg = (known or PETSC_OPTIONS).get(name, (None, None))
     for pattern, family in _PETSC_FAMILIES:
         if pattern.match(name):
             kind, arg = family, None
@@ -445,6 +464,16 @@ def _check_petsc_value(key: str, name: str, value: Any) -> None:
         )
 
 
+def _edits(a: str, b: str) -> int:
+    """Levenshtein distance of two strings."""
+    row = list(range(len(b) + 1))
+    for i, ca in enumerate(a, 1):
+        prev, row[0] = row[0], i
+        for j, cb in enumerate(b, 1):
+            prev, row[j] = row[j], min(row[j] + 1, row[j - 1] + 1, prev + (ca != cb))
+    return row[-1]
+
+
 def check_petsc_options(prefix: str, options: dict[str, Any]) -> None:
     """Validate PETSc option names (typos, prefixes, dashes) and the values of known ones.
 
@@ -453,7 +482,8 @@ def check_petsc_options(prefix: str, options: dict[str, Any]) -> None:
     """
     if not isinstance(prefix, str) or not (prefix == "" or _IDENT_RE.match(prefix)):
         _fail("solver.prefix", prefix, "must be a PETSc options prefix: letters, digits, '_'")
-    known = list(PETSC_OPTIONS)
+    table = _known_options() if options else PETSC_OPTIONS
+    known = list(table)
     for name, value in options.items():
         key = f"solver.petsc.{name}"
         if not isinstance(name, str) or not _IDENT_RE.match(name):
@@ -468,14 +498,17 @@ def check_petsc_options(prefix: str, options: dict[str, Any]) -> None:
                 f"must be written without the prefix '{prefix}' (solver.prefix adds it): "
                 f"{name[len(prefix) :]}",
             )
-        known_name = name in PETSC_OPTIONS or any(p.match(name) for p, _ in _PETSC_FAMILIES)
+        known_name = name in table or any(p.match(name) for p, _ in _PETSC_FAMILIES)
         if not known_name:
-            hint = _suggest(name, known, cutoff=0.88)
+            # a near miss of a known option is a typo (PETSc would silently ignore it)
+            near = [k for k in known if len(name) >= 6 and _edits(name, k) <= 2]
+            hint = f" (did you mean '{min(near, key=lambda k: _edits(name, k))}'?)" if near else ""
+            hint = hint or _suggest(name, known, cutoff=0.88)
             if hint:
                 raise ConfigError(
                     f"unknown PETSc option 'solver.petsc.{name}' = {_show(value)}{hint}"
                 )
-        _check_petsc_value(key, name, value)
+        _check_petsc_value(key, name, value, table)
 
 
 # -- relations between keys ------------------------------------------------------------

@@ -265,7 +265,7 @@ def _tiny_run(raw: dict) -> None:
         assume(False)
     from petsc4py import PETSc
 
-    before = set(PETSc.Options().getAll())
+    before = PETSc.Options().getAll()
     try:
         problem = Problem.build(config.replace(cfg, mesh_n=4))
         info = problem.solve(problem.intuitive())
@@ -273,10 +273,13 @@ def _tiny_run(raw: dict) -> None:
         # a clear failure is a valid outcome (e.g. pull-in); the message says where
         assert "kV" in str(err) and err.voltage_reached <= err.voltage_tried
         return
-    finally:  # the state leaves its PETSc options in the global database
+    finally:  # the state leaves its PETSc options in the global database: put it back
         opts = PETSc.Options()
-        for name in set(opts.getAll()) - before:
-            opts.delValue(name)
+        for name, value in opts.getAll().items():
+            if name not in before:
+                opts.delValue(name)
+            elif value != before[name]:
+                opts[name] = before[name]
     assert info.voltage == pytest.approx(cfg.voltage)
     record = problem.record(problem.intuitive(), "intuitive", info, 0.0)
     assert np.isfinite(record["objective_mm"])
@@ -371,6 +374,9 @@ def test_accepted_random_configs_build_and_solve(raw):
         ({"targets": [{"point_mm": [0, 0]}]}, "targets[0].direction", "is required"),
         ({"solver__petsc": {"snes_max_iter": 5}}, "solver.petsc.snes_max_iter", "'snes_max_it'"),
         ({"solver__petsc": {"snes_max_it": 0}}, "solver.petsc.snes_max_it", "integer >= 1"),
+        ({"solver__petsc": {"snes_rtoll": 1e-8}}, "solver.petsc.snes_rtoll", "'snes_rtol'"),
+        ({"solver__petsc": {"predicter": False}}, "solver.petsc.predicter", "'predictor'"),
+        ({"solver__petsc": {"predictor": "often"}}, "solver.petsc.predictor", "true or false"),
         ({"solver__petsc": {"snes_rtol": "tiny"}}, "solver.petsc.snes_rtol", "finite number"),
         ({"solver__petsc": {"snes_type": "newton"}}, "solver.petsc.snes_type", "'newtonls'"),
         ({"solver__petsc": {"pc_type": "luu"}}, "solver.petsc.pc_type", "did you mean 'lu'"),

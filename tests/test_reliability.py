@@ -115,20 +115,37 @@ def _no_nan_inf(folder: Path) -> None:
                     assert np.all(np.isfinite(value)), f"{path.name}:{key} not finite"
 
 
-@pytest.fixture(autouse=True)
-def restore_petsc_options():
-    """Remove PETSc options a test's config put into the global options database.
+def petsc_options_restored():
+    """Context: put PETSc's global options database back as it was (names and values).
 
-    (``MembraneState`` leaves them there, so that they would leak into the next state of
-    the same process.)
+    ``MembraneState`` leaves its options there and does not overwrite the ones already set
+    unless the config names them, so a test's ``[solver.petsc]`` would leak into later
+    states of the same process.
     """
+    from contextlib import contextmanager
+
     from petsc4py import PETSc
 
-    before = set(PETSc.Options().getAll())
-    yield
-    opts = PETSc.Options()
-    for name in set(opts.getAll()) - before:
-        opts.delValue(name)
+    @contextmanager
+    def restored():
+        before = PETSc.Options().getAll()
+        try:
+            yield
+        finally:
+            opts = PETSc.Options()
+            for name, value in opts.getAll().items():
+                if name not in before:
+                    opts.delValue(name)
+                elif value != before[name]:
+                    opts[name] = before[name]
+
+    return restored()
+
+
+@pytest.fixture(autouse=True)
+def restore_petsc_options():
+    with petsc_options_restored():
+        yield
 
 
 @pytest.fixture
