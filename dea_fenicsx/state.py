@@ -104,28 +104,31 @@ class CondensedPC:
             self.Kuu.copy(self.S, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
         self.S.axpy(-1.0, self.P, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
         self.ksp.setOperators(self.S)
-        self._bu = self.S.createVecLeft()
-        self._xu = self.S.createVecRight()
-        self._tl = self.dinv.duplicate()
+        if self._scatter_u is None:
+            self._bu, self._xu = self.S.createVecLeft(), self.S.createVecRight()
+            self._bl, self._tl = self.dinv.duplicate(), self.dinv.duplicate()
+            self._ru = self._bu.duplicate()
+            whole = K.createVecRight()
+            self._scatter_u = PETSc.Scatter().create(whole, self.is_u, self._bu, None)
+            self._scatter_l = PETSc.Scatter().create(whole, self.is_l, self._bl, None)
+
+    _scatter_u = None
 
     def apply(self, pc, b, x) -> None:
-        bu = b.getSubVector(self.is_u)
-        bl = b.getSubVector(self.is_l)
-        self._tl.pointwiseMult(self.dinv, bl)
-        self.Kul.mult(self._tl, self._bu)
-        self._bu.aypx(-1.0, bu)  # b_u - K_ul D^-1 b_l
-        self.ksp.solve(self._bu, self._xu)
+        fwd, rev = PETSc.ScatterMode.FORWARD, PETSc.ScatterMode.REVERSE
+        insert = PETSc.InsertMode.INSERT_VALUES
+        self._scatter_u.scatter(b, self._bu, insert, fwd)
+        self._scatter_l.scatter(b, self._bl, insert, fwd)
+        self._tl.pointwiseMult(self.dinv, self._bl)
+        self.Kul.mult(self._tl, self._ru)
+        self._ru.aypx(-1.0, self._bu)  # b_u - K_ul D^-1 b_l
+        self.ksp.solve(self._ru, self._xu)
         failed = self.ksp.getConvergedReason() < 0
         self.Klu.mult(self._xu, self._tl)
-        self._tl.aypx(-1.0, bl)
-        b.restoreSubVector(self.is_u, bu)
-        b.restoreSubVector(self.is_l, bl)
-        xu = x.getSubVector(self.is_u)
-        self._xu.copy(xu)
-        x.restoreSubVector(self.is_u, xu)
-        xl = x.getSubVector(self.is_l)
-        xl.pointwiseMult(self.dinv, self._tl)
-        x.restoreSubVector(self.is_l, xl)
+        self._tl.aypx(-1.0, self._bl)  # b_l - K_lu x_u
+        self._bl.pointwiseMult(self.dinv, self._tl)
+        self._scatter_u.scatter(self._xu, x, insert, rev)
+        self._scatter_l.scatter(self._bl, x, insert, rev)
         if failed:  # a failed inner solve shows as a non-finite Newton step
             x.set(np.nan)
 
@@ -362,20 +365,36 @@ class MembraneState:
 
     # -- solver plumbing ---------------------------------------------------------------
     def _create_snes(self) -> PETSc.SNES:
+        """SNES from the options database: defaults, then the config's ``solver.petsc``.
+
+        Options given on the command line (``-dea_snes_rtol ...``) win over the defaults; the
+        database is restored afterwards, so that another state in the same process (another
+        config) does not inherit this config's options.
+        """
         prefix = self.cfg.petsc_prefix
         opts = PETSc.Options()
+        saved: dict[str, str | None] = {}
         for key, value in {**DEFAULT_PETSC_OPTIONS, **self.cfg.petsc_options}.items():
-            if not opts.hasName(prefix + key) or key in self.cfg.petsc_options:
-                opts[prefix + key] = value
+            name = prefix + key
+            if opts.hasName(name) and key not in self.cfg.petsc_options:
+                continue
+            saved[name] = opts.getString(name) if opts.hasName(name) else None
+            opts[name] = value
         snes = PETSc.SNES().create(self.comm)
         snes.setOptionsPrefix(prefix)
         snes.setFunction(self._assemble_residual, self.b)
         snes.setJacobian(self._assemble_jacobian, self.A)
         snes.setFromOptions()
         snes.getKSP().setFromOptions()
+        self._switches = {key: self._read_option(key) for key in STATE_OPTIONS}
         self.condensed = None
         if self.cfg.degree == 1 and self._option("condense"):
             self.condensed = self._condense(snes.getKSP())
+        for name, old in saved.items():
+            if old is None:
+                opts.delValue(name)
+            else:
+                opts[name] = old
         return snes
 
     def _condense(self, ksp: PETSc.KSP) -> CondensedPC:
@@ -438,6 +457,10 @@ class MembraneState:
         self._jac_field = float(self.E.value)
 
     def _option(self, key: str):
+        """A ``STATE_OPTIONS`` switch as read when the solver was created."""
+        return self._switches[key]
+
+    def _read_option(self, key: str):
         """A ``STATE_OPTIONS`` value, overridden by the PETSc options database (prefix)."""
         default = STATE_OPTIONS[key]
         opts = PETSc.Options(self.cfg.petsc_prefix)
