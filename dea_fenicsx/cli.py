@@ -78,6 +78,14 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--area-fraction", type=float, metavar="F", help="electrode area fraction")
     o.add_argument("--voltage", type=float, metavar="KV", help="voltage (kV)")
     o.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
+    o.add_argument(
+        "--no-report",
+        action="store_true",
+        help="skip pictures, field maps, animation and masks (make them later with report)",
+    )
+    o.add_argument(
+        "--no-verify", action="store_true", help="skip the conforming-mesh check of the result"
+    )
     _comfort(o)
     _results_parsers(sub)
 
@@ -275,7 +283,15 @@ def cmd_optimize(args) -> int:
     cfg = _config(args)
     out = args.out if args.out is not None else Path("runs") / cfg.name
     logs.log_to(out)
-    optimize_case(cfg, out, resume=args.resume, max_iter=args.max_iter, quiet=args.quiet)
+    optimize_case(
+        cfg,
+        out,
+        resume=args.resume,
+        max_iter=args.max_iter,
+        quiet=args.quiet,
+        verify=not args.no_verify,
+        pictures=not args.no_report,
+    )
     return 0
 
 

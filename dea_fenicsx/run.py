@@ -95,8 +95,12 @@ def optimize_case(
     quiet: bool = False,
     comm: MPI.Comm = MPI.COMM_WORLD,
     verify: bool = True,
+    pictures: bool = True,
 ) -> dict:
     """Optimise ``cfg``'s electrode, compare with the intuitive design, verify, write files.
+
+    ``verify`` re-solves the final design on a conforming mesh; ``pictures`` produces the
+    pictures, field maps, animation and masks (``dea-fenicsx report`` can do it later).
 
     Returns:
         The ``result.json`` content: the ``solve`` record of the optimised design plus
@@ -197,9 +201,10 @@ def optimize_case(
                 + (f"; conforming mesh {conforming:.4f} mm" if conforming is not None else "")
             )
             print(f"files in {out}/: history.csv levelset.npz result.json checkpoint.npz")
-    # pictures, field maps + XDMF, animation and masks (collective; rank 0 writes)
-    from dea_fenicsx.report import produce
+    if pictures:
+        # pictures, field maps + XDMF, animation and masks (collective; rank 0 writes)
+        from dea_fenicsx.report import produce
 
-    comm.barrier()
-    produce(problem, out, phi=result.phi)
+        comm.barrier()
+        produce(problem, out, phi=result.phi)
     return record
