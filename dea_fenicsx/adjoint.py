@@ -20,7 +20,7 @@ from petsc4py import PETSc
 from dea_fenicsx.state import MembraneState
 from dea_fenicsx.transfer import GridTransfer
 
-REFINE_RTOL = 1e-11
+REFINE_RTOL = 1e-9
 MAX_REFINEMENTS = 4
 
 
