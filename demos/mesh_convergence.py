@@ -123,7 +123,7 @@ from _common import say
 from dea_fenicsx import config  # noqa: E402
 from dea_fenicsx.analysis import analyse  # noqa: E402
 
-p = _common.parser(__doc__ or "Mesh convergence of the Case I displacement (P1 and P2)")
+p = _common.parser("Mesh convergence of the Case I displacement (P1 and P2)")
 p.add_argument("--case", default="case1", help="built-in case or TOML file")
 p.add_argument("--meshes", type=int, nargs="+", default=None, help="elements per side")
 p.add_argument("--degrees", type=int, nargs="+", default=None, help="polynomial degrees")
@@ -368,14 +368,23 @@ say(f"\nfiles in {out}/: convergence.csv summary.json convergence.png")
 # %% [markdown]
 # ## What we measured
 #
-# Serial run of the defaults (`--meshes 10 20 40 80 --degrees 1 2 --smoothing-mm 2`):
-# see the table printed above and `demos/README.md` for the numbers at the time of
-# writing. In short: $P_1$ converges at rate $\approx 2$ from the start; $P_2$ is
-# *worse* than $P_1$ on meshes that do not resolve the transition ($h > \varepsilon/2$)
-# and then converges at rate 3.5-4 and overtakes $P_1$ on the finest mesh.
+# Serial run of the defaults (P1 and P2, $n = 10, 20, 40, 80$, $\varepsilon = 2$ mm; full
+# table in `demos/README.md`): $J_{\text{ref}} = 6.0137127$ mm; $P_1$ converges at rate
+# 2.01 from $n = 20$ on; $P_2$ is *less* accurate than $P_1$ while the mesh does not
+# resolve the transition ($4.1 \cdot 10^{-2}$ against $5.0 \cdot 10^{-3}$ mm at
+# $h = 4$ mm), then converges at rates 2.4, 3.5, 4.0 and overtakes $P_1$ at $n = 80$
+# ($4.2 \cdot 10^{-5}$ against $8.9 \cdot 10^{-5}$ mm). An extra $P_2$ solve at
+# $n = 160$ gives a three-mesh order of 3.84 and a Richardson limit within
+# $4 \cdot 10^{-6}$ mm of the $P_1$ one: the rate 4 is the vertex superconvergence.
 #
-# With the production width $\varepsilon = 0.5$ mm the same meshes are all
-# pre-asymptotic: $P_1$ changes by only $10^{-3}$ mm but not monotonically, and
-# $P_2$ approaches from above by about $10^{-2}$ mm per refinement up to $n = 80$,
-# so rates measured there mean nothing. Note also how much $J(\varepsilon)$ itself
-# depends on the width: about 6.01 mm at 2 mm against 6.25 mm at 0.5 mm.
+# With the production width $\varepsilon = 0.5$ mm the same meshes are pre-asymptotic:
+# $P_1$ ($n = 20 \dots 160$) creeps up by $1.3 \cdot 10^{-3}$, $6.7 \cdot 10^{-4}$,
+# $5.9 \cdot 10^{-4}$ mm per refinement and $P_2$ ($n = 10 \dots 80$) comes down from
+# above by about $10^{-2}$ mm per refinement, so rates measured there mean nothing; the
+# two bracket the limit within 6.2543 ... 6.2565 mm, and the cases' default mesh
+# ($P_1$, $n = 40$) is within about 0.05 % of it. A plausible reason for the slow
+# approach: where the electrode edge meets the clamped frame, at $(0, \pm 20)$ mm, the
+# sharp-electrode solution is singular; the smoothing regularises it only on the
+# scale $\varepsilon$, and the mesh has to resolve that scale first. Note also how
+# much $J(\varepsilon)$ itself depends on the width: 6.01 mm at 2 mm against 6.25 mm
+# at 0.5 mm.
