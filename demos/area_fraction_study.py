@@ -78,6 +78,7 @@ p.add_argument("--grid", type=int, default=None, help="level-set grid nodes per 
 p.add_argument("--voltage", type=float, default=None, help="voltage (kV); default: case's")
 p.add_argument("--no-verify", action="store_true", help="skip the conforming-mesh check")
 p.add_argument("--replot", action="store_true", help="table and plot from an earlier run's files")
+p.add_argument("--pictures", action="store_true", help="each run's field maps, masks, animation")
 args = _common.parse(p, "area_fraction_study")
 if args.small:
     defaults = {"fractions": [0.40, 0.45], "max_iter": 3, "mesh": 16, "grid": 41}
@@ -133,7 +134,14 @@ for f in fractions:
     else:
         cfg = config.replace(base, area_fraction=f)
         verify = not args.no_verify
-        res = optimize_case(cfg, run_dir, max_iter=args.max_iter, quiet=True, verify=verify)
+        res = optimize_case(
+            cfg,
+            run_dir,
+            max_iter=args.max_iter,
+            quiet=True,
+            verify=verify,
+            pictures=args.pictures,
+        )
     rows.append(summary_row(f, res, res.get("total_wall_s", time.perf_counter() - t0)))
     row = rows[-1]
     say(
