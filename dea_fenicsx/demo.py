@@ -38,8 +38,10 @@ def case_demo(case: str, argv: list[str] | None = None) -> dict:
         print(f"  optimised design  {record['objective_mm']:9.4f} mm (sum), "
               f"area fraction {record['area_fraction']:.3f}")
         print(f"  improvement       {record['improvement_percent']:+9.2f} %")
-        conf = record.get("conforming")
-        if conf:
+        conf = record.get("conforming", {})
+        if "error" in conf:
+            print(f"  conforming mesh   not checked: {conf['error']}")
+        elif conf:
             print(f"  conforming mesh   {conf['objective_mm']:9.4f} mm "
                   f"({conf['difference_percent']:+.2f} % vs the optimiser's value)")
         print(f"  {record['iterations']} iterations ({record['reason']}); files in {args.out}")

@@ -27,23 +27,29 @@
 # Results go to `demos/output/levelset_evolution/`.
 
 # %%
+import sys
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from scipy import ndimage
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy import ndimage  # noqa: E402
+try:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+except NameError:  # in a notebook: run from the demos folder
+    pass
+import _common  # noqa: E402
+from _common import COMM, say  # noqa: E402
 
 from dea_fenicsx import levelset as ls  # noqa: E402
 
-out = Path(__file__).resolve().parent / "output" / "levelset_evolution"
-out.mkdir(parents=True, exist_ok=True)
-
-grid = ls.Grid.square(0.02, 81)  # 0.5 mm spacing
+plt = _common.pyplot()
+# the level set is replicated: every rank computes the same, rank 0 writes
+args = _common.parse(_common.parser("Level-set evolution: holes that merge and close"),
+                     "levelset_evolution")
+out = args.out
+grid = ls.Grid.square(0.02, 41 if args.small else 81)  # 1 or 0.5 mm spacing
 phi0 = ls.holes(grid, 5, 5, 0.0022)  # 25 holes of 2.2 mm radius
-print(grid, "electrode area fraction", ls.exact_area(phi0, grid) / grid.total_area)
+say(grid, "electrode area fraction", ls.exact_area(phi0, grid) / grid.total_area)
 
 
 # %% [markdown]
@@ -68,8 +74,8 @@ v_merge = -np.clip(1.0 - r / 0.014, 0.0, 1.0)  # negative near the centre: holes
 merge_frames, merge_hist = run(phi0, v_merge, 12)
 v_close = 1.0 - 0.6 * r / r.max()  # positive everywhere, fastest at the centre
 close_frames, close_hist = run(phi0, v_close, 9, substeps=2)
-print("merging: holes per iteration", merge_hist[:, 1].astype(int).tolist())
-print("closing: holes per iteration", close_hist[:, 1].astype(int).tolist())
+say("merging: holes per iteration", merge_hist[:, 1].astype(int).tolist())
+say("closing: holes per iteration", close_hist[:, 1].astype(int).tolist())
 
 # %% [markdown]
 # ## Snapshots
@@ -96,25 +102,31 @@ def show(frames, title, path):
     plt.close(fig)
 
 
-show(merge_frames, "negative speed near the centre: holes merge", out / "merging.png")
-show(close_frames, "positive speed: holes close", out / "closing.png")
+if COMM.rank == 0:
+    show(merge_frames, "negative speed near the centre: holes merge", out / "merging.png")
+    show(close_frames, "positive speed: holes close", out / "closing.png")
 
 # %% [markdown]
 # ## Area fraction and number of holes
 
 # %%
-fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.4))
-for hist, label in ((merge_hist, "merging"), (close_hist, "closing")):
-    a1.plot(np.arange(1, len(hist) + 1), hist[:, 0], marker="o", label=label)
-    a2.plot(np.arange(1, len(hist) + 1), hist[:, 1], marker="o", label=label)
-a1.set_xlabel("iteration")
-a1.set_ylabel("electrode area fraction")
-a2.set_xlabel("iteration")
-a2.set_ylabel("holes (components of phi <= 0)")
-a1.legend()
-fig.tight_layout()
-fig.savefig(out / "history.png", dpi=120)
-plt.close(fig)
+def plot_history(path):
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.4))
+    for hist, label in ((merge_hist, "merging"), (close_hist, "closing")):
+        a1.plot(np.arange(1, len(hist) + 1), hist[:, 0], marker="o", label=label)
+        a2.plot(np.arange(1, len(hist) + 1), hist[:, 1], marker="o", label=label)
+    a1.set_xlabel("iteration")
+    a1.set_ylabel("electrode area fraction")
+    a2.set_xlabel("iteration")
+    a2.set_ylabel("holes (components of phi <= 0)")
+    a1.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+if COMM.rank == 0:
+    plot_history(out / "history.png")
 
 # %% [markdown]
 # The final merged design is saved in the project's `levelset.npz` format (x, y, phi in
@@ -122,8 +134,9 @@ plt.close(fig)
 # `dea-fenicsx solve ... --design`.
 
 # %%
-ls.save_npz(out / "levelset.npz", grid, merge_frames[-1])
-g2, phi2 = ls.load_npz(out / "levelset.npz")
-assert g2 == grid and np.array_equal(phi2, merge_frames[-1])
+if COMM.rank == 0:
+    ls.save_npz(out / "levelset.npz", grid, merge_frames[-1])
+    g2, phi2 = ls.load_npz(out / "levelset.npz")
+    assert g2 == grid and np.array_equal(phi2, merge_frames[-1])
+    say("wrote", sorted(p.name for p in out.iterdir()))
 assert merge_hist[-1, 1] < merge_hist[0, 1] and close_hist[-1, 1] == 0
-print("wrote", sorted(p.name for p in out.iterdir()))
