@@ -286,6 +286,21 @@ AREA_FIELDS = (
 )
 
 
+def area_row(f: float, res: dict, wall_s: float) -> dict:
+    """One row of the area table (``AREA_FIELDS``) from a run's ``result.json`` content."""
+    return {
+        "area_fraction_target": f,
+        "area_fraction": res["area_fraction"],
+        "displacement_mm": res["objective_mm"],
+        "intuitive_mm": res["intuitive"]["objective_mm"],
+        "improvement_percent": res["improvement_percent"],
+        "conforming_mm": res.get("conforming", {}).get("objective_mm", ""),
+        "iterations": res["iterations"],
+        "reason": res["reason"],
+        "wall_s": wall_s,
+    }
+
+
 def sweep_area(
     cfg,
     fractions: list[float],
@@ -293,6 +308,7 @@ def sweep_area(
     max_iter: int | None = None,
     quiet: bool = True,
     verify: bool = True,
+    pictures: bool = True,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> list[dict]:
     """One optimisation per area fraction: the table and plot of the paper's Fig. 5.
@@ -317,20 +333,9 @@ def sweep_area(
             quiet=True,
             comm=comm,
             verify=verify,
+            pictures=pictures,
         )
-        rows.append(
-            {
-                "area_fraction_target": f,
-                "area_fraction": res["area_fraction"],
-                "displacement_mm": res["objective_mm"],
-                "intuitive_mm": res["intuitive"]["objective_mm"],
-                "improvement_percent": res["improvement_percent"],
-                "conforming_mm": res.get("conforming", {}).get("objective_mm", ""),
-                "iterations": res["iterations"],
-                "reason": res["reason"],
-                "wall_s": time.perf_counter() - t0,
-            }
-        )
+        rows.append(area_row(f, res, time.perf_counter() - t0))
         if not quiet and comm.rank == 0:
             r = rows[-1]
             print(

@@ -54,7 +54,6 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -68,6 +67,7 @@ from _common import say
 
 from dea_fenicsx import config  # noqa: E402
 from dea_fenicsx.run import optimize_case  # noqa: E402
+from dea_fenicsx.sweep import area_row  # noqa: E402
 
 p = _common.parser("Case I optimisation for area fractions 0.20 ... 0.50 (paper Fig. 5)")
 p.add_argument("--case", default="case1", help="built-in case or TOML file")
@@ -110,19 +110,9 @@ say(
 
 
 # %%
-def summary_row(f: float, res: dict, wall_s: float) -> dict:
-    """One line of the table from a run's ``result.json`` content."""
-    return {
-        "area_fraction_target": f,
-        "area_fraction": res["area_fraction"],
-        "displacement_mm": res["objective_mm"],
-        "intuitive_mm": res["intuitive"]["objective_mm"],
-        "improvement_percent": res["improvement_percent"],
-        "conforming_mm": res.get("conforming", {}).get("objective_mm", math.nan),
-        "iterations": res["iterations"],
-        "reason": res["reason"],
-        "wall_s": wall_s,
-    }
+def _num(value) -> str:
+    """A table cell: 4 decimals, or '-' for a missing conforming-mesh check."""
+    return f"{value:.4f}" if value != "" else "-"
 
 
 rows = []
@@ -142,7 +132,7 @@ for f in fractions:
             verify=verify,
             pictures=args.pictures,
         )
-    rows.append(summary_row(f, res, res.get("total_wall_s", time.perf_counter() - t0)))
+    rows.append(area_row(f, res, res.get("total_wall_s", time.perf_counter() - t0)))
     row = rows[-1]
     say(
         f"  f = {f:.2f}: J = {row['displacement_mm']:.4f} mm (area fraction "
@@ -165,7 +155,7 @@ for r in rows:
     say(
         f"{r['area_fraction_target']:>5.2f} {r['area_fraction']:>10.4f} "
         f"{r['displacement_mm']:>11.4f} {r['improvement_percent']:>+12.2f}% "
-        f"{r['conforming_mm']:>11.4f} {r['iterations']:>10}"
+        f"{_num(r['conforming_mm']):>11} {r['iterations']:>10}"
     )
 
 J = {round(r["area_fraction_target"], 2): r["displacement_mm"] for r in rows}
@@ -215,7 +205,7 @@ if _common.COMM.rank == 0:
     ax = fig.add_subplot(grid[0, :])
     ax.plot(fs, [J[f] for f in fs], "o-", label="optimised (smoothed electrode)")
     conf = [(r["area_fraction_target"], r["conforming_mm"]) for r in rows]
-    conf = [c for c in conf if math.isfinite(c[1])]
+    conf = [c for c in conf if c[1] != ""]
     if conf:
         ax.plot(*zip(*conf, strict=True), "x", ms=8, label="optimised, conforming mesh")
     ax.axhline(J_int, color="k", ls="--", lw=1, label=f"intuitive, f = 0.50 ({J_int:.2f} mm)")
