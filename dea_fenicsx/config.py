@@ -142,7 +142,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "initial": (str, "holes", ("holes", "circles"), "initial design: holes or disks"),
         "hole_radius_mm": (float, 0.0, _range(0.0, 1e3), "initial radius (mm); 0: area = f"),
         "max_rejections": (int, 8, _range(0, 1000), "rejected steps before stopping"),
-        "reject_tol": (float, 0.001, _range(0.0, 10.0), "allowed relative rise of the Lagrangian"),
+        "reject_tol": (float, 0.01, _range(0.0, 10.0), "allowed relative rise of the Lagrangian"),
     },
     "solver": {
         "prefix": (str, "dea_", None, "PETSc options prefix"),

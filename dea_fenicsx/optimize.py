@@ -142,13 +142,15 @@ class Optimizer:
         return J, frac, frac - self.cfg.area_fraction, gJ, gA
 
     def velocity(self, phi: np.ndarray, gJ: np.ndarray, lam: float, xi: float, c: float):
-        """Normal velocity ``V_n = -(j / j_0 + lam + xi c)``, clipped to [-1, 1].
+        """Normal velocity ``V_n = -(j / j_0 + lam + xi c)``, normalised to ``max |V_n| = 1``.
 
         ``j`` is the shape-gradient density of the scaled objective on the interface, read
         off the exact grid gradient as ``dJ/dphi_ij / (dA/dphi_ij)`` (the area's density is
         1) and extended along the normals; ``j_0`` is a fixed scale (95th percentile of
-        ``|j|`` at the first iteration), so that ``lam`` and ``xi`` are dimensionless and the
-        motion slows down as the optimality condition ``j + lam = 0`` is approached.
+        ``|j|`` at the first iteration), so that ``lam`` and ``xi`` are dimensionless. The
+        normalisation makes the fastest boundary point move by the step (``move``), also
+        where the sensitivities are small; the step is halved on rejected iterations, which
+        is what slows the motion down near the optimum.
         """
         dA = levelset.smoothed_area_gradient(phi, self.grid, self.cfg.smoothing)
         band = dA > 0.25 * dA.max()
@@ -156,7 +158,9 @@ class Optimizer:
         if self.scale is None:
             self.scale = float(np.percentile(np.abs(j[band]), 95)) or 1.0
         j = levelset.extend_velocity(j / self.scale, phi, self.grid, band=band)
-        return np.clip(-(j + lam + xi * c), -1.0, 1.0)
+        vn = -(j + lam + xi * c)
+        vmax = np.abs(vn).max()
+        return vn / vmax if vmax > 0 else vn
 
     def lagrangian(self, J: float, c: float, lam: float, xi: float, jref: float) -> float:
         """``L = J / (|J_ref| j_0) + lam c + xi/2 c^2``, whose descent direction is ``velocity``."""
