@@ -30,11 +30,16 @@ DEFAULT_PETSC_OPTIONS = {
     # residual-norm merit of "bt" stalls on the stiff volumetric term of free membranes
     "snes_linesearch_type": "cp",
     "snes_rtol": 1e-10,
-    "snes_atol": 1e-11,
+    # residual (N) at which the objective is converged to ~1e-10 relative; below ~1e-10 the
+    # energy line search ends at the initial point (dot(F, Y) at round-off) after a wasted
+    # tangent assembly and factorisation, so a tighter default only costs
+    "snes_atol": 1e-9,
     "snes_stol": 1e-12,
     "snes_max_it": 25,
     "ksp_type": "preonly",
-    "pc_type": "lu",
+    # the tangent is the Hessian of the Gibbs energy, hence symmetric: MUMPS LDL^T (with
+    # pivoting, so an indefinite tangent off equilibrium is fine) is 5-15 % faster than LU
+    "pc_type": "cholesky",
     "pc_factor_mat_solver_type": "mumps",
 }
 
