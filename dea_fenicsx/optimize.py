@@ -81,6 +81,21 @@ class OptimizationResult:
     snapshots: list[np.ndarray] = field(default_factory=list)
     intuitive: dict | None = None
     rejected: int = 0  # rejected steps (failed state solve, non-finite values, L rose)
+    best_iteration: int = -1  # iteration of the best design meeting the area constraint
+    best_phi: np.ndarray | None = None
+    best_objective_mm: float = -np.inf
+
+    def keep_if_best(self, row: dict, phi: np.ndarray, area_fraction: float) -> None:
+        """Remember ``phi`` if it meets the area within 1 % of f and beats the best so far."""
+        feasible = abs(row["area_fraction"] - area_fraction) <= 0.01 * area_fraction
+        if feasible and row["objective_mm"] > self.best_objective_mm:
+            self.best_iteration = row["iteration"]
+            self.best_phi = phi.copy()
+            self.best_objective_mm = row["objective_mm"]
+
+    def final_design(self, last: np.ndarray) -> np.ndarray:
+        """The best feasible design if there is one, else ``last`` (the last accepted)."""
+        return self.best_phi if self.best_phi is not None else last
 
     @property
     def iterations(self) -> int:
@@ -156,7 +171,9 @@ class Optimizer:
         band = dA > 0.25 * dA.max()
         j = np.where(band, gJ / np.where(band, dA, 1.0), 0.0) * self.domain_area
         if self.scale is None:
-            self.scale = float(np.percentile(np.abs(j[band]), 95)) or 1.0
+            # floor: below 1e-3 (0.1 % of J per unit area fraction) there is no usable
+            # sensitivity (e.g. an interface band finer than the mesh), and L would be noise
+            self.scale = max(float(np.percentile(np.abs(j[band]), 95)), 1e-3)
         j = levelset.extend_velocity(j / self.scale, phi, self.grid, band=band)
         vn = -(j + lam + xi * c)
         vmax = np.abs(vn).max()
@@ -216,6 +233,10 @@ class Optimizer:
                 result.history.append(row)
             result.snapshots = list(data["snapshots"])
             result.rejected = int(data.get("rejected", 0))
+            if int(data.get("best_iteration", -1)) >= 0:
+                result.best_iteration = int(data["best_iteration"])
+                result.best_phi = data["best_phi"]
+                result.best_objective_mm = float(data["best_objective_mm"])
         if jref is None:
             # J is scaled by the intuitive design's objective: L then reads "relative to the
             # intuitive design", whatever the initial pattern (symmetric holes give J = 0)
@@ -237,7 +258,7 @@ class Optimizer:
                 # a finished run: nothing to continue, the result is the last accepted design
                 result.reason = str(data["reason"])
                 result.converged = result.reason == "converged"
-                result.phi = prev[0]
+                result.phi = result.final_design(prev[0])
                 return result
         t_iter = time.perf_counter()
         while len(result.history) < max_iter:
@@ -261,9 +282,10 @@ class Optimizer:
                     )
             if ok and prev is not None:
                 L_check = self.lagrangian(J, c, prev[3], prev[4], jref)
-                ok = bool(np.isfinite(L_check)) and L_check <= prev[1] + opt["reject_tol"] * abs(
-                    prev[1]
-                )
+                # tolerance relative to |L|, but not below the intuitive design's scaled
+                # objective (1 / j_0): L itself can pass through zero
+                tol = opt["reject_tol"] * max(abs(prev[1]), 1.0 / self.scale)
+                ok = bool(np.isfinite(L_check)) and L_check <= prev[1] + tol
             if not ok:
                 if prev is None:
                     # nothing accepted yet: no design to fall back on
@@ -295,6 +317,7 @@ class Optimizer:
                 callback(row)
             if k % snapshot_every == 0:
                 result.snapshots.append(phi.copy())
+            result.keep_if_best(row, phi, self.cfg.area_fraction)
             vn = self.velocity(phi, gJ, lam, xi, c)
             prev = (phi, self.lagrangian(J, c, lam, xi, jref), vn, lam, xi)
             if self._converged(result.history, frac):
@@ -310,9 +333,11 @@ class Optimizer:
                 self._checkpoint(ckpt, phi, lam, xi, step, jref, rejections, result, prev)
         else:
             result.reason = "maximum iterations"
-        # the result is the last accepted design; the checkpoint keeps the loop state (the
-        # next design to evaluate), so that a resume with a larger max_iter carries on
-        result.phi = prev[0] if prev is not None else phi
+        # the result is the best design that meets the area constraint (the augmented
+        # Lagrangian can still oscillate late in a run), else the last accepted one; the
+        # checkpoint keeps the loop state (the next design to evaluate), so that a resume
+        # with a larger max_iter carries on
+        result.phi = result.final_design(prev[0] if prev is not None else phi)
         if ckpt is not None and comm.rank == 0:
             self._checkpoint(ckpt, phi, lam, xi, step, jref or 1.0, rejections, result, prev)
         return result
@@ -392,6 +417,9 @@ class Optimizer:
             snapshots=np.array(result.snapshots).reshape(-1, *phi.shape),
             rejected=np.int64(result.rejected),
             reason=np.array(result.reason),
+            best_iteration=np.int64(result.best_iteration),
+            best_objective_mm=np.float64(result.best_objective_mm),
+            best_phi=result.best_phi if result.best_phi is not None else np.zeros_like(phi),
             config=np.array(json.dumps(config_fingerprint(self.cfg), sort_keys=True)),
             **extra,
         )

@@ -172,6 +172,7 @@ def optimize_case(
         converged=result.converged,
         reason=result.reason,
         rejected_steps=result.rejected,
+        best_iteration=result.best_iteration,
         area_fraction_target=cfg.area_fraction,
         total_wall_s=time.perf_counter() - t0,
     )

@@ -396,7 +396,8 @@ def test_failed_step_is_retried_with_half_the_step(monkeypatch):
 
 @pytest.mark.mpi
 def test_too_many_rejections_stop_cleanly_with_best_design(shared_tmp, monkeypatch, no_report):
-    cfg = _small_case1(max_iter=30, max_rejections=3)
+    # only the forced failures reject steps here (no rise of L is large enough)
+    cfg = _small_case1(max_iter=30, max_rejections=3, reject_tol=10.0)
     accepted = []  # (phi, objective) of converged loop solves
     solve = analysis.Problem.solve
 
@@ -416,10 +417,16 @@ def test_too_many_rejections_stop_cleanly_with_best_design(shared_tmp, monkeypat
     assert record["rejected_steps"] == 4  # max_rejections + 1
     hist = _history(out)
     assert len(hist["iteration"]) == record["iterations"] == 3  # solves 2-4 were accepted
-    # the saved design is the last accepted one, and it is what the history ends with
+    # the saved design is the best accepted one that meets the area (within 1 % of f), else
+    # the last accepted one
     _, phi = levelset.load_npz(out / "levelset.npz")
-    np.testing.assert_array_equal(phi, accepted[-1][0])
     assert hist["objective_mm"][-1] == accepted[-1][1]
+    f = np.asarray(hist["area_fraction"], dtype=float)
+    J = np.asarray(hist["objective_mm"], dtype=float)
+    feasible = np.flatnonzero(np.abs(f - cfg.area_fraction) <= 0.01 * cfg.area_fraction)
+    best = feasible[np.argmax(J[feasible])] if len(feasible) else len(J) - 1
+    assert record["best_iteration"] == (best if len(feasible) else -1)
+    np.testing.assert_array_equal(phi, accepted[best + 1][0])  # accepted[0]: intuitive
     _no_nan_inf(out)
 
 
