@@ -67,7 +67,7 @@ from _common import say
 
 from dea_fenicsx import config  # noqa: E402
 from dea_fenicsx.run import optimize_case  # noqa: E402
-from dea_fenicsx.sweep import area_row  # noqa: E402
+from dea_fenicsx.sweep import AREA_FIELDS, area_row  # noqa: E402
 
 p = _common.parser("Case I optimisation for area fractions 0.20 ... 0.50 (paper Fig. 5)")
 p.add_argument("--case", default="case1", help="built-in case or TOML file")
@@ -184,18 +184,7 @@ for text, ok in checks:
 if not checks:
     say("  (too few fractions to check the paper's observation)")
 
-fields = [
-    "area_fraction_target",
-    "area_fraction",
-    "displacement_mm",
-    "intuitive_mm",
-    "improvement_percent",
-    "conforming_mm",
-    "iterations",
-    "reason",
-    "wall_s",
-]
-_common.write_csv(out / "area_fraction.csv", rows, fields)
+_common.write_csv(out / "area_fraction.csv", rows, list(AREA_FIELDS))
 if _common.COMM.rank == 0:
     import numpy as np
 
