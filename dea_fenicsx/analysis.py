@@ -76,16 +76,14 @@ class Problem:
     def record(self, phi: np.ndarray, design: str, info: SolveInfo, wall_s: float) -> dict:
         """The ``solve`` JSON record (mm, kV) of the current state."""
         st = self.state
-        disp = st.target_displacements()
         directional = st.directional_displacements()
         targets = [
             {
                 "point_mm": [round(float(c) * 1e3, 12) for c in t.point],
                 "direction": [float(c) for c in t.direction],
                 "displacement_mm": float(d) * 1e3,
-                "displacement_vector_mm": [float(c) * 1e3 for c in v],
             }
-            for t, d, v in zip(self.cfg.targets, directional, disp, strict=True)
+            for t, d in zip(self.cfg.targets, directional, strict=True)
         ]
         return {
             "case": self.cfg.name,
