@@ -60,7 +60,17 @@ JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-g0", "-fno-math-errno"]}
 # - ``condense`` (bool): for degree 1 (lambda3 in DG0, whose tangent block is diagonal) the
 #   linear solves eliminate lambda3 exactly (``CondensedPC``): the ``ksp_*``/``pc_*`` options
 #   then configure the solver of the displacement Schur complement, half the size.
-STATE_OPTIONS = {"predictor": True, "adjoint_reuse_rtol": 1e-4, "condense": True}
+# - ``lag_rtol`` (float): a Newton step whose iterate is within this relative distance of the
+#   last factorised tangent (same design and voltage) reuses it, i.e. is a chord step (no
+#   assembly, no factorisation; contraction ~1e-2 at that distance). Mostly it is the final
+#   step, whose direction the energy line search then refuses as already converged; 0
+#   always uses the current tangent.
+STATE_OPTIONS = {
+    "predictor": True,
+    "adjoint_reuse_rtol": 1e-4,
+    "condense": True,
+    "lag_rtol": 1e-4,
+}
 
 
 class CondensedPC:
@@ -335,6 +345,7 @@ class MembraneState:
         self._jac_field = 0.0
         self.residual_assemblies = 0
         self.jacobian_assemblies = 0
+        self.lagged_jacobians = 0
         self.snes = self._create_snes()
         self.adjoint_rhs = self.w.vector.copy()
 
@@ -447,13 +458,18 @@ class MembraneState:
         dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
 
     def _assemble_jacobian(self, snes, x, A, P) -> None:
-        self.jacobian_assemblies += 1
         if x.handle != self.w.vector.handle:
             x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
             x.copy(self.w.vector)
             self.w.vector.ghostUpdate(
                 addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD
             )
+        lag = self._option("lag_rtol") if snes is not None else 0.0
+        if lag > 0 and self.tangent_distance() <= lag:
+            # chord step: A and its factorisation stay those of the nearby state
+            self.lagged_jacobians += 1
+            return
+        self.jacobian_assemblies += 1
         A.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(A, self.jacobian_form, self.bcs)
         A.assemble()
