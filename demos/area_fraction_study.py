@@ -242,11 +242,8 @@ say(f"\nfiles in {out}/: area_fraction.csv area_fraction.png f*/ (per-fraction r
 # ## What we found
 #
 # Default run (serial, mesh 40, grid 81, 150 iterations per fraction; the table is in
-# `demos/README.md`): the displacement of $O$ peaks at $f = 0.30$ (6.79 mm, +8.6 % over
-# the intuitive 6.25 mm) and falls steadily to 6.21 mm at $f = 0.50$. So the paper's
-# drop from 0.45 to 0.50 is reproduced, but not its growth up to 0.45: in our runs the
-# optimum area fraction is smaller. The runs are not converged after 150 iterations and
-# the area constraint is missed by more than 1 % at several fractions (badly at
-# $f = 0.20$, where the augmented Lagrangian oscillates), so this is a statement about
-# the optimiser's state at 150 iterations as much as about the physics; the printed
+# `demos/README.md`): every fraction meets its area within 1 %; the displacement of $O$
+# peaks at $f = 0.35$ (6.85 mm, +9.6 % over the intuitive 6.25 mm) and falls to 6.29 mm at
+# $f = 0.50$. So the paper's drop from 0.45 to 0.50 is reproduced, but not its growth up
+# to 0.45: in our plane-stress model the optimum area fraction is smaller. The printed
 # checks above always report the numbers of the run at hand.
