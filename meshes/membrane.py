@@ -444,7 +444,9 @@ def _prepare_contour(points, half: float, min_spacing: float) -> np.ndarray | No
     p = _as_points(points, "contour").copy()
     if len(p) > 1 and np.linalg.norm(p[0] - p[-1]) < 1e-12 * half:
         p = p[:-1]
-    snap = 0.5 * min_spacing
+    # only round-off: level-set contours already end exactly on the frame, and snapping a
+    # nearby interior point onto it would make the polygon touch itself
+    snap = 1e-9 * half
     for d in range(2):
         near = np.abs(np.abs(p[:, d]) - half) < snap
         p[near, d] = np.sign(p[near, d]) * half

@@ -279,6 +279,55 @@ def test_conforming_clips_contours_and_thins_points():
     assert 30 < data.info["polygons"][0] < 400
 
 
+def test_conforming_sliver_along_the_frame():
+    """A level-set contour (from an optimised Case I design, mm) of a sliver on the frame
+    whose boundary passes 0.03 mm from the frame: snapping that point onto the frame made
+    the polygon touch itself and gmsh refused the curve loop."""
+    sliver = 1e-3 * np.array([
+        [13.348, -20.0],
+        [13.5, -20.0],
+        [14.0, -20.0],
+        [14.5, -20.0],
+        [15.0, -20.0],
+        [15.5, -20.0],
+        [16.0, -20.0],
+        [16.5, -20.0],
+        [17.0, -20.0],
+        [17.5, -20.0],
+        [18.0, -20.0],
+        [18.5, -20.0],
+        [19.0, -20.0],
+        [19.5, -20.0],
+        [20.0, -20.0],
+        [20.0, -19.5],
+        [20.0, -19.0],
+        [20.0, -18.622],
+        [19.5, -18.982],
+        [19.475, -19.0],
+        [19.0, -19.32],
+        [18.605, -19.5],
+        [18.5, -19.543],
+        [18.0, -19.72],
+        [17.5, -19.968],
+        [17.0, -19.783],
+        [16.5, -19.652],
+        [16.006, -19.5],
+        [16.0, -19.498],
+        [15.5, -19.275],
+        [15.0, -19.29],
+        [14.5, -19.3],
+        [14.099, -19.5],
+        [14.0, -19.554],
+        [13.5, -19.854],
+        [13.348, -20.0],
+    ])
+    data = conforming_membrane(
+        COMM, MembraneMeshParams(n=40, boundary_refinement=0.5), [sliver],
+        lambda p: np.zeros(len(p), bool),
+    )
+    assert area(data) == pytest.approx(L**2, rel=1e-12)
+
+
 def test_conforming_quadrilaterals_and_holes():
     # an annulus electrode: outer and inner contours, classified by `inside`
     ring = [DISK, 0.5 * DISK]
