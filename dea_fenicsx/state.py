@@ -10,6 +10,7 @@ step halving. Every solver setting is a PETSc option under the configured prefix
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 
@@ -37,9 +38,10 @@ DEFAULT_PETSC_OPTIONS = {
     "snes_stol": 1e-12,
     "snes_max_it": 25,
     "ksp_type": "preonly",
-    # the tangent is the Hessian of the Gibbs energy, hence symmetric: MUMPS LDL^T (with
-    # pivoting, so an indefinite tangent off equilibrium is fine) is 5-15 % faster than LU
-    "pc_type": "cholesky",
+    # The tangent is the Hessian of the Gibbs energy, hence symmetric: MUMPS LDL^T
+    # (pc_type = "cholesky") is 5-15 % faster, but LU stays the default until a rare failure
+    # of a 2-rank prestretch solve seen once with LDL^T under heavy load is understood.
+    "pc_type": "lu",
     "pc_factor_mat_solver_type": "mumps",
 }
 
@@ -139,6 +141,8 @@ class CondensedPC:
         self._ru.aypx(-1.0, self._bu)  # b_u - K_ul D^-1 b_l
         self.ksp.solve(self._ru, self._xu)
         failed = self.ksp.getConvergedReason() < 0
+        if failed:
+            self._report_failure()
         self.Klu.mult(self._xu, self._tl)
         self._tl.aypx(-1.0, self._bl)  # b_l - K_lu x_u
         self._bl.pointwiseMult(self.dinv, self._tl)
@@ -149,6 +153,18 @@ class CondensedPC:
 
     def applyTranspose(self, pc, b, x) -> None:  # noqa: N802 - PETSc's name
         self.apply(pc, b, x)
+
+    def _report_failure(self) -> None:
+        """Log why the inner solve failed (KSP reason, MUMPS INFOG(1) if it is MUMPS)."""
+        self.failures = getattr(self, "failures", 0) + 1
+        detail = ""
+        try:
+            detail = f", MUMPS INFOG(1) = {self.ksp.getPC().getFactorMatrix().getMumpsInfog(1)}"
+        except Exception:  # noqa: BLE001 - not a MUMPS factorisation
+            pass
+        logging.getLogger(__name__).warning(
+            "condensed linear solve failed (KSP reason %d%s)", self.ksp.getConvergedReason(), detail
+        )
 
 SNES_REASONS = {
     v: k for k, v in PETSc.SNES.ConvergedReason.__dict__.items() if not k.startswith("_")
