@@ -17,11 +17,13 @@ import dolfinx.fem.petsc
 import numpy as np
 from petsc4py import PETSc
 
-from dea_fenicsx.state import MembraneState
+from dea_fenicsx.state import FactorisedPC, MembraneState
 from dea_fenicsx.transfer import GridTransfer
 
-REFINE_RTOL = 1e-9
-MAX_REFINEMENTS = 4
+# GMRES of adjoint solves preconditioned by a nearby factorisation: relative residual, and
+# the iteration limit beyond which the tangent is factorised at the converged state instead
+KRYLOV_RTOL = 1e-12
+KRYLOV_MAX_IT = 30
 
 
 class Adjoint:
@@ -32,9 +34,17 @@ class Adjoint:
         self.ksp = state.snes.getKSP()
         self.rhs = state.w.vector.copy()
         self.sensitivity = dolfinx.fem.petsc.create_vector(state.sensitivity_form)
-        self._action = state.w.vector.copy()
-        self._correction = state.w.vector.copy()
-        self.refinements = 0
+        # the tangent at the converged state, the operator of the preconditioned solves
+        self.K = dolfinx.fem.petsc.create_matrix(state.jacobian_form)
+        self.krylov = PETSc.KSP().create(state.comm)
+        self.krylov.setType(PETSc.KSP.Type.GMRES)
+        self.krylov.setOperators(self.K)
+        pc = self.krylov.getPC()
+        pc.setType(PETSc.PC.Type.PYTHON)
+        pc.setPythonContext(FactorisedPC(self.ksp))
+        self.krylov.setTolerances(rtol=KRYLOV_RTOL, atol=0.0, max_it=KRYLOV_MAX_IT)
+        self.krylov_iterations = 0
+        self.factorisations = 0
 
     def _objective_derivative(self) -> None:
         """``dJ/dw`` into ``self.rhs`` (zero on Dirichlet rows)."""
@@ -49,38 +59,33 @@ class Adjoint:
     def design_gradient(self) -> np.ndarray:
         """``dJ/dd`` on the owned dofs of the design space (m per unit of ``d``).
 
-        The transposed solve reuses the factorisation of the last Newton step when that
-        tangent was assembled at the same design and voltage within ``adjoint_reuse_rtol``
-        (relative) of the converged state (``MembraneState.tangent_distance``), and then
-        refines the solution with the exact tangent action at the converged state until the
-        correction is below ``REFINE_RTOL``; otherwise the tangent is assembled at the
-        current state and factorised. Either way the adjoint is that of the tangent at the
+        When the last factorised tangent was assembled at the same design and voltage within
+        ``adjoint_reuse_rtol`` (relative) of the converged state (usually the first Newton
+        step of the solve, ``MembraneState.tangent_distance``), the adjoint is solved by
+        GMRES on the tangent assembled at the converged state, preconditioned by that
+        factorisation (an assembly and a few back-substitutions instead of a factorisation),
+        to a relative residual of ``KRYLOV_RTOL``; otherwise, or if GMRES
+        does not converge in ``KRYLOV_MAX_IT`` iterations, the tangent is assembled at the
+        converged state and factorised. Either way the adjoint is that of the tangent at the
         converged state.
         """
         st = self.state
-        dist = st.tangent_distance()
-        if not dist <= st._option("adjoint_reuse_rtol"):
-            st._assemble_jacobian(None, st.w.vector, st.A, st.A)
-            self.ksp.setOperators(st.A)
-            dist = 0.0
         self._objective_derivative()
         a = st.adjoint.vector
-        self.ksp.solveTranspose(self.rhs, a)
+        solved = False
+        if st.tangent_is_current():
+            self.K.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(self.K, st.jacobian_form, st.bcs)
+            self.K.assemble()
+            self.krylov.solve(self.rhs, a)  # K is symmetric: this is the transposed solve
+            self.krylov_iterations += self.krylov.getIterationNumber()
+            solved = self.krylov.getConvergedReason() > 0
+        if not solved:
+            st._assemble_jacobian(None, st.w.vector, st.A, st.A)
+            self.ksp.setOperators(st.A)
+            self.ksp.solveTranspose(self.rhs, a)
+            self.factorisations += 1
         a.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        for _ in range(MAX_REFINEMENTS if dist > 0 else 0):
-            # r = b - K(w)^T a with the exact action; a += K_near^-T r
-            with self._action.localForm() as local:
-                local.set(0.0)
-            dolfinx.fem.petsc.assemble_vector(self._action, st.tangent_action_form)
-            self._action.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-            dolfinx.fem.petsc.set_bc(self._action, st.bcs, scale=0.0)
-            self._action.aypx(-1.0, self.rhs)
-            self.ksp.solveTranspose(self._action, self._correction)
-            a.axpy(1.0, self._correction)
-            a.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-            self.refinements += 1
-            if self._correction.norm() <= REFINE_RTOL * a.norm():
-                break
         with self.sensitivity.localForm() as local:
             local.set(0.0)
         dolfinx.fem.petsc.assemble_vector(self.sensitivity, st.sensitivity_form)

@@ -32,7 +32,7 @@ def mesh_params(cfg: Config) -> MembraneMeshParams:
         n=cfg.mesh_n,
         cell_type=cfg.cell_type,
         structured=cfg.structured,
-        diagonal="crossed",
+        diagonal=cfg.diagonal,
         targets=() if cfg.structured else tuple(t.point for t in cfg.targets),
     )
 

@@ -116,6 +116,7 @@ def bench_mesh(
     comm: MPI.Comm,
     workdir: Path,
     petsc: dict | None = None,
+    diagonal: str | None = None,
 ) -> dict:
     """Benchmark one mesh size; the returned dict is identical on every rank."""
     from dea_fenicsx import config, levelset
@@ -128,6 +129,8 @@ def bench_mesh(
     changes = {"mesh_n": n, "optimization": opt}
     if grid is not None:
         changes["grid_n"] = grid
+    if diagonal is not None:
+        changes["diagonal"] = diagonal
     if petsc:
         changes["petsc_options"] = {**cfg.petsc_options, **petsc}
     cfg = config.replace(cfg, **changes)
@@ -269,24 +272,28 @@ def run(
     with_startup: bool = False,
     comm: MPI.Comm = MPI.COMM_WORLD,
     petsc: dict | None = None,
+    diagonal: str | None = None,
 ) -> dict:
     """Benchmark the optimisation iteration at each mesh size; the JSON-ready record.
 
-    ``petsc`` adds PETSc options (without prefix) to the case's ``solver.petsc`` table.
+    ``petsc`` adds PETSc options (without prefix) to the case's ``solver.petsc`` table;
+    ``diagonal`` replaces the case's ``mesh.diagonal``.
     """
     import dolfinx
     from petsc4py import PETSc
 
     from dea_fenicsx import __version__, config
-    from dea_fenicsx.state import DEFAULT_PETSC_OPTIONS
+    from dea_fenicsx.state import default_petsc_options
 
     cfg = config.load(case)
     with tempfile.TemporaryDirectory(prefix="dea-bench-") as tmp:
         workdir = Path(comm.bcast(tmp if comm.rank == 0 else None, root=0))
         out = [
-            bench_mesh(case, n, iterations, warmup, grid, comm, workdir, petsc) for n in meshes
+            bench_mesh(case, n, iterations, warmup, grid, comm, workdir, petsc, diagonal)
+            for n in meshes
         ]
         comm.barrier()
+    options = {**cfg.petsc_options, **(petsc or {})}
     record = {
         "benchmark": "optimisation iteration",
         "case": cfg.name,
@@ -294,7 +301,11 @@ def run(
         "mpi_size": comm.size,
         "iterations": iterations,
         "warmup": warmup,
-        "petsc_options": {**DEFAULT_PETSC_OPTIONS, **cfg.petsc_options, **(petsc or {})},
+        "mesh_diagonal": diagonal or cfg.diagonal,
+        "petsc_options": {
+            **default_petsc_options(comm, config.replace(cfg, petsc_options=options)),
+            **options,
+        },
         "petsc_prefix": cfg.petsc_prefix,
         "meshes": out,
         "versions": {
@@ -337,6 +348,7 @@ def main(args) -> int:
         with_startup=args.startup,
         comm=comm,
         petsc=petsc,
+        diagonal=args.diagonal,
     )
     if comm.rank == 0:
         text = json.dumps(record, indent=2)

@@ -109,6 +109,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--case", default="case1", help="case1, case2, case3 or a TOML config file")
     b.add_argument("--startup", action="store_true",
                    help="also time 'dea-fenicsx solve CASE' in a fresh process (serial)")
+    b.add_argument("--diagonal", choices=("crossed", "right", "left", "right/left", "left/right"),
+                   help="triangle diagonals of the mesh (default: the case's mesh.diagonal; "
+                   "'right' is two triangles per square)")
     b.add_argument("--petsc", nargs="+", metavar="KEY=VALUE",
                    help="extra PETSc options without prefix, e.g. pc_factor_mat_solver_type=mumps")
     b.add_argument("--json", metavar="FILE", help="also write the JSON to FILE")

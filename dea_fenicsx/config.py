@@ -64,6 +64,7 @@ class Config:
     cell_type: str
     structured: bool
     degree: int
+    diagonal: str
     grid_n: int
     smoothing: float
     intuitive: IntuitiveDesign
@@ -112,6 +113,12 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "n": (int, 40, _range(4, 4096), "elements per side"),
         "cell_type": (str, "triangle", ("triangle", "quadrilateral"), "cell type"),
         "structured": (bool, True, None, "structured mesh (else gmsh)"),
+        "diagonal": (
+            str,
+            "crossed",
+            ("crossed", "right", "left", "right/left", "left/right"),
+            "triangle diagonals of the structured mesh (crossed: 4 per square, else 2)",
+        ),
         "degree": (int, 1, _range(1, 3), "polynomial degree of u"),
     },
     "levelset": {
@@ -768,6 +775,7 @@ def from_dict(raw: dict[str, Any]) -> Config:
         cell_type=mesh["cell_type"],
         structured=mesh["structured"],
         degree=mesh["degree"],
+        diagonal=mesh["diagonal"],
         grid_n=ls["grid"],
         smoothing=ls["smoothing_mm"] * 1e-3,
         intuitive=intuitive,

@@ -45,6 +45,26 @@ DEFAULT_PETSC_OPTIONS = {
     "pc_factor_mat_solver_type": "mumps",
 }
 
+# Serial default in place of MUMPS LU: CHOLMOD's Cholesky factorisation of the (condensed)
+# tangent, positive definite at every stable equilibrium, factorises as fast as MUMPS and
+# back-substitutes 5 x faster (0.5 ms against 2.5 ms at 40 x 40), which every chord step,
+# predictor and preconditioned adjoint iteration pays. A loss of definiteness is a loss of
+# stability, and fails the solve as such.
+SERIAL_SOLVER = {"pc_type": "cholesky", "pc_factor_mat_solver_type": "cholmod"}
+
+
+def default_petsc_options(comm: MPI.Comm, cfg: Config) -> dict:
+    """The solver defaults for a run: ``DEFAULT_PETSC_OPTIONS``, and ``SERIAL_SOLVER`` on one
+    rank unless the config or the command line chooses the linear solver."""
+    defaults = dict(DEFAULT_PETSC_OPTIONS)
+    opts = PETSc.Options()
+    chosen = any(
+        key in cfg.petsc_options or opts.hasName(cfg.petsc_prefix + key) for key in SERIAL_SOLVER
+    )
+    if comm.size == 1 and not chosen and PETSc.Sys.hasExternalPackage("suitesparse"):
+        defaults.update(SERIAL_SOLVER)
+    return defaults
+
 # C flags of the generated kernels: -fno-math-errno lets the compiler share the many identical
 # pow() calls of the UFL tangent (J^(-2/3), ...), which makes the Jacobian kernel about a third
 # faster with bit-identical results (pow has no side effect left to keep).
@@ -55,24 +75,44 @@ JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-g0", "-fno-math-errno"]}
 # - ``predictor`` (bool): before a warm-started solve, one chord step with the last factorised
 #   tangent, ``w <- w - K^-1 R(w)`` (the linear predictor ``dw = -K^-1 dR/dd . delta_d`` plus
 #   the nonlinear design terms, at the cost of one residual and one back-substitution);
-# - ``adjoint_reuse_rtol`` (float): the adjoint reuses the last factorised tangent if it was
-#   assembled at the current design and voltage, at a state within this relative (max-norm)
-#   distance of the solution (the Jacobian of the last Newton step), and removes the
-#   difference by iterative refinement with the exact tangent action; 0 always reassembles.
+# - ``adjoint_reuse_rtol`` (float): if the last factorised tangent was assembled at the
+#   current design and voltage, at a state within this relative (max-norm) distance of the
+#   solution (usually the first Newton step of the solve), the adjoint is solved by GMRES on
+#   the tangent assembled at the solution, preconditioned by that factorisation (a matrix
+#   assembly and ~7 back-substitutions instead of a factorisation); 0 always refactorises.
 # - ``condense`` (bool): for degree 1 (lambda3 in DG0, whose tangent block is diagonal) the
 #   linear solves eliminate lambda3 exactly (``CondensedPC``): the ``ksp_*``/``pc_*`` options
 #   then configure the solver of the displacement Schur complement, half the size.
 # - ``lag_rtol`` (float): a Newton step whose iterate is within this relative distance of the
 #   last factorised tangent (same design and voltage) reuses it, i.e. is a chord step (no
-#   assembly, no factorisation; contraction ~1e-2 at that distance). Mostly it is the final
-#   step, whose direction the energy line search then refuses as already converged; 0
-#   always uses the current tangent.
+#   assembly, no factorisation; contraction ~1e-3 per step after a first Newton step at a
+#   new design). A warm-started solve is then one factorisation plus two or three chord
+#   steps; 0 always uses the current tangent.
+# - ``warm_atol`` (float, N): absolute residual tolerance of warm-started solves (each design
+#   of the optimisation loop, the steps of a sweep) in place of ``snes_atol``: at 1e-7 N the
+#   objective is converged to ~1e-8 relative, and the Newton step from ~1e-7 to ~1e-12 N
+#   that ``snes_atol`` would add changes nothing the optimiser can see. Cold solves (the
+#   prestretch, the voltage continuation of a first solve) keep ``snes_atol``.
 STATE_OPTIONS = {
     "predictor": True,
-    "adjoint_reuse_rtol": 1e-4,
+    "adjoint_reuse_rtol": 1e-2,
     "condense": True,
-    "lag_rtol": 1e-4,
+    "lag_rtol": 1e-2,
+    "warm_atol": 1e-7,
 }
+
+
+class FactorisedPC:
+    """A KSP's (factorised) preconditioner lent to another KSP as its python PC."""
+
+    def __init__(self, ksp: PETSc.KSP) -> None:
+        self.ksp = ksp
+
+    def apply(self, pc, x, y) -> None:
+        self.ksp.getPC().apply(x, y)
+
+    def applyTranspose(self, pc, x, y) -> None:  # noqa: N802 - PETSc's name
+        self.ksp.getPC().applyTranspose(x, y)
 
 
 class CondensedPC:
@@ -341,11 +381,6 @@ class MembraneState:
         self.sensitivity_form = fem.form(
             ufl.derivative(R_adj, self.design, ufl.TestFunction(self.Q)), jit_params=JIT_OPTIONS
         )
-        # K(w) . adjoint (symmetric tangent: also K^T . adjoint), for the refinement of adjoint
-        # solves done with the factorisation of the tangent at a nearby state
-        self.tangent_action_form = fem.form(
-            ufl.derivative(R, self.w, self.adjoint), jit_params=JIT_OPTIONS
-        )
         self.area_form = fem.form(self.chi * dx, jit_params=JIT_OPTIONS)
 
         self.u_frame = fem.Function(self.V)
@@ -406,7 +441,8 @@ class MembraneState:
         prefix = self.cfg.petsc_prefix
         opts = PETSc.Options()
         saved: dict[str, str | None] = {}
-        for key, value in {**DEFAULT_PETSC_OPTIONS, **self.cfg.petsc_options}.items():
+        defaults = default_petsc_options(self.comm, self.cfg)
+        for key, value in {**defaults, **self.cfg.petsc_options}.items():
             name = prefix + key
             if opts.hasName(name) and key not in self.cfg.petsc_options:
                 continue
@@ -632,13 +668,18 @@ class MembraneState:
         if warm and self.voltage > 0:
             self._store()
             self._set_voltage(target)
-            predicted = self._option("predictor") and self._predict()
-            ok, n, _ = self._snes_solve()
-            its += n
-            if not ok and predicted:  # the predictor can overshoot: retry from w itself
-                self._restore()
+            atol = self.snes.getTolerances()[1]
+            self.snes.setTolerances(atol=self._option("warm_atol"))
+            try:
+                predicted = self._option("predictor") and self._predict()
                 ok, n, _ = self._snes_solve()
                 its += n
+                if not ok and predicted:  # the predictor can overshoot: retry from w itself
+                    self._restore()
+                    ok, n, _ = self._snes_solve()
+                    its += n
+            finally:
+                self.snes.setTolerances(atol=atol)
             if ok:
                 self.voltage = target
                 self._store()

@@ -61,3 +61,13 @@ def test_bench_cli_json(tmp_path, capsys):
 def test_bench_rejects_bad_arguments(capsys):
     assert main(["bench", "--mesh", "2"]) == 2
     assert "--mesh" in capsys.readouterr().err
+
+
+def test_bench_diagonal_and_serial_solver(capsys):
+    """``--diagonal right`` halves the cells; the record names the linear solver it used."""
+    assert main(["bench", "--mesh", "6", "--grid", "41", "--iterations", "1", "--warmup", "0",
+                 "--diagonal", "right"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["mesh_diagonal"] == "right" and rec["meshes"][0]["cells"] == 2 * 6 * 6
+    solver = rec["petsc_options"]["pc_factor_mat_solver_type"]
+    assert solver == ("cholmod" if rec["mpi_size"] == 1 else "mumps")

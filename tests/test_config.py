@@ -340,6 +340,7 @@ def test_accepted_random_configs_build_and_solve(raw):
             "must be 1 on gmsh quadrilateral meshes",
         ),
         ({"mesh__cell_type": "quadrilaterl"}, "mesh.cell_type", "did you mean 'quadrilateral'"),
+        ({"mesh__diagonal": "crosed"}, "mesh.diagonal", "did you mean 'crossed'"),
         ({"design__point_mm": [25.0, 0.0]}, "design.point_mm", "inside the membrane"),
         ({"design__normal": [0, 0]}, "design.normal", "non-zero"),
         (

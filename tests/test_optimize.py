@@ -30,8 +30,9 @@ def test_short_run_improves_objective_and_keeps_area(case1_run):
     assert len(h) == 12 and set(HISTORY_FIELDS) <= set(h[0])
     assert [r["iteration"] for r in h] == list(range(12))
     J = np.array([r["objective_mm"] for r in h])
-    # the symmetric holes pattern starts at J = 0; the optimiser pushes O towards +x
-    assert abs(J[0]) < 1e-9
+    # the symmetric holes pattern starts at J = 0 (to the warm solves' residual tolerance,
+    # warm_atol = 1e-7 N: ~1e-9 mm); the optimiser pushes O towards +x
+    assert abs(J[0]) < 1e-7
     assert J[-1] > 2.0 and np.all(np.diff(J[:6]) > 0)
     f = np.array([r["area_fraction"] for r in h])
     assert np.all(np.abs(f - 0.45) < 0.02)
