@@ -48,8 +48,9 @@ DEFAULT_PETSC_OPTIONS = {
 # Serial default in place of MUMPS LU: CHOLMOD's Cholesky factorisation of the (condensed)
 # tangent, positive definite at every stable equilibrium, factorises as fast as MUMPS and
 # back-substitutes 5 x faster (0.5 ms against 2.5 ms at 40 x 40), which every chord step,
-# predictor and preconditioned adjoint iteration pays. A loss of definiteness is a loss of
-# stability, and fails the solve as such.
+# predictor and preconditioned adjoint iteration pays. A Newton iterate can have an
+# indefinite tangent (slack regions of a new design); CHOLMOD refuses it and that one
+# factorisation is made by MUMPS LDL^T (``CondensedPC._factorise``).
 SERIAL_SOLVER = {"pc_type": "cholesky", "pc_factor_mat_solver_type": "cholmod"}
 
 
@@ -61,7 +62,11 @@ def default_petsc_options(comm: MPI.Comm, cfg: Config) -> dict:
     chosen = any(
         key in cfg.petsc_options or opts.hasName(cfg.petsc_prefix + key) for key in SERIAL_SOLVER
     )
-    if comm.size == 1 and not chosen and PETSc.Sys.hasExternalPackage("suitesparse"):
+    # CHOLMOD needs the condensed solve, whose fallback takes the indefinite tangents
+    condensed = cfg.degree == 1 and str(cfg.petsc_options.get("condense", True)).lower() in (
+        "1", "true", "yes", "on"
+    )
+    if comm.size == 1 and condensed and not chosen and PETSc.Sys.hasExternalPackage("suitesparse"):
         defaults.update(SERIAL_SOLVER)
     return defaults
 
@@ -92,13 +97,20 @@ JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-g0", "-fno-math-errno"]}
 #   of the optimisation loop, the steps of a sweep) in place of ``snes_atol``: at 1e-7 N the
 #   objective is converged to ~1e-8 relative, and the Newton step from ~1e-7 to ~1e-12 N
 #   that ``snes_atol`` would add changes nothing the optimiser can see. Cold solves (the
-#   prestretch, the voltage continuation of a first solve) keep ``snes_atol``.
+#   prestretch, the voltage continuation of a first solve) keep ``snes_atol``; a config or
+#   command line that sets ``snes_atol`` gets it for warm solves too.
+# - ``warm_full_steps`` (bool): warm-started solves take full Newton and chord steps (line
+#   search "basic"): they start within the quadratic basin, and the energy line search
+#   costs a second residual per step (12 % of an iteration at 40 x 40). A failed warm solve
+#   falls back to the voltage continuation with the configured line search; a config that
+#   sets any ``snes_linesearch_*`` option keeps its line search for warm solves too.
 STATE_OPTIONS = {
     "predictor": True,
     "adjoint_reuse_rtol": 1e-2,
     "condense": True,
     "lag_rtol": 1e-2,
     "warm_atol": 1e-7,
+    "warm_full_steps": True,
 }
 
 
@@ -131,6 +143,7 @@ class CondensedPC:
 
     def __init__(self, comm, is_u: PETSc.IS, is_l: PETSc.IS, prefix: str) -> None:
         self.is_u, self.is_l = is_u, is_l
+        self.prefix = prefix
         self.ksp = PETSc.KSP().create(comm)
         self.ksp.setOptionsPrefix(prefix)
         self.ksp.setFromOptions()
@@ -160,7 +173,7 @@ class CondensedPC:
         else:
             self.Kuu.copy(self.S, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
         self.S.axpy(-1.0, self.P, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
-        self.ksp.setOperators(self.S)
+        self._factorise()
         if self._scatter_u is None:
             self._bu, self._xu = self.S.createVecLeft(), self.S.createVecRight()
             self._bl, self._tl = self.dinv.duplicate(), self.dinv.duplicate()
@@ -170,6 +183,44 @@ class CondensedPC:
             self._scatter_l = PETSc.Scatter().create(whole, self.is_l, self._bl, None)
 
     _scatter_u = None
+    fallback: PETSc.KSP | None = None  # MUMPS LDL^T, for tangents CHOLMOD refuses
+    fallbacks = 0
+
+    def _factorise(self) -> None:
+        """Factorise ``S`` with the configured solver; if that is CHOLMOD and ``S`` is not
+        positive definite (an iterate off the stable branch), with MUMPS LDL^T instead.
+
+        The configured solver is tried again at the next factorisation.
+        """
+        self.ksp.setOperators(self.S)
+        self.active = self.ksp
+        # CHOLMOD's options are read when its factor is created: silence its own "not
+        # positive definite" message, which the fallback below answers
+        opts, quiet = PETSc.Options(), self.prefix + "mat_cholmod_print"
+        added = not opts.hasName(quiet)
+        if added:
+            opts[quiet] = 0
+        try:
+            self.ksp.setUp()
+            return
+        except PETSc.Error:
+            if self.ksp.getPC().getFactorSolverType() != "cholmod":
+                raise
+        finally:
+            if added:
+                opts.delValue(quiet)
+        self.ksp.reset()  # the next factorisation starts afresh
+        if self.fallback is None:
+            self.fallback = PETSc.KSP().create(self.S.getComm())
+            self.fallback.setType(PETSc.KSP.Type.PREONLY)
+            pc = self.fallback.getPC()
+            pc.setType(PETSc.PC.Type.CHOLESKY)
+            pc.setFactorSolverType("mumps")
+        self.fallback.setOperators(self.S)
+        self.fallback.setUp()
+        self.active = self.fallback
+        self.fallbacks += 1
+        logging.getLogger(__name__).debug("tangent not positive definite: MUMPS LDL^T used")
 
     def apply(self, pc, b, x) -> None:
         fwd, rev = PETSc.ScatterMode.FORWARD, PETSc.ScatterMode.REVERSE
@@ -179,8 +230,8 @@ class CondensedPC:
         self._tl.pointwiseMult(self.dinv, self._bl)
         self.Kul.mult(self._tl, self._ru)
         self._ru.aypx(-1.0, self._bu)  # b_u - K_ul D^-1 b_l
-        self.ksp.solve(self._ru, self._xu)
-        failed = self.ksp.getConvergedReason() < 0
+        self.active.solve(self._ru, self._xu)
+        failed = self.active.getConvergedReason() < 0
         if failed:
             self._report_failure()
         self.Klu.mult(self._xu, self._tl)
@@ -199,11 +250,14 @@ class CondensedPC:
         self.failures = getattr(self, "failures", 0) + 1
         detail = ""
         try:
-            detail = f", MUMPS INFOG(1) = {self.ksp.getPC().getFactorMatrix().getMumpsInfog(1)}"
+            infog = self.active.getPC().getFactorMatrix().getMumpsInfog(1)
+            detail = f", MUMPS INFOG(1) = {infog}"
         except Exception:  # noqa: BLE001 - not a MUMPS factorisation
             pass
         logging.getLogger(__name__).warning(
-            "condensed linear solve failed (KSP reason %d%s)", self.ksp.getConvergedReason(), detail
+            "condensed linear solve failed (KSP reason %d%s)",
+            self.active.getConvergedReason(),
+            detail,
         )
 
 SNES_REASONS = {
@@ -270,7 +324,20 @@ class PointFunctional:
         p3[:, :2] = points
         candidates = dolfinx.geometry.compute_collisions(tree, p3)
         colliding = dolfinx.geometry.compute_colliding_cells(mesh, candidates, p3)
-        found = np.array([len(colliding.links(i)) > 0 for i in range(len(points))])
+        cells = np.full(len(points), -1, dtype=np.int32)
+        for i in range(len(points)):
+            if len(colliding.links(i)):
+                cells[i] = colliding.links(i)[0]
+            elif len(candidates.links(i)):
+                # DOLFINx 0.5's collision test (GJK, absolute tolerance) misses some points
+                # within ~1e-10 m of a vertex, and its distances are that inexact too: take
+                # the nearest candidate cell within 1e-8 of the mesh size
+                near = candidates.links(i)
+                at = np.tile(p3[i], (len(near), 1))
+                d2 = dolfinx.geometry.squared_distance(mesh, tdim, near, at)
+                if d2.min() <= (1e-8 * np.ptp(mesh.geometry.x[:, 0])) ** 2:
+                    cells[i] = near[np.argmin(d2)]
+        found = cells >= 0
         rank = np.where(found, comm.rank, comm.size)
         owner = np.empty_like(rank)
         comm.Allreduce(rank, owner, op=MPI.MIN)
@@ -283,7 +350,7 @@ class PointFunctional:
         self.local: list[tuple[int, np.ndarray, np.ndarray]] = []
         probe = fem.Function(V)
         for i in np.flatnonzero(owner == comm.rank):
-            cell = colliding.links(i)[0]
+            cell = cells[i]
             dofs = V.dofmap.cell_dofs(cell)
             bs = V.dofmap.bs
             idx = (bs * np.repeat(dofs, bs) + np.tile(np.arange(bs), len(dofs))).astype(np.int32)
@@ -441,6 +508,13 @@ class MembraneState:
         prefix = self.cfg.petsc_prefix
         opts = PETSc.Options()
         saved: dict[str, str | None] = {}
+        line_search = prefix + "snes_linesearch_type"
+        # a line search or atol chosen by the user (config or command line) serves warm
+        # solves too
+        user_search = opts.hasName(line_search) or any(
+            key.startswith("snes_linesearch_") for key in self.cfg.petsc_options
+        )
+        user_atol = opts.hasName(prefix + "snes_atol") or "snes_atol" in self.cfg.petsc_options
         defaults = default_petsc_options(self.comm, self.cfg)
         for key, value in {**defaults, **self.cfg.petsc_options}.items():
             name = prefix + key
@@ -458,6 +532,17 @@ class MembraneState:
         self.condensed = None
         if self.cfg.degree == 1 and self._option("condense"):
             self.condensed = self._condense(snes.getKSP())
+        # warm-started solves: a second SNES on the same KSP (hence the same factorisation)
+        self.warm_snes = PETSc.SNES().create(self.comm)
+        self.warm_snes.setOptionsPrefix(prefix)
+        self.warm_snes.setFunction(self._assemble_residual, self.b)
+        self.warm_snes.setJacobian(self._assemble_jacobian, self.A)
+        if self._option("warm_full_steps") and not user_search:
+            opts[line_search] = "basic"  # the default set above: restored below
+        self.warm_snes.setFromOptions()
+        self.warm_snes.setKSP(snes.getKSP())
+        if not user_atol:
+            self.warm_snes.setTolerances(atol=self._option("warm_atol"))
         for name, old in saved.items():
             if old is None:
                 opts.delValue(name)
@@ -587,13 +672,15 @@ class MembraneState:
         self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         return True
 
-    def _snes_solve(self) -> tuple[bool, int, str]:
-        """One SNES solve from the current ``w`` (with the BC values imposed)."""
+    def _snes_solve(self, snes: PETSc.SNES | None = None) -> tuple[bool, int, str]:
+        """One SNES solve (default: ``self.snes``) from the current ``w`` (with the BC values
+        imposed)."""
+        snes = self.snes if snes is None else snes
         self.w.vector.copy(self.x)
         dolfinx.fem.petsc.set_bc(self.x, self.bcs)
-        self.snes.solve(None, self.x)
-        reason = self.snes.getConvergedReason()
-        its = self.snes.getIterationNumber()
+        snes.solve(None, self.x)
+        reason = snes.getConvergedReason()
+        its = snes.getIterationNumber()
         ok = reason > 0 and bool(np.isfinite(self.x.norm()))
         if ok:
             self.x.copy(self.w.vector)
@@ -668,18 +755,13 @@ class MembraneState:
         if warm and self.voltage > 0:
             self._store()
             self._set_voltage(target)
-            atol = self.snes.getTolerances()[1]
-            self.snes.setTolerances(atol=self._option("warm_atol"))
-            try:
-                predicted = self._option("predictor") and self._predict()
-                ok, n, _ = self._snes_solve()
+            predicted = self._option("predictor") and self._predict()
+            ok, n, _ = self._snes_solve(self.warm_snes)
+            its += n
+            if not ok and predicted:  # the predictor can overshoot: retry from w itself
+                self._restore()
+                ok, n, _ = self._snes_solve(self.warm_snes)
                 its += n
-                if not ok and predicted:  # the predictor can overshoot: retry from w itself
-                    self._restore()
-                    ok, n, _ = self._snes_solve()
-                    its += n
-            finally:
-                self.snes.setTolerances(atol=atol)
             if ok:
                 self.voltage = target
                 self._store()

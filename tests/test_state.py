@@ -120,3 +120,57 @@ def test_point_values_are_exact_off_vertices():
     # linear part exact; the quadratic part is interpolated: bounded by h^2
     assert abs(value[1] - (2 * x - y)) < 1e-14
     assert abs(value[0] - (x**2 + 3 * y)) < (0.04 / 8) ** 2
+
+
+@pytest.mark.mpi
+def test_point_within_round_off_of_a_vertex_is_found():
+    """DOLFINx 0.5 misses (0, 1.19e-10 m) on this mesh (found by the hypothesis test): the
+    nearest touching cell takes it, and the value is the vertex value to round-off."""
+    cfg = config.from_dict(
+        {
+            "name": "t",
+            "membrane": {"side_mm": 20.0, "prestretch": 1.0},
+            "targets": [{"point_mm": [0.0, 1.192092896e-07], "direction": [0.0, 1.0]}],
+            "mesh": {"n": 4},
+        }
+    )
+    data = square_membrane(
+        MPI.COMM_WORLD, MembraneMeshParams(length=0.02, n=4, structured=True, diagonal="crossed")
+    )
+    st = MembraneState(cfg, data)
+    st.u_frame.interpolate(lambda X: np.vstack([1.0 + X[0], 2.0 - X[1]]))
+    st.w.x.array[st.V_to_W] = st.u_frame.x.array
+    value = st.targets.values(st.w.x.array)[0]
+    assert value == pytest.approx([1.0, 2.0 - 1.192092896e-10], abs=1e-14)
+
+
+def test_indefinite_tangent_falls_back_from_cholmod_to_mumps():
+    """CHOLMOD refuses an indefinite condensed tangent; that factorisation is MUMPS LDL^T's
+    and the solve is still exact; the next positive definite tangent is CHOLMOD's again."""
+    from petsc4py import PETSc
+
+    # large enough for CHOLMOD's supernodal LL^T (its simplicial LDL^T takes some indefinite
+    # matrices without complaint)
+    st = _fully_electroded(_cfg(n=40), "frame")
+    st.solve_prestretch()
+    if MPI.COMM_WORLD.size > 1:
+        pytest.skip("CHOLMOD is the serial default only")
+    cpc = st.condensed
+    assert cpc.ksp.getPC().getFactorSolverType() == "cholmod"
+    ksp = st.snes.getKSP()
+    K = st.A.duplicate(copy=True)
+    shift = K.getDiagonal()
+    shift.scale(-3.0)  # K - 3 diag(K): indefinite, still symmetric
+    K.setDiagonal(shift, addv=PETSc.InsertMode.ADD_VALUES)
+    b = K.createVecLeft()
+    b.setArray(np.random.default_rng(1).standard_normal(b.getLocalSize()))
+    x = b.duplicate()
+    for matrix, solver, fallbacks in ((K, "mumps", 1), (st.A, "cholmod", 1)):
+        ksp.setOperators(matrix)
+        ksp.solve(b, x)
+        assert cpc.active.getPC().getFactorSolverType() == solver
+        assert cpc.fallbacks == fallbacks
+        r = b.duplicate()
+        matrix.mult(x, r)
+        r.axpy(-1.0, b)
+        assert r.norm() <= 1e-8 * b.norm()
