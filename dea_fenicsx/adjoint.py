@@ -43,6 +43,9 @@ class Adjoint:
         pc.setType(PETSc.PC.Type.PYTHON)
         pc.setPythonContext(FactorisedPC(self.ksp))
         self.krylov.setTolerances(rtol=KRYLOV_RTOL, atol=0.0, max_it=KRYLOV_MAX_IT)
+        # the previous design's adjoint is the initial guess (the right-hand side dJ/dw is
+        # the same for every design)
+        self.krylov.setInitialGuessNonzero(True)
         self.krylov_iterations = 0
         self.factorisations = 0
 
@@ -73,6 +76,8 @@ class Adjoint:
         self._objective_derivative()
         a = st.adjoint.vector
         solved = False
+        if not np.isfinite(a.norm()):
+            a.set(0.0)
         if st.tangent_is_current():
             self.K.zeroEntries()
             dolfinx.fem.petsc.assemble_matrix(self.K, st.jacobian_form, st.bcs)

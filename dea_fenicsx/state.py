@@ -38,37 +38,41 @@ DEFAULT_PETSC_OPTIONS = {
     "snes_stol": 1e-12,
     "snes_max_it": 25,
     "ksp_type": "preonly",
-    # The tangent is the Hessian of the Gibbs energy, hence symmetric: MUMPS LDL^T
-    # (pc_type = "cholesky") is 5-15 % faster, but LU stays the default until a rare failure
-    # of a 2-rank prestretch solve seen once with LDL^T under heavy load is understood.
+    # LU: any tangent; the condensed solve of degree 1 has faster defaults (below)
     "pc_type": "lu",
     "pc_factor_mat_solver_type": "mumps",
 }
 
-# Serial default in place of MUMPS LU: CHOLMOD's Cholesky factorisation of the (condensed)
-# tangent, positive definite at every stable equilibrium, factorises as fast as MUMPS and
-# back-substitutes 5 x faster (0.5 ms against 2.5 ms at 40 x 40), which every chord step,
-# predictor and preconditioned adjoint iteration pays. A Newton iterate can have an
-# indefinite tangent (slack regions of a new design); CHOLMOD refuses it and that one
-# factorisation is made by MUMPS LDL^T (``CondensedPC._factorise``).
+# Linear solver of the condensed (degree 1) tangent, which is the Hessian of the Gibbs energy,
+# hence symmetric, and positive definite at every stable equilibrium:
+# - one rank: CHOLMOD's Cholesky factorisation factorises as fast as MUMPS and
+#   back-substitutes 5 x faster (0.5 ms against 2.5 ms at 40 x 40), which every chord step,
+#   predictor and preconditioned adjoint iteration pays;
+# - several ranks: MUMPS LDL^T, 15-20 % faster than its LU.
+# A Newton iterate can have an indefinite tangent (slack regions of a new design) or a
+# factorisation can fail: that one factorisation is then made by MUMPS LU
+# (``CondensedPC._factorise``).
 SERIAL_SOLVER = {"pc_type": "cholesky", "pc_factor_mat_solver_type": "cholmod"}
+PARALLEL_SOLVER = {"pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
 
 
 def default_petsc_options(comm: MPI.Comm, cfg: Config) -> dict:
-    """The solver defaults for a run: ``DEFAULT_PETSC_OPTIONS``, and ``SERIAL_SOLVER`` on one
-    rank unless the config or the command line chooses the linear solver."""
+    """The solver defaults for a run: ``DEFAULT_PETSC_OPTIONS``, with ``SERIAL_SOLVER`` (one
+    rank) or ``PARALLEL_SOLVER`` for the condensed solve unless the config or the command
+    line chooses the linear solver."""
     defaults = dict(DEFAULT_PETSC_OPTIONS)
     opts = PETSc.Options()
     chosen = any(
         key in cfg.petsc_options or opts.hasName(cfg.petsc_prefix + key) for key in SERIAL_SOLVER
     )
-    # CHOLMOD needs the condensed solve, whose fallback takes the indefinite tangents
     condensed = cfg.degree == 1 and str(cfg.petsc_options.get("condense", True)).lower() in (
         "1", "true", "yes", "on"
     )
-    if comm.size == 1 and condensed and not chosen and PETSc.Sys.hasExternalPackage("suitesparse"):
-        defaults.update(SERIAL_SOLVER)
+    if condensed and not chosen:
+        serial = comm.size == 1 and PETSc.Sys.hasExternalPackage("suitesparse")
+        defaults.update(SERIAL_SOLVER if serial else PARALLEL_SOLVER)
     return defaults
+
 
 # C flags of the generated kernels: -fno-math-errno lets the compiler share the many identical
 # pow() calls of the UFL tangent (J^(-2/3), ...), which makes the Jacobian kernel about a third
@@ -187,15 +191,17 @@ class CondensedPC:
     fallbacks = 0
 
     def _factorise(self) -> None:
-        """Factorise ``S`` with the configured solver; if that is CHOLMOD and ``S`` is not
-        positive definite (an iterate off the stable branch), with MUMPS LDL^T instead.
+        """Factorise ``S`` with the configured solver, else with the fallback.
 
-        The configured solver is tried again at the next factorisation.
+        CHOLMOD refuses a tangent that is not positive definite (a Newton iterate off the
+        stable branch); a failed factorisation of another solver shows in the solve
+        (``apply``). Either way that one factorisation is made by MUMPS LU, and the
+        configured solver is tried again at the next one.
         """
         self.ksp.setOperators(self.S)
         self.active = self.ksp
         # CHOLMOD's options are read when its factor is created: silence its own "not
-        # positive definite" message, which the fallback below answers
+        # positive definite" message, which the fallback answers
         opts, quiet = PETSc.Options(), self.prefix + "mat_cholmod_print"
         added = not opts.hasName(quiet)
         if added:
@@ -210,17 +216,21 @@ class CondensedPC:
             if added:
                 opts.delValue(quiet)
         self.ksp.reset()  # the next factorisation starts afresh
+        self._use_fallback("CHOLMOD: tangent not positive definite")
+
+    def _use_fallback(self, why: str) -> None:
+        """Factorise ``S`` with MUMPS LU and solve with it until the next factorisation."""
         if self.fallback is None:
             self.fallback = PETSc.KSP().create(self.S.getComm())
             self.fallback.setType(PETSc.KSP.Type.PREONLY)
             pc = self.fallback.getPC()
-            pc.setType(PETSc.PC.Type.CHOLESKY)
+            pc.setType(PETSc.PC.Type.LU)
             pc.setFactorSolverType("mumps")
         self.fallback.setOperators(self.S)
         self.fallback.setUp()
         self.active = self.fallback
         self.fallbacks += 1
-        logging.getLogger(__name__).debug("tangent not positive definite: MUMPS LDL^T used")
+        logging.getLogger(__name__).info("%s: this factorisation by MUMPS LU", why)
 
     def apply(self, pc, b, x) -> None:
         fwd, rev = PETSc.ScatterMode.FORWARD, PETSc.ScatterMode.REVERSE
@@ -231,9 +241,12 @@ class CondensedPC:
         self.Kul.mult(self._tl, self._ru)
         self._ru.aypx(-1.0, self._bu)  # b_u - K_ul D^-1 b_l
         self.active.solve(self._ru, self._xu)
+        if self.active.getConvergedReason() < 0 and self.active is not self.fallback:
+            self._use_fallback(f"condensed solve failed ({self._failure()})")
+            self.active.solve(self._ru, self._xu)
         failed = self.active.getConvergedReason() < 0
         if failed:
-            self._report_failure()
+            logging.getLogger(__name__).warning("condensed solve failed (%s)", self._failure())
         self.Klu.mult(self._xu, self._tl)
         self._tl.aypx(-1.0, self._bl)  # b_l - K_lu x_u
         self._bl.pointwiseMult(self.dinv, self._tl)
@@ -245,20 +258,15 @@ class CondensedPC:
     def applyTranspose(self, pc, b, x) -> None:  # noqa: N802 - PETSc's name
         self.apply(pc, b, x)
 
-    def _report_failure(self) -> None:
-        """Log why the inner solve failed (KSP reason, MUMPS INFOG(1) if it is MUMPS)."""
-        self.failures = getattr(self, "failures", 0) + 1
-        detail = ""
+    def _failure(self) -> str:
+        """Why the active inner solve failed: KSP reason, MUMPS INFOG(1) if it is MUMPS."""
+        detail = f"KSP reason {self.active.getConvergedReason()}"
         try:
-            infog = self.active.getPC().getFactorMatrix().getMumpsInfog(1)
-            detail = f", MUMPS INFOG(1) = {infog}"
+            detail += f", MUMPS INFOG(1) = {self.active.getPC().getFactorMatrix().getMumpsInfog(1)}"
         except Exception:  # noqa: BLE001 - not a MUMPS factorisation
             pass
-        logging.getLogger(__name__).warning(
-            "condensed linear solve failed (KSP reason %d%s)",
-            self.active.getConvergedReason(),
-            detail,
-        )
+        return detail
+
 
 SNES_REASONS = {
     v: k for k, v in PETSc.SNES.ConvergedReason.__dict__.items() if not k.startswith("_")

@@ -71,3 +71,4 @@ def test_bench_diagonal_and_serial_solver(capsys):
     assert rec["mesh_diagonal"] == "right" and rec["meshes"][0]["cells"] == 2 * 6 * 6
     solver = rec["petsc_options"]["pc_factor_mat_solver_type"]
     assert solver == ("cholmod" if rec["mpi_size"] == 1 else "mumps")
+    assert rec["petsc_options"]["pc_type"] == "cholesky"
