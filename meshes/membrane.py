@@ -358,6 +358,14 @@ def _check_targets_on_grid(comm, mesh, targets, tol):
                              "structured=False to embed targets as vertices")
 
 
+def _drop_helpers(gmsh, helpers: list[int]) -> None:
+    """Remove the helper curves and their nodes: ``model_to_mesh`` needs contiguous nodes."""
+    if helpers:
+        gmsh.model.removeEntities([(1, c) for c in helpers], recursive=True)
+        gmsh.model.mesh.renumberNodes()
+        gmsh.model.mesh.renumberElements()
+
+
 def _structured(comm: MPI.Comm, params: MembraneMeshParams) -> MeshData:
     if params.degree != 1:
         raise ValueError("structured meshes are affine (degree=1) only")
@@ -426,11 +434,7 @@ def square_membrane(comm: MPI.Comm, params: MembraneMeshParams | None = None) ->
         scale = _mesh_options(gmsh, params, surfaces)
         _size_fields(gmsh, params, target_tags, helpers, lengths, scale)
         _generate(gmsh, params)
-        if helpers:
-            # drop the helper curves and their nodes; model_to_mesh needs contiguous nodes
-            gmsh.model.removeEntities([(1, c) for c in helpers], recursive=True)
-            gmsh.model.mesh.renumberNodes()
-            gmsh.model.mesh.renumberElements()
+        _drop_helpers(gmsh, helpers)
         names: dict = {}
         _add_group(gmsh, 2, surfaces, 1, MEMBRANE, names)
         _add_group(gmsh, 1, frame, 2, FRAME, names)
@@ -510,10 +514,7 @@ def conforming_membrane(comm: MPI.Comm, params: MembraneMeshParams,
         scale = _mesh_options(gmsh, params, surfaces)
         _size_fields(gmsh, params, target_tags, refine, lengths, scale)
         _generate(gmsh, params)
-        if helpers:
-            gmsh.model.removeEntities([(1, c) for c in helpers], recursive=True)
-            gmsh.model.mesh.renumberNodes()
-            gmsh.model.mesh.renumberElements()
+        _drop_helpers(gmsh, helpers)
         is_electrode = {}
         for s in surfaces:
             votes = []

@@ -273,13 +273,8 @@ def _tiny_run(raw: dict) -> None:
         # a clear failure is a valid outcome (e.g. pull-in); the message says where
         assert "kV" in str(err) and err.voltage_reached <= err.voltage_tried
         return
-    finally:  # the state leaves its PETSc options in the global database: put it back
-        opts = PETSc.Options()
-        for name, value in opts.getAll().items():
-            if name not in before:
-                opts.delValue(name)
-            elif value != before[name]:
-                opts[name] = before[name]
+    finally:  # the state restores the global options database: no config leaks into the next
+        assert PETSc.Options().getAll() == before
     assert info.voltage == pytest.approx(cfg.voltage)
     record = problem.record(problem.intuitive(), "intuitive", info, 0.0)
     assert np.isfinite(record["objective_mm"])

@@ -115,37 +115,15 @@ def _no_nan_inf(folder: Path) -> None:
                     assert np.all(np.isfinite(value)), f"{path.name}:{key} not finite"
 
 
-def petsc_options_restored():
-    """Context: put PETSc's global options database back as it was (names and values).
-
-    ``MembraneState`` leaves its options there and does not overwrite the ones already set
-    unless the config names them, so a test's ``[solver.petsc]`` would leak into later
-    states of the same process.
-    """
-    from contextlib import contextmanager
-
+@pytest.fixture(autouse=True)
+def petsc_options_untouched():
+    """Every state puts PETSc's global options database back as it found it, so that a
+    test's ``[solver.petsc]`` cannot leak into later states of the same process."""
     from petsc4py import PETSc
 
-    @contextmanager
-    def restored():
-        before = PETSc.Options().getAll()
-        try:
-            yield
-        finally:
-            opts = PETSc.Options()
-            for name, value in opts.getAll().items():
-                if name not in before:
-                    opts.delValue(name)
-                elif value != before[name]:
-                    opts[name] = before[name]
-
-    return restored()
-
-
-@pytest.fixture(autouse=True)
-def restore_petsc_options():
-    with petsc_options_restored():
-        yield
+    before = PETSc.Options().getAll()
+    yield
+    assert PETSc.Options().getAll() == before
 
 
 @pytest.fixture
