@@ -26,7 +26,7 @@ from dea_fenicsx.demo import case_demo
 # the numbers below are those of our plane-stress membrane model.
 #
 # Measured with the defaults (`--max-iter 400`, serial): intuitive 6.253 mm, optimised
-# 6.672 mm (+6.7 %, f = 0.449), 6.658 mm on the conforming mesh. No left-region shape we
+# 6.662 mm (+6.5 %, f = 0.447), 6.607 mm on the conforming mesh. No left-region shape we
 # tried by hand exceeds 6.60 mm, so the paper's +14 % is out of reach in this model (see
 # the README's Results section for the search).
 

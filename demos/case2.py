@@ -26,7 +26,7 @@ from dea_fenicsx.demo import case_demo
 # the numbers below are those of our plane-stress membrane model.
 #
 # Measured with the defaults (`--max-iter 400`, serial): intuitive 5.665 mm, optimised
-# 6.116 mm (+8.0 %, f = 0.647), 6.115 mm on the conforming mesh: short of the paper's
+# 6.118 mm (+8.0 %, f = 0.644), 6.100 mm on the conforming mesh: short of the paper's
 # +26.6 % (see the README's Results section for the search).
 
 # %%

@@ -26,8 +26,8 @@ from dea_fenicsx.demo import case_demo
 # The paper reports a clear gain in simulation and +25.28 % in experiments at 6 kV;
 # the numbers below are those of our plane-stress membrane model.
 #
-# Measured with the defaults (`--max-iter 400`, serial): intuitive 12.256 mm (sum of the
-# four), optimised 13.704 mm (+11.8 %, f = 0.350), 14.112 mm on the conforming mesh; the
+# Measured with the defaults (`--max-iter 400`, serial): intuitive 12.255 mm (sum of the
+# four), optimised 13.787 mm (+12.5 %, f = 0.352), 13.992 mm on the conforming mesh; the
 # best hand-made sector design gives 13.3 mm. Short of the paper's +25 % (see the README's
 # Results section).
 
