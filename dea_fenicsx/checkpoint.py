@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -55,3 +56,38 @@ def read_npz(path: Path) -> dict[str, np.ndarray]:
     """Read a complete ``.npz`` archive into memory."""
     with np.load(path, allow_pickle=False) as data:
         return {k: data[k] for k in data.files}
+
+
+class BackgroundWriter:
+    """Atomic ``.npz`` writes in a background thread, one at a time and in order.
+
+    The arrays are copied when a write is submitted, so the caller may change them; a write
+    waits for the previous one, and re-raises its error, if any. The file on disk is always
+    the previous complete archive or the new one (``write_npz``).
+    """
+
+    def __init__(self) -> None:
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+
+    def write_npz(self, path: Path, **arrays: np.ndarray) -> None:
+        """Submit an atomic write of ``arrays`` to ``path``."""
+        self.wait()
+        copies = {k: np.array(v, copy=True) for k, v in arrays.items()}
+        self._thread = threading.Thread(target=self._write, args=(path, copies))
+        self._thread.start()
+
+    def _write(self, path: Path, arrays: dict[str, np.ndarray]) -> None:
+        try:
+            write_npz(path, **arrays)
+        except BaseException as err:  # noqa: BLE001 - re-raised by the next wait()
+            self._error = err
+
+    def wait(self) -> None:
+        """Block until the submitted write is on disk; re-raise its error."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err

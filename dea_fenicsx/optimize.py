@@ -144,6 +144,7 @@ class Optimizer:
         self.cfg = problem.cfg
         self.grid = problem.grid
         self.adjoint = Adjoint(problem.state)
+        self._writer = checkpoint.BackgroundWriter()
         self.domain_area = self.cfg.side**2
         self.scale: float | None = None
 
@@ -330,7 +331,10 @@ class Optimizer:
             if (k + 1) % opt["reinit_every"] == 0:
                 phi = levelset.reinitialize(phi, self.grid)
             if ckpt is not None and comm.rank == 0:
-                self._checkpoint(ckpt, phi, lam, xi, step, jref, rejections, result, prev)
+                # written while the next iteration runs (fsync of a growing archive)
+                self._checkpoint(
+                    ckpt, phi, lam, xi, step, jref, rejections, result, prev, background=True
+                )
         else:
             result.reason = "maximum iterations"
         # the result is the best design that meets the area constraint (the augmented
@@ -394,7 +398,11 @@ class Optimizer:
         area_ok = abs(frac - self.cfg.area_fraction) <= 0.01 * self.cfg.area_fraction
         return bool(np.all(change < opt["rel_tol"]) and area_ok)
 
-    def _checkpoint(self, path, phi, lam, xi, step, jref, rejections, result, prev) -> None:
+    def _checkpoint(
+        self, path, phi, lam, xi, step, jref, rejections, result, prev, background=False
+    ) -> None:
+        """Write the loop state to ``path`` (atomically); ``background``: in a thread, else
+        after any pending write, before returning."""
         extra = {}
         if prev is not None:
             extra = {
@@ -405,7 +413,7 @@ class Optimizer:
                 "prev_lx": np.array(prev[3:5], dtype=float),
             }
         hist = np.array([[r[k] for k in HISTORY_FIELDS] for r in result.history], dtype=float)
-        checkpoint.write_npz(
+        self._writer.write_npz(
             path,
             phi=phi,
             lam=np.float64(lam),
@@ -423,6 +431,8 @@ class Optimizer:
             config=np.array(json.dumps(config_fingerprint(self.cfg), sort_keys=True)),
             **extra,
         )
+        if not background:
+            self._writer.wait()
 
 
 def optimize(cfg: Config, **kwargs) -> OptimizationResult:

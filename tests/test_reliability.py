@@ -561,3 +561,26 @@ def test_mpirun_2_matches_serial_history(runs):
         np.testing.assert_allclose(
             hp[key], hs[key][:20], rtol=PARALLEL_RTOL, atol=1e-9, err_msg=key
         )
+
+
+def test_background_checkpoint_writer_copies_orders_and_reraises(tmp_path):
+    """The optimiser's background checkpoint writes: the arrays are taken at submission, the
+    last submitted archive is the one on disk after ``wait``, and a failed write raises."""
+    writer = checkpoint.BackgroundWriter()
+    phi = np.arange(6.0)
+    path = tmp_path / "ckpt.npz"
+    for k in range(5):
+        phi[:] = k
+        writer.write_npz(path, phi=phi, k=np.int64(k))
+        phi[:] = -1.0  # changed right after submission: the archive keeps the submitted copy
+    writer.wait()
+    data = checkpoint.read_npz(path)
+    assert int(data["k"]) == 4 and np.all(data["phi"] == 4.0)
+    assert not list(tmp_path.glob(".*.tmp"))  # no temporary file left behind
+    writer.write_npz(tmp_path / "missing" / "deeper" / "x.npz", a=phi)
+    writer.wait()  # parent folders are created
+    (tmp_path / "file").write_text("")
+    writer.write_npz(tmp_path / "file" / "x.npz", a=phi)  # a file where a folder should be
+    with pytest.raises(OSError):
+        writer.wait()
+    writer.wait()  # the error is raised once
