@@ -155,6 +155,7 @@ def bench_mesh(
     rows: list[dict] = []
     last = [0.0]
     last_cpu = [0.0]
+    tangents = [0]  # state.jacobian_assemblies at the start of the iteration
 
     def callback(row: dict) -> None:
         now = time.perf_counter()
@@ -168,10 +169,12 @@ def bench_mesh(
                 "acc_cpu": acc_cpu,
                 "solves": timers.solves,
                 "snes": timers.snes,
+                "tangents": state.jacobian_assemblies - tangents[0],
                 "objective_mm": float(row.get("objective_mm", np.nan)),
             }
         )
         timers.solves = timers.snes = 0
+        tangents[0] = state.jacobian_assemblies
         last_cpu[0] = time.process_time()
         last[0] = time.perf_counter()
 
@@ -179,6 +182,7 @@ def bench_mesh(
         # the intuitive reference solve precedes the first iteration: not an iteration
         timers.take()
         timers.solves = timers.snes = 0
+        tangents[0] = state.jacobian_assemblies
         last_cpu[0] = time.process_time()
         last[0] = time.perf_counter()
 
@@ -214,6 +218,7 @@ def bench_mesh(
         parts_cpu[p] = _max_over_ranks(comm, parts_cpu[p])
     solves = sum(r["solves"] for r in timed)
     snes = sum(r["snes"] for r in timed)
+    factorised = sum(r["tangents"] for r in timed)
     rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     med = float(np.median(walls)) if k else float("nan")
     return {
@@ -235,6 +240,9 @@ def bench_mesh(
         },
         "state_solves": solves,
         "snes_iterations_mean": snes / solves if solves else float("nan"),
+        # Newton steps with a tangent assembled and factorised afresh (the other SNES
+        # iterations are chord steps with the last factorisation)
+        "tangent_factorisations_mean": factorised / solves if solves else float("nan"),
         "objective_mm": timed[-1]["objective_mm"] if k else float("nan"),
         "stop_reason": result.reason,
         "peak_rss_mib": comm.allreduce(rss_mib, op=MPI.SUM),

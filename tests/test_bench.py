@@ -28,6 +28,8 @@ def _check_mesh(m, n, iterations, moved=True):
     assert m["split_median_s"]["levelset"] > 0 or not moved
     assert m["state_solves"] >= iterations
     assert 0 < m["snes_iterations_mean"] < 25
+    # at least one Newton step per warm solve factorises the new design's tangent
+    assert 1 <= m["tangent_factorisations_mean"] <= m["snes_iterations_mean"] + 1
     assert math.isfinite(m["objective_mm"])
     assert m["peak_rss_mib"] > 0
 
