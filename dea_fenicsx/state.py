@@ -141,7 +141,8 @@ class CondensedPC:
         x_l = D^-1 (b_l - K_lu x_u),
 
     with ``S`` (the pattern of ``K_uu``, half the unknowns) solved by an inner KSP configured
-    from the options under the state's prefix (LU by default). Exact up to round-off; the
+    from the options under the state's prefix (``SERIAL_SOLVER`` / ``PARALLEL_SOLVER`` by
+    default), with MUMPS LU for a factorisation that fails. Exact up to round-off; the
     tangent is symmetric, so the transposed solve (adjoint) is the same elimination.
     """
 
@@ -187,7 +188,7 @@ class CondensedPC:
             self._scatter_l = PETSc.Scatter().create(whole, self.is_l, self._bl, None)
 
     _scatter_u = None
-    fallback: PETSc.KSP | None = None  # MUMPS LDL^T, for tangents CHOLMOD refuses
+    fallback: PETSc.KSP | None = None  # MUMPS LU, for factorisations that failed
     fallbacks = 0
 
     def _factorise(self) -> None:

@@ -98,3 +98,21 @@ def test_gradient_identical_on_every_rank_and_deterministic():
     gathered = MPI.COMM_WORLD.allgather(g1)
     for other in gathered:
         np.testing.assert_array_equal(other, g1)
+
+
+@pytest.mark.mpi
+def test_preconditioned_adjoint_equals_refactorised_one():
+    """The adjoint by GMRES on the tangent at the solution, preconditioned by the Newton
+    step's factorisation (the default), equals the one from a fresh factorisation there."""
+    problem = _problem("case1")
+    grid = problem.grid
+    phi = initial_design(problem.cfg, grid) - 1e-3 * (grid.X + 0.3 * grid.Y) / 0.02
+    problem.solve(phi)
+    adjoint = Adjoint(problem.state)
+    g_krylov = adjoint.grid_gradient(problem.transfer)
+    assert adjoint.krylov_iterations > 0 and adjoint.factorisations == 0
+    problem.state.adjoint.x.array[:] = 0.0
+    problem.state._switches["adjoint_reuse_rtol"] = 0.0  # always refactorise
+    g_direct = adjoint.grid_gradient(problem.transfer)
+    assert adjoint.factorisations == 1
+    assert np.abs(g_krylov - g_direct).max() <= 1e-9 * np.abs(g_direct).max()
