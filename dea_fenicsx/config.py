@@ -672,6 +672,16 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
             f"the initial holes (radius {_mm(radius)}) must be at least one level-set grid "
             f"spacing ({_mm(grid_h)}) wide: use fewer holes, larger ones or a finer levelset.grid",
         )
+    if cfg.cell_type == "quadrilateral" and not cfg.structured and cfg.mesh_n < 6:
+        # found by the property test: a valid, convex gmsh quadrilateral mesh at n = 4 (with
+        # three targets embedded) that DOLFINx 0.5's create_mesh refuses ("Data size mismatch
+        # between local and global adjacency lists")
+        fail(
+            "mesh.n",
+            cfg.mesh_n,
+            "must be >= 6 on gmsh quadrilateral meshes (mesh.structured = false): DOLFINx 0.5 "
+            "cannot build some coarser ones",
+        )
     if cfg.degree > 1 and cfg.cell_type == "quadrilateral" and not cfg.structured:
         fail(
             "mesh.degree",

@@ -267,7 +267,8 @@ def _tiny_run(raw: dict) -> None:
 
     before = PETSc.Options().getAll()
     try:
-        problem = Problem.build(config.replace(cfg, mesh_n=4))
+        gmsh_quads = cfg.cell_type == "quadrilateral" and not cfg.structured
+        problem = Problem.build(config.replace(cfg, mesh_n=6 if gmsh_quads else 4))
         info = problem.solve(problem.intuitive())
     except SolverDivergedError as err:
         # a clear failure is a valid outcome (e.g. pull-in); the message says where
@@ -336,6 +337,11 @@ def test_accepted_random_configs_build_and_solve(raw):
         ),
         ({"mesh__cell_type": "quadrilaterl"}, "mesh.cell_type", "did you mean 'quadrilateral'"),
         ({"mesh__diagonal": "crosed"}, "mesh.diagonal", "did you mean 'crossed'"),
+        (
+            {"mesh__cell_type": "quadrilateral", "mesh__structured": False, "mesh__n": 4},
+            "mesh.n",
+            "must be >= 6 on gmsh quadrilateral meshes",
+        ),
         ({"design__point_mm": [25.0, 0.0]}, "design.point_mm", "inside the membrane"),
         ({"design__normal": [0, 0]}, "design.normal", "non-zero"),
         (
