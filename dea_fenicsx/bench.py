@@ -155,7 +155,12 @@ def bench_mesh(
     rows: list[dict] = []
     last = [0.0]
     last_cpu = [0.0]
-    tangents = [0]  # state.jacobian_assemblies at the start of the iteration
+
+    def state_factorisations() -> int:
+        # the state's tangent assemblies less the adjoint's fallback refactorisations
+        return state.jacobian_assemblies - optimizer.adjoint.factorisations
+
+    tangents = [0]  # state_factorisations() at the start of the iteration
 
     def callback(row: dict) -> None:
         now = time.perf_counter()
@@ -169,12 +174,12 @@ def bench_mesh(
                 "acc_cpu": acc_cpu,
                 "solves": timers.solves,
                 "snes": timers.snes,
-                "tangents": state.jacobian_assemblies - tangents[0],
+                "tangents": state_factorisations() - tangents[0],
                 "objective_mm": float(row.get("objective_mm", np.nan)),
             }
         )
         timers.solves = timers.snes = 0
-        tangents[0] = state.jacobian_assemblies
+        tangents[0] = state_factorisations()
         last_cpu[0] = time.process_time()
         last[0] = time.perf_counter()
 
@@ -182,7 +187,7 @@ def bench_mesh(
         # the intuitive reference solve precedes the first iteration: not an iteration
         timers.take()
         timers.solves = timers.snes = 0
-        tangents[0] = state.jacobian_assemblies
+        tangents[0] = state_factorisations()
         last_cpu[0] = time.process_time()
         last[0] = time.perf_counter()
 
