@@ -52,7 +52,14 @@ DEFAULT_PETSC_OPTIONS = {
 # A Newton iterate can have an indefinite tangent (slack regions of a new design) or a
 # factorisation can fail: that one factorisation is then made by MUMPS LU
 # (``CondensedPC._factorise``).
-SERIAL_SOLVER = {"pc_type": "cholesky", "pc_factor_mat_solver_type": "cholmod"}
+SERIAL_SOLVER = {
+    "pc_type": "cholesky",
+    "pc_factor_mat_solver_type": "cholmod",
+    # keep the best of CHOLMOD's AMD, METIS and nested-dissection orderings (chosen once per
+    # run, in the symbolic analysis): its default keeps AMD's unless that fills badly, and
+    # the METIS ordering halves every numeric factorisation at 160 x 160 (0.48 -> 0.24 s)
+    "mat_cholmod_nmethods": 3,
+}
 PARALLEL_SOLVER = {"pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
 
 
@@ -63,7 +70,8 @@ def default_petsc_options(comm: MPI.Comm, cfg: Config) -> dict:
     defaults = dict(DEFAULT_PETSC_OPTIONS)
     opts = PETSc.Options()
     chosen = any(
-        key in cfg.petsc_options or opts.hasName(cfg.petsc_prefix + key) for key in SERIAL_SOLVER
+        key in cfg.petsc_options or opts.hasName(cfg.petsc_prefix + key)
+        for key in ("pc_type", "pc_factor_mat_solver_type")
     )
     condensed = cfg.degree == 1 and str(cfg.petsc_options.get("condense", True)).lower() in (
         "1", "true", "yes", "on"
@@ -152,6 +160,14 @@ class CondensedPC:
         self.ksp = PETSc.KSP().create(comm)
         self.ksp.setOptionsPrefix(prefix)
         self.ksp.setFromOptions()
+        # The factor's own options (``mat_cholmod_*``, ``mat_mumps_*``) are read when the
+        # factor is created, at the first factorisation, after the state has restored the
+        # options database: keep them for then.
+        everything = PETSc.Options().getAll()
+        self.factor_options = {
+            key: value for key, value in everything.items() if key.startswith(prefix + "mat_")
+        }
+        self.factor_options.setdefault(prefix + "mat_cholmod_print", "0")
         self.Kuu = self.Kul = self.Klu = self.S = self.P = self.B = None
         self.dinv = None
 
@@ -201,12 +217,12 @@ class CondensedPC:
         """
         self.ksp.setOperators(self.S)
         self.active = self.ksp
-        # CHOLMOD's options are read when its factor is created: silence its own "not
-        # positive definite" message, which the fallback answers
-        opts, quiet = PETSc.Options(), self.prefix + "mat_cholmod_print"
-        added = not opts.hasName(quiet)
-        if added:
-            opts[quiet] = 0
+        # the factor options, with CHOLMOD's own "not positive definite" message silenced
+        # (the fallback answers it), for the factor created at the first factorisation
+        opts = PETSc.Options()
+        added = [key for key in self.factor_options if not opts.hasName(key)]
+        for key in added:
+            opts[key] = self.factor_options[key]
         try:
             self.ksp.setUp()
             return
@@ -214,8 +230,8 @@ class CondensedPC:
             if self.ksp.getPC().getFactorSolverType() != "cholmod":
                 raise
         finally:
-            if added:
-                opts.delValue(quiet)
+            for key in added:
+                opts.delValue(key)
         self.ksp.reset()  # the next factorisation starts afresh
         self._use_fallback("CHOLMOD: tangent not positive definite")
 

@@ -174,3 +174,24 @@ def test_indefinite_tangent_falls_back_from_cholmod_to_mumps():
         matrix.mult(x, r)
         r.axpy(-1.0, b)
         assert r.norm() <= 1e-8 * b.norm()
+
+
+def test_factor_options_reach_the_factorisation():
+    """Options of the factor (``mat_mumps_*``, ``mat_cholmod_*``) are read when the factor is
+    created, at the first factorisation, after the state has restored the options database:
+    a configured MUMPS control still holds there, and the database is left as it was."""
+    from petsc4py import PETSc
+
+    cfg = _cfg()
+    petsc = {
+        **cfg.petsc_options,
+        "pc_type": "cholesky",
+        "pc_factor_mat_solver_type": "mumps",
+        "mat_mumps_icntl_14": 77,  # working-space increase (%): harmless, and readable
+    }
+    st = _fully_electroded(config.replace(cfg, petsc_options=petsc), "frame")
+    assert not PETSc.Options().hasName(cfg.petsc_prefix + "mat_mumps_icntl_14")
+    st.solve_prestretch()
+    factor = st.condensed.active.getPC().getFactorMatrix()
+    assert factor.getMumpsIcntl(14) == 77
+    assert not PETSc.Options().hasName(cfg.petsc_prefix + "mat_mumps_icntl_14")
