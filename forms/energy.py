@@ -24,9 +24,11 @@ def electrical_gibbs(F, permittivity, E):
         permittivity: Permittivity (F/m).
         E: Nominal through-thickness field ``Phi / H`` (V/m).
     """
-    J = ufl.det(F)
-    Cinv = ufl.inv(F.T * F)
-    return -0.5 * permittivity * J * Cinv[2, 2] * E**2
+    C = F.T * F
+    # J (C^-1)_33 = J cof(C)_33 / det C = cof(C)_33 / J: the same value for every F as the
+    # inverse, without the symbolic 3 x 3 inverse, whose second derivative made most of
+    # the tangent kernel
+    return -0.5 * permittivity * (C[0, 0] * C[1, 1] - C[0, 1] * C[1, 0]) / ufl.det(F) * E**2
 
 
 def total_energy_density(F, material, constants, permittivity, E, chi):
