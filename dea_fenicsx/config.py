@@ -404,6 +404,10 @@ def _petsc_type_ok(kind: str, name: str) -> bool:
         obj.destroy()
 
 
+# PETSc viewer types, the first field of a viewer option's value (``ascii:monitor.txt``)
+_VIEWERS = ("ascii", "binary", "draw", "socket", "hdf5", "vtk", "string", "glvis")
+
+
 def _known_options() -> dict[str, tuple[str, Any]]:
     """``PETSC_OPTIONS`` plus the state solver's own switches (``state.STATE_OPTIONS``),
     which are read from the same options database."""
@@ -415,7 +419,9 @@ def _known_options() -> dict[str, tuple[str, Any]]:
     for name, default in STATE_OPTIONS.items():
         if isinstance(default, bool):
             extra[name] = ("bool", None)
-        elif isinstance(default, int | float):
+        elif isinstance(default, int):
+            extra[name] = ("int", 0)
+        elif isinstance(default, float):
             extra[name] = ("real", 0.0)
     return {**PETSC_OPTIONS, **extra}
 
@@ -451,6 +457,13 @@ def _check_petsc_value(key: str, name: str, value: Any, known: dict | None = Non
     elif kind == "viewer":
         if not isinstance(value, bool | str):
             _fail(key, value, f"must be true, false or a PETSc viewer string (-{name})")
+        if isinstance(value, str) and value.split(":")[0].lower() not in ("", *_VIEWERS):
+            _fail(
+                key,
+                value,
+                f"must be a PETSc viewer string 'type[:file[:format]]' with type one of "
+                f"{list(_VIEWERS)}, or empty for standard output (-{name})",
+            )
     elif kind in ("type", "choice"):
         choices = _petsc_types(arg) if kind == "type" else list(arg)
         text = value.lower() if isinstance(value, str) else value

@@ -116,8 +116,18 @@ JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-g0", "-fno-math-errno"]}
 #   costs a second residual per step (12 % of an iteration at 40 x 40). A failed warm solve
 #   falls back to the voltage continuation with the configured line search; a config that
 #   sets any ``snes_linesearch_*`` option keeps its line search for warm solves too.
+# - ``warm_anderson`` (memory, an integer >= 0): warm-started solves take one Newton step
+#   (tangent assembled and factorised at the predicted state) and then chord steps with that
+#   factorisation, accelerated by Anderson mixing of the last ``warm_anderson`` steps
+#   (``_anderson_solve``), up to ``snes_max_it`` steps, to ``warm_atol``. The slow error of
+#   a new design is local (where the electrode edge moves, near the targets), where Newton
+#   contracts only 3-30 x per step on fine meshes and a plain chord step 2 x; Anderson
+#   mixing takes 7-9 chord steps (a residual and a back-substitution each, 1/12 of a
+#   factorisation at 160 x 160) where Newton needed three factorisations. 0: the warm
+#   solve is a Newton solve with ``lag_rtol`` chord steps (``warm_snes``).
 STATE_OPTIONS = {
     "predictor": True,
+    "warm_anderson": 5,
     "adjoint_reuse_rtol": 1e-2,
     "condense": True,
     "lag_rtol": 1e-2,
@@ -489,6 +499,7 @@ class MembraneState:
         self.residual_assemblies = 0
         self.jacobian_assemblies = 0
         self.lagged_jacobians = 0
+        self.chord_steps = 0
         self.snes = self._create_snes()
         self.adjoint_rhs = self.w.vector.copy()
 
@@ -541,12 +552,27 @@ class MembraneState:
         )
         user_atol = opts.hasName(prefix + "snes_atol") or "snes_atol" in self.cfg.petsc_options
         defaults = default_petsc_options(self.comm, self.cfg)
-        for key, value in {**defaults, **self.cfg.petsc_options}.items():
-            name = prefix + key
-            if opts.hasName(name) and key not in self.cfg.petsc_options:
-                continue
-            saved[name] = opts.getString(name) if opts.hasName(name) else None
-            opts[name] = value
+        try:
+            for key, value in {**defaults, **self.cfg.petsc_options}.items():
+                name = prefix + key
+                if opts.hasName(name) and key not in self.cfg.petsc_options:
+                    continue
+                saved[name] = opts.getString(name) if opts.hasName(name) else None
+                opts[name] = value
+            return self._create_solvers(prefix, user_search, user_atol)
+        finally:
+            # restored even if PETSc refuses an option, so that no later state inherits it
+            for name, old in saved.items():
+                if old is None:
+                    opts.delValue(name)
+                else:
+                    opts[name] = old
+
+    def _create_solvers(self, prefix: str, user_search: bool, user_atol: bool) -> PETSc.SNES:
+        """The SNES, the warm SNES sharing its KSP, and the condensed PC, from the options
+        database as ``_create_snes`` set it."""
+        opts = PETSc.Options()
+        line_search = prefix + "snes_linesearch_type"
         snes = PETSc.SNES().create(self.comm)
         snes.setOptionsPrefix(prefix)
         snes.setFunction(self._assemble_residual, self.b)
@@ -563,16 +589,11 @@ class MembraneState:
         self.warm_snes.setFunction(self._assemble_residual, self.b)
         self.warm_snes.setJacobian(self._assemble_jacobian, self.A)
         if self._option("warm_full_steps") and not user_search:
-            opts[line_search] = "basic"  # the default set above: restored below
+            opts[line_search] = "basic"  # the default set above: _create_snes restores it
         self.warm_snes.setFromOptions()
         self.warm_snes.setKSP(snes.getKSP())
         if not user_atol:
             self.warm_snes.setTolerances(atol=self._option("warm_atol"))
-        for name, old in saved.items():
-            if old is None:
-                opts.delValue(name)
-            else:
-                opts[name] = old
         return snes
 
     def _condense(self, ksp: PETSc.KSP) -> CondensedPC:
@@ -649,6 +670,8 @@ class MembraneState:
         opts = PETSc.Options(self.cfg.petsc_prefix)
         if isinstance(default, bool):
             return opts.getBool(key, default)
+        if isinstance(default, int):
+            return opts.getInt(key, default)
         return opts.getReal(key, default)
 
     def tangent_distance(self) -> float:
@@ -712,6 +735,82 @@ class MembraneState:
             self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         self.total_snes_iterations += its
         return ok, its, SNES_REASONS.get(reason, str(reason))
+
+    def _anderson_solve(self, memory: int) -> tuple[bool, int, str]:
+        """Warm solve from the current ``w``: a Newton step, then accelerated chord steps.
+
+        The Newton step factorises the tangent at ``w``; the chord steps
+        ``f_k = -K^-1 R(x_k)`` reuse that factorisation, and Anderson mixing (Walker & Ni,
+        type II, the last ``memory`` differences) takes
+        ``x_{k+1} = x_k + f_k - (dX + dF) g`` with ``g`` minimising ``|f_k - dF g|``
+        (the small least-squares problem from global dot products, so every rank takes the
+        same step). A step that finds the residual less than 10 x below that of 5 steps
+        before (the factorisation too far from the tangent, as after a large design change)
+        is a Newton step again, with the history cleared. Stops at the warm SNES's ``atol``
+        on ``|R|``, fails after its ``max_it`` steps or on a non-finite residual (the caller
+        then runs Newton).
+
+        Returns:
+            ``(converged, steps, reason)`` like ``_snes_solve``.
+        """
+        _, atol, _, max_it = self.warm_snes.getTolerances()
+        ksp = self.snes.getKSP()
+        x, r, step = self.x, self.b, self._dx
+        self.w.vector.copy(x)
+        dolfinx.fem.petsc.set_bc(x, self.bcs)
+        self._assemble_residual(None, x, r)
+        norm = r.norm()
+        its = 0
+        history: list[tuple[PETSc.Vec, PETSc.Vec]] = []  # (dX, dF) pairs, newest last
+        x_old = f_old = None
+        norms: list[float] = []  # |R| since the last factorisation
+        while not norm <= atol:  # also entered by a NaN residual (past the limit point)
+            if its >= max_it or not np.isfinite(norm):
+                reason = "DIVERGED_MAX_IT" if np.isfinite(norm) else "DIVERGED_FNORM_NAN"
+                self.total_snes_iterations += its
+                return False, its, reason
+            norms.append(norm)
+            if len(norms) == 1 or (len(norms) > 5 and norm > 0.1 * norms[-6]):
+                # a Newton step: first, or when the chord steps lost the factorisation (less
+                # than 10 x in 5 steps, as after a large design change)
+                self._assemble_jacobian(None, x, self.A, self.A)
+                ksp.setOperators(self.A)
+                history.clear()
+                x_old = f_old = None
+                norms = [norm]
+            ksp.solve(r, step)
+            if ksp.getConvergedReason() < 0:
+                self.total_snes_iterations += its
+                return False, its, "DIVERGED_LINEAR_SOLVE"
+            f = step.copy()
+            f.scale(-1.0)
+            if f_old is None:  # the Newton step
+                x_old, f_old = x.copy(), f
+                x.axpy(1.0, f)
+            else:
+                dX, dF = x_old, f_old  # their storage becomes the differences
+                dX.aypx(-1.0, x)  # x_k - x_{k-1}
+                dF.aypx(-1.0, f)  # f_k - f_{k-1}
+                history.append((dX, dF))
+                if len(history) > memory:
+                    history.pop(0)
+                x_old, f_old = x.copy(), f
+                gram = np.array([[a[1].dot(b[1]) for b in history] for a in history])
+                rhs = np.array([a[1].dot(f) for a in history])
+                gamma = np.linalg.lstsq(gram, rhs, rcond=1e-12)[0]
+                x.axpy(1.0, f)
+                for g, (dx_j, df_j) in zip(gamma, history, strict=True):
+                    x.axpy(-g, dx_j)
+                    x.axpy(-g, df_j)
+            its += 1
+            self._assemble_residual(None, x, r)
+            norm = r.norm()
+            logging.getLogger(__name__).debug("accelerated chord step %d: |R| = %.3e N", its, norm)
+        x.copy(self.w.vector)
+        self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        self.total_snes_iterations += its
+        self.chord_steps += max(its - 1, 0)
+        return True, its, "CONVERGED_FNORM_ABS"
 
     def _store(self) -> None:
         self._last_converged[:] = self.w.x.array
@@ -781,9 +880,14 @@ class MembraneState:
             self._store()
             self._set_voltage(target)
             predicted = self._option("predictor") and self._predict()
-            ok, n, _ = self._snes_solve(self.warm_snes)
+            anderson = self._option("warm_anderson")
+            if anderson > 0:
+                ok, n, _ = self._anderson_solve(anderson)
+            else:
+                ok, n, _ = self._snes_solve(self.warm_snes)
             its += n
-            if not ok and predicted:  # the predictor can overshoot: retry from w itself
+            if not ok and (predicted or anderson > 0):
+                # the predictor can overshoot, the chord steps stall: Newton from w itself
                 self._restore()
                 ok, n, _ = self._snes_solve(self.warm_snes)
                 its += n

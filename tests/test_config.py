@@ -459,3 +459,15 @@ def test_load_errors(tmp_path):
     )
     with pytest.raises(ConfigError, match=r"bad.toml: config key 'loading.voltage_kV' = inf"):
         config.load(bad)
+
+
+@pytest.mark.parametrize("value", ["lu", "stdout", "1"])
+def test_viewer_option_needs_a_viewer_type(value):
+    """PETSc refuses ``-ksp_monitor lu`` when the solver is created: the config says so first."""
+    raw = {
+        "name": "t",
+        "targets": [{"point_mm": [1.0, 2.0], "direction": [1.0, 0.0]}],
+        "solver": {"petsc": {"ksp_monitor": value}},
+    }
+    with pytest.raises(config.ConfigError, match="solver.petsc.ksp_monitor.*viewer"):
+        config.from_dict(raw)

@@ -195,3 +195,50 @@ def test_factor_options_reach_the_factorisation():
     factor = st.condensed.active.getPC().getFactorMatrix()
     assert factor.getMumpsIcntl(14) == 77
     assert not PETSc.Options().hasName(cfg.petsc_prefix + "mat_mumps_icntl_14")
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("anderson", [5, 1])
+def test_accelerated_chord_solve_matches_newton(anderson):
+    """A warm solve by one factorisation and Anderson-accelerated chord steps reaches the
+    state of the Newton solve (same residual tolerance) for a new design, with one tangent
+    factorisation for a small design change."""
+    from dea_fenicsx.analysis import Problem
+
+    results = {}
+    for memory in (anderson, 0):
+        cfg = config.load("case1")
+        petsc = {**cfg.petsc_options, "warm_anderson": memory}
+        cfg = config.replace(cfg, mesh_n=16, petsc_options=petsc)
+        problem = Problem.build(cfg)
+        st = problem.state
+        phi = problem.intuitive()
+        problem.solve(phi)
+        # a new design: the electrode edge moved by 0.3 mm, unevenly along it
+        problem.set_levelset(phi + 3e-4 * (1 + 0.5 * np.sin(300 * problem.grid.Y)))
+        before = st.jacobian_assemblies
+        info = st.solve()
+        results[memory] = (st.objective(), st.jacobian_assemblies - before, info)
+        r = st.b.copy()
+        st._assemble_residual(None, st.w.vector, r)
+        assert r.norm() <= st.warm_snes.getTolerances()[1]
+    j_acc, fact_acc, info_acc = results[anderson]
+    j_newton, fact_newton, _ = results[0]
+    assert j_acc == pytest.approx(j_newton, rel=1e-7)
+    assert fact_acc == 1
+    assert info_acc.snes_iterations >= 2  # the Newton step plus chord steps
+
+
+def test_options_database_restored_when_solver_creation_fails(monkeypatch):
+    """A solver that PETSc refuses to create leaves no option behind for the next state."""
+    from petsc4py import PETSc
+
+    def refuse(self, *args):
+        raise PETSc.Error(56)
+
+    monkeypatch.setattr(MembraneState, "_create_solvers", refuse)
+    cfg = _cfg()
+    before = PETSc.Options().getAll()
+    with pytest.raises(PETSc.Error):
+        _fully_electroded(cfg, "frame")
+    assert PETSc.Options().getAll() == before
