@@ -499,7 +499,6 @@ class MembraneState:
         self.residual_assemblies = 0
         self.jacobian_assemblies = 0
         self.lagged_jacobians = 0
-        self.chord_steps = 0
         self.snes = self._create_snes()
         self.adjoint_rhs = self.w.vector.copy()
 
@@ -753,6 +752,17 @@ class MembraneState:
         Returns:
             ``(converged, steps, reason)`` like ``_snes_solve``.
         """
+        ok, its, reason = self._anderson_steps(memory)
+        self.total_snes_iterations += its
+        if ok:
+            self.x.copy(self.w.vector)
+            self.w.vector.ghostUpdate(
+                addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD
+            )
+        return ok, its, reason
+
+    def _anderson_steps(self, memory: int) -> tuple[bool, int, str]:
+        """The iteration of ``_anderson_solve`` on ``self.x``, from the current ``w``."""
         _, atol, _, max_it = self.warm_snes.getTolerances()
         ksp = self.snes.getKSP()
         x, r, step = self.x, self.b, self._dx
@@ -765,10 +775,10 @@ class MembraneState:
         x_old = f_old = None
         norms: list[float] = []  # |R| since the last factorisation
         while not norm <= atol:  # also entered by a NaN residual (past the limit point)
-            if its >= max_it or not np.isfinite(norm):
-                reason = "DIVERGED_MAX_IT" if np.isfinite(norm) else "DIVERGED_FNORM_NAN"
-                self.total_snes_iterations += its
-                return False, its, reason
+            if not np.isfinite(norm):
+                return False, its, "DIVERGED_FNORM_NAN"
+            if its >= max_it:
+                return False, its, "DIVERGED_MAX_IT"
             norms.append(norm)
             if len(norms) == 1 or (len(norms) > 5 and norm > 0.1 * norms[-6]):
                 # a Newton step: first, or when the chord steps lost the factorisation (less
@@ -780,7 +790,6 @@ class MembraneState:
                 norms = [norm]
             ksp.solve(r, step)
             if ksp.getConvergedReason() < 0:
-                self.total_snes_iterations += its
                 return False, its, "DIVERGED_LINEAR_SOLVE"
             f = step.copy()
             f.scale(-1.0)
@@ -806,10 +815,6 @@ class MembraneState:
             self._assemble_residual(None, x, r)
             norm = r.norm()
             logging.getLogger(__name__).debug("accelerated chord step %d: |R| = %.3e N", its, norm)
-        x.copy(self.w.vector)
-        self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        self.total_snes_iterations += its
-        self.chord_steps += max(its - 1, 0)
         return True, its, "CONVERGED_FNORM_ABS"
 
     def _store(self) -> None:
