@@ -162,6 +162,11 @@ def bench_mesh(
 
     tangents = [0]  # state_factorisations() at the start of the iteration
 
+    def adjoint_counts() -> tuple[int, int]:
+        return optimizer.adjoint.krylov_iterations, optimizer.adjoint.factorisations
+
+    adjoint_start = [adjoint_counts()]  # at the start of the first iteration
+
     def callback(row: dict) -> None:
         now = time.perf_counter()
         cpu = time.process_time()
@@ -175,6 +180,7 @@ def bench_mesh(
                 "solves": timers.solves,
                 "snes": timers.snes,
                 "tangents": state_factorisations() - tangents[0],
+                "adjoint": adjoint_counts(),
                 "objective_mm": float(row.get("objective_mm", np.nan)),
             }
         )
@@ -188,6 +194,7 @@ def bench_mesh(
         timers.take()
         timers.solves = timers.snes = 0
         tangents[0] = state_factorisations()
+        adjoint_start[0] = adjoint_counts()
         last_cpu[0] = time.process_time()
         last[0] = time.perf_counter()
 
@@ -224,6 +231,9 @@ def bench_mesh(
     solves = sum(r["solves"] for r in timed)
     snes = sum(r["snes"] for r in timed)
     factorised = sum(r["tangents"] for r in timed)
+    # the adjoint's counters are cumulative: their growth over the timed iterations
+    before = rows[warmup - 1]["adjoint"] if warmup > 0 else adjoint_start[0]
+    after = timed[-1]["adjoint"] if k else before
     rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     med = float(np.median(walls)) if k else float("nan")
     return {
@@ -248,6 +258,10 @@ def bench_mesh(
         # Newton steps with a tangent assembled and factorised afresh (the other SNES
         # iterations are chord steps with the last factorisation)
         "tangent_factorisations_mean": factorised / solves if solves else float("nan"),
+        # adjoint solves: GMRES iterations (each a back-substitution) with the state's
+        # factorisation, and refactorisations at the converged state, per iteration
+        "adjoint_krylov_iterations_mean": (after[0] - before[0]) / k if k else float("nan"),
+        "adjoint_factorisations_mean": (after[1] - before[1]) / k if k else float("nan"),
         "objective_mm": timed[-1]["objective_mm"] if k else float("nan"),
         "stop_reason": result.reason,
         "peak_rss_mib": comm.allreduce(rss_mib, op=MPI.SUM),

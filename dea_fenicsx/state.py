@@ -170,14 +170,21 @@ class CondensedPC:
         self.ksp = PETSc.KSP().create(comm)
         self.ksp.setOptionsPrefix(prefix)
         self.ksp.setFromOptions()
-        # The factor's own options (``mat_cholmod_*``, ``mat_mumps_*``) are read when the
-        # factor is created, at the first factorisation, after the state has restored the
-        # options database: keep them for then.
+        # Some options are read only when the inner solver is set up, at the first
+        # factorisation, after the state has restored the options database: the factor's
+        # own (``mat_cholmod_*``, ``mat_mumps_*``) and those of inner solvers such as
+        # ``pc_type redundant``'s (``redundant_pc_type``, ...). Keep them all for then.
         everything = PETSc.Options().getAll()
-        self.factor_options = {
-            key: value for key, value in everything.items() if key.startswith(prefix + "mat_")
+        self.setup_options = {
+            key: value for key, value in everything.items() if key.startswith(prefix)
         }
-        self.factor_options.setdefault(prefix + "mat_cholmod_print", "0")
+        self.setup_options.setdefault(prefix + "mat_cholmod_print", "0")
+        # CHOLMOD, directly or as the inner solver of e.g. ``pc_type redundant``, refuses an
+        # indefinite tangent: that factorisation goes to the fallback
+        self.refuses_indefinite = any(
+            key.endswith("pc_factor_mat_solver_type") and value == "cholmod"
+            for key, value in self.setup_options.items()
+        )
         self.Kuu = self.Kul = self.Klu = self.S = self.P = self.B = None
         self.dinv = None
 
@@ -227,17 +234,17 @@ class CondensedPC:
         """
         self.ksp.setOperators(self.S)
         self.active = self.ksp
-        # the factor options, with CHOLMOD's own "not positive definite" message silenced
-        # (the fallback answers it), for the factor created at the first factorisation
+        # the set-up options, with CHOLMOD's own "not positive definite" message silenced
+        # (the fallback answers it), for the inner solver set up at the first factorisation
         opts = PETSc.Options()
-        added = [key for key in self.factor_options if not opts.hasName(key)]
+        added = [key for key in self.setup_options if not opts.hasName(key)]
         for key in added:
-            opts[key] = self.factor_options[key]
+            opts[key] = self.setup_options[key]
         try:
             self.ksp.setUp()
             return
         except PETSc.Error:
-            if self.ksp.getPC().getFactorSolverType() != "cholmod":
+            if not self.refuses_indefinite:
                 raise
         finally:
             for key in added:

@@ -30,6 +30,9 @@ def _check_mesh(m, n, iterations, moved=True):
     assert 0 < m["snes_iterations_mean"] < 25
     # at least one Newton step per warm solve factorises the new design's tangent
     assert 1 <= m["tangent_factorisations_mean"] <= m["snes_iterations_mean"] + 1
+    # every adjoint takes GMRES iterations with the state's factorisation or a factorisation
+    assert 0 <= m["adjoint_factorisations_mean"] <= 1
+    assert m["adjoint_krylov_iterations_mean"] + m["adjoint_factorisations_mean"] >= 1
     assert math.isfinite(m["objective_mm"])
     assert m["peak_rss_mib"] > 0
 

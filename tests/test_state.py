@@ -144,19 +144,32 @@ def test_point_within_round_off_of_a_vertex_is_found():
     assert value == pytest.approx([1.0, 2.0 - 1.192092896e-10], abs=1e-14)
 
 
-def test_indefinite_tangent_falls_back_from_cholmod_to_mumps():
+REDUNDANT_CHOLMOD = {
+    "pc_type": "redundant",
+    "redundant_pc_type": "cholesky",
+    "redundant_pc_factor_mat_solver_type": "cholmod",
+}
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("redundant", [False, True], ids=["cholmod", "redundant-cholmod"])
+def test_indefinite_tangent_falls_back_from_cholmod_to_mumps(redundant):
     """CHOLMOD refuses an indefinite condensed tangent; that factorisation is MUMPS LDL^T's
-    and the solve is still exact; the next positive definite tangent is CHOLMOD's again."""
+    and the solve is still exact; the next positive definite tangent is CHOLMOD's again.
+    The same when CHOLMOD is the inner solver of ``pc_type redundant``."""
     from petsc4py import PETSc
 
     # large enough for CHOLMOD's supernodal LL^T (its simplicial LDL^T takes some indefinite
     # matrices without complaint)
-    st = _fully_electroded(_cfg(n=40), "frame")
+    cfg = _cfg(n=40)
+    if redundant:
+        cfg = config.replace(cfg, petsc_options={**cfg.petsc_options, **REDUNDANT_CHOLMOD})
+    st = _fully_electroded(cfg, "frame")
     st.solve_prestretch()
-    if MPI.COMM_WORLD.size > 1:
+    if MPI.COMM_WORLD.size > 1 and not redundant:
         pytest.skip("CHOLMOD is the serial default only")
     cpc = st.condensed
-    assert cpc.ksp.getPC().getFactorSolverType() == "cholmod"
+    assert cpc.refuses_indefinite
     ksp = st.snes.getKSP()
     K = st.A.duplicate(copy=True)
     shift = K.getDiagonal()
@@ -165,11 +178,15 @@ def test_indefinite_tangent_falls_back_from_cholmod_to_mumps():
     b = K.createVecLeft()
     b.setArray(np.random.default_rng(1).standard_normal(b.getLocalSize()))
     x = b.duplicate()
-    for matrix, solver, fallbacks in ((K, "mumps", 1), (st.A, "cholmod", 1)):
+    for matrix, fallback, fallbacks in ((K, True, 1), (st.A, False, 1)):
         ksp.setOperators(matrix)
         ksp.solve(b, x)
-        assert cpc.active.getPC().getFactorSolverType() == solver
+        assert (cpc.active is cpc.fallback) == fallback
         assert cpc.fallbacks == fallbacks
+        if fallback:
+            assert cpc.active.getPC().getFactorSolverType() == "mumps"
+        elif not redundant:
+            assert cpc.active.getPC().getFactorSolverType() == "cholmod"
         r = b.duplicate()
         matrix.mult(x, r)
         r.axpy(-1.0, b)
@@ -195,6 +212,35 @@ def test_factor_options_reach_the_factorisation():
     factor = st.condensed.active.getPC().getFactorMatrix()
     assert factor.getMumpsIcntl(14) == 77
     assert not PETSc.Options().hasName(cfg.petsc_prefix + "mat_mumps_icntl_14")
+
+
+@pytest.mark.mpi
+def test_inner_solver_options_reach_the_inner_solver(tmp_path):
+    """``pc_type redundant`` sets its inner KSP up at the first factorisation, after the
+    state has restored the options database: the inner solver is still the configured one
+    (before, PETSc's own LU, 20 x slower at 160 x 160, took its place)."""
+    from petsc4py import PETSc
+
+    cfg = _cfg()
+    petsc = {
+        **cfg.petsc_options,
+        **REDUNDANT_CHOLMOD,
+        "redundant_pc_factor_mat_solver_type": "mumps",
+    }
+    st = _fully_electroded(config.replace(cfg, petsc_options=petsc), "frame")
+    st.solve_prestretch()
+    comm = MPI.COMM_WORLD
+    path = comm.bcast(str(tmp_path / "pc.txt"))  # the view of rank 0's inner solver
+    viewer = PETSc.Viewer().createASCII(path, comm=comm)
+    st.condensed.ksp.getPC().view(viewer)
+    viewer.destroy()
+    comm.barrier()
+    with open(path) as f:
+        text = f.read()
+    assert "type: redundant" in text
+    assert "type: cholesky" in text  # PETSc's default inner solver would be LU
+    assert "package used to perform factorization: mumps" in text
+    assert not PETSc.Options().hasName(cfg.petsc_prefix + "redundant_pc_type")
 
 
 @pytest.mark.mpi
