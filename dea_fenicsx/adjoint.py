@@ -63,8 +63,8 @@ class Adjoint:
         """``dJ/dd`` on the owned dofs of the design space (m per unit of ``d``).
 
         When the last factorised tangent was assembled at the same design and voltage within
-        ``adjoint_reuse_rtol`` (relative) of the converged state (usually the first Newton
-        step of the solve, ``MembraneState.tangent_distance``), the adjoint is solved by
+        ``adjoint_reuse_rtol`` (relative) of the converged state (the Newton step of the
+        warm solve, ``MembraneState.tangent_distance``), the adjoint is solved by
         GMRES on the tangent assembled at the converged state, preconditioned by that
         factorisation (an assembly and a few back-substitutions instead of a factorisation),
         to a relative residual of ``KRYLOV_RTOL``; otherwise, or if GMRES

@@ -94,9 +94,12 @@ JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-g0", "-fno-math-errno"]}
 #   the nonlinear design terms, at the cost of one residual and one back-substitution);
 # - ``adjoint_reuse_rtol`` (float): if the last factorised tangent was assembled at the
 #   current design and voltage, at a state within this relative (max-norm) distance of the
-#   solution (usually the first Newton step of the solve), the adjoint is solved by GMRES on
-#   the tangent assembled at the solution, preconditioned by that factorisation (a matrix
-#   assembly and ~7 back-substitutions instead of a factorisation); 0 always refactorises.
+#   solution (the Newton step of the warm solve), the adjoint is solved by GMRES on the
+#   tangent assembled at the solution, preconditioned by that factorisation (a matrix
+#   assembly and ~6 back-substitutions at 40 x 40); otherwise, or if GMRES does not
+#   converge, the tangent at the solution is factorised; 0 always refactorises. On fine
+#   meshes the chord steps after the Newton step move the state further than 1e-2 and the
+#   adjoint refactorises: GMRES would need ~16 back-substitutions at 160 x 160, the same time.
 # - ``condense`` (bool): for degree 1 (lambda3 in DG0, whose tangent block is diagonal) the
 #   linear solves eliminate lambda3 exactly (``CondensedPC``): the ``ksp_*``/``pc_*`` options
 #   then configure the solver of the displacement Schur complement, half the size.
