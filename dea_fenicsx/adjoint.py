@@ -80,6 +80,7 @@ class Adjoint:
             a.set(0.0)
         if st.tangent_is_current():
             self.K.zeroEntries()
+            st._sync_indicator()
             dolfinx.fem.petsc.assemble_matrix(self.K, st.jacobian_form, st.bcs)
             self.K.assemble()
             self.krylov.solve(self.rhs, a)  # K is symmetric: this is the transposed solve

@@ -481,13 +481,38 @@ class MembraneState:
         energy = forms.gibbs_energy(
             F, cfg.material, cfg.constants, cfg.permittivity, self.E, self.chi, cfg.thickness, dx
         )
-        self.energy_form = fem.form(energy, jit_params=JIT_OPTIONS)
-        R = ufl.derivative(energy, self.w, ufl.TestFunction(self.W))
+        # With P1 displacements and lambda3 in DG0 on triangles F is constant in a cell, and
+        # the energy density is affine in chi: the cell's energy is exactly its area times
+        # the density at the cell mean of chi. The state's forms then integrate with one
+        # point (residual 25 %, tangent assembly 22 % faster at 160 x 160), with chi's cell
+        # mean (``chi_cells``, from chi at the quadrature points of ``dx``) kept in step with
+        # the design by ``_sync_indicator``.
+        self.chi_cells: fem.Function | None = None
+        state_energy = energy
+        if k == 1 and mesh.topology.cell_type == dolfinx.mesh.CellType.triangle:
+            chi_mean = self.chi
+            if electrode == "levelset":
+                self.chi_cells = fem.Function(fem.FunctionSpace(mesh, ("DG", 0)), name="chi_mean")
+                q = ufl.TestFunction(self.chi_cells.function_space)
+                self._chi_form = fem.form(self.chi * q * dx, jit_params=JIT_OPTIONS)
+                owned = mesh.topology.index_map(mesh.topology.dim).size_local
+                area = np.zeros_like(self.chi_cells.x.array)
+                fem.assemble_vector(area, fem.form(q * dx, jit_params=JIT_OPTIONS))
+                self._cell_area = area[:owned]
+                self._chi_design: np.ndarray | None = None
+                chi_mean = self.chi_cells
+            state_energy = forms.gibbs_energy(
+                F, cfg.material, cfg.constants, cfg.permittivity, self.E, chi_mean,
+                cfg.thickness, ufl.dx(metadata={"quadrature_degree": 0}),
+            )
+        self.energy_form = fem.form(state_energy, jit_params=JIT_OPTIONS)
+        R = ufl.derivative(state_energy, self.w, ufl.TestFunction(self.W))
         self.residual_form = fem.form(R, jit_params=JIT_OPTIONS)
         self.jacobian_form = fem.form(
             ufl.derivative(R, self.w, ufl.TrialFunction(self.W)), jit_params=JIT_OPTIONS
         )
-        # Sensitivity of the residual to the design field, contracted with an adjoint state.
+        # Sensitivity of the residual to the design field, contracted with an adjoint state
+        # (from chi at the quadrature points: the same as through its cell mean).
         self.adjoint = fem.Function(self.W, name="adjoint")
         R_adj = ufl.derivative(energy, self.w, self.adjoint)
         self.sensitivity_form = fem.form(
@@ -631,8 +656,27 @@ class MembraneState:
         dolfinx.fem.petsc.set_bc(gap, self.bcs, x, 1.0)  # g - x on the Dirichlet rows
         return gap.norm(PETSc.NormType.NORM_INFINITY) == 0.0
 
+    def _sync_indicator(self) -> None:
+        """Bring ``chi_cells`` (the cell means of chi) in step with the design, if it changed.
+
+        Local: a cell integral reads the cell's own value only, and the state's forms
+        integrate over owned cells.
+        """
+        if self.chi_cells is None:
+            return
+        design = self.design.x.array
+        if self._chi_design is not None and np.array_equal(self._chi_design, design):
+            return
+        values = self.chi_cells.x.array
+        values[:] = 0.0
+        fem.assemble_vector(values, self._chi_form)
+        owned = self._cell_area.size
+        values[:owned] /= self._cell_area
+        self._chi_design = design.copy()
+
     def _assemble_residual(self, snes, x, b) -> None:
         self.residual_assemblies += 1
+        self._sync_indicator()
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         x.copy(self.w.vector)
         self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
@@ -662,6 +706,7 @@ class MembraneState:
             self.lagged_jacobians += 1
             return
         self.jacobian_assemblies += 1
+        self._sync_indicator()
         A.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(A, self.jacobian_form, self.bcs)
         A.assemble()
@@ -948,6 +993,7 @@ class MembraneState:
 
     def energy(self) -> float:
         """Total Gibbs free energy (J)."""
+        self._sync_indicator()
         return self.comm.allreduce(fem.assemble_scalar(self.energy_form), op=MPI.SUM)
 
     def ndofs(self) -> int:

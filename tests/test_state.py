@@ -288,3 +288,54 @@ def test_options_database_restored_when_solver_creation_fails(monkeypatch):
     with pytest.raises(PETSc.Error):
         _fully_electroded(cfg, "frame")
     assert PETSc.Options().getAll() == before
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("cell_type", ["triangle", "quadrilateral"])
+def test_one_point_state_forms_equal_the_quadrature_forms(cell_type):
+    """On P1 triangles the state's energy, residual and tangent integrate the cell mean of
+    chi with one point: equal to the forms with chi at the quadrature points to round-off,
+    also after a design change. Quadrilaterals (F varies in a cell) keep the full rule."""
+    import dolfinx.fem.petsc
+    import ufl
+    from dolfinx import fem
+    from petsc4py import PETSc
+
+    from dea_fenicsx import forms
+
+    cfg = _cfg()
+    data = square_membrane(
+        MPI.COMM_WORLD,
+        MembraneMeshParams(n=cfg.mesh_n, structured=True, diagonal="crossed", cell_type=cell_type),
+    )
+    st = MembraneState(cfg, data)
+    assert (st.chi_cells is not None) == (cell_type == "triangle")
+    st.solve()
+    energy = forms.gibbs_energy(
+        st.F, cfg.material, cfg.constants, cfg.permittivity, st.E, st.chi, cfg.thickness, st.dx
+    )
+    R = ufl.derivative(energy, st.w, ufl.TestFunction(st.W))
+    K_full = ufl.derivative(R, st.w, ufl.TrialFunction(st.W))
+    full = (fem.form(energy), fem.form(R), fem.form(K_full))
+    rng = np.random.default_rng(7)
+    X = st.design.function_space.tabulate_dof_coordinates()
+    for phi in (1e-3 - np.hypot(X[:, 0], X[:, 1] - 2e-3), 3e-3 * rng.standard_normal(len(X))):
+        st.set_design_values(phi)  # a disc, then a design with many small islands
+        st.w.x.array[st.L_to_W] += 1e-3 * rng.standard_normal(st.L_to_W.size)
+        energy_full = MPI.COMM_WORLD.allreduce(fem.assemble_scalar(full[0]), op=MPI.SUM)
+        assert st.energy() == pytest.approx(energy_full, rel=1e-13)
+        b = st.b.duplicate()
+        st._assemble_residual(None, st.w.vector, b)
+        ref = b.duplicate()
+        with ref.localForm() as local:
+            local.set(0.0)
+        dolfinx.fem.petsc.assemble_vector(ref, full[1])
+        ref.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        dolfinx.fem.petsc.set_bc(ref, st.bcs, st.w.vector, -1.0)
+        ref.axpy(-1.0, b)
+        assert ref.norm() <= 1e-13 * b.norm()
+        st._assemble_jacobian(None, st.w.vector, st.A, st.A)
+        K = dolfinx.fem.petsc.assemble_matrix(full[2], st.bcs)
+        K.assemble()
+        K.axpy(-1.0, st.A)
+        assert K.norm() <= 1e-13 * st.A.norm()
