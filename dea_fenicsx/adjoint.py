@@ -17,7 +17,7 @@ import dolfinx.fem.petsc
 import numpy as np
 from petsc4py import PETSc
 
-from dea_fenicsx.state import FactorisedPC, MembraneState
+from dea_fenicsx.state import FactorisedPC, MembraneState, TangentMatrix
 from dea_fenicsx.transfer import GridTransfer
 
 # GMRES of adjoint solves preconditioned by a nearby factorisation: relative residual, and
@@ -35,10 +35,10 @@ class Adjoint:
         self.rhs = state.w.vector.copy()
         self.sensitivity = dolfinx.fem.petsc.create_vector(state.sensitivity_form)
         # the tangent at the converged state, the operator of the preconditioned solves
-        self.K = dolfinx.fem.petsc.create_matrix(state.jacobian_form)
+        self.K = TangentMatrix(state.jacobian_form, state.comm)
         self.krylov = PETSc.KSP().create(state.comm)
         self.krylov.setType(PETSc.KSP.Type.GMRES)
-        self.krylov.setOperators(self.K)
+        self.krylov.setOperators(self.K.mat)
         pc = self.krylov.getPC()
         pc.setType(PETSc.PC.Type.PYTHON)
         pc.setPythonContext(FactorisedPC(self.ksp))
@@ -79,10 +79,8 @@ class Adjoint:
         if not np.isfinite(a.norm()):
             a.set(0.0)
         if st.tangent_is_current():
-            self.K.zeroEntries()
             st._sync_indicator()
-            dolfinx.fem.petsc.assemble_matrix(self.K, st.jacobian_form, st.bcs)
-            self.K.assemble()
+            self.K.assemble(st.bcs)
             self.krylov.solve(self.rhs, a)  # K is symmetric: this is the transposed solve
             self.krylov_iterations += self.krylov.getIterationNumber()
             solved = self.krylov.getConvergedReason() > 0
