@@ -339,3 +339,25 @@ def test_one_point_state_forms_equal_the_quadrature_forms(cell_type):
         K.assemble()
         K.axpy(-1.0, st.A)
         assert K.norm() <= 1e-13 * st.A.norm()
+
+
+@pytest.mark.mpi
+def test_tangent_matrix_equals_petsc_assembly():
+    """``TangentMatrix`` (on one rank: PETSc on DOLFINx's CSR arrays) holds exactly the
+    matrix of DOLFINx's PETSc assembly, and every reassembly shows in the PETSc matrix."""
+    import dolfinx.fem.petsc
+
+    from dea_fenicsx.state import TangentMatrix
+
+    st = _fully_electroded(_cfg(), "frame")
+    st.solve_prestretch()
+    K = TangentMatrix(st.jacobian_form, st.comm)
+    assert (K.csr is not None) == (MPI.COMM_WORLD.size == 1)
+    rng = np.random.default_rng(3)
+    for _ in range(2):  # a second state: the values change in place
+        st.w.x.array[:] += 1e-4 * rng.standard_normal(st.w.x.array.size)
+        K.assemble(st.bcs)
+        ref = dolfinx.fem.petsc.assemble_matrix(st.jacobian_form, st.bcs)
+        ref.assemble()
+        ref.axpy(-1.0, K.mat)
+        assert ref.norm() == 0.0
