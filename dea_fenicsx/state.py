@@ -245,7 +245,19 @@ class CondensedPC:
             self.S = self.Kuu.duplicate(copy=True)
         else:
             self.Kuu.copy(self.S, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-        self.S.axpy(-1.0, self.P, structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+        if self._same_pattern is None:
+            # K_ul D^-1 K_lu couples the displacements of a cell, as K_uu does: the same
+            # pattern (checked once) lets the subtraction run on the value arrays instead of
+            # inserting entry by entry (a third of the condensation)
+            (si, sj, _), (pi, pj, _) = self.S.getValuesCSR(), self.P.getValuesCSR()
+            same = np.array_equal(si, pi) and np.array_equal(sj, pj)
+            self._same_pattern = self.S.getComm().tompi4py().allreduce(same, op=MPI.LAND)
+        structure = (
+            PETSc.Mat.Structure.SAME_NONZERO_PATTERN
+            if self._same_pattern
+            else PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN
+        )
+        self.S.axpy(-1.0, self.P, structure=structure)
         self._factorise()
         if self._scatter_u is None:
             self._bu, self._xu = self.S.createVecLeft(), self.S.createVecRight()
@@ -256,6 +268,7 @@ class CondensedPC:
             self._scatter_l = PETSc.Scatter().create(whole, self.is_l, self._bl, None)
 
     _scatter_u = None
+    _same_pattern: bool | None = None  # whether K_ul D^-1 K_lu has the pattern of K_uu
     fallback: PETSc.KSP | None = None  # MUMPS LU, for factorisations that failed
     fallbacks = 0
 
