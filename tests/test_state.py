@@ -191,6 +191,7 @@ def test_indefinite_tangent_falls_back_from_cholmod_to_mumps(redundant):
         matrix.mult(x, r)
         r.axpy(-1.0, b)
         assert r.norm() <= 1e-8 * b.norm()
+    assert cpc._same_pattern  # exact with the subtraction on the value arrays (P1/DG0)
 
 
 def test_factor_options_reach_the_factorisation():
