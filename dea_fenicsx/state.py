@@ -184,6 +184,64 @@ class FactorisedPC:
         self.ksp.getPC().applyTranspose(x, y)
 
 
+class _CondensationArrays:
+    """The blocks ``K_uu``, ``K_ul``, ``K_lu``, ``D^-1 K_lu`` and ``D^-1`` of the tangent on
+    one rank, gathered from its CSR arrays by positions found once: a third of the time of
+    PETSc's submatrix extraction (which searches the index sets at every call).
+    """
+
+    def __init__(self, csr, is_u: PETSc.IS, is_l: PETSc.IS) -> None:
+        self.csr = csr
+        indptr, cols = np.asarray(csr.indptr), np.asarray(csr.indices)
+        n = indptr.size - 1
+        u, lam = is_u.getIndices(), is_l.getIndices()
+        new = np.full(n, -1, dtype=np.int64)  # index within its block
+        new[u] = np.arange(u.size)
+        new[lam] = np.arange(lam.size)
+        is_l_dof = np.zeros(n, dtype=bool)
+        is_l_dof[lam] = True
+        rows = np.repeat(np.arange(n), np.diff(indptr))
+        row_l, col_l = is_l_dof[rows], is_l_dof[cols]
+        comm = is_u.getComm()
+
+        def block(mask, nrows, ncols):
+            # positions in the CSR arrays (row-major, sorted columns: so are the block's)
+            pos = np.flatnonzero(mask)
+            counts = np.bincount(new[rows[pos]], minlength=nrows)
+            ptr = np.concatenate([[0], np.cumsum(counts)]).astype(PETSc.IntType)
+            values = np.zeros(pos.size)
+            csr = (ptr, new[cols[pos]].astype(PETSc.IntType), values)
+            return pos, values, PETSc.Mat().createAIJWithArrays((nrows, ncols), csr, comm=comm)
+
+        self.uu, self.kuu, self.Kuu = block(~row_l & ~col_l, u.size, u.size)
+        self.ul, self.kul, self.Kul = block(~row_l & col_l, u.size, lam.size)
+        self.lu, self.klu, self.Klu = block(row_l & ~col_l, lam.size, u.size)
+        self.ll = np.flatnonzero(row_l & col_l)
+        if self.ll.size != lam.size or not np.array_equal(rows[self.ll], cols[self.ll]):
+            raise ValueError("the lambda3 block of the tangent is not diagonal")
+        self.lu_rows = new[rows[self.lu]]
+        self.b = np.zeros(self.lu.size)
+        ptr, idx, _ = self.Klu.getValuesCSR()
+        self.B = PETSc.Mat().createAIJWithArrays((lam.size, u.size), (ptr, idx, self.b), comm=comm)
+        self.dinv = self.Kul.createVecRight()
+
+    def update(self) -> None:
+        """The blocks for the tangent's current values."""
+        a = self.csr.data
+        dinv = 1.0 / a[self.ll]
+        self.kuu[:] = a[self.uu]
+        self.kul[:] = a[self.ul]
+        self.klu[:] = a[self.lu]
+        self.b[:] = self.klu * dinv[self.lu_rows]
+        self.dinv.setArray(dinv)
+        for mat in (self.Kuu, self.Kul, self.Klu, self.B):
+            mat.assemble()  # marks the new values
+
+    def blocks(self) -> tuple[PETSc.Mat, PETSc.Mat, PETSc.Mat, PETSc.Mat, PETSc.Vec]:
+        """``K_uu``, ``K_ul``, ``K_lu``, ``D^-1 K_lu``, ``D^-1``."""
+        return self.Kuu, self.Kul, self.Klu, self.B, self.dinv
+
+
 class CondensedPC:
     """Exact elimination of cell-wise unknowns with a diagonal tangent block (python PC).
 
@@ -196,11 +254,23 @@ class CondensedPC:
     with ``S`` (the pattern of ``K_uu``, half the unknowns) solved by an inner KSP configured
     from the options under the state's prefix (``SERIAL_SOLVER`` / ``PARALLEL_SOLVER`` by
     default), with MUMPS LU for a factorisation that fails. Exact up to round-off; the
-    tangent is symmetric, so the transposed solve (adjoint) is the same elimination.
+    tangent is symmetric, so the transposed solve (adjoint) is the same elimination. The
+    blocks come from the CSR arrays of ``tangent`` (a ``TangentMatrix`` on one rank) when it
+    is the operator, else from PETSc's submatrices: the same values.
     """
 
-    def __init__(self, comm, is_u: PETSc.IS, is_l: PETSc.IS, prefix: str) -> None:
+    def __init__(
+        self,
+        comm,
+        is_u: PETSc.IS,
+        is_l: PETSc.IS,
+        prefix: str,
+        tangent: TangentMatrix | None = None,
+    ) -> None:
         self.is_u, self.is_l = is_u, is_l
+        # with the operator's CSR arrays at hand (one rank), the condensation runs on them
+        self.tangent = tangent if tangent is not None and tangent.csr is not None else None
+        self._arrays: _CondensationArrays | None = None
         self.prefix = prefix
         self.ksp = PETSc.KSP().create(comm)
         self.ksp.setOptionsPrefix(prefix)
@@ -225,22 +295,22 @@ class CondensedPC:
 
     def setUp(self, pc) -> None:  # noqa: N802 - PETSc's name
         _, K = pc.getOperators()
-        self.Kuu = K.createSubMatrix(self.is_u, self.is_u, submat=self.Kuu)
-        self.Kul = K.createSubMatrix(self.is_u, self.is_l, submat=self.Kul)
-        self.Klu = K.createSubMatrix(self.is_l, self.is_u, submat=self.Klu)
-        diag = K.getDiagonal()
-        d = diag.getSubVector(self.is_l)
-        if self.dinv is None:
-            self.dinv = d.duplicate()
-        d.copy(self.dinv)
-        diag.restoreSubVector(self.is_l, d)
-        self.dinv.reciprocal()
-        if self.B is None:
-            self.B = self.Klu.duplicate(copy=True)
+        if self.tangent is not None and self._arrays is None:
+            try:
+                self._arrays = _CondensationArrays(self.tangent.csr, self.is_u, self.is_l)
+            except ValueError as err:  # another discretisation: PETSc's submatrices
+                logging.getLogger(__name__).info("condensation by submatrices: %s", err)
+                self.tangent = None
+        arrays = self.tangent is not None and K.handle == self.tangent.mat.handle
+        if arrays != self._on_arrays:  # the matrices of the other path do not fit this one
+            self.Kuu = self.Kul = self.Klu = self.S = self.P = self.B = self.dinv = None
+            self._on_arrays = arrays
+        if arrays:
+            self._arrays.update()
+            self.Kuu, self.Kul, self.Klu, self.B, self.dinv = self._arrays.blocks()
         else:
-            self.Klu.copy(self.B, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-        self.B.diagonalScale(L=self.dinv)  # D^-1 K_lu
-        self.P = self.Kul.matMult(self.B, result=self.P)
+            self._submatrices(K)
+        self.P = self.Kul.matMult(self.B, result=self.P)  # K_ul D^-1 K_lu
         if self.S is None:
             self.S = self.Kuu.duplicate(copy=True)
         else:
@@ -267,7 +337,26 @@ class CondensedPC:
             self._scatter_u = PETSc.Scatter().create(whole, self.is_u, self._bu, None)
             self._scatter_l = PETSc.Scatter().create(whole, self.is_l, self._bl, None)
 
+    def _submatrices(self, K: PETSc.Mat) -> None:
+        """``K_uu``, ``K_ul``, ``K_lu``, ``D^-1 K_lu`` and ``D^-1`` by PETSc's submatrices."""
+        self.Kuu = K.createSubMatrix(self.is_u, self.is_u, submat=self.Kuu)
+        self.Kul = K.createSubMatrix(self.is_u, self.is_l, submat=self.Kul)
+        self.Klu = K.createSubMatrix(self.is_l, self.is_u, submat=self.Klu)
+        diag = K.getDiagonal()
+        d = diag.getSubVector(self.is_l)
+        if self.dinv is None:
+            self.dinv = d.duplicate()
+        d.copy(self.dinv)
+        diag.restoreSubVector(self.is_l, d)
+        self.dinv.reciprocal()
+        if self.B is None:
+            self.B = self.Klu.duplicate(copy=True)
+        else:
+            self.Klu.copy(self.B, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        self.B.diagonalScale(L=self.dinv)  # D^-1 K_lu
+
     _scatter_u = None
+    _on_arrays: bool | None = None  # whether the blocks come from ``_CondensationArrays``
     _same_pattern: bool | None = None  # whether K_ul D^-1 K_lu has the pattern of K_uu
     fallback: PETSc.KSP | None = None  # MUMPS LU, for factorisations that failed
     fallbacks = 0
@@ -687,7 +776,13 @@ class MembraneState:
         to_is = lambda mask: PETSc.IS().createGeneral(  # noqa: E731
             (np.flatnonzero(mask) + lo).astype(PETSc.IntType), comm=self.comm
         )
-        ctx = CondensedPC(self.comm, to_is(~is_l_local), to_is(is_l_local), self.cfg.petsc_prefix)
+        ctx = CondensedPC(
+            self.comm,
+            to_is(~is_l_local),
+            to_is(is_l_local),
+            self.cfg.petsc_prefix,
+            self.tangent,
+        )
         ksp.setType(PETSc.KSP.Type.PREONLY)
         pc = ksp.getPC()
         pc.setType(PETSc.PC.Type.PYTHON)

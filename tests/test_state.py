@@ -362,3 +362,27 @@ def test_tangent_matrix_equals_petsc_assembly():
         ref.assemble()
         ref.axpy(-1.0, K.mat)
         assert ref.norm() == 0.0
+
+
+@pytest.mark.mpi
+def test_condensation_on_the_arrays_equals_submatrices():
+    """On one rank the condensation gathers the blocks from the tangent's CSR arrays; the
+    Schur complement and blocks are those of PETSc's submatrix path, bit for bit."""
+    from petsc4py import PETSc
+
+    from dea_fenicsx.state import CondensedPC
+
+    st = _fully_electroded(_cfg(), "frame")
+    st.solve_prestretch()
+    cpc = st.condensed
+    assert cpc._on_arrays == (MPI.COMM_WORLD.size == 1)
+    ref = CondensedPC(st.comm, cpc.is_u, cpc.is_l, st.cfg.petsc_prefix)
+    pc = PETSc.PC().create(st.comm)
+    pc.setOperators(st.A, st.A)
+    ref.setUp(pc)
+    assert ref._on_arrays is False
+    for mine, theirs in ((cpc.S, ref.S), (cpc.Kul, ref.Kul), (cpc.Klu, ref.Klu)):
+        diff = theirs.duplicate(copy=True)
+        diff.axpy(-1.0, mine, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+        assert diff.norm() == 0.0 and theirs.norm() > 0
+    assert np.array_equal(cpc.dinv.getArray(), ref.dinv.getArray())
