@@ -966,6 +966,7 @@ class MembraneState:
         norm = r.norm()
         its = 0
         history: list[tuple[PETSc.Vec, PETSc.Vec]] = []  # (dX, dF) pairs, newest last
+        gram = np.zeros((0, 0))  # dF_i . dF_j of the history
         x_old = f_old = None
         norms: list[float] = []  # |R| since the last factorisation
         while not norm <= atol:  # also entered by a NaN residual (past the limit point)
@@ -980,6 +981,7 @@ class MembraneState:
                 self._assemble_jacobian(None, x, self.A, self.A)
                 ksp.setOperators(self.A)
                 history.clear()
+                gram = np.zeros((0, 0))
                 x_old = f_old = None
                 norms = [norm]
             ksp.solve(r, step)
@@ -997,9 +999,20 @@ class MembraneState:
                 history.append((dX, dF))
                 if len(history) > memory:
                     history.pop(0)
+                    gram = gram[1:, 1:]
                 x_old, f_old = x.copy(), f
-                gram = np.array([[a[1].dot(b[1]) for b in history] for a in history])
-                rhs = np.array([a[1].dot(f) for a in history])
+                # the new difference's products with the kept ones and f's with each: local
+                # products and one reduction (the older Gram entries are kept)
+                new_df = dF.getArray(readonly=True)
+                f_local = f.getArray(readonly=True)
+                local = [new_df @ b.getArray(readonly=True) for _, b in history]
+                local += [b.getArray(readonly=True) @ f_local for _, b in history]
+                dots = self.comm.allreduce(np.array(local), op=MPI.SUM)
+                k = len(history)
+                grown = np.empty((k, k))
+                grown[:-1, :-1] = gram
+                grown[-1, :] = grown[:, -1] = dots[:k]
+                gram, rhs = grown, dots[k:]
                 gamma = np.linalg.lstsq(gram, rhs, rcond=1e-12)[0]
                 x.axpy(1.0, f)
                 for g, (dx_j, df_j) in zip(gamma, history, strict=True):
