@@ -936,8 +936,8 @@ class MembraneState:
         ``f_k = -K^-1 R(x_k)`` reuse that factorisation, and Anderson mixing (Walker & Ni,
         type II, the last ``memory`` differences) takes
         ``x_{k+1} = x_k + f_k - (dX + dF) g`` with ``g`` minimising ``|f_k - dF g|``
-        (the small least-squares problem from global dot products, so every rank takes the
-        same step). A step that finds the residual less than 10 x below that of 5 steps
+        (the small least-squares problem from reduced dot products, so every rank takes the
+        same step; the Gram matrix is kept, each step adds its new row in one reduction). A step that finds the residual less than 10 x below that of 5 steps
         before (the factorisation too far from the tangent, as after a large design change)
         is a Newton step again, with the history cleared. Stops at the warm SNES's ``atol``
         on ``|R|``, fails after its ``max_it`` steps or on a non-finite residual (the caller
