@@ -125,7 +125,7 @@ JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-g0", "-fno-math-errno"]}
 #   (``_anderson_solve``), up to ``snes_max_it`` steps, to ``warm_atol``. The slow error of
 #   a new design is local (where the electrode edge moves, near the targets), where Newton
 #   contracts only 3-30 x per step on fine meshes and a plain chord step 2 x; Anderson
-#   mixing takes 7-9 chord steps (a residual and a back-substitution each, 1/12 of a
+#   mixing takes 7-9 chord steps (a residual and a back-substitution each, 1/10 of a
 #   factorisation at 160 x 160) where Newton needed three factorisations. 0: the warm
 #   solve is a Newton solve with ``lag_rtol`` chord steps (``warm_snes``).
 STATE_OPTIONS = {
@@ -937,9 +937,10 @@ class MembraneState:
         type II, the last ``memory`` differences) takes
         ``x_{k+1} = x_k + f_k - (dX + dF) g`` with ``g`` minimising ``|f_k - dF g|``
         (the small least-squares problem from reduced dot products, so every rank takes the
-        same step; the Gram matrix is kept, each step adds its new row in one reduction). A step that finds the residual less than 10 x below that of 5 steps
-        before (the factorisation too far from the tangent, as after a large design change)
-        is a Newton step again, with the history cleared. Stops at the warm SNES's ``atol``
+        same step; the Gram matrix is kept, each step adds its new row in one reduction). A
+        step that finds the residual less than 10 x below that of 5 steps before (the
+        factorisation too far from the tangent, as after a large design change) is a Newton
+        step again, with the history cleared. Stops at the warm SNES's ``atol``
         on ``|R|``, fails after its ``max_it`` steps or on a non-finite residual (the caller
         then runs Newton).
 
