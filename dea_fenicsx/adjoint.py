@@ -79,8 +79,7 @@ class Adjoint:
         if not np.isfinite(a.norm()):
             a.set(0.0)
         if st.tangent_is_current():
-            st._sync_indicator()
-            self.K.assemble(st.bcs)
+            st.assemble_tangent(self.K)
             self.krylov.solve(self.rhs, a)  # K is symmetric: this is the transposed solve
             self.krylov_iterations += self.krylov.getIterationNumber()
             solved = self.krylov.getConvergedReason() > 0

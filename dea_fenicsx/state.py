@@ -847,11 +847,16 @@ class MembraneState:
             self.lagged_jacobians += 1
             return
         self.jacobian_assemblies += 1
-        self._sync_indicator()
-        self.tangent.assemble(self.bcs)  # into ``A``: the SNES passes ``self.A`` back
+        self.assemble_tangent(self.tangent)  # into ``A``: the SNES passes ``self.A`` back
         x.copy(self._x_jac)
         self._jac_design = self.design.x.array.copy()
         self._jac_field = float(self.E.value)
+
+    def assemble_tangent(self, target: TangentMatrix) -> None:
+        """Assemble the tangent ``jacobian_form`` at the current ``w`` and design into
+        ``target`` (a ``TangentMatrix`` of that form), with the Dirichlet rows."""
+        self._sync_indicator()
+        target.assemble(self.bcs)
 
     def _option(self, key: str):
         """A ``STATE_OPTIONS`` switch as read when the solver was created."""
