@@ -945,9 +945,9 @@ class MembraneState:
         same step; the Gram matrix is kept, each step adds its new row in one reduction). A
         step that finds the residual less than 10 x below that of 5 steps before (the
         factorisation too far from the tangent, as after a large design change) is a Newton
-        step again, with the history cleared. Stops at the warm SNES's ``atol``
-        on ``|R|``, fails after its ``max_it`` steps or on a non-finite residual (the caller
-        then runs Newton).
+        step again, with the history cleared. Stops at the warm SNES's ``atol`` on ``|R|``,
+        fails after its ``max_it`` steps or on a non-finite residual (the caller then runs
+        Newton).
 
         Returns:
             ``(converged, steps, reason)`` like ``_snes_solve``.
