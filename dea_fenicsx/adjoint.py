@@ -35,7 +35,7 @@ class Adjoint:
         self.rhs = state.w.vector.copy()
         self.sensitivity = dolfinx.fem.petsc.create_vector(state.sensitivity_form)
         # the tangent at the converged state, the operator of the preconditioned solves
-        self.K = TangentMatrix(state.jacobian_form, state.comm)
+        self.K = TangentMatrix(state.jacobian_form, state.comm, like=state.tangent)
         self.krylov = PETSc.KSP().create(state.comm)
         self.krylov.setType(PETSc.KSP.Type.GMRES)
         self.krylov.setOperators(self.K.mat)

@@ -1,0 +1,237 @@
+"""Cell-loop assembly in C of one-rank bilinear cell forms, by positions found once.
+
+DOLFINx 0.5's assembler spends most of its time outside the form's kernel: at 160 x 160
+(crossed, 102400 cells) a trivial 7 x 7 form takes 58 ms to assemble into DOLFINx's own CSR
+matrix, against 107 ms for the tangent. Per cell it gathers the geometry and the dofs,
+tests every dof for a Dirichlet condition and searches each row for each of its 49 entries.
+For a fixed mesh, all of that can be found once. :class:`CellAssembler` keeps, per cell, the
+coordinate dofs and the positions of its element tensor in the CSR values, and assembles
+with a C loop that calls the FFCx kernel and adds there: 62 ms for that tangent. The loop
+visits the cells and the entries in DOLFINx's order, so the matrix is bit for bit DOLFINx's.
+(Vectors gain nothing this way: the residual's 18 ms are its kernel's.)
+
+The loop is compiled once per machine with cffi (like FFCx's kernels) and cached in
+``$XDG_CACHE_HOME/dea-fenicsx`` (default ``~/.cache/dea-fenicsx``).
+
+Scope (checked by :func:`CellAssembler.unsupported`): bilinear forms on one rank with one
+cell integral over all cells, the same test and trial space, unblocked and without dof
+transformations (Lagrange, DG and their mixed spaces; not N1curl). The tangent of the
+state qualifies on triangles and quadrilaterals; anything else keeps DOLFINx's assembly.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.machinery
+import importlib.util
+import os
+import tempfile
+from pathlib import Path
+
+import cffi
+import numpy as np
+from dolfinx import cpp, fem
+
+__all__ = ["CellAssembler"]
+
+_CDEF = """
+void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
+                     int64_t ncoeffs, const double* constants, const double* coords,
+                     int64_t ncoords, const int32_t* positions, const int8_t* keep,
+                     double* values, double* scratch);
+"""
+
+_SOURCE = r"""
+#include <stdint.h>
+#include <string.h>
+
+typedef void (*kernel_t)(double*, const double*, const double*, const double*, const int*,
+                         const uint8_t*);
+
+/* keep[c * ndofs + i] = 0 for a dof with a Dirichlet condition: its row and column are
+   left out, as DOLFINx zeroes them in the element tensor */
+void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
+                     int64_t ncoeffs, const double* constants, const double* coords,
+                     int64_t ncoords, const int32_t* positions, const int8_t* keep,
+                     double* values, double* scratch)
+{
+  kernel_t tabulate = (kernel_t)kernel;
+  const int64_t size = (int64_t)ndofs * ndofs;
+  for (int64_t c = 0; c < ncells; ++c)
+  {
+    memset(scratch, 0, size * sizeof(double));
+    tabulate(scratch, coeffs + c * ncoeffs, constants, coords + c * ncoords, NULL, NULL);
+    const int32_t* pos = positions + c * size;
+    const int8_t* k = keep + c * ndofs;
+    for (int i = 0; i < ndofs; ++i)
+    {
+      if (!k[i])
+        continue;
+      for (int j = 0; j < ndofs; ++j)
+        if (k[j])
+          values[pos[i * ndofs + j]] += scratch[i * ndofs + j];
+    }
+  }
+}
+"""
+
+_ffi = cffi.FFI()
+_ffi.cdef(_CDEF)
+_lib = None
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(root) / "dea-fenicsx"
+
+
+def _library():
+    """The compiled loops: built on first use, then loaded from the cache."""
+    global _lib
+    if _lib is not None:
+        return _lib
+    digest = hashlib.sha1((_CDEF + _SOURCE + cffi.__version__).encode()).hexdigest()[:16]
+    name = f"_dea_cellloop_{digest}"
+    cache = _cache_dir()
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    path = cache / (name + suffix)
+    if not path.exists():
+        cache.mkdir(parents=True, exist_ok=True)
+        builder = cffi.FFI()
+        builder.cdef(_CDEF)
+        builder.set_source(name, _SOURCE, extra_compile_args=["-O2", "-g0"])
+        # built in a private folder and moved in place: concurrent first uses (tests in
+        # parallel, several ranks) never see a half-written library
+        with tempfile.TemporaryDirectory(dir=cache) as tmp:
+            built = builder.compile(tmpdir=tmp)
+            os.replace(built, path)
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    _lib = module.lib
+    return _lib
+
+
+def _pointer(array: np.ndarray, ctype: str):
+    return _ffi.cast(ctype, array.ctypes.data)
+
+
+class CellAssembler:
+    """Assembly of a one-rank bilinear cell form by a C loop over its cells.
+
+    Everything that depends on the mesh only (the coordinate dofs, the positions of the
+    element tensors in the CSR values, those of the Dirichlet rows) is gathered once; an
+    assembly packs the coefficients (DOLFINx) and runs the loop.
+    """
+
+    def __init__(self, form: fem.FormMetaClass, csr) -> None:
+        """Prepare the assembly of ``form`` into ``csr``.
+
+        Args:
+            form: A bilinear form that ``unsupported`` accepts.
+            csr: The DOLFINx ``MatrixCSR`` of its sparsity pattern (``matrix`` fills its
+                values).
+
+        Raises:
+            ValueError: ``unsupported`` refuses the form, or an entry of an element tensor
+                has no place in ``csr``.
+        """
+        why = self.unsupported(form)
+        if why:
+            raise ValueError(why)
+        self.form = form
+        integral = form.ufcx_form.integrals(cpp.fem.IntegralType.cell)[0]
+        self._kernel = int(_ffi.cast("uintptr_t", integral.tabulate_tensor_float64))
+        mesh = form.mesh
+        self.cells = form.domains(cpp.fem.IntegralType.cell, -1)
+        x = mesh.geometry.x
+        nodes = mesh.geometry.dofmap.array.reshape(-1, mesh.geometry.dofmap.links(0).size)
+        self._coords = np.ascontiguousarray(x[nodes[self.cells]].reshape(self.cells.size, -1))
+        spaces = form.function_spaces
+        dofmap = spaces[0].dofmap
+        dofs = dofmap.list().array.reshape(-1, dofmap.dof_layout.num_dofs)[self.cells]
+        self.dofs = np.ascontiguousarray(dofs, dtype=np.int32)
+        self.ndofs = self.dofs.shape[1]
+        self._scratch = np.zeros(self.ndofs * self.ndofs)
+        self._keep: dict[tuple[int, ...], tuple[list, np.ndarray, np.ndarray]] = {}
+        self._positions = self._find_positions(csr)
+        self._diagonal = self._find_diagonal(csr)
+
+    @staticmethod
+    def unsupported(form: fem.FormMetaClass) -> str:
+        """Why ``form`` is not for this assembler (empty if it is)."""
+        cell = cpp.fem.IntegralType.cell
+        if form.rank != 2:
+            return "the form is not bilinear"
+        if form.mesh.comm.size != 1:
+            return "the form lives on several ranks"
+        if set(form.integral_types) != {cell} or list(form.integral_ids(cell)) != [-1]:
+            return "the form has other integrals than one cell integral over all cells"
+        spaces = form.function_spaces
+        if not (spaces[0].contains(spaces[1]) and spaces[1].contains(spaces[0])):
+            return "the test and trial spaces differ"
+        if spaces[0].dofmap.bs != 1:
+            return "the dofmap is blocked (DOLFINx 0.5's CSR matrix has no block size)"
+        if any(V.element.needs_dof_transformations for V in spaces):
+            return "the spaces need dof transformations"
+        if form.needs_facet_permutations:
+            return "the form needs facet permutations"
+        return ""
+
+    def _find_positions(self, csr) -> np.ndarray:
+        indptr, cols = np.asarray(csr.indptr), np.asarray(csr.indices)
+        n = indptr.size - 1
+        rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
+        keys = rows * n + cols
+        order = None if np.all(keys[1:] > keys[:-1]) else np.argsort(keys, kind="stable")
+        sorted_keys = keys if order is None else keys[order]
+        d = self.dofs.astype(np.int64)
+        wanted = (d[:, :, None] * n + d[:, None, :]).ravel()
+        pos = np.searchsorted(sorted_keys, wanted)
+        found = sorted_keys[np.minimum(pos, keys.size - 1)] == wanted
+        if not np.all(found):
+            raise ValueError("an element tensor entry is not in the sparsity pattern")
+        if keys.size > np.iinfo(np.int32).max:
+            raise ValueError("the matrix has more entries than int32 positions can address")
+        return np.ascontiguousarray(pos if order is None else order[pos], dtype=np.int32)
+
+    def _find_diagonal(self, csr) -> np.ndarray:
+        """Position of each row's diagonal entry in the CSR values (-1 if it has none)."""
+        indptr, cols = np.asarray(csr.indptr), np.asarray(csr.indices)
+        n = indptr.size - 1
+        rows = np.repeat(np.arange(n), np.diff(indptr))
+        diagonal = np.full(n, -1, dtype=np.int64)
+        on = np.flatnonzero(rows == cols)
+        diagonal[rows[on]] = on
+        return diagonal
+
+    def _packed(self) -> tuple[np.ndarray, np.ndarray]:
+        coeffs = cpp.fem.pack_coefficients(self.form)[(cpp.fem.IntegralType.cell, -1)]
+        constants = cpp.fem.pack_constants(self.form)
+        return np.ascontiguousarray(coeffs), np.ascontiguousarray(constants, dtype=np.float64)
+
+    def matrix(self, values: np.ndarray, bcs: list) -> None:
+        """Add the bilinear form into the CSR values ``values`` (zero them first), with the
+        rows and columns of the ``bcs`` dofs left out and 1 added on their diagonal, as
+        ``dolfinx.fem.assemble_matrix`` does."""
+        coeffs, constants = self._packed()
+        key = tuple(id(bc) for bc in bcs)
+        if key not in self._keep:  # the conditions' dofs are fixed: found once per set
+            bc_dofs = np.zeros(len(self._diagonal), dtype=bool)
+            for bc in bcs:
+                bc_dofs[bc.dof_indices()[0]] = True
+            diagonal = self._diagonal[bc_dofs]
+            if np.any(diagonal < 0):
+                raise ValueError("a Dirichlet dof has no diagonal entry in the sparsity pattern")
+            keep = np.ascontiguousarray(~bc_dofs[self.dofs], dtype=np.int8)
+            self._keep[key] = list(bcs), keep, diagonal  # holding the bcs holds their ids
+        _, keep, diagonal = self._keep[key]
+        _library().assemble_matrix(
+            self._kernel, self.cells.size, self.ndofs,
+            _pointer(coeffs, "double*"), coeffs.shape[1] if coeffs.ndim == 2 else 0,
+            _pointer(constants, "double*"), _pointer(self._coords, "double*"),
+            self._coords.shape[1], _pointer(self._positions, "int32_t*"),
+            _pointer(keep, "int8_t*"), _pointer(values, "double*"),
+            _pointer(self._scratch, "double*"),
+        )  # fmt: skip
+        values[diagonal] += 1.0
