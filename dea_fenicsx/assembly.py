@@ -39,6 +39,9 @@ void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, const double* 
                      int64_t ncoeffs, const double* constants, const double* coords,
                      int64_t ncoords, const int32_t* positions, const int8_t* keep,
                      double* values, double* scratch);
+void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
+                     int64_t ncoeffs, const double* constants, const double* coords,
+                     int64_t ncoords, const int32_t* dofs, double* values, double* scratch);
 """
 
 _SOURCE = r"""
@@ -71,6 +74,21 @@ void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, const double* 
         if (k[j])
           values[pos[i * ndofs + j]] += scratch[i * ndofs + j];
     }
+  }
+}
+
+void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
+                     int64_t ncoeffs, const double* constants, const double* coords,
+                     int64_t ncoords, const int32_t* dofs, double* values, double* scratch)
+{
+  kernel_t tabulate = (kernel_t)kernel;
+  for (int64_t c = 0; c < ncells; ++c)
+  {
+    memset(scratch, 0, ndofs * sizeof(double));
+    tabulate(scratch, coeffs + c * ncoeffs, constants, coords + c * ncoords, NULL, NULL);
+    const int32_t* d = dofs + c * ndofs;
+    for (int i = 0; i < ndofs; ++i)
+      values[d[i]] += scratch[i];
   }
 }
 """
@@ -124,17 +142,17 @@ class CellAssembler:
     assembly packs the coefficients (DOLFINx) and runs the loop.
     """
 
-    def __init__(self, form: fem.FormMetaClass, csr) -> None:
-        """Prepare the assembly of ``form`` into ``csr``.
+    def __init__(self, form: fem.FormMetaClass, csr=None) -> None:
+        """Prepare the assembly of ``form``.
 
         Args:
-            form: A bilinear form that ``unsupported`` accepts.
-            csr: The DOLFINx ``MatrixCSR`` of its sparsity pattern (``matrix`` fills its
-                values).
+            form: A linear or bilinear form that ``unsupported`` accepts.
+            csr: For a bilinear form, the DOLFINx ``MatrixCSR`` of its sparsity pattern
+                (``matrix`` fills its values).
 
         Raises:
-            ValueError: ``unsupported`` refuses the form, or an entry of an element tensor
-                has no place in ``csr``.
+            ValueError: ``unsupported`` refuses the form, a bilinear form comes without
+                ``csr``, or an entry of an element tensor has no place in ``csr``.
         """
         why = self.unsupported(form)
         if why:
@@ -152,27 +170,44 @@ class CellAssembler:
         dofs = dofmap.list().array.reshape(-1, dofmap.dof_layout.num_dofs)[self.cells]
         self.dofs = np.ascontiguousarray(dofs, dtype=np.int32)
         self.ndofs = self.dofs.shape[1]
-        self._scratch = np.zeros(self.ndofs * self.ndofs)
-        self._keep: dict[tuple[int, ...], tuple[list, np.ndarray, np.ndarray]] = {}
-        self._positions = self._find_positions(csr)
-        self._diagonal = self._find_diagonal(csr)
+        self._scratch = np.zeros(self.ndofs**form.rank)
+        # per coefficient (in the kernel's order) its values' indices per cell: DOLFINx's
+        # packing (0.2 ms per assembly at 40 x 40, a fifth of the residual's) without the
+        # dof transformations, which these spaces do not have
+        self._gather = []
+        for f in form.coefficients:
+            fmap = f.function_space.dofmap
+            cell_dofs = fmap.list().array.reshape(-1, fmap.dof_layout.num_dofs)[self.cells]
+            index = (fmap.bs * cell_dofs[:, :, None] + np.arange(fmap.bs)).reshape(
+                self.cells.size, -1
+            )
+            self._gather.append((f, index))
+        width = sum(index.shape[1] for _, index in self._gather)
+        self._coeffs = np.zeros((self.cells.size, width))
+        if form.rank == 2:
+            if csr is None:
+                raise ValueError("a bilinear form needs the CSR matrix it assembles into")
+            self._keep: dict[tuple[int, ...], tuple[list, np.ndarray, np.ndarray]] = {}
+            self._positions = self._find_positions(csr)
+            self._diagonal = self._find_diagonal(csr)
 
     @staticmethod
     def unsupported(form: fem.FormMetaClass) -> str:
         """Why ``form`` is not for this assembler (empty if it is)."""
         cell = cpp.fem.IntegralType.cell
-        if form.rank != 2:
-            return "the form is not bilinear"
+        if form.rank not in (1, 2):
+            return "the form is not linear or bilinear"
         if form.mesh.comm.size != 1:
             return "the form lives on several ranks"
         if set(form.integral_types) != {cell} or list(form.integral_ids(cell)) != [-1]:
             return "the form has other integrals than one cell integral over all cells"
         spaces = form.function_spaces
-        if not (spaces[0].contains(spaces[1]) and spaces[1].contains(spaces[0])):
+        if form.rank == 2 and not (spaces[0].contains(spaces[1]) and spaces[1].contains(spaces[0])):
             return "the test and trial spaces differ"
         if spaces[0].dofmap.bs != 1:
             return "the dofmap is blocked (DOLFINx 0.5's CSR matrix has no block size)"
-        if any(V.element.needs_dof_transformations for V in spaces):
+        coefficient_spaces = [f.function_space for f in form.coefficients]
+        if any(V.element.needs_dof_transformations for V in spaces + coefficient_spaces):
             return "the spaces need dof transformations"
         if form.needs_facet_permutations:
             return "the form needs facet permutations"
@@ -206,9 +241,14 @@ class CellAssembler:
         return diagonal
 
     def _packed(self) -> tuple[np.ndarray, np.ndarray]:
-        coeffs = cpp.fem.pack_coefficients(self.form)[(cpp.fem.IntegralType.cell, -1)]
+        """The coefficients per cell and the constants, as DOLFINx packs them."""
+        start = 0
+        for f, index in self._gather:
+            stop = start + index.shape[1]
+            self._coeffs[:, start:stop] = f.x.array[index]
+            start = stop
         constants = cpp.fem.pack_constants(self.form)
-        return np.ascontiguousarray(coeffs), np.ascontiguousarray(constants, dtype=np.float64)
+        return self._coeffs, np.ascontiguousarray(constants, dtype=np.float64)
 
     def matrix(self, values: np.ndarray, bcs: list) -> None:
         """Add the bilinear form into the CSR values ``values`` (zero them first), with the
@@ -228,10 +268,22 @@ class CellAssembler:
         _, keep, diagonal = self._keep[key]
         _library().assemble_matrix(
             self._kernel, self.cells.size, self.ndofs,
-            _pointer(coeffs, "double*"), coeffs.shape[1] if coeffs.ndim == 2 else 0,
+            _pointer(coeffs, "double*"), coeffs.shape[1],
             _pointer(constants, "double*"), _pointer(self._coords, "double*"),
             self._coords.shape[1], _pointer(self._positions, "int32_t*"),
             _pointer(keep, "int8_t*"), _pointer(values, "double*"),
             _pointer(self._scratch, "double*"),
         )  # fmt: skip
         values[diagonal] += 1.0
+
+    def vector(self, values: np.ndarray) -> None:
+        """Add the linear form into ``values`` (the local array; no Dirichlet conditions, as
+        ``dolfinx.fem.assemble_vector``)."""
+        coeffs, constants = self._packed()
+        _library().assemble_vector(
+            self._kernel, self.cells.size, self.ndofs,
+            _pointer(coeffs, "double*"), coeffs.shape[1],
+            _pointer(constants, "double*"), _pointer(self._coords, "double*"),
+            self._coords.shape[1], _pointer(self.dofs, "int32_t*"),
+            _pointer(values, "double*"), _pointer(self._scratch, "double*"),
+        )  # fmt: skip

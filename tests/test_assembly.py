@@ -65,11 +65,31 @@ def test_cell_loop_equals_dolfinx_assembly_bit_for_bit(cell_type, diagonal):
 
 
 @serial
-def test_state_tangent_uses_the_cell_loop_and_the_adjoint_shares_it():
+@pytest.mark.parametrize("cell_type", ["triangle", "quadrilateral"])
+def test_cell_loop_vector_equals_dolfinx_assembly_bit_for_bit(cell_type):
+    """The residual by the C loop (with its own coefficient packing) is DOLFINx's exactly,
+    also after the state and the design's cell means change."""
+    st = _state(cell_type)
+    loop = CellAssembler(st.residual_form)
+    rng = np.random.default_rng(8)
+    for _ in range(2):
+        st.w.x.array[:] += 1e-5 * rng.standard_normal(st.w.x.array.size)
+        if st.chi_cells is not None:
+            st.chi_cells.x.array[:] = rng.uniform(size=st.chi_cells.x.array.size)
+        ref = np.zeros_like(st.w.x.array)
+        fem.assemble_vector(ref, st.residual_form)
+        mine = np.zeros_like(ref)
+        loop.vector(mine)
+        assert np.abs(ref).max() > 0
+        assert np.array_equal(mine, ref)
+
+
+@serial
+def test_state_uses_the_cell_loop_and_the_adjoint_shares_it():
     from dea_fenicsx.adjoint import Adjoint
 
     st = _state("triangle")
-    assert st.tangent.cells is not None
+    assert st.tangent.cells is not None and st._residual_cells is not None
     assert Adjoint(st).K.cells is st.tangent.cells
 
 
@@ -84,9 +104,11 @@ def test_unsupported_forms_are_named():
     def why(a):
         return CellAssembler.unsupported(fem.form(a))
 
-    assert why(v * ufl.dx) == "the form is not bilinear"
+    f = fem.Function(V)
+    assert why(f * ufl.dx) == "the form is not linear or bilinear"
     expected = several if comm.size > 1 else ""
     assert why(u * v * ufl.dx) == expected
+    assert why(f * v * ufl.dx) == expected
     if comm.size == 1:
         assert why(u * v * ufl.dx + u * v * ufl.ds) == (
             "the form has other integrals than one cell integral over all cells"
