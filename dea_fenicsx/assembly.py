@@ -10,8 +10,7 @@ with a C loop that calls the FFCx kernel and adds there: 62 ms for that tangent.
 visits the cells and the entries in DOLFINx's order, so the matrix is bit for bit DOLFINx's.
 (Vectors gain nothing this way: the residual's 18 ms are its kernel's.)
 
-The loop is compiled once per machine with cffi (like FFCx's kernels) and cached in
-``$XDG_CACHE_HOME/dea-fenicsx`` (default ``~/.cache/dea-fenicsx``).
+The loop is C code of ``dea_fenicsx.clib`` (compiled once per machine, like FFCx's kernels).
 
 Scope (checked by :func:`CellAssembler.unsupported`): bilinear forms on one rank with one
 cell integral over all cells, the same test and trial space, unblocked and without dof
@@ -21,117 +20,12 @@ state qualifies on triangles and quadrilaterals; anything else keeps DOLFINx's a
 
 from __future__ import annotations
 
-import hashlib
-import importlib.machinery
-import importlib.util
-import os
-import tempfile
-from pathlib import Path
-
-import cffi
 import numpy as np
 from dolfinx import cpp, fem
 
+from dea_fenicsx.clib import ffi, library, pointer
+
 __all__ = ["CellAssembler"]
-
-_CDEF = """
-void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
-                     int64_t ncoeffs, const double* constants, const double* coords,
-                     int64_t ncoords, const int32_t* positions, const int8_t* keep,
-                     double* values, double* scratch);
-void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
-                     int64_t ncoeffs, const double* constants, const double* coords,
-                     int64_t ncoords, const int32_t* dofs, double* values, double* scratch);
-"""
-
-_SOURCE = r"""
-#include <stdint.h>
-#include <string.h>
-
-typedef void (*kernel_t)(double*, const double*, const double*, const double*, const int*,
-                         const uint8_t*);
-
-/* keep[c * ndofs + i] = 0 for a dof with a Dirichlet condition: its row and column are
-   left out, as DOLFINx zeroes them in the element tensor */
-void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
-                     int64_t ncoeffs, const double* constants, const double* coords,
-                     int64_t ncoords, const int32_t* positions, const int8_t* keep,
-                     double* values, double* scratch)
-{
-  kernel_t tabulate = (kernel_t)kernel;
-  const int64_t size = (int64_t)ndofs * ndofs;
-  for (int64_t c = 0; c < ncells; ++c)
-  {
-    memset(scratch, 0, size * sizeof(double));
-    tabulate(scratch, coeffs + c * ncoeffs, constants, coords + c * ncoords, NULL, NULL);
-    const int32_t* pos = positions + c * size;
-    const int8_t* k = keep + c * ndofs;
-    for (int i = 0; i < ndofs; ++i)
-    {
-      if (!k[i])
-        continue;
-      for (int j = 0; j < ndofs; ++j)
-        if (k[j])
-          values[pos[i * ndofs + j]] += scratch[i * ndofs + j];
-    }
-  }
-}
-
-void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
-                     int64_t ncoeffs, const double* constants, const double* coords,
-                     int64_t ncoords, const int32_t* dofs, double* values, double* scratch)
-{
-  kernel_t tabulate = (kernel_t)kernel;
-  for (int64_t c = 0; c < ncells; ++c)
-  {
-    memset(scratch, 0, ndofs * sizeof(double));
-    tabulate(scratch, coeffs + c * ncoeffs, constants, coords + c * ncoords, NULL, NULL);
-    const int32_t* d = dofs + c * ndofs;
-    for (int i = 0; i < ndofs; ++i)
-      values[d[i]] += scratch[i];
-  }
-}
-"""
-
-_ffi = cffi.FFI()
-_ffi.cdef(_CDEF)
-_lib = None
-
-
-def _cache_dir() -> Path:
-    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(root) / "dea-fenicsx"
-
-
-def _library():
-    """The compiled loops: built on first use, then loaded from the cache."""
-    global _lib
-    if _lib is not None:
-        return _lib
-    digest = hashlib.sha1((_CDEF + _SOURCE + cffi.__version__).encode()).hexdigest()[:16]
-    name = f"_dea_cellloop_{digest}"
-    cache = _cache_dir()
-    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
-    path = cache / (name + suffix)
-    if not path.exists():
-        cache.mkdir(parents=True, exist_ok=True)
-        builder = cffi.FFI()
-        builder.cdef(_CDEF)
-        builder.set_source(name, _SOURCE, extra_compile_args=["-O2", "-g0"])
-        # built in a private folder and moved in place: concurrent first uses (tests in
-        # parallel, several ranks) never see a half-written library
-        with tempfile.TemporaryDirectory(dir=cache) as tmp:
-            built = builder.compile(tmpdir=tmp)
-            os.replace(built, path)
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    _lib = module.lib
-    return _lib
-
-
-def _pointer(array: np.ndarray, ctype: str):
-    return _ffi.cast(ctype, array.ctypes.data)
 
 
 class CellAssembler:
@@ -159,7 +53,7 @@ class CellAssembler:
             raise ValueError(why)
         self.form = form
         integral = form.ufcx_form.integrals(cpp.fem.IntegralType.cell)[0]
-        self._kernel = int(_ffi.cast("uintptr_t", integral.tabulate_tensor_float64))
+        self._kernel = int(ffi.cast("uintptr_t", integral.tabulate_tensor_float64))
         mesh = form.mesh
         self.cells = form.domains(cpp.fem.IntegralType.cell, -1)
         x = mesh.geometry.x
@@ -266,13 +160,13 @@ class CellAssembler:
             keep = np.ascontiguousarray(~bc_dofs[self.dofs], dtype=np.int8)
             self._keep[key] = list(bcs), keep, diagonal  # holding the bcs holds their ids
         _, keep, diagonal = self._keep[key]
-        _library().assemble_matrix(
+        library().assemble_matrix(
             self._kernel, self.cells.size, self.ndofs,
-            _pointer(coeffs, "double*"), coeffs.shape[1],
-            _pointer(constants, "double*"), _pointer(self._coords, "double*"),
-            self._coords.shape[1], _pointer(self._positions, "int32_t*"),
-            _pointer(keep, "int8_t*"), _pointer(values, "double*"),
-            _pointer(self._scratch, "double*"),
+            pointer(coeffs, "double*"), coeffs.shape[1],
+            pointer(constants, "double*"), pointer(self._coords, "double*"),
+            self._coords.shape[1], pointer(self._positions, "int32_t*"),
+            pointer(keep, "int8_t*"), pointer(values, "double*"),
+            pointer(self._scratch, "double*"),
         )  # fmt: skip
         values[diagonal] += 1.0
 
@@ -280,10 +174,10 @@ class CellAssembler:
         """Add the linear form into ``values`` (the local array; no Dirichlet conditions, as
         ``dolfinx.fem.assemble_vector``)."""
         coeffs, constants = self._packed()
-        _library().assemble_vector(
+        library().assemble_vector(
             self._kernel, self.cells.size, self.ndofs,
-            _pointer(coeffs, "double*"), coeffs.shape[1],
-            _pointer(constants, "double*"), _pointer(self._coords, "double*"),
-            self._coords.shape[1], _pointer(self.dofs, "int32_t*"),
-            _pointer(values, "double*"), _pointer(self._scratch, "double*"),
+            pointer(coeffs, "double*"), coeffs.shape[1],
+            pointer(constants, "double*"), pointer(self._coords, "double*"),
+            self._coords.shape[1], pointer(self.dofs, "int32_t*"),
+            pointer(values, "double*"), pointer(self._scratch, "double*"),
         )  # fmt: skip

@@ -25,6 +25,7 @@ from petsc4py import PETSc
 from dea_fenicsx import forms
 from dea_fenicsx.assembly import CellAssembler
 from dea_fenicsx.config import Config
+from dea_fenicsx.elimination import NodeElimination
 
 DEFAULT_PETSC_OPTIONS = {
     "snes_type": "newtonls",
@@ -236,6 +237,14 @@ class _CondensationArrays:
             return pos, values, PETSc.Mat().createAIJWithArrays((nrows, ncols), csr, comm=comm)
 
         self.uu, self.kuu, self.Kuu = block(~row_l & ~col_l, u.size, u.size)
+        # the Schur complement, on K_uu's pattern and on an array of its own (for the
+        # elimination of nodes that reads it)
+        ptr, idx, _ = self.Kuu.getValuesCSR()
+        self.s_pattern = (ptr, idx)
+        self.s_values = np.zeros(self.uu.size)
+        self.S = PETSc.Mat().createAIJWithArrays(
+            (u.size, u.size), (ptr, idx, self.s_values), comm=comm
+        )
         self.ul, self.kul, self.Kul = block(~row_l & col_l, u.size, lam.size)
         self.lu, self.klu, self.Klu = block(row_l & ~col_l, lam.size, u.size)
         self.ll = np.flatnonzero(row_l & col_l)
@@ -288,8 +297,14 @@ class CondensedPC:
         is_l: PETSc.IS,
         prefix: str,
         tangent: TangentMatrix | None = None,
+        nodes: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         self.is_u, self.is_l = is_u, is_l
+        # (node of each u dof, its Dirichlet mask): on one rank, mutually uncoupled nodes
+        # of at most 4 neighbours (the crossed mesh's square centres) are eliminated too
+        self._node_data = nodes if comm.size == 1 else None
+        self._elimination: NodeElimination | None = None
+        self.nodes: NodeElimination | None = None
         # with the operator's CSR arrays at hand (one rank), the condensation runs on them
         self.tangent = tangent if tangent is not None and tangent.csr is not None else None
         self._arrays: _CondensationArrays | None = None
@@ -330,6 +345,7 @@ class CondensedPC:
         if arrays:
             self._arrays.update()
             self.Kuu, self.Kul, self.Klu, self.B, self.dinv = self._arrays.blocks()
+            self.S = self._arrays.S
         else:
             self._submatrices(K)
         self.P = self.Kul.matMult(self.B, result=self.P)  # K_ul D^-1 K_lu
@@ -350,6 +366,21 @@ class CondensedPC:
             else PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN
         )
         self.S.axpy(-1.0, self.P, structure=structure)
+        self.nodes = None
+        if arrays and self._node_data is not None:
+            if self._elimination is None:
+                try:
+                    self._elimination = NodeElimination.find(
+                        *self._arrays.s_pattern, *self._node_data
+                    )
+                except ValueError as err:
+                    logging.getLogger(__name__).info("no elimination of nodes: %s", err)
+                if self._elimination is None:
+                    self._node_data = None  # not this mesh: not tried again
+            if self._elimination is not None:
+                self.nodes = self._elimination
+                self.nodes.update(self._arrays.s_values)
+        self.inner = self.S if self.nodes is None else self.nodes.S
         self._factorise()
         if self._scatter_u is None:
             self._bu, self._xu = self.S.createVecLeft(), self.S.createVecRight()
@@ -380,6 +411,7 @@ class CondensedPC:
     _scatter_u = None
     _on_arrays: bool | None = None  # whether the blocks come from ``_CondensationArrays``
     _same_pattern: bool | None = None  # whether K_ul D^-1 K_lu has the pattern of K_uu
+    _inner_size: tuple[int, int] | None = None  # of the matrix the inner solvers factorise
     fallback: PETSc.KSP | None = None  # MUMPS LU, for factorisations that failed
     fallbacks = 0
 
@@ -391,7 +423,13 @@ class CondensedPC:
         (``apply``). Either way that one factorisation is made by MUMPS LU, and the
         configured solver is tried again at the next one.
         """
-        self.ksp.setOperators(self.S)
+        if self.inner.getSize() != self._inner_size:
+            # another path's matrix (the node elimination's is smaller): start afresh
+            self.ksp.reset()
+            if self.fallback is not None:
+                self.fallback.reset()
+            self._inner_size = self.inner.getSize()
+        self.ksp.setOperators(self.inner)
         self.active = self.ksp
         # the set-up options, with CHOLMOD's own "not positive definite" message silenced
         # (the fallback answers it), for the inner solver set up at the first factorisation
@@ -419,7 +457,7 @@ class CondensedPC:
             pc = self.fallback.getPC()
             pc.setType(PETSc.PC.Type.LU)
             pc.setFactorSolverType("mumps")
-        self.fallback.setOperators(self.S)
+        self.fallback.setOperators(self.inner)
         self.fallback.setUp()
         self.active = self.fallback
         self.fallbacks += 1
@@ -433,10 +471,10 @@ class CondensedPC:
         self._tl.pointwiseMult(self.dinv, self._bl)
         self.Kul.mult(self._tl, self._ru)
         self._ru.aypx(-1.0, self._bu)  # b_u - K_ul D^-1 b_l
-        self.active.solve(self._ru, self._xu)
+        self._inner_solve()
         if self.active.getConvergedReason() < 0 and self.active is not self.fallback:
             self._use_fallback(f"condensed solve failed ({self._failure()})")
-            self.active.solve(self._ru, self._xu)
+            self._inner_solve()
         failed = self.active.getConvergedReason() < 0
         if failed:
             logging.getLogger(__name__).warning("condensed solve failed (%s)", self._failure())
@@ -450,6 +488,13 @@ class CondensedPC:
 
     def applyTranspose(self, pc, b, x) -> None:  # noqa: N802 - PETSc's name
         self.apply(pc, b, x)
+
+    def _inner_solve(self) -> None:
+        """``S x_u = r_u`` by the active inner solver, through the node elimination if any."""
+        if self.nodes is None:
+            self.active.solve(self._ru, self._xu)
+        else:
+            self.nodes.solve(self.active, self._ru.getArray(readonly=True), self._xu.getArray())
 
     def _failure(self) -> str:
         """Why the active inner solve failed: KSP reason, MUMPS INFOG(1) if it is MUMPS."""
@@ -805,12 +850,20 @@ class MembraneState:
         to_is = lambda mask: PETSc.IS().createGeneral(  # noqa: E731
             (np.flatnonzero(mask) + lo).astype(PETSc.IntType), comm=self.comm
         )
+        bs = self.V.dofmap.index_map_bs
+        node = np.full(self.w.x.array.size, -1, dtype=np.int64)
+        node[self.V_to_W] = np.arange(self.V_to_W.size) // bs
+        fixed = np.zeros(self.w.x.array.size, dtype=bool)
+        for bc in self.bcs:
+            fixed[bc.dof_indices()[0]] = True
+        u_local = np.flatnonzero(~is_l_local)
         ctx = CondensedPC(
             self.comm,
             to_is(~is_l_local),
             to_is(is_l_local),
             self.cfg.petsc_prefix,
             self.tangent,
+            nodes=(node[u_local], fixed[u_local]),
         )
         ksp.setType(PETSc.KSP.Type.PREONLY)
         pc = ksp.getPC()

@@ -146,5 +146,5 @@ def test_cell_loop_builds_in_a_fresh_cache(tmp_path):
     env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path)}
     done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    built = list((tmp_path / "dea-fenicsx").glob("_dea_cellloop_*"))
+    built = list((tmp_path / "dea-fenicsx").glob("_dea_clib_*"))
     assert len(built) == 1 and built[0].suffix == ".so"

@@ -1,0 +1,218 @@
+"""C helpers of dea-fenicsx, compiled once per machine with cffi and cached.
+
+The loops that numpy cannot vectorise well (over cells calling an FFCx kernel, over the
+nodes of an elimination) are C here: ``dea_fenicsx.assembly`` and
+``dea_fenicsx.elimination`` call them through :func:`library` with :func:`pointer`s to
+their numpy arrays. The library is built like FFCx builds its kernels, on first use, into
+``$XDG_CACHE_HOME/dea-fenicsx`` (default ``~/.cache/dea-fenicsx``), named by the hash of
+its source, and loaded from there afterwards.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.machinery
+import importlib.util
+import os
+import tempfile
+from pathlib import Path
+
+import cffi
+import numpy as np
+
+__all__ = ["ffi", "library", "pointer"]
+
+_CDEF = """
+void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
+                     int64_t ncoeffs, const double* constants, const double* coords,
+                     int64_t ncoords, const int32_t* positions, const int8_t* keep,
+                     double* values, double* scratch);
+void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
+                     int64_t ncoeffs, const double* constants, const double* coords,
+                     int64_t ncoords, const int32_t* dofs, double* values, double* scratch);
+void eliminate_nodes(int64_t nodes, int m, const double* s, const int64_t* ee,
+                     const int64_t* ek, const int64_t* ke, int64_t nkk, const int64_t* kk,
+                     const int64_t* kk_in, const int64_t* fill, int64_t nvalues,
+                     double* inv, double* s_ek, double* s_ke, double* values);
+void reduce_nodes(int64_t nodes, int m, const double* inv, const double* s_ke,
+                  const int64_t* eliminated, const int64_t* neighbours, int64_t nkept,
+                  const int64_t* kept, const double* r, double* reduced);
+void expand_nodes(int64_t nodes, int m, const double* inv, const double* s_ek,
+                  const int64_t* eliminated, const int64_t* neighbours, int64_t nkept,
+                  const int64_t* kept, const double* r, const double* x_kept, double* x);
+"""
+
+_SOURCE = r"""
+#include <stdint.h>
+#include <string.h>
+
+typedef void (*kernel_t)(double*, const double*, const double*, const double*, const int*,
+                         const uint8_t*);
+
+/* keep[c * ndofs + i] = 0 for a dof with a Dirichlet condition: its row and column are
+   left out, as DOLFINx zeroes them in the element tensor */
+void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
+                     int64_t ncoeffs, const double* constants, const double* coords,
+                     int64_t ncoords, const int32_t* positions, const int8_t* keep,
+                     double* values, double* scratch)
+{
+  kernel_t tabulate = (kernel_t)kernel;
+  const int64_t size = (int64_t)ndofs * ndofs;
+  for (int64_t c = 0; c < ncells; ++c)
+  {
+    memset(scratch, 0, size * sizeof(double));
+    tabulate(scratch, coeffs + c * ncoeffs, constants, coords + c * ncoords, NULL, NULL);
+    const int32_t* pos = positions + c * size;
+    const int8_t* k = keep + c * ndofs;
+    for (int i = 0; i < ndofs; ++i)
+    {
+      if (!k[i])
+        continue;
+      for (int j = 0; j < ndofs; ++j)
+        if (k[j])
+          values[pos[i * ndofs + j]] += scratch[i * ndofs + j];
+    }
+  }
+}
+
+void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
+                     int64_t ncoeffs, const double* constants, const double* coords,
+                     int64_t ncoords, const int32_t* dofs, double* values, double* scratch)
+{
+  kernel_t tabulate = (kernel_t)kernel;
+  for (int64_t c = 0; c < ncells; ++c)
+  {
+    memset(scratch, 0, ndofs * sizeof(double));
+    tabulate(scratch, coeffs + c * ncoeffs, constants, coords + c * ncoords, NULL, NULL);
+    const int32_t* d = dofs + c * ndofs;
+    for (int i = 0; i < ndofs; ++i)
+      values[d[i]] += scratch[i];
+  }
+}
+
+/* Elimination of nodes with 2 dofs each (dea_fenicsx.elimination): per node, inv = S_ee^-1,
+   its blocks S_ek (2 x m) and S_ke (m x 2) are kept for the solves, and
+   S' = S_kk - sum over nodes of S_ke S_ee^-1 S_ek goes into values. */
+void eliminate_nodes(int64_t nodes, int m, const double* s, const int64_t* ee,
+                     const int64_t* ek, const int64_t* ke, int64_t nkk, const int64_t* kk,
+                     const int64_t* kk_in, const int64_t* fill, int64_t nvalues,
+                     double* inv, double* s_ek, double* s_ke, double* values)
+{
+  memset(values, 0, nvalues * sizeof(double));
+  for (int64_t i = 0; i < nkk; ++i)
+    values[kk_in[i]] = s[kk[i]];
+  double w[2 * 64];
+  for (int64_t n = 0; n < nodes; ++n)
+  {
+    const int64_t* p = ee + 4 * n;
+    const double a = s[p[0]], b = s[p[1]], c = s[p[2]], d = s[p[3]];
+    const double det = a * d - b * c;
+    double* iv = inv + 4 * n;
+    iv[0] = d / det;
+    iv[1] = -b / det;
+    iv[2] = -c / det;
+    iv[3] = a / det;
+    double* ce = s_ek + 2 * m * n;
+    double* ck = s_ke + 2 * m * n;
+    for (int j = 0; j < 2 * m; ++j)
+    {
+      ce[j] = s[ek[2 * m * n + j]];
+      ck[j] = s[ke[2 * m * n + j]];
+    }
+    for (int k = 0; k < m; ++k)
+    {
+      w[k] = iv[0] * ce[k] + iv[1] * ce[m + k];
+      w[m + k] = iv[2] * ce[k] + iv[3] * ce[m + k];
+    }
+    const int64_t* f = fill + (int64_t)m * m * n;
+    for (int i = 0; i < m; ++i)
+      for (int k = 0; k < m; ++k)
+        values[f[i * m + k]] -= ck[2 * i] * w[k] + ck[2 * i + 1] * w[m + k];
+  }
+}
+
+/* reduced = r_k - S_ke S_ee^-1 r_e */
+void reduce_nodes(int64_t nodes, int m, const double* inv, const double* s_ke,
+                  const int64_t* eliminated, const int64_t* neighbours, int64_t nkept,
+                  const int64_t* kept, const double* r, double* reduced)
+{
+  for (int64_t i = 0; i < nkept; ++i)
+    reduced[i] = r[kept[i]];
+  for (int64_t n = 0; n < nodes; ++n)
+  {
+    const double* iv = inv + 4 * n;
+    const double r0 = r[eliminated[2 * n]], r1 = r[eliminated[2 * n + 1]];
+    const double t0 = iv[0] * r0 + iv[1] * r1, t1 = iv[2] * r0 + iv[3] * r1;
+    const double* ck = s_ke + 2 * m * n;
+    const int64_t* nb = neighbours + (int64_t)m * n;
+    for (int i = 0; i < m; ++i)
+      reduced[nb[i]] -= ck[2 * i] * t0 + ck[2 * i + 1] * t1;
+  }
+}
+
+/* x_k = x_kept; x_e = S_ee^-1 (r_e - S_ek x_k) */
+void expand_nodes(int64_t nodes, int m, const double* inv, const double* s_ek,
+                  const int64_t* eliminated, const int64_t* neighbours, int64_t nkept,
+                  const int64_t* kept, const double* r, const double* x_kept, double* x)
+{
+  for (int64_t i = 0; i < nkept; ++i)
+    x[kept[i]] = x_kept[i];
+  for (int64_t n = 0; n < nodes; ++n)
+  {
+    const double* ce = s_ek + 2 * m * n;
+    const int64_t* nb = neighbours + (int64_t)m * n;
+    double q0 = r[eliminated[2 * n]], q1 = r[eliminated[2 * n + 1]];
+    for (int k = 0; k < m; ++k)
+    {
+      q0 -= ce[k] * x_kept[nb[k]];
+      q1 -= ce[m + k] * x_kept[nb[k]];
+    }
+    const double* iv = inv + 4 * n;
+    x[eliminated[2 * n]] = iv[0] * q0 + iv[1] * q1;
+    x[eliminated[2 * n + 1]] = iv[2] * q0 + iv[3] * q1;
+  }
+}
+"""
+
+ffi = cffi.FFI()
+ffi.cdef(_CDEF)
+_lib = None
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(root) / "dea-fenicsx"
+
+
+def library():
+    """The compiled functions: built on first use, then loaded from the cache."""
+    global _lib
+    if _lib is not None:
+        return _lib
+    digest = hashlib.sha1((_CDEF + _SOURCE + cffi.__version__).encode()).hexdigest()[:16]
+    name = f"_dea_clib_{digest}"
+    cache = _cache_dir()
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    path = cache / (name + suffix)
+    if not path.exists():
+        cache.mkdir(parents=True, exist_ok=True)
+        builder = cffi.FFI()
+        builder.cdef(_CDEF)
+        builder.set_source(name, _SOURCE, extra_compile_args=["-O2", "-g0"])
+        # built in a private folder and moved in place: concurrent first uses (tests in
+        # parallel, several ranks) never see a half-written library
+        with tempfile.TemporaryDirectory(dir=cache) as tmp:
+            built = builder.compile(tmpdir=tmp)
+            os.replace(built, path)
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    _lib = module.lib
+    return _lib
+
+
+def pointer(array: np.ndarray, ctype: str):
+    """A C pointer of type ``ctype`` to the data of the C-contiguous ``array``."""
+    if not array.flags.c_contiguous:
+        raise ValueError("the array must be C-contiguous")
+    return ffi.cast(ctype, array.ctypes.data)

@@ -1,0 +1,174 @@
+"""Exact elimination of mutually uncoupled low-degree nodes from a sparse matrix (one rank).
+
+On the crossed mesh (four triangles per square) every square-centre node couples only to
+the square's four corners, and no two centres couple. Ordering the centres' displacements
+``e`` first, the condensed tangent ``S`` (``CondensedPC``) is
+
+    S = [[S_ee, S_ek], [S_ke, S_kk]],   S_ee block diagonal (2 x 2 per node),
+
+and ``S x = r`` is solved with the factorisation of the Schur complement on the corners,
+
+    S' = S_kk - S_ke S_ee^-1 S_ek,   S' x_k = r_k - S_ke S_ee^-1 r_e,
+    x_e = S_ee^-1 (r_e - S_ek x_k),
+
+half the unknowns (with the corner-to-corner couplings of each square added). At 160 x 160
+CHOLMOD factorises ``S'`` in 180 ms against 228 ms for ``S`` and back-substitutes in 8.9 ms
+against 13.8 ms; the elimination itself is a C loop over the nodes (``dea_fenicsx.clib``)
+by positions found once.
+CHOLMOD's nested dissection eliminates those nodes first anyway: what it saves is its
+handling of 2 x 2 leaf supernodes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from petsc4py import PETSc
+
+from dea_fenicsx.clib import library, pointer
+
+__all__ = ["NodeElimination"]
+
+
+def _positions(keys: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """Positions of ``wanted`` in the sorted ``keys`` (all present)."""
+    pos = np.searchsorted(keys, wanted)
+    if np.any(pos >= keys.size) or np.any(keys[np.minimum(pos, keys.size - 1)] != wanted):
+        raise ValueError("an entry is not in the sparsity pattern")
+    return pos
+
+
+class NodeElimination:
+    """The Schur complement ``S'`` of an independent set of nodes and solves through it.
+
+    Attributes:
+        eliminated: Eliminated dofs, shape ``(nodes, b)`` (``b`` dofs per node).
+        kept: The other dofs, increasing; ``S'`` is numbered by their order.
+        S: ``S'`` (PETSc AIJ on the arrays of this object), set by ``update``.
+    """
+
+    #: Fewest dofs (fraction of all) worth a second elimination.
+    MIN_FRACTION = 0.25
+    #: Most neighbour nodes of an eliminated node (4: the crossed mesh's centres).
+    MAX_DEGREE = 4
+
+    @classmethod
+    def find(
+        cls, indptr: np.ndarray, indices: np.ndarray, node: np.ndarray, fixed: np.ndarray
+    ) -> NodeElimination | None:
+        """The elimination of the nodes of at most ``MAX_DEGREE`` neighbours that have no
+        fixed dof and no such neighbour, if they hold ``MIN_FRACTION`` of the dofs.
+
+        Args:
+            indptr, indices: CSR pattern of the square matrix (sorted columns).
+            node: Node of every dof (the dofs of a node couple to the same nodes).
+            fixed: Dofs with a Dirichlet condition (identity rows: never eliminated).
+        """
+        n = indptr.size - 1
+        rows = np.repeat(np.arange(n), np.diff(indptr))
+        nnodes = int(node.max()) + 1
+        pairs = np.unique(node[rows].astype(np.int64) * nnodes + node[indices])
+        a, b = pairs // nnodes, pairs % nnodes
+        a, b = a[a != b], b[a != b]
+        degree = np.bincount(a, minlength=nnodes)
+        size = np.bincount(node, minlength=nnodes)
+        held = np.bincount(node[fixed], minlength=nnodes) > 0
+        candidate = (degree <= cls.MAX_DEGREE) & (size == size.max()) & ~held & (size > 0)
+        coupled = np.zeros(nnodes, dtype=bool)
+        coupled[a[candidate[b]]] = True  # a candidate neighbour
+        chosen = np.flatnonzero(candidate & ~coupled)
+        if chosen.size * size.max() < cls.MIN_FRACTION * n:
+            return None
+        order = np.argsort(node, kind="stable")
+        starts = np.concatenate([[0], np.cumsum(size)])
+        eliminated = order[starts[chosen][:, None] + np.arange(size.max())]
+        return cls(indptr, indices, eliminated)
+
+    def __init__(self, indptr: np.ndarray, indices: np.ndarray, eliminated: np.ndarray) -> None:
+        n = indptr.size - 1
+        nodes, b = eliminated.shape
+        if b != 2:
+            raise ValueError("only nodes of 2 dofs (plane displacements) are eliminated")
+        rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
+        keys = rows * n + indices
+        is_elim = np.zeros(n, dtype=bool)
+        is_elim[eliminated] = True
+        self.kept = np.flatnonzero(~is_elim)
+        new = np.full(n, -1, dtype=np.int64)
+        new[self.kept] = np.arange(self.kept.size)
+        # the kept neighbours of each eliminated node, from its first dof's row
+        first = eliminated[:, 0]
+        counts = np.diff(indptr)[first] - b
+        m = int(counts.max())
+        if not np.all(counts == m):
+            raise ValueError("the eliminated nodes have different numbers of neighbours")
+        cols = indices[indptr[first][:, None] + np.arange(m + b)]
+        outside = ~is_elim[cols]
+        if not np.all(outside.sum(axis=1) == m):
+            raise ValueError("two eliminated nodes are coupled")
+        neighbours = cols[outside].reshape(nodes, m)
+        e = eliminated.astype(np.int64)
+        nb = neighbours.astype(np.int64)
+        self._ee = _positions(keys, (e[:, :, None] * n + e[:, None, :]).ravel()).reshape(
+            nodes, b, b
+        )
+        self._ek = _positions(keys, (e[:, :, None] * n + nb[:, None, :]).ravel()).reshape(
+            nodes, b, m
+        )
+        self._ke = _positions(keys, (nb[:, :, None] * n + e[:, None, :]).ravel()).reshape(
+            nodes, m, b
+        )
+        kk = np.flatnonzero(~is_elim[rows] & ~is_elim[indices])
+        nk = self.kept.size
+        kk_keys = new[rows[kk]] * nk + new[indices[kk]]
+        nbk = new[nb]
+        fill_keys = (nbk[:, :, None] * nk + nbk[:, None, :]).ravel()
+        new_keys = np.union1d(kk_keys, fill_keys)
+        self._kk = np.ascontiguousarray(kk, dtype=np.int64)
+        self._kk_in = np.ascontiguousarray(np.searchsorted(new_keys, kk_keys), dtype=np.int64)
+        self._fill_in = np.ascontiguousarray(np.searchsorted(new_keys, fill_keys), dtype=np.int64)
+        ptr = np.concatenate([[0], np.cumsum(np.bincount(new_keys // nk, minlength=nk))])
+        self.values = np.zeros(new_keys.size)
+        self.S = PETSc.Mat().createAIJWithArrays(
+            (nk, nk),
+            (ptr.astype(PETSc.IntType), (new_keys % nk).astype(PETSc.IntType), self.values),
+            comm=PETSc.COMM_SELF,
+        )
+        self.eliminated = eliminated
+        self._eliminated = np.ascontiguousarray(eliminated, dtype=np.int64)
+        self._neighbours = np.ascontiguousarray(nbk)
+        self._nodes, self._m = nodes, m
+        self._inv = np.zeros((nodes, 2, 2))
+        self._s_ek = np.zeros((nodes, 2, m))
+        self._s_ke = np.zeros((nodes, m, 2))
+        self._rk, self._xk = self.S.createVecLeft(), self.S.createVecRight()
+
+    def update(self, values: np.ndarray) -> None:
+        """``S'`` for the values (CSR order) of ``S``."""
+        library().eliminate_nodes(
+            self._nodes, self._m, pointer(values, "double*"),
+            pointer(self._ee, "int64_t*"), pointer(self._ek, "int64_t*"),
+            pointer(self._ke, "int64_t*"), self._kk.size, pointer(self._kk, "int64_t*"),
+            pointer(self._kk_in, "int64_t*"), pointer(self._fill_in, "int64_t*"),
+            self.values.size, pointer(self._inv, "double*"), pointer(self._s_ek, "double*"),
+            pointer(self._s_ke, "double*"), pointer(self.values, "double*"),
+        )  # fmt: skip
+        self.S.assemble()  # marks the new values
+
+    def solve(self, ksp: PETSc.KSP, r: np.ndarray, x: np.ndarray) -> None:
+        """``x = S^-1 r`` with ``ksp`` solving ``S'`` (set up on ``S``)."""
+        lib = library()
+        common = (self._nodes, self._m, pointer(self._inv, "double*"))
+        reduced = self._rk.getArray()
+        lib.reduce_nodes(
+            *common, pointer(self._s_ke, "double*"), pointer(self._eliminated, "int64_t*"),
+            pointer(self._neighbours, "int64_t*"), self.kept.size,
+            pointer(self.kept, "int64_t*"), pointer(r, "double*"), pointer(reduced, "double*"),
+        )  # fmt: skip
+        ksp.solve(self._rk, self._xk)
+        x_k = self._xk.getArray(readonly=True)
+        lib.expand_nodes(
+            *common, pointer(self._s_ek, "double*"), pointer(self._eliminated, "int64_t*"),
+            pointer(self._neighbours, "int64_t*"), self.kept.size,
+            pointer(self.kept, "int64_t*"), pointer(r, "double*"), pointer(x_k, "double*"),
+            pointer(x, "double*"),
+        )  # fmt: skip

@@ -1,0 +1,103 @@
+"""The elimination of the crossed mesh's square centres (``elimination.NodeElimination``)."""
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from dea_fenicsx import config
+from dea_fenicsx.elimination import NodeElimination
+from dea_fenicsx.meshes import MembraneMeshParams, square_membrane
+from dea_fenicsx.state import MembraneState
+
+pytestmark = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="one rank only")
+
+
+def _state(diagonal: str, n: int = 6) -> MembraneState:
+    cfg = config.from_dict(
+        {
+            "name": "test",
+            "targets": [{"point_mm": [10.0, 0.0], "direction": [1.0, 0.0]}],
+            "mesh": {"n": n, "diagonal": diagonal},
+        }
+    )
+    data = square_membrane(
+        MPI.COMM_WORLD, MembraneMeshParams(n=n, structured=True, diagonal=diagonal)
+    )
+    st = MembraneState(cfg, data)
+    rng = np.random.default_rng(4)
+    st.set_design_values(1e-3 * rng.standard_normal(st.design.x.array.size))
+    st.solve_prestretch()
+    st.E.value = 3.0e7
+    st.solve(warm=True)  # a state with the field on: the tangent has all its terms
+    return st
+
+
+def test_the_crossed_mesh_eliminates_its_square_centres_exactly():
+    """On the crossed mesh the centres (one per square, 4 neighbours each) are eliminated,
+    and the solve through the corners' Schur complement solves ``S x = r``."""
+    n = 6
+    st = _state("crossed", n)
+    cpc = st.condensed
+    nodes = cpc.nodes
+    assert nodes is not None and nodes.eliminated.shape == (n * n, 2)
+    assert nodes.S.getSize() == (2 * (n + 1) ** 2,) * 2
+    # the centres are where the mesh has its square centres
+    xy = st.V.tabulate_dof_coordinates()[:, :2]
+    u_dofs = cpc.is_u.getIndices()
+    node_of_w = np.full(st.w.x.array.size, -1)
+    node_of_w[st.V_to_W] = np.arange(st.V_to_W.size) // 2
+    centres = xy[node_of_w[u_dofs[nodes.eliminated[:, 0]]]]
+    h = 0.04 / n
+    offset = (centres + 0.02) / h - 0.5
+    assert np.allclose(offset, np.round(offset), atol=1e-9)
+    r = np.random.default_rng(2).standard_normal(cpc.S.getSize()[0])
+    x = np.zeros_like(r)
+    nodes.solve(cpc.ksp, r, x)
+    xv, rv = cpc.S.createVecRight(), cpc.S.createVecLeft()
+    xv.setArray(x)
+    cpc.S.mult(xv, rv)
+    assert np.abs(rv.getArray() - r).max() <= 1e-11 * np.abs(r).max()
+
+
+def test_the_condensed_solve_is_the_same_with_and_without_the_elimination():
+    """``K x = b`` by the condensation with the centres eliminated is the plain one's."""
+    st = _state("crossed")
+    ksp = st.snes.getKSP()
+    b = st.A.createVecLeft()
+    b.setArray(np.random.default_rng(6).standard_normal(b.getLocalSize()))
+    x = b.duplicate()
+    ksp.solve(b, x)
+    assert st.condensed.nodes is not None
+    r = b.duplicate()
+    st.A.mult(x, r)
+    r.axpy(-1.0, b)
+    assert r.norm() <= 1e-11 * b.norm()
+    plain = PETSc.KSP().create(st.comm)
+    plain.setOperators(st.A)
+    plain.setType("preonly")
+    plain.getPC().setType("lu")
+    plain.getPC().setFactorSolverType("mumps")
+    y = b.duplicate()
+    plain.solve(b, y)
+    y.axpy(-1.0, x)
+    assert y.norm() <= 1e-10 * x.norm()
+
+
+@pytest.mark.parametrize("diagonal", ["right", "left/right"])
+def test_two_triangles_per_square_have_nothing_to_eliminate(diagonal):
+    st = _state(diagonal)
+    assert st.condensed.nodes is None
+
+
+def test_elimination_refuses_coupled_nodes_and_other_block_sizes():
+    st = _state("crossed", 4)
+    ptr, idx = st.condensed._arrays.s_pattern
+    nodes = st.condensed.nodes.eliminated
+    # a centre and a corner it couples to: not an independent set
+    corner = idx[ptr[nodes[0, 0]] : ptr[nodes[0, 0] + 1]]
+    corner = corner[~np.isin(corner, nodes)][:2]
+    with pytest.raises(ValueError, match="coupled|neighbours"):
+        NodeElimination(ptr, idx, np.vstack([nodes[:1], corner[None, :]]))
+    with pytest.raises(ValueError, match="2 dofs"):
+        NodeElimination(ptr, idx, nodes[:, :1])
