@@ -27,6 +27,9 @@ from dea_fenicsx.clib import ffi, library, pointer
 
 __all__ = ["CellAssembler"]
 
+#: Most coefficient values of a cell (``MAX_COEFFS`` of the C loop).
+_MAX_COEFFS = 256
+
 
 class CellAssembler:
     """Assembly of a one-rank bilinear cell form by a C loop over its cells.
@@ -65,19 +68,25 @@ class CellAssembler:
         self.dofs = np.ascontiguousarray(dofs, dtype=np.int32)
         self.ndofs = self.dofs.shape[1]
         self._scratch = np.zeros(self.ndofs**form.rank)
-        # per coefficient (in the kernel's order) its values' indices per cell: DOLFINx's
-        # packing (0.2 ms per assembly at 40 x 40, a fifth of the residual's) without the
-        # dof transformations, which these spaces do not have
-        self._gather = []
-        for f in form.coefficients:
+        # the coefficients are gathered cell by cell in the loop (DOLFINx's packing, 2.5 ms
+        # per assembly at 160 x 160, without the dof transformations these spaces lack):
+        # per entry of a cell's packed coefficients, its array and its index there
+        self._sources = list(form.coefficients)
+        source_of, gather = [], []
+        for k, f in enumerate(self._sources):
             fmap = f.function_space.dofmap
             cell_dofs = fmap.list().array.reshape(-1, fmap.dof_layout.num_dofs)[self.cells]
             index = (fmap.bs * cell_dofs[:, :, None] + np.arange(fmap.bs)).reshape(
                 self.cells.size, -1
             )
-            self._gather.append((f, index))
-        width = sum(index.shape[1] for _, index in self._gather)
-        self._coeffs = np.zeros((self.cells.size, width))
+            gather.append(index)
+            source_of += [k] * index.shape[1]
+        self._source_of = np.array(source_of, dtype=np.int8)
+        if self._source_of.size > _MAX_COEFFS:
+            raise ValueError(f"more than {_MAX_COEFFS} coefficient values per cell")
+        self._gather = np.ascontiguousarray(
+            np.hstack(gather) if gather else np.zeros((self.cells.size, 0)), dtype=np.int32
+        )
         if form.rank == 2:
             if csr is None:
                 raise ValueError("a bilinear form needs the CSR matrix it assembles into")
@@ -134,21 +143,25 @@ class CellAssembler:
         diagonal[rows[on]] = on
         return diagonal
 
-    def _packed(self) -> tuple[np.ndarray, np.ndarray]:
-        """The coefficients per cell and the constants, as DOLFINx packs them."""
-        start = 0
-        for f, index in self._gather:
-            stop = start + index.shape[1]
-            self._coeffs[:, start:stop] = f.x.array[index]
-            start = stop
-        constants = cpp.fem.pack_constants(self.form)
-        return self._coeffs, np.ascontiguousarray(constants, dtype=np.float64)
+    def _packed(self) -> tuple:
+        """The arguments of the C loops that give the coefficients and the constants."""
+        sources = np.array([f.x.array.ctypes.data for f in self._sources], dtype=np.uintp)
+        self._addresses = sources  # alive while the loop runs
+        constants = np.ascontiguousarray(cpp.fem.pack_constants(self.form), dtype=np.float64)
+        self._constants = constants
+        return (
+            self._source_of.size,
+            pointer(sources, "uintptr_t*") if sources.size else ffi.NULL,
+            pointer(self._source_of, "int8_t*"),
+            pointer(self._gather, "int32_t*"),
+            pointer(constants, "double*"),
+        )
 
     def matrix(self, values: np.ndarray, bcs: list) -> None:
         """Add the bilinear form into the CSR values ``values`` (zero them first), with the
         rows and columns of the ``bcs`` dofs left out and 1 added on their diagonal, as
         ``dolfinx.fem.assemble_matrix`` does."""
-        coeffs, constants = self._packed()
+        packed = self._packed()
         key = tuple(id(bc) for bc in bcs)
         if key not in self._keep:  # the conditions' dofs are fixed: found once per set
             bc_dofs = np.zeros(len(self._diagonal), dtype=bool)
@@ -162,8 +175,7 @@ class CellAssembler:
         _, keep, diagonal = self._keep[key]
         library().assemble_matrix(
             self._kernel, self.cells.size, self.ndofs,
-            pointer(coeffs, "double*"), coeffs.shape[1],
-            pointer(constants, "double*"), pointer(self._coords, "double*"),
+            *packed, pointer(self._coords, "double*"),
             self._coords.shape[1], pointer(self._positions, "int32_t*"),
             pointer(keep, "int8_t*"), pointer(values, "double*"),
             pointer(self._scratch, "double*"),
@@ -173,11 +185,10 @@ class CellAssembler:
     def vector(self, values: np.ndarray) -> None:
         """Add the linear form into ``values`` (the local array; no Dirichlet conditions, as
         ``dolfinx.fem.assemble_vector``)."""
-        coeffs, constants = self._packed()
+        packed = self._packed()
         library().assemble_vector(
             self._kernel, self.cells.size, self.ndofs,
-            pointer(coeffs, "double*"), coeffs.shape[1],
-            pointer(constants, "double*"), pointer(self._coords, "double*"),
+            *packed, pointer(self._coords, "double*"),
             self._coords.shape[1], pointer(self.dofs, "int32_t*"),
             pointer(values, "double*"), pointer(self._scratch, "double*"),
         )  # fmt: skip

@@ -23,12 +23,14 @@ import numpy as np
 __all__ = ["ffi", "library", "pointer"]
 
 _CDEF = """
-void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
-                     int64_t ncoeffs, const double* constants, const double* coords,
+void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, int64_t ncoeffs,
+                     const uintptr_t* sources, const int8_t* source_of,
+                     const int32_t* gather, const double* constants, const double* coords,
                      int64_t ncoords, const int32_t* positions, const int8_t* keep,
                      double* values, double* scratch);
-void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
-                     int64_t ncoeffs, const double* constants, const double* coords,
+void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, int64_t ncoeffs,
+                     const uintptr_t* sources, const int8_t* source_of,
+                     const int32_t* gather, const double* constants, const double* coords,
                      int64_t ncoords, const int32_t* dofs, double* values, double* scratch);
 void eliminate_nodes(int64_t nodes, int m, const double* s, const int64_t* ee,
                      const int64_t* ek, const int64_t* ke, int64_t nkk, const int64_t* kk,
@@ -49,19 +51,34 @@ _SOURCE = r"""
 typedef void (*kernel_t)(double*, const double*, const double*, const double*, const int*,
                          const uint8_t*);
 
+#define MAX_COEFFS 256
+
+/* The coefficients of cell c as DOLFINx packs them: entry j is value gather[c, j] of the
+   array at address sources[source_of[j]] (so no packed copy of them all is made) */
+static inline void pack(int64_t c, int64_t ncoeffs, const uintptr_t* sources,
+                        const int8_t* source_of, const int32_t* gather, double* w)
+{
+  const int32_t* g = gather + c * ncoeffs;
+  for (int64_t j = 0; j < ncoeffs; ++j)
+    w[j] = ((const double*)sources[source_of[j]])[g[j]];
+}
+
 /* keep[c * ndofs + i] = 0 for a dof with a Dirichlet condition: its row and column are
    left out, as DOLFINx zeroes them in the element tensor */
-void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
-                     int64_t ncoeffs, const double* constants, const double* coords,
+void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, int64_t ncoeffs,
+                     const uintptr_t* sources, const int8_t* source_of,
+                     const int32_t* gather, const double* constants, const double* coords,
                      int64_t ncoords, const int32_t* positions, const int8_t* keep,
                      double* values, double* scratch)
 {
   kernel_t tabulate = (kernel_t)kernel;
   const int64_t size = (int64_t)ndofs * ndofs;
+  double w[MAX_COEFFS];
   for (int64_t c = 0; c < ncells; ++c)
   {
+    pack(c, ncoeffs, sources, source_of, gather, w);
     memset(scratch, 0, size * sizeof(double));
-    tabulate(scratch, coeffs + c * ncoeffs, constants, coords + c * ncoords, NULL, NULL);
+    tabulate(scratch, w, constants, coords + c * ncoords, NULL, NULL);
     const int32_t* pos = positions + c * size;
     const int8_t* k = keep + c * ndofs;
     for (int i = 0; i < ndofs; ++i)
@@ -75,15 +92,18 @@ void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, const double* 
   }
 }
 
-void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, const double* coeffs,
-                     int64_t ncoeffs, const double* constants, const double* coords,
+void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, int64_t ncoeffs,
+                     const uintptr_t* sources, const int8_t* source_of,
+                     const int32_t* gather, const double* constants, const double* coords,
                      int64_t ncoords, const int32_t* dofs, double* values, double* scratch)
 {
   kernel_t tabulate = (kernel_t)kernel;
+  double w[MAX_COEFFS];
   for (int64_t c = 0; c < ncells; ++c)
   {
+    pack(c, ncoeffs, sources, source_of, gather, w);
     memset(scratch, 0, ndofs * sizeof(double));
-    tabulate(scratch, coeffs + c * ncoeffs, constants, coords + c * ncoords, NULL, NULL);
+    tabulate(scratch, w, constants, coords + c * ncoords, NULL, NULL);
     const int32_t* d = dofs + c * ndofs;
     for (int i = 0; i < ndofs; ++i)
       values[d[i]] += scratch[i];
