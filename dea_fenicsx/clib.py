@@ -32,16 +32,20 @@ void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, int64_t ncoeff
                      const uintptr_t* sources, const int8_t* source_of,
                      const int32_t* gather, const double* constants, const double* coords,
                      int64_t ncoords, const int32_t* dofs, double* values, double* scratch);
-void eliminate_nodes(int64_t nodes, int m, const double* s, const int64_t* ee,
-                     const int64_t* ek, const int64_t* ke, int64_t nkk, const int64_t* kk,
-                     const int64_t* kk_in, const int64_t* fill, int64_t nvalues,
+void condense_cells(int64_t nuu, const int32_t* uu, int64_t nl, int m, const double* a,
+                    const int32_t* ll, const int32_t* p_ul, const int32_t* p_lu,
+                    const int32_t* spos, const int32_t* q_ul, const int32_t* q_lu, double* s,
+                    double* kul, double* klu, double* b, double* dinv);
+void eliminate_nodes(int64_t nodes, int m, const double* s, const int32_t* ee,
+                     const int32_t* ek, const int32_t* ke, int64_t nkk, const int32_t* kk,
+                     const int32_t* kk_in, const int32_t* fill, int64_t nvalues,
                      double* inv, double* s_ek, double* s_ke, double* values);
 void reduce_nodes(int64_t nodes, int m, const double* inv, const double* s_ke,
-                  const int64_t* eliminated, const int64_t* neighbours, int64_t nkept,
-                  const int64_t* kept, const double* r, double* reduced);
+                  const int32_t* eliminated, const int32_t* neighbours, int64_t nkept,
+                  const int32_t* kept, const double* r, double* reduced);
 void expand_nodes(int64_t nodes, int m, const double* inv, const double* s_ek,
-                  const int64_t* eliminated, const int64_t* neighbours, int64_t nkept,
-                  const int64_t* kept, const double* r, const double* x_kept, double* x);
+                  const int32_t* eliminated, const int32_t* neighbours, int64_t nkept,
+                  const int32_t* kept, const double* r, const double* x_kept, double* x);
 """
 
 _SOURCE = r"""
@@ -110,12 +114,47 @@ void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, int64_t ncoeff
   }
 }
 
+/* Static condensation of cell-wise dofs l (dea_fenicsx.state._CondensationArrays): from
+   the values a of the tangent, S = K_uu - K_ul D^-1 K_lu (D = diag K_ll) with each l's
+   m displacements, and the blocks K_ul, K_lu, D^-1 K_lu, D^-1 for the solves; p_* are
+   positions in a, spos in s, q_* in the blocks' values. */
+void condense_cells(int64_t nuu, const int32_t* uu, int64_t nl, int m, const double* a,
+                    const int32_t* ll, const int32_t* p_ul, const int32_t* p_lu,
+                    const int32_t* spos, const int32_t* q_ul, const int32_t* q_lu, double* s,
+                    double* kul, double* klu, double* b, double* dinv)
+{
+  for (int64_t q = 0; q < nuu; ++q)
+    s[q] = a[uu[q]];
+  double bj[64];
+  for (int64_t k = 0; k < nl; ++k)
+  {
+    const double d = 1.0 / a[ll[k]];
+    dinv[k] = d;
+    const int64_t o = k * m;
+    for (int j = 0; j < m; ++j)
+    {
+      const double v = a[p_lu[o + j]];
+      klu[q_lu[o + j]] = v;
+      bj[j] = v * d;
+      b[q_lu[o + j]] = bj[j];
+    }
+    for (int i = 0; i < m; ++i)
+    {
+      const double w = a[p_ul[o + i]];
+      kul[q_ul[o + i]] = w;
+      const int32_t* sp = spos + (o + i) * m;
+      for (int j = 0; j < m; ++j)
+        s[sp[j]] -= w * bj[j];
+    }
+  }
+}
+
 /* Elimination of nodes with 2 dofs each (dea_fenicsx.elimination): per node, inv = S_ee^-1,
    its blocks S_ek (2 x m) and S_ke (m x 2) are kept for the solves, and
    S' = S_kk - sum over nodes of S_ke S_ee^-1 S_ek goes into values. */
-void eliminate_nodes(int64_t nodes, int m, const double* s, const int64_t* ee,
-                     const int64_t* ek, const int64_t* ke, int64_t nkk, const int64_t* kk,
-                     const int64_t* kk_in, const int64_t* fill, int64_t nvalues,
+void eliminate_nodes(int64_t nodes, int m, const double* s, const int32_t* ee,
+                     const int32_t* ek, const int32_t* ke, int64_t nkk, const int32_t* kk,
+                     const int32_t* kk_in, const int32_t* fill, int64_t nvalues,
                      double* inv, double* s_ek, double* s_ke, double* values)
 {
   memset(values, 0, nvalues * sizeof(double));
@@ -124,7 +163,7 @@ void eliminate_nodes(int64_t nodes, int m, const double* s, const int64_t* ee,
   double w[2 * 64];
   for (int64_t n = 0; n < nodes; ++n)
   {
-    const int64_t* p = ee + 4 * n;
+    const int32_t* p = ee + 4 * n;
     const double a = s[p[0]], b = s[p[1]], c = s[p[2]], d = s[p[3]];
     const double det = a * d - b * c;
     double* iv = inv + 4 * n;
@@ -144,7 +183,7 @@ void eliminate_nodes(int64_t nodes, int m, const double* s, const int64_t* ee,
       w[k] = iv[0] * ce[k] + iv[1] * ce[m + k];
       w[m + k] = iv[2] * ce[k] + iv[3] * ce[m + k];
     }
-    const int64_t* f = fill + (int64_t)m * m * n;
+    const int32_t* f = fill + (int64_t)m * m * n;
     for (int i = 0; i < m; ++i)
       for (int k = 0; k < m; ++k)
         values[f[i * m + k]] -= ck[2 * i] * w[k] + ck[2 * i + 1] * w[m + k];
@@ -153,8 +192,8 @@ void eliminate_nodes(int64_t nodes, int m, const double* s, const int64_t* ee,
 
 /* reduced = r_k - S_ke S_ee^-1 r_e */
 void reduce_nodes(int64_t nodes, int m, const double* inv, const double* s_ke,
-                  const int64_t* eliminated, const int64_t* neighbours, int64_t nkept,
-                  const int64_t* kept, const double* r, double* reduced)
+                  const int32_t* eliminated, const int32_t* neighbours, int64_t nkept,
+                  const int32_t* kept, const double* r, double* reduced)
 {
   for (int64_t i = 0; i < nkept; ++i)
     reduced[i] = r[kept[i]];
@@ -164,7 +203,7 @@ void reduce_nodes(int64_t nodes, int m, const double* inv, const double* s_ke,
     const double r0 = r[eliminated[2 * n]], r1 = r[eliminated[2 * n + 1]];
     const double t0 = iv[0] * r0 + iv[1] * r1, t1 = iv[2] * r0 + iv[3] * r1;
     const double* ck = s_ke + 2 * m * n;
-    const int64_t* nb = neighbours + (int64_t)m * n;
+    const int32_t* nb = neighbours + (int64_t)m * n;
     for (int i = 0; i < m; ++i)
       reduced[nb[i]] -= ck[2 * i] * t0 + ck[2 * i + 1] * t1;
   }
@@ -172,15 +211,15 @@ void reduce_nodes(int64_t nodes, int m, const double* inv, const double* s_ke,
 
 /* x_k = x_kept; x_e = S_ee^-1 (r_e - S_ek x_k) */
 void expand_nodes(int64_t nodes, int m, const double* inv, const double* s_ek,
-                  const int64_t* eliminated, const int64_t* neighbours, int64_t nkept,
-                  const int64_t* kept, const double* r, const double* x_kept, double* x)
+                  const int32_t* eliminated, const int32_t* neighbours, int64_t nkept,
+                  const int32_t* kept, const double* r, const double* x_kept, double* x)
 {
   for (int64_t i = 0; i < nkept; ++i)
     x[kept[i]] = x_kept[i];
   for (int64_t n = 0; n < nodes; ++n)
   {
     const double* ce = s_ek + 2 * m * n;
-    const int64_t* nb = neighbours + (int64_t)m * n;
+    const int32_t* nb = neighbours + (int64_t)m * n;
     double q0 = r[eliminated[2 * n]], q1 = r[eliminated[2 * n + 1]];
     for (int k = 0; k < m; ++k)
     {
@@ -231,8 +270,16 @@ def library():
     return _lib
 
 
+_DTYPES = {
+    "double*": np.float64,
+    "int8_t*": np.int8,
+    "int32_t*": np.int32,
+    "uintptr_t*": np.uintp,
+}
+
+
 def pointer(array: np.ndarray, ctype: str):
-    """A C pointer of type ``ctype`` to the data of the C-contiguous ``array``."""
-    if not array.flags.c_contiguous:
-        raise ValueError("the array must be C-contiguous")
+    """A C pointer of type ``ctype`` to the data of ``array`` (C-contiguous, of that type)."""
+    if not array.flags.c_contiguous or array.dtype != _DTYPES[ctype]:
+        raise ValueError(f"a C-contiguous {_DTYPES[ctype].__name__} array is needed for {ctype}")
     return ffi.cast(ctype, array.ctypes.data)

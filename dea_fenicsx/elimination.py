@@ -29,6 +29,11 @@ from dea_fenicsx.clib import library, pointer
 __all__ = ["NodeElimination"]
 
 
+def _index(array: np.ndarray) -> np.ndarray:
+    """Indices as the C loops take them."""
+    return np.ascontiguousarray(array, dtype=np.int32)
+
+
 def _positions(keys: np.ndarray, wanted: np.ndarray) -> np.ndarray:
     """Positions of ``wanted`` in the sorted ``keys`` (all present)."""
     pos = np.searchsorted(keys, wanted)
@@ -123,9 +128,9 @@ class NodeElimination:
         nbk = new[nb]
         fill_keys = (nbk[:, :, None] * nk + nbk[:, None, :]).ravel()
         new_keys = np.union1d(kk_keys, fill_keys)
-        self._kk = np.ascontiguousarray(kk, dtype=np.int64)
-        self._kk_in = np.ascontiguousarray(np.searchsorted(new_keys, kk_keys), dtype=np.int64)
-        self._fill_in = np.ascontiguousarray(np.searchsorted(new_keys, fill_keys), dtype=np.int64)
+        self._kk = _index(kk)
+        self._kk_in = _index(np.searchsorted(new_keys, kk_keys))
+        self._fill_in = _index(np.searchsorted(new_keys, fill_keys))
         ptr = np.concatenate([[0], np.cumsum(np.bincount(new_keys // nk, minlength=nk))])
         self.values = np.zeros(new_keys.size)
         self.S = PETSc.Mat().createAIJWithArrays(
@@ -134,8 +139,10 @@ class NodeElimination:
             comm=PETSc.COMM_SELF,
         )
         self.eliminated = eliminated
-        self._eliminated = np.ascontiguousarray(eliminated, dtype=np.int64)
-        self._neighbours = np.ascontiguousarray(nbk)
+        self._eliminated = _index(eliminated)
+        self._neighbours = _index(nbk)
+        self._kept = _index(self.kept)
+        self._ee, self._ek, self._ke = _index(self._ee), _index(self._ek), _index(self._ke)
         self._nodes, self._m = nodes, m
         self._inv = np.zeros((nodes, 2, 2))
         self._s_ek = np.zeros((nodes, 2, m))
@@ -146,9 +153,9 @@ class NodeElimination:
         """``S'`` for the values (CSR order) of ``S``."""
         library().eliminate_nodes(
             self._nodes, self._m, pointer(values, "double*"),
-            pointer(self._ee, "int64_t*"), pointer(self._ek, "int64_t*"),
-            pointer(self._ke, "int64_t*"), self._kk.size, pointer(self._kk, "int64_t*"),
-            pointer(self._kk_in, "int64_t*"), pointer(self._fill_in, "int64_t*"),
+            pointer(self._ee, "int32_t*"), pointer(self._ek, "int32_t*"),
+            pointer(self._ke, "int32_t*"), self._kk.size, pointer(self._kk, "int32_t*"),
+            pointer(self._kk_in, "int32_t*"), pointer(self._fill_in, "int32_t*"),
             self.values.size, pointer(self._inv, "double*"), pointer(self._s_ek, "double*"),
             pointer(self._s_ke, "double*"), pointer(self.values, "double*"),
         )  # fmt: skip
@@ -160,15 +167,15 @@ class NodeElimination:
         common = (self._nodes, self._m, pointer(self._inv, "double*"))
         reduced = self._rk.getArray()
         lib.reduce_nodes(
-            *common, pointer(self._s_ke, "double*"), pointer(self._eliminated, "int64_t*"),
-            pointer(self._neighbours, "int64_t*"), self.kept.size,
-            pointer(self.kept, "int64_t*"), pointer(r, "double*"), pointer(reduced, "double*"),
+            *common, pointer(self._s_ke, "double*"), pointer(self._eliminated, "int32_t*"),
+            pointer(self._neighbours, "int32_t*"), self.kept.size,
+            pointer(self._kept, "int32_t*"), pointer(r, "double*"), pointer(reduced, "double*"),
         )  # fmt: skip
         ksp.solve(self._rk, self._xk)
         x_k = self._xk.getArray(readonly=True)
         lib.expand_nodes(
-            *common, pointer(self._s_ek, "double*"), pointer(self._eliminated, "int64_t*"),
-            pointer(self._neighbours, "int64_t*"), self.kept.size,
-            pointer(self.kept, "int64_t*"), pointer(r, "double*"), pointer(x_k, "double*"),
+            *common, pointer(self._s_ek, "double*"), pointer(self._eliminated, "int32_t*"),
+            pointer(self._neighbours, "int32_t*"), self.kept.size,
+            pointer(self._kept, "int32_t*"), pointer(r, "double*"), pointer(x_k, "double*"),
             pointer(x, "double*"),
         )  # fmt: skip

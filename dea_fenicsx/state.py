@@ -24,6 +24,7 @@ from petsc4py import PETSc
 
 from dea_fenicsx import forms
 from dea_fenicsx.assembly import CellAssembler
+from dea_fenicsx.clib import library, pointer
 from dea_fenicsx.config import Config
 from dea_fenicsx.elimination import NodeElimination
 
@@ -208,9 +209,12 @@ class FactorisedPC:
 
 
 class _CondensationArrays:
-    """The blocks ``K_uu``, ``K_ul``, ``K_lu``, ``D^-1 K_lu`` and ``D^-1`` of the tangent on
-    one rank, gathered from its CSR arrays by positions found once: a third of the time of
-    PETSc's submatrix extraction (which searches the index sets at every call).
+    """The condensation of lambda3 on one rank, from the tangent's CSR values by positions
+    found once (a C loop over the lambda3 dofs, ``clib.condense_cells``): the Schur
+    complement ``S = K_uu - K_ul D^-1 K_lu`` (each lambda3 couples the 6 displacements of
+    its cell) and the blocks ``K_ul``, ``K_lu``, ``D^-1 K_lu``, ``D^-1`` of the solves.
+    8 ms at 160 x 160, against 37 ms for the gathered blocks with PETSc's product and
+    subtraction, and a ninth of PETSc's submatrix extraction.
     """
 
     def __init__(self, csr, is_u: PETSc.IS, is_l: PETSc.IS) -> None:
@@ -234,43 +238,69 @@ class _CondensationArrays:
             ptr = np.concatenate([[0], np.cumsum(counts)]).astype(PETSc.IntType)
             values = np.zeros(pos.size)
             csr = (ptr, new[cols[pos]].astype(PETSc.IntType), values)
-            return pos, values, PETSc.Mat().createAIJWithArrays((nrows, ncols), csr, comm=comm)
+            mat = PETSc.Mat().createAIJWithArrays((nrows, ncols), csr, comm=comm)
+            index = np.full(cols.size, -1, dtype=np.int64)  # CSR position -> the block's
+            index[pos] = np.arange(pos.size)
+            return pos, values, mat, index, csr[:2]
 
-        self.uu, self.kuu, self.Kuu = block(~row_l & ~col_l, u.size, u.size)
-        # the Schur complement, on K_uu's pattern and on an array of its own (for the
-        # elimination of nodes that reads it)
-        ptr, idx, _ = self.Kuu.getValuesCSR()
-        self.s_pattern = (ptr, idx)
-        self.s_values = np.zeros(self.uu.size)
-        self.S = PETSc.Mat().createAIJWithArrays(
-            (u.size, u.size), (ptr, idx, self.s_values), comm=comm
+        self.uu, self.s_values, self.S, s_index, self.s_pattern = block(
+            ~row_l & ~col_l, u.size, u.size
         )
-        self.ul, self.kul, self.Kul = block(~row_l & col_l, u.size, lam.size)
-        self.lu, self.klu, self.Klu = block(row_l & ~col_l, lam.size, u.size)
+        _, self.kul, self.Kul, ul_index, _ = block(~row_l & col_l, u.size, lam.size)
+        _, self.klu, self.Klu, lu_index, pattern = block(row_l & ~col_l, lam.size, u.size)
+        self.b = np.zeros(self.klu.size)
+        self.B = PETSc.Mat().createAIJWithArrays(
+            (lam.size, u.size), (*pattern, self.b), comm=comm
+        )
+        self.dinv = self.Kul.createVecRight()
         self.ll = np.flatnonzero(row_l & col_l)
         if self.ll.size != lam.size or not np.array_equal(rows[self.ll], cols[self.ll]):
             raise ValueError("the lambda3 block of the tangent is not diagonal")
-        self.lu_rows = new[rows[self.lu]]
-        self.b = np.zeros(self.lu.size)
-        ptr, idx, _ = self.Klu.getValuesCSR()
-        self.B = PETSc.Mat().createAIJWithArrays((lam.size, u.size), (ptr, idx, self.b), comm=comm)
-        self.dinv = self.Kul.createVecRight()
+        # each lambda3's row: itself and its cell's m displacements
+        length = np.diff(indptr)[lam]
+        m = int(length[0]) - 1
+        if not np.all(length == m + 1):
+            raise ValueError("the lambda3 dofs couple to different numbers of displacements")
+        in_row = indptr[lam][:, None] + np.arange(m + 1)
+        disp = ~is_l_dof[cols[in_row]]
+        self._m = m
+        self._p_lu = in_row[disp].reshape(lam.size, m)
+        du = cols[self._p_lu].astype(np.int64)  # the displacement dofs of each lambda3
+        keys = rows.astype(np.int64) * n + cols
+
+        def where(i, j):  # CSR positions of the entries (i, j)
+            wanted = i * n + j
+            pos = np.searchsorted(keys, wanted.ravel())
+            if np.any(keys[np.minimum(pos, keys.size - 1)] != wanted.ravel()):
+                raise ValueError("a coupling of the condensation is not in the pattern")
+            return pos.reshape(wanted.shape)
+
+        self._p_ul = where(du, np.broadcast_to(lam[:, None].astype(np.int64), du.shape))
+        index = lambda a: np.ascontiguousarray(a, dtype=np.int32)  # noqa: E731 - for C
+        self._spos = index(s_index[where(du[:, :, None], du[:, None, :])])
+        self._q_ul, self._q_lu = index(ul_index[self._p_ul]), index(lu_index[self._p_lu])
+        self._p_ul, self._p_lu = index(self._p_ul), index(self._p_lu)
+        self._uu, self._ll = index(self.uu), index(self.ll)
 
     def update(self) -> None:
-        """The blocks for the tangent's current values."""
+        """``S`` and the blocks for the tangent's current values."""
         a = self.csr.data
-        dinv = 1.0 / a[self.ll]
-        self.kuu[:] = a[self.uu]
-        self.kul[:] = a[self.ul]
-        self.klu[:] = a[self.lu]
-        self.b[:] = self.klu * dinv[self.lu_rows]
-        self.dinv.setArray(dinv)
-        for mat in (self.Kuu, self.Kul, self.Klu, self.B):
+        dinv = self.dinv.getArray()
+        library().condense_cells(
+            self._uu.size, pointer(self._uu, "int32_t*"), self._ll.size, self._m,
+            pointer(a, "double*"), pointer(self._ll, "int32_t*"),
+            pointer(self._p_ul, "int32_t*"), pointer(self._p_lu, "int32_t*"),
+            pointer(self._spos, "int32_t*"), pointer(self._q_ul, "int32_t*"),
+            pointer(self._q_lu, "int32_t*"), pointer(self.s_values, "double*"),
+            pointer(self.kul, "double*"), pointer(self.klu, "double*"),
+            pointer(self.b, "double*"), pointer(dinv, "double*"),
+        )  # fmt: skip
+        for mat in (self.S, self.Kul, self.Klu, self.B):
             mat.assemble()  # marks the new values
 
-    def blocks(self) -> tuple[PETSc.Mat, PETSc.Mat, PETSc.Mat, PETSc.Mat, PETSc.Vec]:
-        """``K_uu``, ``K_ul``, ``K_lu``, ``D^-1 K_lu``, ``D^-1``."""
-        return self.Kuu, self.Kul, self.Klu, self.B, self.dinv
+    def blocks(self) -> tuple[PETSc.Mat, PETSc.Mat, PETSc.Mat, PETSc.Vec]:
+        """``K_ul``, ``K_lu``, ``D^-1 K_lu``, ``D^-1``."""
+        return self.Kul, self.Klu, self.B, self.dinv
 
 
 class CondensedPC:
@@ -287,7 +317,9 @@ class CondensedPC:
     default), with MUMPS LU for a factorisation that fails. Exact up to round-off; the
     tangent is symmetric, so the transposed solve (adjoint) is the same elimination. The
     blocks come from the CSR arrays of ``tangent`` (a ``TangentMatrix`` on one rank) when it
-    is the operator, else from PETSc's submatrices: the same values.
+    is the operator (``_CondensationArrays``), else from PETSc's submatrices: the same
+    blocks, and ``S`` to round-off. On one rank the crossed mesh's square-centre nodes are
+    then eliminated from ``S`` as well (``elimination.NodeElimination``).
     """
 
     def __init__(
@@ -344,28 +376,11 @@ class CondensedPC:
             self._on_arrays = arrays
         if arrays:
             self._arrays.update()
-            self.Kuu, self.Kul, self.Klu, self.B, self.dinv = self._arrays.blocks()
+            self.Kul, self.Klu, self.B, self.dinv = self._arrays.blocks()
             self.S = self._arrays.S
         else:
             self._submatrices(K)
-        self.P = self.Kul.matMult(self.B, result=self.P)  # K_ul D^-1 K_lu
-        if self.S is None:
-            self.S = self.Kuu.duplicate(copy=True)
-        else:
-            self.Kuu.copy(self.S, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
-        if self._same_pattern is None:
-            # K_ul D^-1 K_lu couples the displacements of a cell, as K_uu does: the same
-            # pattern (checked once) lets the subtraction run on the value arrays instead of
-            # inserting entry by entry (a third of the condensation)
-            (si, sj, _), (pi, pj, _) = self.S.getValuesCSR(), self.P.getValuesCSR()
-            same = np.array_equal(si, pi) and np.array_equal(sj, pj)
-            self._same_pattern = self.S.getComm().tompi4py().allreduce(same, op=MPI.LAND)
-        structure = (
-            PETSc.Mat.Structure.SAME_NONZERO_PATTERN
-            if self._same_pattern
-            else PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN
-        )
-        self.S.axpy(-1.0, self.P, structure=structure)
+            self._subtract_product()
         self.nodes = None
         if arrays and self._node_data is not None:
             if self._elimination is None:
@@ -389,6 +404,27 @@ class CondensedPC:
             whole = K.createVecRight()
             self._scatter_u = PETSc.Scatter().create(whole, self.is_u, self._bu, None)
             self._scatter_l = PETSc.Scatter().create(whole, self.is_l, self._bl, None)
+
+    def _subtract_product(self) -> None:
+        """``S = K_uu - K_ul D^-1 K_lu`` from the submatrices."""
+        self.P = self.Kul.matMult(self.B, result=self.P)  # K_ul D^-1 K_lu
+        if self.S is None:
+            self.S = self.Kuu.duplicate(copy=True)
+        else:
+            self.Kuu.copy(self.S, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        if self._same_pattern is None:
+            # K_ul D^-1 K_lu couples the displacements of a cell, as K_uu does: the same
+            # pattern (checked once) lets the subtraction run on the value arrays instead of
+            # inserting entry by entry (a third of the condensation)
+            (si, sj, _), (pi, pj, _) = self.S.getValuesCSR(), self.P.getValuesCSR()
+            same = np.array_equal(si, pi) and np.array_equal(sj, pj)
+            self._same_pattern = self.S.getComm().tompi4py().allreduce(same, op=MPI.LAND)
+        structure = (
+            PETSc.Mat.Structure.SAME_NONZERO_PATTERN
+            if self._same_pattern
+            else PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN
+        )
+        self.S.axpy(-1.0, self.P, structure=structure)
 
     def _submatrices(self, K: PETSc.Mat) -> None:
         """``K_uu``, ``K_ul``, ``K_lu``, ``D^-1 K_lu`` and ``D^-1`` by PETSc's submatrices."""

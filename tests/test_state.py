@@ -366,8 +366,8 @@ def test_tangent_matrix_equals_petsc_assembly():
 
 @pytest.mark.mpi
 def test_condensation_on_the_arrays_equals_submatrices():
-    """On one rank the condensation gathers the blocks from the tangent's CSR arrays; the
-    Schur complement and blocks are those of PETSc's submatrix path, bit for bit."""
+    """On one rank the condensation runs on the tangent's CSR arrays: the blocks are those
+    of PETSc's submatrix path bit for bit, the Schur complement to round-off."""
     from petsc4py import PETSc
 
     from dea_fenicsx.state import CondensedPC
@@ -384,5 +384,6 @@ def test_condensation_on_the_arrays_equals_submatrices():
     for mine, theirs in ((cpc.S, ref.S), (cpc.Kul, ref.Kul), (cpc.Klu, ref.Klu)):
         diff = theirs.duplicate(copy=True)
         diff.axpy(-1.0, mine, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
-        assert diff.norm() == 0.0 and theirs.norm() > 0
+        exact = mine is not cpc.S or MPI.COMM_WORLD.size > 1
+        assert diff.norm() <= (0.0 if exact else 1e-14 * theirs.norm()) and theirs.norm() > 0
     assert np.array_equal(cpc.dinv.getArray(), ref.dinv.getArray())
