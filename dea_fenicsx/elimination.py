@@ -16,7 +16,9 @@ CHOLMOD factorises ``S'`` in 180 ms against 228 ms for ``S`` and back-substitute
 against 13.8 ms; the elimination itself is a C loop over the nodes (``dea_fenicsx.clib``)
 by positions found once.
 CHOLMOD's nested dissection eliminates those nodes first anyway: what it saves is its
-handling of 2 x 2 leaf supernodes.
+handling of 2 x 2 leaf supernodes. The union-jack mesh (``left/right``: diagonals
+alternating so that every other vertex has none) has such nodes too, the vertices without
+diagonals; the ``right`` mesh has none (6 neighbours each).
 """
 
 from __future__ import annotations

@@ -333,7 +333,8 @@ class CondensedPC:
     ) -> None:
         self.is_u, self.is_l = is_u, is_l
         # (node of each u dof, its Dirichlet mask): on one rank, mutually uncoupled nodes
-        # of at most 4 neighbours (the crossed mesh's square centres) are eliminated too
+        # of at most 4 neighbours (the crossed mesh's square centres, the union-jack
+        # mesh's vertices without diagonals) are eliminated too
         self._node_data = nodes if comm.size == 1 else None
         self._elimination: NodeElimination | None = None
         self.nodes: NodeElimination | None = None

@@ -1,5 +1,6 @@
 """The elimination of the crossed mesh's square centres (``elimination.NodeElimination``)."""
 
+import dolfinx.mesh
 import numpy as np
 import pytest
 from mpi4py import MPI
@@ -33,24 +34,29 @@ def _state(diagonal: str, n: int = 6) -> MembraneState:
     return st
 
 
-def test_the_crossed_mesh_eliminates_its_square_centres_exactly():
-    """On the crossed mesh the centres (one per square, 4 neighbours each) are eliminated,
-    and the solve through the corners' Schur complement solves ``S x = r``."""
-    n = 6
-    st = _state("crossed", n)
+@pytest.mark.parametrize(("diagonal", "n"), [("crossed", 6), ("left/right", 12)])
+def test_nodes_of_four_neighbours_are_eliminated_exactly(diagonal, n):
+    """The crossed mesh's square centres (one per square), and the union-jack mesh's
+    vertices without diagonals, have 4 neighbours and none of them among each other: they
+    are eliminated, and the solve through the Schur complement on the rest solves
+    ``S x = r``."""
+    st = _state(diagonal, n)
     cpc = st.condensed
     nodes = cpc.nodes
-    assert nodes is not None and nodes.eliminated.shape == (n * n, 2)
-    assert nodes.S.getSize() == (2 * (n + 1) ** 2,) * 2
-    # the centres are where the mesh has its square centres
-    xy = st.V.tabulate_dof_coordinates()[:, :2]
-    u_dofs = cpc.is_u.getIndices()
-    node_of_w = np.full(st.w.x.array.size, -1)
-    node_of_w[st.V_to_W] = np.arange(st.V_to_W.size) // 2
-    centres = xy[node_of_w[u_dofs[nodes.eliminated[:, 0]]]]
-    h = 0.04 / n
-    offset = (centres + 0.02) / h - 0.5
-    assert np.allclose(offset, np.round(offset), atol=1e-9)
+    assert nodes is not None
+    # the vertices of 4 edges off the frame, from the mesh's own topology
+    mesh = st.mesh
+    mesh.topology.create_connectivity(0, 1)
+    degree = np.diff(mesh.topology.connectivity(0, 1).offsets)
+    frame = np.zeros(degree.size, dtype=bool)
+    frame[dolfinx.mesh.locate_entities_boundary(mesh, 0, lambda x: np.full(x.shape[1], True))] = (
+        True
+    )
+    expected = np.count_nonzero((degree == 4) & ~frame)
+    assert nodes.eliminated.shape == (expected, 2)
+    if diagonal == "crossed":
+        assert expected == n * n
+        assert nodes.S.getSize() == (2 * (n + 1) ** 2,) * 2
     r = np.random.default_rng(2).standard_normal(cpc.S.getSize()[0])
     x = np.zeros_like(r)
     nodes.solve(cpc.ksp, r, x)
@@ -84,10 +90,11 @@ def test_the_condensed_solve_is_the_same_with_and_without_the_elimination():
     assert y.norm() <= 1e-10 * x.norm()
 
 
-@pytest.mark.parametrize("diagonal", ["right", "left/right"])
-def test_two_triangles_per_square_have_nothing_to_eliminate(diagonal):
-    st = _state(diagonal)
-    assert st.condensed.nodes is None
+def test_right_diagonals_have_nothing_to_eliminate():
+    """Every free vertex of the 'right' mesh has 6 neighbours; at n = 6 the union-jack
+    mesh's few such vertices are too few to be worth a second elimination."""
+    assert _state("right", 12).condensed.nodes is None
+    assert _state("left/right", 6).condensed.nodes is None
 
 
 def test_elimination_refuses_coupled_nodes_and_other_block_sizes():
