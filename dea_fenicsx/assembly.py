@@ -20,15 +20,21 @@ state qualifies on triangles and quadrilaterals; anything else keeps DOLFINx's a
 
 from __future__ import annotations
 
+import ctypes
+import os
+
 import numpy as np
 from dolfinx import cpp, fem
+from petsc4py import PETSc
 
 from dea_fenicsx.clib import ffi, library, pointer
 
-__all__ = ["CellAssembler"]
+__all__ = ["COOMatrix", "CellAssembler"]
 
 #: Most coefficient values of a cell (``MAX_COEFFS`` of the C loop).
 _MAX_COEFFS = 256
+#: Diagonal position of a ghost dof in a coordinate list: its owner sets it.
+_NOT_OWNED = -2
 
 
 class CellAssembler:
@@ -39,19 +45,22 @@ class CellAssembler:
     assembly packs the coefficients (DOLFINx) and runs the loop.
     """
 
-    def __init__(self, form: fem.FormMetaClass, csr=None) -> None:
+    def __init__(self, form: fem.FormMetaClass, csr=None, coo: bool = False) -> None:
         """Prepare the assembly of ``form``.
 
         Args:
             form: A linear or bilinear form that ``unsupported`` accepts.
-            csr: For a bilinear form, the DOLFINx ``MatrixCSR`` of its sparsity pattern
-                (``matrix`` fills its values).
+            csr: For a bilinear form on one rank, the DOLFINx ``MatrixCSR`` of its sparsity
+                pattern (``matrix`` fills its values).
+            coo: For a bilinear form on any number of ranks instead: ``matrix`` fills the
+                values of the coordinate list ``coo_rows``, ``coo_cols`` (local indices):
+                every cell's element tensor, then one diagonal entry per owned dof.
 
         Raises:
             ValueError: ``unsupported`` refuses the form, a bilinear form comes without
-                ``csr``, or an entry of an element tensor has no place in ``csr``.
+                ``csr`` or ``coo``, or an entry of an element tensor has no place in ``csr``.
         """
-        why = self.unsupported(form)
+        why = self.unsupported(form, several_ranks=coo)
         if why:
             raise ValueError(why)
         self.form = form
@@ -88,19 +97,25 @@ class CellAssembler:
             np.hstack(gather) if gather else np.zeros((self.cells.size, 0)), dtype=np.int32
         )
         if form.rank == 2:
-            if csr is None:
-                raise ValueError("a bilinear form needs the CSR matrix it assembles into")
             self._keep: dict[tuple[int, ...], tuple[list, np.ndarray, np.ndarray]] = {}
-            self._positions = self._find_positions(csr)
-            self._diagonal = self._find_diagonal(csr)
+            if coo:
+                self._coo_layout()
+            elif csr is not None:
+                self._positions = self._find_positions(csr)
+                self._diagonal = self._find_diagonal(csr)
+            else:
+                raise ValueError("a bilinear form needs the CSR matrix it assembles into")
 
     @staticmethod
-    def unsupported(form: fem.FormMetaClass) -> str:
-        """Why ``form`` is not for this assembler (empty if it is)."""
+    def unsupported(form: fem.FormMetaClass, several_ranks: bool = False) -> str:
+        """Why ``form`` is not for this assembler (empty if it is). Linear forms assemble
+        on any number of ranks (into the local array with its ghosts, which the caller
+        sums into the owners, as after DOLFINx's assembly); bilinear forms on one rank, or
+        on several into a coordinate list (``several_ranks``, which PETSc communicates)."""
         cell = cpp.fem.IntegralType.cell
         if form.rank not in (1, 2):
             return "the form is not linear or bilinear"
-        if form.mesh.comm.size != 1:
+        if form.rank == 2 and form.mesh.comm.size != 1 and not several_ranks:
             return "the form lives on several ranks"
         if set(form.integral_types) != {cell} or list(form.integral_ids(cell)) != [-1]:
             return "the form has other integrals than one cell integral over all cells"
@@ -132,6 +147,24 @@ class CellAssembler:
         if keys.size > np.iinfo(np.int32).max:
             raise ValueError("the matrix has more entries than int32 positions can address")
         return np.ascontiguousarray(pos if order is None else order[pos], dtype=np.int32)
+
+    def _coo_layout(self) -> None:
+        """Positions in the coordinate list: the element tensors in cell order, then one
+        diagonal entry per owned dof (for the Dirichlet rows; a ghost's is its owner's)."""
+        n = self.ndofs
+        entries = self.cells.size * n * n
+        if entries > np.iinfo(np.int32).max:
+            raise ValueError("more element tensor entries than int32 positions can address")
+        self._positions = np.arange(entries, dtype=np.int32)
+        index_map = self.form.function_spaces[0].dofmap.index_map
+        owned = index_map.size_local
+        self._diagonal = np.full(owned + index_map.num_ghosts, _NOT_OWNED, dtype=np.int64)
+        self._diagonal[:owned] = entries + np.arange(owned)
+        rows = np.repeat(self.dofs, n, axis=1).ravel()
+        cols = np.tile(self.dofs, (1, n)).ravel()
+        diagonal = np.arange(owned, dtype=np.int32)
+        self.coo_rows = np.concatenate([rows, diagonal]).astype(np.int32)
+        self.coo_cols = np.concatenate([cols, diagonal]).astype(np.int32)
 
     def _find_diagonal(self, csr) -> np.ndarray:
         """Position of each row's diagonal entry in the CSR values (-1 if it has none)."""
@@ -168,6 +201,7 @@ class CellAssembler:
             for bc in bcs:
                 bc_dofs[bc.dof_indices()[0]] = True
             diagonal = self._diagonal[bc_dofs]
+            diagonal = diagonal[diagonal != _NOT_OWNED]
             if np.any(diagonal < 0):
                 raise ValueError("a Dirichlet dof has no diagonal entry in the sparsity pattern")
             keep = np.ascontiguousarray(~bc_dofs[self.dofs], dtype=np.int8)
@@ -192,3 +226,85 @@ class CellAssembler:
             self._coords.shape[1], pointer(self.dofs, "int32_t*"),
             pointer(values, "double*"), pointer(self._scratch, "double*"),
         )  # fmt: skip
+
+
+class _PETScCOO:
+    """PETSc's coordinate-list assembly (``MatSetPreallocationCOOLocal``,
+    ``MatSetValuesCOO``), which petsc4py 3.18 does not wrap: called through ctypes."""
+
+    _lib = None
+
+    @classmethod
+    def library(cls):
+        if cls._lib is None:
+            import glob
+
+            import petsc4py
+
+            directory = petsc4py.get_config()["PETSC_DIR"]
+            # the library petsc4py itself is linked to (dlopen returns the loaded one)
+            names = sorted(glob.glob(os.path.join(directory, "lib", "libpetsc*.so*")))
+            if not names:
+                raise RuntimeError(f"no PETSc library in {directory}/lib")
+            lib = ctypes.CDLL(names[0])
+            lib.MatSetPreallocationCOOLocal.argtypes = [
+                ctypes.c_void_p,
+                ctypes.c_ssize_t,
+                ctypes.c_void_p,
+                ctypes.c_void_p,
+            ]
+            lib.MatSetValuesCOO.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+            cls._lib = lib
+        return cls._lib
+
+    @classmethod
+    def check(cls, code: int, what: str) -> None:
+        if code != 0:
+            raise RuntimeError(f"PETSc {what} failed with error code {code}")
+
+
+class COOMatrix:
+    """The PETSc matrix of a bilinear form assembled by the C cell loop on any number of
+    ranks: the loop fills a coordinate list (local indices, the ghost rows included), and
+    PETSc sums it into the owners' rows (``MatSetValuesCOO``, with its communication set
+    up once). The same matrix as DOLFINx's PETSc assembly, up to the order of the sums.
+    """
+
+    def __init__(self, form: fem.FormMetaClass, cells: CellAssembler | None = None) -> None:
+        """The matrix of ``form``; ``cells``, the coordinate-list assembler of another
+        matrix of that form, is shared (its layout depends on the mesh only)."""
+        self.cells = CellAssembler(form, coo=True) if cells is None else cells
+        V = form.function_spaces[0]
+        index_map = V.dofmap.index_map
+        comm = form.mesh.comm
+        owned, total = index_map.size_local, index_map.size_global
+        local = np.arange(owned + index_map.num_ghosts, dtype=np.int32)
+        lgmap = PETSc.LGMap().create(
+            index_map.local_to_global(local).astype(PETSc.IntType), comm=comm
+        )
+        self.mat = PETSc.Mat().create(comm)
+        self.mat.setSizes(((owned, total), (owned, total)))
+        self.mat.setType(PETSc.Mat.Type.AIJ)
+        self.mat.setLGMap(lgmap, lgmap)
+        lib = _PETScCOO.library()
+        # PETSc overwrites the index arrays (local -> global): copies
+        rows = self.cells.coo_rows.astype(PETSc.IntType)
+        cols = self.cells.coo_cols.astype(PETSc.IntType)
+        _PETScCOO.check(
+            lib.MatSetPreallocationCOOLocal(
+                self.mat.handle, rows.size, rows.ctypes.data, cols.ctypes.data
+            ),
+            "MatSetPreallocationCOOLocal",
+        )
+        self.values = np.zeros(rows.size)
+
+    def assemble(self, bcs: list) -> None:
+        """Assemble into ``mat`` (identity rows and columns on the ``bcs`` dofs)."""
+        self.values[:] = 0.0
+        self.cells.matrix(self.values, bcs)
+        _PETScCOO.check(
+            _PETScCOO.library().MatSetValuesCOO(
+                self.mat.handle, self.values.ctypes.data, int(PETSc.InsertMode.INSERT_VALUES)
+            ),
+            "MatSetValuesCOO",
+        )

@@ -23,7 +23,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from dea_fenicsx import forms
-from dea_fenicsx.assembly import CellAssembler
+from dea_fenicsx.assembly import CellAssembler, COOMatrix
 from dea_fenicsx.clib import library, pointer
 from dea_fenicsx.config import Config
 from dea_fenicsx.elimination import NodeElimination
@@ -145,12 +145,12 @@ STATE_OPTIONS = {
 class TangentMatrix:
     """The PETSc matrix of a bilinear form on one space, and its assembly with Dirichlet rows.
 
-    On one rank the PETSc matrix is created on the arrays of DOLFINx's own CSR matrix
-    (``createAIJWithArrays`` shares them), and the assembly fills the CSR values without
-    PETSc's ``MatSetValuesLocal``: by ``assembly.CellAssembler``'s C loop where it applies
-    (the tangent at 160 x 160: 62 ms against DOLFINx's 108 ms into its CSR and 156 ms into
-    PETSc), else by DOLFINx into its CSR; bit for bit the same matrix. On several ranks
-    DOLFINx's PETSc assembly (the off-rank rows need PETSc's communication).
+    Assembled by the C cell loop of ``assembly.CellAssembler`` where it applies (the tangent
+    at 160 x 160: 59 ms on one rank against DOLFINx's 108 ms into its CSR matrix and 156 ms
+    into PETSc), else by DOLFINx. On one rank the PETSc matrix lives on the arrays of
+    DOLFINx's CSR matrix (``createAIJWithArrays`` shares them), which the loop fills: bit
+    for bit DOLFINx's matrix. On several ranks the loop fills a coordinate list that PETSc
+    sums into the owners' rows (``assembly.COOMatrix``: 42 against 104 ms on 2 ranks).
     """
 
     def __init__(
@@ -161,15 +161,18 @@ class TangentMatrix:
         self.form = form
         self.csr = None
         self.cells: CellAssembler | None = None
+        self.coo: COOMatrix | None = None
+        why = CellAssembler.unsupported(form, several_ranks=comm.size > 1)
+        if why:
+            logging.getLogger(__name__).info("tangent assembled by DOLFINx: %s", why)
         if comm.size == 1:
             self.csr = dolfinx.fem.assemble.create_matrix(form)
             n = len(self.csr.indptr) - 1
             arrays = (self.csr.indptr, self.csr.indices, self.csr.data)
             self.mat = PETSc.Mat().createAIJWithArrays((n, n), arrays, comm=comm)
-            why = CellAssembler.unsupported(form)
             if why:
-                logging.getLogger(__name__).info("tangent assembled by DOLFINx: %s", why)
-            elif like is not None and like.form is form and like.cells is not None:
+                return
+            if like is not None and like.form is form and like.cells is not None:
                 if not (
                     np.array_equal(like.csr.indptr, self.csr.indptr)
                     and np.array_equal(like.csr.indices, self.csr.indices)
@@ -178,11 +181,20 @@ class TangentMatrix:
                 self.cells = like.cells
             else:
                 self.cells = CellAssembler(form, self.csr)
-        else:
+        elif why:
             self.mat = dolfinx.fem.petsc.create_matrix(form)
+        else:
+            shared = None
+            if like is not None and like.form is form and like.coo is not None:
+                shared = like.coo.cells
+            self.coo = COOMatrix(form, cells=shared)
+            self.mat = self.coo.mat
 
     def assemble(self, bcs: list) -> None:
         """Assemble the form into ``mat`` (identity rows and columns on the ``bcs`` dofs)."""
+        if self.coo is not None:
+            self.coo.assemble(bcs)
+            return
         if self.csr is None:
             self.mat.zeroEntries()
             dolfinx.fem.petsc.assemble_matrix(self.mat, self.form, bcs)
@@ -763,8 +775,8 @@ class MembraneState:
 
         self.tangent = TangentMatrix(self.jacobian_form, self.comm)
         self.A = self.tangent.mat
-        # the residual by the C cell loop where it applies (one rank): 8 % faster, the same
-        # vector bit for bit
+        # the residual by the C cell loop where it applies (into the local array with its
+        # ghosts, summed into the owners below): 20 % faster, DOLFINx's vector bit for bit
         self._residual_cells = (
             None
             if CellAssembler.unsupported(self.residual_form)

@@ -64,11 +64,12 @@ def test_cell_loop_equals_dolfinx_assembly_bit_for_bit(cell_type, diagonal):
         assert np.array_equal(csr.data, ref)
 
 
-@serial
+@pytest.mark.mpi
 @pytest.mark.parametrize("cell_type", ["triangle", "quadrilateral"])
 def test_cell_loop_vector_equals_dolfinx_assembly_bit_for_bit(cell_type):
-    """The residual by the C loop (with its own coefficient packing) is DOLFINx's exactly,
-    also after the state and the design's cell means change."""
+    """The residual by the C loop (gathering the coefficients itself) is DOLFINx's exactly,
+    ghost entries included (on several ranks), also after the state and the design's cell
+    means change."""
     st = _state(cell_type)
     loop = CellAssembler(st.residual_form)
     rng = np.random.default_rng(8)
@@ -93,6 +94,7 @@ def test_state_uses_the_cell_loop_and_the_adjoint_shares_it():
     assert Adjoint(st).K.cells is st.tangent.cells
 
 
+@pytest.mark.mpi
 def test_unsupported_forms_are_named():
     """Forms outside the loop's scope say why; the state then keeps DOLFINx's assembly."""
     comm = MPI.COMM_WORLD
@@ -108,7 +110,7 @@ def test_unsupported_forms_are_named():
     assert why(f * ufl.dx) == "the form is not linear or bilinear"
     expected = several if comm.size > 1 else ""
     assert why(u * v * ufl.dx) == expected
-    assert why(f * v * ufl.dx) == expected
+    assert why(f * v * ufl.dx) == ""  # linear forms: on any number of ranks
     if comm.size == 1:
         assert why(u * v * ufl.dx + u * v * ufl.ds) == (
             "the form has other integrals than one cell integral over all cells"

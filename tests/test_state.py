@@ -344,8 +344,9 @@ def test_one_point_state_forms_equal_the_quadrature_forms(cell_type):
 
 @pytest.mark.mpi
 def test_tangent_matrix_equals_petsc_assembly():
-    """``TangentMatrix`` (on one rank: PETSc on DOLFINx's CSR arrays) holds exactly the
-    matrix of DOLFINx's PETSc assembly, and every reassembly shows in the PETSc matrix."""
+    """``TangentMatrix`` holds the matrix of DOLFINx's PETSc assembly, and every reassembly
+    shows in the PETSc matrix: on one rank (PETSc on DOLFINx's CSR arrays, filled by the
+    C cell loop) exactly, on several (the loop's coordinate list) to round-off."""
     import dolfinx.fem.petsc
 
     from dea_fenicsx.state import TangentMatrix
@@ -353,7 +354,8 @@ def test_tangent_matrix_equals_petsc_assembly():
     st = _fully_electroded(_cfg(), "frame")
     st.solve_prestretch()
     K = TangentMatrix(st.jacobian_form, st.comm)
-    assert (K.csr is not None) == (MPI.COMM_WORLD.size == 1)
+    serial = MPI.COMM_WORLD.size == 1
+    assert (K.csr is not None) == serial and (K.coo is not None) != serial
     rng = np.random.default_rng(3)
     for _ in range(2):  # a second state: the values change in place
         st.w.x.array[:] += 1e-4 * rng.standard_normal(st.w.x.array.size)
@@ -361,7 +363,7 @@ def test_tangent_matrix_equals_petsc_assembly():
         ref = dolfinx.fem.petsc.assemble_matrix(st.jacobian_form, st.bcs)
         ref.assemble()
         ref.axpy(-1.0, K.mat)
-        assert ref.norm() == 0.0
+        assert ref.norm() <= (0.0 if serial else 1e-15 * K.mat.norm())
 
 
 @pytest.mark.mpi
