@@ -54,7 +54,8 @@ class CellAssembler:
                 pattern (``matrix`` fills its values).
             coo: For a bilinear form on any number of ranks instead: ``matrix`` fills the
                 values of the coordinate list ``coo_rows``, ``coo_cols`` (local indices):
-                every cell's element tensor, then one diagonal entry per owned dof.
+                every cell's element tensor, then one diagonal entry per owned dof
+                (``coo_indices``).
 
         Raises:
             ValueError: ``unsupported`` refuses the form, a bilinear form comes without
@@ -155,16 +156,19 @@ class CellAssembler:
         entries = self.cells.size * n * n
         if entries > np.iinfo(np.int32).max:
             raise ValueError("more element tensor entries than int32 positions can address")
-        self._positions = np.arange(entries, dtype=np.int32)
+        self._positions = None  # the C loop's coordinate-list layout
         index_map = self.form.function_spaces[0].dofmap.index_map
         owned = index_map.size_local
         self._diagonal = np.full(owned + index_map.num_ghosts, _NOT_OWNED, dtype=np.int64)
         self._diagonal[:owned] = entries + np.arange(owned)
-        rows = np.repeat(self.dofs, n, axis=1).ravel()
-        cols = np.tile(self.dofs, (1, n)).ravel()
-        diagonal = np.arange(owned, dtype=np.int32)
-        self.coo_rows = np.concatenate([rows, diagonal]).astype(np.int32)
-        self.coo_cols = np.concatenate([cols, diagonal]).astype(np.int32)
+
+    def coo_indices(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rows and columns (local indices) of the coordinate list (``coo=True``)."""
+        n = self.ndofs
+        owned = np.flatnonzero(self._diagonal != _NOT_OWNED)
+        rows = np.concatenate([np.repeat(self.dofs, n, axis=1).ravel(), owned])
+        cols = np.concatenate([np.tile(self.dofs, (1, n)).ravel(), owned])
+        return rows.astype(PETSc.IntType), cols.astype(PETSc.IntType)
 
     def _find_diagonal(self, csr) -> np.ndarray:
         """Position of each row's diagonal entry in the CSR values (-1 if it has none)."""
@@ -210,7 +214,8 @@ class CellAssembler:
         library().assemble_matrix(
             self._kernel, self.cells.size, self.ndofs,
             *packed, pointer(self._coords, "double*"),
-            self._coords.shape[1], pointer(self._positions, "int32_t*"),
+            self._coords.shape[1],
+            ffi.NULL if self._positions is None else pointer(self._positions, "int32_t*"),
             pointer(keep, "int8_t*"), pointer(values, "double*"),
             pointer(self._scratch, "double*"),
         )  # fmt: skip
@@ -287,9 +292,7 @@ class COOMatrix:
         self.mat.setType(PETSc.Mat.Type.AIJ)
         self.mat.setLGMap(lgmap, lgmap)
         lib = _PETScCOO.library()
-        # PETSc overwrites the index arrays (local -> global): copies
-        rows = self.cells.coo_rows.astype(PETSc.IntType)
-        cols = self.cells.coo_cols.astype(PETSc.IntType)
+        rows, cols = self.cells.coo_indices()  # PETSc makes them global in place
         _PETScCOO.check(
             lib.MatSetPreallocationCOOLocal(
                 self.mat.handle, rows.size, rows.ctypes.data, cols.ctypes.data

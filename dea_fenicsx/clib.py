@@ -68,7 +68,8 @@ static inline void pack(int64_t c, int64_t ncoeffs, const uintptr_t* sources,
 }
 
 /* keep[c * ndofs + i] = 0 for a dof with a Dirichlet condition: its row and column are
-   left out, as DOLFINx zeroes them in the element tensor */
+   left out, as DOLFINx zeroes them in the element tensor. Without positions, the element
+   tensors go one after the other (a coordinate list). */
 void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, int64_t ncoeffs,
                      const uintptr_t* sources, const int8_t* source_of,
                      const int32_t* gather, const double* constants, const double* coords,
@@ -83,8 +84,17 @@ void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, int64_t ncoeff
     pack(c, ncoeffs, sources, source_of, gather, w);
     memset(scratch, 0, size * sizeof(double));
     tabulate(scratch, w, constants, coords + c * ncoords, NULL, NULL);
-    const int32_t* pos = positions + c * size;
     const int8_t* k = keep + c * ndofs;
+    if (!positions) /* a coordinate list: the element tensors one after the other */
+    {
+      double* out = values + c * size;
+      for (int i = 0; i < ndofs; ++i)
+        for (int j = 0; j < ndofs; ++j)
+          if (k[i] && k[j])
+            out[i * ndofs + j] += scratch[i * ndofs + j];
+      continue;
+    }
+    const int32_t* pos = positions + c * size;
     for (int i = 0; i < ndofs; ++i)
     {
       if (!k[i])

@@ -150,3 +150,24 @@ def test_cell_loop_builds_in_a_fresh_cache(tmp_path):
     assert done.returncode == 0, done.stderr
     built = list((tmp_path / "dea-fenicsx").glob("_dea_clib_*"))
     assert len(built) == 1 and built[0].suffix == ".so"
+
+
+@pytest.mark.mpi
+def test_coordinate_list_matrix_equals_petsc_assembly():
+    """``COOMatrix`` (the C loop's element tensors summed by PETSc) is DOLFINx's PETSc
+    matrix to round-off, Dirichlet rows included, on one rank and on several."""
+    import dolfinx.fem.petsc
+    from petsc4py import PETSc
+
+    from dea_fenicsx.assembly import COOMatrix
+
+    st = _state("triangle")
+    coo = COOMatrix(st.jacobian_form)
+    for _ in range(2):  # reassembled in place
+        st.w.x.array[:] += 1e-5 * np.random.default_rng(1).standard_normal(st.w.x.array.size)
+        coo.assemble(st.bcs)
+        ref = dolfinx.fem.petsc.assemble_matrix(st.jacobian_form, st.bcs)
+        ref.assemble()
+        norm = ref.norm()
+        ref.axpy(-1.0, coo.mat, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+        assert ref.norm() <= 1e-15 * norm and norm > 0
