@@ -1,29 +1,35 @@
-"""Cell-loop assembly in C of one-rank bilinear cell forms, by positions found once.
+"""Cell-loop assembly in C of cell forms, by positions found once.
 
 DOLFINx 0.5's assembler spends most of its time outside the form's kernel: at 160 x 160
 (crossed, 102400 cells) a trivial 7 x 7 form takes 58 ms to assemble into DOLFINx's own CSR
 matrix, against 107 ms for the tangent. Per cell it gathers the geometry and the dofs,
 tests every dof for a Dirichlet condition and searches each row for each of its 49 entries.
 For a fixed mesh, all of that can be found once. :class:`CellAssembler` keeps, per cell, the
-coordinate dofs and the positions of its element tensor in the CSR values, and assembles
-with a C loop that calls the FFCx kernel and adds there: 62 ms for that tangent. The loop
-visits the cells and the entries in DOLFINx's order, so the matrix is bit for bit DOLFINx's.
-(Vectors gain nothing this way: the residual's 18 ms are its kernel's.)
+coordinate dofs, the indices of its coefficients' values and the positions of its element
+tensor, and assembles with a C loop that gathers the coefficients, calls the FFCx kernel
+and adds the element tensor there: 59 ms for that tangent, 15 ms instead of 18 ms for the
+residual. The loop visits the cells and the entries in DOLFINx's order, so the result is
+bit for bit DOLFINx's.
 
-The loop is C code of ``dea_fenicsx.clib`` (compiled once per machine, like FFCx's kernels).
+Targets: a vector's local array (with its ghosts, on any number of ranks); on one rank the
+values of DOLFINx's CSR matrix; on several a coordinate list that PETSc sums into the
+owners' rows (:class:`COOMatrix`). The loop is C code of ``dea_fenicsx.clib`` (compiled
+once per machine, like FFCx's kernels).
 
-Scope (checked by :func:`CellAssembler.unsupported`): bilinear forms on one rank with one
-cell integral over all cells, the same test and trial space, unblocked and without dof
-transformations (Lagrange, DG and their mixed spaces; not N1curl). The tangent of the
-state qualifies on triangles and quadrilaterals; anything else keeps DOLFINx's assembly.
+Scope (checked by :func:`CellAssembler.unsupported`): one cell integral over all cells,
+the same test and trial space, unblocked and without dof transformations (Lagrange, DG
+and their mixed spaces; not N1curl). The state's tangent and residual qualify on
+triangles and quadrilaterals; anything else keeps DOLFINx's assembly.
 """
 
 from __future__ import annotations
 
 import ctypes
+import glob
 import os
 
 import numpy as np
+import petsc4py
 from dolfinx import cpp, fem
 from petsc4py import PETSc
 
@@ -38,11 +44,11 @@ _NOT_OWNED = -2
 
 
 class CellAssembler:
-    """Assembly of a one-rank bilinear cell form by a C loop over its cells.
+    """Assembly of a cell form by a C loop over its cells.
 
-    Everything that depends on the mesh only (the coordinate dofs, the positions of the
-    element tensors in the CSR values, those of the Dirichlet rows) is gathered once; an
-    assembly packs the coefficients (DOLFINx) and runs the loop.
+    Everything that depends on the mesh only (the coordinate dofs, the indices of the
+    coefficients' values, the positions of the element tensors and of the Dirichlet rows'
+    diagonals) is gathered once; an assembly packs the constants and runs the loop.
     """
 
     def __init__(self, form: fem.FormMetaClass, csr=None, coo: bool = False) -> None:
@@ -53,9 +59,8 @@ class CellAssembler:
             csr: For a bilinear form on one rank, the DOLFINx ``MatrixCSR`` of its sparsity
                 pattern (``matrix`` fills its values).
             coo: For a bilinear form on any number of ranks instead: ``matrix`` fills the
-                values of the coordinate list ``coo_rows``, ``coo_cols`` (local indices):
-                every cell's element tensor, then one diagonal entry per owned dof
-                (``coo_indices``).
+                values of the coordinate list of ``coo_indices``: every cell's element
+                tensor, then one diagonal entry per owned dof.
 
         Raises:
             ValueError: ``unsupported`` refuses the form, a bilinear form comes without
@@ -195,9 +200,9 @@ class CellAssembler:
         )
 
     def matrix(self, values: np.ndarray, bcs: list) -> None:
-        """Add the bilinear form into the CSR values ``values`` (zero them first), with the
-        rows and columns of the ``bcs`` dofs left out and 1 added on their diagonal, as
-        ``dolfinx.fem.assemble_matrix`` does."""
+        """Add the bilinear form into ``values`` (zero them first: the CSR values, or the
+        coordinate list's), with the rows and columns of the ``bcs`` dofs left out and 1
+        added on their (owned) diagonal, as ``dolfinx.fem.assemble_matrix`` does."""
         packed = self._packed()
         key = tuple(id(bc) for bc in bcs)
         if key not in self._keep:  # the conditions' dofs are fixed: found once per set
@@ -242,10 +247,6 @@ class _PETScCOO:
     @classmethod
     def library(cls):
         if cls._lib is None:
-            import glob
-
-            import petsc4py
-
             directory = petsc4py.get_config()["PETSC_DIR"]
             # the library petsc4py itself is linked to (dlopen returns the loaded one)
             names = sorted(glob.glob(os.path.join(directory, "lib", "libpetsc*.so*")))

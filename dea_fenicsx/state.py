@@ -224,9 +224,9 @@ class _CondensationArrays:
     """The condensation of lambda3 on one rank, from the tangent's CSR values by positions
     found once (a C loop over the lambda3 dofs, ``clib.condense_cells``): the Schur
     complement ``S = K_uu - K_ul D^-1 K_lu`` (each lambda3 couples the 6 displacements of
-    its cell) and the blocks ``K_ul``, ``K_lu``, ``D^-1 K_lu``, ``D^-1`` of the solves.
-    8 ms at 160 x 160, against 37 ms for the gathered blocks with PETSc's product and
-    subtraction, and a ninth of PETSc's submatrix extraction.
+    its cell) and the blocks ``K_ul``, ``K_lu``, ``D^-1 K_lu``, ``D^-1`` of the solves:
+    17 ms at 160 x 160, against 37 ms for the gathered blocks with PETSc's product and
+    subtraction.
     """
 
     def __init__(self, csr, is_u: PETSc.IS, is_l: PETSc.IS) -> None:
