@@ -91,7 +91,7 @@ class Adjoint:
         a.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         with self.sensitivity.localForm() as local:
             local.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(self.sensitivity, st.sensitivity_form)
+            st.sensitivity_assembler.vector(local.array)
         self.sensitivity.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         return -self.sensitivity.array.copy()
 

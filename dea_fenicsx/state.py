@@ -674,6 +674,21 @@ class PointFunctional:
             g[idx] += basis[:, : weights.shape[1]] @ weights[i]
 
 
+def _vector_assembler(form: fem.FormMetaClass) -> CellAssembler | _DolfinxVector:
+    """The C cell loop for a linear form, or DOLFINx's assembly where it does not apply."""
+    return _DolfinxVector(form) if CellAssembler.unsupported(form) else CellAssembler(form)
+
+
+class _DolfinxVector:
+    """DOLFINx's assembly of a linear form into a local array, as ``CellAssembler.vector``."""
+
+    def __init__(self, form: fem.FormMetaClass) -> None:
+        self.form = form
+
+    def vector(self, values: np.ndarray) -> None:
+        fem.assemble_vector(values, self.form)
+
+
 class MembraneState:
     """The framed, prestretched membrane with an electrode indicator, and its SNES solver."""
 
@@ -745,6 +760,7 @@ class MembraneState:
                 self.chi_cells = fem.Function(fem.FunctionSpace(mesh, ("DG", 0)), name="chi_mean")
                 q = ufl.TestFunction(self.chi_cells.function_space)
                 self._chi_form = fem.form(self.chi * q * dx, jit_params=JIT_OPTIONS)
+                self._chi_cells_loop = _vector_assembler(self._chi_form)
                 owned = mesh.topology.index_map(mesh.topology.dim).size_local
                 area = np.zeros_like(self.chi_cells.x.array)
                 fem.assemble_vector(area, fem.form(q * dx, jit_params=JIT_OPTIONS))
@@ -775,13 +791,11 @@ class MembraneState:
 
         self.tangent = TangentMatrix(self.jacobian_form, self.comm)
         self.A = self.tangent.mat
-        # the residual by the C cell loop where it applies (into the local array with its
-        # ghosts, summed into the owners below): 20 % faster, DOLFINx's vector bit for bit
-        self._residual_cells = (
-            None
-            if CellAssembler.unsupported(self.residual_form)
-            else CellAssembler(self.residual_form)
-        )
+        # the residual and the design sensitivity by the C cell loop where it applies (into
+        # the local array with its ghosts, summed into the owners after): 20 % and 40 %
+        # faster at 160 x 160, DOLFINx's vectors bit for bit
+        self.residual_assembler = _vector_assembler(self.residual_form)
+        self.sensitivity_assembler = _vector_assembler(self.sensitivity_form)
         self.b = dolfinx.fem.petsc.create_vector(self.residual_form)
         self.x = self.w.vector.copy()
         self._dx = self.w.vector.copy()
@@ -941,7 +955,7 @@ class MembraneState:
             return
         values = self.chi_cells.x.array
         values[:] = 0.0
-        fem.assemble_vector(values, self._chi_form)
+        self._chi_cells_loop.vector(values)
         owned = self._cell_area.size
         values[:owned] /= self._cell_area
         self._chi_design = design.copy()
@@ -954,10 +968,7 @@ class MembraneState:
         self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         with b.localForm() as b_local:
             b_local.set(0.0)
-            if self._residual_cells is not None:
-                self._residual_cells.vector(b_local.array)
-        if self._residual_cells is None:
-            dolfinx.fem.petsc.assemble_vector(b, self.residual_form)
+            self.residual_assembler.vector(b_local.array)
         # The lifting adds K (g - x) on the columns of the Dirichlet dofs: exactly zero when x
         # carries the Dirichlet values, as every Newton iterate here does (the tangent has
         # identity rows there). Skipping it then saves a tangent kernel per boundary cell.

@@ -90,7 +90,9 @@ def test_state_uses_the_cell_loop_and_the_adjoint_shares_it():
     from dea_fenicsx.adjoint import Adjoint
 
     st = _state("triangle")
-    assert st.tangent.cells is not None and st._residual_cells is not None
+    assert st.tangent.cells is not None
+    assert isinstance(st.residual_assembler, CellAssembler)
+    assert isinstance(st.sensitivity_assembler, CellAssembler)
     assert Adjoint(st).K.cells is st.tangent.cells
 
 
