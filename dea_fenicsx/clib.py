@@ -1,11 +1,12 @@
 """C helpers of dea-fenicsx, compiled once per machine with cffi and cached.
 
 The loops that numpy cannot vectorise well (over cells calling an FFCx kernel, over the
-nodes of an elimination) are C here: ``dea_fenicsx.assembly`` and
-``dea_fenicsx.elimination`` call them through :func:`library` with :func:`pointer`s to
-their numpy arrays. The library is built like FFCx builds its kernels, on first use, into
-``$XDG_CACHE_HOME/dea-fenicsx`` (default ``~/.cache/dea-fenicsx``), named by the hash of
-its source, and loaded from there afterwards.
+lambda3 dofs of the condensation, over the nodes of an elimination) are C here:
+``dea_fenicsx.assembly``, ``dea_fenicsx.state`` and ``dea_fenicsx.elimination`` call them
+through :func:`library` with :func:`pointer`s to their numpy arrays. The library is built
+like FFCx builds its kernels, on first use, into ``$XDG_CACHE_HOME/dea-fenicsx`` (default
+``~/.cache/dea-fenicsx``; a folder in the temporary directory if that cannot be written),
+named by the hash of its source, and loaded from there afterwards.
 """
 
 from __future__ import annotations
@@ -249,8 +250,19 @@ _lib = None
 
 
 def _cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/dea-fenicsx``, or a folder in the temporary directory where that
+    cannot be written (a read-only home)."""
     root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(root) / "dea-fenicsx"
+    cache = Path(root) / "dea-fenicsx"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        if os.access(cache, os.W_OK):
+            return cache
+    except OSError:
+        pass
+    cache = Path(tempfile.gettempdir()) / f"dea-fenicsx-{os.getuid()}"
+    cache.mkdir(exist_ok=True)
+    return cache
 
 
 def library():
@@ -264,7 +276,6 @@ def library():
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
     path = cache / (name + suffix)
     if not path.exists():
-        cache.mkdir(parents=True, exist_ok=True)
         builder = cffi.FFI()
         builder.cdef(_CDEF)
         builder.set_source(name, _SOURCE, extra_compile_args=["-O2", "-g0"])

@@ -173,3 +173,19 @@ def test_coordinate_list_matrix_equals_petsc_assembly():
         norm = ref.norm()
         ref.axpy(-1.0, coo.mat, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
         assert ref.norm() <= 1e-15 * norm and norm > 0
+
+
+def test_unwritable_cache_falls_back_to_the_temporary_directory(tmp_path, monkeypatch):
+    """A read-only home does not stop the C helpers: they are cached in the temporary
+    directory instead."""
+    import tempfile
+
+    from dea_fenicsx import clib
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "home-cache"))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    assert clib._cache_dir() == tmp_path / "home-cache" / "dea-fenicsx"
+    monkeypatch.setattr(clib.os, "access", lambda path, mode: False)
+    fallback = clib._cache_dir()
+    assert fallback.parent == tmp_path / "tmp" and fallback.is_dir()
