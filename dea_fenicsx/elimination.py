@@ -108,6 +108,8 @@ class NodeElimination:
         m = int(counts.max())
         if not np.all(counts == m):
             raise ValueError("the eliminated nodes have different numbers of neighbours")
+        if m > 64:  # the C loop's work array
+            raise ValueError("an eliminated node has more than 64 neighbour dofs")
         cols = indices[indptr[first][:, None] + np.arange(m + b)]
         outside = ~is_elim[cols]
         if not np.all(outside.sum(axis=1) == m):

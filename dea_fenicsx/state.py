@@ -273,6 +273,8 @@ class _CondensationArrays:
         m = int(length[0]) - 1
         if not np.all(length == m + 1):
             raise ValueError("the lambda3 dofs couple to different numbers of displacements")
+        if m > 64:  # the C loop's work array
+            raise ValueError("a lambda3 dof couples to more than 64 displacements")
         in_row = indptr[lam][:, None] + np.arange(m + 1)
         disp = ~is_l_dof[cols[in_row]]
         self._m = m
