@@ -258,6 +258,7 @@ def bench_mesh(
         # Newton steps with a tangent assembled and factorised afresh (the other SNES
         # iterations are chord steps with the last factorisation)
         "tangent_factorisations_mean": factorised / solves if solves else float("nan"),
+        "chord_steps_mean": (snes - factorised) / solves if solves else float("nan"),
         # adjoint solves: GMRES iterations (each a back-substitution) with the state's
         # factorisation, and refactorisations at the converged state, per iteration
         "adjoint_krylov_iterations_mean": (after[0] - before[0]) / k if k else float("nan"),

@@ -30,6 +30,8 @@ def _check_mesh(m, n, iterations, moved=True):
     assert 0 < m["snes_iterations_mean"] < 25
     # at least one Newton step per warm solve factorises the new design's tangent
     assert 1 <= m["tangent_factorisations_mean"] <= m["snes_iterations_mean"] + 1
+    # the chord steps: the warm solves' other steps, never more than all of them
+    assert 0 <= m["chord_steps_mean"] < m["snes_iterations_mean"]
     # every adjoint takes GMRES iterations with the state's factorisation or a factorisation
     assert 0 <= m["adjoint_factorisations_mean"] <= 1
     assert m["adjoint_krylov_iterations_mean"] + m["adjoint_factorisations_mean"] >= 1
