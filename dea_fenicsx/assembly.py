@@ -35,12 +35,34 @@ from petsc4py import PETSc
 
 from dea_fenicsx.clib import ffi, library, pointer
 
-__all__ = ["COOMatrix", "CellAssembler"]
+__all__ = ["COOMatrix", "CellAssembler", "csr_positions"]
 
 #: Most coefficient values of a cell (``MAX_COEFFS`` of the C loop).
 _MAX_COEFFS = 256
 #: Diagonal position of a ghost dof in a coordinate list: its owner sets it.
 _NOT_OWNED = -2
+
+
+def csr_positions(indptr, indices, rows, cols) -> np.ndarray:
+    """Positions in the values of a CSR pattern of the entries ``(rows, cols)`` (index
+    arrays, broadcast together), as ``int32`` for the C loops.
+
+    Raises:
+        ValueError: An entry is not in the pattern, or the pattern is too large for int32.
+    """
+    indptr, indices = np.asarray(indptr), np.asarray(indices)
+    n = indptr.size - 1
+    if indices.size > np.iinfo(np.int32).max:
+        raise ValueError("the matrix has more entries than int32 positions can address")
+    keys = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr)) * n + indices
+    order = None if np.all(keys[1:] > keys[:-1]) else np.argsort(keys, kind="stable")
+    sorted_keys = keys if order is None else keys[order]
+    wanted = np.asarray(rows, dtype=np.int64) * n + np.asarray(cols, dtype=np.int64)
+    pos = np.searchsorted(sorted_keys, wanted.ravel())
+    if np.any(sorted_keys[np.minimum(pos, keys.size - 1)] != wanted.ravel()):
+        raise ValueError("an entry is not in the sparsity pattern")
+    pos = pos if order is None else order[pos]
+    return pos.reshape(wanted.shape).astype(np.int32)
 
 
 class CellAssembler:
@@ -138,21 +160,9 @@ class CellAssembler:
         return ""
 
     def _find_positions(self, csr) -> np.ndarray:
-        indptr, cols = np.asarray(csr.indptr), np.asarray(csr.indices)
-        n = indptr.size - 1
-        rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
-        keys = rows * n + cols
-        order = None if np.all(keys[1:] > keys[:-1]) else np.argsort(keys, kind="stable")
-        sorted_keys = keys if order is None else keys[order]
-        d = self.dofs.astype(np.int64)
-        wanted = (d[:, :, None] * n + d[:, None, :]).ravel()
-        pos = np.searchsorted(sorted_keys, wanted)
-        found = sorted_keys[np.minimum(pos, keys.size - 1)] == wanted
-        if not np.all(found):
-            raise ValueError("an element tensor entry is not in the sparsity pattern")
-        if keys.size > np.iinfo(np.int32).max:
-            raise ValueError("the matrix has more entries than int32 positions can address")
-        return np.ascontiguousarray(pos if order is None else order[pos], dtype=np.int32)
+        d = self.dofs
+        pos = csr_positions(csr.indptr, csr.indices, d[:, :, None], d[:, None, :])
+        return np.ascontiguousarray(pos.reshape(self.cells.size, -1), dtype=np.int32)
 
     def _coo_layout(self) -> None:
         """Positions in the coordinate list: the element tensors in cell order, then one

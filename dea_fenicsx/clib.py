@@ -68,6 +68,18 @@ static inline void pack(int64_t c, int64_t ncoeffs, const uintptr_t* sources,
     w[j] = ((const double*)sources[source_of[j]])[g[j]];
 }
 
+/* The element tensor (size entries) of cell c into scratch, w the coefficients' room */
+static inline void tabulate_cell(uintptr_t kernel, int64_t c, int64_t ncoeffs,
+                                 const uintptr_t* sources, const int8_t* source_of,
+                                 const int32_t* gather, const double* constants,
+                                 const double* coords, int64_t ncoords, int64_t size,
+                                 double* w, double* scratch)
+{
+  pack(c, ncoeffs, sources, source_of, gather, w);
+  memset(scratch, 0, size * sizeof(double));
+  ((kernel_t)kernel)(scratch, w, constants, coords + c * ncoords, NULL, NULL);
+}
+
 /* keep[c * ndofs + i] = 0 for a dof with a Dirichlet condition: its row and column are
    left out, as DOLFINx zeroes them in the element tensor. Without positions, the element
    tensors go one after the other (a coordinate list). */
@@ -77,14 +89,12 @@ void assemble_matrix(uintptr_t kernel, int64_t ncells, int ndofs, int64_t ncoeff
                      int64_t ncoords, const int32_t* positions, const int8_t* keep,
                      double* values, double* scratch)
 {
-  kernel_t tabulate = (kernel_t)kernel;
   const int64_t size = (int64_t)ndofs * ndofs;
   double w[MAX_COEFFS];
   for (int64_t c = 0; c < ncells; ++c)
   {
-    pack(c, ncoeffs, sources, source_of, gather, w);
-    memset(scratch, 0, size * sizeof(double));
-    tabulate(scratch, w, constants, coords + c * ncoords, NULL, NULL);
+    tabulate_cell(kernel, c, ncoeffs, sources, source_of, gather, constants, coords, ncoords,
+                  size, w, scratch);
     const int8_t* k = keep + c * ndofs;
     if (!positions) /* a coordinate list: the element tensors one after the other */
     {
@@ -112,13 +122,11 @@ void assemble_vector(uintptr_t kernel, int64_t ncells, int ndofs, int64_t ncoeff
                      const int32_t* gather, const double* constants, const double* coords,
                      int64_t ncoords, const int32_t* dofs, double* values, double* scratch)
 {
-  kernel_t tabulate = (kernel_t)kernel;
   double w[MAX_COEFFS];
   for (int64_t c = 0; c < ncells; ++c)
   {
-    pack(c, ncoeffs, sources, source_of, gather, w);
-    memset(scratch, 0, ndofs * sizeof(double));
-    tabulate(scratch, w, constants, coords + c * ncoords, NULL, NULL);
+    tabulate_cell(kernel, c, ncoeffs, sources, source_of, gather, constants, coords, ncoords,
+                  ndofs, w, scratch);
     const int32_t* d = dofs + c * ndofs;
     for (int i = 0; i < ndofs; ++i)
       values[d[i]] += scratch[i];

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 from petsc4py import PETSc
 
+from dea_fenicsx.assembly import csr_positions
 from dea_fenicsx.clib import library, pointer
 
 __all__ = ["NodeElimination"]
@@ -34,14 +35,6 @@ __all__ = ["NodeElimination"]
 def _index(array: np.ndarray) -> np.ndarray:
     """Indices as the C loops take them."""
     return np.ascontiguousarray(array, dtype=np.int32)
-
-
-def _positions(keys: np.ndarray, wanted: np.ndarray) -> np.ndarray:
-    """Positions of ``wanted`` in the sorted ``keys`` (all present)."""
-    pos = np.searchsorted(keys, wanted)
-    if np.any(pos >= keys.size) or np.any(keys[np.minimum(pos, keys.size - 1)] != wanted):
-        raise ValueError("an entry is not in the sparsity pattern")
-    return pos
 
 
 class NodeElimination:
@@ -96,7 +89,6 @@ class NodeElimination:
         if b != 2:
             raise ValueError("only nodes of 2 dofs (plane displacements) are eliminated")
         rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
-        keys = rows * n + indices
         is_elim = np.zeros(n, dtype=bool)
         is_elim[eliminated] = True
         self.kept = np.flatnonzero(~is_elim)
@@ -117,15 +109,9 @@ class NodeElimination:
         neighbours = cols[outside].reshape(nodes, m)
         e = eliminated.astype(np.int64)
         nb = neighbours.astype(np.int64)
-        self._ee = _positions(keys, (e[:, :, None] * n + e[:, None, :]).ravel()).reshape(
-            nodes, b, b
-        )
-        self._ek = _positions(keys, (e[:, :, None] * n + nb[:, None, :]).ravel()).reshape(
-            nodes, b, m
-        )
-        self._ke = _positions(keys, (nb[:, :, None] * n + e[:, None, :]).ravel()).reshape(
-            nodes, m, b
-        )
+        self._ee = csr_positions(indptr, indices, e[:, :, None], e[:, None, :])
+        self._ek = csr_positions(indptr, indices, e[:, :, None], nb[:, None, :])
+        self._ke = csr_positions(indptr, indices, nb[:, :, None], e[:, None, :])
         kk = np.flatnonzero(~is_elim[rows] & ~is_elim[indices])
         nk = self.kept.size
         kk_keys = new[rows[kk]] * nk + new[indices[kk]]
@@ -146,7 +132,6 @@ class NodeElimination:
         self._eliminated = _index(eliminated)
         self._neighbours = _index(nbk)
         self._kept = _index(self.kept)
-        self._ee, self._ek, self._ke = _index(self._ee), _index(self._ek), _index(self._ke)
         self._nodes, self._m = nodes, m
         self._inv = np.zeros((nodes, 2, 2))
         self._s_ek = np.zeros((nodes, 2, m))

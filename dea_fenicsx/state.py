@@ -23,7 +23,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from dea_fenicsx import forms
-from dea_fenicsx.assembly import CellAssembler, COOMatrix
+from dea_fenicsx.assembly import CellAssembler, COOMatrix, csr_positions
 from dea_fenicsx.clib import library, pointer
 from dea_fenicsx.config import Config
 from dea_fenicsx.elimination import NodeElimination
@@ -255,7 +255,7 @@ class _CondensationArrays:
             index[pos] = np.arange(pos.size)
             return pos, values, mat, index, csr[:2]
 
-        self.uu, self.s_values, self.S, s_index, self.s_pattern = block(
+        uu, self.s_values, self.S, s_index, self.s_pattern = block(
             ~row_l & ~col_l, u.size, u.size
         )
         _, self.kul, self.Kul, ul_index, _ = block(~row_l & col_l, u.size, lam.size)
@@ -265,8 +265,8 @@ class _CondensationArrays:
             (lam.size, u.size), (*pattern, self.b), comm=comm
         )
         self.dinv = self.Kul.createVecRight()
-        self.ll = np.flatnonzero(row_l & col_l)
-        if self.ll.size != lam.size or not np.array_equal(rows[self.ll], cols[self.ll]):
+        ll = np.flatnonzero(row_l & col_l)
+        if ll.size != lam.size or not np.array_equal(rows[ll], cols[ll]):
             raise ValueError("the lambda3 block of the tangent is not diagonal")
         # each lambda3's row: itself and its cell's m displacements
         length = np.diff(indptr)[lam]
@@ -279,22 +279,14 @@ class _CondensationArrays:
         disp = ~is_l_dof[cols[in_row]]
         self._m = m
         self._p_lu = in_row[disp].reshape(lam.size, m)
-        du = cols[self._p_lu].astype(np.int64)  # the displacement dofs of each lambda3
-        keys = rows.astype(np.int64) * n + cols
-
-        def where(i, j):  # CSR positions of the entries (i, j)
-            wanted = i * n + j
-            pos = np.searchsorted(keys, wanted.ravel())
-            if np.any(keys[np.minimum(pos, keys.size - 1)] != wanted.ravel()):
-                raise ValueError("a coupling of the condensation is not in the pattern")
-            return pos.reshape(wanted.shape)
-
-        self._p_ul = where(du, np.broadcast_to(lam[:, None].astype(np.int64), du.shape))
+        du = cols[self._p_lu]  # the displacement dofs of each lambda3
+        self._p_ul = csr_positions(indptr, cols, du, lam[:, None])
         index = lambda a: np.ascontiguousarray(a, dtype=np.int32)  # noqa: E731 - for C
-        self._spos = index(s_index[where(du[:, :, None], du[:, None, :])])
+        positions = csr_positions(indptr, cols, du[:, :, None], du[:, None, :])
+        self._spos = index(s_index[positions])
         self._q_ul, self._q_lu = index(ul_index[self._p_ul]), index(lu_index[self._p_lu])
-        self._p_ul, self._p_lu = index(self._p_ul), index(self._p_lu)
-        self._uu, self._ll = index(self.uu), index(self.ll)
+        self._p_lu = index(self._p_lu)
+        self._uu, self._ll = index(uu), index(ll)
 
     def update(self) -> None:
         """``S`` and the blocks for the tangent's current values."""
