@@ -360,6 +360,8 @@ PETSC_OPTIONS: dict[str, tuple[str, Any]] = {
     "pc_type": ("type", "PC"),
     "snes_linesearch_type": ("choice", _LINESEARCH),
     "pc_factor_mat_solver_type": ("choice", tuple(_MAT_SOLVERS)),
+    # the subdomain solver of several ranks (``dea_fenicsx.schur``, lower case to compare)
+    "pc_python_type": ("choice", ("dea_fenicsx.schur.subdomaincholesky",)),
     "pc_factor_mat_ordering_type": (
         "choice",
         ("natural", "nd", "1wd", "rcm", "qmd", "rowlength", "wbm", "spectral", "amd"),
@@ -388,7 +390,8 @@ def _petsc_types(kind: str) -> list[str]:
     names = sorted(
         v for k, v in vars(cls.Type).items() if not k.startswith("_") and isinstance(v, str)
     )
-    return [n for n in names if n not in ("python", "shell")]
+    # a python PC only with this package's context (``pc_python_type``), no shell objects
+    return [n for n in names if n != "shell" and (n != "python" or kind == "PC")]
 
 
 def _petsc_type_ok(kind: str, name: str) -> bool:

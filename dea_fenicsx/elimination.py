@@ -150,21 +150,27 @@ class NodeElimination:
         )  # fmt: skip
         self.S.assemble()  # marks the new values
 
-    def solve(self, ksp: PETSc.KSP, r: np.ndarray, x: np.ndarray) -> None:
-        """``x = S^-1 r`` with ``ksp`` solving ``S'`` (set up on ``S``)."""
-        lib = library()
-        common = (self._nodes, self._m, pointer(self._inv, "double*"))
-        reduced = self._rk.getArray()
-        lib.reduce_nodes(
-            *common, pointer(self._s_ke, "double*"), pointer(self._eliminated, "int32_t*"),
+    def reduce(self, r: np.ndarray, reduced: np.ndarray) -> None:
+        """``reduced = r_k - S_ke S_ee^-1 r_e`` (the right-hand side of ``S'``)."""
+        library().reduce_nodes(
+            self._nodes, self._m, pointer(self._inv, "double*"),
+            pointer(self._s_ke, "double*"), pointer(self._eliminated, "int32_t*"),
             pointer(self._neighbours, "int32_t*"), self.kept.size,
             pointer(self._kept, "int32_t*"), pointer(r, "double*"), pointer(reduced, "double*"),
         )  # fmt: skip
-        ksp.solve(self._rk, self._xk)
-        x_k = self._xk.getArray(readonly=True)
-        lib.expand_nodes(
-            *common, pointer(self._s_ek, "double*"), pointer(self._eliminated, "int32_t*"),
+
+    def expand(self, r: np.ndarray, x_k: np.ndarray, x: np.ndarray) -> None:
+        """``x``: ``x_k`` on the kept dofs, ``x_e = S_ee^-1 (r_e - S_ek x_k)``."""
+        library().expand_nodes(
+            self._nodes, self._m, pointer(self._inv, "double*"),
+            pointer(self._s_ek, "double*"), pointer(self._eliminated, "int32_t*"),
             pointer(self._neighbours, "int32_t*"), self.kept.size,
             pointer(self._kept, "int32_t*"), pointer(r, "double*"), pointer(x_k, "double*"),
             pointer(x, "double*"),
         )  # fmt: skip
+
+    def solve(self, ksp: PETSc.KSP, r: np.ndarray, x: np.ndarray) -> None:
+        """``x = S^-1 r`` with ``ksp`` solving ``S'`` (set up on ``S``)."""
+        self.reduce(r, self._rk.getArray())
+        ksp.solve(self._rk, self._xk)
+        self.expand(r, self._xk.getArray(readonly=True), x)

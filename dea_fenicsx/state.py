@@ -22,7 +22,7 @@ from dolfinx import fem
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from dea_fenicsx import forms
+from dea_fenicsx import forms, schur
 from dea_fenicsx.assembly import CellAssembler, COOMatrix, csr_positions
 from dea_fenicsx.clib import library, pointer
 from dea_fenicsx.config import Config
@@ -63,7 +63,7 @@ SERIAL_SOLVER = {
     # the METIS ordering halves every numeric factorisation at 160 x 160 (0.48 -> 0.24 s)
     "mat_cholmod_nmethods": 3,
 }
-PARALLEL_SOLVER = {"pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
+PARALLEL_SOLVER = {"pc_type": "python", "pc_python_type": schur.PYTHON_TYPE}
 
 
 def default_petsc_options(comm: MPI.Comm, cfg: Config) -> dict:
@@ -363,7 +363,8 @@ class CondensedPC:
         # CHOLMOD, directly or as the inner solver of e.g. ``pc_type redundant``, refuses an
         # indefinite tangent: that factorisation goes to the fallback
         self.refuses_indefinite = any(
-            key.endswith("pc_factor_mat_solver_type") and value == "cholmod"
+            (key.endswith("pc_factor_mat_solver_type") and value == "cholmod")
+            or (key.endswith("pc_python_type") and value == schur.PYTHON_TYPE)
             for key, value in self.setup_options.items()
         )
         self.Kuu = self.Kul = self.Klu = self.S = self.P = self.B = None
@@ -483,7 +484,7 @@ class CondensedPC:
         try:
             self.ksp.setUp()
             return
-        except PETSc.Error:
+        except (PETSc.Error, schur.FactorisationError):
             if not self.refuses_indefinite:
                 raise
         finally:

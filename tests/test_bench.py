@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from dea_fenicsx import bench
+from dea_fenicsx import bench, schur
 from dea_fenicsx.cli import main
 
 PARTS = {"state", "adjoint", "gradient", "levelset", "io", "other"}
@@ -76,6 +76,8 @@ def test_bench_diagonal_and_serial_solver(capsys):
                  "--diagonal", "right"]) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rec["mesh_diagonal"] == "right" and rec["meshes"][0]["cells"] == 2 * 6 * 6
-    solver = rec["petsc_options"]["pc_factor_mat_solver_type"]
-    assert solver == ("cholmod" if rec["mpi_size"] == 1 else "mumps")
-    assert rec["petsc_options"]["pc_type"] == "cholesky"
+    if rec["mpi_size"] == 1:
+        assert rec["petsc_options"]["pc_factor_mat_solver_type"] == "cholmod"
+        assert rec["petsc_options"]["pc_type"] == "cholesky"
+    else:
+        assert rec["petsc_options"]["pc_python_type"] == schur.PYTHON_TYPE

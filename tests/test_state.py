@@ -5,7 +5,7 @@ import pytest
 from mpi4py import MPI
 from scipy.optimize import brentq
 
-from dea_fenicsx import config
+from dea_fenicsx import config, schur
 from dea_fenicsx.meshes import MembraneMeshParams, square_membrane
 from dea_fenicsx.state import MembraneState, SolverDivergedError
 
@@ -156,7 +156,8 @@ REDUNDANT_CHOLMOD = {
 def test_indefinite_tangent_falls_back_from_cholmod_to_mumps(redundant):
     """CHOLMOD refuses an indefinite condensed tangent; that factorisation is MUMPS LDL^T's
     and the solve is still exact; the next positive definite tangent is CHOLMOD's again.
-    The same when CHOLMOD is the inner solver of ``pc_type redundant``."""
+    The same when CHOLMOD is the inner solver of ``pc_type redundant``, and on several
+    ranks with CHOLMOD in each subdomain (``schur.SubdomainCholesky``)."""
     from petsc4py import PETSc
 
     # large enough for CHOLMOD's supernodal LL^T (its simplicial LDL^T takes some indefinite
@@ -166,8 +167,6 @@ def test_indefinite_tangent_falls_back_from_cholmod_to_mumps(redundant):
         cfg = config.replace(cfg, petsc_options={**cfg.petsc_options, **REDUNDANT_CHOLMOD})
     st = _fully_electroded(cfg, "frame")
     st.solve_prestretch()
-    if MPI.COMM_WORLD.size > 1 and not redundant:
-        pytest.skip("CHOLMOD is the serial default only")
     cpc = st.condensed
     assert cpc.refuses_indefinite
     ksp = st.snes.getKSP()
@@ -185,8 +184,10 @@ def test_indefinite_tangent_falls_back_from_cholmod_to_mumps(redundant):
         assert cpc.fallbacks == fallbacks
         if fallback:
             assert cpc.active.getPC().getFactorSolverType() == "mumps"
-        elif not redundant:
+        elif not redundant and MPI.COMM_WORLD.size == 1:
             assert cpc.active.getPC().getFactorSolverType() == "cholmod"
+        elif not redundant:  # several ranks: CHOLMOD in every subdomain (schur)
+            assert cpc.active.getPC().getPythonType() == schur.PYTHON_TYPE
         r = b.duplicate()
         matrix.mult(x, r)
         r.axpy(-1.0, b)
