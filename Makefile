@@ -4,10 +4,11 @@ PYTHON := /usr/bin/python3
 VENV := .venv
 BIN := $(VENV)/bin
 # libopenblas0-serial replaces the reference BLAS/LAPACK (Debian alternatives) under MUMPS and
-# CHOLMOD: sparse factorisations 25-30 % faster
+# CHOLMOD: sparse factorisations 25-30 % faster. libsuitesparse-dev: CHOLMOD's headers, for
+# the C helpers (dea_fenicsx/clib.py) that call it on each rank's subdomain.
 DEB_PACKAGES := python3-dolfinx python3-gmsh python3-pytest python3-venv python3-scipy \
                 python3-matplotlib python3-meshio python3-h5py openmpi-bin libgl1 libxrender1 \
-                libosmesa6 libopenblas0-serial
+                libosmesa6 libopenblas0-serial libsuitesparse-dev
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 export OMPI_ALLOW_RUN_AS_ROOT := 1
 export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
