@@ -430,7 +430,7 @@ int subdomain_factorise(void* handle, const double* values, double* lc)
   return 0;
 }
 
-/* One of CHOLMOD's partial solves, sys, of b into out (n values) */
+/* One of CHOLMOD's partial solves, sys, of b (n values) into x */
 static int subdomain_solve(subdomain_t* h, int sys, const double* b, cholmod_dense** x)
 {
   cholmod_dense in = {0};
@@ -442,26 +442,26 @@ static int subdomain_solve(subdomain_t* h, int sys, const double* b, cholmod_den
   return cholmod_solve2(sys, h->L, &in, NULL, x, NULL, &h->Y, &h->E, &h->c);
 }
 
+/* out = sys2(sys1(b)), two of CHOLMOD's partial solves. Returns 0, or 1 on failure. */
+static int subdomain_two_solves(subdomain_t* h, int sys1, int sys2, const double* b,
+                                double* out)
+{
+  if (!subdomain_solve(h, sys1, b, &h->X1) || !subdomain_solve(h, sys2, h->X1->x, &h->X2))
+    return 1;
+  memcpy(out, h->X2->x, h->n * sizeof(double));
+  return 0;
+}
+
 /* y = L^-1 P b. Returns 0, or 1 on failure. */
 int subdomain_forward(void* handle, const double* b, double* y)
 {
-  subdomain_t* h = handle;
-  if (!subdomain_solve(h, CHOLMOD_P, b, &h->X1)
-      || !subdomain_solve(h, CHOLMOD_L, h->X1->x, &h->X2))
-    return 1;
-  memcpy(y, h->X2->x, h->n * sizeof(double));
-  return 0;
+  return subdomain_two_solves(handle, CHOLMOD_P, CHOLMOD_L, b, y);
 }
 
 /* x = P' L'^-1 y. Returns 0, or 1 on failure. */
 int subdomain_backward(void* handle, const double* y, double* x)
 {
-  subdomain_t* h = handle;
-  if (!subdomain_solve(h, CHOLMOD_Lt, y, &h->X1)
-      || !subdomain_solve(h, CHOLMOD_Pt, h->X1->x, &h->X2))
-    return 1;
-  memcpy(x, h->X2->x, h->n * sizeof(double));
-  return 0;
+  return subdomain_two_solves(handle, CHOLMOD_Lt, CHOLMOD_Pt, y, x);
 }
 """
 

@@ -51,7 +51,9 @@ DEFAULT_PETSC_OPTIONS = {
 # - one rank: CHOLMOD's Cholesky factorisation factorises as fast as MUMPS and
 #   back-substitutes 5 x faster (0.5 ms against 2.5 ms at 40 x 40), which every chord step,
 #   predictor and preconditioned adjoint iteration pays;
-# - several ranks: MUMPS LDL^T, 15-20 % faster than its LU.
+# - several ranks: CHOLMOD in each rank's subdomain and a dense interface Schur complement
+#   (``schur.SubdomainCholesky``): x1.4 over one rank at 320 x 320 on 2 ranks, where MUMPS
+#   LDL^T (0.74 s per factorisation, 0.15 s per back-substitution) was x0.83.
 # A Newton iterate can have an indefinite tangent (slack regions of a new design) or a
 # factorisation can fail: that one factorisation is then made by MUMPS LU
 # (``CondensedPC._factorise``).
@@ -325,7 +327,8 @@ class CondensedPC:
     blocks come from the CSR arrays of ``tangent`` (a ``TangentMatrix`` on one rank) when it
     is the operator (``_CondensationArrays``), else from PETSc's submatrices: the same
     blocks, and ``S`` to round-off. On one rank the crossed mesh's square-centre nodes are
-    then eliminated from ``S`` as well (``elimination.NodeElimination``).
+    then eliminated from ``S`` as well (``elimination.NodeElimination``); on several, the
+    default inner solver does so in each rank's subdomain (``schur.SubdomainCholesky``).
     """
 
     def __init__(
@@ -360,8 +363,9 @@ class CondensedPC:
             key: value for key, value in everything.items() if key.startswith(prefix)
         }
         self.setup_options.setdefault(prefix + "mat_cholmod_print", "0")
-        # CHOLMOD, directly or as the inner solver of e.g. ``pc_type redundant``, refuses an
-        # indefinite tangent: that factorisation goes to the fallback
+        # CHOLMOD, directly, as the inner solver of e.g. ``pc_type redundant`` or in the
+        # subdomains of ``schur.SubdomainCholesky``, refuses an indefinite tangent: that
+        # factorisation goes to the fallback
         self.refuses_indefinite = any(
             (key.endswith("pc_factor_mat_solver_type") and value == "cholmod")
             or (key.endswith("pc_python_type") and value == schur.PYTHON_TYPE)

@@ -1,3 +1,33 @@
-"""Shared test set-up: import the package first (it fixes the VTK/DOLFINx load order)."""
+"""Shared test set-up: import the package first (it fixes the VTK/DOLFINx load order), and
+states that several test modules solve."""
 
 import dea_fenicsx  # noqa: F401
+
+
+def loaded_state(diagonal: str, n: int, seed: int = 4):
+    """A membrane state at 3 kV/mm (the field on: the tangent has all its terms) on an
+    ``n`` x ``n`` structured mesh, for a small random design (fixed seed)."""
+    import numpy as np
+    from mpi4py import MPI
+
+    from dea_fenicsx import config
+    from dea_fenicsx.meshes import MembraneMeshParams, square_membrane
+    from dea_fenicsx.state import MembraneState
+
+    cfg = config.from_dict(
+        {
+            "name": "test",
+            "targets": [{"point_mm": [10.0, 0.0], "direction": [1.0, 0.0]}],
+            "mesh": {"n": n, "diagonal": diagonal},
+        }
+    )
+    data = square_membrane(
+        MPI.COMM_WORLD, MembraneMeshParams(n=n, structured=True, diagonal=diagonal)
+    )
+    st = MembraneState(cfg, data)
+    rng = np.random.default_rng(seed)
+    st.set_design_values(1e-3 * rng.standard_normal(st.design.x.array.size))
+    st.solve_prestretch()
+    st.E.value = 3.0e7
+    st.solve(warm=True)
+    return st

@@ -3,35 +3,18 @@
 import dolfinx.mesh
 import numpy as np
 import pytest
+from conftest import loaded_state
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from dea_fenicsx import config
 from dea_fenicsx.elimination import NodeElimination
-from dea_fenicsx.meshes import MembraneMeshParams, square_membrane
 from dea_fenicsx.state import MembraneState
 
 pytestmark = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="one rank only")
 
 
 def _state(diagonal: str, n: int = 6) -> MembraneState:
-    cfg = config.from_dict(
-        {
-            "name": "test",
-            "targets": [{"point_mm": [10.0, 0.0], "direction": [1.0, 0.0]}],
-            "mesh": {"n": n, "diagonal": diagonal},
-        }
-    )
-    data = square_membrane(
-        MPI.COMM_WORLD, MembraneMeshParams(n=n, structured=True, diagonal=diagonal)
-    )
-    st = MembraneState(cfg, data)
-    rng = np.random.default_rng(4)
-    st.set_design_values(1e-3 * rng.standard_normal(st.design.x.array.size))
-    st.solve_prestretch()
-    st.E.value = 3.0e7
-    st.solve(warm=True)  # a state with the field on: the tangent has all its terms
-    return st
+    return loaded_state(diagonal, n)
 
 
 @pytest.mark.parametrize(("diagonal", "n"), [("crossed", 6), ("left/right", 12)])

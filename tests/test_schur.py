@@ -4,13 +4,11 @@ import itertools
 
 import numpy as np
 import pytest
+from conftest import loaded_state
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from dea_fenicsx import config
-from dea_fenicsx.meshes import MembraneMeshParams, square_membrane
 from dea_fenicsx.schur import PYTHON_TYPE, FactorisationError, SubdomainCholesky, _vertex_cover
-from dea_fenicsx.state import MembraneState
 
 
 def test_vertex_cover_is_smallest():
@@ -36,23 +34,7 @@ def test_vertex_cover_is_smallest():
 
 def _condensed_tangent(diagonal: str, n: int) -> PETSc.Mat:
     """The condensed displacement tangent (``CondensedPC``'s ``S``) of a loaded state."""
-    cfg = config.from_dict(
-        {
-            "name": "test",
-            "targets": [{"point_mm": [10.0, 0.0], "direction": [1.0, 0.0]}],
-            "mesh": {"n": n, "diagonal": diagonal},
-        }
-    )
-    data = square_membrane(
-        MPI.COMM_WORLD, MembraneMeshParams(n=n, structured=True, diagonal=diagonal)
-    )
-    st = MembraneState(cfg, data)
-    rng = np.random.default_rng(3)
-    st.set_design_values(1e-3 * rng.standard_normal(st.design.x.array.size))
-    st.solve_prestretch()
-    st.E.value = 3.0e7
-    st.solve(warm=True)  # the field on: the tangent has all its terms
-    return st.condensed.S.copy()
+    return loaded_state(diagonal, n, seed=3).condensed.S.copy()
 
 
 def _solver(A: PETSc.Mat, python: bool) -> PETSc.KSP:
