@@ -31,11 +31,12 @@ import os
 import numpy as np
 import petsc4py
 from dolfinx import cpp, fem
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from dea_fenicsx.clib import ffi, library, pointer
 
-__all__ = ["COOMatrix", "CellAssembler", "csr_positions"]
+__all__ = ["COOMatrix", "CellAssembler", "coo_matrix", "csr_positions", "set_coo_values"]
 
 #: Most coefficient values of a cell (``MAX_COEFFS`` of the C loop).
 _MAX_COEFFS = 256
@@ -185,6 +186,11 @@ class CellAssembler:
         cols = np.concatenate([np.tile(self.dofs, (1, n)).ravel(), owned])
         return rows.astype(PETSc.IntType), cols.astype(PETSc.IntType)
 
+    def coo_diagonal(self, dofs: np.ndarray) -> np.ndarray:
+        """Positions in the coordinate list (``coo=True``) of the diagonal entries of these
+        owned (local) dofs."""
+        return self._diagonal[dofs]
+
     def _find_diagonal(self, csr) -> np.ndarray:
         """Position of each row's diagonal entry in the CSR values (-1 if it has none)."""
         indptr, cols = np.asarray(csr.indptr), np.asarray(csr.indices)
@@ -269,6 +275,7 @@ class _PETScCOO:
                 ctypes.c_void_p,
                 ctypes.c_void_p,
             ]
+            lib.MatSetPreallocationCOO.argtypes = lib.MatSetPreallocationCOOLocal.argtypes
             lib.MatSetValuesCOO.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
             cls._lib = lib
         return cls._lib
@@ -277,6 +284,37 @@ class _PETScCOO:
     def check(cls, code: int, what: str) -> None:
         if code != 0:
             raise RuntimeError(f"PETSc {what} failed with error code {code}")
+
+
+def coo_matrix(
+    comm: MPI.Comm, sizes: tuple, rows: np.ndarray, cols: np.ndarray
+) -> PETSc.Mat:
+    """An AIJ matrix of ``sizes`` (PETSc's ``((local, global), (local, global))``) that
+    takes a coordinate list of these global ``rows`` and ``cols`` (entries repeat and may
+    lie in other ranks' rows; ``set_coo_values`` sums them)."""
+    mat = PETSc.Mat().create(comm)
+    mat.setSizes(sizes)
+    mat.setType(PETSc.Mat.Type.AIJ)
+    rows = np.array(rows, dtype=PETSc.IntType)  # copies: PETSc may reorder them
+    cols = np.array(cols, dtype=PETSc.IntType)
+    _PETScCOO.check(
+        _PETScCOO.library().MatSetPreallocationCOO(
+            mat.handle, rows.size, rows.ctypes.data, cols.ctypes.data
+        ),
+        "MatSetPreallocationCOO",
+    )
+    return mat
+
+
+def set_coo_values(mat: PETSc.Mat, values: np.ndarray) -> None:
+    """The matrix's values from its coordinate list's (``values[k]`` at entry ``k``)."""
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    _PETScCOO.check(
+        _PETScCOO.library().MatSetValuesCOO(
+            mat.handle, values.ctypes.data, int(PETSc.InsertMode.INSERT_VALUES)
+        ),
+        "MatSetValuesCOO",
+    )
 
 
 class COOMatrix:
@@ -316,9 +354,4 @@ class COOMatrix:
         """Assemble into ``mat`` (identity rows and columns on the ``bcs`` dofs)."""
         self.values[:] = 0.0
         self.cells.matrix(self.values, bcs)
-        _PETScCOO.check(
-            _PETScCOO.library().MatSetValuesCOO(
-                self.mat.handle, self.values.ctypes.data, int(PETSc.InsertMode.INSERT_VALUES)
-            ),
-            "MatSetValuesCOO",
-        )
+        set_coo_values(self.mat, self.values)

@@ -23,7 +23,13 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from dea_fenicsx import forms, schur
-from dea_fenicsx.assembly import CellAssembler, COOMatrix, csr_positions
+from dea_fenicsx.assembly import (
+    CellAssembler,
+    COOMatrix,
+    coo_matrix,
+    csr_positions,
+    set_coo_values,
+)
 from dea_fenicsx.clib import library, pointer
 from dea_fenicsx.config import Config
 from dea_fenicsx.elimination import NodeElimination
@@ -311,6 +317,98 @@ class _CondensationArrays:
         return self.Kul, self.Klu, self.B, self.dinv
 
 
+class _CellCondensation:
+    """The condensation of lambda3 on several ranks, cell by cell from the tangent's
+    coordinate list (``assembly.COOMatrix``; ``clib.condense_cells`` as on one rank).
+
+    Each lambda3 (DG0) belongs to one owned cell and couples to its displacements only, so
+    ``S = sum_c (K_uu^c - k_ul^c k_lu^c / d_c)`` over the element tensors; ``S``, ``K_ul``
+    and ``K_lu`` are coordinate lists that PETSc sums into the owners' rows. The same blocks
+    as PETSc's submatrices (``CondensedPC._submatrices``), ``S`` to round-off: 0.05 against
+    0.15 s at 320 x 320 on 2 ranks.
+    """
+
+    def __init__(
+        self,
+        coo: COOMatrix,
+        numbering: tuple[np.ndarray, np.ndarray, int],
+        is_u: PETSc.IS,
+        is_l: PETSc.IS,
+    ) -> None:
+        """``numbering``: for each local dof of the tangent's space (ghosts included), its
+        global index among the displacements (``is_u``'s numbering) and among the lambda3
+        (``is_l``'s), -1 where it is of the other kind; and the number of owned dofs."""
+        u_index, l_index, owned = numbering
+        self.coo = coo
+        dofs = coo.cells.dofs
+        nc, m = dofs.shape
+        lam = l_index[dofs] >= 0
+        if not np.all(lam.sum(axis=1) == 1):
+            raise ValueError("not one lambda3 per cell")
+        k = m - 1
+        if k > 64:  # the C loop's work array
+            raise ValueError("a lambda3 dof couples to more than 64 displacements")
+        p = np.argmax(lam, axis=1)
+        q = np.argsort(lam, axis=1, kind="stable")[:, :k]  # the displacements' places
+        u_dofs = np.take_along_axis(dofs, q, axis=1)
+        u_rows, lam_cols = u_index[u_dofs], l_index[dofs[np.arange(nc), p]]
+        comm = is_u.getComm()
+        l_lo = comm.tompi4py().exscan(is_l.getLocalSize()) or 0
+        cell_of = np.argsort(lam_cols)  # the cell of each owned lambda3, in is_l's order
+        if not np.array_equal(lam_cols[cell_of] - l_lo, np.arange(is_l.getLocalSize())):
+            raise ValueError("the cells do not hold the owned lambda3 once each")
+        base = np.arange(nc, dtype=np.int64) * m * m  # each element tensor's place
+        owned_u = np.flatnonzero(u_index[:owned] >= 0)
+        index = lambda a: np.ascontiguousarray(a, dtype=np.int32)  # noqa: E731 - for C
+        # S: the cells' (k x k) blocks, then the owned displacements' diagonal entries
+        # (identity rows of the Dirichlet dofs)
+        self._uu = index(
+            np.concatenate(
+                [
+                    (base[:, None, None] + q[:, :, None] * m + q[:, None, :]).ravel(),
+                    coo.cells.coo_diagonal(owned_u),
+                ]
+            )
+        )
+        rows = np.concatenate([np.repeat(u_rows, k, axis=1).ravel(), u_index[owned_u]])
+        cols = np.concatenate([np.tile(u_rows, (1, k)).ravel(), u_index[owned_u]])
+        nu = (is_u.getLocalSize(), is_u.getSize())
+        nl = (is_l.getLocalSize(), is_l.getSize())
+        self.S = coo_matrix(comm, (nu, nu), rows, cols)
+        self.Kul = coo_matrix(comm, (nu, nl), u_rows.ravel(), np.repeat(lam_cols, k))
+        self.Klu = coo_matrix(comm, (nl, nu), np.repeat(lam_cols, k), u_rows.ravel())
+        self.s_values = np.zeros(rows.size)
+        self.kul, self.klu, self.b = np.zeros(nc * k), np.zeros(nc * k), np.zeros(nc * k)
+        self.dinv = self.Kul.createVecRight()
+        c, pc, qc = cell_of, p[cell_of], q[cell_of]
+        self._ll = index(base[c] + pc * m + pc)
+        self._p_ul = index(base[c, None] + qc * m + pc[:, None])
+        self._p_lu = index(base[c, None] + pc[:, None] * m + qc)
+        self._q = index(c[:, None] * k + np.arange(k))  # in K_ul's and K_lu's lists
+        self._spos = index(c[:, None, None] * k * k + np.arange(k)[:, None] * k + np.arange(k))
+        self._m = k
+
+    def update(self) -> None:
+        """``S`` and the blocks for the tangent's current values."""
+        dinv = self.dinv.getArray()
+        library().condense_cells(
+            self._uu.size, pointer(self._uu, "int32_t*"), self._ll.size, self._m,
+            pointer(self.coo.values, "double*"), pointer(self._ll, "int32_t*"),
+            pointer(self._p_ul, "int32_t*"), pointer(self._p_lu, "int32_t*"),
+            pointer(self._spos, "int32_t*"), pointer(self._q, "int32_t*"),
+            pointer(self._q, "int32_t*"), pointer(self.s_values, "double*"),
+            pointer(self.kul, "double*"), pointer(self.klu, "double*"),
+            pointer(self.b, "double*"), pointer(dinv, "double*"),
+        )  # fmt: skip
+        set_coo_values(self.S, self.s_values)
+        set_coo_values(self.Kul, self.kul)
+        set_coo_values(self.Klu, self.klu)
+
+    def blocks(self) -> tuple[PETSc.Mat, PETSc.Mat, None, PETSc.Vec]:
+        """``K_ul``, ``K_lu``, no ``D^-1 K_lu`` (only the submatrix path needs it), ``D^-1``."""
+        return self.Kul, self.Klu, None, self.dinv
+
+
 class CondensedPC:
     """Exact elimination of cell-wise unknowns with a diagonal tangent block (python PC).
 
@@ -324,9 +422,10 @@ class CondensedPC:
     from the options under the state's prefix (``SERIAL_SOLVER`` / ``PARALLEL_SOLVER`` by
     default), with MUMPS LU for a factorisation that fails. Exact up to round-off; the
     tangent is symmetric, so the transposed solve (adjoint) is the same elimination. The
-    blocks come from the CSR arrays of ``tangent`` (a ``TangentMatrix`` on one rank) when it
-    is the operator (``_CondensationArrays``), else from PETSc's submatrices: the same
-    blocks, and ``S`` to round-off. On one rank the crossed mesh's square-centre nodes are
+    blocks come from the CSR arrays of ``tangent`` (a ``TangentMatrix``) when it is the
+    operator on one rank (``_CondensationArrays``), from its coordinate list on several
+    (``_CellCondensation``), else from PETSc's submatrices: the same blocks, and ``S`` to
+    round-off. On one rank the crossed mesh's square-centre nodes are
     then eliminated from ``S`` as well (``elimination.NodeElimination``); on several, the
     default inner solver does so in each rank's subdomain (``schur.SubdomainCholesky``).
     """
@@ -339,7 +438,10 @@ class CondensedPC:
         prefix: str,
         tangent: TangentMatrix | None = None,
         nodes: tuple[np.ndarray, np.ndarray] | None = None,
+        numbering: tuple[np.ndarray, np.ndarray, int] | None = None,
     ) -> None:
+        """``numbering``: the global u and lambda3 indices of the local dofs and the number
+        of owned dofs, for the condensation on the coordinate list (``_CellCondensation``)."""
         self.is_u, self.is_l = is_u, is_l
         # (node of each u dof, its Dirichlet mask): on one rank, mutually uncoupled nodes
         # of at most 4 neighbours (the crossed mesh's square centres, the union-jack
@@ -347,9 +449,14 @@ class CondensedPC:
         self._node_data = nodes if comm.size == 1 else None
         self._elimination: NodeElimination | None = None
         self.nodes: NodeElimination | None = None
-        # with the operator's CSR arrays at hand (one rank), the condensation runs on them
-        self.tangent = tangent if tangent is not None and tangent.csr is not None else None
-        self._arrays: _CondensationArrays | None = None
+        # with the operator's CSR arrays (one rank) or coordinate list (several) at hand,
+        # the condensation runs on them
+        usable = tangent is not None and (
+            tangent.csr is not None or (tangent.coo is not None and numbering is not None)
+        )
+        self.tangent = tangent if usable else None
+        self._numbering = numbering
+        self._arrays: _CondensationArrays | _CellCondensation | None = None
         self.prefix = prefix
         self.ksp = PETSc.KSP().create(comm)
         self.ksp.setOptionsPrefix(prefix)
@@ -378,7 +485,12 @@ class CondensedPC:
         _, K = pc.getOperators()
         if self.tangent is not None and self._arrays is None:
             try:
-                self._arrays = _CondensationArrays(self.tangent.csr, self.is_u, self.is_l)
+                if self.tangent.csr is not None:
+                    self._arrays = _CondensationArrays(self.tangent.csr, self.is_u, self.is_l)
+                else:
+                    self._arrays = _CellCondensation(
+                        self.tangent.coo, self._numbering, self.is_u, self.is_l
+                    )
             except ValueError as err:  # another discretisation: PETSc's submatrices
                 logging.getLogger(__name__).info("condensation by submatrices: %s", err)
                 self.tangent = None
@@ -919,6 +1031,19 @@ class MembraneState:
         for bc in self.bcs:
             fixed[bc.dof_indices()[0]] = True
         u_local = np.flatnonzero(~is_l_local)
+        numbering = None
+        if self.comm.size > 1:
+            # the global indices of the local dofs (ghosts too) among the displacements
+            # and among the lambda3, in the numbering of the condensed blocks
+            numbering = []
+            for mask in (~is_l_local, is_l_local):
+                index = fem.Function(self.W)
+                index.x.array[:] = -1.0
+                start = self.comm.exscan(int(mask.sum())) or 0
+                index.x.array[np.flatnonzero(mask)] = start + np.arange(mask.sum())
+                index.x.scatter_forward()
+                numbering.append(np.rint(index.x.array).astype(np.int64))
+            numbering = (*numbering, owned)
         ctx = CondensedPC(
             self.comm,
             to_is(~is_l_local),
@@ -926,6 +1051,7 @@ class MembraneState:
             self.cfg.petsc_prefix,
             self.tangent,
             nodes=(node[u_local], fixed[u_local]),
+            numbering=numbering,
         )
         ksp.setType(PETSc.KSP.Type.PREONLY)
         pc = ksp.getPC()

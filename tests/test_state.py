@@ -369,16 +369,19 @@ def test_tangent_matrix_equals_petsc_assembly():
 
 @pytest.mark.mpi
 def test_condensation_on_the_arrays_equals_submatrices():
-    """On one rank the condensation runs on the tangent's CSR arrays: the blocks are those
-    of PETSc's submatrix path bit for bit, the Schur complement to round-off."""
+    """The condensation runs on the tangent's CSR arrays on one rank and cell by cell on its
+    coordinate list on several: the blocks are those of PETSc's submatrix path bit for bit,
+    the Schur complement to round-off (sums in another order)."""
     from petsc4py import PETSc
 
-    from dea_fenicsx.state import CondensedPC
+    from dea_fenicsx.state import CondensedPC, _CellCondensation, _CondensationArrays
 
     st = _fully_electroded(_cfg(), "frame")
     st.solve_prestretch()
     cpc = st.condensed
-    assert cpc._on_arrays == (MPI.COMM_WORLD.size == 1)
+    assert cpc._on_arrays
+    kind = _CondensationArrays if MPI.COMM_WORLD.size == 1 else _CellCondensation
+    assert isinstance(cpc._arrays, kind)
     ref = CondensedPC(st.comm, cpc.is_u, cpc.is_l, st.cfg.petsc_prefix)
     pc = PETSc.PC().create(st.comm)
     pc.setOperators(st.A, st.A)
@@ -387,6 +390,6 @@ def test_condensation_on_the_arrays_equals_submatrices():
     for mine, theirs in ((cpc.S, ref.S), (cpc.Kul, ref.Kul), (cpc.Klu, ref.Klu)):
         diff = theirs.duplicate(copy=True)
         diff.axpy(-1.0, mine, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
-        exact = mine is not cpc.S or MPI.COMM_WORLD.size > 1
+        exact = mine is not cpc.S
         assert diff.norm() <= (0.0 if exact else 1e-14 * theirs.norm()) and theirs.norm() > 0
     assert np.array_equal(cpc.dinv.getArray(), ref.dinv.getArray())
