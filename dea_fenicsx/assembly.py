@@ -286,9 +286,7 @@ class _PETScCOO:
             raise RuntimeError(f"PETSc {what} failed with error code {code}")
 
 
-def coo_matrix(
-    comm: MPI.Comm, sizes: tuple, rows: np.ndarray, cols: np.ndarray
-) -> PETSc.Mat:
+def coo_matrix(comm: MPI.Comm, sizes: tuple, rows: np.ndarray, cols: np.ndarray) -> PETSc.Mat:
     """An AIJ matrix of ``sizes`` (PETSc's ``((local, global), (local, global))``) that
     takes a coordinate list of these global ``rows`` and ``cols`` (entries repeat and may
     lie in other ranks' rows; ``set_coo_values`` sums them)."""
