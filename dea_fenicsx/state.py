@@ -58,7 +58,7 @@ DEFAULT_PETSC_OPTIONS = {
 #   back-substitutes 5 x faster (0.5 ms against 2.5 ms at 40 x 40), which every chord step,
 #   predictor and preconditioned adjoint iteration pays;
 # - several ranks: CHOLMOD in each rank's subdomain and a dense interface Schur complement
-#   (``schur.SubdomainCholesky``): x1.4 over one rank at 320 x 320 on 2 ranks, where MUMPS
+#   (``schur.SubdomainCholesky``): x1.56 over one rank at 320 x 320 on 2 ranks, where MUMPS
 #   LDL^T (0.74 s per factorisation, 0.15 s per back-substitution) was x0.83.
 # A Newton iterate can have an indefinite tangent (slack regions of a new design) or a
 # factorisation can fail: that one factorisation is then made by MUMPS LU
@@ -324,7 +324,7 @@ class _CellCondensation:
     Each lambda3 (DG0) belongs to one owned cell and couples to its displacements only, so
     ``S = sum_c (K_uu^c - k_ul^c k_lu^c / d_c)`` over the element tensors; ``S``, ``K_ul``
     and ``K_lu`` are coordinate lists that PETSc sums into the owners' rows. The same blocks
-    as PETSc's submatrices (``CondensedPC._submatrices``), ``S`` to round-off: 0.05 against
+    as PETSc's submatrices (``CondensedPC._submatrices``), ``S`` to round-off: 0.09 against
     0.15 s at 320 x 320 on 2 ranks.
     """
 
