@@ -378,6 +378,7 @@ class _CellCondensation:
         self.Kul = coo_matrix(comm, (nu, nl), u_rows.ravel(), np.repeat(lam_cols, k))
         self.Klu = coo_matrix(comm, (nl, nu), np.repeat(lam_cols, k), u_rows.ravel())
         self.s_values = np.zeros(rows.size)
+        # b: D^-1 K_lu, which the shared C loop writes too (only the submatrix path uses it)
         self.kul, self.klu, self.b = np.zeros(nc * k), np.zeros(nc * k), np.zeros(nc * k)
         self.dinv = self.Kul.createVecRight()
         c, pc, qc = cell_of, p[cell_of], q[cell_of]
@@ -425,9 +426,9 @@ class CondensedPC:
     blocks come from the CSR arrays of ``tangent`` (a ``TangentMatrix``) when it is the
     operator on one rank (``_CondensationArrays``), from its coordinate list on several
     (``_CellCondensation``), else from PETSc's submatrices: the same blocks, and ``S`` to
-    round-off. On one rank the crossed mesh's square-centre nodes are
-    then eliminated from ``S`` as well (``elimination.NodeElimination``); on several, the
-    default inner solver does so in each rank's subdomain (``schur.SubdomainCholesky``).
+    round-off. On one rank the crossed mesh's square-centre nodes are then eliminated from
+    ``S`` as well (``elimination.NodeElimination``); on several, the default inner solver
+    does so in each rank's subdomain (``schur.SubdomainCholesky``).
     """
 
     def __init__(
