@@ -24,6 +24,7 @@ triangles and quadrilaterals; anything else keeps DOLFINx's assembly.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import glob
 import os
@@ -36,7 +37,14 @@ from petsc4py import PETSc
 
 from dea_fenicsx.clib import ffi, library, pointer
 
-__all__ = ["COOMatrix", "CellAssembler", "coo_matrix", "csr_positions", "set_coo_values"]
+__all__ = [
+    "COOMatrix",
+    "CellAssembler",
+    "coo_matrix",
+    "csr_positions",
+    "seqaij_values",
+    "set_coo_values",
+]
 
 #: Most coefficient values of a cell (``MAX_COEFFS`` of the C loop).
 _MAX_COEFFS = 256
@@ -277,6 +285,8 @@ class _PETScCOO:
             ]
             lib.MatSetPreallocationCOO.argtypes = lib.MatSetPreallocationCOOLocal.argtypes
             lib.MatSetValuesCOO.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+            for name in ("MatSeqAIJGetArrayRead", "MatSeqAIJRestoreArrayRead"):
+                getattr(lib, name).argtypes = [ctypes.c_void_p, ctypes.c_void_p]
             cls._lib = lib
         return cls._lib
 
@@ -313,6 +323,25 @@ def set_coo_values(mat: PETSc.Mat, values: np.ndarray) -> None:
         ),
         "MatSetValuesCOO",
     )
+
+
+@contextlib.contextmanager
+def seqaij_values(mat: PETSc.Mat, nnz: int):
+    """The value array of a sequential AIJ matrix of ``nnz`` entries, read in place (no
+    copy, unlike ``getValuesCSR``) while the block runs."""
+    lib = _PETScCOO.library()
+    address = ctypes.c_void_p()
+    _PETScCOO.check(
+        lib.MatSeqAIJGetArrayRead(mat.handle, ctypes.byref(address)), "MatSeqAIJGetArrayRead"
+    )
+    try:
+        data = ctypes.cast(address, ctypes.POINTER(ctypes.c_double))
+        yield np.ctypeslib.as_array(data, shape=(nnz,))
+    finally:
+        _PETScCOO.check(
+            lib.MatSeqAIJRestoreArrayRead(mat.handle, ctypes.byref(address)),
+            "MatSeqAIJRestoreArrayRead",
+        )
 
 
 class COOMatrix:

@@ -33,6 +33,7 @@ import scipy.sparse.csgraph
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from .assembly import seqaij_values
 from .clib import ffi, library, pointer
 from .elimination import NodeElimination
 
@@ -156,6 +157,7 @@ class SubdomainCholesky:
         # the entries of A_GG in the submatrix's values, and their place in the dense block
         in_gamma = np.full(self.n, -1, dtype=np.int64)
         in_gamma[self.pos_gamma] = np.arange(self.g)
+        self._nnz = mj.size  # the submatrix's entries
         m_rows = np.repeat(np.arange(self.n), np.diff(mi))
         gg = (in_gamma[m_rows] >= 0) & (in_gamma[mj] >= 0)
         self._gg_entries = np.flatnonzero(gg)
@@ -188,13 +190,15 @@ class SubdomainCholesky:
 
     def _factorise(self, A: PETSc.Mat) -> None:
         self._sub = A.createSubMatrices(self._is, self._is, submats=self._sub)
-        values = np.ascontiguousarray(self._sub[0].getValuesCSR()[2])
-        if self.nodes is not None:
-            self.nodes.update(values)
-        factor_values = values if self.nodes is None else self.nodes.values
-        status = library().subdomain_factorise(
-            self._handle, pointer(factor_values, "double*"), pointer(self.lc, "double*")
-        )
+        with seqaij_values(self._sub[0], self._nnz) as values:
+            if self.nodes is not None:
+                self.nodes.update(values)
+            factor_values = values if self.nodes is None else self.nodes.values
+            status = library().subdomain_factorise(
+                self._handle, pointer(factor_values, "double*"), pointer(self.lc, "double*")
+            )
+            a_gg = np.zeros(self.g * self.g)
+            a_gg[self._gg_flat] = values[self._gg_entries]
         status = self.comm.allreduce(status, op=MPI.MAX)
         if status:
             reason = "not positive definite" if status == 1 else "CHOLMOD failed"
@@ -204,8 +208,6 @@ class SubdomainCholesky:
         # S = sum_r L_c L_c' - (p - 1) A_GG, upper triangle (dsyrk), reduced on every rank
         s = scipy.linalg.blas.dsyrk(1.0, self.lc)
         self.comm.Allreduce(MPI.IN_PLACE, s, op=MPI.SUM)
-        a_gg = np.zeros(self.g * self.g)
-        a_gg[self._gg_flat] = values[self._gg_entries]
         s -= (self.ranks - 1) * a_gg.reshape(self.g, self.g)
         try:
             self.schur = scipy.linalg.cho_factor(
