@@ -139,9 +139,25 @@ JIT_OPTIONS = {"cffi_extra_compile_args": ["-O2", "-g0", "-fno-math-errno"]}
 #   mixing takes 7-9 chord steps (a residual and a back-substitution each, 1/10 of a
 #   factorisation at 160 x 160) where Newton needed three factorisations. 0: the warm
 #   solve is a Newton solve with ``lag_rtol`` chord steps (``warm_snes``).
+# - ``warm_krylov`` (bool): the step after each Newton step of ``warm_anderson`` is a Newton
+#   step too if the factorisation was assembled within ``adjoint_reuse_rtol`` of its iterate
+#   (the rule of the adjoint's GMRES): the tangent assembled there, solved by GMRES
+#   preconditioned by the factorisation (``_newton_krylov_step``: an assembly and ~2
+#   back-substitutions at 40 x 40, no factorisation); the chord steps follow. The first
+#   chord step after a Newton step contracts the residual 1.2-20 x, this step 20-60 x: 2.77
+#   instead of 3.27 steps per warm solve of Case I at 40 x 40, for 4-5 ms (~11 %) more per
+#   optimisation iteration. On fine meshes the Newton step moves the state further (GMRES
+#   would take 4-7 iterations at 160 x 160) and the chord steps follow it directly.
+# Newton-Krylov step of a warm solve (option ``warm_krylov``): GMRES relative residual (the
+# Newton step's own error, ~|R|^2, dominates below it: 1e-3 takes as many steps) and the
+# iteration limit beyond which it is a chord step instead
+NEWTON_KRYLOV_RTOL = 1e-2
+NEWTON_KRYLOV_MAX_IT = 10
+
 STATE_OPTIONS = {
     "predictor": True,
     "warm_anderson": 5,
+    "warm_krylov": True,
     "adjoint_reuse_rtol": 1e-2,
     "condense": True,
     "lag_rtol": 1e-2,
@@ -918,6 +934,11 @@ class MembraneState:
         self.residual_assemblies = 0
         self.jacobian_assemblies = 0
         self.lagged_jacobians = 0
+        # Newton-Krylov steps of warm solves (``_newton_krylov_step``): their tangent, GMRES
+        self._tangent_now: TangentMatrix | None = None
+        self._krylov: PETSc.KSP | None = None
+        self.newton_krylov_steps = 0
+        self.newton_krylov_iterations = 0
         self.snes = self._create_snes()
         self.adjoint_rhs = self.w.vector.copy()
 
@@ -1216,7 +1237,11 @@ class MembraneState:
         same step; the Gram matrix is kept, each step adds its new row in one reduction). A
         step that finds the residual less than 10 x below that of 5 steps before (the
         factorisation too far from the tangent, as after a large design change) is a Newton
-        step again, with the history cleared. Stops at the warm SNES's ``atol`` on ``|R|``,
+        step again, with the history cleared. With option ``warm_krylov`` the step after
+        each Newton step is a Newton step on the tangent at its iterate, solved by GMRES
+        with the factorisation (``_newton_krylov_step``; a chord step if GMRES does not
+        converge), and the chord steps start their history after it. Stops at the warm
+        SNES's ``atol`` on ``|R|``,
         fails after its ``max_it`` steps or on a non-finite residual (the caller then runs
         Newton).
 
@@ -1232,6 +1257,31 @@ class MembraneState:
             )
         return ok, its, reason
 
+    def _newton_krylov_step(self, r: PETSc.Vec, step: PETSc.Vec) -> bool:
+        """``step = K(w)^-1 r`` to ``NEWTON_KRYLOV_RTOL`` by GMRES on the tangent assembled
+        at the current ``w``, right-preconditioned by the last factorisation (an assembly and
+        a few back-substitutions, no factorisation). Returns whether GMRES converged in
+        ``NEWTON_KRYLOV_MAX_IT`` iterations."""
+        if self._krylov is None:
+            self._tangent_now = TangentMatrix(self.jacobian_form, self.comm, like=self.tangent)
+            self._krylov = PETSc.KSP().create(self.comm)
+            self._krylov.setType(PETSc.KSP.Type.GMRES)
+            # right preconditioning: GMRES minimises the true residual of the Newton system
+            self._krylov.setPCSide(PETSc.PC.Side.RIGHT)
+            self._krylov.setOperators(self._tangent_now.mat)
+            pc = self._krylov.getPC()
+            pc.setType(PETSc.PC.Type.PYTHON)
+            pc.setPythonContext(FactorisedPC(self.snes.getKSP()))
+            self._krylov.setTolerances(
+                rtol=NEWTON_KRYLOV_RTOL, atol=0.0, max_it=NEWTON_KRYLOV_MAX_IT
+            )
+        self.assemble_tangent(self._tangent_now)
+        self._krylov.solve(r, step)
+        self.newton_krylov_iterations += self._krylov.getIterationNumber()
+        converged = self._krylov.getConvergedReason() > 0
+        self.newton_krylov_steps += converged
+        return converged
+
     def _anderson_steps(self, memory: int) -> tuple[bool, int, str]:
         """The iteration of ``_anderson_solve`` on ``self.x``, from the current ``w``."""
         _, atol, _, max_it = self.warm_snes.getTolerances()
@@ -1244,7 +1294,7 @@ class MembraneState:
         its = 0
         history: list[tuple[PETSc.Vec, PETSc.Vec]] = []  # (dX, dF) pairs, newest last
         gram = np.zeros((0, 0))  # dF_i . dF_j of the history
-        x_old = f_old = None
+        x_old = f_old = None  # the last chord step's iterate and step
         norms: list[float] = []  # |R| since the last factorisation
         while not norm <= atol:  # also entered by a NaN residual (past the limit point)
             if not np.isfinite(norm):
@@ -1252,21 +1302,36 @@ class MembraneState:
             if its >= max_it:
                 return False, its, "DIVERGED_MAX_IT"
             norms.append(norm)
-            if len(norms) == 1 or (len(norms) > 5 and norm > 0.1 * norms[-6]):
+            newton = len(norms) == 1 or (len(norms) > 5 and norm > 0.1 * norms[-6])
+            if newton:
                 # a Newton step: first, or when the chord steps lost the factorisation (less
                 # than 10 x in 5 steps, as after a large design change)
+                f_old = None
                 self._assemble_jacobian(None, x, self.A, self.A)
                 ksp.setOperators(self.A)
+                norms = [norm]
+            # GMRES with the factorisation converges in ~2 iterations within
+            # ``adjoint_reuse_rtol`` of where it was assembled, 4-7 beyond (160 x 160)
+            krylov = len(norms) == 2 and self._option("warm_krylov")
+            if krylov and self.tangent_is_current() and self._newton_krylov_step(r, step):
+                # a Newton step whose iterate is not a chord step of the fixed-point map:
+                # the chord steps after it start a new history
+                f_old = None
+                x.axpy(-1.0, step)
+                its += 1
+                self._assemble_residual(None, x, r)
+                norm = r.norm()
+                logging.getLogger(__name__).debug("Newton-Krylov step %d: |R| = %.3e N", its, norm)
+                continue
+            if f_old is None:  # a Newton step, or the first chord step after a Krylov one
                 history.clear()
                 gram = np.zeros((0, 0))
-                x_old = f_old = None
-                norms = [norm]
             ksp.solve(r, step)
             if ksp.getConvergedReason() < 0:
                 return False, its, "DIVERGED_LINEAR_SOLVE"
             f = step.copy()
             f.scale(-1.0)
-            if f_old is None:  # the Newton step
+            if f_old is None:
                 x_old, f_old = x.copy(), f
                 x.axpy(1.0, f)
             else:
