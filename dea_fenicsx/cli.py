@@ -99,21 +99,47 @@ def _parser() -> argparse.ArgumentParser:
         epilog="examples:\n  " + EXAMPLES["bench"],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    b.add_argument("--mesh", type=int, nargs="+", default=[40], metavar="N",
-                   help="elements per side, one benchmark each (default 40)")
+    b.add_argument(
+        "--mesh",
+        type=int,
+        nargs="+",
+        default=[40],
+        metavar="N",
+        help="elements per side, one benchmark each (default 40)",
+    )
     b.add_argument("--grid", type=int, metavar="N", help="level-set grid nodes per side")
-    b.add_argument("--iterations", type=int, default=10, metavar="K",
-                   help="timed iterations per mesh (default 10)")
-    b.add_argument("--warmup", type=int, default=2, metavar="W",
-                   help="untimed iterations before them (default 2)")
+    b.add_argument(
+        "--iterations",
+        type=int,
+        default=10,
+        metavar="K",
+        help="timed iterations per mesh (default 10)",
+    )
+    b.add_argument(
+        "--warmup",
+        type=int,
+        default=2,
+        metavar="W",
+        help="untimed iterations before them (default 2)",
+    )
     b.add_argument("--case", default="case1", help="case1, case2, case3 or a TOML config file")
-    b.add_argument("--startup", action="store_true",
-                   help="also time 'dea-fenicsx solve CASE' in a fresh process (serial)")
-    b.add_argument("--diagonal", choices=("crossed", "right", "left", "right/left", "left/right"),
-                   help="triangle diagonals of the mesh (default: the case's mesh.diagonal; "
-                   "'right' is two triangles per square)")
-    b.add_argument("--petsc", nargs="+", metavar="KEY=VALUE",
-                   help="extra PETSc options without prefix, e.g. pc_factor_mat_solver_type=mumps")
+    b.add_argument(
+        "--startup",
+        action="store_true",
+        help="also time 'dea-fenicsx solve CASE' in a fresh process (serial)",
+    )
+    b.add_argument(
+        "--diagonal",
+        choices=("crossed", "right", "left", "right/left", "left/right"),
+        help="triangle diagonals of the mesh (default: the case's mesh.diagonal; "
+        "'right' is two triangles per square)",
+    )
+    b.add_argument(
+        "--petsc",
+        nargs="+",
+        metavar="KEY=VALUE",
+        help="extra PETSc options without prefix, e.g. pc_factor_mat_solver_type=mumps",
+    )
     b.add_argument("--json", metavar="FILE", help="also write the JSON to FILE")
     return p
 
@@ -147,11 +173,16 @@ def _results_parsers(sub) -> None:
     r.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="run folder of 'optimize'")
     r.add_argument("--only", nargs="+", choices=PARTS, metavar="PART", help=f"any of {PARTS}")
     r.add_argument(
-        "--reference", action="store_true", help="mask in the reference configuration "
-        "(default: prestretched, where the electrode is painted)"
+        "--reference",
+        action="store_true",
+        help="mask in the reference configuration "
+        "(default: prestretched, where the electrode is painted)",
     )
     r.add_argument(
-        "--min-feature", type=float, default=0.0, metavar="MM",
+        "--min-feature",
+        type=float,
+        default=0.0,
+        metavar="MM",
         help="mask: remove electrode parts and gaps narrower than MM (mask configuration)",
     )
     r.add_argument("--config", metavar="CASE", help="case or TOML (default RUN_DIR/config.json)")
@@ -190,7 +221,9 @@ def _results_parsers(sub) -> None:
     )
     a.add_argument("case", help="case1, case2, case3 or a TOML config file")
     a.add_argument(
-        "--fractions", default="0.2:0.5:0.05", metavar="A:B:STEP",
+        "--fractions",
+        default="0.2:0.5:0.05",
+        metavar="A:B:STEP",
         help="area fractions, start:stop:step (inclusive) or a comma list",
     )
     a.add_argument("--out", type=Path, metavar="DIR", help="output folder")

@@ -33,16 +33,22 @@ def case_demo(case: str, argv: list[str] | None = None) -> dict:
     if MPI.COMM_WORLD.rank == 0:
         intuitive = record["intuitive"]
         print(f"{case}: mean directional displacement of the targets at {cfg.voltage / 1e3} kV")
-        print(f"  intuitive design  {intuitive['objective_mm']:9.4f} mm (sum), "
-              f"area fraction {intuitive['area_fraction']:.3f}")
-        print(f"  optimised design  {record['objective_mm']:9.4f} mm (sum), "
-              f"area fraction {record['area_fraction']:.3f}")
+        print(
+            f"  intuitive design  {intuitive['objective_mm']:9.4f} mm (sum), "
+            f"area fraction {intuitive['area_fraction']:.3f}"
+        )
+        print(
+            f"  optimised design  {record['objective_mm']:9.4f} mm (sum), "
+            f"area fraction {record['area_fraction']:.3f}"
+        )
         print(f"  improvement       {record['improvement_percent']:+9.2f} %")
         conf = record.get("conforming", {})
         if "error" in conf:
             print(f"  conforming mesh   not checked: {conf['error']}")
         elif conf:
-            print(f"  conforming mesh   {conf['objective_mm']:9.4f} mm "
-                  f"({conf['difference_percent']:+.2f} % vs the optimiser's value)")
+            print(
+                f"  conforming mesh   {conf['objective_mm']:9.4f} mm "
+                f"({conf['difference_percent']:+.2f} % vs the optimiser's value)"
+            )
         print(f"  {record['iterations']} iterations ({record['reason']}); files in {args.out}")
     return record

@@ -124,9 +124,7 @@ class Grid:
             object.__setattr__(self, name, c)
 
     @classmethod
-    def over(
-        cls, xmin: float, xmax: float, ymin: float, ymax: float, nx: int, ny: int
-    ) -> Grid:
+    def over(cls, xmin: float, xmax: float, ymin: float, ymax: float, nx: int, ny: int) -> Grid:
         """Grid of ``nx`` x ``ny`` nodes spanning the rectangle [xmin, xmax] x [ymin, ymax].
 
         Args:
@@ -514,8 +512,12 @@ def eno2_differences(
 
 
 def normal_speed(
-    phi: np.ndarray, grid: Grid, ux: np.ndarray | float, uy: np.ndarray | float,
-    *, upwind: bool = True,
+    phi: np.ndarray,
+    grid: Grid,
+    ux: np.ndarray | float,
+    uy: np.ndarray | float,
+    *,
+    upwind: bool = True,
 ) -> np.ndarray:
     """Normal speed ``V_n = u . n`` of a velocity field, ``n = -grad phi / |grad phi|``.
 
@@ -702,8 +704,15 @@ def _gradient_distance(phi: np.ndarray, grid: Grid, nodes: np.ndarray) -> np.nda
     # at an edge the missing neighbour repeats the node: use the one-sided difference
     gx = np.where((ixp > ix) & (ixm < ix), 0.5 * (e + w), e + w) / grid.dx
     gy = np.where((iyp > iy) & (iym < iy), 0.5 * (n + s), n + s) / grid.dy
-    g = np.maximum.reduce([np.hypot(gx, gy), np.abs(e) / grid.dx, np.abs(w) / grid.dx,
-                           np.abs(n) / grid.dy, np.abs(s) / grid.dy])
+    g = np.maximum.reduce(
+        [
+            np.hypot(gx, gy),
+            np.abs(e) / grid.dx,
+            np.abs(w) / grid.dx,
+            np.abs(n) / grid.dy,
+            np.abs(s) / grid.dy,
+        ]
+    )
     return np.abs(p) / np.maximum(g, 1e-300)
 
 
@@ -769,8 +778,7 @@ def reinitialize(
             d_seed = _contour_distance(phi, grid, nodes)
         speed = np.ones(phi.size)
         speed[nodes] = d_lin / np.maximum(d_seed, 1e-300)
-        d = skfmm.travel_time(phi, speed.reshape(phi.shape), dx=dx, order=order,
-                              narrow=narrow)
+        d = skfmm.travel_time(phi, speed.reshape(phi.shape), dx=dx, order=order, narrow=narrow)
     mask = np.ma.getmaskarray(d) if np.ma.isMaskedArray(d) else None
     d = np.abs(np.asarray(np.ma.getdata(d), dtype=float))
     inside = phi > 0
@@ -859,8 +867,9 @@ def heaviside(phi: np.ndarray, eps: float) -> np.ndarray:
     """
     eps = _check_eps(eps)
     t = np.clip(np.asarray(phi, dtype=float) / eps, -1.0, 1.0)
-    return np.where(t <= -1.0, 0.0, np.where(t >= 1.0, 1.0,
-                                             0.5 * (1.0 + t + np.sin(np.pi * t) / np.pi)))
+    return np.where(
+        t <= -1.0, 0.0, np.where(t >= 1.0, 1.0, 0.5 * (1.0 + t + np.sin(np.pi * t) / np.pi))
+    )
 
 
 def heaviside_derivative(phi: np.ndarray, eps: float) -> np.ndarray:
@@ -1077,9 +1086,7 @@ def holes(
     return -circles(grid, np.array(cs), radius)
 
 
-def half_plane(
-    grid: Grid, point: Sequence[float], direction: Sequence[float]
-) -> np.ndarray:
+def half_plane(grid: Grid, point: Sequence[float], direction: Sequence[float]) -> np.ndarray:
     """Signed distance of the half plane ``{(X - point) . T < 0}`` behind ``point``.
 
     Case I's intuitive design is ``half_plane(grid, (0, 0), (1, 0))`` (electrode on X < 0);
@@ -1137,7 +1144,11 @@ def from_polygons(grid: Grid, polygons: Sequence[np.ndarray]) -> np.ndarray:
 
 
 def _bilinear(
-    xs: np.ndarray, ys: np.ndarray, v: np.ndarray, xq: np.ndarray, yq: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    v: np.ndarray,
+    xq: np.ndarray,
+    yq: np.ndarray,
     clamp: bool,
 ) -> np.ndarray:
     """Bilinear interpolation of ``v (len(ys), len(xs))`` on uniform axes at the outer product
@@ -1238,8 +1249,10 @@ def from_image(
     xmin, xmax, ymin, ymax = grid.extent
     # average over one grid cell first, so that a sharp black-and-white edge is located to a
     # fraction of a cell (box average = covered fraction, linear in the edge offset)
-    size = (max(1, int(round(grid.dy * hgt / (ymax - ymin)))),
-            max(1, int(round(grid.dx * wid / (xmax - xmin)))))
+    size = (
+        max(1, int(round(grid.dy * hgt / (ymax - ymin)))),
+        max(1, int(round(grid.dx * wid / (xmax - xmin)))),
+    )
     if size != (1, 1):
         from scipy import ndimage
 
@@ -1323,11 +1336,9 @@ def load_npz(path: str | os.PathLike) -> tuple[Grid, np.ndarray]:
         if problem is not None:
             raise fail(problem)
     if phi.ndim != 2 or phi.shape != (y.size, x.size):
-        raise fail(f"'phi' has shape {phi.shape}, expected (len(y), len(x)) = "
-                   f"{(y.size, x.size)}")
+        raise fail(f"'phi' has shape {phi.shape}, expected (len(y), len(x)) = {(y.size, x.size)}")
     if not np.all(np.isfinite(phi)):
-        raise fail(f"'phi' contains {int(np.count_nonzero(~np.isfinite(phi)))} "
-                   "non-finite value(s)")
+        raise fail(f"'phi' contains {int(np.count_nonzero(~np.isfinite(phi)))} non-finite value(s)")
     return Grid(x, y), phi
 
 
@@ -1431,8 +1442,12 @@ def _main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--substeps", type=int, default=5, help="HJ sub-steps (default 5)")
     ap.add_argument("--repeats", type=int, default=50, help="timed repetitions (default 50)")
     ap.add_argument("--no-reinit", action="store_true", help="skip the reinitialisation")
-    ap.add_argument("--band", type=float, default=None,
-                    help="narrow-band half width for the reinitialisation, in grid spacings")
+    ap.add_argument(
+        "--band",
+        type=float,
+        default=None,
+        help="narrow-band half width for the reinitialisation, in grid spacings",
+    )
     args = ap.parse_args(argv)
     band = None if args.band is None else args.band * 0.04 / (args.n - 1)
     res = benchmark(args.n, args.substeps, args.repeats, not args.no_reinit, band)

@@ -72,6 +72,8 @@ SERIAL_SOLVER = {
     "mat_cholmod_nmethods": 3,
 }
 PARALLEL_SOLVER = {"pc_type": "python", "pc_python_type": schur.PYTHON_TYPE}
+# the spellings of a true boolean option that PETSc accepts (case-insensitive)
+PETSC_TRUE = ("1", "true", "yes", "on")
 
 
 def default_petsc_options(comm: MPI.Comm, cfg: Config) -> dict:
@@ -84,10 +86,10 @@ def default_petsc_options(comm: MPI.Comm, cfg: Config) -> dict:
         key in cfg.petsc_options or opts.hasName(cfg.petsc_prefix + key)
         for key in ("pc_type", "pc_factor_mat_solver_type")
     )
-    condensed = cfg.degree == 1 and str(cfg.petsc_options.get("condense", True)).lower() in (
-        "1", "true", "yes", "on"
-    )
-    if condensed and not chosen:
+    # the ``condense`` switch as the state will read it: the command line over the config
+    in_config = str(cfg.petsc_options.get("condense", STATE_OPTIONS["condense"]))
+    condense = opts.getBool(cfg.petsc_prefix + "condense", in_config.lower() in PETSC_TRUE)
+    if cfg.degree == 1 and condense and not chosen:
         serial = comm.size == 1 and PETSc.Sys.hasExternalPackage("suitesparse")
         defaults.update(SERIAL_SOLVER if serial else PARALLEL_SOLVER)
     return defaults
@@ -279,15 +281,11 @@ class _CondensationArrays:
             index[pos] = np.arange(pos.size)
             return pos, values, mat, index, csr[:2]
 
-        uu, self.s_values, self.S, s_index, self.s_pattern = block(
-            ~row_l & ~col_l, u.size, u.size
-        )
+        uu, self.s_values, self.S, s_index, self.s_pattern = block(~row_l & ~col_l, u.size, u.size)
         _, self.kul, self.Kul, ul_index, _ = block(~row_l & col_l, u.size, lam.size)
         _, self.klu, self.Klu, lu_index, pattern = block(row_l & ~col_l, lam.size, u.size)
         self.b = np.zeros(self.klu.size)
-        self.B = PETSc.Mat().createAIJWithArrays(
-            (lam.size, u.size), (*pattern, self.b), comm=comm
-        )
+        self.B = PETSc.Mat().createAIJWithArrays((lam.size, u.size), (*pattern, self.b), comm=comm)
         self.dinv = self.Kul.createVecRight()
         ll = np.flatnonzero(row_l & col_l)
         if ll.size != lam.size or not np.array_equal(rows[ll], cols[ll]):
@@ -896,8 +894,14 @@ class MembraneState:
                 self._chi_design: np.ndarray | None = None
                 chi_mean = self.chi_cells
             state_energy = forms.gibbs_energy(
-                F, cfg.material, cfg.constants, cfg.permittivity, self.E, chi_mean,
-                cfg.thickness, ufl.dx(metadata={"quadrature_degree": 0}),
+                F,
+                cfg.material,
+                cfg.constants,
+                cfg.permittivity,
+                self.E,
+                chi_mean,
+                cfg.thickness,
+                ufl.dx(metadata={"quadrature_degree": 0}),
             )
         self.energy_form = fem.form(state_energy, jit_params=JIT_OPTIONS)
         R = ufl.derivative(state_energy, self.w, ufl.TestFunction(self.W))
@@ -1120,9 +1124,7 @@ class MembraneState:
         # carries the Dirichlet values, as every Newton iterate here does (the tangent has
         # identity rows there). Skipping it then saves a tangent kernel per boundary cell.
         if not self._bcs_hold(x):
-            dolfinx.fem.petsc.apply_lifting(
-                b, [self.jacobian_form], [self.bcs], x0=[x], scale=-1.0
-            )
+            dolfinx.fem.petsc.apply_lifting(b, [self.jacobian_form], [self.bcs], x0=[x], scale=-1.0)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
 
@@ -1130,9 +1132,7 @@ class MembraneState:
         if x.handle != self.w.vector.handle:
             x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
             x.copy(self.w.vector)
-            self.w.vector.ghostUpdate(
-                addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD
-            )
+            self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         lag = self._option("lag_rtol") if snes is not None else 0.0
         if lag > 0 and self.tangent_distance() <= lag:
             # chord step: A and its factorisation stay those of the nearby state
@@ -1252,9 +1252,7 @@ class MembraneState:
         self.total_snes_iterations += its
         if ok:
             self.x.copy(self.w.vector)
-            self.w.vector.ghostUpdate(
-                addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD
-            )
+            self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         return ok, its, reason
 
     def _newton_krylov_step(self, r: PETSc.Vec, step: PETSc.Vec) -> bool:

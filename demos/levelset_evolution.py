@@ -44,8 +44,9 @@ from dea_fenicsx import levelset as ls  # noqa: E402
 
 plt = _common.pyplot()
 # the level set is replicated: every rank computes the same, rank 0 writes
-args = _common.parse(_common.parser("Level-set evolution: holes that merge and close"),
-                     "levelset_evolution")
+args = _common.parse(
+    _common.parser("Level-set evolution: holes that merge and close"), "levelset_evolution"
+)
 out = args.out
 grid = ls.Grid.square(0.02, 41 if args.small else 81)  # 1 or 0.5 mm spacing
 phi0 = ls.holes(grid, 5, 5, 0.0022)  # 25 holes of 2.2 mm radius
@@ -58,13 +59,13 @@ say(grid, "electrode area fraction", ls.exact_area(phi0, grid) / grid.total_area
 # reinitialisation. We record the area fraction and the number of holes
 # (connected components of `phi <= 0`, counted with `scipy.ndimage.label`).
 
+
 # %%
 def run(phi, vn, iterations, substeps=4):
     history, frames = [], [phi]
     for _ in range(iterations):
         phi = ls.reinitialize(ls.evolve(phi, vn, grid, steps=substeps), grid)
-        history.append((ls.exact_area(phi, grid) / grid.total_area,
-                        ndimage.label(phi <= 0)[1]))
+        history.append((ls.exact_area(phi, grid) / grid.total_area, ndimage.label(phi <= 0)[1]))
         frames.append(phi)
     return frames, np.array(history)
 
@@ -81,6 +82,7 @@ say("closing: holes per iteration", close_hist[:, 1].astype(int).tolist())
 # ## Snapshots
 # Electrode in black (as it would be painted), the zero contour in orange.
 
+
 # %%
 def show(frames, title, path):
     picks = [0, len(frames) // 3, 2 * len(frames) // 3, len(frames) - 1]
@@ -89,8 +91,14 @@ def show(frames, title, path):
     fine = ls.Grid.square(0.02, 401)  # render the bilinear interpolant, not the nodes
     for ax, k in zip(axes, picks, strict=True):
         phi = frames[k]
-        ax.imshow(ls.resample(grid, phi, fine) > 0, origin="lower", extent=ext, cmap="Greys",
-                  vmin=0, vmax=1)
+        ax.imshow(
+            ls.resample(grid, phi, fine) > 0,
+            origin="lower",
+            extent=ext,
+            cmap="Greys",
+            vmin=0,
+            vmax=1,
+        )
         for ring in ls.contours(phi, grid):
             ax.plot(ring[:, 0] * 1e3, ring[:, 1] * 1e3, color="tab:orange", lw=0.8)
         ax.set_title(f"iteration {k}: {ndimage.label(phi <= 0)[1]} holes")
@@ -108,6 +116,7 @@ if COMM.rank == 0:
 
 # %% [markdown]
 # ## Area fraction and number of holes
+
 
 # %%
 def plot_history(path):

@@ -79,8 +79,13 @@ def test_taylor_area_and_lagrangian_gradient():
     _, rate1 = _rates(L, g, phi, _perturbation(problem.grid, 2), [0.08, 0.04, 0.02, 0.01])
     assert np.all(rate1 > 1.9), rate1
     area = lambda p: levelset.smoothed_area(p, problem.grid, problem.cfg.smoothing)  # noqa: E731
-    _, rate_area = _rates(area, gA * problem.cfg.side**2, phi, _perturbation(problem.grid, 3),
-                          [0.01, 0.005, 0.0025, 0.00125])
+    _, rate_area = _rates(
+        area,
+        gA * problem.cfg.side**2,
+        phi,
+        _perturbation(problem.grid, 3),
+        [0.01, 0.005, 0.0025, 0.00125],
+    )
     assert np.all(rate_area > 1.9), rate_area
 
 

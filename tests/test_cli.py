@@ -104,7 +104,7 @@ def test_bad_config_key_is_named(tmp_path, capsys):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(
         'name = "x"\n[material]\nshear_modulus_kPa = -3\n'
-        '[[targets]]\npoint_mm = [0, 0]\ndirection = [1, 0]\n'
+        "[[targets]]\npoint_mm = [0, 0]\ndirection = [1, 0]\n"
     )
     assert main(["solve", str(cfg)]) == 2
     assert "material.shear_modulus_kPa" in capsys.readouterr().err

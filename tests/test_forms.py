@@ -52,10 +52,14 @@ def _closed_form_tangent(F, E):
     I1bar = np.trace(F.T @ F) / J ** (2 / 3)
     d = np.eye(3)
     e = 0.5 * EPS * J * E**2 * F[2, 2] ** -2
-    C = MU / J ** (2 / 3) * (
-        -2 / 3 * np.einsum("lk,ij->ijkl", Fi, F)
-        + np.einsum("ik,jl->ijkl", d, d)
-        - 2 / 3 * np.einsum("kl,ji->ijkl", F, Fi)
+    C = (
+        MU
+        / J ** (2 / 3)
+        * (
+            -2 / 3 * np.einsum("lk,ij->ijkl", Fi, F)
+            + np.einsum("ik,jl->ijkl", d, d)
+            - 2 / 3 * np.einsum("kl,ji->ijkl", F, Fi)
+        )
     )
     C += (2 / 9 * MU * I1bar + KAPPA * J * (2 * J - 1) - e) * np.einsum("lk,ji->ijkl", Fi, Fi)
     C += (1 / 3 * MU * I1bar - KAPPA * J * (J - 1) + e) * np.einsum("jk,li->ijkl", Fi, Fi)
@@ -108,10 +112,14 @@ def test_tangent_is_derivative_of_stress_by_differences(cell_mesh, material):
     for k, m in [(0, 1), (2, 2), (1, 0)]:
         dF = np.zeros((3, 3))
         dF[k, m] = h
-        sp = _evaluate(cell_mesh, forms.nominal_stress(fem.Constant(cell_mesh, F + dF), material,
-                                                       consts, EPS, E, 1.0))
-        sm = _evaluate(cell_mesh, forms.nominal_stress(fem.Constant(cell_mesh, F - dF), material,
-                                                       consts, EPS, E, 1.0))
+        sp = _evaluate(
+            cell_mesh,
+            forms.nominal_stress(fem.Constant(cell_mesh, F + dF), material, consts, EPS, E, 1.0),
+        )
+        sm = _evaluate(
+            cell_mesh,
+            forms.nominal_stress(fem.Constant(cell_mesh, F - dF), material, consts, EPS, E, 1.0),
+        )
         fd = (sp - sm) / (2 * h)
         np.testing.assert_allclose(C[:, :, k, m], fd, rtol=1e-6, atol=1e-6 * np.abs(C).max())
 
@@ -164,8 +172,9 @@ def test_assembled_tangent_matches_difference_of_residual():
     w.x.array[np.asarray(m0)] = rng.uniform(0.4, 0.6, len(m0))
     u, lam3 = ufl.split(w)
     F = forms.deformation_gradient(u, lam3)
-    energy = forms.gibbs_energy(F, "neo-hookean", {"mu": 1.0, "kappa": 50.0}, 1.0, 0.7, 1.0,
-                                1.0, ufl.dx)
+    energy = forms.gibbs_energy(
+        F, "neo-hookean", {"mu": 1.0, "kappa": 50.0}, 1.0, 0.7, 1.0, 1.0, ufl.dx
+    )
     R = ufl.derivative(energy, w, ufl.TestFunction(W))
     K = dolfinx.fem.petsc.assemble_matrix(fem.form(ufl.derivative(R, w, ufl.TrialFunction(W))))
     K.assemble()

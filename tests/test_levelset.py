@@ -109,8 +109,9 @@ def test_rigid_rotation_keeps_area(shape, tol):
     phi = ls.circles(g, [c], r)
     if shape == "zalesak":
         w, y0, y1 = 0.002, c[1] - r - 0.001, c[1] + 0.003
-        slot = ls.from_polygons(g, [np.array([[-w / 2, y0], [w / 2, y0], [w / 2, y1],
-                                              [-w / 2, y1]])])
+        slot = ls.from_polygons(
+            g, [np.array([[-w / 2, y0], [w / 2, y0], [w / 2, y1], [-w / 2, y1]])]
+        )
         phi = ls.intersection(phi, ls.complement(slot))
     a0 = ls.exact_area(phi, g)
     ux, uy = -g.Y, g.X
@@ -138,8 +139,9 @@ def test_speed_callable_is_evaluated_at_every_stage(grid):
 
     for rk in (1, 2, 3):
         calls.clear()
-        np.testing.assert_array_equal(ls.hj_step(phi, speed, grid, dt, rk=rk),
-                                      ls.hj_step(phi, vn, grid, dt, rk=rk))
+        np.testing.assert_array_equal(
+            ls.hj_step(phi, speed, grid, dt, rk=rk), ls.hj_step(phi, vn, grid, dt, rk=rk)
+        )
         assert len(calls) == rk
     np.testing.assert_array_equal(calls[0], phi)
 
@@ -274,8 +276,7 @@ def test_exact_area_matches_contours_and_saddles(grid):
     phi = ndimage.gaussian_filter(rng.standard_normal(grid.shape), 2.0)  # many saddles
     rings = ls.contours(phi, grid)
     assert all(np.array_equal(r[0], r[-1]) for r in rings)
-    assert sum(ls._ring_area(r) for r in rings) == pytest.approx(ls.exact_area(phi, grid),
-                                                                  rel=1e-9)
+    assert sum(ls._ring_area(r) for r in rings) == pytest.approx(ls.exact_area(phi, grid), rel=1e-9)
     # a 2 x 2 saddle: both resolutions of the ambiguity
     g = ls.Grid.over(0.0, 1.0, 0.0, 1.0, 2, 2)
     t = 1.0 / 3.0  # crossings at 1/3 from the positive corners (values 1, -2)
@@ -433,8 +434,7 @@ def test_from_image(tmp_path, grid):
     path = tmp_path / "design.png"
     iio.imwrite(path, img)
     phi = ls.from_image(grid, path)
-    assert ls.exact_area(phi, grid) == pytest.approx(np.pi * 0.007**2 + 0.008 * 0.006,
-                                                     rel=0.01)
+    assert ls.exact_area(phi, grid) == pytest.approx(np.pi * 0.007**2 + 0.008 * 0.006, rel=0.01)
     assert phi[np.argmin(np.abs(grid.y - 0.006)), np.argmin(np.abs(grid.x - 0.004))] > 0
     assert components(phi > 0) == 2
     rgba = np.dstack([np.stack([img] * 3, -1), np.full((n, n), 255, np.uint8)])
@@ -448,7 +448,8 @@ def test_from_image(tmp_path, grid):
 def test_half_plane_and_set_operations(grid):
     p = ls.half_plane(grid, (0.005, 0.005), (np.cos(np.pi / 6), np.sin(np.pi / 6)))
     assert p[np.argmin(np.abs(grid.y - 0.005)), np.argmin(np.abs(grid.x - 0.005))] == pytest.approx(
-        0.0, abs=1e-15)
+        0.0, abs=1e-15
+    )
     gy, gx = np.gradient(p, grid.dy, grid.dx)
     np.testing.assert_allclose(np.hypot(gx, gy), 1.0)
     a = ls.circles(grid, [(0.0, 0.0)], 0.005)
@@ -456,17 +457,20 @@ def test_half_plane_and_set_operations(grid):
     assert ls.exact_area(ls.union(a, b), grid) > ls.exact_area(a, grid)
     assert ls.exact_area(ls.intersection(a, b), grid) < ls.exact_area(a, grid)
     assert ls.exact_area(ls.complement(a), grid) == pytest.approx(
-        grid.total_area - ls.exact_area(a, grid), rel=1e-9)
+        grid.total_area - ls.exact_area(a, grid), rel=1e-9
+    )
 
 
 def test_resample(grid):
     lin = 3.0 * grid.X - 2.0 * grid.Y + 0.01
     fine = ls.Grid.over(-0.025, 0.025, -0.02, 0.02, 121, 57)
-    np.testing.assert_allclose(ls.resample(grid, lin, fine), 3.0 * fine.X - 2.0 * fine.Y + 0.01,
-                               atol=1e-14)
+    np.testing.assert_allclose(
+        ls.resample(grid, lin, fine), 3.0 * fine.X - 2.0 * fine.Y + 0.01, atol=1e-14
+    )
     phi = ls.circles(grid, [(0.001, 0.0)], 0.008)
-    back = ls.resample(ls.Grid.square(H0, 161), ls.resample(grid, phi, ls.Grid.square(H0, 161)),
-                       grid)
+    back = ls.resample(
+        ls.Grid.square(H0, 161), ls.resample(grid, phi, ls.Grid.square(H0, 161)), grid
+    )
     np.testing.assert_allclose(back, phi, atol=1e-15)
 
 
@@ -531,7 +535,7 @@ def test_npz_bad_files(tmp_path, case, match):
     elif case == "decreasing":
         _write(path, x=x[::-1], y=y, phi=phi)
     elif case == "nonuniform":
-        _write(path, x=x ** 3, y=y, phi=phi)
+        _write(path, x=x**3, y=y, phi=phi)
     elif case == "short":
         _write(path, x=x, y=y[:1], phi=phi[:1])
     elif case == "complex":

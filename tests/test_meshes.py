@@ -143,8 +143,7 @@ TARGETS = ((0.0, 0.0), (0.005, 0.003), (HALF, 0.0), (-0.0131, 0.0171), (-HALF, -
 @pytest.mark.mpi
 @pytest.mark.parametrize("cell_type", ["triangle", "quadrilateral"])
 def test_targets_are_vertices(cell_type):
-    params = MembraneMeshParams(n=16, cell_type=cell_type, targets=TARGETS,
-                                target_refinement=0.5)
+    params = MembraneMeshParams(n=16, cell_type=cell_type, targets=TARGETS, target_refinement=0.5)
     data = square_membrane(COMM, params)
     for p in TARGETS:
         assert is_vertex(data, p), p
@@ -158,8 +157,10 @@ def test_target_refinement_gives_smaller_cells_near_targets():
     target = (0.005, -0.004)
     radius = 0.003
     coarse = square_membrane(COMM, MembraneMeshParams(n=20, targets=(target,)))
-    fine = square_membrane(COMM, MembraneMeshParams(
-        n=20, targets=(target,), target_refinement=0.2, target_radius=radius))
+    fine = square_membrane(
+        COMM,
+        MembraneMeshParams(n=20, targets=(target,), target_refinement=0.2, target_radius=radius),
+    )
 
     def near(mid):
         return np.linalg.norm(mid - np.asarray(target), axis=1) < radius
@@ -178,8 +179,10 @@ def test_target_refinement_gives_smaller_cells_near_targets():
 @pytest.mark.mpi
 def test_boundary_refinement_along_polyline():
     line = np.array([[-0.01, -0.015], [-0.01, 0.015], [0.012, 0.015]])
-    data = square_membrane(COMM, MembraneMeshParams(
-        n=20, boundary=(line,), boundary_refinement=0.25, boundary_width=0.001))
+    data = square_membrane(
+        COMM,
+        MembraneMeshParams(n=20, boundary=(line,), boundary_refinement=0.25, boundary_width=0.001),
+    )
 
     def distance(mid):
         d = np.full(len(mid), np.inf)
@@ -196,25 +199,35 @@ def test_boundary_refinement_along_polyline():
 
 
 def test_structured_checks_targets():
-    ok = square_membrane(COMM, MembraneMeshParams(n=8, structured=True,
-                                                  targets=((0.0, 0.0), (0.01, -0.005))))
+    ok = square_membrane(
+        COMM, MembraneMeshParams(n=8, structured=True, targets=((0.0, 0.0), (0.01, -0.005)))
+    )
     assert is_vertex(ok, (0.01, -0.005))
     with pytest.raises(ValueError, match="not a vertex"):
         square_membrane(COMM, MembraneMeshParams(n=8, structured=True, targets=((0.001, 0.0),)))
     with pytest.raises(ValueError, match="refined"):
-        square_membrane(COMM, MembraneMeshParams(n=8, structured=True, targets=((0.0, 0.0),),
-                                                 target_refinement=0.5))
+        square_membrane(
+            COMM,
+            MembraneMeshParams(n=8, structured=True, targets=((0.0, 0.0),), target_refinement=0.5),
+        )
 
 
 def test_params_validation_and_hashing():
     p = MembraneMeshParams(targets=np.array([[0.0, 0.0]]), boundary=(np.zeros((3, 2)),))
     assert p.targets == ((0.0, 0.0),)
     assert p == MembraneMeshParams(targets=((0.0, 0.0),), boundary=(np.zeros((3, 2)),))
-    assert hash(p) == hash(MembraneMeshParams(targets=((0.0, 0.0),),
-                                              boundary=(((0, 0), (0, 0), (0, 0)),)))
+    assert hash(p) == hash(
+        MembraneMeshParams(targets=((0.0, 0.0),), boundary=(((0, 0), (0, 0), (0, 0)),))
+    )
     assert p.size == pytest.approx(0.001)
-    for bad in ({"cell_type": "hexagon"}, {"n": 0}, {"diagonal": "up"}, {"degree": 3},
-                {"targets": ((0.03, 0.0),)}, {"target_refinement": 0.0}):
+    for bad in (
+        {"cell_type": "hexagon"},
+        {"n": 0},
+        {"diagonal": "up"},
+        {"degree": 3},
+        {"targets": ((0.03, 0.0),)},
+        {"target_refinement": 0.0},
+    ):
         with pytest.raises(ValueError):
             MembraneMeshParams(**bad)
 
@@ -271,8 +284,12 @@ def test_conforming_clips_contours_and_thins_points():
     # sampled 4000 times, far denser than h/4, so most points are dropped
     theta = np.linspace(0.0, 2 * np.pi, 4001)
     contour = np.column_stack([HALF + 0.008 * np.cos(theta), 0.008 * np.sin(theta)])
-    data = conforming_membrane(COMM, MembraneMeshParams(n=20), [contour],
-                               lambda x: np.hypot(x[:, 0] - HALF, x[:, 1]) < 0.008)
+    data = conforming_membrane(
+        COMM,
+        MembraneMeshParams(n=20),
+        [contour],
+        lambda x: np.hypot(x[:, 0] - HALF, x[:, 1]) < 0.008,
+    )
     assert area(data, "electrode") == pytest.approx(0.5 * np.pi * 0.008**2, rel=5e-3)
     assert area(data) == pytest.approx(L**2, rel=1e-12)
     assert frame_length(data) == pytest.approx(4 * L, rel=1e-12)
@@ -283,46 +300,50 @@ def test_conforming_sliver_along_the_frame():
     """A level-set contour (from an optimised Case I design, mm) of a sliver on the frame
     whose boundary passes 0.03 mm from the frame: snapping that point onto the frame made
     the polygon touch itself and gmsh refused the curve loop."""
-    sliver = 1e-3 * np.array([
-        [13.348, -20.0],
-        [13.5, -20.0],
-        [14.0, -20.0],
-        [14.5, -20.0],
-        [15.0, -20.0],
-        [15.5, -20.0],
-        [16.0, -20.0],
-        [16.5, -20.0],
-        [17.0, -20.0],
-        [17.5, -20.0],
-        [18.0, -20.0],
-        [18.5, -20.0],
-        [19.0, -20.0],
-        [19.5, -20.0],
-        [20.0, -20.0],
-        [20.0, -19.5],
-        [20.0, -19.0],
-        [20.0, -18.622],
-        [19.5, -18.982],
-        [19.475, -19.0],
-        [19.0, -19.32],
-        [18.605, -19.5],
-        [18.5, -19.543],
-        [18.0, -19.72],
-        [17.5, -19.968],
-        [17.0, -19.783],
-        [16.5, -19.652],
-        [16.006, -19.5],
-        [16.0, -19.498],
-        [15.5, -19.275],
-        [15.0, -19.29],
-        [14.5, -19.3],
-        [14.099, -19.5],
-        [14.0, -19.554],
-        [13.5, -19.854],
-        [13.348, -20.0],
-    ])
+    sliver = 1e-3 * np.array(
+        [
+            [13.348, -20.0],
+            [13.5, -20.0],
+            [14.0, -20.0],
+            [14.5, -20.0],
+            [15.0, -20.0],
+            [15.5, -20.0],
+            [16.0, -20.0],
+            [16.5, -20.0],
+            [17.0, -20.0],
+            [17.5, -20.0],
+            [18.0, -20.0],
+            [18.5, -20.0],
+            [19.0, -20.0],
+            [19.5, -20.0],
+            [20.0, -20.0],
+            [20.0, -19.5],
+            [20.0, -19.0],
+            [20.0, -18.622],
+            [19.5, -18.982],
+            [19.475, -19.0],
+            [19.0, -19.32],
+            [18.605, -19.5],
+            [18.5, -19.543],
+            [18.0, -19.72],
+            [17.5, -19.968],
+            [17.0, -19.783],
+            [16.5, -19.652],
+            [16.006, -19.5],
+            [16.0, -19.498],
+            [15.5, -19.275],
+            [15.0, -19.29],
+            [14.5, -19.3],
+            [14.099, -19.5],
+            [14.0, -19.554],
+            [13.5, -19.854],
+            [13.348, -20.0],
+        ]
+    )
     data = conforming_membrane(
-        COMM, MembraneMeshParams(n=40, boundary_refinement=0.5), [sliver],
+        COMM,
+        MembraneMeshParams(n=40, boundary_refinement=0.5),
+        [sliver],
         lambda p: np.zeros(len(p), bool),
     )
     assert area(data) == pytest.approx(L**2, rel=1e-12)
@@ -331,8 +352,12 @@ def test_conforming_sliver_along_the_frame():
 def test_conforming_quadrilaterals_and_holes():
     # an annulus electrode: outer and inner contours, classified by `inside`
     ring = [DISK, 0.5 * DISK]
-    data = conforming_membrane(COMM, MembraneMeshParams(n=20, cell_type="quadrilateral"), ring,
-                               lambda x: np.abs(np.hypot(x[:, 0], x[:, 1]) - 0.0075) < 0.0025)
+    data = conforming_membrane(
+        COMM,
+        MembraneMeshParams(n=20, cell_type="quadrilateral"),
+        ring,
+        lambda x: np.abs(np.hypot(x[:, 0], x[:, 1]) - 0.0075) < 0.0025,
+    )
     assert data.mesh.topology.cell_type.name == "quadrilateral"
     assert area(data, "electrode") == pytest.approx(0.75 * DISK_AREA, rel=5e-3)
     assert area(data, "passive") == pytest.approx(L**2 - 0.75 * DISK_AREA, rel=5e-3)
@@ -351,9 +376,9 @@ def test_names_lookup_in_parallel(disk_mesh):
     assert n_el > 0 and n_pa > 0
     assert n_el + n_pa == data.num_cells
     assert len(data.cells("electrode")) >= len(data.cells("electrode", owned_only=True))
-    assert data.cell_tags.values[np.isin(data.cell_tags.indices,
-                                         data.cells("electrode"))].tolist() == \
-        [data.tag("electrode")] * len(data.cells("electrode"))
+    assert data.cell_tags.values[
+        np.isin(data.cell_tags.indices, data.cells("electrode"))
+    ].tolist() == [data.tag("electrode")] * len(data.cells("electrode"))
     with pytest.raises(KeyError, match="membrane"):
         data.cells("membrane")
     with pytest.raises(ValueError, match="dimension"):

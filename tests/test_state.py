@@ -452,3 +452,34 @@ def test_condensation_on_the_arrays_equals_submatrices():
         exact = mine is not cpc.S
         assert diff.norm() <= (0.0 if exact else 1e-14 * theirs.norm()) and theirs.norm() > 0
     assert np.array_equal(cpc.dinv.getArray(), ref.dinv.getArray())
+
+
+@pytest.mark.mpi
+def test_default_petsc_options_follow_the_condense_switch():
+    """The condensed solve's defaults (CHOLMOD on one rank, the subdomain Cholesky on
+    several) apply when ``condense`` is on, from the config or the command line, and no
+    linear solver is chosen."""
+    from petsc4py import PETSc
+
+    from dea_fenicsx.state import PARALLEL_SOLVER, SERIAL_SOLVER, default_petsc_options
+
+    comm = MPI.COMM_WORLD
+    solver = SERIAL_SOLVER if comm.size == 1 else PARALLEL_SOLVER
+    cfg = config.load("case1")
+
+    def pc_type(petsc: dict) -> str:
+        options = default_petsc_options(comm, config.replace(cfg, petsc_options=petsc))
+        return options["pc_type"]
+
+    assert pc_type({}) == solver["pc_type"]
+    assert pc_type({"condense": "false"}) == "lu"
+    assert pc_type({"condense": True, "pc_type": "cholesky"}) == "lu"  # chosen: left alone
+    opts = PETSc.Options()
+    key = cfg.petsc_prefix + "condense"
+    try:
+        opts[key] = "no"  # the command line wins over the config
+        assert pc_type({"condense": True}) == "lu"
+        opts[key] = "on"
+        assert pc_type({"condense": "false"}) == solver["pc_type"]
+    finally:
+        opts.delValue(key)
