@@ -246,6 +246,23 @@ class FactorisedPC:
         self.ksp.getPC().applyTranspose(x, y)
 
 
+def _condense_cells(c, values: np.ndarray, q_ul: np.ndarray, q_lu: np.ndarray) -> None:
+    """Run the C condensation loop (``clib.condense_cells``) of ``_CondensationArrays`` or
+    ``_CellCondensation`` ``c`` on the tangent's ``values``: ``S``, ``K_ul``, ``K_lu``,
+    ``D^-1 K_lu`` and ``D^-1`` into ``c``'s arrays (``q_ul``/``q_lu``: where the blocks'
+    entries go in them)."""
+    dinv = c.dinv.getArray()
+    library().condense_cells(
+        c._uu.size, pointer(c._uu, "int32_t*"), c._ll.size, c._m,
+        pointer(values, "double*"), pointer(c._ll, "int32_t*"),
+        pointer(c._p_ul, "int32_t*"), pointer(c._p_lu, "int32_t*"),
+        pointer(c._spos, "int32_t*"), pointer(q_ul, "int32_t*"),
+        pointer(q_lu, "int32_t*"), pointer(c.s_values, "double*"),
+        pointer(c.kul, "double*"), pointer(c.klu, "double*"),
+        pointer(c.b, "double*"), pointer(dinv, "double*"),
+    )  # fmt: skip
+
+
 class _CondensationArrays:
     """The condensation of lambda3 on one rank, from the tangent's CSR values by positions
     found once (a C loop over the lambda3 dofs, ``clib.condense_cells``): the Schur
@@ -312,17 +329,7 @@ class _CondensationArrays:
 
     def update(self) -> None:
         """``S`` and the blocks for the tangent's current values."""
-        a = self.csr.data
-        dinv = self.dinv.getArray()
-        library().condense_cells(
-            self._uu.size, pointer(self._uu, "int32_t*"), self._ll.size, self._m,
-            pointer(a, "double*"), pointer(self._ll, "int32_t*"),
-            pointer(self._p_ul, "int32_t*"), pointer(self._p_lu, "int32_t*"),
-            pointer(self._spos, "int32_t*"), pointer(self._q_ul, "int32_t*"),
-            pointer(self._q_lu, "int32_t*"), pointer(self.s_values, "double*"),
-            pointer(self.kul, "double*"), pointer(self.klu, "double*"),
-            pointer(self.b, "double*"), pointer(dinv, "double*"),
-        )  # fmt: skip
+        _condense_cells(self, self.csr.data, self._q_ul, self._q_lu)
         for mat in (self.S, self.Kul, self.Klu, self.B):
             mat.assemble()  # marks the new values
 
@@ -405,16 +412,7 @@ class _CellCondensation:
 
     def update(self) -> None:
         """``S`` and the blocks for the tangent's current values."""
-        dinv = self.dinv.getArray()
-        library().condense_cells(
-            self._uu.size, pointer(self._uu, "int32_t*"), self._ll.size, self._m,
-            pointer(self.coo.values, "double*"), pointer(self._ll, "int32_t*"),
-            pointer(self._p_ul, "int32_t*"), pointer(self._p_lu, "int32_t*"),
-            pointer(self._spos, "int32_t*"), pointer(self._q, "int32_t*"),
-            pointer(self._q, "int32_t*"), pointer(self.s_values, "double*"),
-            pointer(self.kul, "double*"), pointer(self.klu, "double*"),
-            pointer(self.b, "double*"), pointer(dinv, "double*"),
-        )  # fmt: skip
+        _condense_cells(self, self.coo.values, self._q, self._q)
         set_coo_values(self.S, self.s_values)
         set_coo_values(self.Kul, self.kul)
         set_coo_values(self.Klu, self.klu)

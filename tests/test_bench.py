@@ -56,20 +56,7 @@ def test_bench_record_structure():
 
 def test_bench_cli_json(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    args = [
-        "bench",
-        "--mesh",
-        "6",
-        "8",
-        "--grid",
-        "41",
-        "--iterations",
-        "1",
-        "--warmup",
-        "0",
-        "--json",
-        str(out),
-    ]
+    args = "bench --mesh 6 8 --grid 41 --iterations 1 --warmup 0 --json".split() + [str(out)]
     assert main(args) == 0
     printed = json.loads(capsys.readouterr().out)
     rec = json.loads(out.read_text())
@@ -87,24 +74,8 @@ def test_bench_rejects_bad_arguments(capsys):
 
 def test_bench_diagonal_and_serial_solver(capsys):
     """``--diagonal right`` halves the cells; the record names the linear solver it used."""
-    assert (
-        main(
-            [
-                "bench",
-                "--mesh",
-                "6",
-                "--grid",
-                "41",
-                "--iterations",
-                "1",
-                "--warmup",
-                "0",
-                "--diagonal",
-                "right",
-            ]
-        )
-        == 0
-    )
+    args = "bench --mesh 6 --grid 41 --iterations 1 --warmup 0 --diagonal right".split()
+    assert main(args) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rec["mesh_diagonal"] == "right" and rec["meshes"][0]["cells"] == 2 * 6 * 6
     if rec["mpi_size"] == 1:
