@@ -1,22 +1,34 @@
 r"""Level-set optimisation of the electrode pattern (paper Section IV, eq. 14-18).
 
 Minimise :math:`J = -\sum_i T_i\cdot(u(p_i) - u_{pre}(p_i))` subject to the state equation
-and :math:`|\Omega| = f|D|`. With the scaled objective :math:`\tilde J = J/|J_0|` and the
-scaled constraint :math:`c = (|\Omega| - f|D|)/|D|`, each iteration
+and :math:`|\Omega| = f|D|` (``area_constraint = "equal"``, eq. 14) or
+:math:`|\Omega| \le f|D|` (``"at-most"``). With the scaled objective :math:`\tilde J = J/|J_0|`
+(:math:`J_0` the intuitive design's) each iteration solves the state for the current level
+set (warm start), evaluates :math:`\tilde J` and its exact grid gradient :math:`g` (adjoint),
+reads off the shape-gradient density :math:`j` on the interface and moves the level set by
+the Hamilton-Jacobi equation with a normal velocity :math:`V_n`.
 
-1. solves the state for the current level set (warm start from the previous iterate),
-2. evaluates :math:`L = \tilde J + \lambda c + \tfrac{\xi}{2} c^2` and its exact grid
-   gradient (adjoint for :math:`\tilde J`, smoothed Heaviside for the area),
-3. rejects the step and retries with half the move if the state failed or :math:`L` rose
-   by more than ``reject_tol``; otherwise updates :math:`\lambda_{k+1} = \lambda_k + \xi_k c_k`,
-   :math:`\xi_{k+1} = \min(\gamma\xi_k, \xi_{max})` (eq. 18),
-4. moves the level set by the Hamilton-Jacobi equation with the normal velocity
-   :math:`V_n = -\partial L/\partial\phi` (a descent direction), extended off the interface,
-   and reinitialises it every ``reinit_every`` iterations.
+``method = "projected"`` (default): a projected gradient flow with an exact multiplier.
+:math:`V_n = -(j + \lambda)` with :math:`\lambda` found each step by a safeguarded secant
+search on the sharp (marching-squares) area of the *advected* level set, so that every
+trial design has area :math:`f|D|` (or at most, with :math:`\lambda \ge 0`), as in the
+classic level-set codes of Allaire et al. The pseudo-time step grows by ``step_growth`` on
+accepted steps and halves on rejected ones; a step is accepted when it gives the Armijo
+decrease :math:`\tilde J_{k+1} - \tilde J_k \le c\,g\cdot(\phi_{k+1}-\phi_k)` (the merit is
+:math:`\tilde J` itself, the area being held). :math:`V_n` is not normalised: it vanishes at
+a KKT point (:math:`j = -\lambda` on the interface), so the boundary motion goes to zero as
+the design converges; ``step_mm`` caps the motion of a single step.
 
-Stops after ``max_iter`` iterations, or once ``min_iter`` are done, the relative change of
-J stayed below ``rel_tol`` over the last 5 iterations and the area fraction is within 1 %
-of f. Every iteration writes a checkpoint atomically; ``resume`` continues from it.
+``method = "augmented-lagrangian"``: the paper's eq. (18), normalised velocity
+:math:`V_n = -(j + \lambda + \xi c)`, :math:`\lambda_{k+1} = \lambda_k + \xi_k c_k`,
+:math:`\xi_{k+1} = \min(\gamma \xi_k, \xi_{max})`, a step rejected when the Lagrangian
+rises by more than ``reject_tol``.
+
+Stops after ``max_iter`` iterations; ``converged`` once ``min_iter`` are done and over the
+last ``stop_window`` iterations J varied by less than ``rel_tol`` (relative) with the area
+within ``area_tol`` of f (at most that much above f in "at-most" mode), or when the
+boundary motion of a step falls below ``step_tol`` grid spacings with the area in its band.
+Every iteration writes a checkpoint atomically; ``resume`` continues from it.
 """
 
 from __future__ import annotations
@@ -44,17 +56,19 @@ HISTORY_FIELDS = (
     "area_fraction",
     "lagrange_multiplier",
     "penalty",
+    "move_mm",
     "snes_iterations",
     "step_s",
 )
-STALL_WINDOW = 5
 CHECKPOINT = "checkpoint.npz"
 #: Reasons after which a resumed run does not iterate again.
-FINAL_REASONS = ("converged", "too many rejected steps")
-
-
+FINAL_REASONS = ("converged", "step below tolerance", "too many rejected steps")
+#: Reasons that count as a converged optimisation.
+CONVERGED_REASONS = ("converged", "step below tolerance")
 #: Settings that may change between a run and its resume (they only decide when to stop).
-RESUMABLE_CHANGES = ("max_iter", "min_iter", "rel_tol")
+RESUMABLE_CHANGES = ("max_iter", "min_iter", "rel_tol", "stop_window", "starts")
+#: Loop-state arrays of a checkpoint (besides the history and the snapshots).
+LOOP_KEYS = ("phi", "lam", "xi", "step", "jref", "rejections")
 
 
 class CheckpointError(ValueError):
@@ -69,6 +83,15 @@ def config_fingerprint(cfg: Config) -> dict:
     return data
 
 
+def area_ok(frac: float, cfg: Config) -> bool:
+    """Whether an area fraction meets the constraint within ``area_tol`` (relative to f)."""
+    opt, f = cfg.optimization, cfg.area_fraction
+    tol = opt.get("area_tol", 0.005) * f
+    if opt.get("area_constraint", "equal") == "at-most":
+        return frac <= f + tol
+    return abs(frac - f) <= tol
+
+
 @dataclass
 class OptimizationResult:
     """What an optimisation returns."""
@@ -80,15 +103,14 @@ class OptimizationResult:
     reason: str = ""
     snapshots: list[np.ndarray] = field(default_factory=list)
     intuitive: dict | None = None
-    rejected: int = 0  # rejected steps (failed state solve, non-finite values, L rose)
+    rejected: int = 0  # rejected steps (failed state solve, non-finite values, no decrease)
     best_iteration: int = -1  # iteration of the best design meeting the area constraint
     best_phi: np.ndarray | None = None
     best_objective_mm: float = -np.inf
 
-    def keep_if_best(self, row: dict, phi: np.ndarray, area_fraction: float) -> None:
-        """Remember ``phi`` if it meets the area within 1 % of f and beats the best so far."""
-        feasible = abs(row["area_fraction"] - area_fraction) <= 0.01 * area_fraction
-        if feasible and row["objective_mm"] > self.best_objective_mm:
+    def keep_if_best(self, row: dict, phi: np.ndarray, cfg: Config) -> None:
+        """Remember ``phi`` if it meets the area constraint and beats the best so far."""
+        if area_ok(row["area_fraction"], cfg) and row["objective_mm"] > self.best_objective_mm:
             self.best_iteration = row["iteration"]
             self.best_phi = phi.copy()
             self.best_objective_mm = row["objective_mm"]
@@ -126,14 +148,36 @@ def initial_design(cfg: Config, grid: levelset.Grid) -> np.ndarray:
     return levelset.circles(grid, centers, radius)
 
 
+def history_header() -> str:
+    """The first line of ``history.csv``."""
+    return ",".join(HISTORY_FIELDS) + "\n"
+
+
+def history_line(row: dict) -> str:
+    """One row of ``history.csv`` (the columns of ``HISTORY_FIELDS``)."""
+    buf = io.StringIO()
+    csv.DictWriter(buf, fieldnames=HISTORY_FIELDS, lineterminator="\n").writerow(
+        {k: row[k] for k in HISTORY_FIELDS}
+    )
+    return buf.getvalue()
+
+
 def history_csv(history: list[dict]) -> str:
     """The history as CSV text (the columns of ``HISTORY_FIELDS``)."""
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=HISTORY_FIELDS, lineterminator="\n")
-    writer.writeheader()
-    for row in history:
-        writer.writerow({k: row[k] for k in HISTORY_FIELDS})
-    return buf.getvalue()
+    return history_header() + "".join(history_line(r) for r in history)
+
+
+@dataclass
+class Iterate:
+    """An accepted design and what the next step is computed from."""
+
+    phi: np.ndarray
+    objective: float  # scaled objective J / |J_ref|
+    constraint: float  # (area - f |D|) / |D| (smoothed area for the augmented Lagrangian)
+    gradient: np.ndarray  # exact grid gradient of the scaled objective
+    density: np.ndarray  # shape-gradient density j / j_0, extended off the interface
+    lam: float
+    xi: float
 
 
 class Optimizer:
@@ -147,26 +191,38 @@ class Optimizer:
         self._writer = checkpoint.BackgroundWriter()
         self.domain_area = self.cfg.side**2
         self.scale: float | None = None
+        self.projected = self.cfg.optimization["method"] == "projected"
+        self.at_most = self.cfg.optimization["area_constraint"] == "at-most"
+        self.searches = 0  # area evaluations of the multiplier searches (for bench)
+        # (scaled objective, smoothed area fraction) of the last accepted iterates: the
+        # non-monotone reference of the projected method's acceptance test
+        self.recent: list[tuple[float, float]] = []
+
+    def area_fraction(self, phi: np.ndarray) -> float:
+        """Sharp (marching-squares) area fraction of a level set: the painted electrode's."""
+        return levelset.exact_area(phi, self.grid) / self.domain_area
 
     def _evaluate(self, phi: np.ndarray, jref: float):
         """Objective (m), area fraction, scaled constraint and the two grid gradients."""
         eps = self.cfg.smoothing
         J = self.problem.state.objective()
-        frac = levelset.smoothed_area(phi, self.grid, eps) / self.domain_area
+        frac = self.area_fraction(phi)
         gJ = self.adjoint.grid_gradient(self.problem.transfer) / jref
         gA = levelset.smoothed_area_gradient(phi, self.grid, eps) / self.domain_area
-        return J, frac, frac - self.cfg.area_fraction, gJ, gA
+        c = frac - self.cfg.area_fraction
+        if not self.projected:
+            c = levelset.smoothed_area(phi, self.grid, eps) / self.domain_area
+            c -= self.cfg.area_fraction
+        return J, frac, c, gJ, gA
 
-    def velocity(self, phi: np.ndarray, gJ: np.ndarray, lam: float, xi: float, c: float):
-        """Normal velocity ``V_n = -(j / j_0 + lam + xi c)``, normalised to ``max |V_n| = 1``.
+    def density(self, phi: np.ndarray, gJ: np.ndarray) -> np.ndarray:
+        """Shape-gradient density of the scaled objective, ``j / j_0``, extended off the
+        interface.
 
-        ``j`` is the shape-gradient density of the scaled objective on the interface, read
-        off the exact grid gradient as ``dJ/dphi_ij / (dA/dphi_ij)`` (the area's density is
-        1) and extended along the normals; ``j_0`` is a fixed scale (95th percentile of
-        ``|j|`` at the first iteration), so that ``lam`` and ``xi`` are dimensionless. The
-        normalisation makes the fastest boundary point move by the step (``move``), also
-        where the sensitivities are small; the step is halved on rejected iterations, which
-        is what slows the motion down near the optimum.
+        ``j`` is read off the exact grid gradient as ``dJ/dphi_ij / (dA/dphi_ij)`` (the
+        area's density is 1) in the interface band and extended along the normals; ``j_0``
+        is a fixed scale (95th percentile of ``|j|`` at the first iteration), so that the
+        multiplier and the penalty are dimensionless.
         """
         dA = levelset.smoothed_area_gradient(phi, self.grid, self.cfg.smoothing)
         band = dA > 0.25 * dA.max()
@@ -175,8 +231,12 @@ class Optimizer:
             # floor: below 1e-3 (0.1 % of J per unit area fraction) there is no usable
             # sensitivity (e.g. an interface band finer than the mesh), and L would be noise
             self.scale = max(float(np.percentile(np.abs(j[band]), 95)), 1e-3)
-        j = levelset.extend_velocity(j / self.scale, phi, self.grid, band=band)
-        vn = -(j + lam + xi * c)
+        return levelset.extend_velocity(j / self.scale, phi, self.grid, band=band)
+
+    def velocity(self, phi: np.ndarray, gJ: np.ndarray, lam: float, xi: float, c: float):
+        """Augmented-Lagrangian normal velocity ``V_n = -(j / j_0 + lam + xi c)``,
+        normalised to ``max |V_n| = 1`` (the fastest boundary point moves by the step)."""
+        vn = -(self.density(phi, gJ) + lam + xi * c)
         vmax = np.abs(vn).max()
         return vn / vmax if vmax > 0 else vn
 
@@ -187,12 +247,155 @@ class Optimizer:
     def move(self, phi: np.ndarray, vn: np.ndarray, step: float) -> np.ndarray:
         """Advance the level set for a pseudo-time ``step``: a point moves by ``|V_n| step``.
 
-        The sub-steps respect the CFL number (``|V_n| <= 1``).
+        The sub-steps respect the CFL number.
         """
         opt = self.cfg.optimization
         h = min(self.grid.dx, self.grid.dy)
-        substeps = max(opt["substeps"], int(np.ceil(step / (opt["cfl"] * h))))
+        vmax = float(np.abs(vn).max())
+        substeps = max(opt["substeps"], int(np.ceil(step * vmax / (opt["cfl"] * h))))
         return levelset.evolve(phi, vn, self.grid, steps=substeps, dt=step / substeps)
+
+    def speed(self, s: np.ndarray) -> np.ndarray:
+        """The projected flow's normal velocity ``-s / (|s| + delta)`` for the density
+        ``s = j / j_0 + lam``.
+
+        Saturated, so that every boundary point with a clear sensitivity moves at about the
+        step (also far from the targets, where ``|j|`` is small: thin features there are
+        cleared instead of frozen), and linear in ``s`` for ``|s| << delta``: the motion
+        vanishes at a KKT point. ``|V_n| < 1``, so the step is the largest motion.
+        """
+        delta = self.cfg.optimization["speed_saturation"]
+        return -s / (np.abs(s) + delta)
+
+    def project(
+        self, phi: np.ndarray, density: np.ndarray, dt: float, lam0: float
+    ) -> tuple[np.ndarray, float, float]:
+        """The step ``V_n = -(density + lam)`` for ``dt`` with the multiplier that holds the area.
+
+        ``lam`` solves ``area(move(phi, V_n(lam))) = f |D|`` (safeguarded secant search,
+        Illinois variant, on a bracket grown from ``lam0``); in "at-most" mode ``lam = 0``
+        whenever the unconstrained step keeps the area at most ``f |D|``, else ``lam > 0``.
+        The area is monotone in ``lam`` (a larger multiplier shrinks the electrode
+        everywhere). If no multiplier reaches f (a step too short to restore the area),
+        the one of the closest area is taken.
+
+        Returns:
+            The moved level set, the multiplier and the largest boundary motion (m).
+        """
+        target = self.cfg.area_fraction
+        tol = 1e-3 * self.cfg.optimization["area_tol"] * target
+
+        def trial(lam: float) -> tuple[np.ndarray, float, float]:
+            vn = self.speed(density + lam)
+            moved = self.move(phi, vn, dt)
+            self.searches += 1
+            return moved, self.area_fraction(moved) - target, dt * float(np.abs(vn).max())
+
+        best = None
+
+        def keep(lam, out):
+            nonlocal best
+            if best is None or abs(out[1]) < abs(best[1][1]):
+                best = (lam, out)
+            return out[1]
+
+        if self.at_most:
+            lam0 = max(lam0, 0.0)
+            a0 = keep(0.0, trial(0.0))
+            if a0 <= 0.0:
+                return best[1][0], 0.0, best[1][2]
+            if lam0 == 0.0:
+                lo, a_lo = 0.0, a0
+            else:
+                lo, a_lo = lam0, keep(lam0, trial(lam0))
+        else:
+            lo, a_lo = lam0, keep(lam0, trial(lam0))
+        if abs(a_lo) <= tol:
+            return best[1][0], best[0], best[1][2]
+        # grow a bracket: the area falls as lam rises
+        width = max(0.5, 0.5 * abs(lo))
+        hi, a_hi = lo, a_lo
+        for _ in range(20):
+            hi = lo + width if a_lo > 0 else lo - width
+            if self.at_most and hi < 0.0:
+                hi = 0.0
+            a_hi = keep(hi, trial(hi))
+            if np.sign(a_hi) != np.sign(a_lo) or abs(a_hi) <= tol:
+                break
+            if self.at_most and hi == 0.0:
+                break
+            lo, a_lo, width = hi, a_hi, 2.0 * width
+        if np.sign(a_hi) == np.sign(a_lo) and abs(a_hi) > tol:
+            lam, out = best  # f cannot be reached by this step: the closest area
+            return out[0], lam, out[2]
+        side = 0
+        for _ in range(40):
+            if abs(best[1][1]) <= tol or abs(hi - lo) <= 1e-12 * max(1.0, abs(lo)):
+                break
+            lam = (lo * a_hi - hi * a_lo) / (a_hi - a_lo)
+            a = keep(lam, trial(lam))
+            if np.sign(a) == np.sign(a_hi):
+                hi, a_hi = lam, a
+                if side == -1:
+                    a_lo *= 0.5
+                side = -1
+            else:
+                lo, a_lo = lam, a
+                if side == 1:
+                    a_hi *= 0.5
+                side = 1
+        lam, out = best
+        return out[0], lam, out[2]
+
+    def trial(
+        self, it: Iterate, step: float, k: int, reinit: bool = True
+    ) -> tuple[np.ndarray, float, float]:
+        """The design to evaluate at iteration ``k`` from the accepted iterate ``it``.
+
+        Returns:
+            The level set (reinitialised every ``reinit_every`` iterations), the multiplier
+            it is recorded with and the largest boundary motion of the step (m).
+        """
+        opt = self.cfg.optimization
+        if self.projected:
+            phi, lam, motion = self.project(it.phi, it.density, step, it.lam)
+        else:
+            vn = -(it.density + it.lam + it.xi * it.constraint)
+            vmax = np.abs(vn).max()
+            vn = vn / vmax if vmax > 0 else vn
+            phi, motion = self.move(it.phi, vn, step), step
+            lam = it.lam + it.xi * it.constraint
+        if k % opt["reinit_every"] == 0 and reinit:
+            phi = levelset.reinitialize(phi, self.grid)
+        return phi, lam, motion
+
+    def accept(
+        self, it: Iterate, phi: np.ndarray, J: float, c: float, jref: float, lam: float
+    ) -> bool:
+        """The acceptance test of a trial design with scaled objective ``J``.
+
+        Projected: Armijo's sufficient decrease of the Lagrangian
+        ``L = J + lam A_s / |D|`` (``lam`` the trial's multiplier, ``A_s`` the smoothed area
+        the densities are taken against): ``L - L_k <= c dL``, with ``dL`` the first-order
+        change ``(g + lam dA_s) . (phi - phi_k)`` predicted by the exact grid gradients. The
+        sharp area is held by the projection, so ``L`` differs from J only through the
+        smoothed area's departure from it; ``dL <= 0`` by construction of ``V_n``.
+        Augmented Lagrangian: ``L`` rose by at most ``reject_tol`` (relative to ``|L|``,
+        floored by the intuitive design's scaled objective ``1 / j_0``: ``L`` can pass
+        through zero).
+        """
+        opt = self.cfg.optimization
+        if self.projected:
+            eps, area = self.cfg.smoothing, self.domain_area
+            gA = levelset.smoothed_area_gradient(it.phi, self.grid, eps) / area
+            pred = float(np.sum((it.gradient + lam * gA) * (phi - it.phi)))
+            merit = J + lam * levelset.smoothed_area(phi, self.grid, eps) / area
+            reference = max(j + lam * a for j, a in self.recent)
+            return merit - reference <= opt["armijo"] * min(pred, 0.0)
+        L_prev = self.lagrangian(it.objective * jref, it.constraint, it.lam, it.xi, jref)
+        L = self.lagrangian(J * jref, c, it.lam, it.xi, jref)
+        tol = opt["reject_tol"] * max(abs(L_prev), 1.0 / self.scale)
+        return bool(np.isfinite(L)) and L <= L_prev + tol
 
     def run(
         self,
@@ -216,16 +419,19 @@ class Optimizer:
         opt = self.cfg.optimization
         max_iter = opt["max_iter"] if max_iter is None else max_iter
         comm = self.problem.state.comm
+        h = min(self.grid.dx, self.grid.dy)
         phi = initial_design(self.cfg, self.grid) if phi0 is None else phi0.copy()
-        lam, xi, step0 = opt["lagrange_init"], opt["penalty_init"], opt["step_mm"] * 1e-3
-        step, rejections, jref = step0, 0, None
+        lam, xi = opt["lagrange_init"], opt["penalty_init"] * (not self.projected)
+        step = opt["step_mm"] * 1e-3  # pseudo-time step = largest boundary motion (|V_n| <= 1)
+        motion, rejections, jref = 0.0, 0, None
         result = OptimizationResult(phi=phi, grid=self.grid)
         ckpt = Path(out) / CHECKPOINT if out is not None else None
-        data = None
+        prev: Iterate | None = None  # the last accepted iterate
         if resume and ckpt is not None and ckpt.exists():
             data = self._read_checkpoint(ckpt)
             phi = data["phi"]
             lam, xi, step, jref = (float(data[k]) for k in ("lam", "xi", "step", "jref"))
+            motion = float(data.get("motion", 0.0))
             rejections = int(data["rejections"])
             for values in data["history"]:
                 row = dict(zip(HISTORY_FIELDS, values.tolist(), strict=True))
@@ -238,6 +444,23 @@ class Optimizer:
                 result.best_iteration = int(data["best_iteration"])
                 result.best_phi = data["best_phi"]
                 result.best_objective_mm = float(data["best_objective_mm"])
+            if "prev_phi" in data:
+                self.scale = float(data["scale"])
+                self.recent = [tuple(r) for r in data["recent"].tolist()]
+                prev = Iterate(
+                    data["prev_phi"],
+                    float(data["prev_J"]),
+                    float(data["prev_c"]),
+                    data["prev_g"],
+                    data["prev_v"],
+                    *(float(v) for v in data["prev_lx"]),
+                )
+                if str(data.get("reason", "")) in FINAL_REASONS:
+                    # a finished run: nothing to continue, the result is its final design
+                    result.reason = str(data["reason"])
+                    result.converged = result.reason in CONVERGED_REASONS
+                    result.phi = result.final_design(prev.phi)
+                    return result
         if jref is None:
             # J is scaled by the intuitive design's objective: L then reads "relative to the
             # intuitive design", whatever the initial pattern (symmetric holes give J = 0)
@@ -251,16 +474,6 @@ class Optimizer:
                 self.problem.intuitive(), "intuitive", info, time.perf_counter() - t0
             )
             jref = max(abs(self.problem.state.objective()), 1e-9)
-        prev = None  # (phi, L, V_n, lam, xi) of the last accepted iterate
-        if data is not None and "prev_phi" in data:
-            prev = (data["prev_phi"], float(data["prev_L"]), data["prev_v"], *data["prev_lx"])
-            self.scale = float(data["scale"])
-            if str(data.get("reason", "")) in FINAL_REASONS:
-                # a finished run: nothing to continue, the result is the last accepted design
-                result.reason = str(data["reason"])
-                result.converged = result.reason == "converged"
-                result.phi = result.final_design(prev[0])
-                return result
         t_iter = time.perf_counter()
         while len(result.history) < max_iter:
             k = len(result.history)
@@ -282,11 +495,7 @@ class Optimizer:
                         int(info.snes_iterations),
                     )
             if ok and prev is not None:
-                L_check = self.lagrangian(J, c, prev[3], prev[4], jref)
-                # tolerance relative to |L|, but not below the intuitive design's scaled
-                # objective (1 / j_0): L itself can pass through zero
-                tol = opt["reject_tol"] * max(abs(prev[1]), 1.0 / self.scale)
-                ok = bool(np.isfinite(L_check)) and L_check <= prev[1] + tol
+                ok = self.accept(prev, phi, J / jref, c, jref, lam)
             if not ok:
                 if prev is None:
                     # nothing accepted yet: no design to fall back on
@@ -294,21 +503,25 @@ class Optimizer:
                     raise failure
                 rejections += 1
                 result.rejected += 1
+                step *= 0.5
+                # no reinitialisation on a retry: its change of phi does not shrink with
+                # the step, and may be what failed the test
+                phi, lam, motion = self.trial(prev, step, k, reinit=False)
+                if self.projected and motion < opt["step_tol"] * h:
+                    result.reason = "step below tolerance"
+                    break
                 if rejections > opt["max_rejections"]:
                     result.reason = "too many rejected steps"
-                    phi = prev[0]
                     break
-                step *= 0.5
-                phi = self.move(prev[0], prev[2], step)
                 continue
             rejections = 0
-            step = min(step * 1.25, step0)
             row = {
                 "iteration": k,
                 "objective_mm": -J * 1e3,
                 "area_fraction": frac,
                 "lagrange_multiplier": lam,
                 "penalty": xi,
+                "move_mm": motion * 1e3,
                 "snes_iterations": int(info.snes_iterations),
                 "step_s": time.perf_counter() - t_iter,
             }
@@ -318,32 +531,50 @@ class Optimizer:
                 callback(row)
             if k % snapshot_every == 0:
                 result.snapshots.append(phi.copy())
-            result.keep_if_best(row, phi, self.cfg.area_fraction)
-            vn = self.velocity(phi, gJ, lam, xi, c)
-            prev = (phi, self.lagrangian(J, c, lam, xi, jref), vn, lam, xi)
-            if self._converged(result.history, frac):
-                result.converged = True
+            result.keep_if_best(row, phi, self.cfg)
+            prev = Iterate(phi, J / jref, c, gJ, self.density(phi, gJ), lam, xi)
+            area_s = levelset.smoothed_area(phi, self.grid, self.cfg.smoothing)
+            self.recent = [*self.recent, (J / jref, area_s / self.domain_area)]
+            self.recent = self.recent[-opt["nonmonotone"] :]
+            if self._converged(result.history):
                 result.reason = "converged"
                 break
-            lam = lam + xi * c
-            xi = min(xi * opt["penalty_growth"], opt["penalty_max"])
-            phi = self.move(phi, vn, step)
-            if (k + 1) % opt["reinit_every"] == 0:
-                phi = levelset.reinitialize(phi, self.grid)
+            growth = opt["step_growth"] if self.projected else 1.25
+            step = min(step * growth, opt["step_mm"] * 1e-3)
+            phi, lam, motion = self.trial(prev, step, k + 1)
+            if not self.projected:
+                xi = min(xi * opt["penalty_growth"], opt["penalty_max"])
+            if self.projected and motion < opt["step_tol"] * h and area_ok(frac, self.cfg):
+                result.reason = "step below tolerance"
+                break
             if ckpt is not None and comm.rank == 0:
                 # written while the next iteration runs (fsync of a growing archive)
                 self._checkpoint(
-                    ckpt, phi, lam, xi, step, jref, rejections, result, prev, background=True
+                    ckpt,
+                    phi,
+                    lam,
+                    xi,
+                    step,
+                    jref,
+                    rejections,
+                    motion,
+                    result,
+                    prev,
+                    background=True,
                 )
         else:
             result.reason = "maximum iterations"
-        # the result is the best design that meets the area constraint (the augmented
-        # Lagrangian can still oscillate late in a run), else the last accepted one; the
-        # checkpoint keeps the loop state (the next design to evaluate), so that a resume
-        # with a larger max_iter carries on
-        result.phi = result.final_design(prev[0] if prev is not None else phi)
+        result.converged = result.reason in CONVERGED_REASONS and (
+            prev is not None and area_ok(result.history[-1]["area_fraction"], self.cfg)
+        )
+        # the result is the best design that meets the area constraint, else the last
+        # accepted one; the checkpoint keeps the loop state (the next design to evaluate),
+        # so that a resume with a larger max_iter carries on
+        result.phi = result.final_design(prev.phi if prev is not None else phi)
         if ckpt is not None and comm.rank == 0:
-            self._checkpoint(ckpt, phi, lam, xi, step, jref or 1.0, rejections, result, prev)
+            self._checkpoint(
+                ckpt, phi, lam, xi, step, jref or 1.0, rejections, motion, result, prev
+            )
         return result
 
     def _read_checkpoint(self, path: Path) -> dict[str, np.ndarray]:
@@ -358,11 +589,7 @@ class Optimizer:
             raise CheckpointError(
                 f"{path}: cannot be read ({err}); start again without --resume"
             ) from err
-        missing = [
-            k
-            for k in ("phi", "lam", "xi", "step", "jref", "rejections", "history", "snapshots")
-            if k not in data
-        ]
+        missing = [k for k in (*LOOP_KEYS, "history", "snapshots") if k not in data]
         if missing:
             raise CheckpointError(f"{path}: incomplete, missing {missing}")
         if data["phi"].shape != self.grid.shape:
@@ -389,28 +616,45 @@ class Optimizer:
                 )
         return data
 
-    def _converged(self, history: list[dict], frac: float) -> bool:
+    def _converged(self, history: list[dict]) -> bool:
+        """The stop rule: after ``min_iter`` iterations, J varied by less than ``rel_tol``
+        (relative to the last value) over the last ``stop_window`` iterations and the area
+        meets the constraint."""
         opt = self.cfg.optimization
-        if len(history) < max(opt["min_iter"], STALL_WINDOW + 1):
+        window = opt["stop_window"]
+        if len(history) < max(opt["min_iter"], window):
             return False
-        J = np.array([r["objective_mm"] for r in history[-STALL_WINDOW - 1 :]])
-        change = np.abs(np.diff(J)) / np.maximum(np.abs(J[1:]), 1e-30)
-        area_ok = abs(frac - self.cfg.area_fraction) <= 0.01 * self.cfg.area_fraction
-        return bool(np.all(change < opt["rel_tol"]) and area_ok)
+        J = np.array([r["objective_mm"] for r in history[-window:]])
+        spread = (J.max() - J.min()) / max(abs(J[-1]), 1e-30)
+        return bool(spread < opt["rel_tol"] and area_ok(history[-1]["area_fraction"], self.cfg))
 
     def _checkpoint(
-        self, path, phi, lam, xi, step, jref, rejections, result, prev, background=False
+        self,
+        path: Path,
+        phi: np.ndarray,
+        lam: float,
+        xi: float,
+        step: float,
+        jref: float,
+        rejections: int,
+        motion: float,
+        result: OptimizationResult,
+        prev: Iterate | None,
+        background: bool = False,
     ) -> None:
         """Write the loop state to ``path`` (atomically); ``background``: in a thread, else
         after any pending write, before returning."""
         extra = {}
         if prev is not None:
             extra = {
-                "prev_phi": prev[0],
-                "prev_L": np.float64(prev[1]),
-                "prev_v": prev[2],
+                "prev_phi": prev.phi,
+                "prev_J": np.float64(prev.objective),
+                "prev_c": np.float64(prev.constraint),
+                "prev_g": prev.gradient,
+                "prev_v": prev.density,
                 "scale": np.float64(self.scale),
-                "prev_lx": np.array(prev[3:5], dtype=float),
+                "prev_lx": np.array([prev.lam, prev.xi], dtype=float),
+                "recent": np.array(self.recent, dtype=float).reshape(-1, 2),
             }
         hist = np.array([[r[k] for k in HISTORY_FIELDS] for r in result.history], dtype=float)
         self._writer.write_npz(
@@ -421,6 +665,7 @@ class Optimizer:
             step=np.float64(step),
             jref=np.float64(jref),
             rejections=np.int64(rejections),
+            motion=np.float64(motion),
             history=hist.reshape(-1, len(HISTORY_FIELDS)),
             snapshots=np.array(result.snapshots).reshape(-1, *phi.shape),
             rejected=np.int64(result.rejected),
