@@ -61,6 +61,7 @@ HISTORY_FIELDS = (
     "step_s",
 )
 CHECKPOINT = "checkpoint.npz"
+HISTORY_CSV = "history.csv"
 #: Reasons after which a resumed run does not iterate again.
 FINAL_REASONS = ("converged", "step below tolerance", "too many rejected steps")
 #: Reasons that count as a converged optimisation.
@@ -165,6 +166,21 @@ def history_line(row: dict) -> str:
 def history_csv(history: list[dict]) -> str:
     """The history as CSV text (the columns of ``HISTORY_FIELDS``)."""
     return history_header() + "".join(history_line(r) for r in history)
+
+
+class LiveHistory:
+    """``history.csv`` growing while the run runs (appended and flushed each iteration, so
+    that ``tail -f`` follows it); ``run.py`` rewrites it atomically at the end."""
+
+    def __init__(self, path: Path, history: list[dict]) -> None:
+        self.path = Path(path)
+        # a resumed run starts the file again from the checkpoint's history
+        self.path.write_text(history_csv(history), encoding="utf-8")
+
+    def append(self, row: dict) -> None:
+        """Add one accepted iteration."""
+        with open(self.path, "a", encoding="utf-8") as f:
+            f.write(history_line(row))
 
 
 @dataclass
@@ -474,6 +490,9 @@ class Optimizer:
                 self.problem.intuitive(), "intuitive", info, time.perf_counter() - t0
             )
             jref = max(abs(self.problem.state.objective()), 1e-9)
+        live = None
+        if out is not None and comm.rank == 0:
+            live = LiveHistory(Path(out) / HISTORY_CSV, result.history)
         t_iter = time.perf_counter()
         while len(result.history) < max_iter:
             k = len(result.history)
@@ -527,6 +546,8 @@ class Optimizer:
             }
             t_iter = time.perf_counter()
             result.history.append(row)
+            if live is not None:
+                live.append(row)
             if callback is not None:
                 callback(row)
             if k % snapshot_every == 0:

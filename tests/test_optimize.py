@@ -1,11 +1,18 @@
-"""Short regression runs of the optimiser and its stopping rule."""
+"""Short regression runs of the optimiser, its constraint handling and its stopping rule."""
 
 import numpy as np
 import pytest
 
 from dea_fenicsx import config, levelset
 from dea_fenicsx.analysis import Problem
-from dea_fenicsx.optimize import HISTORY_FIELDS, Optimizer, initial_design
+from dea_fenicsx.optimize import (
+    HISTORY_CSV,
+    HISTORY_FIELDS,
+    Optimizer,
+    area_ok,
+    history_csv,
+    initial_design,
+)
 
 
 def _cfg(case="case1", **opt):
@@ -20,24 +27,82 @@ def _cfg(case="case1", **opt):
 
 
 @pytest.fixture(scope="module")
-def case1_run():
+def case1_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
     problem = Problem.build(_cfg())
-    return Optimizer(problem).run(max_iter=12)
+    return Optimizer(problem).run(max_iter=12, out=out), out
 
 
-def test_short_run_improves_objective_and_keeps_area(case1_run):
-    h = case1_run.history
+def test_short_run_improves_objective_and_holds_area(case1_run):
+    run, _ = case1_run
+    h = run.history
     assert len(h) == 12 and set(HISTORY_FIELDS) <= set(h[0])
     assert [r["iteration"] for r in h] == list(range(12))
     J = np.array([r["objective_mm"] for r in h])
     # the symmetric holes pattern starts at J = 0 (to the warm solves' residual tolerance,
     # warm_atol = 1e-7 N: ~1e-9 mm); the optimiser pushes O towards +x
     assert abs(J[0]) < 1e-7
-    assert J[-1] > 2.0 and np.all(np.diff(J[:6]) > 0)
+    assert J[-1] > 4.0 and np.all(np.diff(J[:6]) > 0)
     f = np.array([r["area_fraction"] for r in h])
-    assert np.all(np.abs(f - 0.45) < 0.02)
-    assert case1_run.intuitive["objective_mm"] == pytest.approx(6.2, abs=0.3)
-    assert case1_run.reason == "maximum iterations" and not case1_run.converged
+    # every accepted iterate after the first (the initial holes on this coarse grid) has
+    # its sharp area within 0.5 % of f: the projection holds it, not a penalty
+    assert np.all(np.abs(f[1:] - 0.45) <= 0.005 * 0.45)
+    assert run.intuitive["objective_mm"] == pytest.approx(6.2, abs=0.3)
+    assert all(r["move_mm"] <= 0.5 + 1e-12 for r in h)
+
+
+def test_history_csv_grows_with_the_run(case1_run):
+    run, out = case1_run
+    assert (out / HISTORY_CSV).read_text() == history_csv(run.history)
+
+
+def test_small_run_converges_with_area_band():
+    """The regression guard of the oscillation: converged, area in its band, J settled."""
+    for mode in ("equal", "at-most"):
+        cfg = _cfg(area_constraint=mode, max_iter=400)
+        run = Optimizer(Problem.build(cfg)).run()
+        assert run.converged, (mode, run.reason, run.iterations)
+        assert run.iterations <= 400
+        f = np.array([r["area_fraction"] for r in run.history])
+        J = np.array([r["objective_mm"] for r in run.history])
+        assert area_ok(f[-1], cfg), (mode, f[-1])
+        tail = slice(-min(20, len(f) - 1), None)
+        assert np.all(np.abs(f[tail] - f[-1]) <= 0.01 * f[-1]), mode
+        assert np.all(np.abs(J[tail] - J[-1]) <= 0.01 * abs(J[-1])), mode
+        assert J[-1] > 0.9 * run.intuitive["objective_mm"], mode
+
+
+def test_projection_holds_the_area_and_at_most_keeps_lambda_nonnegative():
+    cfg = _cfg()
+    problem = Problem.build(cfg)
+    opt = Optimizer(problem)
+    grid = problem.grid
+    phi = levelset.reinitialize(initial_design(cfg, grid) - 1e-3 * grid.X / 0.02, grid)
+    problem.solve(phi)
+    J, frac, c, gJ, _ = opt._evaluate(phi, 6e-3)
+    density = opt.density(phi, gJ)
+    moved, lam, motion = opt.project(phi, density, 4e-4, 0.0)
+    assert opt.area_fraction(moved) == pytest.approx(0.45, rel=1e-5)
+    assert 0 < motion <= 4e-4
+    # the step's first-order change of J on the area-preserving motion is a decrease
+    assert np.sum(gJ * (moved - phi)) < 0
+    at_most = Optimizer.__new__(Optimizer)
+    at_most.__dict__.update(opt.__dict__, at_most=True)
+    shrunk = levelset.reinitialize(phi - 2e-3, grid)  # well below f: no multiplier needed
+    moved, lam, _ = at_most.project(shrunk, opt.density(shrunk, gJ), 4e-4, 0.3)
+    assert lam == 0.0 and at_most.area_fraction(moved) < 0.45
+    grown = levelset.reinitialize(phi + 3e-4, grid)
+    assert at_most.area_fraction(grown) > 0.47
+    moved, lam, _ = at_most.project(grown, opt.density(grown, gJ), 1e-3, 0.0)
+    assert lam > 0.0 and at_most.area_fraction(moved) == pytest.approx(0.45, rel=1e-5)
+
+
+def test_augmented_lagrangian_stays_available():
+    cfg = _cfg(method="augmented-lagrangian")
+    run = Optimizer(Problem.build(cfg)).run(max_iter=8)
+    assert run.iterations == 8 and run.reason == "maximum iterations"
+    assert run.history[-1]["objective_mm"] > 2.0
+    assert run.history[-1]["penalty"] > run.history[0]["penalty"]  # eq. 18: xi grows
 
 
 def test_initial_design_matches_area_fraction():
@@ -56,27 +121,20 @@ def test_initial_design_matches_area_fraction():
                 assert frac == pytest.approx(cfg.area_fraction, abs=0.01), (case, initial)
 
 
-def test_velocity_is_a_descent_direction_and_grows_with_multiplier():
-    problem = Problem.build(_cfg())
-    opt = Optimizer(problem)
-    phi = initial_design(problem.cfg, problem.grid) - 1e-3 * problem.grid.X / 0.02
-    problem.solve(phi)
-    J, frac, c, gJ, gA = opt._evaluate(phi, 6e-3)
-    vn = opt.velocity(phi, gJ, 0.0, 0.0, c)
-    assert np.abs(vn).max() <= 1.0
-    # first-order change of J along the motion dphi = |grad phi| V_n is negative
-    assert np.sum(gJ * vn) < 0
-    # a large positive multiplier shrinks the electrode everywhere on the interface
-    band = gA > 0.25 * gA.max()
-    assert np.all(opt.velocity(phi, gJ, 50.0, 0.0, c)[band] < 0)
-
-
 def test_stopping_rule():
     opt = Optimizer.__new__(Optimizer)
-    opt.cfg = _cfg(min_iter=10, rel_tol=1e-3)
-    flat = [{"objective_mm": 5.0 + 1e-5 * k} for k in range(12)]
-    assert opt._converged(flat, 0.451)
-    assert not opt._converged(flat, 0.47)  # area off by more than 1 % of f
-    assert not opt._converged(flat[:8], 0.451)  # before min_iter
-    rising = [{"objective_mm": 5.0 + 0.1 * k} for k in range(12)]
-    assert not opt._converged(rising, 0.451)
+    opt.cfg = _cfg(min_iter=10, rel_tol=1e-3, stop_window=10)
+
+    def rows(J, f=0.4501):
+        return [{"objective_mm": j, "area_fraction": f} for j in J]
+
+    flat = rows(5.0 + 1e-5 * np.arange(12))
+    assert opt._converged(flat)
+    assert not opt._converged(rows(5.0 + 1e-5 * np.arange(12), f=0.4531))  # 0.7 % off f
+    assert not opt._converged(flat[:8])  # before min_iter
+    # ten changes of 2e-4 each stay below rel_tol one by one, but not together
+    assert not opt._converged(rows(5.0 * (1 + 2e-4 * np.arange(12))))
+    at_most = Optimizer.__new__(Optimizer)
+    at_most.cfg = _cfg(min_iter=10, area_constraint="at-most")
+    assert at_most._converged(rows(5.0 + 1e-5 * np.arange(12), f=0.30))
+    assert not at_most._converged(rows(5.0 + 1e-5 * np.arange(12), f=0.4531))
