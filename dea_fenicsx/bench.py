@@ -147,6 +147,8 @@ def bench_mesh(
     timers.wrap(optimizer.adjoint, "design_gradient", "adjoint")
     timers.wrap(optimizer, "_evaluate", "evaluate")
     timers.wrap(optimizer, "velocity", "levelset")
+    timers.wrap(optimizer, "density", "levelset")
+    timers.wrap(optimizer, "project", "levelset")
     timers.wrap(optimizer, "move", "levelset")
     timers.wrap(optimizer, "_checkpoint", "io")
     reinitialize = levelset.reinitialize
@@ -382,6 +384,8 @@ def parse_options(items: list[str] | None) -> dict:
 def main(args) -> int:
     """The ``bench`` subcommand (arguments from ``cli``)."""
     comm = MPI.COMM_WORLD
+    if getattr(args, "quality", False):
+        return _quality(args, comm)
     petsc = parse_options(getattr(args, "petsc", None))
     record = run(
         list(args.mesh),
@@ -397,6 +401,25 @@ def main(args) -> int:
     if comm.rank == 0:
         text = json.dumps(record, indent=2)
         print(text)
+        if args.json:
+            Path(args.json).write_text(text + "\n")
+    return 0
+
+
+def _quality(args, comm: MPI.Comm) -> int:
+    """``bench --quality``: JSON records and the Markdown table of ``quality.run``."""
+    from dea_fenicsx import quality
+
+    changes = {"mesh_n": args.mesh[0]}
+    if args.grid is not None:
+        changes["grid_n"] = args.grid
+    rows = quality.run(
+        generated=args.generated, seed=args.seed, cases=args.cases, modes=args.modes, **changes
+    )
+    if comm.rank == 0:
+        text = json.dumps({"benchmark": "quality", "mpi_size": comm.size, "runs": rows}, indent=2)
+        print(text)
+        print(quality.table(rows))
         if args.json:
             Path(args.json).write_text(text + "\n")
     return 0

@@ -83,3 +83,38 @@ def test_bench_diagonal_and_serial_solver(capsys):
         assert rec["petsc_options"]["pc_type"] == "cholesky"
     else:
         assert rec["petsc_options"]["pc_python_type"] == schur.PYTHON_TYPE
+
+
+def test_quality_benchmark_small(tmp_path, capsys):
+    """``bench --quality`` at small settings: every run converges, the area meets its mode,
+    the improvements are those of the sharp objectives, and the table is printed."""
+    path = tmp_path / "quality.json"
+    args = "bench --quality --cases case1 --generated 1 --mesh 12 --grid 41 --json"
+    assert main([*args.split(), str(path)]) == 0
+    rows = json.loads(path.read_text())["runs"]
+    assert [(r["case"], r["mode"]) for r in rows] == [
+        ("case1", "equal"),
+        ("case1", "at-most"),
+        ("generated0", "equal"),
+        ("generated0", "at-most"),
+    ]
+    for r in rows:
+        assert r["converged"] and r["iterations"] <= 400, r
+        f = r["area_fraction_target"]
+        # sharp area of the conforming mesh's electrode cells: the grid area to a few cells
+        if r["mode"] == "equal":
+            assert abs(r["area_fraction"] - f) < 0.02 * f, r
+        else:
+            assert r["area_fraction"] < 1.02 * f, r
+        gain = 100 * (r["optimized_sharp_mm"] - r["intuitive_sharp_mm"]) / r["intuitive_sharp_mm"]
+        assert r["improvement_percent"] == pytest.approx(gain)
+    assert "| case1 | equal |" in capsys.readouterr().out
+
+
+def test_generated_cases_are_reproducible_and_valid():
+    from dea_fenicsx.quality import generated_case
+
+    for seed in range(8):
+        a, b = generated_case(seed), generated_case(seed)
+        assert a == b and 1 <= len(a.targets) <= 4 and 0.3 <= a.area_fraction <= 0.6
+        assert a.material == ("gent" if seed % 2 else "neo-hookean")

@@ -1,0 +1,131 @@
+"""``dea-fenicsx bench --quality``: how good the optimised designs are, sharp against sharp.
+
+Runs the optimiser on Cases I-III and on seeded generated cases (1-4 targets at random
+points and directions, f in [0.3, 0.6], neo-Hookean and Gent), each in "equal" and
+"at-most" mode, and solves the intuitive design, the same-area intuitive design and the
+optimised design with a sharp electrode on a conforming mesh
+(``verify.conforming_solve``). One JSON record per run and a Markdown table (the README's).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from mpi4py import MPI
+
+from dea_fenicsx import config
+from dea_fenicsx.analysis import Problem
+from dea_fenicsx.cases import intuitive_same_area
+from dea_fenicsx.config import Config
+from dea_fenicsx.optimize import Optimizer
+from dea_fenicsx.verify import conforming_solve
+
+MODES = ("equal", "at-most")
+
+
+def generated_case(seed: int) -> Config:
+    """A reproducible random case: 1-4 targets, f in [0.3, 0.6], neo-Hookean or Gent.
+
+    The intuitive design is the half-plane behind the targets' centroid, normal to their
+    mean direction, or, when the directions nearly cancel (mean shorter than 0.3), the
+    electrode outside a 10 mm disk around the centroid (the Case III pattern).
+    """
+    rng = np.random.default_rng(seed)
+    count = int(rng.integers(1, 5))
+    points = rng.uniform(-12.0, 12.0, size=(count, 2))
+    angles = rng.uniform(0.0, 2 * np.pi, size=count)
+    directions = np.column_stack([np.cos(angles), np.sin(angles)])
+    mean = directions.mean(axis=0)
+    centre = points.mean(axis=0)
+    if np.hypot(*mean) > 0.3:
+        design = {
+            "intuitive": "half-plane",
+            "point_mm": centre.tolist(),
+            "normal": (mean / np.hypot(*mean)).tolist(),
+        }
+    else:
+        design = {"intuitive": "outside-disk", "point_mm": centre.tolist(), "radius_mm": 10.0}
+    material = "gent" if seed % 2 else "neo-hookean"
+    raw = {
+        "name": f"generated{seed}",
+        "material": {"model": material},
+        "targets": [
+            {"point_mm": p.tolist(), "direction": d.tolist()}
+            for p, d in zip(points, directions, strict=True)
+        ],
+        "design": design,
+        "optimization": {"area_fraction": round(float(rng.uniform(0.3, 0.6)), 3)},
+    }
+    return config.from_dict(raw)
+
+
+def evaluate(cfg: Config, mode: str, comm: MPI.Comm = MPI.COMM_WORLD, **changes) -> dict:
+    """Optimise ``cfg`` in ``mode`` and compare with its intuitive designs, sharp.
+
+    ``changes`` are ``config.replace`` arguments (e.g. a coarser mesh for a test).
+    """
+    cfg = config.replace(
+        cfg, **{"optimization": {**cfg.optimization, "area_constraint": mode}, **changes}
+    )
+    t0 = time.perf_counter()
+    problem = Problem.build(cfg, comm)
+    result = Optimizer(problem).run()
+    wall = time.perf_counter() - t0
+    grid = problem.grid
+    designs = {
+        "intuitive": problem.intuitive(),
+        "same_area": intuitive_same_area(cfg, grid),
+        "optimized": result.phi,
+    }
+    sharp = {k: conforming_solve(cfg, grid, phi, comm=comm) for k, phi in designs.items()}
+    j = {k: v["objective_mm"] for k, v in sharp.items()}
+    return {
+        "case": cfg.name,
+        "mode": mode,
+        "area_fraction_target": cfg.area_fraction,
+        "material": cfg.material,
+        "targets": len(cfg.targets),
+        "intuitive_sharp_mm": j["intuitive"],
+        "intuitive_area_fraction": sharp["intuitive"]["electrode_area_fraction"],
+        "same_area_sharp_mm": j["same_area"],
+        "optimized_sharp_mm": j["optimized"],
+        "optimized_smoothed_mm": result.history[-1]["objective_mm"],
+        "area_fraction": sharp["optimized"]["electrode_area_fraction"],
+        "improvement_percent": 100 * (j["optimized"] - j["intuitive"]) / abs(j["intuitive"]),
+        "improvement_same_area_percent": 100
+        * (j["optimized"] - j["same_area"])
+        / abs(j["same_area"]),
+        "iterations": result.iterations,
+        "converged": result.converged,
+        "reason": result.reason,
+        "optimization_wall_s": wall,
+    }
+
+
+def run(
+    generated: int = 6, seed: int = 0, cases=("case1", "case2", "case3"), modes=MODES, **changes
+) -> list[dict]:
+    """Every case (built-in, then ``generated`` seeded ones) in every mode."""
+    configs = [config.load(c) for c in cases]
+    configs += [generated_case(seed + k) for k in range(generated)]
+    return [evaluate(cfg, mode, **changes) for cfg in configs for mode in modes]
+
+
+def table(rows: list[dict]) -> str:
+    """The Markdown table of ``run``'s records (mm, %, s)."""
+    head = (
+        "| case | mode | f | intuitive sharp (mm) | same-area intuitive sharp (mm) | "
+        "optimised sharp (mm) | area | improvement | vs same area | iterations | converged "
+        "| wall (s) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    )
+    lines = [
+        f"| {r['case']} | {r['mode']} | {r['area_fraction_target']:g} | "
+        f"{r['intuitive_sharp_mm']:.3f} | {r['same_area_sharp_mm']:.3f} | "
+        f"{r['optimized_sharp_mm']:.3f} | {r['area_fraction']:.3f} | "
+        f"{r['improvement_percent']:+.1f} % | {r['improvement_same_area_percent']:+.1f} % | "
+        f"{r['iterations']} | {'yes' if r['converged'] else 'no'} | "
+        f"{r['optimization_wall_s']:.1f} |"
+        for r in rows
+    ]
+    return head + "\n".join(lines) + "\n"
