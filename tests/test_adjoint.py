@@ -65,15 +65,20 @@ def test_taylor_area_and_lagrangian_gradient():
     phi = initial_design(problem.cfg, problem.grid)
     lam, xi, jref = 0.7, 3.0, 6e-3
 
+    eps, area, f = problem.cfg.smoothing, problem.cfg.side**2, problem.cfg.area_fraction
+
     def parts(p):
         problem.solve(p)
-        return opt._evaluate(p, jref)
+        J, _, _, gJ, gA = opt._evaluate(p, jref)
+        # the smoothed area, whose gradient gA is: the merit of the projected method and the
+        # constraint of the augmented Lagrangian (the projection holds the sharp area)
+        return J, levelset.smoothed_area(p, problem.grid, eps) / area - f, gJ, gA
 
-    J, frac, c, gJ, gA = parts(phi)
+    J, c, gJ, gA = parts(phi)
     g = gJ + (lam + xi * c) * gA
 
     def L(p):
-        Jp, _, cp, _, _ = parts(p)
+        Jp, cp, _, _ = parts(p)
         return Jp / jref + lam * cp + 0.5 * xi * cp * cp
 
     _, rate1 = _rates(L, g, phi, _perturbation(problem.grid, 2), [0.08, 0.04, 0.02, 0.01])
