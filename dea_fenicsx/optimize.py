@@ -174,6 +174,7 @@ class LiveHistory:
 
     def __init__(self, path: Path, history: list[dict]) -> None:
         self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         # a resumed run starts the file again from the checkpoint's history
         self.path.write_text(history_csv(history), encoding="utf-8")
 
@@ -565,7 +566,8 @@ class Optimizer:
             phi, lam, motion = self.trial(prev, step, k + 1)
             if not self.projected:
                 xi = min(xi * opt["penalty_growth"], opt["penalty_max"])
-            if self.projected and motion < opt["step_tol"] * h and area_ok(frac, self.cfg):
+            small = self.projected and motion < opt["step_tol"] * h
+            if small and k + 1 >= opt["min_iter"] and area_ok(frac, self.cfg):
                 result.reason = "step below tolerance"
                 break
             if ckpt is not None and comm.rank == 0:

@@ -28,8 +28,9 @@ def _check_mesh(m, n, iterations, moved=True):
     assert m["split_median_s"]["levelset"] > 0 or not moved
     assert m["state_solves"] >= iterations
     assert 0 < m["snes_iterations_mean"] < 25
-    # at least one Newton step per warm solve factorises the new design's tangent
-    assert 1 <= m["tangent_factorisations_mean"] <= m["snes_iterations_mean"] + 1
+    # a warm solve factorises the new design's tangent at most once per SNES step (none when
+    # the predictor already converges: a step that barely moved the design)
+    assert 0 <= m["tangent_factorisations_mean"] <= m["snes_iterations_mean"] + 1
     # at most one Newton-Krylov step per factorisation, each at least one GMRES iteration
     assert 0 <= m["newton_krylov_steps_mean"] <= m["tangent_factorisations_mean"]
     assert m["newton_krylov_iterations_mean"] >= m["newton_krylov_steps_mean"]
