@@ -528,8 +528,13 @@ class Optimizer:
                 # the step, and may be what failed the test
                 phi, lam, motion = self.trial(prev, step, k, reinit=False)
                 if self.projected and motion < opt["step_tol"] * h:
-                    result.reason = "step below tolerance"
-                    break
+                    if k >= opt["min_iter"]:
+                        result.reason = "step below tolerance"
+                        break
+                    # too early to stop: start again from the full step (the non-monotone
+                    # test may take it); max_rejections bounds the retries
+                    step = opt["step_mm"] * 1e-3
+                    phi, lam, motion = self.trial(prev, step, k, reinit=False)
                 if rejections > opt["max_rejections"]:
                     result.reason = "too many rejected steps"
                     break
