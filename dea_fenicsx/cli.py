@@ -79,6 +79,19 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--voltage", type=float, metavar="KV", help="voltage (kV)")
     o.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     o.add_argument(
+        "--starts",
+        type=int,
+        metavar="K",
+        help="initial designs tried (default optimization.starts): the holes lattice, the "
+        "same-area intuitive design, other hole lattices; the best sharp design is kept "
+        "(checkpoints in DIR/starts/<i>)",
+    )
+    o.add_argument(
+        "--area-constraint",
+        choices=("equal", "at-most"),
+        help="area = f or area <= f (default optimization.area_constraint)",
+    )
+    o.add_argument(
         "--no-report",
         action="store_true",
         help="skip pictures, field maps, animation and masks (make them later with report)",
@@ -139,6 +152,34 @@ def _parser() -> argparse.ArgumentParser:
         nargs="+",
         metavar="KEY=VALUE",
         help="extra PETSc options without prefix, e.g. pc_factor_mat_solver_type=mumps",
+    )
+    b.add_argument(
+        "--quality",
+        action="store_true",
+        help="instead of timing: optimise Cases I-III and generated cases in both area modes "
+        "and compare with the intuitive designs, sharp electrodes on conforming meshes",
+    )
+    b.add_argument(
+        "--cases",
+        nargs="*",
+        default=["case1", "case2", "case3"],
+        metavar="CASE",
+        help="--quality: built-in cases or TOML files (default case1 case2 case3)",
+    )
+    b.add_argument(
+        "--generated",
+        type=int,
+        default=6,
+        metavar="N",
+        help="--quality: seeded random cases (1-4 targets, f in [0.3, 0.6]; default 6)",
+    )
+    b.add_argument("--seed", type=int, default=0, help="--quality: first seed (default 0)")
+    b.add_argument(
+        "--modes",
+        nargs="+",
+        choices=("equal", "at-most"),
+        default=["equal", "at-most"],
+        help="--quality: area-constraint modes (default both)",
     )
     b.add_argument("--json", metavar="FILE", help="also write the JSON to FILE")
     return p
@@ -253,6 +294,15 @@ def _config(args):
         if not 0 <= args.voltage <= 100:
             raise config.ConfigError(f"--voltage {args.voltage}: must lie in [0, 100] kV")
         changes["voltage"] = args.voltage * 1e3
+    opt = {}
+    if getattr(args, "starts", None) is not None:
+        if not 1 <= args.starts <= 64:
+            raise config.ConfigError(f"--starts {args.starts}: must lie in [1, 64]")
+        opt["starts"] = args.starts
+    if getattr(args, "area_constraint", None) is not None:
+        opt["area_constraint"] = args.area_constraint
+    if opt:
+        changes["optimization"] = {**cfg.optimization, **opt}
     return config.replace(cfg, **changes) if changes else cfg
 
 

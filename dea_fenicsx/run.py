@@ -19,6 +19,7 @@ from mpi4py import MPI
 
 from dea_fenicsx import checkpoint, levelset
 from dea_fenicsx.analysis import Problem
+from dea_fenicsx.cases import intuitive_same_area
 from dea_fenicsx.config import Config
 from dea_fenicsx.optimize import OptimizationResult, Optimizer, history_csv
 from dea_fenicsx.state import SolverDivergedError
@@ -87,37 +88,80 @@ def _percent(value: float | None) -> str:
     return "n/a" if value is None else f"{value:+.2f} %"
 
 
-def optimize_case(
-    cfg: Config,
-    out: Path,
-    resume: bool = False,
-    max_iter: int | None = None,
-    quiet: bool = False,
-    comm: MPI.Comm = MPI.COMM_WORLD,
-    verify: bool = True,
-    pictures: bool = True,
-) -> dict:
-    """Optimise ``cfg``'s electrode, compare with the intuitive design, verify, write files.
+def _mm(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.4f} mm"
 
-    ``verify`` re-solves the final design on a conforming mesh; ``pictures`` produces the
-    pictures, field maps, animation and masks (``dea-fenicsx report`` can do it later).
 
-    Returns:
-        The ``result.json`` content: the ``solve`` record of the optimised design plus
-        ``intuitive``, ``improvement_percent``, ``iterations``, ``converged``, ``reason``
-        and ``conforming`` (the sharp-electrode check on a conforming mesh).
+def _improvement(new: float | None, ref: float | None) -> float | None:
+    """``100 (new - ref) / |ref|`` (None when a value is missing or ``ref`` is 0)."""
+    if new is None or ref is None or not ref:
+        return None
+    return 100 * (new - ref) / abs(ref)
+
+
+#: Hole lattices (holes per row = per column) of the further starts, in the order tried.
+START_DENSITIES = (4, 6, 10, 12, 5, 7, 9, 11, 3, 13, 14, 15, 16, 2, *range(17, 65))
+
+
+def start_designs(cfg: Config, problem: Problem, count: int) -> list[tuple[str, np.ndarray | None]]:
+    """The initial designs of a multi-start run: (label, phi0), phi0 None = the default.
+
+    Start 0 is the configured holes lattice, start 1 the intuitive design moved to the area
+    fraction f (``cases.intuitive_same_area``; the intuitive design itself for a ``full``
+    one), then hole lattices of other densities (``START_DENSITIES``) whose configuration
+    passes the checks (the holes at least one grid spacing wide, not merging).
     """
-    out = Path(out)
+    from dea_fenicsx.config import ConfigError, replace
+    from dea_fenicsx.optimize import initial_design
+
+    opt = cfg.optimization
+    designs: list[tuple[str, np.ndarray | None]] = [
+        (f"holes {opt['holes_x']} x {opt['holes_y']}", None)
+    ]
+    if count > 1:
+        try:
+            designs.append(("intuitive (same area)", intuitive_same_area(cfg, problem.grid)))
+        except ValueError:
+            designs.append(("intuitive", problem.intuitive()))
+    for n in START_DENSITIES:
+        if len(designs) >= count:
+            break
+        if (n, n) == (opt["holes_x"], opt["holes_y"]):
+            continue
+        try:
+            c = replace(cfg, optimization={**opt, "holes_x": n, "holes_y": n})
+        except ConfigError:
+            continue
+        designs.append((f"holes {n} x {n}", initial_design(c, problem.grid)))
+    return designs[:count]
+
+
+def _write_design(out: Path, result: OptimizationResult, comm: MPI.Comm) -> None:
+    """``history.csv``, ``levelset.npz`` and ``snapshots.npz`` of a result (rank 0)."""
+    rows = [list(r.values()) for r in result.history]
+    if not np.all(np.isfinite(np.array(rows, dtype=float))):
+        raise ValueError("non-finite value in the optimisation history")  # never: rejected
     if comm.rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-        for stale in out.glob(".*.tmp"):  # left by a writer killed mid-write; never read
-            stale.unlink(missing_ok=True)
-        (out / FAILURE_JSON).unlink(missing_ok=True)
-    t0 = time.perf_counter()
-    problem = Problem.build(cfg, comm)
-    optimizer = Optimizer(problem)
-    total = cfg.optimization["max_iter"] if max_iter is None else max_iter
+        checkpoint.write_text(out / "history.csv", history_csv(result.history))
+        levelset.save_npz(out / "levelset.npz", result.grid, result.phi)
+        checkpoint.write_npz(out / "snapshots.npz", phi=np.array(result.snapshots))
+
+
+def _optimise(
+    problem: Problem,
+    out: Path,
+    resume: bool,
+    max_iter: int | None,
+    quiet: bool,
+    phi0: np.ndarray | None = None,
+    desc: str = "optimize",
+) -> OptimizationResult:
+    """One optimisation from ``phi0`` with its checkpoint in ``out``; its design files."""
+    comm = problem.state.comm
+    total = problem.cfg.optimization["max_iter"] if max_iter is None else max_iter
     bar = _progress(comm, total, quiet)
+    if bar is not None:
+        bar.set_description(desc)
 
     def show(row: dict) -> None:
         if bar is not None:
@@ -129,8 +173,8 @@ def optimize_case(
             )
 
     try:
-        result: OptimizationResult = optimizer.run(
-            out=out, resume=resume, max_iter=max_iter, callback=show
+        result: OptimizationResult = Optimizer(problem).run(
+            phi0=phi0, out=out, resume=resume, max_iter=max_iter, callback=show
         )
     except SolverDivergedError as err:
         raise save_failure(problem, out, err, "the optimisation cannot start") from None
@@ -138,54 +182,235 @@ def optimize_case(
         if bar is not None:
             bar.close()
     # the design is safe before anything else can fail
-    rows = [list(r.values()) for r in result.history]
-    if not np.all(np.isfinite(np.array(rows, dtype=float))):
-        raise ValueError("non-finite value in the optimisation history")  # never: rejected
+    _write_design(out, result, comm)
+    return result
+
+
+def _sharp(cfg: Config, grid: levelset.Grid, phi: np.ndarray, comm: MPI.Comm) -> dict:
+    """``conforming_solve`` of a design, or ``{"error": ...}`` when it fails."""
+    try:
+        return conforming_solve(cfg, grid, phi, comm=comm)
+    except (SolverDivergedError, RuntimeError) as err:
+        # gmsh can fail on a raw, early design (a contour that self-touches): the check
+        # is then reported as missing, the optimisation result stands
+        return {"error": f"conforming-mesh check failed: {err}"}
+
+
+def _cold_record(problem: Problem, phi: np.ndarray, design: str) -> dict:
+    """``problem.record`` of a cold (path-independent) smoothed solve of ``phi``."""
+    t1 = time.perf_counter()
+    info = problem.solve(phi, warm=False)
+    return problem.record(phi, design, info, time.perf_counter() - t1)
+
+
+def _multi_start(
+    cfg: Config,
+    problem: Problem,
+    out: Path,
+    count: int,
+    resume: bool,
+    max_iter: int | None,
+    quiet: bool,
+    verify: bool,
+) -> tuple[OptimizationResult, dict | None, list[dict], int]:
+    """Optimise from ``count`` initial designs (``start_designs``) and keep the best.
+
+    Each start has its checkpoint and design files in ``out/starts/<i>``; the best is the
+    largest sharp objective (conforming mesh), or the largest smoothed one without
+    ``verify`` or when no conforming solve succeeded.
+
+    Returns:
+        The best result, its conforming-solve dict (None without ``verify``), the per-start
+        summaries and the index of the best start.
+    """
+    comm = problem.state.comm
+    designs = start_designs(cfg, problem, count)
+    if len(designs) < count and comm.rank == 0:
+        import logging
+
+        logging.getLogger(__name__).warning(
+            "only %d initial designs pass the configuration checks (%d starts asked)",
+            len(designs),
+            count,
+        )
+    results: list[OptimizationResult | None] = []
+    sharps: list[dict | None] = []
+    summaries: list[dict] = []
+    for i, (label, phi0) in enumerate(designs):
+        sub = out / "starts" / f"{i}"
+        if comm.rank == 0:
+            sub.mkdir(parents=True, exist_ok=True)
+            (sub / FAILURE_JSON).unlink(missing_ok=True)
+        comm.barrier()
+        summary: dict = {"start": i, "initial": label}
+        try:
+            res = _optimise(problem, sub, resume, max_iter, quiet, phi0, f"start {i}")
+            rec = _cold_record(problem, res.phi, f"start {i}")
+        except SolverDivergedError as err:
+            # one start that cannot run does not end the others
+            summary.update(error=str(err), objective_mm=None, objective_sharp_mm=None)
+            results.append(None)
+            sharps.append(None)
+            summaries.append(summary)
+            continue
+        conf = _sharp(cfg, res.grid, res.phi, comm) if verify else None
+        summary.update(
+            iterations=res.iterations,
+            converged=res.converged,
+            reason=res.reason,
+            objective_mm=rec["objective_mm"],
+            objective_sharp_mm=None if conf is None else conf.get("objective_mm"),
+            area_fraction=rec["area_fraction"],
+        )
+        if conf is not None and "error" in conf:
+            summary["conforming_error"] = conf["error"]
+        results.append(res)
+        sharps.append(conf)
+        summaries.append(summary)
+        if comm.rank == 0 and not quiet:
+            print(
+                f"start {i} ({label}): smoothed {_mm(summary['objective_mm'])}, sharp "
+                f"{_mm(summary['objective_sharp_mm'])}, {res.iterations} iterations "
+                f"({res.reason})",
+                flush=True,
+            )
+    ok = [i for i, r in enumerate(results) if r is not None]
+    if not ok:
+        raise SolverDivergedError(
+            cfg.voltage, cfg.voltage, f"none of the {len(designs)} starts could run", 0
+        )
+    sharp_ok = [i for i in ok if summaries[i]["objective_sharp_mm"] is not None]
+    if sharp_ok:
+        best = max(sharp_ok, key=lambda i: summaries[i]["objective_sharp_mm"])
+    else:
+        best = max(ok, key=lambda i: summaries[i]["objective_mm"])
+    result = results[best]
+    assert result is not None
+    _write_design(out, result, comm)
+    return result, sharps[best], summaries, best
+
+
+def optimize_case(
+    cfg: Config,
+    out: Path,
+    resume: bool = False,
+    max_iter: int | None = None,
+    quiet: bool = False,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    verify: bool = True,
+    pictures: bool = True,
+) -> dict:
+    """Optimise ``cfg``'s electrode, compare with the intuitive designs, verify, write files.
+
+    ``verify`` solves the optimised, the intuitive and the same-area intuitive design with a
+    sharp electrode on a conforming mesh (``verify.conforming_solve``) and bases
+    ``improvement_percent`` on those sharp objectives; ``pictures`` produces the pictures,
+    field maps, animation and masks (``dea-fenicsx report`` can do it later). With
+    ``optimization.starts`` = K > 1 the optimisation runs from K initial designs
+    (``start_designs``, checkpoints in ``out/starts/<i>``) and the best sharp one is kept.
+
+    Returns:
+        The ``result.json`` content: the ``solve`` record of the optimised design plus
+        ``objective_sharp_mm``, ``intuitive`` and ``intuitive_same_area`` (smoothed records
+        with their ``objective_sharp_mm`` and ``conforming`` dicts), ``improvement_percent``
+        (sharp with ``verify``, else smoothed: ``improvement_basis``),
+        ``improvement_smoothed_percent``, ``improvement_same_area_percent``, ``iterations``,
+        ``converged``, ``reason``, ``area_constraint``, ``conforming`` (the optimised
+        design's sharp solve) and, with K > 1, ``starts`` and ``best_start``.
+    """
+    out = Path(out)
     if comm.rank == 0:
-        checkpoint.write_text(out / "history.csv", history_csv(result.history))
-        levelset.save_npz(out / "levelset.npz", result.grid, result.phi)
-        checkpoint.write_npz(out / "snapshots.npz", phi=np.array(result.snapshots))
+        out.mkdir(parents=True, exist_ok=True)
+        for stale in out.glob(".*.tmp"):  # left by a writer killed mid-write; never read
+            stale.unlink(missing_ok=True)
+        (out / FAILURE_JSON).unlink(missing_ok=True)
+    t0 = time.perf_counter()
+    problem = Problem.build(cfg, comm)
+    count = int(cfg.optimization.get("starts", 1))
+    starts = None
+    conf: dict | None = None
+    if count > 1:
+        result, conf, starts, best = _multi_start(
+            cfg, problem, out, count, resume, max_iter, quiet, verify
+        )
+    else:
+        result = _optimise(problem, out, resume, max_iter, quiet)
 
     # final records on fresh solves (cold start: no dependence on the path taken)
     saved = f"the design is saved in {out / 'levelset.npz'}"
-    t1 = time.perf_counter()
     try:
-        info = problem.solve(problem.intuitive(), warm=False)
+        intuitive = _cold_record(problem, problem.intuitive(), "intuitive")
     except SolverDivergedError as err:
         raise save_failure(
             problem, out, err, f"final solve of the intuitive design; {saved}"
         ) from None
-    intuitive = problem.record(problem.intuitive(), "intuitive", info, time.perf_counter() - t1)
-    t1 = time.perf_counter()
     try:
-        info = problem.solve(result.phi, warm=False)
+        same_phi = intuitive_same_area(cfg, problem.grid)
+    except ValueError as err:
+        same_phi, same = None, {"error": str(err)}
+    if same_phi is not None:
+        try:
+            same = _cold_record(problem, same_phi, "intuitive (same area)")
+        except SolverDivergedError as err:
+            same = {"error": f"smoothed solve failed: {err}"}
+    try:
+        record = _cold_record(problem, result.phi, "optimized")
     except SolverDivergedError as err:
         raise save_failure(
             problem, out, err, f"final solve of the optimized design; {saved}"
         ) from None
-    record = problem.record(result.phi, "optimized", info, time.perf_counter() - t1)
     j_int, j_opt = intuitive["objective_mm"], record["objective_mm"]
+    j_same = same.get("objective_mm")
+    smoothed = _improvement(j_opt, j_int)
     record.update(
         intuitive=intuitive,
-        improvement_percent=100 * (j_opt - j_int) / abs(j_int) if j_int else None,
+        intuitive_same_area=same,
+        improvement_percent=smoothed,
+        improvement_smoothed_percent=smoothed,
+        improvement_same_area_percent=_improvement(j_opt, j_same),
+        improvement_basis="smoothed",
         iterations=result.iterations,
         converged=result.converged,
         reason=result.reason,
         rejected_steps=result.rejected,
         best_iteration=result.best_iteration,
         area_fraction_target=cfg.area_fraction,
-        total_wall_s=time.perf_counter() - t0,
+        area_constraint=cfg.optimization.get("area_constraint", "equal"),
     )
     if verify:
-        try:
-            conf = conforming_solve(cfg, result.grid, result.phi, comm=comm)
-            diff = conf["objective_mm"] - j_opt
-            conf["difference_percent"] = 100 * diff / abs(j_opt) if j_opt else None
-        except (SolverDivergedError, RuntimeError) as err:
-            # gmsh can fail on a raw, early design (a contour that self-touches): the check
-            # is then reported as missing, the optimisation result stands
-            conf = {"error": f"conforming-mesh check failed: {err}"}
+        if conf is None:
+            conf = _sharp(cfg, result.grid, result.phi, comm)
+        if "objective_mm" in conf:
+            conf["difference_percent"] = _improvement(conf["objective_mm"], j_opt)
         record["conforming"] = conf
+        record["objective_sharp_mm"] = conf.get("objective_mm")
+        designs = [("intuitive", intuitive, problem.intuitive())]
+        if same_phi is not None and "error" not in same:
+            designs.append(("intuitive (same area)", same, same_phi))
+        for _, rec, phi in designs:
+            rec["conforming"] = _sharp(cfg, problem.grid, phi, comm)
+            rec["objective_sharp_mm"] = rec["conforming"].get("objective_mm")
+        s_opt, s_int = record["objective_sharp_mm"], intuitive["objective_sharp_mm"]
+        s_same = same.get("objective_sharp_mm")
+        record.update(
+            improvement_percent=_improvement(s_opt, s_int),
+            improvement_same_area_percent=_improvement(s_opt, s_same),
+            improvement_basis="sharp",
+        )
+        missing = [
+            name
+            for name, rec in (("optimized", record), ("intuitive", intuitive), ("same area", same))
+            if rec.get("objective_sharp_mm") is None
+        ]
+        if missing:
+            record["improvement_error"] = (
+                "no sharp objective of the " + ", ".join(missing) + " design (conforming "
+                "solve failed, see its 'conforming' entry); the smoothed comparison is in "
+                "improvement_smoothed_percent"
+            )
+    if starts is not None:
+        record.update(starts=starts, best_start=best)
+    record["total_wall_s"] = time.perf_counter() - t0
     bad: list[str] = []
     record = finite(record, bad=bad)
     if bad:
@@ -193,15 +418,10 @@ def optimize_case(
     if comm.rank == 0:
         checkpoint.write_json(out / "result.json", record)
         if not quiet:
-            conforming = record.get("conforming", {}).get("objective_mm")
-            print(
-                f"{cfg.name}: intuitive {j_int:.4f} mm, optimized {j_opt:.4f} mm "
-                f"({_percent(record['improvement_percent'])}), area fraction "
-                f"{record['area_fraction']:.4f} (target {cfg.area_fraction}), "
-                f"{result.iterations} iterations ({result.reason})"
-                + (f"; conforming mesh {conforming:.4f} mm" if conforming is not None else "")
-            )
-            print(f"files in {out}/: history.csv levelset.npz result.json checkpoint.npz")
+            print(_summary(cfg, record), flush=True)
+            files = "history.csv levelset.npz result.json"
+            files += " starts/*/checkpoint.npz" if starts is not None else " checkpoint.npz"
+            print(f"files in {out}/: {files}")
     if pictures:
         # pictures, field maps + XDMF, animation and masks (collective; rank 0 writes)
         from dea_fenicsx.report import produce
@@ -209,3 +429,28 @@ def optimize_case(
         comm.barrier()
         produce(problem, out, phi=result.phi)
     return record
+
+
+def _summary(cfg: Config, record: dict) -> str:
+    """The printed line of a run: sharp objectives when there are, then the smoothed ones."""
+    same = record["intuitive_same_area"]
+    tail = (
+        f"area fraction {record['area_fraction']:.4f} (target {cfg.area_fraction}, "
+        f"{record['area_constraint']}), {record['iterations']} iterations ({record['reason']})"
+    )
+    if "starts" in record:
+        tail += f", best of {len(record['starts'])} starts: {record['best_start']}"
+    smoothed = (
+        f"intuitive {_mm(record['intuitive']['objective_mm'])}, optimized "
+        f"{_mm(record['objective_mm'])} ({_percent(record['improvement_smoothed_percent'])})"
+    )
+    if record["improvement_basis"] == "sharp" and record.get("objective_sharp_mm") is not None:
+        sharp_int = record["intuitive"]["objective_sharp_mm"]
+        return (
+            f"{cfg.name}: sharp electrode: intuitive {_mm(sharp_int)}, same-area intuitive "
+            f"{_mm(same.get('objective_sharp_mm'))}, optimized "
+            f"{_mm(record['objective_sharp_mm'])} ({_percent(record['improvement_percent'])}, "
+            f"{_percent(record['improvement_same_area_percent'])} vs same area); smoothed: "
+            f"{smoothed}; {tail}"
+        )
+    return f"{cfg.name}: {smoothed}; {tail}"

@@ -28,3 +28,58 @@ def intuitive_levelset(cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         return np.hypot(X - px, Y - py) - d.radius
     # full electrode: distance to the frame, positive inside D
     return cfg.half - np.maximum(np.abs(X), np.abs(Y))
+
+
+def intuitive_same_area(cfg: Config, grid, rtol: float = 1e-6) -> np.ndarray:
+    """The intuitive design moved so that its sharp area is ``f |D|`` (signed distance, m).
+
+    ``half-plane``: the line shifted along its normal; ``outside-disk``: the radius changed.
+    The offset or radius is found by bisection on ``levelset.exact_area`` (monotone in it)
+    to ``rtol`` relative area error.
+
+    Args:
+        cfg: Validated configuration.
+        grid: The level-set grid (``levelset.Grid``) on which the area is measured.
+        rtol: Relative tolerance on the area.
+
+    Raises:
+        ValueError: for ``design.intuitive = 'full'`` (the whole membrane, no family to move).
+    """
+    from dea_fenicsx import levelset
+
+    d = cfg.intuitive
+    X, Y = grid.X, grid.Y
+    target = cfg.area_fraction * cfg.side**2
+    px, py = d.point
+    if d.kind == "half-plane":
+        nx, ny = d.normal
+        s = (X - px) * nx + (Y - py) * ny  # the electrode is s < offset: area grows with it
+
+        def family(t: float) -> np.ndarray:
+            return -(s - t)
+
+        lo, hi, grows = float(s.min()), float(s.max()), True
+    elif d.kind == "outside-disk":
+        r = np.hypot(X - px, Y - py)  # the electrode is r > radius: area shrinks with it
+
+        def family(t: float) -> np.ndarray:
+            return r - t
+
+        lo, hi, grows = 0.0, float(r.max()), False
+    else:
+        raise ValueError(
+            f"design.intuitive = '{d.kind}' has no same-area counterpart (the full electrode "
+            "cannot be moved to the area fraction f); use 'half-plane' or 'outside-disk'"
+        )
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        area = levelset.exact_area(family(mid), grid)
+        if abs(area - target) <= rtol * target:
+            break
+        if (area < target) == grows:
+            lo = mid
+        else:
+            hi = mid
+    else:
+        raise ValueError(f"no {d.kind} design of area fraction {cfg.area_fraction} on the grid")
+    return family(mid)

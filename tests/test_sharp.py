@@ -1,0 +1,156 @@
+"""Sharp-electrode comparison of a run, the same-area intuitive design and multi-start."""
+
+import numpy as np
+import pytest
+
+from dea_fenicsx import config, levelset, run
+from dea_fenicsx.analysis import design_grid
+from dea_fenicsx.cases import intuitive_same_area
+from dea_fenicsx.cli import _config, _parser
+from dea_fenicsx.run import optimize_case
+
+
+def _cfg(case="case1", **opt):
+    cfg = config.load(case)
+    return config.replace(
+        cfg, mesh_n=12, grid_n=41, smoothing=1.5e-3, optimization={**cfg.optimization, **opt}
+    )
+
+
+def _pct(new, ref):
+    return 100 * (new - ref) / abs(ref)
+
+
+@pytest.mark.parametrize(
+    ("case", "f"),
+    [("case1", None), ("case2", None), ("case3", None), ("case1", 0.3), ("case3", 0.6)],
+)
+def test_intuitive_same_area_has_area_f(case, f):
+    cfg = config.load(case)
+    if f is not None:
+        cfg = config.replace(cfg, area_fraction=f)
+    grid = design_grid(cfg)
+    phi = intuitive_same_area(cfg, grid)
+    assert levelset.exact_area(phi, grid) / cfg.side**2 == pytest.approx(
+        cfg.area_fraction, abs=1e-5
+    )
+    # the same family: a half-plane stays linear, a disk keeps its centre
+    if cfg.intuitive.kind == "half-plane":
+        nx, ny = cfg.intuitive.normal
+        assert np.allclose(np.gradient(phi, grid.x, axis=1), -nx, atol=1e-9)
+        assert np.allclose(np.gradient(phi, grid.y, axis=0), -ny, atol=1e-9)
+
+
+def test_intuitive_same_area_refuses_full():
+    cfg = config.load("case1")
+    cfg = config.replace(cfg, intuitive=config.dataclasses.replace(cfg.intuitive, kind="full"))
+    with pytest.raises(ValueError, match="design.intuitive"):
+        intuitive_same_area(cfg, design_grid(cfg))
+
+
+@pytest.fixture(scope="module")
+def sharp_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sharp")
+    return optimize_case(_cfg(), out, max_iter=5, quiet=True, pictures=False), out
+
+
+def test_sharp_record(sharp_run):
+    rec, out = sharp_run
+    assert (out / "result.json").exists()
+    assert rec["improvement_basis"] == "sharp" and rec["area_constraint"] == "equal"
+    same, intuitive = rec["intuitive_same_area"], rec["intuitive"]
+    s_opt, s_int, s_same = (
+        rec["objective_sharp_mm"],
+        intuitive["objective_sharp_mm"],
+        same["objective_sharp_mm"],
+    )
+    assert s_opt == rec["conforming"]["objective_mm"]
+    assert rec["improvement_percent"] == pytest.approx(_pct(s_opt, s_int), rel=1e-12)
+    assert rec["improvement_same_area_percent"] == pytest.approx(_pct(s_opt, s_same), rel=1e-12)
+    smoothed = _pct(rec["objective_mm"], intuitive["objective_mm"])
+    assert rec["improvement_smoothed_percent"] == pytest.approx(smoothed, rel=1e-12)
+    # the same-area intuitive design: smoothed record at area f, sharp electrode at f
+    assert same["design"] == "intuitive (same area)"
+    assert same["area_fraction"] == pytest.approx(0.45, abs=1e-5)
+    assert same["conforming"]["electrode_area_fraction"] == pytest.approx(0.45, rel=0.02)
+    # the sharp objectives are close to the smoothed ones, not equal
+    for r in (rec, intuitive, same):
+        assert r["objective_sharp_mm"] == pytest.approx(r["objective_mm"], rel=0.15)
+    assert "starts" not in rec and "improvement_error" not in rec
+
+
+def test_no_verify_is_smoothed(tmp_path):
+    rec = optimize_case(_cfg(), tmp_path, max_iter=2, quiet=True, pictures=False, verify=False)
+    assert rec["improvement_basis"] == "smoothed" and "conforming" not in rec
+    assert rec["improvement_percent"] == rec["improvement_smoothed_percent"]
+    assert "objective_sharp_mm" not in rec["intuitive"]
+    assert rec["intuitive_same_area"]["area_fraction"] == pytest.approx(0.45, abs=1e-5)
+
+
+def test_failed_conforming_solve_is_a_note(tmp_path, monkeypatch):
+    def fail(*args, **kwargs):
+        raise RuntimeError("gmsh refused")
+
+    monkeypatch.setattr(run, "conforming_solve", fail)
+    rec = optimize_case(_cfg(), tmp_path, max_iter=2, quiet=True, pictures=False)
+    assert rec["improvement_basis"] == "sharp" and rec["improvement_percent"] is None
+    assert rec["objective_sharp_mm"] is None and "gmsh refused" in rec["conforming"]["error"]
+    assert rec["intuitive"]["objective_sharp_mm"] is None
+    assert "improvement_error" in rec and rec["improvement_smoothed_percent"] is not None
+
+
+def test_two_starts_keep_the_best_sharp(tmp_path):
+    cfg = _cfg(starts=2)
+    rec = optimize_case(cfg, tmp_path, max_iter=4, quiet=True, pictures=False)
+    starts = rec["starts"]
+    assert [s["start"] for s in starts] == [0, 1]
+    assert starts[0]["initial"] == "holes 8 x 8" and starts[1]["initial"].startswith("intuitive")
+    keys = {"iterations", "converged", "reason", "objective_mm", "objective_sharp_mm"}
+    assert all(keys | {"area_fraction"} <= set(s) for s in starts)
+    sharp = [s["objective_sharp_mm"] for s in starts]
+    best = int(np.argmax(sharp))
+    assert rec["best_start"] == best and rec["objective_sharp_mm"] == pytest.approx(sharp[best])
+    assert rec["objective_mm"] == pytest.approx(starts[best]["objective_mm"], rel=1e-9)
+    for i in range(2):
+        assert (tmp_path / "starts" / str(i) / "checkpoint.npz").exists()
+    _, phi = levelset.load_npz(tmp_path / "levelset.npz")
+    _, phi_best = levelset.load_npz(tmp_path / "starts" / str(best) / "levelset.npz")
+    assert np.array_equal(phi, phi_best)
+    assert (tmp_path / "history.csv").read_text() == (
+        tmp_path / "starts" / str(best) / "history.csv"
+    ).read_text()
+    # resume works per start: finished starts give the same designs
+    again = optimize_case(cfg, tmp_path, resume=True, max_iter=4, quiet=True, pictures=False)
+    assert [s["objective_sharp_mm"] for s in again["starts"]] == pytest.approx(sharp, rel=1e-9)
+
+
+def test_start_designs_pass_the_checks():
+    cfg = _cfg()
+    from dea_fenicsx.analysis import Problem
+
+    problem = Problem.build(cfg)
+    designs = run.start_designs(cfg, problem, 6)
+    labels = [d[0] for d in designs]
+    assert labels == [
+        "holes 8 x 8",
+        "intuitive (same area)",
+        "holes 4 x 4",
+        "holes 6 x 6",
+        "holes 10 x 10",
+        "holes 12 x 12",
+    ]
+    for _, phi in designs[1:]:
+        frac = levelset.exact_area(phi, problem.grid) / cfg.side**2
+        assert frac == pytest.approx(0.45, abs=0.05)  # holes of ~1 grid spacing: coarse
+
+
+def test_cli_options():
+    args = _parser().parse_args(
+        ["optimize", "case1", "--starts", "3", "--area-constraint", "at-most"]
+    )
+    cfg = _config(args)
+    assert cfg.optimization["starts"] == 3 and cfg.optimization["area_constraint"] == "at-most"
+    cfg = _config(_parser().parse_args(["optimize", "case1"]))
+    assert cfg.optimization["starts"] == 1 and cfg.optimization["area_constraint"] == "equal"
+    with pytest.raises(config.ConfigError, match="--starts"):
+        _config(_parser().parse_args(["optimize", "case1", "--starts", "0"]))
