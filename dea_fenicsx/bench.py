@@ -10,8 +10,8 @@ methods on the instances, so the benchmark measures the real loop without hooks 
 - ``adjoint``: ``Adjoint.design_gradient`` (transposed tangent solve, sensitivity vector);
 - ``gradient``: the rest of ``Optimizer._evaluate`` (objective, mesh -> grid transpose,
   smoothed area and its gradient) plus the grid -> mesh projection of the level set;
-- ``levelset``: ``Optimizer.velocity`` (extension), ``Optimizer.move`` (Hamilton-Jacobi)
-  and ``levelset.reinitialize``;
+- ``levelset``: ``Optimizer.density`` (extension), ``Optimizer.project`` (multiplier
+  search), ``Optimizer.move`` (Hamilton-Jacobi) and ``levelset.reinitialize``;
 - ``io``: ``Optimizer._checkpoint`` (rank 0 writes the checkpoint atomically);
 - ``other``: the remainder of the iteration (bookkeeping in the loop).
 
@@ -146,7 +146,6 @@ def bench_mesh(
     timers.wrap(state, "solve", "state", on_result=functools.partial(_count_snes, timers))
     timers.wrap(optimizer.adjoint, "design_gradient", "adjoint")
     timers.wrap(optimizer, "_evaluate", "evaluate")
-    timers.wrap(optimizer, "velocity", "levelset")
     timers.wrap(optimizer, "density", "levelset")
     timers.wrap(optimizer, "project", "levelset")
     timers.wrap(optimizer, "move", "levelset")

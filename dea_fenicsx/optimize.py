@@ -210,7 +210,6 @@ class Optimizer:
         self.scale: float | None = None
         self.projected = self.cfg.optimization["method"] == "projected"
         self.at_most = self.cfg.optimization["area_constraint"] == "at-most"
-        self.searches = 0  # area evaluations of the multiplier searches (for bench)
         # (scaled objective, smoothed area fraction) of the last accepted iterates: the
         # non-monotone reference of the projected method's acceptance test
         self.recent: list[tuple[float, float]] = []
@@ -250,15 +249,8 @@ class Optimizer:
             self.scale = max(float(np.percentile(np.abs(j[band]), 95)), 1e-3)
         return levelset.extend_velocity(j / self.scale, phi, self.grid, band=band)
 
-    def velocity(self, phi: np.ndarray, gJ: np.ndarray, lam: float, xi: float, c: float):
-        """Augmented-Lagrangian normal velocity ``V_n = -(j / j_0 + lam + xi c)``,
-        normalised to ``max |V_n| = 1`` (the fastest boundary point moves by the step)."""
-        vn = -(self.density(phi, gJ) + lam + xi * c)
-        vmax = np.abs(vn).max()
-        return vn / vmax if vmax > 0 else vn
-
     def lagrangian(self, J: float, c: float, lam: float, xi: float, jref: float) -> float:
-        """``L = J / (|J_ref| j_0) + lam c + xi/2 c^2``, whose descent direction is ``velocity``."""
+        """``L = J / (|J_ref| j_0) + lam c + xi/2 c^2``, the augmented-Lagrangian merit."""
         return J / (jref * self.scale) + lam * c + 0.5 * xi * c * c
 
     def move(self, phi: np.ndarray, vn: np.ndarray, step: float) -> np.ndarray:
@@ -305,7 +297,6 @@ class Optimizer:
         def trial(lam: float) -> tuple[np.ndarray, float, float]:
             vn = self.speed(density + lam)
             moved = self.move(phi, vn, dt)
-            self.searches += 1
             return moved, self.area_fraction(moved) - target, dt * float(np.abs(vn).max())
 
         best = None
