@@ -68,8 +68,8 @@ def test_taylor_area_and_lagrangian_gradient():
     eps, area, f = problem.cfg.smoothing, problem.cfg.side**2, problem.cfg.area_fraction
 
     def parts(p):
-        problem.solve(p)
-        J, _, _, gJ = opt._evaluate(p, jref)
+        _, Jp, g = opt.voltages.solve(p)
+        J, _, _, gJ = opt._evaluate(p, jref, Jp, g)
         gA = levelset.smoothed_area_gradient(p, problem.grid, eps) / area
         # the smoothed area, whose gradient gA is: the merit of the projected method and the
         # constraint of the augmented Lagrangian (the projection holds the sharp area)

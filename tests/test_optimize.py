@@ -44,9 +44,11 @@ def test_short_run_improves_objective_and_holds_area(case1_run):
     assert abs(J[0]) < 1e-7
     assert J[-1] > 4.0 and np.all(np.diff(J[:6]) > 0)
     f = np.array([r["area_fraction"] for r in h])
-    # every accepted iterate after the first (the initial holes on this coarse grid) has
-    # its sharp area within 0.5 % of f: the projection holds it, not a penalty
-    assert np.all(np.abs(f[1:] - 0.45) <= 0.005 * 0.45)
+    # every accepted iterate after the first (the initial holes) has its sharp area within
+    # 1 % of f: the projection holds it (to 1e-3 of area_tol), not a penalty; the
+    # reinitialisation after each move shifts the contour by a fraction of this coarse
+    # grid's 1 mm spacing (0.5 % on the default grid: quality.py's max_area_error_percent)
+    assert np.all(np.abs(f[1:] - 0.45) <= 0.01 * 0.45)
     assert run.intuitive["objective_mm"] == pytest.approx(6.2, abs=0.3)
     assert all(r["move_mm"] <= 0.5 + 1e-12 for r in h)
 
@@ -89,8 +91,8 @@ def test_projection_holds_the_area_and_at_most_keeps_lambda_nonnegative():
     opt = Optimizer(problem)
     grid = problem.grid
     phi = levelset.reinitialize(initial_design(cfg, grid) - 1e-3 * grid.X / 0.02, grid)
-    problem.solve(phi)
-    J, frac, c, gJ = opt._evaluate(phi, 6e-3)
+    _, J, g = opt.voltages.solve(phi)
+    J, frac, c, gJ = opt._evaluate(phi, 6e-3, J, g)
     density = opt.density(phi, gJ)
     moved, lam, motion = opt.project(phi, density, 4e-4, 0.0)
     assert opt.area_fraction(moved) == pytest.approx(0.45, rel=1e-5)

@@ -343,8 +343,9 @@ def test_divergence_writes_last_converged_state(shared_tmp, no_report):
 
 def _small_case1(**opt) -> config.Config:
     cfg = config.load("case1")
-    # no stop on a small step: these tests count iterations and rejections
-    opt = {**cfg.optimization, "min_iter": 0, "step_tol": 1e-9, **opt}
+    # no stop on a small step, and no Armijo rejection of a reinitialised step on this
+    # coarse mesh: these tests count iterations and the rejections they force
+    opt = {**cfg.optimization, "min_iter": 0, "step_tol": 1e-9, "reinit_every": 5, **opt}
     return config.replace(cfg, mesh_n=8, optimization=opt)
 
 
@@ -378,7 +379,11 @@ def test_failed_step_is_retried_with_half_the_step(monkeypatch):
     for i in failed_before:
         (base, step), (retry_base, retry_step) = moves[i - 1], moves[i]
         assert retry_base is base and retry_step == pytest.approx(step / 2)
-    assert failed_before[1] == failed_before[0] + 1  # two failures in a row: a quarter
+    # two failures in a row (solves 5 and 6): the second retry moves the same design by a
+    # quarter of the step (the multiplier search moves it several times in between)
+    first, second = failed_before
+    assert moves[second][0] is moves[first - 1][0]
+    assert moves[second][1] == pytest.approx(moves[first - 1][1] / 4)
     assert [r["iteration"] for r in result.history] == list(range(8))
     assert all(np.isfinite(r["objective_mm"]) for r in result.history)
 

@@ -8,8 +8,9 @@ methods on the instances, so the benchmark measures the real loop without hooks 
 
 - ``state``: ``MembraneState.solve`` (warm-started SNES), with the mean SNES iterations;
 - ``adjoint``: ``Adjoint.design_gradient`` (transposed tangent solve, sensitivity vector);
-- ``gradient``: the rest of ``Optimizer._evaluate`` (objective, mesh -> grid transpose,
-  smoothed area and its gradient) plus the grid -> mesh projection of the level set;
+- ``gradient``: ``Optimizer._evaluate`` (area, scaling) and the mesh -> grid transpose of
+  ``Adjoint.grid_gradient`` beyond the adjoint, plus the grid -> mesh projection of the
+  level set;
 - ``levelset``: ``Optimizer.density`` (extension), ``Optimizer.project`` (multiplier
   search), ``Optimizer.move`` (Hamilton-Jacobi) and ``levelset.reinitialize``;
 - ``io``: ``Optimizer._checkpoint`` (rank 0 writes the checkpoint atomically);
@@ -146,6 +147,8 @@ def bench_mesh(
     timers.wrap(state, "solve", "state", on_result=functools.partial(_count_snes, timers))
     timers.wrap(optimizer.adjoint, "design_gradient", "adjoint")
     timers.wrap(optimizer, "_evaluate", "evaluate")
+    # the mesh -> grid transpose after the adjoint (outside ``_evaluate``)
+    timers.wrap(optimizer.adjoint, "grid_gradient", "evaluate")
     timers.wrap(optimizer, "density", "levelset")
     timers.wrap(optimizer, "project", "levelset")
     timers.wrap(optimizer, "move", "levelset")

@@ -185,7 +185,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "cfl": (float, 0.5, _range(0.0, 1.0, lo_open=True), "CFL number of the HJ update"),
         "substeps": (int, 5, _range(1, 1000), "HJ sub-steps per iteration"),
         "step_mm": (float, 0.5, _range(0.0, 10.0, lo_open=True), "max boundary move per iter (mm)"),
-        "reinit_every": (int, 5, _range(1, 100000), "reinitialise every k iterations"),
+        # every iteration: the smoothed band then has the same width (in m) at every
+        # iterate, so that J does not jump by ~1 % at each reinitialisation
+        "reinit_every": (int, 1, _range(1, 100000), "reinitialise every k iterations"),
         "lagrange_init": (float, 0.0, _range(-1e9, 1e9), "initial Lagrange multiplier"),
         "penalty_init": (float, 5.0, _range(0.0, 1e12), "initial penalty xi"),
         "penalty_growth": (float, 1.02, _range(1.0, 10.0), "penalty growth gamma (>= 1)"),
@@ -194,6 +196,25 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "holes_y": (int, 8, _range(1, 200), "initial holes per column"),
         "initial": (str, "holes", ("holes", "circles"), "initial design: holes or disks"),
         "hole_radius_mm": (float, 0.0, _range(0.0, 1e3), "initial radius (mm); 0: area = f"),
+        "voltages_kV": (
+            list,
+            [],
+            None,
+            "design voltages (kV) of a robust objective, the weighted sum of J at each; "
+            "empty: loading.voltage_kV",
+        ),
+        "voltage_weights": (
+            list,
+            [],
+            None,
+            "weights of voltages_kV (>= 0, not all 0); empty: 1/n each",
+        ),
+        "stable_up_to_kV": (
+            float,
+            0.0,
+            _range(0.0, 100.0),
+            "accepted designs keep a converged equilibrium up to this voltage (kV); 0: off",
+        ),
         "max_rejections": (int, 12, _range(0, 1000), "rejected steps in a row before stopping"),
         "reject_tol": (
             float,

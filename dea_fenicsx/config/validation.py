@@ -22,6 +22,7 @@ from dea_fenicsx.config.schema import (
     IntuitiveDesign,
     Target,
     _fail,
+    _number,
     _section,
     _show,
     _unit,
@@ -58,6 +59,40 @@ def _defaults(section: str) -> dict[str, Any]:
 def _r(x: float) -> float:
     """A value converted back to the user's unit, without the round-off of the conversion."""
     return float(f"{x:.12g}")
+
+
+def _check_design_voltages(opt: dict[str, Any], fail) -> None:
+    """``optimization.voltages_kV``, ``voltage_weights`` (lists) and ``stable_up_to_kV``."""
+    kv, weights = opt["voltages_kV"], opt["voltage_weights"]
+    numbers = isinstance(kv, list | tuple) and all(
+        _number(v) and math.isfinite(v) and 0.0 < v <= 100.0 for v in kv
+    )
+    if not numbers or len(kv) > 32:
+        fail(
+            "optimization.voltages_kV",
+            kv,
+            "must be an array of at most 32 voltages in (0, 100] kV (empty: loading.voltage_kV)",
+        )
+    if len(set(kv)) != len(kv):
+        fail("optimization.voltages_kV", kv, "must not repeat a voltage")
+    if not isinstance(weights, list | tuple):
+        fail("optimization.voltage_weights", weights, "must be an array of numbers >= 0")
+    if weights and not kv:
+        fail(
+            "optimization.voltage_weights",
+            weights,
+            "must be empty unless optimization.voltages_kV lists the voltages they weigh",
+        )
+    if weights and len(weights) != len(kv):
+        fail(
+            "optimization.voltage_weights",
+            weights,
+            f"must hold one weight per voltage of optimization.voltages_kV ({len(kv)})",
+        )
+    if not all(_number(w) and math.isfinite(w) and w >= 0.0 for w in weights):
+        fail("optimization.voltage_weights", weights, "must be numbers >= 0")
+    if weights and sum(weights) == 0.0:
+        fail("optimization.voltage_weights", weights, "must not all be 0")
 
 
 def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
@@ -147,6 +182,7 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
             opt["min_iter"],
             f"must not exceed optimization.max_iter = {opt['max_iter']}",
         )
+    _check_design_voltages(opt, fail)
     if opt["penalty_max"] < opt["penalty_init"]:
         fail(
             "optimization.penalty_max",

@@ -31,8 +31,12 @@ rises by more than ``reject_tol``.
 
 Stops after ``max_iter`` iterations; ``converged`` once ``min_iter`` are done and over the
 last ``stop_window`` iterations J varied by less than ``rel_tol`` (relative) with the area
-within ``area_tol`` of f (at most that much above f in "at-most" mode), or when the
-boundary motion of a step falls below ``step_tol`` grid spacings with the area in its band.
+within ``area_tol`` of f (at most that much above f in "at-most" mode), or on a stalled
+step (boundary motion below ``step_tol`` grid spacings) once the ``stall_restarts`` are
+used up and the last ``stop_window`` iterations have settled (J within ``2 rel_tol``, the
+area within 1 % of their last values, the area in its band). While the design has not
+settled, each further stall halves the step cap, so that restarts that dip J, or an area
+that still drifts, die out; a cap below the stall threshold ends the run too.
 Every iteration writes a checkpoint atomically; ``resume`` continues from it.
 """
 
@@ -64,6 +68,7 @@ from dea_fenicsx.optim.history import (
     initial_design,
     read_checkpoint,
 )
+from dea_fenicsx.optim.voltages import VoltageSet
 from dea_fenicsx.state import SolverDivergedError
 
 
@@ -75,6 +80,7 @@ class Optimizer:
         self.cfg = problem.cfg
         self.grid = problem.grid
         self.adjoint = Adjoint(problem.state)
+        self.voltages = VoltageSet(problem, self.adjoint)
         self._writer = checkpoint.BackgroundWriter()
         self.domain_area = self.cfg.side**2
         self.scale: float | None = None
@@ -94,11 +100,11 @@ class Optimizer:
         """Sharp (marching-squares) area fraction of a level set: the painted electrode's."""
         return levelset.exact_area(phi, self.grid) / self.domain_area
 
-    def _evaluate(self, phi: np.ndarray, jref: float):
-        """Objective (m), area fraction, scaled constraint and the objective's grid gradient."""
-        J = self.problem.state.objective()
+    def _evaluate(self, phi: np.ndarray, jref: float, J: float, g: np.ndarray):
+        """Objective ``J`` (m), area fraction, scaled constraint and the grid gradient ``g``
+        of ``J`` scaled by ``jref``."""
         frac = self.area_fraction(phi)
-        gJ = self.adjoint.grid_gradient(self.problem.transfer) / jref
+        gJ = g / jref
         c = frac - self.cfg.area_fraction
         if not self.projected:
             c = levelset.smoothed_area(phi, self.grid, self.cfg.smoothing) / self.domain_area
@@ -242,8 +248,9 @@ class Optimizer:
         """The design to evaluate at iteration ``k`` from the accepted iterate ``it``.
 
         Returns:
-            The level set (reinitialised every ``reinit_every`` iterations), the multiplier
-            it is recorded with and the largest boundary motion of the step (m).
+            The level set (reinitialised every ``reinit_every`` iterations, unless ``reinit``
+            is false: a retry), the multiplier it is recorded with and the largest boundary
+            motion of the step (m).
         """
         opt = self.cfg.optimization
         if self.projected:
@@ -255,6 +262,8 @@ class Optimizer:
             phi, motion = self.move(it.phi, vn, step), step
             lam = it.lam + it.xi * it.constraint
         if k % opt["reinit_every"] == 0 and reinit:
+            # moves the contour by a fraction of a grid spacing: the area of the design
+            # evaluated is the projection's to ~0.5 % on the default grid (quality.py)
             phi = levelset.reinitialize(phi, self.grid)
         return phi, lam, motion
 
@@ -369,7 +378,11 @@ class Optimizer:
             result.intuitive = self.problem.record(
                 self.problem.intuitive(), "intuitive", info, time.perf_counter() - t0
             )
-            jref = max(abs(self.problem.state.objective()), 1e-9)
+            jref = self.problem.state.objective()
+            if not self.voltages.single:
+                # the robust objective's own value for the intuitive design
+                jref = self.voltages.solve(self.problem.intuitive(), gradient=False)[1]
+            jref = max(abs(jref), 1e-9)
         live = None
         if out is not None and comm.rank == 0:
             live = LiveHistory(Path(out) / HISTORY_CSV, result.history)
@@ -381,12 +394,12 @@ class Optimizer:
             k = len(result.history)
             failure = None
             try:
-                info = self.problem.solve(phi)
+                info, J, g = self.voltages.solve(phi)
                 ok = True
             except SolverDivergedError as err:
                 ok, failure = False, err
             if ok:
-                J, frac, c, gJ = self._evaluate(phi, jref)
+                J, frac, c, gJ = self._evaluate(phi, jref, J, g)
                 # a NaN or Inf (e.g. from a singular tangent) is a failed step, never a value
                 ok = bool(np.isfinite(J) and np.isfinite(frac) and np.all(np.isfinite(gJ)))
                 if not ok:
@@ -411,15 +424,14 @@ class Optimizer:
                 phi, lam, motion = self.trial(prev, step, k, reinit=False)
                 if self.projected and motion < opt["step_tol"] * h:
                     # a stall of the first-order model, not necessarily an optimum: start
-                    # again from the full step (the non-monotone test may take it), unless
-                    # the restarts since the last new best design are used up
-                    if stalls >= opt["stall_restarts"]:
+                    # again from the largest step (the non-monotone test may take it)
+                    if self._stall_ends_phase(stalls, result.history):
                         if not self._next_phase(k):
                             result.reason = "step below tolerance"
                             break
                         stalls = 0
                     stalls, rejections = stalls + 1, 0
-                    step = opt["step_mm"] * 1e-3
+                    step = self._step_cap(stalls)
                     phi, lam, motion = self.trial(prev, step, k, reinit=False)
                 if rejections > opt["max_rejections"]:
                     result.reason = "too many rejected steps"
@@ -453,7 +465,7 @@ class Optimizer:
             self.recent = [*self.recent, (J / jref, area_s / self.domain_area)]
             self.recent = self.recent[-opt["nonmonotone"] :]
             growth = opt["step_growth"] if self.projected else 1.25
-            step = min(step * growth, opt["step_mm"] * 1e-3)
+            step = min(step * growth, self._step_cap(stalls))
             if self._converged(result.history):
                 if not self._next_phase(k + 1):
                     result.reason = "converged"
@@ -463,13 +475,13 @@ class Optimizer:
             if not self.projected:
                 xi = min(xi * opt["penalty_growth"], opt["penalty_max"])
             if self.projected and motion < opt["step_tol"] * h:
-                if stalls >= opt["stall_restarts"] and area_ok(frac, self.cfg):
+                if self._stall_ends_phase(stalls, result.history):
                     if not self._next_phase(k + 1):
                         result.reason = "step below tolerance"
                         break
                     stalls = 0
                 stalls += 1
-                step = opt["step_mm"] * 1e-3
+                step = self._step_cap(stalls)
                 phi, lam, motion = self.trial(prev, step, k + 1)
             if ckpt is not None and comm.rank == 0:
                 # written while the next iteration runs (fsync of a growing archive)
@@ -512,6 +524,41 @@ class Optimizer:
             return False
         self.at_most, self.phase_start = True, k
         return True
+
+    def _step_cap(self, stalls: int) -> float:
+        """The largest step (m): ``step_mm``, halved by every stall beyond ``stall_restarts``
+        (since the last new best design), so that a design that keeps stalling without
+        settling (restarts that each dip J and recover, an area that still drifts for small
+        gains) moves less and less."""
+        opt = self.cfg.optimization
+        return opt["step_mm"] * 1e-3 * 0.5 ** max(0, stalls - opt["stall_restarts"])
+
+    def _stall_ends_phase(self, stalls: int, history: list[dict]) -> bool:
+        """Whether a stalled step ends the current phase: the restarts are used up, and the
+        design has settled (``_settled``) or the step cap has fallen below the stall
+        threshold (``step_tol`` grid spacings)."""
+        opt = self.cfg.optimization
+        if stalls < opt["stall_restarts"]:
+            return False
+        threshold = opt["step_tol"] * min(self.grid.dx, self.grid.dy)
+        return self._settled(history) or self._step_cap(stalls) < threshold
+
+    def _settled(self, history: list[dict]) -> bool:
+        """Over the last ``stop_window`` iterations of the phase the area stayed within 1 %
+        and J within ``2 rel_tol`` of their last values, and the area meets the constraint.
+        A stall while the design still drifts (e.g. an "at-most" area still shrinking for
+        small gains) restarts the step."""
+        opt = self.cfg.optimization
+        window = opt["stop_window"]
+        if len(history) < window + self.phase_start:
+            return False
+        J = np.array([r["objective_mm"] for r in history[-window:]])
+        area = np.array([r["area_fraction"] for r in history[-window:]])
+        return bool(
+            np.all(np.abs(J - J[-1]) <= 2 * opt["rel_tol"] * abs(J[-1]))
+            and np.all(np.abs(area - area[-1]) <= 0.01 * abs(area[-1]))
+            and area_ok(area[-1], self.cfg)
+        )
 
     def _converged(self, history: list[dict]) -> bool:
         """The stop rule: after ``min_iter`` iterations, over the last ``stop_window``

@@ -72,6 +72,17 @@ def settled(history: list[dict], window: int = 50) -> bool:
     )
 
 
+def area_error_percent(history: list[dict], f: float, mode: str) -> float:
+    """Largest error of the sharp area of the accepted iterates after the first (the
+    initial design) relative to f (%): ``|A - f|`` ("equal"), the excess ``A - f``
+    ("at-most")."""
+    area = np.array([r["area_fraction"] for r in history[1:]])
+    if area.size == 0:
+        return 0.0
+    error = area - f if mode == "at-most" else np.abs(area - f)
+    return float(max(error.max(), 0.0) / f * 100)
+
+
 def evaluate(cfg: Config, mode: str, comm: MPI.Comm = MPI.COMM_WORLD, **changes) -> dict:
     """Optimise ``cfg`` in ``mode`` and compare with its intuitive designs, sharp.
 
@@ -111,6 +122,7 @@ def evaluate(cfg: Config, mode: str, comm: MPI.Comm = MPI.COMM_WORLD, **changes)
         "iterations": result.iterations,
         "converged": result.converged,
         "settled": settled(result.history),
+        "max_area_error_percent": area_error_percent(result.history, cfg.area_fraction, mode),
         "reason": result.reason,
         "optimization_wall_s": wall,
     }
@@ -130,7 +142,8 @@ def table(rows: list[dict]) -> str:
     head = (
         "| case | mode | f | intuitive sharp (mm) | same-area intuitive sharp (mm) | "
         "optimised sharp (mm) | area | improvement | vs same area | iterations | converged "
-        "| settled (last 50) | wall (s) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| settled (last 50) | area error (max %) | wall (s) |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = [
         f"| {r['case']} | {r['mode']} | {r['area_fraction_target']:g} | "
@@ -138,7 +151,7 @@ def table(rows: list[dict]) -> str:
         f"{r['optimized_sharp_mm']:.3f} | {r['area_fraction']:.3f} | "
         f"{r['improvement_percent']:+.1f} % | {r['improvement_same_area_percent']:+.1f} % | "
         f"{r['iterations']} | {'yes' if r['converged'] else 'no'} | "
-        f"{'yes' if r['settled'] else 'no'} | "
+        f"{'yes' if r['settled'] else 'no'} | {r['max_area_error_percent']:.2f} | "
         f"{r['optimization_wall_s']:.1f} |"
         for r in rows
     ]

@@ -1,0 +1,121 @@
+r"""The design voltages of the objective: a weighted sum over voltages, and the voltage up
+to which a design must keep a stable equilibrium (issue 18).
+
+With ``optimization.voltages_kV`` :math:`= [V_1, \dots, V_n]` and ``voltage_weights``
+:math:`[w_1, \dots, w_n]` (default :math:`1/n` each) the objective is
+
+.. math:: J(\phi) = \sum_k w_k J_k(\phi), \qquad
+          J_k = -\sum_i T_i\cdot(u_k(p_i) - u_{pre}(p_i)),
+
+with :math:`u_k` the equilibrium at :math:`V_k`. Each state is an equilibrium of the one Gibbs
+energy at its own voltage, so the states do not couple and the gradient is
+:math:`\sum_k w_k\,dJ_k/d\phi`, each term the adjoint of the tangent at its own state. Each
+voltage's state is warm-started from that voltage's state of the previous design (a design
+step changes a state less than a voltage step). An empty list is the single
+``loading.voltage_kV``, on exactly the single-voltage path.
+
+``optimization.stable_up_to_kV`` :math:`V_s > 0` adds :math:`V_s` with weight 0: a design
+whose equilibrium branch ends below :math:`V_s` (a limit point: no state converges there,
+by warm start or by continuation from the prestretch) is a failed trial, which the
+optimiser rejects (the step halves), so that every accepted design is stable up to
+:math:`V_s`. The state at :math:`V_s` is solved anyway, and costs no adjoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dea_fenicsx.config import Config
+from dea_fenicsx.optim.adjoint import Adjoint
+from dea_fenicsx.optim.analysis import Problem
+from dea_fenicsx.state import SolveInfo
+
+
+@dataclass(frozen=True)
+class DesignVoltage:
+    """One voltage of the objective (V) and its weight (0: the stability check)."""
+
+    voltage: float
+    weight: float
+
+
+def design_voltages(cfg: Config) -> list[DesignVoltage]:
+    """The design voltages of a config, ascending (a continuation path of each design)."""
+    opt = cfg.optimization
+    kv = list(opt.get("voltages_kV") or [])
+    if kv:
+        weights = list(opt.get("voltage_weights") or []) or [1.0 / len(kv)] * len(kv)
+        pairs = [(v * 1e3, float(w)) for v, w in zip(kv, weights, strict=True)]
+    else:
+        pairs = [(cfg.voltage, 1.0)]
+    stable = opt.get("stable_up_to_kV", 0.0) * 1e3
+    if stable > 0 and all(abs(v - stable) > 1e-6 for v, _ in pairs):
+        pairs.append((stable, 0.0))
+    return [DesignVoltage(v, w) for v, w in sorted(pairs)]
+
+
+class VoltageSet:
+    """Solves a design at every design voltage and sums the objective and its gradient."""
+
+    def __init__(self, problem: Problem, adjoint: Adjoint) -> None:
+        self.problem = problem
+        self.adjoint = adjoint
+        self.voltages = design_voltages(problem.cfg)
+        # each voltage's last converged state (local dofs), the warm start of the next design
+        self._states: list[np.ndarray | None] = [None] * len(self.voltages)
+        self.objectives: list[float] = []  # J_k (m) of the last design solved
+
+    @property
+    def single(self) -> bool:
+        """Whether the objective is the one voltage's (the single-voltage path)."""
+        return len(self.voltages) == 1
+
+    def solve(self, phi: np.ndarray, gradient: bool = True) -> tuple[SolveInfo, float, np.ndarray]:
+        """Solve ``phi`` at every design voltage.
+
+        Args:
+            phi: Level set on the grid.
+            gradient: Also the grid gradient (else zeros) and the stability voltage.
+
+        Returns:
+            The solve information (SNES iterations summed), the weighted objective (m) and its
+            grid gradient (m per unit of phi).
+
+        Raises:
+            SolverDivergedError: at the first voltage where no state converges.
+        """
+        problem, state = self.problem, self.problem.state
+        if self.single:
+            info = problem.solve(phi, self.voltages[0].voltage)
+            J = state.objective()
+            self.objectives = [J]
+            g = self.adjoint.grid_gradient(problem.transfer) if gradient else None
+            return info, J, g if g is not None else np.zeros(problem.grid.shape)
+        problem.set_levelset(phi)
+        J, g = 0.0, np.zeros(problem.grid.shape)
+        its = steps = halvings = 0
+        wall = 0.0
+        self.objectives = []
+        for k, dv in enumerate(self.voltages):
+            if dv.weight == 0.0 and not gradient:
+                continue
+            if self._states[k] is not None:
+                state.w.x.array[:] = self._states[k]
+                state.voltage = dv.voltage
+            info = state.solve(dv.voltage)
+            self._states[k] = state.w.x.array.copy()
+            its, steps, halvings = (
+                its + info.snes_iterations,
+                steps + info.steps,
+                halvings + info.halvings,
+            )
+            wall += info.wall_s
+            Jk = state.objective()
+            self.objectives.append(Jk)
+            if dv.weight != 0.0:
+                J += dv.weight * Jk
+                if gradient:
+                    g += dv.weight * self.adjoint.grid_gradient(problem.transfer)
+        return SolveInfo(self.voltages[-1].voltage, its, steps, halvings, wall), J, g
