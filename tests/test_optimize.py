@@ -134,6 +134,16 @@ def test_initial_design_matches_area_fraction():
                 assert frac == pytest.approx(cfg.area_fraction, abs=0.01), (case, initial)
 
 
+def test_intuitive_initial_design_is_the_same_area_intuitive():
+    from dea_fenicsx.cases import intuitive_same_area
+
+    cfg = _cfg(initial="intuitive")
+    grid = levelset.Grid.square(cfg.half, cfg.grid_n)
+    phi = initial_design(cfg, grid)
+    np.testing.assert_array_equal(phi, intuitive_same_area(cfg, grid))
+    assert levelset.exact_area(phi, grid) == pytest.approx(0.45 * cfg.side**2, rel=1e-5)
+
+
 def test_stopping_rule():
     opt = Optimizer.__new__(Optimizer)
     opt.cfg = _cfg(min_iter=10, rel_tol=1e-3, stop_window=10)
@@ -162,3 +172,26 @@ def test_stopping_rule():
     at_most.phase_start = 5
     assert not at_most._converged(rows(5.0 + 1e-5 * np.arange(12), f=0.30))
     assert at_most._converged(rows(5.0 + 1e-5 * np.arange(15), f=0.30))
+
+
+def test_a_stall_ends_a_phase_once_settled_or_the_step_cap_is_spent():
+    opt = Optimizer.__new__(Optimizer)
+    opt.cfg = _cfg(stop_window=10, stall_restarts=3, step_mm=0.5, step_tol=0.01)
+    opt.grid = levelset.Grid.square(opt.cfg.half, opt.cfg.grid_n)  # 1 mm spacing
+    opt.phase_start = 0
+
+    def rows(J, f=0.4501):
+        return [{"objective_mm": j, "area_fraction": f} for j in J]
+
+    flat = rows(5.0 + 1e-4 * np.arange(12))
+    rising = rows(5.0 * (1 + 3e-3 * np.arange(12)))  # J still rising 3 % over the window
+    assert opt._step_cap(3) == pytest.approx(0.5e-3)
+    assert opt._step_cap(5) == pytest.approx(0.125e-3)
+    assert not opt._stall_ends_phase(2, flat)  # restarts left
+    assert opt._stall_ends_phase(3, flat)
+    assert not opt._stall_ends_phase(3, rising)
+    assert not opt._stall_ends_phase(3, flat[:9])  # fewer iterations than the window
+    assert not opt._stall_ends_phase(3, rows(5.0 + 1e-4 * np.arange(12), f=0.46))  # off f
+    # 0.5 mm / 2^6 < 0.01 mm: the cap is spent, the run ends even if still moving
+    assert not opt._stall_ends_phase(8, rising)
+    assert opt._stall_ends_phase(9, rising)

@@ -194,7 +194,12 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "penalty_max": (float, 15.0, _range(0.0, 1e12), "cap of the penalty xi"),
         "holes_x": (int, 8, _range(1, 200), "initial holes per row"),
         "holes_y": (int, 8, _range(1, 200), "initial holes per column"),
-        "initial": (str, "holes", ("holes", "circles"), "initial design: holes or disks"),
+        "initial": (
+            str,
+            "holes",
+            ("holes", "circles", "intuitive"),
+            "initial design: holes, disks, or the intuitive design moved to area f",
+        ),
         "hole_radius_mm": (float, 0.0, _range(0.0, 1e3), "initial radius (mm); 0: area = f"),
         "voltages_kV": (
             list,

@@ -212,7 +212,7 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
             f"must be below half the hole spacing ({_mm(0.5 * spacing)}), else the initial "
             "holes merge",
         )
-    if radius < grid_h:
+    if radius < grid_h and opt["initial"] != "intuitive":
         key = "optimization.hole_radius_mm" if opt["hole_radius_mm"] > 0 else "optimization.holes_x"
         value = opt["hole_radius_mm"] if opt["hole_radius_mm"] > 0 else opt["holes_x"]
         fail(

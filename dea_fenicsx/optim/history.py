@@ -15,6 +15,7 @@ import numpy as np
 
 from dea_fenicsx import levelset
 from dea_fenicsx.base import checkpoint
+from dea_fenicsx.cases import intuitive_same_area
 from dea_fenicsx.config import Config
 
 HISTORY_FIELDS = (
@@ -94,12 +95,16 @@ class OptimizationResult:
 
 
 def initial_design(cfg: Config, grid: levelset.Grid) -> np.ndarray:
-    """Fig. 4d: a regular array of small holes in the electrode (or of small electrode disks).
+    """Fig. 4d: a regular array of small holes in the electrode (or of small electrode disks);
+    ``initial = "intuitive"``: the intuitive design moved to the area fraction f (a start
+    on the stable side, e.g. for ``stable_up_to_kV``).
 
     With ``hole_radius_mm = 0`` the radius is chosen so that the initial area fraction is
     f (capped below touching), which leaves the optimiser to rearrange, not to resize.
     """
     opt = cfg.optimization
+    if opt["initial"] == "intuitive":
+        return intuitive_same_area(cfg, grid)
     nx, ny = opt["holes_x"], opt["holes_y"]
     count = nx * ny
     disks = opt["initial"] == "circles"
