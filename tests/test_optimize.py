@@ -13,6 +13,7 @@ from dea_fenicsx.optim import (
     initial_design,
 )
 from dea_fenicsx.optim.analysis import Problem
+from dea_fenicsx.optim.stopping import StopRule
 
 
 def _cfg(case="case1", **opt):
@@ -145,53 +146,49 @@ def test_intuitive_initial_design_is_the_same_area_intuitive():
 
 
 def test_stopping_rule():
-    opt = Optimizer.__new__(Optimizer)
-    opt.cfg = _cfg(min_iter=10, rel_tol=1e-3, stop_window=10)
-    opt.phase_start = 0
+    cfg = _cfg(min_iter=10, rel_tol=1e-3, stop_window=10)
+    opt = StopRule(cfg, levelset.Grid.square(cfg.half, cfg.grid_n))
 
     def rows(J, f=0.4501):
         return [{"objective_mm": j, "area_fraction": f} for j in J]
 
     flat = rows(5.0 + 1e-5 * np.arange(12))
-    assert opt._converged(flat)
-    assert not opt._converged(rows(5.0 + 1e-5 * np.arange(12), f=0.4531))  # 0.7 % off f
-    assert not opt._converged(flat[:8])  # before min_iter
+    assert opt.converged(flat)
+    assert not opt.converged(rows(5.0 + 1e-5 * np.arange(12), f=0.4531))  # 0.7 % off f
+    assert not opt.converged(flat[:8])  # before min_iter
     # ten changes of 2e-4 each stay below rel_tol one by one, but not together
-    assert not opt._converged(rows(5.0 * (1 + 2e-4 * np.arange(12))))
-    at_most = Optimizer.__new__(Optimizer)
-    at_most.cfg = _cfg(min_iter=10, stop_window=10, area_constraint="at-most")
-    at_most.phase_start = 0
-    assert at_most._converged(rows(5.0 + 1e-5 * np.arange(12), f=0.30))
-    assert not at_most._converged(rows(5.0 + 1e-5 * np.arange(12), f=0.4531))
+    assert not opt.converged(rows(5.0 * (1 + 2e-4 * np.arange(12))))
+    cfg = _cfg(min_iter=10, stop_window=10, area_constraint="at-most")
+    at_most = StopRule(cfg, levelset.Grid.square(cfg.half, cfg.grid_n))
+    assert at_most.converged(rows(5.0 + 1e-5 * np.arange(12), f=0.30))
+    assert not at_most.converged(rows(5.0 + 1e-5 * np.arange(12), f=0.4531))
     # J settled, the area below f but still shrinking by more than 1 % over the window
     shrinking = rows(5.0 + 1e-5 * np.arange(12), f=0.40)
     for i, r in enumerate(shrinking):
         r["area_fraction"] -= 0.001 * i
-    assert not at_most._converged(shrinking)
+    assert not at_most.converged(shrinking)
     # the window counts from the start of the current phase of an "at-most" run
     at_most.phase_start = 5
-    assert not at_most._converged(rows(5.0 + 1e-5 * np.arange(12), f=0.30))
-    assert at_most._converged(rows(5.0 + 1e-5 * np.arange(15), f=0.30))
+    assert not at_most.converged(rows(5.0 + 1e-5 * np.arange(12), f=0.30))
+    assert at_most.converged(rows(5.0 + 1e-5 * np.arange(15), f=0.30))
 
 
 def test_a_stall_ends_a_phase_once_settled_or_the_step_cap_is_spent():
-    opt = Optimizer.__new__(Optimizer)
-    opt.cfg = _cfg(stop_window=10, stall_restarts=3, step_mm=0.5, step_tol=0.01)
-    opt.grid = levelset.Grid.square(opt.cfg.half, opt.cfg.grid_n)  # 1 mm spacing
-    opt.phase_start = 0
+    cfg = _cfg(stop_window=10, stall_restarts=3, step_mm=0.5, step_tol=0.01)
+    opt = StopRule(cfg, levelset.Grid.square(cfg.half, cfg.grid_n))  # 1 mm spacing
 
     def rows(J, f=0.4501):
         return [{"objective_mm": j, "area_fraction": f} for j in J]
 
     flat = rows(5.0 + 1e-4 * np.arange(12))
     rising = rows(5.0 * (1 + 3e-3 * np.arange(12)))  # J still rising 3 % over the window
-    assert opt._step_cap(3) == pytest.approx(0.5e-3)
-    assert opt._step_cap(5) == pytest.approx(0.125e-3)
-    assert not opt._stall_ends_phase(2, flat)  # restarts left
-    assert opt._stall_ends_phase(3, flat)
-    assert not opt._stall_ends_phase(3, rising)
-    assert not opt._stall_ends_phase(3, flat[:9])  # fewer iterations than the window
-    assert not opt._stall_ends_phase(3, rows(5.0 + 1e-4 * np.arange(12), f=0.46))  # off f
+    assert opt.step_cap(3) == pytest.approx(0.5e-3)
+    assert opt.step_cap(5) == pytest.approx(0.125e-3)
+    assert not opt.stall_ends_phase(2, flat)  # restarts left
+    assert opt.stall_ends_phase(3, flat)
+    assert not opt.stall_ends_phase(3, rising)
+    assert not opt.stall_ends_phase(3, flat[:9])  # fewer iterations than the window
+    assert not opt.stall_ends_phase(3, rows(5.0 + 1e-4 * np.arange(12), f=0.46))  # off f
     # 0.5 mm / 2^6 < 0.01 mm: the cap is spent, the run ends even if still moving
-    assert not opt._stall_ends_phase(8, rising)
-    assert opt._stall_ends_phase(9, rising)
+    assert not opt.stall_ends_phase(8, rising)
+    assert opt.stall_ends_phase(9, rising)

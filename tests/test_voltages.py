@@ -129,3 +129,17 @@ def test_bad_design_voltages_are_rejected_with_the_key(opt, key):
     raw["optimization"] = opt
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         config.from_dict(raw)
+
+
+def test_stability_voltage_checks_the_tangent_eigenvalue(monkeypatch):
+    cfg = _cfg(stable_up_to_kV=7.0)
+    problem = Problem.build(cfg)
+    voltages = VoltageSet(problem, Adjoint(problem.state))
+    intuitive = problem.intuitive()
+    _, J, _ = voltages.solve(intuitive)
+    assert voltages.stability_eigenvalue > 0
+    assert voltages.objectives[0] == pytest.approx(J)  # weight 1 at 6 kV, 0 at 7 kV
+    # a converged state whose tangent is not positive definite is refused
+    monkeypatch.setattr(voltages.spectrum, "smallest", lambda: -1.0)
+    with pytest.raises(SolverDivergedError, match="unstable equilibrium"):
+        voltages.solve(intuitive)

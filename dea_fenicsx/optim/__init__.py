@@ -3,8 +3,10 @@ gradient, the optimiser loop and its records, the conforming-mesh check of a res
 the quality benchmark.
 
 Modules: ``analysis`` (``Problem``, ``analyse``), ``transfer`` (grid to mesh), ``adjoint``,
-``history`` (history, result, checkpoint fingerprint, initial design), ``optimizer``
-(``Optimizer``, ``optimize``), ``verify`` (``conforming_solve``), ``quality``.
+``history`` (history, result, checkpoint fingerprint, initial design), ``voltages`` (the
+design voltages of a robust objective, the stability voltage), ``stopping`` (the stop
+rule), ``optimizer`` (``Optimizer``, ``optimize``), ``verify`` (``conforming_solve``),
+``quality``.
 
 Imports: ``dea_fenicsx.cases``, ``state``, ``levelset``, ``config``, ``base``, ``meshes`` and
 the layers below them; not the application.

@@ -68,6 +68,7 @@ from dea_fenicsx.optim.history import (
     initial_design,
     read_checkpoint,
 )
+from dea_fenicsx.optim.stopping import StopRule
 from dea_fenicsx.optim.voltages import VoltageSet
 from dea_fenicsx.state import SolverDivergedError
 
@@ -91,7 +92,7 @@ class Optimizer:
         # settles in a worse optimum); ``at_most`` is the current phase's constraint
         self.inequality = self.cfg.optimization["area_constraint"] == "at-most"
         self.at_most = False
-        self.phase_start = 0  # first iteration of the current phase
+        self.stop = StopRule(self.cfg, self.grid)  # phase_start: first iteration of the phase
         # (scaled objective, smoothed area fraction) of the last accepted iterates: the
         # non-monotone reference of the projected method's acceptance test
         self.recent: list[tuple[float, float]] = []
@@ -337,7 +338,7 @@ class Optimizer:
             rejections = int(data["rejections"])
             stalls = int(data.get("stalls", 0))
             if int(data.get("phase_start", -1)) >= 0:
-                self.at_most, self.phase_start = True, int(data["phase_start"])
+                self.at_most, self.stop.phase_start = True, int(data["phase_start"])
             for values in data["history"]:
                 row = dict(zip(HISTORY_FIELDS, values.tolist(), strict=True))
                 row["iteration"] = int(row["iteration"])
@@ -425,13 +426,13 @@ class Optimizer:
                 if self.projected and motion < opt["step_tol"] * h:
                     # a stall of the first-order model, not necessarily an optimum: start
                     # again from the largest step (the non-monotone test may take it)
-                    if self._stall_ends_phase(stalls, result.history):
+                    if self.stop.stall_ends_phase(stalls, result.history):
                         if not self._next_phase(k):
                             result.reason = "step below tolerance"
                             break
                         stalls = 0
                     stalls, rejections = stalls + 1, 0
-                    step = self._step_cap(stalls)
+                    step = self.stop.step_cap(stalls)
                     phi, lam, motion = self.trial(prev, step, k, reinit=False)
                 if rejections > opt["max_rejections"]:
                     result.reason = "too many rejected steps"
@@ -465,8 +466,8 @@ class Optimizer:
             self.recent = [*self.recent, (J / jref, area_s / self.domain_area)]
             self.recent = self.recent[-opt["nonmonotone"] :]
             growth = opt["step_growth"] if self.projected else 1.25
-            step = min(step * growth, self._step_cap(stalls))
-            if self._converged(result.history):
+            step = min(step * growth, self.stop.step_cap(stalls))
+            if self.stop.converged(result.history):
                 if not self._next_phase(k + 1):
                     result.reason = "converged"
                     break
@@ -475,13 +476,13 @@ class Optimizer:
             if not self.projected:
                 xi = min(xi * opt["penalty_growth"], opt["penalty_max"])
             if self.projected and motion < opt["step_tol"] * h:
-                if self._stall_ends_phase(stalls, result.history):
+                if self.stop.stall_ends_phase(stalls, result.history):
                     if not self._next_phase(k + 1):
                         result.reason = "step below tolerance"
                         break
                     stalls = 0
                 stalls += 1
-                step = self._step_cap(stalls)
+                step = self.stop.step_cap(stalls)
                 phi, lam, motion = self.trial(prev, step, k + 1)
             if ckpt is not None and comm.rank == 0:
                 # written while the next iteration runs (fsync of a growing archive)
@@ -522,57 +523,8 @@ class Optimizer:
         """
         if not self.projected or not self.inequality or self.at_most:
             return False
-        self.at_most, self.phase_start = True, k
+        self.at_most, self.stop.phase_start = True, k
         return True
-
-    def _step_cap(self, stalls: int) -> float:
-        """The largest step (m): ``step_mm``, halved by every stall beyond ``stall_restarts``
-        (since the last new best design), so that a design that keeps stalling without
-        settling (restarts that each dip J and recover, an area that still drifts for small
-        gains) moves less and less."""
-        opt = self.cfg.optimization
-        return opt["step_mm"] * 1e-3 * 0.5 ** max(0, stalls - opt["stall_restarts"])
-
-    def _stall_ends_phase(self, stalls: int, history: list[dict]) -> bool:
-        """Whether a stalled step ends the current phase: the restarts are used up, and the
-        design has settled (``_settled``) or the step cap has fallen below the stall
-        threshold (``step_tol`` grid spacings)."""
-        opt = self.cfg.optimization
-        if stalls < opt["stall_restarts"]:
-            return False
-        threshold = opt["step_tol"] * min(self.grid.dx, self.grid.dy)
-        return self._settled(history) or self._step_cap(stalls) < threshold
-
-    def _settled(self, history: list[dict]) -> bool:
-        """Over the last ``stop_window`` iterations of the phase the area stayed within 1 %
-        and J within ``2 rel_tol`` of their last values, and the area meets the constraint.
-        A stall while the design still drifts (e.g. an "at-most" area still shrinking for
-        small gains) restarts the step."""
-        opt = self.cfg.optimization
-        window = opt["stop_window"]
-        if len(history) < window + self.phase_start:
-            return False
-        J = np.array([r["objective_mm"] for r in history[-window:]])
-        area = np.array([r["area_fraction"] for r in history[-window:]])
-        return bool(
-            np.all(np.abs(J - J[-1]) <= 2 * opt["rel_tol"] * abs(J[-1]))
-            and np.all(np.abs(area - area[-1]) <= 0.01 * abs(area[-1]))
-            and area_ok(area[-1], self.cfg)
-        )
-
-    def _converged(self, history: list[dict]) -> bool:
-        """The stop rule: after ``min_iter`` iterations, over the last ``stop_window``
-        iterations (of the current phase) J varied by less than ``rel_tol`` and the area by
-        less than 1 % (relative to the last values), and the area meets the constraint."""
-        opt = self.cfg.optimization
-        window = opt["stop_window"]
-        if len(history) < max(opt["min_iter"], window + self.phase_start):
-            return False
-        J = np.array([r["objective_mm"] for r in history[-window:]])
-        area = np.array([r["area_fraction"] for r in history[-window:]])
-        spread = np.ptp(J) / max(abs(J[-1]), 1e-30)
-        moved = np.ptp(area) / max(abs(area[-1]), 1e-30)
-        return bool(spread < opt["rel_tol"] and moved < 0.01 and area_ok(area[-1], self.cfg))
 
     def _checkpoint(
         self,
@@ -613,7 +565,7 @@ class Optimizer:
             jref=np.float64(jref),
             rejections=np.int64(rejections),
             stalls=np.int64(stalls),
-            phase_start=np.int64(self.phase_start if self.at_most else -1),
+            phase_start=np.int64(self.stop.phase_start if self.at_most else -1),
             motion=np.float64(motion),
             history=hist.reshape(-1, len(HISTORY_FIELDS)),
             snapshots=np.array(result.snapshots).reshape(-1, *phi.shape),

@@ -15,10 +15,15 @@ step changes a state less than a voltage step). An empty list is the single
 ``loading.voltage_kV``, on exactly the single-voltage path.
 
 ``optimization.stable_up_to_kV`` :math:`V_s > 0` adds :math:`V_s` with weight 0: a design
-whose equilibrium branch ends below :math:`V_s` (a limit point: no state converges there,
-by warm start or by continuation from the prestretch) is a failed trial, which the
-optimiser rejects (the step halves), so that every accepted design is stable up to
-:math:`V_s`. The state at :math:`V_s` is solved anyway, and costs no adjoint.
+is a failed trial, which the optimiser rejects (the step halves), when no state converges
+at :math:`V_s` (by warm start or by continuation from the prestretch: its branch ended
+below, at a limit point), or when the state that converged is not stable: the smallest
+eigenvalue of the condensed tangent (``state.stability.TangentSpectrum``) is not positive.
+The second test matters: a warm start from the previous design's state at :math:`V_s` can
+converge to an equilibrium beyond the design's own limit point (Case I: a design whose
+branch ends at 7.66 kV converged at 7.7 kV). So every accepted design has a stable
+equilibrium at :math:`V_s`. The state at :math:`V_s` costs a solve and an eigenvalue (one
+factorisation), no adjoint.
 """
 
 from __future__ import annotations
@@ -30,7 +35,8 @@ import numpy as np
 from dea_fenicsx.config import Config
 from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem
-from dea_fenicsx.state import SolveInfo
+from dea_fenicsx.state import SolveInfo, SolverDivergedError
+from dea_fenicsx.state.stability import TangentSpectrum
 
 
 @dataclass(frozen=True)
@@ -66,6 +72,9 @@ class VoltageSet:
         # each voltage's last converged state (local dofs), the warm start of the next design
         self._states: list[np.ndarray | None] = [None] * len(self.voltages)
         self.objectives: list[float] = []  # J_k (m) of the last design solved
+        self.spectrum: TangentSpectrum | None = None  # made at the first stability check
+        # smallest tangent eigenvalue (N/m^3) at the stability voltage, last design checked
+        self.stability_eigenvalue: float | None = None
 
     @property
     def single(self) -> bool:
@@ -105,6 +114,8 @@ class VoltageSet:
                 state.w.x.array[:] = self._states[k]
                 state.voltage = dv.voltage
             info = state.solve(dv.voltage)
+            if dv.weight == 0.0:
+                self._check_stable(dv.voltage, info)
             self._states[k] = state.w.x.array.copy()
             its, steps, halvings = (
                 its + info.snes_iterations,
@@ -119,3 +130,19 @@ class VoltageSet:
                 if gradient:
                     g += dv.weight * self.adjoint.grid_gradient(problem.transfer)
         return SolveInfo(self.voltages[-1].voltage, its, steps, halvings, wall), J, g
+
+    def _check_stable(self, voltage: float, info: SolveInfo) -> None:
+        """Raise ``SolverDivergedError`` unless the converged state at ``voltage`` is stable
+        (smallest condensed tangent eigenvalue > 0)."""
+        if self.spectrum is None:
+            self.spectrum = TangentSpectrum(self.problem.state)
+        mu = self.spectrum.smallest()
+        self.stability_eigenvalue = mu
+        if not mu > 0.0:
+            raise SolverDivergedError(
+                voltage,
+                voltage,
+                f"unstable equilibrium (smallest tangent eigenvalue {mu:.3g} N/m^3), below "
+                "optimization.stable_up_to_kV",
+                int(info.snes_iterations),
+            )
