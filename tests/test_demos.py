@@ -28,6 +28,13 @@ TIMEOUT = 600
 # files that a demo's --small run must leave in its output folder
 EXPECTED = {
     "mesh_convergence": ["convergence.csv", "convergence.png", "summary.json"],
+    "robust_design": [
+        "robust_design.csv",
+        "robust_design.json",
+        "robust_design.png",
+        "6kV/result.json",
+        "robust/result.json",
+    ],
     "area_fraction_study": [
         "area_fraction.csv",
         "area_fraction.png",
