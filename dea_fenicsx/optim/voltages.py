@@ -16,8 +16,8 @@ step changes a state less than a voltage step). An empty list is the single
 
 ``optimization.stable_up_to_kV`` :math:`V_s > 0` adds :math:`V_s` with weight 0: a design
 is a failed trial, which the optimiser rejects (the step halves), when no state converges
-at :math:`V_s` (by warm start or by continuation from the prestretch: its branch ended
-below, at a limit point), or when the state that converged is not stable: the smallest
+at :math:`V_s` (from the previous design's state there: its branch may have ended below,
+at a limit point), or when the state that converged is not stable: the smallest
 eigenvalue of the condensed tangent (``state.stability.TangentSpectrum``) is not positive.
 The second test matters: a warm start from the previous design's state at :math:`V_s` can
 converge to an equilibrium beyond the design's own limit point (Case I: a design whose
@@ -110,10 +110,14 @@ class VoltageSet:
         for k, dv in enumerate(self.voltages):
             if dv.weight == 0.0 and not gradient:
                 continue
-            if self._states[k] is not None:
+            warm = self._states[k] is not None
+            if warm:
                 state.w.x.array[:] = self._states[k]
                 state.voltage = dv.voltage
-            info = state.solve(dv.voltage)
+            # from the previous design's state a failed Newton solve is a failed trial (the
+            # step halves), not a ramp from the prestretch: near a limit point that ramp
+            # would cost tens of solves per trial
+            info = state.solve(dv.voltage, ramp=not warm)
             if dv.weight == 0.0:
                 self._check_stable(dv.voltage, info)
             self._states[k] = state.w.x.array.copy()
