@@ -301,7 +301,7 @@ def check_petsc_options(prefix: str, options: dict[str, Any]) -> None:
 #   command line that sets ``snes_atol`` gets it for warm solves too.
 # - ``warm_full_steps`` (bool): warm-started solves take full Newton and chord steps (line
 #   search "basic"): they start within the quadratic basin, and the energy line search
-#   costs a second residual per step (12 % of an iteration at 40 x 40). A failed warm solve
+#   costs a second residual per step (docs/decisions.md). A failed warm solve
 #   falls back to the voltage continuation with the configured line search; a config that
 #   sets any ``snes_linesearch_*`` option keeps its line search for warm solves too.
 # - ``warm_anderson`` (memory, an integer >= 0): warm-started solves take one Newton step
@@ -318,9 +318,9 @@ def check_petsc_options(prefix: str, options: dict[str, Any]) -> None:
 #   (the rule of the adjoint's GMRES): the tangent assembled there, solved by GMRES
 #   preconditioned by the factorisation (``_newton_krylov_step``: an assembly and ~2
 #   back-substitutions at 40 x 40, no factorisation); the chord steps follow. The first
-#   chord step after a Newton step contracts the residual 1.2-20 x, this step 20-60 x: 2.77
-#   instead of 3.27 steps per warm solve of Case I at 40 x 40, for 4-5 ms (~11 %) more per
-#   optimisation iteration. On fine meshes the Newton step moves the state further (GMRES
+#   chord step after a Newton step contracts the residual 1.2-20 x, this step 20-60 x: fewer
+#   steps per warm solve for a little more time per iteration (docs/decisions.md). On fine
+#   meshes the Newton step moves the state further (GMRES
 #   would take 4-7 iterations at 160 x 160) and the chord steps follow it directly.
 STATE_OPTIONS = {
     "predictor": True,

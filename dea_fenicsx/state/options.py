@@ -33,11 +33,11 @@ DEFAULT_PETSC_OPTIONS = {
 # Linear solver of the condensed (degree 1) tangent, which is the Hessian of the Gibbs energy,
 # hence symmetric, and positive definite at every stable equilibrium:
 # - one rank: CHOLMOD's Cholesky factorisation factorises as fast as MUMPS and
-#   back-substitutes 5 x faster (0.5 ms against 2.5 ms at 40 x 40), which every chord step,
-#   predictor and preconditioned adjoint iteration pays;
+#   back-substitutes faster, which every chord step, predictor and preconditioned adjoint
+#   iteration pays;
 # - several ranks: CHOLMOD in each rank's subdomain and a dense interface Schur complement
-#   (``schur.SubdomainCholesky``): x1.56 over one rank at 320 x 320 on 2 ranks, where MUMPS
-#   LDL^T (0.74 s per factorisation, 0.15 s per back-substitution) was x0.83.
+#   (``schur.SubdomainCholesky``), faster than MUMPS LDL^T on 2 ranks.
+# (The measurements: docs/decisions.md.)
 # A Newton iterate can have an indefinite tangent (slack regions of a new design) or a
 # factorisation can fail: that one factorisation is then made by MUMPS LU
 # (``CondensedPC._factorise``).
@@ -46,7 +46,7 @@ SERIAL_SOLVER = {
     "pc_factor_mat_solver_type": "cholmod",
     # keep the best of CHOLMOD's AMD, METIS and nested-dissection orderings (chosen once per
     # run, in the symbolic analysis): its default keeps AMD's unless that fills badly, and
-    # the METIS ordering halves every numeric factorisation at 160 x 160 (0.48 -> 0.24 s)
+    # the METIS ordering halves the numeric factorisations on fine meshes
     "mat_cholmod_nmethods": 3,
 }
 PARALLEL_SOLVER = {"pc_type": "python", "pc_python_type": schur.PYTHON_TYPE}

@@ -93,7 +93,7 @@ class MembraneState(StateSolvers):
         # With P1 displacements and lambda3 in DG0 on triangles F is constant in a cell, and
         # the energy density is affine in chi: the cell's energy is exactly its area times
         # the density at the cell mean of chi. The state's forms then integrate with one
-        # point (residual 25 %, tangent assembly 22 % faster at 160 x 160), with chi's cell
+        # point (faster assembly: docs/decisions.md), with chi's cell
         # mean (``chi_cells``, from chi at the quadrature points of ``dx``) kept in step with
         # the design by ``_sync_indicator``.
         self.chi_cells: fem.Function | None = None
