@@ -134,18 +134,9 @@ if _common.COMM.rank == 0:
     ax = axes[0]
     for name, s in sweeps.items():
         c = critical[name]["critical_voltage_kV"]
-        ax.plot(s.voltages_kV, s.objective_mm, "o-", ms=3, color=colours[name], label=name)
+        label = f"{name} (critical {c:.2f} kV)"
+        ax.plot(s.voltages_kV, s.objective_mm, "o-", ms=3, color=colours[name], label=label)
         ax.axvline(c, color=colours[name], ls=":", lw=1.2)
-        ax.text(
-            c,
-            0.02,
-            f" {c:.2f} kV",
-            color=colours[name],
-            rotation=90,
-            fontsize=8,
-            transform=ax.get_xaxis_transform(),
-            va="bottom",
-        )
     ax.set_xlabel("voltage (kV)")
     ax.set_ylabel("displacement of O along x (mm, smoothed electrode)")
     ax.set_xlim(0, max(top, *(c["critical_voltage_kV"] for c in critical.values())) + 0.3)
@@ -161,3 +152,15 @@ if _common.COMM.rank == 0:
     fig.tight_layout()
     fig.savefig(args.out / "robust_design.png", dpi=130)
     say(f"wrote {args.out / 'robust_design.png'}")
+
+# %% [markdown]
+# ## What we measured
+#
+# Default settings, serial: the 6 kV design gains +5.7 % at 6 kV and +11.9 % at 7 kV (sharp)
+# but its branch ends at 7.45 kV, against 7.79 kV for the intuitive half-plane. The robust
+# design with `stable_up_to_kV = 7.7` stops after 9 iterations at the edge of the stable
+# set: every step that gains at 7-7.5 kV lowers the critical voltage below 7.7 kV and is
+# rejected; it is 3.9-8.6 % below the intuitive design at 6-7.5 kV. On this case the
+# intuitive design is the better compromise between gain and stability among the designs
+# found; the target (stable to 7.8 kV and +15 % at 7.5 kV) is not reached by
+# step rejection: it needs the eigenvalue as a constraint with its sensitivity.
