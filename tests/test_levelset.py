@@ -590,3 +590,23 @@ def test_regularize_solves_the_neumann_helmholtz_problem():
     np.testing.assert_array_equal(ls.regularize(v, g, 0.0), v)
     with pytest.raises(ValueError, match="length"):
         ls.regularize(v, g, -1.0)
+
+
+def test_shift_to_area_restores_the_area_after_a_reinitialisation(grid):
+    # an off-centre ellipse, not a signed distance: its reinitialisation shifts the contour
+    phi = 1.0 - ((grid.X - 0.003) / 0.011) ** 2 - ((grid.Y + 0.002) / 0.007) ** 2
+    area = ls.exact_area(phi, grid)
+    again = ls.reinitialize(phi, grid)
+    assert ls.exact_area(again, grid) != pytest.approx(area, rel=1e-6)
+    tol = 1e-9 * area
+    held = ls.shift_to_area(again, grid, area, tol)
+    assert abs(ls.exact_area(held, grid) - area) <= tol
+    # a constant shift of a fraction of a grid spacing: the distance property is kept
+    shift = np.unique(np.round(held - again, 15))
+    assert shift.size == 1 and 0 < abs(shift[0]) < grid.dx
+    # 1 % more area: the contour grows by about dA / perimeter; 10 % is beyond one grid
+    # spacing (not a reinitialisation's correction) and leaves phi unchanged
+    grown = ls.shift_to_area(again, grid, 1.01 * area, tol)
+    assert ls.exact_area(grown, grid) == pytest.approx(1.01 * area, abs=tol)
+    assert np.array_equal(ls.shift_to_area(again, grid, 1.1 * area, tol), again)
+    assert ls.shift_to_area(np.full(grid.shape, -1.0), grid, area, tol).max() == -1.0

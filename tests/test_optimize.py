@@ -46,10 +46,9 @@ def test_short_run_improves_objective_and_holds_area(case1_run):
     assert J[-1] > 4.0 and np.all(np.diff(J[:6]) > 0)
     f = np.array([r["area_fraction"] for r in h])
     # every accepted iterate after the first (the initial holes) has its sharp area within
-    # 1 % of f: the projection holds it (to 1e-3 of area_tol), not a penalty; the
-    # reinitialisation after each move shifts the contour by a fraction of this coarse
-    # grid's 1 mm spacing (0.5 % on the default grid: quality.py's max_area_error_percent)
-    assert np.all(np.abs(f[1:] - 0.45) <= 0.01 * 0.45)
+    # 0.5 % of f: the projection holds it (to 1e-3 of area_tol), not a penalty, and a
+    # reinitialisation that moved it further is shifted back
+    assert np.all(np.abs(f[1:] - 0.45) <= 0.005 * 0.45)
     assert run.intuitive["objective_mm"] == pytest.approx(6.2, abs=0.3)
     assert all(r["move_mm"] <= 0.5 + 1e-12 for r in h)
 

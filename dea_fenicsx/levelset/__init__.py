@@ -39,7 +39,7 @@ from dea_fenicsx.levelset.area import (
     smoothed_area_gradient,
 )
 from dea_fenicsx.levelset.bench import benchmark
-from dea_fenicsx.levelset.geometry import contours, exact_area, polygons
+from dea_fenicsx.levelset.geometry import contours, exact_area, polygons, shift_to_area
 from dea_fenicsx.levelset.grid import Grid, LevelSetFileError
 from dea_fenicsx.levelset.hj import cfl_time_step, eno2_differences, evolve, hj_step, normal_speed
 from dea_fenicsx.levelset.io import load_npz, save_npz
@@ -67,6 +67,7 @@ __all__ = [
     "eno2_differences",
     "evolve",
     "exact_area",
+    "shift_to_area",
     "extend_velocity",
     "from_image",
     "from_polygons",

@@ -166,3 +166,49 @@ def contours(phi: np.ndarray, grid: Grid) -> list[np.ndarray]:
         rings.append(outer)
         rings.extend(hs)
     return rings
+
+
+def shift_to_area(phi: np.ndarray, grid: Grid, area: float, tol: float) -> np.ndarray:
+    """``phi + c`` with the constant ``c`` for which :func:`exact_area` is ``area`` (m^2).
+
+    The area grows with ``c`` (about the perimeter times ``c`` for a signed distance): a
+    secant search (Illinois variant) on a bracket grown from ``c = 0``, to within ``tol``
+    (m^2). The volume correction after a reinitialisation, whose contour moves by a
+    fraction of a grid spacing. Without a contour, or without a bracket within one grid
+    spacing, ``phi`` is returned unchanged.
+    """
+    phi = grid.check(phi)
+
+    def error(c: float) -> float:
+        return exact_area(phi + c, grid) - area
+
+    lo, a_lo = 0.0, error(0.0)
+    if abs(a_lo) <= tol or not _has_contour(phi):
+        return phi
+    h = min(grid.dx, grid.dy)
+    width, hi, a_hi = 1e-3 * h, 0.0, a_lo
+    while width <= h:
+        hi = -width if a_lo > 0 else width
+        a_hi = error(hi)
+        if np.sign(a_hi) != np.sign(a_lo):
+            break
+        width *= 4.0
+    else:
+        return phi
+    c, side = hi, 0
+    for _ in range(40):
+        c = (lo * a_hi - hi * a_lo) / (a_hi - a_lo)
+        a = error(c)
+        if abs(a) <= tol:
+            break
+        if np.sign(a) == np.sign(a_hi):
+            hi, a_hi = c, a
+            if side == -1:
+                a_lo *= 0.5
+            side = -1
+        else:
+            lo, a_lo = c, a
+            if side == 1:
+                a_hi *= 0.5
+            side = 1
+    return phi + c

@@ -263,9 +263,16 @@ class Optimizer:
             phi, motion = self.move(it.phi, vn, step), step
             lam = it.lam + it.xi * it.constraint
         if k % opt["reinit_every"] == 0 and reinit:
-            # moves the contour by a fraction of a grid spacing: the area of the design
-            # evaluated is the projection's to ~0.5 % on the default grid (quality.py)
+            held = self.area_fraction(phi)
             phi = levelset.reinitialize(phi, self.grid)
+            # the reinitialisation moves the contour by a fraction of a grid spacing; where
+            # that changed the area by more than its tolerance (coarse grids, topology
+            # changes), the constant shift that restores the projection's area (shifting at
+            # every iteration made some designs zigzag between two states)
+            f = self.cfg.area_fraction
+            if self.projected and abs(self.area_fraction(phi) - held) > opt["area_tol"] * f:
+                tol = 1e-3 * opt["area_tol"] * f * self.domain_area
+                phi = levelset.shift_to_area(phi, self.grid, held * self.domain_area, tol)
         return phi, lam, motion
 
     def accept(
