@@ -58,7 +58,7 @@ _common.case_summary(cfg, result)
 #
 # The paper reports more than +14 % over the intuitive design (ABAQUS, 3-D elements); our
 # plane-stress membrane model gives less. With the defaults (serial, `bench --quality`):
-# intuitive 6.333 mm sharp, optimised 6.689 mm sharp (+5.6 %; +22.5 % against the
-# intuitive half-plane moved to the same area f = 0.45), 129 iterations. With
+# intuitive 6.333 mm sharp, optimised 6.693 mm sharp (+5.7 %; +22.5 % against the
+# intuitive half-plane moved to the same area f = 0.45), 200 iterations. With
 # `overrides={"optimization.area_constraint": "at-most"}` the area settles at 0.338 and
-# the design gives 6.945 mm (+9.6 %).
+# the design gives 6.951 mm (+9.8 %).

@@ -57,6 +57,6 @@ _common.case_summary(cfg, result)
 # ## What we measured
 #
 # The paper reports 4.58 -> 5.80 mm (+26.6 %, ABAQUS, 3-D elements). With the defaults
-# (serial, `bench --quality`): intuitive 5.735 mm sharp, optimised 6.134 mm sharp (+7.0 %;
-# +18.1 % at the same area f = 0.65), 126 iterations; "at-most" settles at area 0.498 and
-# 6.507 mm (+13.4 %).
+# (serial, `bench --quality`): intuitive 5.735 mm sharp, optimised 6.134 mm sharp (+6.9 %;
+# +18.1 % at the same area f = 0.65), 152 iterations; "at-most" settles at area 0.512 and
+# 6.494 mm (+13.2 %).

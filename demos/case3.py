@@ -58,6 +58,6 @@ _common.case_summary(cfg, result)
 # ## What we measured
 #
 # The paper reports +25.28 % in experiments at 6 kV. With the defaults (serial, `bench
-# --quality`): intuitive 12.401 mm sharp (sum of the four), optimised 14.318 mm sharp
-# (+15.5 %; +171.6 % against the intuitive design's family at the same area f = 0.35),
-# 123 iterations; the area constraint is active, so "at-most" gives the same design.
+# --quality`): intuitive 12.401 mm sharp (sum of the four), optimised 14.346 mm sharp
+# (+15.7 %; +172.1 % against the intuitive design's family at the same area f = 0.35),
+# 184 iterations; the area constraint is active, so "at-most" gives the same design.
