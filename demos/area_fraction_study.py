@@ -256,9 +256,9 @@ say(f"\nfiles in {out}/: area_fraction.csv area_fraction.png f*/ (per-fraction r
 # ## What we found
 #
 # Default run (serial, mesh 40, grid 81, each fraction to its stop rule; the table is in
-# `demos/README.md`): every fraction meets its area exactly and stops within 140
-# iterations; the sharp displacement of $O$ peaks at $f = 0.35$ (6.944 mm, +9.6 % over
-# the intuitive 6.333 mm) and falls to 6.418 mm at $f = 0.50$. So the paper's drop from
+# `demos/README.md`): every fraction meets its area exactly and stops within 280
+# iterations; the sharp displacement of $O$ peaks at $f = 0.35$ (6.947 mm, +9.7 % over
+# the intuitive 6.333 mm) and falls to 6.442 mm at $f = 0.50$. So the paper's drop from
 # 0.45 to 0.50 is reproduced, but not its growth up to 0.45: in our plane-stress model the
 # optimum area fraction is smaller (the "at-most" optimisation finds it directly: 0.338).
 # The printed checks above always report the numbers of the run at hand.
