@@ -143,3 +143,40 @@ def test_stability_voltage_checks_the_tangent_eigenvalue(monkeypatch):
     monkeypatch.setattr(voltages.spectrum, "smallest", lambda: -1.0)
     with pytest.raises(SolverDivergedError, match="unstable equilibrium"):
         voltages.solve(intuitive)
+
+
+@pytest.mark.mpi
+def test_breakdown_measure_bounds_the_cell_maximum_and_its_gradient_taylor():
+    from dea_fenicsx.optim.breakdown import BreakdownMeasure
+    from dea_fenicsx.state import margins
+
+    cfg = _cfg(petsc=TIGHT)
+    cfg = config.replace(cfg, breakdown={**cfg.breakdown, "safety": 0.35, "aggregation": 30.0})
+    problem = Problem.build(cfg)
+    adjoint = Adjoint(problem.state)
+    measure = BreakdownMeasure(adjoint, problem.transfer)
+    phi = _design(problem.grid, cfg)
+
+    def G(p):
+        problem.solve(p)
+        return measure.value()
+
+    G0, integral = G(phi)
+    ratio_max = margins.evaluate(problem.state)["breakdown_ratio_max"] / 0.35
+    # an upper bound of the largest cell value, within ln(cells) / p
+    assert ratio_max <= G0 <= ratio_max + np.log(problem.state.ncells()) / 30.0
+    g = measure.grid_gradient(integral)
+    assert np.abs(g).max() > 0
+    rng = np.random.default_rng(5)
+    X, Y = problem.grid.X / 0.04, problem.grid.Y / 0.04
+    dphi = 1e-3 * (1 + 0.6 * X - Y + 0.3 * rng.uniform(-1, 1, problem.grid.shape))
+    r0, r1 = [], []
+    for h in (0.04, 0.02, 0.01, 0.005):
+        Gh = G(phi + h * dphi)[0]
+        r0.append(abs(Gh - G0))
+        r1.append(abs(Gh - G0 - h * np.sum(g * dphi)))
+    rate0 = np.log2(np.array(r0[:-1]) / r0[1:])
+    rate1 = np.log2(np.array(r1[:-1]) / r1[1:])
+    print("breakdown measure rates without / with the gradient:", rate0, rate1)
+    assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
+    assert np.all(rate1 > 1.9), rate1

@@ -250,6 +250,24 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             _range(0.0, 1.0, lo_open=True),
             "allowed fraction of E_B (breakdown_ratio_max at most this)",
         ),
+        "constraint": (
+            bool,
+            False,
+            None,
+            "optimise with breakdown_ratio_max <= safety at every design voltage",
+        ),
+        "aggregation": (
+            float,
+            20.0,
+            _range(1.0, 1000.0),
+            "exponent p of the KS aggregate of E_t / (safety E_B) over the electrode",
+        ),
+        "penalty_mm": (
+            float,
+            100.0,
+            _range(0.0, 1e6),
+            "weight rho of the penalty rho max(0, G - 1)^2 on the objective (mm)",
+        ),
     },
     "solver": {
         "backend": (
@@ -285,6 +303,9 @@ def breakdown_si(section: dict[str, Any]) -> dict[str, float]:
         "field": section["field_MV_per_m"] * 1e6,
         "exponent": section["exponent"],
         "safety": section["safety"],
+        "constraint": section["constraint"],
+        "aggregation": section["aggregation"],
+        "penalty": section["penalty_mm"] * 1e-3,
     }
 
 

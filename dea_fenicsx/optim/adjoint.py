@@ -60,8 +60,10 @@ class Adjoint:
         self.rhs.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         dolfinx.fem.petsc.set_bc(self.rhs, st.bcs, scale=0.0)
 
-    def design_gradient(self) -> np.ndarray:
-        """``dJ/dd`` on the owned dofs of the design space (m per unit of ``d``).
+    def design_gradient(self, rhs: PETSc.Vec | None = None) -> np.ndarray:
+        """``dJ/dd`` on the owned dofs of the design space (m per unit of ``d``); with
+        ``rhs`` (``dG/dw`` of another functional G of the state, zero on the Dirichlet rows)
+        the state part ``-a^T dR/dd`` of that functional's ``dG/dd`` instead.
 
         When the last factorised tangent was assembled at the same design and voltage within
         ``adjoint_reuse_rtol`` (relative) of the converged state (the Newton step of the
@@ -74,14 +76,16 @@ class Adjoint:
         converged state.
         """
         st = self.state
-        self._objective_derivative()
+        if rhs is None:
+            self._objective_derivative()
+            rhs = self.rhs
         a = st.adjoint.vector
         solved = False
         if not np.isfinite(a.norm()):
             a.set(0.0)
         if st.tangent_is_current():
             st.assemble_tangent(self.K)
-            self.krylov.solve(self.rhs, a)  # K is symmetric: this is the transposed solve
+            self.krylov.solve(rhs, a)  # K is symmetric: this is the transposed solve
             self.krylov_iterations += self.krylov.getIterationNumber()
             solved = self.krylov.getConvergedReason() > 0
         if not solved:
@@ -91,9 +95,9 @@ class Adjoint:
                 # K is symmetric, and PETSc 3.18's transposed PCFIELDSPLIT Schur solve is
                 # not the transpose of its solve here (a gradient 65 x too large on
                 # small_case1; test_backend.py)
-                self.ksp.solve(self.rhs, a)
+                self.ksp.solve(rhs, a)
             else:
-                self.ksp.solveTranspose(self.rhs, a)
+                self.ksp.solveTranspose(rhs, a)
             self.factorisations += 1
         a.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         with self.sensitivity.localForm() as local:
