@@ -103,8 +103,22 @@ def test_breakdown_keys_in_si_and_a_lower_safety_flags_the_design(problem):
         "breakdown": {"field_MV_per_m": 80.0, "exponent": 0.5, "safety": 0.2},
     }
     b = config.from_dict(raw).breakdown
-    assert b == {"field": 80e6, "exponent": 0.5, "safety": 0.2}
-    assert config.load("case1").breakdown == {"field": 51e6, "exponent": 1.13, "safety": 1.0}
+    assert b == {
+        "field": 80e6,
+        "exponent": 0.5,
+        "safety": 0.2,
+        "constraint": False,
+        "aggregation": 20.0,
+        "penalty": 0.1,
+    }
+    assert config.load("case1").breakdown == {
+        "field": 51e6,
+        "exponent": 1.13,
+        "safety": 1.0,
+        "constraint": False,
+        "aggregation": 20.0,
+        "penalty": 0.1,
+    }
     problem.solve(problem.intuitive(), voltage=6e3, warm=False)
     st = problem.state
     ratio = margins.evaluate(st)["breakdown_ratio_max"]

@@ -163,8 +163,8 @@ def test_breakdown_measure_bounds_the_cell_maximum_and_its_gradient_taylor():
 
     G0, integral = G(phi)
     ratio_max = margins.evaluate(problem.state)["breakdown_ratio_max"] / 0.35
-    # an upper bound of the largest cell value, within ln(cells) / p
-    assert ratio_max <= G0 <= ratio_max + np.log(problem.state.ncells()) / 30.0
+    # below the largest cell value, within a few 1 / p (a nearly uniform field)
+    assert ratio_max - 5.0 / 30.0 <= G0 <= ratio_max
     g = measure.grid_gradient(integral)
     assert np.abs(g).max() > 0
     rng = np.random.default_rng(5)
@@ -180,3 +180,17 @@ def test_breakdown_measure_bounds_the_cell_maximum_and_its_gradient_taylor():
     print("breakdown measure rates without / with the gradient:", rate0, rate1)
     assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
     assert np.all(rate1 > 1.9), rate1
+
+
+def test_breakdown_constraint_keeps_accepted_designs_within_the_margin():
+    # safety 0.3: the holes start is within the margin (0.80 of it on this coarse mesh),
+    # the unconstrained optimisation leaves it (1.02 after 28 iterations)
+    cfg = _cfg()
+    cfg = config.replace(cfg, breakdown={**cfg.breakdown, "safety": 0.3, "constraint": True})
+    problem = Problem.build(cfg)
+    opt = Optimizer(problem)
+    seen = []
+    run = opt.run(max_iter=12, callback=lambda row, phi: seen.append(opt.voltages.breakdown_max))
+    assert seen[0] < 1.0 and all(r <= 1.0 for r in seen)
+    assert run.rejected > 0  # the steps out of the margin
+    assert run.history[-1]["objective_mm"] > run.history[0]["objective_mm"] + 1.0

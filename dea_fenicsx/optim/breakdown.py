@@ -2,21 +2,22 @@ r"""The electric-breakdown constraint of the optimisation (issue 18, point 4; Re
 
 The ratio :math:`r = E_t / (s\,E_B(\lambda))` of the true field to the allowed fraction
 ``breakdown.safety`` :math:`= s` of the breakdown strength (``state.margins``) must stay at
-most 1 on the electrode. Its maximum is aggregated by a Kreisselmeier-Steinhauser measure
-over the electrode,
+most 1 on the electrode. Its maximum is aggregated by a Kreisselmeier-Steinhauser mean over
+the electrode,
 
-.. math:: G = 1 + \frac{1}{p} \ln \frac{1}{h^2} \int_D \chi\, e^{p (r - 1)}\, dA,
+.. math:: G = 1 + \frac{1}{p} \ln \frac{\int_D \chi\, e^{p (r - 1)}\, dA}{\int_D \chi\, dA},
 
-:math:`h^2` the mean cell area and :math:`p` = ``breakdown.aggregation``: the integral over
-the cell where :math:`r` peaks is about :math:`h^2 e^{p(r_{max} - 1)}`, so :math:`G` is a
-smooth bound of the largest cell value from above, within :math:`\ln(N)/p` for :math:`N`
-cells near the peak. Its design gradient is
-:math:`dG/dd = \partial G/\partial d - a^T \partial R/\partial d` with the adjoint
-:math:`K a = \partial G/\partial w` (``Adjoint.design_gradient``), all by UFL
+:math:`p` = ``breakdown.aggregation``: a smooth measure below the largest value, which it
+approaches as :math:`p` grows (within a few :math:`1/p` where the field is nearly uniform
+over the electrode, as here; a bound from above, normalised by a cell area instead of the
+electrode's, was loose by :math:`\ln(N)/p` for the :math:`N` cells of such a plateau). Its
+design gradient is :math:`dG/dd = \partial G/\partial d - a^T \partial R/\partial d` with
+the adjoint :math:`K a = \partial G/\partial w` (``Adjoint.design_gradient``), all by UFL
 differentiation of the one expression. The optimiser adds the penalty
 :math:`\rho \max(0, G - 1)^2` (``breakdown.penalty_mm`` :math:`= \rho`) to the objective at
-every design voltage and rejects a trial whose largest cell value exceeds 1
-(``breakdown_ratio_max > safety``), so that every accepted design is within its margin.
+every design voltage, which steers the design, and rejects a trial whose largest cell
+value exceeds 1 (``breakdown_ratio_max > safety``) once a design within the margin was
+accepted, so that the accepted designs stay within it.
 """
 
 from __future__ import annotations
@@ -50,18 +51,24 @@ class BreakdownMeasure:
         self.d_design = fem.form(
             ufl.derivative(integrand, st.design, ufl.TestFunction(st.Q)), jit_params=JIT_OPTIONS
         )
+        self.d_area = fem.form(
+            ufl.derivative(st.chi * st.dx, st.design, ufl.TestFunction(st.Q)),
+            jit_params=JIT_OPTIONS,
+        )
         self.rhs = dolfinx.fem.petsc.create_vector(self.d_state)
         self.explicit = dolfinx.fem.petsc.create_vector(self.d_design)
-        self.cell_area = st.cfg.side**2 / st.ncells()
+        self.area_gradient = dolfinx.fem.petsc.create_vector(self.d_area)
+        self.area = 0.0
 
     def value(self) -> tuple[float, float]:
         """``(G, I)``: the measure and its integral ``I = int chi exp(p (r - 1)) dA``."""
         st = self.state
         integral = st.comm.allreduce(fem.assemble_scalar(self.integral), op=MPI.SUM)
-        return 1.0 + np.log(max(integral, 1e-300) / self.cell_area) / self.p, integral
+        self.area = st.area()
+        return 1.0 + np.log(max(integral, 1e-300) / max(self.area, 1e-300)) / self.p, integral
 
     def grid_gradient(self, integral: float) -> np.ndarray:
-        """``dG/dphi`` at the grid nodes, from the integral ``I`` of ``value``."""
+        """``dG/dphi`` at the grid nodes, from the integral ``I`` of ``value`` (after it)."""
         st = self.state
         with self.rhs.localForm() as local:
             local.set(0.0)
@@ -73,5 +80,10 @@ class BreakdownMeasure:
             local.set(0.0)
         dolfinx.fem.petsc.assemble_vector(self.explicit, self.d_design)
         self.explicit.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        total = (self.explicit.array + through_state) / (self.p * integral)
-        return self.transfer.to_grid(total)
+        with self.area_gradient.localForm() as local:
+            local.set(0.0)
+        dolfinx.fem.petsc.assemble_vector(self.area_gradient, self.d_area)
+        self.area_gradient.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        total = (self.explicit.array + through_state) / integral
+        total -= self.area_gradient.array / self.area
+        return self.transfer.to_grid(total / self.p)

@@ -93,6 +93,7 @@ class Optimizer:
         self.inequality = self.cfg.optimization["area_constraint"] == "at-most"
         self.at_most = False
         self.stop = StopRule(self.cfg, self.grid)  # phase_start: first iteration of the phase
+        self.feasible = False  # the last accepted design is within its breakdown margin
         # (scaled objective, smoothed area fraction) of the last accepted iterates: the
         # non-monotone reference of the projected method's acceptance test
         self.recent: list[tuple[float, float]] = []
@@ -287,10 +288,13 @@ class Optimizer:
         sharp area is held by the projection, so ``L`` differs from J only through the
         smoothed area's departure from it; ``dL <= 0`` by construction of ``V_n``.
         Augmented Lagrangian: ``L`` rose by at most ``reject_tol`` (relative to ``|L|``,
-        floored by the intuitive design's scaled objective ``1 / j_0``: ``L`` can pass
-        through zero).
+        floored by ``1 / j_0``: ``L`` can pass through zero). Both: a trial out of its
+        breakdown margin after a design within it is rejected (``breakdown.constraint``).
         """
         opt = self.cfg.optimization
+        over = self.voltages.breakdown_max
+        if self.feasible and over is not None and over > 1.0:
+            return False  # out of the breakdown margin, from a design within it
         if self.projected:
             eps, area = self.cfg.smoothing, self.domain_area
             gA = levelset.smoothed_area_gradient(it.phi, self.grid, eps) / area
@@ -446,6 +450,7 @@ class Optimizer:
                     break
                 continue
             rejections = 0
+            self.feasible = (self.voltages.breakdown_max or 2.0) <= 1.0
             row = {
                 "iteration": k,
                 "objective_mm": -J * 1e3,

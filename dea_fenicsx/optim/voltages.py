@@ -35,7 +35,8 @@ import numpy as np
 from dea_fenicsx.config import Config
 from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem
-from dea_fenicsx.state import SolveInfo, SolverDivergedError
+from dea_fenicsx.optim.breakdown import BreakdownMeasure
+from dea_fenicsx.state import SolveInfo, SolverDivergedError, margins
 from dea_fenicsx.state.stability import TangentSpectrum
 
 
@@ -75,6 +76,12 @@ class VoltageSet:
         self.spectrum: TangentSpectrum | None = None  # made at the first stability check
         # smallest tangent eigenvalue (N/m^3) at the stability voltage, last design checked
         self.stability_eigenvalue: float | None = None
+        # the breakdown constraint (``optim.breakdown``): its measure, and the largest
+        # breakdown_ratio_max / safety over the design voltages of the last design solved
+        self.breakdown: BreakdownMeasure | None = None
+        if problem.cfg.breakdown.get("constraint", False):
+            self.breakdown = BreakdownMeasure(adjoint, problem.transfer)
+        self.breakdown_max: float | None = None
 
     @property
     def single(self) -> bool:
@@ -96,12 +103,16 @@ class VoltageSet:
             SolverDivergedError: at the first voltage where no state converges.
         """
         problem, state = self.problem, self.problem.state
+        self.breakdown_max = None
         if self.single:
             info = problem.solve(phi, self.voltages[0].voltage)
             J = state.objective()
             self.objectives = [J]
             g = self.adjoint.grid_gradient(problem.transfer) if gradient else None
-            return info, J, g if g is not None else np.zeros(problem.grid.shape)
+            g = g if g is not None else np.zeros(problem.grid.shape)
+            if self.breakdown is not None:
+                J, g = self._add_breakdown(1.0, J, g, gradient)
+            return info, J, g
         problem.set_levelset(phi)
         J, g = 0.0, np.zeros(problem.grid.shape)
         its = steps = halvings = 0
@@ -133,6 +144,8 @@ class VoltageSet:
                 J += dv.weight * Jk
                 if gradient:
                     g += dv.weight * self.adjoint.grid_gradient(problem.transfer)
+                if self.breakdown is not None:
+                    J, g = self._add_breakdown(dv.weight, J, g, gradient)
         return SolveInfo(self.voltages[-1].voltage, its, steps, halvings, wall), J, g
 
     def _check_stable(self, voltage: float, info: SolveInfo) -> None:
@@ -150,3 +163,22 @@ class VoltageSet:
                 "optimization.stable_up_to_kV",
                 int(info.snes_iterations),
             )
+
+    def _add_breakdown(
+        self, weight: float, J: float, g: np.ndarray, gradient: bool
+    ) -> tuple[float, np.ndarray]:
+        """The breakdown penalty ``weight rho max(0, G - 1)^2`` of the current state added to
+        ``J`` (and its gradient to ``g``); ``breakdown_max`` updated."""
+        state = self.problem.state
+        safety = state.cfg.breakdown["safety"]
+        ratio = margins.breakdown_ratio_max(state) / safety
+        self.breakdown_max = max(self.breakdown_max or 0.0, ratio)
+        G, integral = self.breakdown.value()
+        excess = max(G - 1.0, 0.0)
+        if excess == 0.0:
+            return J, g
+        rho = weight * state.cfg.breakdown["penalty"]
+        J += rho * excess**2
+        if gradient:
+            g = g + 2.0 * rho * excess * self.breakdown.grid_gradient(integral)
+        return J, g

@@ -85,15 +85,19 @@ def _cell_values(state: MembraneState, expr) -> np.ndarray:
     return f.x.array[:owned].copy()
 
 
+def breakdown_ratio_max(state: MembraneState) -> float:
+    """The largest ``E_t / E_B`` over the cell midpoints. Collective."""
+    local = float(np.max(_cell_values(state, breakdown_ratio(state)), initial=0.0))
+    return state.comm.allreduce(local, op=MPI.MAX)
+
+
 def evaluate(state: MembraneState) -> dict:
     """The margins of the current state: ``breakdown_ratio_max``, ``breakdown_within_safety``
     (at most ``breakdown.safety``), ``min_principal_stress_kPa`` and
     ``min_principal_stress_at_mm`` (cell midpoint, reference configuration). Collective;
     the same on every rank."""
     comm = state.comm
-    ratio = comm.allreduce(
-        float(np.max(_cell_values(state, breakdown_ratio(state)), initial=0.0)), op=MPI.MAX
-    )
+    ratio = breakdown_ratio_max(state)
     stress = _cell_values(state, principal_nominal_stresses(state)[1])
     value = comm.allreduce(float(np.min(stress, initial=np.inf)), op=MPI.MIN)
     # where: of the cells within round-off of the minimum (mirror cells of a symmetric
