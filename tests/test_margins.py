@@ -109,7 +109,6 @@ def test_breakdown_keys_in_si_and_a_lower_safety_flags_the_design(problem):
         "safety": 0.2,
         "constraint": False,
         "aggregation": 20.0,
-        "penalty": 0.1,
     }
     assert config.load("case1").breakdown == {
         "field": 51e6,
@@ -117,7 +116,6 @@ def test_breakdown_keys_in_si_and_a_lower_safety_flags_the_design(problem):
         "safety": 1.0,
         "constraint": False,
         "aggregation": 20.0,
-        "penalty": 0.1,
     }
     problem.solve(problem.intuitive(), voltage=6e3, warm=False)
     st = problem.state

@@ -262,12 +262,6 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             _range(1.0, 1000.0),
             "exponent p of the KS aggregate of E_t / (safety E_B) over the electrode",
         ),
-        "penalty_mm": (
-            float,
-            100.0,
-            _range(0.0, 1e6),
-            "weight rho of the penalty rho max(0, G - 1)^2 on the objective (mm)",
-        ),
     },
     "solver": {
         "backend": (
@@ -305,7 +299,6 @@ def breakdown_si(section: dict[str, Any]) -> dict[str, float]:
         "safety": section["safety"],
         "constraint": section["constraint"],
         "aggregation": section["aggregation"],
-        "penalty": section["penalty_mm"] * 1e-3,
     }
 
 

@@ -13,11 +13,10 @@ over the electrode, as here; a bound from above, normalised by a cell area inste
 electrode's, was loose by :math:`\ln(N)/p` for the :math:`N` cells of such a plateau). Its
 design gradient is :math:`dG/dd = \partial G/\partial d - a^T \partial R/\partial d` with
 the adjoint :math:`K a = \partial G/\partial w` (``Adjoint.design_gradient``), all by UFL
-differentiation of the one expression. The optimiser adds the penalty
-:math:`\rho \max(0, G - 1)^2` (``breakdown.penalty_mm`` :math:`= \rho`) to the objective at
-every design voltage, which steers the design, and rejects a trial whose largest cell
-value exceeds 1 (``breakdown_ratio_max > safety``) once a design within the margin was
-accepted, so that the accepted designs stay within it.
+differentiation of the one expression. The optimiser (``optim.constraints``) holds the
+first-order change of G within the margin left at the worst design voltage at every step,
+and rejects a trial whose largest cell value exceeds 1 (``breakdown_ratio_max > safety``)
+once a design within the margin was accepted.
 """
 
 from __future__ import annotations

@@ -206,3 +206,49 @@ def read_checkpoint(path: Path, cfg: Config, shape: tuple[int, ...]) -> dict[str
                 "run, or start again without --resume"
             )
     return data
+
+
+def checkpoint_arrays(
+    cfg: Config,
+    phi: np.ndarray,
+    loop: dict[str, float],
+    counts: dict[str, int],
+    phase_start: int,
+    result: OptimizationResult,
+    prev: Iterate | None,
+    scale: float | None,
+    recent: list[tuple[float, float]],
+) -> dict[str, np.ndarray]:
+    """The arrays of ``checkpoint.npz`` (``read_checkpoint``): the next design ``phi``, the
+    loop's scalars (``loop``: lam, xi, step, jref, motion; ``counts``: rejections, stalls),
+    the phase start (-1: first phase), the history, snapshots and best design of
+    ``result``, and the last accepted iterate ``prev`` with the density scale and the
+    non-monotone references."""
+    extra = {}
+    if prev is not None:
+        extra = {
+            "prev_phi": prev.phi,
+            "prev_J": np.float64(prev.objective),
+            "prev_c": np.float64(prev.constraint),
+            "prev_g": prev.gradient,
+            "prev_v": prev.density,
+            "scale": np.float64(scale),
+            "prev_lx": np.array([prev.lam, prev.xi], dtype=float),
+            "recent": np.array(recent, dtype=float).reshape(-1, 2),
+        }
+    hist = np.array([[r[k] for k in HISTORY_FIELDS] for r in result.history], dtype=float)
+    return {
+        "phi": phi,
+        **{k: np.float64(v) for k, v in loop.items()},
+        **{k: np.int64(v) for k, v in counts.items()},
+        "phase_start": np.int64(phase_start),
+        "history": hist.reshape(-1, len(HISTORY_FIELDS)),
+        "snapshots": np.array(result.snapshots).reshape(-1, *phi.shape),
+        "rejected": np.int64(result.rejected),
+        "reason": np.array(result.reason),
+        "best_iteration": np.int64(result.best_iteration),
+        "best_objective_mm": np.float64(result.best_objective_mm),
+        "best_phi": result.best_phi if result.best_phi is not None else np.zeros_like(phi),
+        "config": np.array(json.dumps(config_fingerprint(cfg), sort_keys=True)),
+        **extra,
+    }

@@ -42,7 +42,6 @@ Every iteration writes a checkpoint atomically; ``resume`` continues from it.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -52,6 +51,7 @@ import numpy as np
 from dea_fenicsx import levelset
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config
+from dea_fenicsx.optim import constraints
 from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.history import (
@@ -64,7 +64,7 @@ from dea_fenicsx.optim.history import (
     LiveHistory,
     OptimizationResult,
     area_ok,
-    config_fingerprint,
+    checkpoint_arrays,
     initial_design,
     read_checkpoint,
 )
@@ -94,6 +94,7 @@ class Optimizer:
         self.at_most = False
         self.stop = StopRule(self.cfg, self.grid)  # phase_start: first iteration of the phase
         self.feasible = False  # the last accepted design is within its breakdown margin
+        self.step_constraint: constraints.StepConstraint | None = None  # ``optim.constraints``
         # (scaled objective, smoothed area fraction) of the last accepted iterates: the
         # non-monotone reference of the projected method's acceptance test
         self.recent: list[tuple[float, float]] = []
@@ -113,7 +114,7 @@ class Optimizer:
             c -= self.cfg.area_fraction
         return J, frac, c, gJ
 
-    def density(self, phi: np.ndarray, gJ: np.ndarray) -> np.ndarray:
+    def density(self, phi: np.ndarray, gJ: np.ndarray, own_scale: bool = False) -> np.ndarray:
         """Shape-gradient density of the scaled objective, ``j / j_0``, extended off the
         interface.
 
@@ -129,7 +130,9 @@ class Optimizer:
             # floor: below 1e-3 (0.1 % of J per unit area fraction) there is no usable
             # sensitivity (e.g. an interface band finer than the mesh), and L would be noise
             self.scale = max(float(np.percentile(np.abs(j[band]), 95)), 1e-3)
-        extended = levelset.extend_velocity(j / self.scale, phi, self.grid, band=band)
+        # ``own_scale``: a constraint's density, scaled by its own 95th percentile
+        scale = max(float(np.percentile(np.abs(j[band]), 95)), 1e-30) if own_scale else self.scale
+        extended = levelset.extend_velocity(j / scale, phi, self.grid, band=band)
         if not self.projected:
             return extended
         # the density read off the mesh is noisy at the grid scale (the mesh is coarser than
@@ -255,7 +258,11 @@ class Optimizer:
             motion of the step (m).
         """
         opt = self.cfg.optimization
-        if self.projected:
+        if self.projected and self.step_constraint is not None:
+            phi, lam, motion = constraints.project_within(
+                self.project, it.phi, it.density, step, it.lam, self.step_constraint
+            )
+        elif self.projected:
             phi, lam, motion = self.project(it.phi, it.density, step, it.lam)
         else:
             vn = -(it.density + it.lam + it.xi * it.constraint)
@@ -474,6 +481,12 @@ class Optimizer:
             if result.best_objective_mm > best_before + opt["rel_tol"] * abs(best_before):
                 stalls = 0  # restarts are counted since the last clear improvement
             prev = Iterate(phi, J / jref, c, gJ, self.density(phi, gJ), lam, xi)
+            if self.projected and self.voltages.breakdown_gradient is not None:
+                gC, over = self.voltages.breakdown_gradient, self.voltages.breakdown_max
+                jC = self.density(phi, gC, own_scale=True)
+                self.step_constraint = constraints.StepConstraint(
+                    gC, jC, 1 - constraints.MARGIN - over
+                )
             area_s = levelset.smoothed_area(phi, self.grid, self.cfg.smoothing)
             self.recent = [*self.recent, (J / jref, area_s / self.domain_area)]
             self.recent = self.recent[-opt["nonmonotone"] :]
@@ -555,40 +568,13 @@ class Optimizer:
     ) -> None:
         """Write the loop state to ``path`` (atomically); ``background``: in a thread, else
         after any pending write, before returning."""
-        extra = {}
-        if prev is not None:
-            extra = {
-                "prev_phi": prev.phi,
-                "prev_J": np.float64(prev.objective),
-                "prev_c": np.float64(prev.constraint),
-                "prev_g": prev.gradient,
-                "prev_v": prev.density,
-                "scale": np.float64(self.scale),
-                "prev_lx": np.array([prev.lam, prev.xi], dtype=float),
-                "recent": np.array(self.recent, dtype=float).reshape(-1, 2),
-            }
-        hist = np.array([[r[k] for k in HISTORY_FIELDS] for r in result.history], dtype=float)
-        self._writer.write_npz(
-            path,
-            phi=phi,
-            lam=np.float64(lam),
-            xi=np.float64(xi),
-            step=np.float64(step),
-            jref=np.float64(jref),
-            rejections=np.int64(rejections),
-            stalls=np.int64(stalls),
-            phase_start=np.int64(self.stop.phase_start if self.at_most else -1),
-            motion=np.float64(motion),
-            history=hist.reshape(-1, len(HISTORY_FIELDS)),
-            snapshots=np.array(result.snapshots).reshape(-1, *phi.shape),
-            rejected=np.int64(result.rejected),
-            reason=np.array(result.reason),
-            best_iteration=np.int64(result.best_iteration),
-            best_objective_mm=np.float64(result.best_objective_mm),
-            best_phi=result.best_phi if result.best_phi is not None else np.zeros_like(phi),
-            config=np.array(json.dumps(config_fingerprint(self.cfg), sort_keys=True)),
-            **extra,
+        loop = {"lam": lam, "xi": xi, "step": step, "jref": jref, "motion": motion}
+        counts = {"rejections": rejections, "stalls": stalls}
+        phase_start = self.stop.phase_start if self.at_most else -1
+        arrays = checkpoint_arrays(
+            self.cfg, phi, loop, counts, phase_start, result, prev, self.scale, self.recent
         )
+        self._writer.write_npz(path, **arrays)
         if not background:
             self._writer.wait()
 

@@ -82,6 +82,7 @@ class VoltageSet:
         if problem.cfg.breakdown.get("constraint", False):
             self.breakdown = BreakdownMeasure(adjoint, problem.transfer)
         self.breakdown_max: float | None = None
+        self.breakdown_gradient: np.ndarray | None = None
 
     @property
     def single(self) -> bool:
@@ -111,7 +112,7 @@ class VoltageSet:
             g = self.adjoint.grid_gradient(problem.transfer) if gradient else None
             g = g if g is not None else np.zeros(problem.grid.shape)
             if self.breakdown is not None:
-                J, g = self._add_breakdown(1.0, J, g, gradient)
+                self._breakdown(gradient)
             return info, J, g
         problem.set_levelset(phi)
         J, g = 0.0, np.zeros(problem.grid.shape)
@@ -145,7 +146,7 @@ class VoltageSet:
                 if gradient:
                     g += dv.weight * self.adjoint.grid_gradient(problem.transfer)
                 if self.breakdown is not None:
-                    J, g = self._add_breakdown(dv.weight, J, g, gradient)
+                    self._breakdown(gradient)
         return SolveInfo(self.voltages[-1].voltage, its, steps, halvings, wall), J, g
 
     def _check_stable(self, voltage: float, info: SolveInfo) -> None:
@@ -164,21 +165,15 @@ class VoltageSet:
                 int(info.snes_iterations),
             )
 
-    def _add_breakdown(
-        self, weight: float, J: float, g: np.ndarray, gradient: bool
-    ) -> tuple[float, np.ndarray]:
-        """The breakdown penalty ``weight rho max(0, G - 1)^2`` of the current state added to
-        ``J`` (and its gradient to ``g``); ``breakdown_max`` updated."""
+    def _breakdown(self, gradient: bool) -> None:
+        """The breakdown margin of the current state: ``breakdown_max`` (the largest
+        ``breakdown_ratio_max / safety`` over the design voltages so far) and, at the worst
+        voltage, the grid gradient of the KS mean ``G`` (``breakdown_gradient``)."""
         state = self.problem.state
-        safety = state.cfg.breakdown["safety"]
-        ratio = margins.breakdown_ratio_max(state) / safety
-        self.breakdown_max = max(self.breakdown_max or 0.0, ratio)
-        G, integral = self.breakdown.value()
-        excess = max(G - 1.0, 0.0)
-        if excess == 0.0:
-            return J, g
-        rho = weight * state.cfg.breakdown["penalty"]
-        J += rho * excess**2
+        ratio = margins.breakdown_ratio_max(state) / state.cfg.breakdown["safety"]
+        if self.breakdown_max is not None and ratio <= self.breakdown_max:
+            return
+        self.breakdown_max = ratio
         if gradient:
-            g = g + 2.0 * rho * excess * self.breakdown.grid_gradient(integral)
-        return J, g
+            _, integral = self.breakdown.value()
+            self.breakdown_gradient = self.breakdown.grid_gradient(integral)
