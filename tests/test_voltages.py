@@ -183,6 +183,8 @@ def test_breakdown_measure_bounds_the_cell_maximum_and_its_gradient_taylor():
 
 
 def test_breakdown_constraint_keeps_accepted_designs_within_the_margin():
+    from dea_fenicsx.state import margins
+
     # safety 0.3: the holes start is within the margin (0.80 of it on this coarse mesh),
     # the unconstrained optimisation leaves it (1.02 after 28 iterations)
     cfg = _cfg()
@@ -192,5 +194,7 @@ def test_breakdown_constraint_keeps_accepted_designs_within_the_margin():
     seen = []
     run = opt.run(max_iter=12, callback=lambda row, phi: seen.append(opt.voltages.breakdown_max))
     assert seen[0] < 1.0 and all(r <= 1.0 for r in seen)
-    assert run.rejected > 0  # the steps out of the margin
     assert run.history[-1]["objective_mm"] > run.history[0]["objective_mm"] + 1.0
+    # the design returned is the best one within the margin
+    problem.solve(run.phi)
+    assert margins.breakdown_ratio_max(problem.state) <= 0.3

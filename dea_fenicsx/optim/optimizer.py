@@ -477,7 +477,8 @@ class Optimizer:
             if k % snapshot_every == 0:
                 result.snapshots.append(phi.copy())
             best_before = result.best_objective_mm
-            result.keep_if_best(row, phi, self.cfg)
+            if self.voltages.breakdown is None or self.feasible:  # the best within the margin
+                result.keep_if_best(row, phi, self.cfg)
             if result.best_objective_mm > best_before + opt["rel_tol"] * abs(best_before):
                 stalls = 0  # restarts are counted since the last clear improvement
             prev = Iterate(phi, J / jref, c, gJ, self.density(phi, gJ), lam, xi)
