@@ -4,9 +4,10 @@ the quality benchmark.
 
 Modules: ``analysis`` (``Problem``, ``analyse``), ``transfer`` (grid to mesh), ``adjoint``,
 ``history`` (history, result, checkpoint fingerprint, initial design), ``voltages`` (the
-design voltages of a robust objective, the stability voltage), ``stopping`` (the stop
-rule), ``optimizer`` (``Optimizer``, ``optimize``), ``verify`` (``conforming_solve``),
-``quality``.
+design voltages of a robust objective, the stability voltage), ``breakdown`` (the KS
+measure of the breakdown margin and its gradient), ``constraints`` (a state constraint in
+the projected step), ``stopping`` (the stop rule), ``optimizer`` (``Optimizer``,
+``optimize``), ``verify`` (``conforming_solve``), ``quality``.
 
 Imports: ``dea_fenicsx.cases``, ``state``, ``levelset``, ``config``, ``base``, ``meshes`` and
 the layers below them; not the application.
