@@ -610,3 +610,17 @@ def test_shift_to_area_restores_the_area_after_a_reinitialisation(grid):
     assert ls.exact_area(grown, grid) == pytest.approx(1.01 * area, abs=tol)
     assert np.array_equal(ls.shift_to_area(again, grid, 1.1 * area, tol), again)
     assert ls.shift_to_area(np.full(grid.shape, -1.0), grid, area, tol).max() == -1.0
+
+
+def test_illinois_finds_the_root_in_its_bracket():
+    from dea_fenicsx.base.roots import illinois
+
+    calls = []
+
+    def f(x):
+        calls.append(x)
+        return x**3 - 2.0
+
+    x = illinois(f, 0.0, -2.0, 4.0, 62.0, 1e-12)
+    assert abs(x**3 - 2.0) <= 1e-12 and len(calls) < 40
+    assert illinois(f, 0.0, -2.0, 1.0, 1e-13, 1e-12) == 1.0  # an end within tol

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dea_fenicsx.base.roots import illinois
 from dea_fenicsx.levelset.grid import Grid
 
 _CORNERS = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
@@ -172,7 +173,7 @@ def shift_to_area(phi: np.ndarray, grid: Grid, area: float, tol: float) -> np.nd
     """``phi + c`` with the constant ``c`` for which :func:`exact_area` is ``area`` (m^2).
 
     The area grows with ``c`` (about the perimeter times ``c`` for a signed distance): a
-    secant search (Illinois variant) on a bracket grown from ``c = 0``, to within ``tol``
+    secant search (``base.roots.illinois``) on a bracket grown from ``c = 0``, to within ``tol``
     (m^2). The volume correction after a reinitialisation, whose contour moves by a
     fraction of a grid spacing. Without a contour, or without a bracket within one grid
     spacing, ``phi`` is returned unchanged.
@@ -195,20 +196,5 @@ def shift_to_area(phi: np.ndarray, grid: Grid, area: float, tol: float) -> np.nd
         width *= 4.0
     else:
         return phi
-    c, side = hi, 0
-    for _ in range(40):
-        c = (lo * a_hi - hi * a_lo) / (a_hi - a_lo)
-        a = error(c)
-        if abs(a) <= tol:
-            break
-        if np.sign(a) == np.sign(a_hi):
-            hi, a_hi = c, a
-            if side == -1:
-                a_lo *= 0.5
-            side = -1
-        else:
-            lo, a_lo = c, a
-            if side == 1:
-                a_hi *= 0.5
-            side = 1
+    c = illinois(error, lo, a_lo, hi, a_hi, tol)
     return phi + c

@@ -50,6 +50,7 @@ import numpy as np
 
 from dea_fenicsx import levelset
 from dea_fenicsx.base import checkpoint
+from dea_fenicsx.base.roots import illinois
 from dea_fenicsx.config import Config
 from dea_fenicsx.optim import constraints
 from dea_fenicsx.optim.adjoint import Adjoint
@@ -228,22 +229,7 @@ class Optimizer:
         if np.sign(a_hi) == np.sign(a_lo) and abs(a_hi) > tol:
             lam, out = best  # f cannot be reached by this step: the closest area
             return out[0], lam, out[2]
-        side = 0
-        for _ in range(40):
-            if abs(best[1][1]) <= tol or abs(hi - lo) <= 1e-12 * max(1.0, abs(lo)):
-                break
-            lam = (lo * a_hi - hi * a_lo) / (a_hi - a_lo)
-            a = keep(lam, trial(lam))
-            if np.sign(a) == np.sign(a_hi):
-                hi, a_hi = lam, a
-                if side == -1:
-                    a_lo *= 0.5
-                side = -1
-            else:
-                lo, a_lo = lam, a
-                if side == 1:
-                    a_hi *= 0.5
-                side = 1
+        illinois(lambda lam: keep(lam, trial(lam)), lo, a_lo, hi, a_hi, tol)
         lam, out = best
         return out[0], lam, out[2]
 
