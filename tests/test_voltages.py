@@ -33,6 +33,21 @@ def _design(grid, cfg):
     return initial_design(cfg, grid) - 1e-3 * (grid.X + 0.3 * grid.Y) / 0.02
 
 
+def _assert_taylor(f, f0: float, g: np.ndarray, phi: np.ndarray, dphi: np.ndarray) -> None:
+    """Remainders of ``f(phi + h dphi)`` fall at rate ~1 without the gradient term, > 1.9
+    with it."""
+    r0, r1 = [], []
+    for h in (0.04, 0.02, 0.01, 0.005):
+        fh = f(phi + h * dphi)
+        r0.append(abs(fh - f0))
+        r1.append(abs(fh - f0 - h * np.sum(g * dphi)))
+    rate0 = np.log2(np.array(r0[:-1]) / r0[1:])
+    rate1 = np.log2(np.array(r1[:-1]) / r1[1:])
+    print("rates without / with the gradient:", rate0, rate1)
+    assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
+    assert np.all(rate1 > 1.9), rate1
+
+
 def test_design_voltages_sorted_weighted_and_with_the_stability_voltage():
     assert design_voltages(_cfg()) == [DesignVoltage(6e3, 1.0)]
     robust = _cfg(voltages_kV=[7.0, 5.0], voltage_weights=[0.25, 0.75], stable_up_to_kV=7.8)
@@ -64,16 +79,7 @@ def test_weighted_objective_is_the_sum_of_cold_solves_and_its_gradient_taylor():
     rng = np.random.default_rng(4)
     X, Y = problem.grid.X / 0.04, problem.grid.Y / 0.04
     dphi = 1e-3 * (1 - X + 0.7 * Y + 0.3 * rng.uniform(-1, 1, problem.grid.shape))
-    r0, r1 = [], []
-    for h in (0.04, 0.02, 0.01, 0.005):
-        Jh = voltages.solve(phi + h * dphi, gradient=False)[1]
-        r0.append(abs(Jh - J))
-        r1.append(abs(Jh - J - h * np.sum(g * dphi)))
-    rate0 = np.log2(np.array(r0[:-1]) / r0[1:])
-    rate1 = np.log2(np.array(r1[:-1]) / r1[1:])
-    print("rates without / with the gradient:", rate0, rate1)
-    assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
-    assert np.all(rate1 > 1.9), rate1
+    _assert_taylor(lambda p: voltages.solve(p, gradient=False)[1], J, g, phi, dphi)
 
 
 def test_one_listed_voltage_is_the_single_voltage_path():
@@ -170,16 +176,7 @@ def test_breakdown_measure_bounds_the_cell_maximum_and_its_gradient_taylor():
     rng = np.random.default_rng(5)
     X, Y = problem.grid.X / 0.04, problem.grid.Y / 0.04
     dphi = 1e-3 * (1 + 0.6 * X - Y + 0.3 * rng.uniform(-1, 1, problem.grid.shape))
-    r0, r1 = [], []
-    for h in (0.04, 0.02, 0.01, 0.005):
-        Gh = G(phi + h * dphi)[0]
-        r0.append(abs(Gh - G0))
-        r1.append(abs(Gh - G0 - h * np.sum(g * dphi)))
-    rate0 = np.log2(np.array(r0[:-1]) / r0[1:])
-    rate1 = np.log2(np.array(r1[:-1]) / r1[1:])
-    print("breakdown measure rates without / with the gradient:", rate0, rate1)
-    assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
-    assert np.all(rate1 > 1.9), rate1
+    _assert_taylor(lambda p: G(p)[0], G0, g, phi, dphi)
 
 
 def test_breakdown_constraint_keeps_accepted_designs_within_the_margin():
