@@ -443,7 +443,8 @@ class Optimizer:
                     break
                 continue
             rejections = 0
-            self.feasible = (self.voltages.breakdown_max or 2.0) <= 1.0
+            over = self.voltages.breakdown_max
+            self.feasible = over is not None and over <= 1.0
             row = {
                 "iteration": k,
                 "objective_mm": -J * 1e3,
