@@ -19,7 +19,9 @@ from dea_fenicsx.config import SCHEMA, Config, ConfigError
 from dea_fenicsx.config.schema import _show
 
 BASE = {"name": "t", "targets": [{"point_mm": [1.0, 2.0], "direction": [1.0, 0.0]}]}
-SECTIONS = [s for s in SCHEMA if s not in ("", "targets")]
+SECTIONS = [
+    s for s in SCHEMA if s not in ("", "targets", "electrodes", "load_cases", "load_cases.targets")
+]
 ALLOWED = re.compile(r"must|allowed|did you mean|is required|only used|not supported")
 KEY_PATTERNS = (
     re.compile(r"unknown config key '([^']+)' = "),

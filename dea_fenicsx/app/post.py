@@ -90,7 +90,7 @@ def field_expressions(state: MembraneState) -> dict:
         "thickness_strain": lam3 / lam3_pre - 1.0,
         "stress_max_kPa": s_max,
         "stress_min_kPa": s_min,
-        "true_field_MV_m": state.chi * state.E / lam3,
+        "true_field_MV_m": state.field_chi * state.E / lam3,
         "breakdown_ratio": margins.breakdown_ratio(state),
     }
 

@@ -7,6 +7,17 @@ import numpy as np
 from dea_fenicsx.config import Config
 
 
+def _design_levelset(d, cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    px, py = d.point
+    if d.kind == "half-plane":
+        nx, ny = d.normal
+        return -((X - px) * nx + (Y - py) * ny)
+    if d.kind == "outside-disk":
+        return np.hypot(X - px, Y - py) - d.radius
+    # full electrode: distance to the frame, positive inside D
+    return cfg.half - np.maximum(np.abs(X), np.abs(Y))
+
+
 def intuitive_levelset(cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     """Signed distance (m, positive inside the electrode) of the case's intuitive design.
 
@@ -19,15 +30,58 @@ def intuitive_levelset(cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         X: x coordinates (m) where phi is wanted, any shape.
         Y: y coordinates (m), same shape.
     """
-    d = cfg.intuitive
-    px, py = d.point
-    if d.kind == "half-plane":
-        nx, ny = d.normal
-        return -((X - px) * nx + (Y - py) * ny)
-    if d.kind == "outside-disk":
-        return np.hypot(X - px, Y - py) - d.radius
-    # full electrode: distance to the frame, positive inside D
-    return cfg.half - np.maximum(np.abs(X), np.abs(Y))
+    return _design_levelset(cfg.intuitive, cfg, X, Y)
+
+
+def intuitive_electrodes(cfg: Config, grid, rtol: float = 1e-6) -> list[np.ndarray]:
+    """The intuitive designs of several electrodes (``cfg.electrodes``) on the grid.
+
+    Each electrode's own intuitive design, the conflicts of every pair split evenly with the
+    gap between them (``levelset.separate``), each design then moved along its family (a
+    half-plane along its normal, a disk's radius) until its sharp area is its ``f`` again
+    (a few Gauss-Seidel sweeps of bisections, to ``rtol`` relative area error).
+
+    Raises:
+        ValueError: if an electrode's area cannot be reached.
+    """
+    from dea_fenicsx import levelset
+
+    base = [_design_levelset(e.intuitive, cfg, grid.X, grid.Y) for e in cfg.electrodes]
+    # the family: the electrode grows with t (a half-plane's offset, minus a disk's radius)
+    offsets = [0.0] * len(base)
+    span = float(np.hypot(cfg.side, cfg.side))
+    gap = cfg.reference_gap
+
+    def designs(ts):
+        return levelset.separate([b + t for b, t in zip(base, ts, strict=True)], gap)
+
+    for _ in range(8):
+        moved = False
+        for i, e in enumerate(cfg.electrodes):
+            target = e.area_fraction * cfg.side**2
+
+            def area(t, i=i):
+                ts = list(offsets)
+                ts[i] = t
+                return levelset.exact_area(designs(ts)[i], grid)
+
+            if abs(area(offsets[i]) - target) <= rtol * target:
+                continue
+            lo, hi = -span, span
+            for _ in range(200):
+                mid = 0.5 * (lo + hi)
+                a = area(mid)
+                if abs(a - target) <= rtol * target:
+                    break
+                lo, hi = (mid, hi) if a < target else (lo, mid)
+            else:
+                raise ValueError(
+                    f"electrode {e.name}: no intuitive design of area {e.area_fraction}"
+                )
+            offsets[i], moved = mid, True
+        if not moved:
+            break
+    return designs(offsets)
 
 
 def intuitive_same_area(cfg: Config, grid, rtol: float = 1e-6) -> np.ndarray:

@@ -13,7 +13,7 @@ from typing import Any
 
 from dea_fenicsx.forms import MATERIALS
 
-BUILTIN_CASES = ("case1", "case2", "case3")
+BUILTIN_CASES = ("case1", "case2", "case3", "positioner")
 
 
 class ConfigError(ValueError):
@@ -36,6 +36,28 @@ class IntuitiveDesign:
     point: tuple[float, float] = (0.0, 0.0)  # m
     normal: tuple[float, float] = (1.0, 0.0)  # electrode where (X - point) . normal < 0
     radius: float = 0.01  # m
+
+
+@dataclass(frozen=True)
+class Electrode:
+    """One independently driven electrode (``[[electrodes]]``), SI units."""
+
+    name: str
+    voltage: float  # V, its voltage when a command solves "the" design (solve, sweep)
+    area_fraction: float
+    intuitive: IntuitiveDesign
+
+
+@dataclass(frozen=True)
+class LoadCase:
+    """One load case (``[[load_cases]]``): a voltage per electrode (V, in the order of
+    ``Config.electrodes``), its weight in the objective and the indices of its targets in
+    ``Config.targets``."""
+
+    name: str
+    voltages: tuple[float, ...]
+    weight: float
+    targets: tuple[int, ...]
 
 
 @dataclass(frozen=True)
@@ -71,11 +93,22 @@ class Config:
     breakdown: dict[str, float] = field(
         default_factory=lambda: breakdown_si({k: v[1] for k, v in SCHEMA["breakdown"].items()})
     )
+    # several electrodes (``config.electrodes``): empty for the single electrode of
+    # ``intuitive`` and ``area_fraction``; then ``targets`` holds every load case's targets
+    electrodes: tuple[Electrode, ...] = ()
+    load_cases: tuple[LoadCase, ...] = ()
+    min_gap: float = 1e-3  # m, between electrodes in the prestretched configuration
 
     @property
     def half(self) -> float:
         """Half side of the square membrane (m)."""
         return self.side / 2
+
+    @property
+    def reference_gap(self) -> float:
+        """``min_gap`` in the reference configuration of the design grid (m): the framed
+        membrane's prestretch is the homogeneous ``x = lambda_p X``."""
+        return self.min_gap / self.prestretch
 
 
 def _range(lo, hi, lo_open=False, hi_open=False):
@@ -129,6 +162,30 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "point_mm": (list, [0.0, 0.0], None, "half-plane point (mm)"),
         "normal": (list, [1.0, 0.0], None, "half-plane normal; electrode behind it"),
         "radius_mm": (float, 10.0, _range(0.0, 1e4, lo_open=True), "disk radius (mm)"),
+        "min_gap_mm": (
+            float,
+            1.0,
+            _range(0.0, 100.0),
+            "insulating gap between electrodes, prestretched configuration (mm)",
+        ),
+    },
+    "electrodes": {
+        "name": (str, None, None, "electrode name (a DXF layer, an SVG group)"),
+        "voltage_kV": (float, 6.0, _range(0.0, 100.0), "its voltage in solve and sweep (kV)"),
+        "area_fraction": (float, None, _range(0.0, 1.0, True, True), "its area fraction f"),
+        "intuitive": (str, "half-plane", ("half-plane", "outside-disk"), "intuitive kind"),
+        "point_mm": (list, [0.0, 0.0], None, "half-plane point or disk centre (mm)"),
+        "normal": (list, [1.0, 0.0], None, "half-plane normal; electrode behind it"),
+        "radius_mm": (float, 10.0, _range(0.0, 1e4, lo_open=True), "disk radius (mm)"),
+    },
+    "load_cases": {
+        "name": (str, None, None, "load case name"),
+        "voltages_kV": (dict, {}, None, "electrode name -> voltage (kV); unlisted: 0 kV"),
+        "weight": (float, 1.0, _range(0.0, 1e6), "weight of its objective"),
+    },
+    "load_cases.targets": {
+        "point_mm": (list, None, None, "target point (mm), inside the membrane"),
+        "direction": (list, None, None, "target direction (non-zero 2-vector)"),
     },
     "optimization": {
         "area_fraction": (float, 0.45, _range(0.0, 1.0, True, True), "area fraction f"),

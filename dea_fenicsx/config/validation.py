@@ -11,6 +11,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from dea_fenicsx.config import electrodes
 from dea_fenicsx.config.petsc import check_petsc_options
 from dea_fenicsx.config.schema import (
     _NAME_RE,
@@ -20,13 +21,11 @@ from dea_fenicsx.config.schema import (
     Config,
     ConfigError,
     IntuitiveDesign,
-    Target,
     _fail,
     _number,
     _section,
     _show,
     _unit,
-    _unknown,
     _vector,
     breakdown_si,
 )
@@ -278,29 +277,13 @@ def from_dict(raw: dict[str, Any]) -> Config:
                 f"is only used with material.model = '{model}', not '{mat['model']}'",
             )
 
+    half = mem["side_mm"] * 1e-3 / 2
+    several = electrodes.parse(raw, half)
     raw_targets = raw.get("targets")
-    if not isinstance(raw_targets, list) or not raw_targets:
-        _fail(
-            "targets",
-            raw_targets,
-            "must be a non-empty array of tables [[targets]] with point_mm and direction",
-        )
-    if len(raw_targets) > 1000:
-        _fail("targets", raw_targets, f"must hold at most 1000 targets, not {len(raw_targets)}")
-    targets = []
-    for i, t in enumerate(raw_targets):
-        if not isinstance(t, dict):
-            _fail(f"targets[{i}]", t, "must be a table with point_mm and direction")
-        for key, value in t.items():
-            if key not in SCHEMA["targets"]:
-                _unknown(f"targets[{i}].{key}", value, "in [[targets]]", SCHEMA["targets"])
-        for key, (_, _, _, help) in SCHEMA["targets"].items():
-            if key not in t:
-                raise ConfigError(f"config key 'targets[{i}].{key}' is required (missing): {help}")
-        p = _vector(f"targets[{i}].point_mm", t["point_mm"])
-        d = _unit(_vector(f"targets[{i}].direction", t["direction"], nonzero=True))
-        targets.append(Target(point=(p[0] * 1e-3, p[1] * 1e-3), direction=d))
-
+    if several is None:
+        targets = electrodes.parse_targets(raw_targets, "targets", None)
+    else:
+        elecs, cases, targets = several
     dpoint = _vector("design.point_mm", des["point_mm"])
     dnormal = _unit(_vector("design.normal", des["normal"], nonzero=True))
     intuitive = IntuitiveDesign(
@@ -321,6 +304,15 @@ def from_dict(raw: dict[str, Any]) -> Config:
     if mat["model"] == "mooney-rivlin":
         constants["mr_ratio"] = mat["mooney_rivlin_ratio"]
     area_fraction = opt.pop("area_fraction")
+    voltage = load["voltage_kV"] * 1e3
+    multi = {}
+    if several is not None:
+        # the single-electrode fields the rest of the code reads: the total painted
+        # fraction, the first electrode's intuitive design, the largest voltage
+        area_fraction = sum(e.area_fraction for e in elecs)
+        intuitive = elecs[0].intuitive
+        voltage = max(e.voltage for e in elecs)
+        multi = {"electrodes": elecs, "load_cases": cases}
     cfg = Config(
         name=top["name"],
         side=mem["side_mm"] * 1e-3,
@@ -329,7 +321,7 @@ def from_dict(raw: dict[str, Any]) -> Config:
         material=mat["model"],
         constants=constants,
         permittivity=mat["permittivity"],
-        voltage=load["voltage_kV"] * 1e3,
+        voltage=voltage,
         voltage_steps=load["voltage_steps"],
         prestretch_steps=load["prestretch_steps"],
         max_halvings=load["max_halvings"],
@@ -348,18 +340,23 @@ def from_dict(raw: dict[str, Any]) -> Config:
         petsc_options=dict(sol["petsc"]),
         backend=sol["backend"],
         breakdown=breakdown_si(brk),
+        min_gap=des["min_gap_mm"] * 1e-3,
+        **multi,
     )
     given: dict[str, Any] = {}
     for section in SCHEMA:
         if section and isinstance(raw.get(section), dict):
             given.update({f"{section}.{k}": v for k, v in raw[section].items()})
-    given.update({f"targets[{i}].{k}": v for i, t in enumerate(raw_targets) for k, v in t.items()})
+    if several is None:
+        given.update(
+            {f"targets[{i}].{k}": v for i, t in enumerate(raw_targets) for k, v in t.items()}
+        )
     given["name"] = top["name"]
     return check(cfg, given)
 
 
 def load(case_or_path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
-    """Load a built-in case (``case1``, ``case2``, ``case3``) or a TOML file.
+    """Load a built-in case (``case1``, ``case2``, ``case3``, ``positioner``) or a TOML file.
 
     Args:
         case_or_path: Built-in case name or TOML path.
@@ -379,7 +376,7 @@ def load(case_or_path: str | Path, overrides: dict[str, Any] | None = None) -> C
         if not path.is_file():
             what = "is a directory, not a file" if path.is_dir() else "not found"
             raise ConfigError(
-                f"config file '{name}' {what} (give case1, case2, case3 or a TOML path)"
+                f"config file '{name}' {what} (give {', '.join(BUILTIN_CASES)} or a TOML path)"
             )
         try:
             text = path.read_text(encoding="utf-8")

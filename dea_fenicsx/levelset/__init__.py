@@ -24,6 +24,8 @@ Modules:
   :func:`polygons`.
 * ``shapes``: initial designs :func:`circles`, :func:`holes`, :func:`half_plane`,
   :func:`from_polygons`, :func:`from_image`; set operations; :func:`resample`.
+* ``separation``: several electrodes kept apart by an insulating gap, :func:`exclude`,
+  :func:`separate`, :func:`min_gap`.
 * ``io``: the file format :func:`save_npz` / :func:`load_npz` (keys ``x``, ``y``, ``phi``,
   metres).
 * ``bench``: :func:`benchmark` (also ``python -m dea_fenicsx.levelset --n 641``, prints JSON).
@@ -44,6 +46,7 @@ from dea_fenicsx.levelset.grid import Grid, LevelSetFileError
 from dea_fenicsx.levelset.hj import cfl_time_step, eno2_differences, evolve, hj_step, normal_speed
 from dea_fenicsx.levelset.io import load_npz, save_npz
 from dea_fenicsx.levelset.reinit import extend_velocity, interface_mask, regularize, reinitialize
+from dea_fenicsx.levelset.separation import exclude, min_gap, separate
 from dea_fenicsx.levelset.shapes import (
     circles,
     complement,
@@ -67,6 +70,7 @@ __all__ = [
     "eno2_differences",
     "evolve",
     "exact_area",
+    "exclude",
     "shift_to_area",
     "extend_velocity",
     "from_image",
@@ -78,6 +82,8 @@ __all__ = [
     "holes",
     "interface_mask",
     "intersection",
+    "min_gap",
+    "separate",
     "load_npz",
     "normal_speed",
     "polygons",

@@ -50,13 +50,15 @@ class Adjoint:
         self.krylov_iterations = 0
         self.factorisations = 0
 
-    def _objective_derivative(self) -> None:
-        """``dJ/dw`` into ``self.rhs`` (zero on Dirichlet rows)."""
+    def _objective_derivative(self, directions: np.ndarray | None = None) -> None:
+        """``dJ/dw`` into ``self.rhs`` (zero on Dirichlet rows), for the state's target
+        directions or ``directions`` (one row per target; zero rows leave a target out)."""
         st = self.state
+        directions = st.directions if directions is None else directions
         with self.rhs.localForm() as local:
             local.set(0.0)
             g = local.getArray()
-            st.targets.add_gradient(g, -st.directions)
+            st.targets.add_gradient(g, -directions)
         self.rhs.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         dolfinx.fem.petsc.set_bc(self.rhs, st.bcs, scale=0.0)
 
@@ -75,10 +77,22 @@ class Adjoint:
         converged state and factorised. Either way the adjoint is that of the tangent at the
         converged state.
         """
-        st = self.state
         if rhs is None:
             self._objective_derivative()
             rhs = self.rhs
+        self.solve(rhs)
+        return self.sensitivity_of(0)
+
+    def design_gradients(self, directions: np.ndarray) -> list[np.ndarray]:
+        """``dJ/dd_i`` of every electrode's design field (see ``design_gradient``) for the
+        objective of the targets ``directions``: one adjoint solve, one assembly each."""
+        self._objective_derivative(directions)
+        self.solve(self.rhs)
+        return [self.sensitivity_of(i) for i in range(len(self.state.designs))]
+
+    def solve(self, rhs: PETSc.Vec) -> None:
+        """The adjoint ``K^T a = rhs`` into ``state.adjoint`` (see ``design_gradient``)."""
+        st = self.state
         a = st.adjoint.vector
         solved = False
         if not np.isfinite(a.norm()):
@@ -100,9 +114,13 @@ class Adjoint:
                 self.ksp.solveTranspose(rhs, a)
             self.factorisations += 1
         a.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+
+    def sensitivity_of(self, electrode: int) -> np.ndarray:
+        """``-a^T dR/dd_i`` (owned dofs) of electrode ``i`` for the adjoint in
+        ``state.adjoint``."""
         with self.sensitivity.localForm() as local:
             local.set(0.0)
-            st.sensitivity_assembler.vector(local.array)
+            self.state.sensitivity_assemblers[electrode].vector(local.array)
         self.sensitivity.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         return -self.sensitivity.array.copy()
 

@@ -64,6 +64,13 @@ class Problem:
         """Project a grid level set onto the mesh design field."""
         self.transfer.to_mesh(phi, self.state.design.x.array)
 
+    def set_levelsets(self, phis) -> None:
+        """Project one grid level set per electrode onto the mesh design fields."""
+        if len(phis) != len(self.state.designs):
+            raise ValueError(f"{len(phis)} level sets for {len(self.state.designs)} electrodes")
+        for phi, design in zip(phis, self.state.designs, strict=True):
+            self.transfer.to_mesh(phi, design.x.array)
+
     def solve(self, phi: np.ndarray, voltage: float | None = None, warm: bool = True) -> SolveInfo:
         """Solve the state for a level-set design at ``voltage`` (V)."""
         self.set_levelset(phi)

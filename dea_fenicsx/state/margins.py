@@ -73,7 +73,7 @@ def breakdown_ratio(state: MembraneState):
     _, lam3 = ufl.split(state.w)
     b = state.cfg.breakdown
     strength = b["field"] * area_stretch_measure(state) ** b["exponent"]
-    return state.chi * state.E / lam3 / strength
+    return state.field_chi * state.E / lam3 / strength
 
 
 def _cell_values(state: MembraneState, expr) -> np.ndarray:

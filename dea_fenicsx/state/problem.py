@@ -68,17 +68,36 @@ class MembraneState(StateSolvers):
         self.w = fem.Function(self.W, name="state")
         u, lam3 = ufl.split(self.w)
 
+        # one design field per electrode (``cfg.electrodes``; one without them), and with
+        # several electrodes each one's field scale V_i / V (``set_electrode_voltages``):
+        # the electrical energy is quadratic in the field and linear in the indicator, so
+        # sum_i chi_i W_e(V_i / H) = (sum_i s_i^2 chi_i) W_e(V / H), one field E = V / H
+        count = max(1, len(cfg.electrodes))
         if electrode == "levelset":
             self.Q = fem.FunctionSpace(mesh, ("Lagrange", k))
-            self.design = fem.Function(self.Q, name="phi")
+            names = ["phi"] if count == 1 else [f"phi_{e.name}" for e in cfg.electrodes]
+            self.designs = [fem.Function(self.Q, name=n) for n in names]
             self.eps = fem.Constant(mesh, PETSc.ScalarType(cfg.smoothing))
-            self.chi = forms.heaviside(self.design, self.eps)
+            indicators = [forms.heaviside(d, self.eps) for d in self.designs]
         elif electrode == "cells":
             self.Q = fem.FunctionSpace(mesh, ("DG", 0))
-            self.design = fem.Function(self.Q, name="chi")
-            self.chi = self.design
+            names = ["chi"] if count == 1 else [f"chi_{e.name}" for e in cfg.electrodes]
+            self.designs = [fem.Function(self.Q, name=n) for n in names]
+            indicators = list(self.designs)
         else:
             raise ValueError(f"electrode must be 'levelset' or 'cells', not {electrode!r}")
+        self.design = self.designs[0]
+        self.indicators = indicators
+        self.electrode_scales: list[fem.Constant] = []
+        if count == 1:
+            self.chi = indicators[0]
+            # the indicator of the true field chi E (the electrode's field where chi = 1)
+            self.field_chi = self.chi
+        else:
+            self.electrode_scales = [fem.Constant(mesh, PETSc.ScalarType(1.0)) for _ in names]
+            pairs = list(zip(self.electrode_scales, indicators, strict=True))
+            self.chi = sum(s**2 * c for s, c in pairs)
+            self.field_chi = sum(s * c for s, c in pairs)
         self.electrode = electrode
 
         self.E = fem.Constant(mesh, PETSc.ScalarType(0.0))
@@ -127,14 +146,17 @@ class MembraneState(StateSolvers):
         self.jacobian_form = fem.form(
             ufl.derivative(R, self.w, ufl.TrialFunction(self.W)), jit_params=JIT_OPTIONS
         )
-        # Sensitivity of the residual to the design field, contracted with an adjoint state
+        # Sensitivity of the residual to each design field, contracted with an adjoint state
         # (from chi at the quadrature points: the same as through its cell mean).
         self.adjoint = fem.Function(self.W, name="adjoint")
         R_adj = ufl.derivative(energy, self.w, self.adjoint)
-        self.sensitivity_form = fem.form(
-            ufl.derivative(R_adj, self.design, ufl.TestFunction(self.Q)), jit_params=JIT_OPTIONS
-        )
-        self.area_form = fem.form(self.chi * dx, jit_params=JIT_OPTIONS)
+        self.sensitivity_forms = [
+            fem.form(ufl.derivative(R_adj, d, ufl.TestFunction(self.Q)), jit_params=JIT_OPTIONS)
+            for d in self.designs
+        ]
+        self.sensitivity_form = self.sensitivity_forms[0]
+        self.area_forms = [fem.form(c * dx, jit_params=JIT_OPTIONS) for c in indicators]
+        self.area_form = self.area_forms[0]
 
         self.u_frame = fem.Function(self.V)
         self.bcs = self._supports(support, mesh_data)
@@ -145,7 +167,8 @@ class MembraneState(StateSolvers):
         # the local array with its ghosts, summed into the owners after): DOLFINx's vectors
         # bit for bit
         self.residual_assembler = vector_assembler(self.residual_form, fast)
-        self.sensitivity_assembler = vector_assembler(self.sensitivity_form, fast)
+        self.sensitivity_assemblers = [vector_assembler(f, fast) for f in self.sensitivity_forms]
+        self.sensitivity_assembler = self.sensitivity_assemblers[0]
         self.b = dolfinx.fem.petsc.create_vector(self.residual_form)
         self.x = self.w.vector.copy()
         self._dx = self.w.vector.copy()
@@ -210,7 +233,7 @@ class MembraneState(StateSolvers):
         """
         if self.chi_cells is None:
             return
-        design = self.design.x.array
+        design = self.design_key()
         if self._chi_design is not None and np.array_equal(self._chi_design, design):
             return
         values = self.chi_cells.x.array
@@ -218,7 +241,7 @@ class MembraneState(StateSolvers):
         self._chi_cells_loop.vector(values)
         owned = self._cell_area.size
         values[:owned] /= self._cell_area
-        self._chi_design = design.copy()
+        self._chi_design = design
 
     def _assemble_residual(self, snes, x, b) -> None:
         self.residual_assemblies += 1
@@ -252,7 +275,7 @@ class MembraneState(StateSolvers):
         if self._split_options is not None:
             self._factorise_split()
         x.copy(self._x_jac)
-        self._jac_design = self.design.x.array.copy()
+        self._jac_design = self.design_key()
         self._jac_field = float(self.E.value)
 
     def refresh_tangent(self) -> None:
@@ -283,13 +306,38 @@ class MembraneState(StateSolvers):
         self.E.value = voltage / self.cfg.thickness
 
     # -- design ------------------------------------------------------------------------
+    def design_key(self) -> np.ndarray:
+        """A copy of what the indicator depends on: the design fields' local values and,
+        with several electrodes, their field scales (caches compare it)."""
+        if not self.electrode_scales:
+            return self.design.x.array.copy()
+        scales = np.array([float(s.value) for s in self.electrode_scales])
+        return np.concatenate([d.x.array for d in self.designs] + [scales])
+
     def set_design_values(self, values: np.ndarray) -> None:
         """Set the local (owned + ghost) values of the design field."""
         self.design.x.array[:] = values
 
-    def area(self) -> float:
-        """Electrode area ``int chi dA`` on the mesh (m^2, reference configuration)."""
-        return self.comm.allreduce(fem.assemble_scalar(self.area_form), op=MPI.SUM)
+    def set_electrode_voltages(self, voltages) -> float:
+        """Drive each electrode at its voltage (V, in the order of ``cfg.electrodes``).
+
+        Returns:
+            The voltage ``V = max V_i`` to solve at; each electrode's field scale is
+            ``V_i / V`` (all 0 when every voltage is 0).
+        """
+        if len(voltages) != len(self.designs):
+            raise ValueError(f"{len(voltages)} voltages for {len(self.designs)} electrodes")
+        top = max(float(v) for v in voltages)
+        if not self.electrode_scales:
+            return top
+        for scale, v in zip(self.electrode_scales, voltages, strict=True):
+            scale.value = float(v) / top if top > 0 else 0.0
+        return top
+
+    def area(self, electrode: int = 0) -> float:
+        """Area ``int chi_i dA`` of an electrode on the mesh (m^2, reference configuration)."""
+        form = self.area_forms[electrode]
+        return self.comm.allreduce(fem.assemble_scalar(form), op=MPI.SUM)
 
     # -- load path ---------------------------------------------------------------------
     def _homogeneous_guess(self, stretch: float) -> None:

@@ -211,7 +211,7 @@ class StateSolvers:
         ok = (
             self._jac_design is not None
             and self._jac_field == float(self.E.value)
-            and np.array_equal(self._jac_design, self.design.x.array)
+            and np.array_equal(self._jac_design, self.design_key())
         )
         if not self.comm.allreduce(ok, op=MPI.LAND):
             return np.inf

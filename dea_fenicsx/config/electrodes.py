@@ -1,0 +1,248 @@
+"""Several independently driven electrodes: ``[[electrodes]]`` and ``[[load_cases]]``.
+
+A config without ``[[electrodes]]`` is the single electrode of ``[design]`` and
+``optimization.area_fraction``, driven by ``loading.voltage_kV``. With them, each electrode
+has its own name, voltage, area fraction and intuitive design, and each load case its own
+voltage per electrode (kV, by electrode name, unlisted: 0), weight and targets
+(``[[load_cases.targets]]``). Without ``[[load_cases]]`` there is one load case, every
+electrode at its ``voltage_kV``, with the top-level ``[[targets]]``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import Any
+
+from dea_fenicsx.config.schema import (
+    SCHEMA,
+    ConfigError,
+    Electrode,
+    IntuitiveDesign,
+    LoadCase,
+    Target,
+    _check_value,
+    _fail,
+    _number,
+    _suggest,
+    _unit,
+    _unknown,
+    _vector,
+)
+
+MAX_ELECTRODES = 8
+MAX_LOAD_CASES = 64
+_ELECTRODE_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,31}$")
+# features of the single-electrode optimiser that the several-electrode one does not have
+_SINGLE_ONLY = {
+    "optimization.voltages_kV": ([], "a robust objective over voltages"),
+    "optimization.stable_up_to_kV": (0.0, "a stability voltage"),
+    "optimization.method": ("projected", "the augmented-Lagrangian method"),
+    "optimization.area_constraint": ("equal", "an 'at-most' area constraint"),
+    "optimization.starts": (1, "several starts"),
+    "breakdown.constraint": (False, "the breakdown constraint"),
+}
+# single-electrode keys that [[electrodes]] replaces
+_PER_ELECTRODE = {
+    "optimization.area_fraction": "area_fraction",
+    "design.intuitive": "intuitive",
+    "design.point_mm": "point_mm",
+    "design.normal": "normal",
+    "design.radius_mm": "radius_mm",
+}
+
+
+def parse_targets(raw_targets: Any, key: str, half: float) -> list[Target]:
+    """``[[targets]]``-style tables (``key``: how the array is named in messages)."""
+    schema = SCHEMA["targets"]
+    if not isinstance(raw_targets, list) or not raw_targets:
+        _fail(
+            key,
+            raw_targets,
+            f"must be a non-empty array of tables [[{key}]] with point_mm and direction",
+        )
+    if len(raw_targets) > 1000:
+        _fail(key, raw_targets, f"must hold at most 1000 targets, not {len(raw_targets)}")
+    targets = []
+    for i, t in enumerate(raw_targets):
+        where = f"{key}[{i}]"
+        if not isinstance(t, dict):
+            _fail(where, t, "must be a table with point_mm and direction")
+        for name, value in t.items():
+            if name not in schema:
+                _unknown(f"{where}.{name}", value, f"in [[{key}]]", schema)
+        for name, (_, _, _, help) in schema.items():
+            if name not in t:
+                raise ConfigError(f"config key '{where}.{name}' is required (missing): {help}")
+        p = _vector(f"{where}.point_mm", t["point_mm"])
+        d = _unit(_vector(f"{where}.direction", t["direction"], nonzero=True))
+        if half is not None and max(abs(p[0]), abs(p[1])) * 1e-3 >= half:
+            _fail(
+                f"{where}.point_mm",
+                t["point_mm"],
+                f"must lie inside the membrane (-{half * 1e3:g}, {half * 1e3:g})^2 mm, "
+                "not on the frame",
+            )
+        targets.append(Target(point=(p[0] * 1e-3, p[1] * 1e-3), direction=d))
+    return targets
+
+
+def _table(entry: Any, where: str, section: str) -> dict[str, Any]:
+    """One array entry checked against ``SCHEMA[section]``, defaults filled in."""
+    schema = SCHEMA[section]
+    if not isinstance(entry, dict):
+        _fail(where, entry, f"must be a table [[{section}]] with keys {', '.join(schema)}")
+    out = {}
+    for name, value in entry.items():
+        if name == "targets" and section == "load_cases":
+            continue
+        if name not in schema:
+            _unknown(f"{where}.{name}", value, f"in [[{section}]]", schema)
+        typ, _, check, help = schema[name]
+        out[name] = _check_value(f"{where}.{name}", value, typ, check, help)
+    for name, (_, default, _, help) in schema.items():
+        if name not in out:
+            if default is None:
+                raise ConfigError(f"config key '{where}.{name}' is required (missing): {help}")
+            out[name] = default
+    return out
+
+
+def _electrode(entry: Any, i: int, half: float) -> Electrode:
+    where = f"electrodes[{i}]"
+    e = _table(entry, where, "electrodes")
+    if not _ELECTRODE_NAME.match(e["name"]):
+        _fail(
+            f"{where}.name",
+            e["name"],
+            "must be 1-32 letters, digits, '_' or '-', "
+            "starting with a letter (it names a DXF layer)",
+        )
+    point = _vector(f"{where}.point_mm", e["point_mm"])
+    if max(abs(point[0]), abs(point[1])) * 1e-3 >= half:
+        _fail(
+            f"{where}.point_mm",
+            e["point_mm"],
+            f"must lie inside the membrane (-{half * 1e3:g}, {half * 1e3:g})^2 mm",
+        )
+    intuitive = IntuitiveDesign(
+        kind=e["intuitive"],
+        point=(point[0] * 1e-3, point[1] * 1e-3),
+        normal=_unit(_vector(f"{where}.normal", e["normal"], nonzero=True)),
+        radius=e["radius_mm"] * 1e-3,
+    )
+    return Electrode(e["name"], e["voltage_kV"] * 1e3, e["area_fraction"], intuitive)
+
+
+def _load_case(entry: Any, i: int, names: list[str], half: float, offset: int):
+    where = f"load_cases[{i}]"
+    c = _table(entry, where, "load_cases")
+    if not _ELECTRODE_NAME.match(c["name"]):
+        _fail(
+            f"{where}.name",
+            c["name"],
+            "must be 1-32 letters, digits, '_' or '-', starting with a letter",
+        )
+    kv = c["voltages_kV"]
+    for name, value in kv.items():
+        if name not in names:
+            _fail(
+                f"{where}.voltages_kV",
+                kv,
+                f"must name electrodes of [[electrodes]] ({', '.join(names)}), not "
+                f"'{name}'{_suggest(name, names)}",
+            )
+        if not (_number(value) and math.isfinite(value) and 0.0 <= value <= 100.0):
+            _fail(f"{where}.voltages_kV", kv, f"must give '{name}' a voltage in [0, 100] kV")
+    targets = parse_targets(entry.get("targets"), f"load_cases[{i}].targets", half)
+    voltages = tuple(float(kv.get(name, 0.0)) * 1e3 for name in names)
+    indices = tuple(range(offset, offset + len(targets)))
+    return LoadCase(c["name"], voltages, c["weight"], indices), targets
+
+
+def _unique(items: list, key: str) -> None:
+    seen = set()
+    for i, item in enumerate(items):
+        if item.name in seen:
+            _fail(f"{key}[{i}].name", item.name, f"must be unique among [[{key}]]")
+        seen.add(item.name)
+
+
+def parse(raw: dict[str, Any], half: float):
+    """The electrodes, load cases and targets of a raw config with ``[[electrodes]]``.
+
+    Returns:
+        ``(electrodes, load_cases, targets)``, or ``None`` without ``[[electrodes]]``.
+
+    Raises:
+        ConfigError: naming the key, its value and what is allowed.
+    """
+    if "electrodes" not in raw:
+        if "load_cases" in raw:
+            _fail(
+                "load_cases",
+                raw["load_cases"],
+                "must come with [[electrodes]] tables "
+                "(without them there is one electrode, driven by loading.voltage_kV)",
+            )
+        return None
+    raw_e = raw["electrodes"]
+    if not isinstance(raw_e, list) or not 1 <= len(raw_e) <= MAX_ELECTRODES:
+        _fail(
+            "electrodes",
+            raw_e,
+            f"must be an array of 1 to {MAX_ELECTRODES} tables "
+            "[[electrodes]] with name and area_fraction",
+        )
+    electrodes = [_electrode(e, i, half) for i, e in enumerate(raw_e)]
+    _unique(electrodes, "electrodes")
+    total = sum(e.area_fraction for e in electrodes)
+    if total >= 1.0:
+        _fail(
+            "electrodes",
+            [e.area_fraction for e in electrodes],
+            f"area fractions must sum to less than 1 (they sum to {total:g})",
+        )
+    for key, name in _PER_ELECTRODE.items():
+        section, _, field = key.partition(".")
+        if field in (raw.get(section) or {}):
+            _fail(
+                key,
+                raw[section][field],
+                f"is not used with [[electrodes]]: set electrodes[i].{name} per electrode",
+            )
+    for key, (default, what) in _SINGLE_ONLY.items():
+        section, _, field = key.partition(".")
+        value = (raw.get(section) or {}).get(field, default)
+        if value != default:
+            _fail(key, value, f"{what} is not supported with [[electrodes]] (must be {default!r})")
+    names = [e.name for e in electrodes]
+    if "load_cases" not in raw:
+        targets = parse_targets(raw.get("targets"), "targets", half)
+        voltages = tuple(e.voltage for e in electrodes)
+        cases = [LoadCase("all", voltages, 1.0, tuple(range(len(targets))))]
+        return tuple(electrodes), tuple(cases), tuple(targets)
+    if "targets" in raw:
+        _fail(
+            "targets",
+            raw["targets"],
+            "must not be given with [[load_cases]]: each load "
+            "case has its own [[load_cases.targets]]",
+        )
+    raw_c = raw["load_cases"]
+    if not isinstance(raw_c, list) or not 1 <= len(raw_c) <= MAX_LOAD_CASES:
+        _fail(
+            "load_cases",
+            raw_c,
+            f"must be an array of 1 to {MAX_LOAD_CASES} tables "
+            "[[load_cases]] with name, voltages_kV and [[load_cases.targets]]",
+        )
+    cases, targets = [], []
+    for i, entry in enumerate(raw_c):
+        case, its = _load_case(entry, i, names, half, len(targets))
+        cases.append(case)
+        targets += its
+    _unique(cases, "load_cases")
+    if sum(c.weight for c in cases) == 0.0:
+        _fail("load_cases", [c.weight for c in cases], "weights must not all be 0")
+    return tuple(electrodes), tuple(cases), tuple(targets)

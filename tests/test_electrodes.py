@@ -1,0 +1,217 @@
+"""Several independently driven electrodes (issue 19): config, gap, state, gradients."""
+
+import tomllib
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from dea_fenicsx import config, levelset
+from dea_fenicsx.cases import intuitive_electrodes, intuitive_levelset
+from dea_fenicsx.config import ConfigError
+from dea_fenicsx.optim.adjoint import Adjoint
+from dea_fenicsx.optim.analysis import Problem, design_grid
+from dea_fenicsx.optim.loadcases import LoadCaseSet
+
+TIGHT = {"snes_rtol": 1e-13, "snes_atol": 1e-11, "snes_stol": 0.0, "snes_max_it": 50}
+
+
+def _raw(case="positioner") -> dict:
+    text = resources.files("dea_fenicsx.cases").joinpath(f"{case}.toml").read_text()
+    return tomllib.loads(text)
+
+
+def _small(cfg, n=12, grid=41):
+    return config.replace(cfg, mesh_n=n, grid_n=grid, smoothing=1.5e-3, petsc_options=TIGHT)
+
+
+# -- config ------------------------------------------------------------------------------
+def test_positioner_config_in_si():
+    cfg = config.load("positioner")
+    assert [e.name for e in cfg.electrodes] == ["A", "B"]
+    assert [c.voltages for c in cfg.load_cases] == [(6000.0, 0.0), (0.0, 6000.0)]
+    assert [c.targets for c in cfg.load_cases] == [(0,), (1,)]
+    assert cfg.targets[1].direction == (0.0, 1.0)
+    assert cfg.area_fraction == pytest.approx(0.6) and cfg.voltage == 6000.0
+    assert cfg.reference_gap == pytest.approx(1e-3 / 3)
+
+
+def _bad(edit) -> str:
+    raw = _raw()
+    edit(raw)
+    with pytest.raises(ConfigError) as err:
+        config.from_dict(raw)
+    return str(err.value)
+
+
+@pytest.mark.parametrize(
+    "edit, key, words",
+    [
+        (
+            lambda r: r["load_cases"][0]["voltages_kV"].update(C=1.0),
+            "load_cases[0].voltages_kV",
+            "must name electrodes",
+        ),
+        (
+            lambda r: r["load_cases"][1]["voltages_kV"].update(B=-1.0),
+            "load_cases[1].voltages_kV",
+            "[0, 100] kV",
+        ),
+        (lambda r: r["electrodes"][1].update(name="A"), "electrodes[1].name", "unique"),
+        (
+            lambda r: r["electrodes"][0].update(area_fracton=0.2),
+            "electrodes[0].area_fracton",
+            "did you mean 'area_fraction'",
+        ),
+        (
+            lambda r: r["electrodes"][0].pop("area_fraction"),
+            "electrodes[0].area_fraction",
+            "is required",
+        ),
+        (lambda r: r["electrodes"][0].update(area_fraction=0.8), "electrodes", "sum to less"),
+        (lambda r: r["load_cases"][0].pop("targets"), "load_cases[0].targets", "non-empty"),
+        (
+            lambda r: r["load_cases"][0]["targets"][0].update(point_mm=[30, 0]),
+            "load_cases[0].targets[0].point_mm",
+            "inside the membrane",
+        ),
+        (
+            lambda r: r.update(targets=[{"point_mm": [0, 0], "direction": [1, 0]}]),
+            "targets",
+            "must not be given with [[load_cases]]",
+        ),
+        (
+            lambda r: r.setdefault("optimization", {}).update(area_fraction=0.3),
+            "optimization.area_fraction",
+            "per electrode",
+        ),
+        (
+            lambda r: r.setdefault("breakdown", {}).update(constraint=True),
+            "breakdown.constraint",
+            "not supported",
+        ),
+        (lambda r: r.pop("electrodes"), "load_cases", "must come with [[electrodes]]"),
+    ],
+)
+def test_bad_electrode_tables_are_rejected_with_the_key(edit, key, words):
+    msg = _bad(edit)
+    assert f"'{key}'" in msg and words in msg, msg
+
+
+def test_bad_electrode_table_exits_2(tmp_path):
+    import subprocess
+    import sys
+
+    text = resources.files("dea_fenicsx.cases").joinpath("positioner.toml").read_text()
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace("B = 0.0", "BB = 0.0"))
+    out = subprocess.run(
+        [sys.executable, "-m", "dea_fenicsx", "solve", str(path)], capture_output=True, text=True
+    )
+    assert out.returncode == 2, out.stderr
+    assert "load_cases[0].voltages_kV" in out.stderr and "did you mean 'B'" in out.stderr
+
+
+# -- gap ---------------------------------------------------------------------------------
+def test_intuitive_electrodes_hold_their_area_and_the_gap():
+    cfg = config.load("positioner")
+    grid = design_grid(cfg)
+    phis = intuitive_electrodes(cfg, grid)
+    for e, phi in zip(cfg.electrodes, phis, strict=True):
+        assert levelset.exact_area(phi, grid) / cfg.side**2 == pytest.approx(e.area_fraction, 1e-5)
+    assert levelset.min_gap(phis) >= cfg.reference_gap * (1 - 1e-9)
+    # the crossing strips are split along the diagonal: the corner node below it is B's
+    i, j = grid.shape[0] // 20, grid.shape[1] // 10  # y small, x a little larger
+    assert phis[1][i, j] > 0 > phis[0][i, j]
+
+
+def test_separation_keeps_signed_distances_apart_by_the_gap():
+    grid = levelset.Grid.square(0.02, 161)
+    rng = np.random.default_rng(3)
+    centres = rng.uniform(-0.01, 0.01, (3, 2))
+    phis = [0.012 - np.hypot(grid.X - cx, grid.Y - cy) for cx, cy in centres]
+    gap = 1e-3
+    out = levelset.separate(phis, gap)
+    assert levelset.min_gap(out) >= gap * (1 - 1e-12)
+    # geometric gap between the marching-squares contours
+    rings = [np.vstack(levelset.contours(p, grid)) for p in out]
+    for a in range(3):
+        for b in range(a + 1, 3):
+            d = np.min(np.hypot(*(rings[a][:, None, :] - rings[b][None, :, :]).T))
+            assert d >= 0.99 * gap, (a, b, d)
+    kept = levelset.exclude(phis[0], out[1:], gap)
+    assert np.all(kept <= phis[0]) and levelset.min_gap([kept, *out[1:]]) >= gap * (1 - 1e-12)
+
+
+# -- state and gradients -----------------------------------------------------------------
+def _one_electrode(cfg1):
+    """Case I written with one [[electrodes]] table and one load case."""
+    raw = _raw("case1")
+    d = raw.pop("design")
+    area = raw["optimization"].pop("area_fraction")
+    raw["electrodes"] = [{"name": "E", "area_fraction": area, **d, "voltage_kV": 6.0}]
+    raw["load_cases"] = [{"name": "c", "voltages_kV": {"E": 6.0}, "targets": raw.pop("targets")}]
+    return config.from_dict(raw)
+
+
+def test_one_electrode_is_the_single_electrode_path():
+    single = _small(config.load("case1"))
+    multi = _small(_one_electrode(single))
+    p1, p2 = Problem.build(single), Problem.build(multi)
+    phi = intuitive_levelset(single, p1.grid.X, p1.grid.Y) - 1e-3 * p1.grid.Y / 0.02
+    p1.solve(phi)
+    g1 = Adjoint(p1.state).grid_gradient(p1.transfer)
+    cases = LoadCaseSet(p2, Adjoint(p2.state))
+    _, J2, (g2,) = cases.solve([phi])
+    assert J2 == p1.state.objective()
+    np.testing.assert_array_equal(g2, g1)
+
+
+def _rates(f, g, phi, dphi, hs):
+    f0 = f(phi)
+    r0, r1 = [], []
+    for h in hs:
+        fh = f(phi + h * dphi)
+        r0.append(abs(fh - f0))
+        r1.append(abs(fh - f0 - h * np.sum(g * dphi)))
+    print("remainders without / with gradient:", r0, r1)
+    return np.log2(np.array(r0[:-1]) / r0[1:]), np.log2(np.array(r1[:-1]) / r1[1:])
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("electrode", [0, 1])
+def test_taylor_gradient_per_electrode(electrode):
+    cfg = _small(config.load("positioner"))
+    problem = Problem.build(cfg)
+    grid = problem.grid
+    phis = intuitive_electrodes(cfg, grid)
+    # off every symmetry of the case
+    phis = [p - 1e-3 * (grid.X + 0.3 * grid.Y) / 0.02 for p in phis]
+    cases = LoadCaseSet(problem, Adjoint(problem.state))
+
+    def J(p):
+        trial = list(phis)
+        trial[electrode] = p
+        return cases.solve(trial, gradient=False)[1]
+
+    _, J0, grads = cases.solve(phis)
+    assert all(np.abs(g).max() > 0 for g in grads)
+    rng = np.random.default_rng(7 + electrode)
+    X, Y = grid.X / 0.04, grid.Y / 0.04
+    dphi = 1e-3 * (1 + X + 0.5 * Y + 0.3 * rng.uniform(-1, 1, grid.shape))
+    rate0, rate1 = _rates(J, grads[electrode], phis[electrode], dphi, [0.04, 0.02, 0.01, 0.005])
+    assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
+    assert np.all(rate1 > 1.9), rate1
+
+
+def test_each_load_case_moves_the_centre_its_way():
+    cfg = _small(config.load("positioner"))
+    problem = Problem.build(cfg)
+    cases = LoadCaseSet(problem, Adjoint(problem.state))
+    cases.solve(intuitive_electrodes(cfg, problem.grid), gradient=False)
+    (x,), (y,) = cases.displacements
+    assert x > 1e-3 and y > 1e-3  # mm-scale motion along +x, then +y
+    assert x == pytest.approx(y, rel=1e-2)  # the case is symmetric about the diagonal
+    records = cases.records()
+    assert records[0]["voltages_kV"] == {"A": 6.0, "B": 0.0}
+    assert records[1]["objective_mm"] == pytest.approx(y * 1e3)
