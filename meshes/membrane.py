@@ -499,8 +499,13 @@ def conforming_membrane(
     params: MembraneMeshParams,
     contours: Sequence[np.ndarray],
     inside: Callable[[np.ndarray], np.ndarray],
+    electrodes: Sequence[str] = (),
 ) -> MeshData:
     """Mesh whose edges follow the closed electrode ``contours`` (polylines (k, 2), m).
+
+    With ``electrodes`` (names of several electrodes) ``inside`` returns an integer label
+    per point instead (0: passive, ``i``: electrode ``electrodes[i - 1]``) and each
+    electrode's surfaces are the group ``"electrode_<name>"`` (2, 10 + i).
 
     The contours may touch or leave the square; they are clipped to it (OCC intersection),
     points closer than h_b/4 (h_b = h * boundary_refinement) are dropped, then the square
@@ -543,22 +548,28 @@ def conforming_membrane(
         _size_fields(gmsh, params, target_tags, refine, lengths, scale)
         _generate(gmsh, params)
         _drop_helpers(gmsh, helpers)
-        is_electrode = {}
+        label = {}
         for s in surfaces:
             votes = []
             for etype in gmsh.model.mesh.getElementTypes(2, s):
                 mid = gmsh.model.mesh.getBarycenters(etype, s, False, True).reshape(-1, 3)
-                votes.append(np.asarray(inside(mid[:, :2]), dtype=bool).reshape(-1))
+                votes.append(np.asarray(inside(mid[:, :2]), dtype=int).reshape(-1))
             votes = np.concatenate(votes)
-            is_electrode[s] = bool(votes.mean() > 0.5)
+            # the majority label of the surface's cell midpoints
+            label[s] = int(np.argmax(np.bincount(votes, minlength=2)))
         interface = []
         for c in contour_curves:
             up, _ = gmsh.model.getAdjacencies(1, c)
-            if len({is_electrode[int(s)] for s in up}) == 2:
+            if len({label[int(s)] for s in up}) == 2:
                 interface.append(c)
         names: dict = {}
-        _add_group(gmsh, 2, [s for s in surfaces if is_electrode[s]], 1, ELECTRODE, names)
-        _add_group(gmsh, 2, [s for s in surfaces if not is_electrode[s]], 2, PASSIVE, names)
+        if electrodes:
+            for i, name in enumerate(electrodes, start=1):
+                group = [s for s in surfaces if label[s] == i]
+                _add_group(gmsh, 2, group, 10 + i, f"{ELECTRODE}_{name}", names)
+        else:
+            _add_group(gmsh, 2, [s for s in surfaces if label[s]], 1, ELECTRODE, names)
+        _add_group(gmsh, 2, [s for s in surfaces if not label[s]], 2, PASSIVE, names)
         _add_group(gmsh, 1, frame, 3, FRAME, names)
         _add_group(gmsh, 1, interface, 4, INTERFACE, names)
         return names

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dea_fenicsx import config, levelset
-from dea_fenicsx.cases import intuitive_electrodes, intuitive_levelset
+from dea_fenicsx.cases import design_gap, intuitive_electrodes, intuitive_levelset
 from dea_fenicsx.config import ConfigError
 from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem, design_grid
@@ -119,7 +119,7 @@ def test_intuitive_electrodes_hold_their_area_and_the_gap():
     phis = intuitive_electrodes(cfg, grid)
     for e, phi in zip(cfg.electrodes, phis, strict=True):
         assert levelset.exact_area(phi, grid) / cfg.side**2 == pytest.approx(e.area_fraction, 1e-5)
-    assert levelset.min_gap(phis) >= cfg.reference_gap * (1 - 1e-9)
+    assert levelset.min_gap(phis) >= design_gap(cfg, grid) * (1 - 1e-9) > cfg.reference_gap
     # the crossing strips are split along the diagonal: the corner node below it is B's
     i, j = grid.shape[0] // 20, grid.shape[1] // 10  # y small, x a little larger
     assert phis[1][i, j] > 0 > phis[0][i, j]

@@ -398,6 +398,10 @@ def cmd_solve(args) -> int:
     memory.check(cfg, "solve", args.force, comm)
     from dea_fenicsx.optim.analysis import analyse  # after the check: it loads gmsh and DOLFINx
 
+    if cfg.electrodes:
+        from dea_fenicsx.app import electrodes
+
+        return electrodes.cmd_solve(args, cfg, comm)
     phi, name = _design(args, cfg)
     with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
         problem, record = analyse(cfg, phi, name, comm=comm)
@@ -444,12 +448,14 @@ def cmd_optimize(args) -> int:
 
     cfg = _config(args)
     memory.check(cfg, "optimize", args.force)
+    from dea_fenicsx.app.electrodes import optimize_electrodes_case
     from dea_fenicsx.app.run import optimize_case  # after the check: it loads gmsh and DOLFINx
 
     out = args.out if args.out is not None else Path("runs") / cfg.name
+    run = optimize_electrodes_case if cfg.electrodes else optimize_case
     with runlock.hold(out):
         logs.log_to(out)
-        optimize_case(
+        run(
             cfg,
             out,
             resume=args.resume,

@@ -298,3 +298,138 @@ def write_masks(mask: Mask, folder: Path, stem: str = "mask") -> list[Path]:
     """``stem.svg`` and ``stem.dxf`` in ``folder`` (call on one rank)."""
     folder = Path(folder)
     return [write_svg(mask, folder / f"{stem}.svg"), write_dxf(mask, folder / f"{stem}.dxf")]
+
+
+# -- several electrodes ------------------------------------------------------------------
+def electrode_masks(
+    grid: levelset.Grid,
+    phis,
+    cfg: Config,
+    configuration: str = "prestretched",
+    min_feature_mm: float = 0.0,
+    mapping: Mapping | None = None,
+) -> dict[str, Mask]:
+    """``electrode_mask`` of each electrode of ``cfg.electrodes``, by name."""
+    return {
+        e.name: electrode_mask(grid, phi, cfg, configuration, min_feature_mm, mapping)
+        for e, phi in zip(cfg.electrodes, phis, strict=True)
+    }
+
+
+def write_electrodes_svg(masks: dict[str, Mask], path: Path) -> Path:
+    """SVG (mm) with one group ``electrode_<name>`` per electrode, each its own colour."""
+    first = next(iter(masks.values()))
+    a = first.frame_half_mm
+    margin = 0.05 * a
+    size = 2 * (a + margin)
+
+    def coords(r: np.ndarray) -> str:
+        pts = [f"{x + a + margin:.4f},{a + margin - y:.4f}" for x, y in r[:-1]]
+        return "M " + " L ".join(pts) + " Z"
+
+    groups = "".join(
+        f'  <g id="electrode_{name}" fill="{ELECTRODE_COLOURS[i % len(ELECTRODE_COLOURS)]}">'
+        f'<path d="{" ".join(coords(r) for r in m.rings)}" fill-rule="evenodd" stroke="none" />'
+        "</g>\n"
+        for i, (name, m) in enumerate(masks.items())
+    )
+    svg = (
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        f'<svg xmlns="http://www.w3.org/2000/svg" width="{size:.4f}mm" height="{size:.4f}mm" '
+        f'viewBox="0 0 {size:.4f} {size:.4f}">\n'
+        f"  <title>electrode masks ({', '.join(masks)}), {first.configuration} "
+        "configuration, mm</title>\n"
+        f'  <rect id="frame" x="{margin:.4f}" y="{margin:.4f}" width="{2 * a:.4f}" '
+        f'height="{2 * a:.4f}" fill="none" stroke="#888" stroke-width="{0.004 * a:.4f}" />\n'
+        f"{groups}</svg>\n"
+    )
+    path = Path(path)
+    path.write_text(svg)
+    return path
+
+
+#: Fill colours of several electrodes (pattern pictures and SVG groups), in their order.
+ELECTRODE_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
+
+
+def write_electrodes_dxf(masks: dict[str, Mask], path: Path) -> Path:
+    """DXF (R2010, mm): layers ``ELECTRODE_<name>`` and ``HOLES_<name>`` per electrode,
+    ``FRAME`` and ``TARGETS``."""
+    import ezdxf
+
+    doc = ezdxf.new("R2010", setup=False)
+    doc.units = ezdxf.units.MM
+    doc.header["$MEASUREMENT"] = 1
+    for i, (name, m) in enumerate(masks.items()):
+        doc.layers.add(f"ELECTRODE_{name}", color=5 + i)
+        doc.layers.add(f"HOLES_{name}", color=1)
+        msp = doc.modelspace()
+        for layer, rings in ((f"ELECTRODE_{name}", m.outers), (f"HOLES_{name}", m.holes)):
+            for r in rings:
+                msp.add_lwpolyline(r[:-1].tolist(), close=True, dxfattribs={"layer": layer})
+    first = next(iter(masks.values()))
+    doc.layers.add("FRAME", color=8)
+    doc.layers.add("TARGETS", color=3)
+    msp = doc.modelspace()
+    a = first.frame_half_mm
+    msp.add_lwpolyline(
+        [(-a, -a), (a, -a), (a, a), (-a, a)], close=True, dxfattribs={"layer": "FRAME"}
+    )
+    c = 0.02 * a
+    for x, y in first.targets_mm:
+        msp.add_line((x - c, y), (x + c, y), dxfattribs={"layer": "TARGETS"})
+        msp.add_line((x, y - c), (x, y + c), dxfattribs={"layer": "TARGETS"})
+    path = Path(path)
+    doc.saveas(path)
+    return path
+
+
+def read_dxf_electrodes(path: Path) -> dict[str, list[np.ndarray]]:
+    """The closed rings (mm, closed: last point = first) of each ``ELECTRODE_<name>`` and
+    ``HOLES_<name>`` layer of a DXF, by electrode name."""
+    import ezdxf
+
+    out: dict[str, list[np.ndarray]] = {}
+    for e in ezdxf.readfile(str(path)).modelspace().query("LWPOLYLINE"):
+        layer = e.dxf.layer
+        for prefix in ("ELECTRODE_", "HOLES_"):
+            if layer.startswith(prefix) and e.closed:
+                pts = np.array([(p[0], p[1]) for p in e.get_points("xy")])
+                out.setdefault(layer[len(prefix) :], []).append(np.vstack([pts, pts[:1]]))
+    return out
+
+
+def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Smallest distance of the points ``p`` (k, 2) to the segments ``a -> b`` (m, 2)."""
+    best = np.inf
+    ab = b - a
+    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)
+    for chunk in np.array_split(p, max(1, len(p) // 256)):
+        ap = chunk[:, None, :] - a[None, :, :]
+        t = np.clip(np.sum(ap * ab[None], axis=2) / length2[None], 0.0, 1.0)
+        d = ap - t[..., None] * ab[None]
+        best = min(best, float(np.sqrt(np.min(np.sum(d * d, axis=2)))))
+    return best
+
+
+def ring_gap(rings_a: list[np.ndarray], rings_b: list[np.ndarray]) -> float:
+    """Smallest distance between two sets of closed rings that do not cross (mm)."""
+    if not rings_a or not rings_b:
+        return np.inf
+    pa, pb = np.vstack(rings_a), np.vstack(rings_b)
+    seg = [
+        (np.vstack([r[:-1] for r in rs]), np.vstack([r[1:] for r in rs]))
+        for rs in (rings_a, rings_b)
+    ]
+    # separated segment sets are closest at an end point of one of them
+    return min(_point_segment_distance(pa, *seg[1]), _point_segment_distance(pb, *seg[0]))
+
+
+def dxf_min_gap(path: Path) -> float:
+    """The smallest gap (mm) between different electrodes of a DXF (``inf``: one)."""
+    rings = read_dxf_electrodes(path)
+    names = sorted(rings)
+    return min(
+        (ring_gap(rings[a], rings[b]) for i, a in enumerate(names) for b in names[i + 1 :]),
+        default=np.inf,
+    )

@@ -33,6 +33,7 @@ from dea_fenicsx import levelset
 from dea_fenicsx.app import mask, memory, post, render, runlock
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config, ConfigError, IntuitiveDesign, Target
+from dea_fenicsx.config.schema import Electrode, LoadCase
 from dea_fenicsx.state import SolverDivergedError
 
 log = logging.getLogger(__name__)
@@ -51,6 +52,12 @@ def config_to_dict(cfg: Config) -> dict:
     return dataclasses.asdict(cfg)
 
 
+def _intuitive(i: dict) -> IntuitiveDesign:
+    return IntuitiveDesign(
+        kind=i["kind"], point=tuple(i["point"]), normal=tuple(i["normal"]), radius=i["radius"]
+    )
+
+
 def config_from_dict(raw: dict) -> Config:
     """Inverse of ``config_to_dict``."""
     names = {f.name for f in dataclasses.fields(Config)}
@@ -59,9 +66,14 @@ def config_from_dict(raw: dict) -> Config:
         d["targets"] = tuple(
             Target(point=tuple(t["point"]), direction=tuple(t["direction"])) for t in d["targets"]
         )
-        i = d["intuitive"]
-        d["intuitive"] = IntuitiveDesign(
-            kind=i["kind"], point=tuple(i["point"]), normal=tuple(i["normal"]), radius=i["radius"]
+        d["intuitive"] = _intuitive(d["intuitive"])
+        d["electrodes"] = tuple(
+            Electrode(e["name"], e["voltage"], e["area_fraction"], _intuitive(e["intuitive"]))
+            for e in d.get("electrodes", ())
+        )
+        d["load_cases"] = tuple(
+            LoadCase(c["name"], tuple(c["voltages"]), c["weight"], tuple(c["targets"]))
+            for c in d.get("load_cases", ())
         )
         return Config(**d)
     except (KeyError, TypeError) as err:

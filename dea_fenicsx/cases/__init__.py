@@ -33,13 +33,27 @@ def intuitive_levelset(cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return _design_levelset(cfg.intuitive, cfg, X, Y)
 
 
+#: Grid spacings added to the gap between the level sets of two electrodes: the
+#: marching-squares chords of the exported outlines cut across cells (up to ~0.2 spacings
+#: closer than the bilinear zero sets, measured on perturbed positioner designs), and a
+#: reinitialised level set is 1-Lipschitz only to a few per cent.
+GAP_MARGIN = 1 / 3
+
+
+def design_gap(cfg: Config, grid) -> float:
+    """The gap (m, reference configuration) kept between electrodes' level sets on
+    ``grid``: ``design.min_gap_mm`` (prestretched) mapped back, plus ``GAP_MARGIN`` grid
+    spacings, so that the exported mask holds ``min_gap_mm``."""
+    return cfg.reference_gap + GAP_MARGIN * min(grid.dx, grid.dy)
+
+
 def intuitive_electrodes(cfg: Config, grid, rtol: float = 1e-6) -> list[np.ndarray]:
     """The intuitive designs of several electrodes (``cfg.electrodes``) on the grid.
 
     Each electrode's own intuitive design, the conflicts of every pair split evenly with the
-    gap between them (``levelset.separate``), each design then moved along its family (a
-    half-plane along its normal, a disk's radius) until its sharp area is its ``f`` again
-    (a few Gauss-Seidel sweeps of bisections, to ``rtol`` relative area error).
+    gap between them (``levelset.separate``, ``design_gap``), each design then moved along
+    its family (a half-plane along its normal, a disk's radius) until its sharp area is its
+    ``f`` again (a few Gauss-Seidel sweeps of bisections, to ``rtol`` relative area error).
 
     Raises:
         ValueError: if an electrode's area cannot be reached.
@@ -50,7 +64,7 @@ def intuitive_electrodes(cfg: Config, grid, rtol: float = 1e-6) -> list[np.ndarr
     # the family: the electrode grows with t (a half-plane's offset, minus a disk's radius)
     offsets = [0.0] * len(base)
     span = float(np.hypot(cfg.side, cfg.side))
-    gap = cfg.reference_gap
+    gap = design_gap(cfg, grid)
 
     def designs(ts):
         return levelset.separate([b + t for b, t in zip(base, ts, strict=True)], gap)

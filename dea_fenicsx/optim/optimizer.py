@@ -170,9 +170,21 @@ class Optimizer:
         return -s / (np.abs(s) + delta)
 
     def project(
-        self, phi: np.ndarray, density: np.ndarray, dt: float, lam0: float
+        self,
+        phi: np.ndarray,
+        density: np.ndarray,
+        dt: float,
+        lam0: float,
+        target: float | None = None,
+        after_move: Callable[[np.ndarray], np.ndarray] | None = None,
+        speed_cap: np.ndarray | None = None,
     ) -> tuple[np.ndarray, float, float]:
         """The step ``V_n = -(density + lam)`` for ``dt`` with the multiplier that holds the area.
+
+        ``target`` is the area fraction to hold (default ``area_fraction``); ``speed_cap``
+        bounds ``V_n`` from above node by node, and ``after_move`` maps each moved level set
+        before its area is measured (several electrodes: no growth where another electrode
+        is in contact, and kept out of the others, ``optim.multi``).
 
         ``lam`` solves ``area(move(phi, V_n(lam))) = f |D|`` (safeguarded secant search,
         Illinois variant, on a bracket grown from ``lam0``); in "at-most" mode ``lam = 0``
@@ -184,12 +196,16 @@ class Optimizer:
         Returns:
             The moved level set, the multiplier and the largest boundary motion (m).
         """
-        target = self.cfg.area_fraction
+        target = self.cfg.area_fraction if target is None else target
         tol = 1e-3 * self.cfg.optimization["area_tol"] * target
 
         def trial(lam: float) -> tuple[np.ndarray, float, float]:
             vn = self.speed(density + lam)
+            if speed_cap is not None:
+                vn = np.minimum(vn, speed_cap)
             moved = self.move(phi, vn, dt)
+            if after_move is not None:
+                moved = after_move(moved)
             return moved, self.area_fraction(moved) - target, dt * float(np.abs(vn).max())
 
         best = None

@@ -63,3 +63,65 @@ def conforming_solve(
         "snes_iterations": info.snes_iterations,
         "wall_s": time.perf_counter() - t0,
     }
+
+
+def conforming_solve_electrodes(
+    cfg: Config,
+    grid: levelset.Grid,
+    phis,
+    refinement: float = 0.5,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> dict:
+    """``conforming_solve`` of a design of several electrodes (``cfg.electrodes``): one
+    conforming mesh with every electrode's boundary, a sharp indicator per electrode, a cold
+    solve per load case.
+
+    Returns:
+        ``load_cases`` (name, ``targets_mm``, ``objective_mm`` each), the weighted
+        ``objective_mm``, ``electrode_area_fractions`` (of the mesh), ``cells``, ``dofs``,
+        ``wall_s``.
+    """
+    t0 = time.perf_counter()
+    points = list(dict.fromkeys(t.point for t in cfg.targets))  # shared points once
+    params = replace(
+        mesh_params(cfg),
+        structured=False,
+        targets=tuple(points),
+        boundary_refinement=refinement,
+        boundary_width=2 * cfg.side / cfg.mesh_n,
+    )
+    names = [e.name for e in cfg.electrodes]
+
+    def label(xy: np.ndarray) -> np.ndarray:
+        B = bilinear_matrix(grid.x, grid.y, np.asarray(xy)[:, :2])
+        values = np.stack([B @ p.ravel() for p in phis])
+        # the electrode whose level set is positive (they do not overlap), else 0
+        return np.where(values.max(axis=0) > 0, values.argmax(axis=0) + 1, 0)
+
+    rings = [r for p in phis for r in levelset.contours(p, grid)]
+    data = conforming_membrane(comm, params, rings, label, electrodes=names)
+    state = MembraneState(cfg, data, electrode="cells")
+    cell_dofs = state.Q.dofmap.list.array.reshape(-1)
+    for name, design in zip(names, state.designs, strict=True):
+        if f"electrode_{name}" in data.names:
+            design.x.array[cell_dofs[data.cells(f"electrode_{name}")]] = 1.0
+        design.x.scatter_forward()
+    directions = np.array([t.direction for t in cfg.targets])
+    cases, total, its = [], 0.0, 0
+    for case in cfg.load_cases:
+        info = state.solve(state.set_electrode_voltages(case.voltages), warm=False)
+        its += info.snes_iterations
+        d = np.sum(state.target_displacements() * directions, axis=1)[list(case.targets)] * 1e3
+        cases.append(
+            {"name": case.name, "targets_mm": [float(v) for v in d], "objective_mm": float(d.sum())}
+        )
+        total += case.weight * float(d.sum())
+    return {
+        "load_cases": cases,
+        "objective_mm": total,
+        "electrode_area_fractions": {n: state.area(i) / cfg.side**2 for i, n in enumerate(names)},
+        "cells": state.ncells(),
+        "dofs": state.ndofs(),
+        "snes_iterations": its,
+        "wall_s": time.perf_counter() - t0,
+    }
