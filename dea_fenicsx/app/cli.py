@@ -15,7 +15,7 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from dea_fenicsx.app import memory, runlock
+from dea_fenicsx.app import memory, runlock, sweep_electrodes
 
 EXAMPLES = {
     "solve": "dea-fenicsx solve case1 --voltage 6 --json\n"
@@ -293,7 +293,7 @@ def _results_parsers(sub) -> None:
         epilog="examples:\n  " + EXAMPLES["sweep"],
         formatter_class=fmt,
     )
-    ws = w.add_subparsers(dest="sweep_command", required=True, metavar="{voltage,area}")
+    ws = w.add_subparsers(dest="sweep_command", required=True)
     v = ws.add_parser(
         "voltage",
         help="directional displacement and improvement alpha from 0 to --to kV",
@@ -313,6 +313,7 @@ def _results_parsers(sub) -> None:
     v.add_argument("--config", metavar="CASE", help="case or TOML (default RUN_DIR/config.json)")
     _solver_options(v)
     _comfort(v)
+    sweep_electrodes.add_parsers(ws, v, _solver_options, _comfort)
     a = ws.add_parser(
         "area",
         help="one optimisation per area fraction (Fig. 5)",
@@ -497,7 +498,8 @@ def cmd_sweep(args) -> int:
     """``sweep voltage`` / ``sweep area``."""
     from dea_fenicsx.app import sweep
 
-    run = {"voltage": sweep.cmd_sweep_voltage, "area": sweep.cmd_sweep_area}[args.sweep_command]
+    run = {"voltage": sweep.cmd_sweep_voltage, "area": sweep.cmd_sweep_area}
+    run = sweep_electrodes.command(args, run)
     try:
         return run(args)
     except NotImplementedError as err:
