@@ -144,19 +144,64 @@ def test_separation_keeps_signed_distances_apart_by_the_gap():
 
 
 # -- state and gradients -----------------------------------------------------------------
-def _one_electrode(cfg1):
-    """Case I written with one [[electrodes]] table and one load case."""
+def _one_electrode(load_case: bool = True):
+    """Case I written with one [[electrodes]] table (and one load case)."""
     raw = _raw("case1")
     d = raw.pop("design")
     area = raw["optimization"].pop("area_fraction")
     raw["electrodes"] = [{"name": "E", "area_fraction": area, **d, "voltage_kV": 6.0}]
-    raw["load_cases"] = [{"name": "c", "voltages_kV": {"E": 6.0}, "targets": raw.pop("targets")}]
+    if load_case:
+        raw["load_cases"] = [
+            {"name": "c", "voltages_kV": {"E": 6.0}, "targets": raw.pop("targets")}
+        ]
     return config.from_dict(raw)
 
 
-def test_one_electrode_is_the_single_electrode_path():
+@pytest.mark.parametrize("load_case", [True, False])
+def test_one_electrode_is_the_single_electrode_configuration(load_case):
+    one = _one_electrode(load_case)
+    assert one.electrodes == () and one.load_cases == ()
+    assert one == config.load("case1")
+
+
+def test_one_electrode_optimises_as_the_single_electrode_path(tmp_path):
+    from dea_fenicsx.app.cli import main
+
+    text = resources.files("dea_fenicsx.cases").joinpath("case1.toml").read_text()
+    path = tmp_path / "one.toml"
+    path.write_text(
+        text.replace("[design]", '[[electrodes]]\nname = "E"\narea_fraction = 0.45')
+        .replace("[optimization]\narea_fraction = 0.45\n", "")
+        .replace(
+            "[[targets]]",
+            '[[load_cases]]\nname = "c"\nvoltages_kV = { E = 6.0 }\n[[load_cases.targets]]',
+        )
+    )
+    assert config.load(str(path)) == _one_electrode()
+    args = ["--max-iter", "6", "--no-verify", "--no-report", "-q", "--mesh", "12"]
+    assert main(["optimize", str(path), "--out", str(tmp_path / "a"), *args]) == 0
+    assert main(["optimize", "case1", "--out", str(tmp_path / "b"), *args]) == 0
+    rows = [
+        [",".join(r.split(",")[:-1]) for r in (tmp_path / d / "history.csv").read_text().split()]
+        for d in ("a", "b")
+    ]
+    assert rows[0] == rows[1]  # every column but the wall time
+
+
+def test_one_electrode_in_the_state_is_the_single_path():
+    """Two load cases of one electrode (the several-electrode path): each case's objective
+    and gradient are the single path's, bit for bit."""
+    raw = _raw("case1")
+    d = raw.pop("design")
+    area = raw["optimization"].pop("area_fraction")
+    targets = raw.pop("targets")
+    raw["electrodes"] = [{"name": "E", "area_fraction": area, **d}]
+    raw["load_cases"] = [
+        {"name": "six", "voltages_kV": {"E": 6.0}, "targets": targets},
+        {"name": "five", "voltages_kV": {"E": 5.0}, "targets": targets, "weight": 0.0},
+    ]
+    multi = _small(config.from_dict(raw))
     single = _small(config.load("case1"))
-    multi = _small(_one_electrode(single))
     p1, p2 = Problem.build(single), Problem.build(multi)
     phi = intuitive_levelset(single, p1.grid.X, p1.grid.Y) - 1e-3 * p1.grid.Y / 0.02
     p1.solve(phi)
@@ -165,6 +210,8 @@ def test_one_electrode_is_the_single_electrode_path():
     _, J2, (g2,) = cases.solve([phi])
     assert J2 == p1.state.objective()
     np.testing.assert_array_equal(g2, g1)
+    p1.solve(phi, voltage=5e3)
+    assert cases.objectives[1] == pytest.approx(p1.state.objective(), rel=1e-9)
 
 
 def _rates(f, g, phi, dphi, hs):

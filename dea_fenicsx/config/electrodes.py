@@ -211,17 +211,12 @@ def parse(raw: dict[str, Any], half: float):
                 raw[section][field],
                 f"is not used with [[electrodes]]: set electrodes[i].{name} per electrode",
             )
-    for key, (default, what) in _SINGLE_ONLY.items():
-        section, _, field = key.partition(".")
-        value = (raw.get(section) or {}).get(field, default)
-        if value != default:
-            _fail(key, value, f"{what} is not supported with [[electrodes]] (must be {default!r})")
     names = [e.name for e in electrodes]
     if "load_cases" not in raw:
         targets = parse_targets(raw.get("targets"), "targets", half)
         voltages = tuple(e.voltage for e in electrodes)
         cases = [LoadCase("all", voltages, 1.0, tuple(range(len(targets))))]
-        return tuple(electrodes), tuple(cases), tuple(targets)
+        return _checked(raw, electrodes, cases, targets)
     if "targets" in raw:
         _fail(
             "targets",
@@ -245,4 +240,17 @@ def parse(raw: dict[str, Any], half: float):
     _unique(cases, "load_cases")
     if sum(c.weight for c in cases) == 0.0:
         _fail("load_cases", [c.weight for c in cases], "weights must not all be 0")
+    return _checked(raw, electrodes, cases, targets)
+
+
+def _checked(raw: dict[str, Any], electrodes, cases, targets):
+    """The parsed tables, after the check of the single-electrode-only features (one
+    electrode in one load case is the single-electrode path itself: no check)."""
+    if len(electrodes) == 1 and len(cases) == 1:
+        return tuple(electrodes), tuple(cases), tuple(targets)
+    for key, (default, what) in _SINGLE_ONLY.items():
+        section, _, field = key.partition(".")
+        value = (raw.get(section) or {}).get(field, default)
+        if value != default:
+            _fail(key, value, f"{what} is not supported with [[electrodes]] (must be {default!r})")
     return tuple(electrodes), tuple(cases), tuple(targets)

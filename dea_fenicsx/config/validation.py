@@ -306,7 +306,11 @@ def from_dict(raw: dict[str, Any]) -> Config:
     area_fraction = opt.pop("area_fraction")
     voltage = load["voltage_kV"] * 1e3
     multi = {}
-    if several is not None:
+    if several is not None and len(elecs) == len(cases) == 1:
+        # one electrode in one load case: the single-electrode configuration itself
+        area_fraction, intuitive = elecs[0].area_fraction, elecs[0].intuitive
+        voltage = cases[0].voltages[0]
+    elif several is not None:
         # the single-electrode fields the rest of the code reads: the total painted
         # fraction, the first electrode's intuitive design, the largest voltage
         area_fraction = sum(e.area_fraction for e in elecs)

@@ -186,7 +186,8 @@ class MultiOptimizer(Optimizer):
     ) -> OptimizationResult:
         """Optimise from ``phi0`` (stacked; default: the intuitive designs), see
         ``Optimizer.run``; the result's ``phi`` is stacked, ``intuitive`` the intuitive
-        designs' record and each history row has ``area_<name>`` per electrode."""
+        designs' record and each history row has ``area_<name>`` per electrode and
+        ``objective_<load case>_mm`` per load case (kept in the checkpoint)."""
         opt = self.cfg.optimization
         max_iter = opt["max_iter"] if max_iter is None else max_iter
         comm = self.problem.state.comm
@@ -203,14 +204,15 @@ class MultiOptimizer(Optimizer):
             phis, lams = data["phi"], data["lams"]
             step, jref, motion = (float(data[k]) for k in ("step", "jref", "motion"))
             rejections, stalls = int(data["rejections"]), int(data["stalls"])
-            for values in data["history"]:
+            extra = [str(k) for k in data["extra_names"]]
+            for values, more in zip(data["history"], data["extra"], strict=True):
                 row = dict(zip(HISTORY_FIELDS, values.tolist(), strict=True))
                 row["iteration"] = int(row["iteration"])
                 row["snes_iterations"] = int(row["snes_iterations"])
+                row.update(zip(extra, more.tolist(), strict=True))
                 result.history.append(row)
             result.snapshots = list(data["snapshots"])
             result.rejected = int(data["rejected"])
-            result.intuitive = None
             if int(data["best_iteration"]) >= 0:
                 result.best_iteration = int(data["best_iteration"])
                 result.best_phi = data["best_phi"]
@@ -384,6 +386,14 @@ class MultiOptimizer(Optimizer):
         single = dataclasses.replace(prev, lam=0.0) if prev is not None else None
         arrays = checkpoint_arrays(self.cfg, phis, loop, counts, -1, result, single, self.scale, [])
         arrays["lams"] = np.asarray(lams, dtype=float)
+        # the per-electrode and per-load-case columns of the history
+        extra = [
+            k for k in (result.history[0] if result.history else {}) if k not in HISTORY_FIELDS
+        ]
+        arrays["extra_names"] = np.array(extra)
+        arrays["extra"] = np.array(
+            [[r[k] for k in extra] for r in result.history], dtype=float
+        ).reshape(len(result.history), len(extra))
         if prev is not None:
             arrays["prev_lams"] = np.asarray(prev.lam, dtype=float)
             arrays["recent_multi"] = np.array([[j, *a] for j, a in self.recent], dtype=float)

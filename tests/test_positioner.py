@@ -1,0 +1,105 @@
+"""The several-electrode run end to end (issue 19), on the positioner at small settings:
+optimize (sharp check, pictures, masks), the sweeps, serial == mpirun -n 2, resume."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dea_fenicsx.app import mask
+from dea_fenicsx.app.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ROOT / "tests" / "data" / "small_positioner.toml"
+ENV = {**os.environ, "OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
+QUICK = ["--no-verify", "--no-report", "-q"]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("positioner") / "run"
+    assert main(["optimize", str(SMALL), "--out", str(out), "-q"]) == 0
+    return out, json.loads((out / "result.json").read_text())
+
+
+def test_optimised_positioner_beats_the_intuitive_one_in_every_load_case(run):
+    out, r = run
+    assert r["converged"] and r["reason"] in ("converged", "step below tolerance")
+    assert r["improvement_basis"] == "sharp"
+    for case, ref in zip(r["load_cases"], r["intuitive"]["load_cases"], strict=True):
+        assert case["objective_sharp_mm"] > ref["objective_sharp_mm"] > 1.0, case["name"]
+        assert case["improvement_percent"] > 5.0
+        # smoothed and sharp agree to a few per cent at these settings
+        assert case["objective_sharp_mm"] == pytest.approx(case["objective_mm"], rel=0.08)
+    for name, f in r["area_fractions"].items():
+        assert f == pytest.approx(r["area_fraction_targets"][name], rel=5e-3)
+    assert r["conforming"]["electrode_area_fractions"]["A"] == pytest.approx(0.3, rel=0.02)
+
+
+def test_mask_has_a_layer_per_electrode_and_holds_the_gap(run):
+    out, r = run
+    rings = mask.read_dxf_electrodes(out / "mask.dxf")
+    assert sorted(rings) == ["A", "B"] and all(rings.values())
+    gap = mask.dxf_min_gap(out / "mask.dxf")
+    assert gap >= 1.0 and gap == pytest.approx(r["mask_min_gap_mm"])
+    svg = (out / "mask.svg").read_text()
+    assert 'id="electrode_A"' in svg and 'id="electrode_B"' in svg
+    for name in ("pattern.png", "deformed.png", "levelsets.npz", "history.csv"):
+        assert (out / name).stat().st_size > 0, name
+
+
+def test_ring_gap_measures_the_distance_of_two_outlines():
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]], dtype=float)
+    assert mask.ring_gap([square], [square + [2.5, 0.5]]) == pytest.approx(1.5)
+    assert mask.ring_gap([square], [square + [1.3, 1.4]]) == pytest.approx(np.hypot(0.3, 0.4))
+
+
+def test_workspace_sweep_and_electrode_voltage_sweep(run):
+    out, _ = run
+    assert main(["sweep", "workspace", str(out), "--steps", "2", "-q"]) == 0
+    result = json.loads((out / "sweep_workspace.json").read_text())
+    assert result["optimized_area_mm2"] > result["intuitive_area_mm2"] > 1.0
+    rows = list(csv.DictReader((out / "sweep_workspace.csv").open()))
+    assert len(rows) == 2 * 9
+    # driving A alone moves the centre along +x more than sideways, B alone along +y
+    last = {(r["design"], r["V_A_kV"], r["V_B_kV"]): r for r in rows}
+    a_only = last[("optimized", "6.0", "0.0")]
+    assert float(a_only["ux_mm"]) > abs(float(a_only["uy_mm"]))
+    args = ["sweep", "voltage", str(out), "--electrode", "B", "--to", "6", "--steps", "3", "-q"]
+    assert main(args) == 0
+    rows = list(csv.DictReader((out / "sweep_voltage_B.csv").open()))
+    uy = [float(r["optimized_uy_mm"]) for r in rows]
+    assert uy[0] == pytest.approx(0.0, abs=1e-6) and np.all(np.diff(uy) > 0)
+    assert main(["sweep", "voltage", str(out), "-q"]) == 2  # several electrodes: --electrode
+
+
+def _history(folder: Path) -> dict[str, np.ndarray]:
+    rows = list(csv.DictReader((folder / "history.csv").open()))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "step_s"}
+
+
+def _optimize(out: Path, *extra, nproc: int = 1) -> None:
+    cmd = [sys.executable, "-m", "dea_fenicsx", "optimize", str(SMALL), "--out", str(out)]
+    cmd += [*QUICK, *extra]
+    if nproc > 1:
+        cmd = ["mpirun", "-n", str(nproc), *cmd]
+    res = subprocess.run(cmd, capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=600)
+    assert res.returncode == 0, res.stderr
+
+
+def test_serial_equals_mpirun_2_and_resume_reproduces_the_run(tmp_path):
+    _optimize(tmp_path / "serial", "--max-iter", "20")
+    _optimize(tmp_path / "parallel", "--max-iter", "20", nproc=2)
+    _optimize(tmp_path / "resumed", "--max-iter", "10")
+    _optimize(tmp_path / "resumed", "--max-iter", "20", "--resume")
+    serial = _history(tmp_path / "serial")
+    assert len(serial["objective_mm"]) == 20 and "area_B" in serial
+    for other in ("parallel", "resumed"):
+        h = _history(tmp_path / other)
+        for key in ("objective_mm", "area_A", "area_B", "objective_x_mm", "lagrange_multiplier"):
+            np.testing.assert_allclose(h[key], serial[key], rtol=1e-6, err_msg=f"{other} {key}")
