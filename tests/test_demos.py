@@ -35,6 +35,14 @@ EXPECTED = {
         "6kV/result.json",
         "robust/result.json",
     ],
+    "positioner": [
+        "run/result.json",
+        "run/mask.dxf",
+        "run/pattern.png",
+        "run/deformed.png",
+        "workspace.png",
+        "workspace.json",
+    ],
     "area_fraction_study": [
         "area_fraction.csv",
         "area_fraction.png",

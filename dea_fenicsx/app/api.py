@@ -64,7 +64,7 @@ def solve(
     Args:
         cfg: The case.
         design: A level set on the case's grid, a ``levelset.npz`` file, or None for the
-            intuitive design.
+            intuitive design; with several electrodes the stacked level sets.
         voltage_kV: Voltage (default: the case's).
         comm: Communicator of the solve.
 
@@ -76,8 +76,14 @@ def solve(
     from dea_fenicsx.optim.analysis import analyse
 
     quiet_compilers()
-    voltage = None if voltage_kV is None else voltage_kV * 1e3
     name = "intuitive" if design is None else "design"
+    if cfg.electrodes:
+        from dea_fenicsx.app.electrodes import solve_electrodes
+
+        if voltage_kV is not None:
+            raise ValueError("voltage_kV: with [[electrodes]] the load cases give the voltages")
+        return solve_electrodes(cfg, design, name, comm)[1]
+    voltage = None if voltage_kV is None else voltage_kV * 1e3
     _, record = analyse(cfg, _level_set(cfg, design), name, voltage, comm)
     return record
 
@@ -90,7 +96,8 @@ class OptimizeResult:
         record: The ``result.json`` content (every key of the ``optimize`` command's).
         out: The run folder.
         grid: The level-set grid of the design.
-        phi: The optimised level set (``levelset.npz``).
+        phi: The optimised level set (``levelset.npz``); with several electrodes their
+            level sets stacked, ``(electrodes, ny, nx)`` (``levelsets.npz``).
     """
 
     record: dict
@@ -150,12 +157,14 @@ def optimize(
         quiet: No progress bar.
         comm: Communicator of the run.
     """
+    from dea_fenicsx.app.electrodes import LEVELSETS, optimize_electrodes_case, read_levelsets
     from dea_fenicsx.app.run import optimize_case
     from dea_fenicsx.base.logs import quiet_compilers
 
     quiet_compilers()
     out = Path(out)
-    record = optimize_case(
+    run = optimize_electrodes_case if cfg.electrodes else optimize_case
+    record = run(
         cfg,
         out,
         resume=resume,
@@ -167,5 +176,10 @@ def optimize(
         callback=callback,
     )
     comm.barrier()  # rank 0 wrote the design
+    if cfg.electrodes:
+        from dea_fenicsx.optim.analysis import design_grid
+
+        grid = design_grid(cfg)
+        return OptimizeResult(record, out, grid, read_levelsets(out / LEVELSETS, cfg, grid))
     grid, phi = levelset.load_npz(out / "levelset.npz")
     return OptimizeResult(record=record, out=out, grid=grid, phi=phi)

@@ -106,7 +106,7 @@ def deformed_png(panels: list[dict], names: list[str], path: Path, title: str = 
         if cells.shape[1] == 4:  # quadrilaterals: two triangles each
             cells = np.vstack([cells[:, [0, 1, 2]], cells[:, [0, 2, 3]]])
         tri = Triangulation(p["x"][:, 0], p["x"][:, 1], cells)
-        ax.tripcolor(tri, np.zeros(len(p["x"])), cmap="Greys", vmin=-4, vmax=1, shading="flat")
+        ax.tricontourf(tri, np.zeros(len(p["x"])), levels=[-1.0, 1.0], colors=[MEMBRANE_COLOUR])
         for i, chi in enumerate(p["chis"]):
             if np.max(chi) > 0.5:
                 rgba = to_rgba(colour(i), 1.0 if p["driven"][i] else 0.35)
