@@ -103,3 +103,12 @@ def test_serial_equals_mpirun_2_and_resume_reproduces_the_run(tmp_path):
         h = _history(tmp_path / other)
         for key in ("objective_mm", "area_A", "area_B", "objective_x_mm", "lagrange_multiplier"):
             np.testing.assert_allclose(h[key], serial[key], rtol=1e-6, err_msg=f"{other} {key}")
+
+
+def test_report_redraws_a_several_electrode_run(run):
+    out, _ = run
+    (out / "pattern.png").unlink()
+    (out / "mask.dxf").unlink()
+    assert main(["report", str(out), "-q"]) == 0
+    assert (out / "pattern.png").stat().st_size > 0
+    assert mask.dxf_min_gap(out / "mask.dxf") >= 1.0

@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 
 PARTS = ("pattern", "deformed", "fields", "history", "animation", "mask")
 CONFIG_FILE = "config.json"
+MASKS = ["mask.svg", "mask.dxf"]
 
 
 # --------------------------------------------------------------------------------------
@@ -363,6 +364,14 @@ def report(
     if mesh_n is not None:
         cfg = dataclasses.replace(cfg, mesh_n=mesh_n)
     memory.check(cfg, "optimize", force, comm)  # the pictures of optimize: its calibration
+    if cfg.electrodes:
+        # several electrodes: their pattern, deformed and mask files (``app.electrodes``)
+        from dea_fenicsx.app import electrodes
+
+        opt, _ = electrodes.solve_electrodes(cfg, comm=comm)
+        phis = electrodes.read_levelsets(run_dir / electrodes.LEVELSETS, cfg, opt.grid)
+        electrodes.produce(opt, run_dir, phis, opt.intuitive())
+        return {"pattern": ["pattern.png"], "deformed": ["deformed.png"], "mask": MASKS}
     grid, phi = read_design(run_dir, cfg)
     problem = Problem.build(cfg, comm)
     phi = on_grid(grid, phi, problem.grid)
