@@ -99,6 +99,9 @@ def test_serial_equals_mpirun_2_and_resume_reproduces_the_run(tmp_path):
     _optimize(tmp_path / "resumed", "--max-iter", "20", "--resume")
     serial = _history(tmp_path / "serial")
     assert len(serial["objective_mm"]) == 20 and "area_B" in serial
+    # every accepted iterate holds both areas (area_tol 0.5 %)
+    for name in ("area_A", "area_B"):
+        assert np.all(np.abs(serial[name] - 0.3) <= 0.005 * 0.3), serial[name]
     for other in ("parallel", "resumed"):
         h = _history(tmp_path / other)
         for key in ("objective_mm", "area_A", "area_B", "objective_x_mm", "lagrange_multiplier"):

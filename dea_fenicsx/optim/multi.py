@@ -94,7 +94,8 @@ class MultiOptimizer(Optimizer):
         }
 
     def contact(self, phis, e: int) -> np.ndarray:
-        """Nodes where electrode ``e`` is within a grid spacing of the gap to another."""
+        """Nodes where electrode ``e`` is within a tenth of a grid spacing of its bound
+        ``min_j (-g - phi_j)``: where another electrode blocks its growth."""
         others = [p for j, p in enumerate(phis) if j != e]
         bound = levelset.exclude(np.full_like(phis[e], np.inf), others, self.gap)
         return phis[e] > bound - 0.1 * min(self.grid.dx, self.grid.dy)
@@ -133,8 +134,8 @@ class MultiOptimizer(Optimizer):
             def keep_out(moved, others=others):
                 return levelset.exclude(moved, others, self.gap)
 
-            # no growth where another electrode is within a spacing of the gap: there the
-            # move is blocked by ``keep_out`` anyway, and the multiplier must hold the area
+            # no growth where another electrode blocks it (``contact``): there the move is
+            # cut by ``keep_out`` anyway, and the multiplier must hold the area
             # with the motion that can happen (else it grows the electrode elsewhere, where
             # that gains less, and the step is no descent step)
             cap = np.where(self.contact(phis, e), 0.0, np.inf)
