@@ -20,7 +20,9 @@ from dea_fenicsx.config.schema import _show
 
 BASE = {"name": "t", "targets": [{"point_mm": [1.0, 2.0], "direction": [1.0, 0.0]}]}
 SECTIONS = [s for s in SCHEMA if s not in ("", "targets")]
-ALLOWED = re.compile(r"must|allowed|did you mean|is required|only used|not supported")
+ALLOWED = re.compile(
+    r"must|allowed|did you mean|is required|only used|not supported|PETSc refused|not an option"
+)
 KEY_PATTERNS = (
     re.compile(r"unknown config key '([^']+)' = "),
     re.compile(r"unknown PETSc option '([^']+)' = "),
@@ -125,8 +127,12 @@ def _typo(word: str):
     )
 
 
+# PETSc's names (PETSc itself checks them; no list is kept in the package)
 petsc_names = st.one_of(
-    st.sampled_from(sorted(config.PETSC_OPTIONS)),
+    st.sampled_from(
+        ["snes_max_it", "snes_rtol", "snes_atol", "snes_type", "snes_linesearch_type"]
+        + ["ksp_type", "ksp_rtol", "ksp_max_it", "pc_type", "pc_factor_mat_solver_type"]
+    ),
     st.sampled_from(["snes_max_it", "snes_rtol", "pc_type", "snes_type"]).flatmap(_typo),
     st.sampled_from(["-snes_rtol", "dea_snes_rtol", "mat_mumps_icntl_14", "snes_qn_type"]),
 )
@@ -279,6 +285,11 @@ def _tiny_run(raw: dict) -> None:
         # a clear failure is a valid outcome (e.g. pull-in); the message says where
         assert "kV" in str(err) and err.voltage_reached <= err.voltage_tried
         return
+    except ConfigError as err:
+        # a PETSc option PETSc did not use (reported once the solvers are set up)
+        assert "PETSc did not use" in str(err) or "PETSc refused" in str(err), err
+        assert_good_message(err, raw)
+        return
     finally:  # the state restores the global options database: no config leaks into the next
         assert PETSc.Options().getAll() == before
     assert info.voltage == pytest.approx(cfg.voltage)
@@ -379,24 +390,37 @@ def test_accepted_random_configs_build_and_solve(raw):
             "did you mean",
         ),
         ({"targets": [{"point_mm": [0, 0]}]}, "targets[0].direction", "is required"),
-        ({"solver__petsc": {"snes_max_iter": 5}}, "solver.petsc.snes_max_iter", "'snes_max_it'"),
-        ({"solver__petsc": {"snes_max_it": 0}}, "solver.petsc.snes_max_it", "integer >= 1"),
-        ({"solver__petsc": {"snes_rtoll": 1e-8}}, "solver.petsc.snes_rtoll", "'snes_rtol'"),
-        ({"solver__petsc": {"predicter": False}}, "solver.petsc.predicter", "'predictor'"),
-        ({"solver__petsc": {"predictor": "often"}}, "solver.petsc.predictor", "true or false"),
-        ({"solver__petsc": {"snes_rtol": "tiny"}}, "solver.petsc.snes_rtol", "finite number"),
+        # values: PETSc reads them (a scratch SNES at validation) and refuses bad ones
+        (
+            {"solver__petsc": {"snes_max_it": "many"}},
+            "solver.petsc.snes_max_it",
+            "PETSc refused it: Input string many has no integer value",
+        ),
+        (
+            {"solver__petsc": {"snes_rtol": "tiny"}},
+            "solver.petsc.snes_rtol",
+            "PETSc refused it: Input string tiny has no numeric value",
+        ),
         ({"solver__petsc": {"snes_type": "newton"}}, "solver.petsc.snes_type", "'newtonls'"),
         ({"solver__petsc": {"pc_type": "luu"}}, "solver.petsc.pc_type", "did you mean 'lu'"),
         (
-            {"solver__petsc": {"npc_snes_linesarch_type": "bt"}},
-            "solver.petsc.npc_snes_linesarch_type",
-            "'npc_snes_linesearch_type'",
+            {"solver__petsc": {"ksp_type": "nonsense"}},
+            "solver.petsc.ksp_type",
+            "Unable to find requested KSP type nonsense; PETSc lists cg",
         ),
         (
-            {"solver__petsc": {"npc_snes_linesearch_type": "btt"}},
+            {"solver__petsc": {"npc_snes_type": "newtonls", "npc_snes_linesearch_type": "btt"}},
             "solver.petsc.npc_snes_linesearch_type",
             "did you mean 'bt'",
         ),
+        # the state's strategies: typed [solver] keys (their old names in the PETSc table
+        # are moved to them and checked like them)
+        ({"solver__petsc": {"predictor": "often"}}, "solver.petsc.predictor", "true or false"),
+        ({"solver__lag_rtol": 2.0}, "solver.lag_rtol", "must lie in [0, 1]"),
+        ({"solver__warm_anderson": -1}, "solver.warm_anderson", "must lie in [0, 100]"),
+        ({"solver__warm_atol": 0.0}, "solver.warm_atol", "must lie in (0, 1]"),
+        ({"solver__condense": "no"}, "solver.condense", "must be true or false"),
+        ({"solver__warm_krylov_": True}, "solver.warm_krylov_", "did you mean 'warm_krylov'"),
         ({"solver__petsc": {"-snes_rtol": 1e-8}}, "solver.petsc.-snes_rtol", "leading '-'"),
         (
             {"solver__petsc": {"dea_snes_rtol": 1e-8}},
@@ -484,7 +508,7 @@ def test_viewer_option_needs_a_viewer_type(value):
         "targets": [{"point_mm": [1.0, 2.0], "direction": [1.0, 0.0]}],
         "solver": {"petsc": {"ksp_monitor": value}},
     }
-    with pytest.raises(config.ConfigError, match="solver.petsc.ksp_monitor.*viewer"):
+    with pytest.raises(config.ConfigError, match="solver.petsc.ksp_monitor.*Unsupported viewer"):
         config.from_dict(raw)
 
 

@@ -173,7 +173,7 @@ TARGET = "[[targets]]\npoint_mm = [0.0, 0.0]\ndirection = [1.0, 0.0]\n"
         ('name = "x"\n' + TARGET + "[materal]\nmodel = 'gent'\n", "did you mean 'material'"),
         (
             'name = "x"\n' + TARGET + "[solver.petsc]\nsnes_max_it = 'many'\n",
-            "'solver.petsc.snes_max_it' = 'many': must be an integer >= 1",
+            "'solver.petsc.snes_max_it' = 'many': PETSc refused it: Input string many",
         ),
     ],
 )

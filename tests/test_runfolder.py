@@ -178,8 +178,10 @@ def test_design_grid_must_cover_the_membrane(tmp_path, capsys):
 # ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("command", ["solve", "optimize", "report", "voltage", "area"])
+@pytest.mark.parametrize("command", ["solve", "optimize", "report", "voltage", "area", "bench"])
 def test_petsc_option_on_every_solving_command(tmp_path, capsys, command):
+    """A value PETSc refuses is reported at once; a name PETSc does not use once the
+    solvers are set up, with a did-you-mean among the names PETSc lists (issue 17)."""
     cfg = config.replace(config.load(SMALL_CASE1), mesh_n=4)
     run = _run_folder(tmp_path / "run", cfg)
     args = {
@@ -188,12 +190,15 @@ def test_petsc_option_on_every_solving_command(tmp_path, capsys, command):
         "report": ["report", str(run)],
         "voltage": ["sweep", "voltage", str(run), "--steps", "1"],
         "area": ["sweep", "area", "case1", "--fractions", "0.4", "--out", str(tmp_path / "a")],
+        "bench": ["bench", "--mesh", "4", "--iterations", "1", "--warmup", "0"],
     }[command]
     assert main([*args, "--petsc", "snes_max_it=many"]) == 2
     err = capsys.readouterr().err
-    assert "'--petsc snes_max_it' = 'many': must be an integer >= 1" in err
+    assert "'--petsc snes_max_it' = 'many': PETSc refused it: Input string many" in err
     assert main([*args, "--petsc", "snes_max_itt=3"]) == 2
-    assert "did you mean 'snes_max_it'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "PETSc did not use config key 'solver.petsc.snes_max_itt' = '3'" in err
+    assert "(or --petsc snes_max_itt): did you mean 'snes_max_it'?" in err
     if command == "solve":
         # a valid option reaches the solver: one Newton step cannot reach the prestretch
         assert main([*args, "--petsc", "snes_max_it=1"]) == 2

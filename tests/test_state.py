@@ -468,29 +468,22 @@ def test_condensation_on_the_arrays_equals_submatrices():
 @pytest.mark.mpi
 def test_default_petsc_options_follow_the_condense_switch():
     """The condensed solve's defaults (CHOLMOD on one rank, the subdomain Cholesky on
-    several) apply when ``condense`` is on, from the config or the command line, and no
-    linear solver is chosen."""
-    from petsc4py import PETSc
-
+    several) apply when ``solver.condense`` is on and no linear solver is chosen; the old
+    spelling ``solver.petsc.condense`` (``--petsc condense=...``) is moved to that key."""
     from dea_fenicsx.state import PARALLEL_SOLVER, SERIAL_SOLVER, default_petsc_options
 
     comm = MPI.COMM_WORLD
     solver = SERIAL_SOLVER if comm.size == 1 else PARALLEL_SOLVER
     cfg = config.load("case1")
 
-    def pc_type(petsc: dict) -> str:
-        options = default_petsc_options(comm, config.replace(cfg, petsc_options=petsc))
-        return options["pc_type"]
+    def pc_type(condense: bool, petsc: dict | None = None) -> str:
+        strategies = {**cfg.strategies, "condense": condense}
+        changed = config.replace(cfg, strategies=strategies, petsc_options=petsc or {})
+        return default_petsc_options(comm, changed)["pc_type"]
 
-    assert pc_type({}) == solver["pc_type"]
-    assert pc_type({"condense": "false"}) == "lu"
-    assert pc_type({"condense": True, "pc_type": "cholesky"}) == "lu"  # chosen: left alone
-    opts = PETSc.Options()
-    key = cfg.petsc_prefix + "condense"
-    try:
-        opts[key] = "no"  # the command line wins over the config
-        assert pc_type({"condense": True}) == "lu"
-        opts[key] = "on"
-        assert pc_type({"condense": "false"}) == solver["pc_type"]
-    finally:
-        opts.delValue(key)
+    assert pc_type(True) == solver["pc_type"]
+    assert pc_type(False) == "lu"
+    assert pc_type(True, {"pc_type": "cholesky"}) == "lu"  # chosen: left alone
+    old = config.replace(cfg, petsc_options={"condense": "false", "snes_rtol": 1e-9})
+    assert old.strategies["condense"] is False and old.petsc_options == {"snes_rtol": 1e-9}
+    assert default_petsc_options(comm, old)["pc_type"] == "lu"

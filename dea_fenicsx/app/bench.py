@@ -385,10 +385,15 @@ def parse_options(items: list[str] | None) -> dict:
 
 def main(args) -> int:
     """The ``bench`` subcommand (arguments from ``cli``)."""
+    from dea_fenicsx import config
+    from dea_fenicsx.app.cli import with_petsc
+
     comm = MPI.COMM_WORLD
-    if getattr(args, "quality", False):
-        return _quality(args, comm)
     petsc = parse_options(getattr(args, "petsc", None))
+    if petsc:  # checked at once, named as the command line's (``cli.with_petsc``)
+        with_petsc(config.load(args.case), args.petsc)
+    if getattr(args, "quality", False):
+        return _quality(args, comm, petsc)
     record = run(
         list(args.mesh),
         iterations=args.iterations,
@@ -408,11 +413,11 @@ def main(args) -> int:
     return 0
 
 
-def _quality(args, comm: MPI.Comm) -> int:
+def _quality(args, comm: MPI.Comm, petsc: dict | None = None) -> int:
     """``bench --quality``: JSON records and the Markdown table of ``quality.run``."""
     from dea_fenicsx.optim import quality
 
-    changes = {"mesh_n": args.mesh[0]}
+    changes = {"mesh_n": args.mesh[0], "petsc": petsc}
     if args.grid is not None:
         changes["grid_n"] = args.grid
     rows = quality.run(

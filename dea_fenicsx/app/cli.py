@@ -209,8 +209,8 @@ def _solver_options(parser: argparse.ArgumentParser) -> None:
         "--petsc",
         nargs="+",
         metavar="KEY=VALUE",
-        help="PETSc options without prefix over the config's [solver.petsc], checked like "
-        "it, e.g. pc_type=cholesky pc_factor_mat_solver_type=mumps",
+        help="PETSc options without prefix over the config's [solver.petsc], checked by "
+        "PETSc like it, e.g. pc_type=cholesky pc_factor_mat_solver_type=mumps",
     )
     parser.add_argument(
         "--force",
@@ -223,8 +223,9 @@ def with_petsc(cfg, items: list[str] | None):
     """``cfg`` with the ``--petsc`` options added to its ``solver.petsc`` table.
 
     Raises:
-        ConfigError: a malformed item, an unknown option or a bad value, naming the
-            ``--petsc`` option (``config.check_petsc_options``).
+        ConfigError: a malformed item or a value PETSc refuses, naming the ``--petsc``
+            option (``config.check_petsc_options``; options PETSc does not use are
+            reported when the state has set its solvers up).
     """
     from dea_fenicsx import config
     from dea_fenicsx.app.bench import parse_options
@@ -233,12 +234,15 @@ def with_petsc(cfg, items: list[str] | None):
         return cfg
     options = parse_options(items)
     try:
-        config.check_petsc_options(cfg.petsc_prefix, options)
+        # also moves the state's strategies given by their old names to their [solver] keys
+        return config.replace(cfg, petsc_options={**cfg.petsc_options, **options})
     except config.ConfigError as err:
         # the config's wording names the table; here the option came from the command line
-        text = str(err).replace("config key 'solver.petsc.", "'--petsc ")
-        raise config.ConfigError(text.replace("solver.petsc.", "--petsc ")) from None
-    return config.replace(cfg, petsc_options={**cfg.petsc_options, **options})
+        text = str(err)
+        for name in options:
+            text = text.replace(f"config key 'solver.petsc.{name}'", f"'--petsc {name}'")
+            text = text.replace(f"solver.petsc.{name}", f"--petsc {name}")
+        raise config.ConfigError(text) from None
 
 
 def _comfort(parser: argparse.ArgumentParser) -> None:

@@ -52,7 +52,10 @@ def config_to_dict(cfg: Config) -> dict:
 
 
 def config_from_dict(raw: dict) -> Config:
-    """Inverse of ``config_to_dict``."""
+    """Inverse of ``config_to_dict`` (checked again: the state's strategies in the
+    ``petsc_options`` of a run folder older than the ``[solver]`` keys move to them)."""
+    from dea_fenicsx import config as config_mod
+
     names = {f.name for f in dataclasses.fields(Config)}
     d = {k: v for k, v in raw.items() if k in names}
     try:
@@ -63,7 +66,7 @@ def config_from_dict(raw: dict) -> Config:
         d["intuitive"] = IntuitiveDesign(
             kind=i["kind"], point=tuple(i["point"]), normal=tuple(i["normal"]), radius=i["radius"]
         )
-        return Config(**d)
+        return config_mod.check(Config(**d))
     except (KeyError, TypeError) as err:
         raise ConfigError(f"{CONFIG_FILE}: incomplete or malformed ({err})") from err
 

@@ -5,18 +5,21 @@ Every key is checked (type, range, relations) before a mesh is built, and an unk
 is rejected with a did-you-mean.
 
 Modules: ``schema`` (the ``Config`` record and the table of keys, types, defaults and
-ranges), ``petsc`` (checks of the ``solver.petsc`` options and the state solver's own
-switches ``STATE_OPTIONS``), ``validation`` (TOML to ``Config``, relations between keys,
-``replace``).
+ranges, the state solver's strategies as typed ``[solver]`` keys), ``petsc`` (the
+``solver.petsc`` options, checked by asking PETSc: values at validation, unused names with
+a did-you-mean once the state's solvers are set up), ``validation`` (TOML to ``Config``,
+relations between keys, ``replace``).
 
-Imports: the standard library and ``dea_fenicsx.forms`` (the material models' names) only;
-no DOLFINx at import time, so the command line validates a config before loading it.
+Imports: the standard library and ``dea_fenicsx.forms`` (the material models' names) only,
+petsc4py inside the functions that ask PETSc; no DOLFINx, so the command line validates a
+config before loading it.
 """
 
-from dea_fenicsx.config.petsc import PETSC_OPTIONS, STATE_OPTIONS, check_petsc_options
+from dea_fenicsx.config.petsc import OptionsAudit, check_petsc_options
 from dea_fenicsx.config.schema import (
     BUILTIN_CASES,
     SCHEMA,
+    STRATEGY_KEYS,
     Config,
     ConfigError,
     IntuitiveDesign,
@@ -26,12 +29,12 @@ from dea_fenicsx.config.validation import check, from_dict, initial_hole_radius,
 
 __all__ = [
     "BUILTIN_CASES",
-    "PETSC_OPTIONS",
     "SCHEMA",
-    "STATE_OPTIONS",
+    "STRATEGY_KEYS",
     "Config",
     "ConfigError",
     "IntuitiveDesign",
+    "OptionsAudit",
     "Target",
     "check",
     "check_petsc_options",

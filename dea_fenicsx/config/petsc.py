@@ -1,225 +1,307 @@
-"""Checks of the PETSc options of ``solver.petsc`` (and ``--petsc``): known names, types
-and values with a did-you-mean; the state solver's own switches (``STATE_OPTIONS``),
-which are read from the same options database.
+"""The PETSc options of ``solver.petsc`` (and ``--petsc``), checked by asking PETSc.
+
+No list of PETSc's option names is kept here. ``check_petsc_options`` (at validation,
+before a mesh is built) checks the form of each option (name, prefix, a scalar value) and
+lets PETSc read the values: it puts them under a scratch prefix and calls
+``setFromOptions`` of a throw-away SNES (with its line search, KSP and PC), so that a value
+PETSc refuses (``snes_rtol = "abc"``, ``ksp_type = "nonsense"``) is reported naming the
+option, with PETSc's reason. ``OptionsAudit`` (used by the state) then asks PETSc, once the
+solvers have been set up and the first tangent factorised, which of the user's options
+PETSc never read (``PetscOptionsLeftGet``): a misspelt name or an option of another solver
+type is reported with a did-you-mean among the names PETSc itself lists for the
+configured solvers (its ``-help`` output, captured at the file-descriptor level).
+
+The state solver's own strategies are typed ``[solver]`` keys (``STRATEGIES``); given in the
+PETSc table under their old names (before issue 17), they are moved to those keys with a
+warning (``split_strategies``).
+
+Imports: the standard library and ``config.schema``; petsc4py only inside the functions.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import difflib
+import functools
+import io
+import itertools
+import logging
 import math
+import os
 import re
+import sys
+import tempfile
 from typing import Any
 
-from dea_fenicsx.config.schema import _IDENT_RE, ConfigError, _fail, _show, _suggest
-
-# -- PETSc options ---------------------------------------------------------------------
-# Known options: name -> (kind, lower bound or choices). Unknown names pass through to
-# PETSc unless they are close to a known one (then they are a typo: did-you-mean).
-_LINESEARCH = ("bt", "basic", "none", "l2", "cp", "nleqerr")
-_MAT_SOLVERS = {
-    "mumps": "mumps",
-    "superlu": "superlu",
-    "superlu_dist": "superlu_dist",
-    "umfpack": "suitesparse",
-    "cholmod": "suitesparse",
-    "klu": "suitesparse",
-    "mkl_pardiso": "mkl_pardiso",
-    "strumpack": "strumpack",
-    "pastix": "pastix",
-    "petsc": None,
-}
-PETSC_OPTIONS: dict[str, tuple[str, Any]] = {
-    **{
-        k: ("int", lo)
-        for k, lo in {
-            "snes_max_it": 1,
-            "snes_max_funcs": 1,
-            "snes_max_fail": 0,
-            "snes_max_linear_solve_fail": 0,
-            "snes_lag_jacobian": -2,
-            "snes_lag_preconditioner": -2,
-            "snes_linesearch_max_it": 0,
-            "snes_linesearch_order": 0,
-            "snes_ngmres_m": 1,
-            "snes_qn_m": 1,
-            "ksp_max_it": 1,
-            "ksp_gmres_restart": 1,
-            "pc_factor_levels": 0,
-            "pc_asm_overlap": 0,
-            "pc_gasm_overlap": 0,
-        }.items()
-    },
-    **{
-        k: ("real", lo)
-        for k, lo in {
-            "snes_rtol": 0.0,
-            "snes_atol": 0.0,
-            "snes_stol": 0.0,
-            "snes_trtol": 0.0,
-            "snes_divergence_tolerance": None,
-            "snes_linesearch_damping": 0.0,
-            "snes_linesearch_minlambda": 0.0,
-            "snes_linesearch_maxstep": 0.0,
-            "snes_linesearch_alpha": 0.0,
-            "snes_linesearch_rtol": 0.0,
-            "snes_linesearch_atol": 0.0,
-            "snes_linesearch_ltol": 0.0,
-            "ksp_rtol": 0.0,
-            "ksp_atol": 0.0,
-            "ksp_dtol": 0.0,
-            "pc_factor_shift_amount": 0.0,
-        }.items()
-    },
-    **{
-        k: ("bool", None)
-        for k in (
-            "snes_ksp_ew",
-            "snes_force_iteration",
-            "snes_mf",
-            "snes_mf_operator",
-            "snes_fd",
-            "snes_fd_color",
-            "ksp_initial_guess_nonzero",
-        )
-    },
-    **{
-        k: ("viewer", None)
-        for k in (
-            "snes_monitor",
-            "snes_view",
-            "snes_converged_reason",
-            "snes_linesearch_monitor",
-            "ksp_monitor",
-            "ksp_monitor_true_residual",
-            "ksp_view",
-            "ksp_converged_reason",
-        )
-    },
-    "snes_type": ("type", "SNES"),
-    "ksp_type": ("type", "KSP"),
-    "pc_type": ("type", "PC"),
-    "snes_linesearch_type": ("choice", _LINESEARCH),
-    "pc_factor_mat_solver_type": ("choice", tuple(_MAT_SOLVERS)),
-    # the subdomain solver of several ranks (``dea_fenicsx.linalg.schur``, lower case to compare)
-    "pc_python_type": ("choice", ("dea_fenicsx.linalg.schur.subdomaincholesky",)),
-    "pc_factor_mat_ordering_type": (
-        "choice",
-        ("natural", "nd", "1wd", "rcm", "qmd", "rowlength", "wbm", "spectral", "amd"),
-    ),
-    "pc_factor_shift_type": ("choice", ("none", "nonzero", "positive_definite", "inblocks")),
-    "ksp_norm_type": (
-        "choice",
-        ("default", "none", "preconditioned", "unpreconditioned", "natural"),
-    ),
-    "snes_error_if_not_converged": ("refused", None),
-    "ksp_error_if_not_converged": ("refused", None),
-}
-_PETSC_FAMILIES = (
-    (re.compile(r"^mat_mumps_icntl_\d+$"), "int"),
-    (re.compile(r"^mat_mumps_cntl_\d+$"), "real"),
+from dea_fenicsx.config.schema import (
+    _IDENT_RE,
+    SCHEMA,
+    STRATEGY_KEYS,
+    ConfigError,
+    _check_value,
+    _fail,
+    _show,
 )
-_INT_RE = re.compile(r"^[+-]?\d+$")
-_BOOL_WORDS = ("true", "false", "yes", "no", "on", "off", "1", "0")
+
+# the state solver's own switches: typed keys of [solver] (config/schema.py)
+STRATEGIES = STRATEGY_KEYS
+# PETSc would raise on a failed solve; the state must see it to halve the voltage step
+REFUSED = ("snes_error_if_not_converged", "ksp_error_if_not_converged")
+_TRUE = ("1", "true", "yes", "on")
+_FALSE = ("0", "false", "no", "off")
+_scratch = itertools.count()
 
 
-def _petsc_types(kind: str) -> list[str]:
-    """Types of a PETSc object class that this PETSc build can create."""
-    from petsc4py import PETSc
-
-    cls = getattr(PETSc, kind)
-    names = sorted(
-        v for k, v in vars(cls.Type).items() if not k.startswith("_") and isinstance(v, str)
-    )
-    # a python PC only with this package's context (``pc_python_type``), no shell objects
-    return [n for n in names if n != "shell" and (n != "python" or kind == "PC")]
-
-
-def _petsc_type_ok(kind: str, name: str) -> bool:
-    from petsc4py import PETSc
-
-    obj = getattr(PETSc, kind)().create(PETSc.COMM_SELF)
-    try:
-        obj.setType(name)
-        return True
-    except PETSc.Error:
-        return False
-    finally:
-        obj.destroy()
-
-
-# PETSc viewer types, the first field of a viewer option's value (``ascii:monitor.txt``)
-_VIEWERS = ("ascii", "binary", "draw", "socket", "hdf5", "vtk", "string", "glvis")
-
-
-def _known_options() -> dict[str, tuple[str, Any]]:
-    """``PETSC_OPTIONS`` plus the state solver's own switches (``STATE_OPTIONS``), which
-    are read from the same options database."""
-    extra = {}
-    for name, default in STATE_OPTIONS.items():
-        if isinstance(default, bool):
-            extra[name] = ("bool", None)
-        elif isinstance(default, int):
-            extra[name] = ("int", 0)
-        elif isinstance(default, float):
-            extra[name] = ("real", 0.0)
-    return {**PETSC_OPTIONS, **extra}
-
-
-def _check_petsc_value(key: str, name: str, value: Any, known: dict | None = None) -> None:
-    kind, arg = (known or PETSC_OPTIONS).get(name, (None, None))
-    for pattern, family in _PETSC_FAMILIES:
-        if pattern.match(name):
-            kind, arg = family, None
-    if not isinstance(value, str | int | float | bool):
-        _fail(key, value, "must be a string, number or boolean (a PETSc option value)")
-    if isinstance(value, float) and not math.isfinite(value):
-        _fail(key, value, "must be finite")
-    if kind == "int":
-        ok = (isinstance(value, int) and not isinstance(value, bool)) or (
-            isinstance(value, str) and _INT_RE.match(value.strip())
+# -- form of the options and the old names of the strategies ----------------------------
+def split_strategies(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(PETSc options, [solver] strategy keys)``: a strategy given under its old name in
+    ``solver.petsc`` (or ``--petsc``) moves to its ``[solver]`` key, typed and checked like
+    it, with a deprecation warning."""
+    rest, moved = {}, {}
+    for name, value in options.items():
+        if name not in STRATEGIES:
+            rest[name] = value
+            continue
+        typ, _, check, help = SCHEMA["solver"][name]
+        text = value.strip().lower() if isinstance(value, str) else value
+        if isinstance(text, str):  # a command-line value: PETSc's spellings
+            try:
+                if typ is bool and text in _TRUE + _FALSE:
+                    value = text in _TRUE
+                elif typ is int:
+                    value = int(text)
+                elif typ is float:
+                    value = float(text)
+            except ValueError:
+                pass
+        moved[name] = _check_value(f"solver.petsc.{name}", value, typ, check, help)
+        logging.getLogger(__name__).warning(
+            "solver.petsc.%s (or --petsc %s) is deprecated: it is the [solver] key "
+            "solver.%s (the state's own strategy, not a PETSc option)",
+            name,
+            name,
+            name,
         )
-        if not ok or (arg is not None and int(value) < arg):
-            bound = f" >= {arg}" if arg is not None else ""
-            _fail(key, value, f"must be an integer{bound} (PETSc option -{name})")
-    elif kind == "real":
-        try:
-            number = float(value) if not isinstance(value, bool) else math.nan
-        except ValueError:
-            number = math.nan
-        if not math.isfinite(number) or (arg is not None and number < arg):
-            bound = f" >= {arg:g}" if arg is not None else ""
-            _fail(key, value, f"must be a finite number{bound} (PETSc option -{name})")
-    elif kind == "bool":
-        ok = isinstance(value, bool) or (isinstance(value, str) and value.lower() in _BOOL_WORDS)
-        if not ok:
-            _fail(key, value, f"must be true or false (PETSc option -{name})")
-    elif kind == "viewer":
-        if not isinstance(value, bool | str):
-            _fail(key, value, f"must be true, false or a PETSc viewer string (-{name})")
-        if isinstance(value, str) and value.split(":")[0].lower() not in ("", *_VIEWERS):
+    return rest, moved
+
+
+def check_petsc_options(prefix: str, options: dict[str, Any]) -> None:
+    """Check the form of the PETSc options and let PETSc read their values.
+
+    Raises:
+        ConfigError: naming ``solver.prefix`` or ``solver.petsc.<option>``.
+    """
+    if not isinstance(prefix, str) or not (prefix == "" or _IDENT_RE.match(prefix)):
+        _fail("solver.prefix", prefix, "must be a PETSc options prefix: letters, digits, '_'")
+    for name, value in options.items():
+        key = f"solver.petsc.{name}"
+        if not isinstance(name, str) or not _IDENT_RE.match(name):
+            hint = " without the leading '-'" if str(name).startswith("-") else ""
+            _fail(
+                key, value, f"the option name must be letters, digits and '_'{hint}, e.g. snes_rtol"
+            )
+        if prefix and name.startswith(prefix) and len(name) > len(prefix):
             _fail(
                 key,
                 value,
-                f"must be a PETSc viewer string 'type[:file[:format]]' with type one of "
-                f"{list(_VIEWERS)}, or empty for standard output (-{name})",
+                f"must be written without the prefix '{prefix}' (solver.prefix adds it): "
+                f"{name[len(prefix) :]}",
             )
-    elif kind in ("type", "choice"):
-        choices = _petsc_types(arg) if kind == "type" else list(arg)
-        text = value.lower() if isinstance(value, str) else value
-        ok = text in choices and (kind == "choice" or _petsc_type_ok(arg, text))
-        if ok and name == "pc_factor_mat_solver_type" and _MAT_SOLVERS[text] is not None:
-            from petsc4py import PETSc
+        if not isinstance(value, str | int | float | bool):
+            _fail(key, value, "must be a string, number or boolean (a PETSc option value)")
+        if isinstance(value, float) and not math.isfinite(value):
+            _fail(key, value, "must be finite")
+        if name in REFUSED or name.endswith(tuple("_" + r for r in REFUSED)):
+            _fail(
+                key,
+                value,
+                "is not supported: divergence must come back to the solver, which halves the "
+                "voltage step and keeps the last converged state",
+            )
+    if options:
+        bad = blame(options)
+        if bad is not None:
+            raise refused(*bad)
 
-            if not PETSc.Sys.hasExternalPackage(_MAT_SOLVERS[text]):
-                _fail(key, value, f"must be a solver of this PETSc build, which has no {text}")
-        if not ok:
-            _fail(key, value, f"must be one of {choices}{_suggest(str(value), choices)}")
-    elif kind == "refused":
-        _fail(
-            key,
-            value,
-            "is not supported: divergence must come back to the solver, which halves the "
-            "voltage step and keeps the last converged state",
-        )
+
+# -- asking PETSc -------------------------------------------------------------------------
+def _text(value: Any) -> str:
+    """An option value as PETSc reads it (booleans as true/false)."""
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def _probe_safe(options: dict[str, Any]) -> dict[str, Any]:
+    """The options a scratch object may read: without Python types (which would import
+    and instantiate a class, the state's own PCs) and their settings."""
+    return {
+        k: v
+        for k, v in options.items()
+        if not (k.endswith("python_type") or (k.endswith("_type") and _text(v) == "python"))
+    }
+
+
+def _identity(PETSc):
+    """A 2 x 2 identity matrix on this rank, for a factorisation of the probe."""
+    mat = PETSc.Mat().createAIJ([2, 2], nnz=1, comm=PETSc.COMM_SELF)
+    for i in range(2):
+        mat.setValue(i, i, 1.0)
+    mat.assemble()
+    return mat
+
+
+def _probe(options: dict[str, Any], setup: bool = False, extra: dict | None = None) -> str:
+    """Let PETSc read ``options`` (without prefix) on a scratch SNES, its line search, KSP
+    and PC (``setup``: also factorise a 2 x 2 identity with that PC). Returns the scratch
+    prefix used; raises ``PETSc.Error``. ``extra``: database entries (e.g. ``help``)."""
+    from petsc4py import PETSc
+
+    prefix = f"deaprobe{next(_scratch)}_"
+    opts = PETSc.Options()
+    entries = {prefix + k: _text(v) for k, v in _probe_safe(options).items()}
+    entries.update(extra or {})
+    for name, value in entries.items():
+        opts[name] = value
+    snes = PETSc.SNES().create(PETSc.COMM_SELF)
+    mat = None
+    try:
+        snes.setOptionsPrefix(prefix)
+        snes.setFromOptions()
+        ksp = snes.getKSP()
+        ksp.setFromOptions()
+        if setup and ksp.getPC().getType() in ("lu", "cholesky", "ilu", "icc"):
+            mat = _identity(PETSc)
+            ksp.setOperators(mat)
+            ksp.setUp()
+        return prefix
+    finally:
+        snes.destroy()
+        if mat is not None:
+            mat.destroy()
+        for name in entries:
+            opts.delValue(name)
+
+
+def blame(
+    options: dict[str, Any], context: dict[str, Any] | None = None, setup: bool = False
+) -> tuple[str, Any, str] | None:
+    """The option whose value PETSc refuses, ``(name, value, PETSc's reason)``, or None.
+
+    ``context``: the other options in force (the state's defaults), not blamed; each
+    option is tried alone over them, then the options in turn (a value read only with
+    another option, e.g. ``snes_qn_m`` with ``snes_type qn``)."""
+    from petsc4py import PETSc
+
+    context = dict(context or {})
+
+    def reason(opts: dict[str, Any]) -> str | None:
+        try:
+            _probe({**context, **opts}, setup)
+            return None
+        except PETSc.Error as err:
+            return _reason(err)
+
+    if reason({}) is not None or reason(options) is None:
+        return None
+    for name, value in options.items():
+        why = reason({name: value})
+        if why is not None:
+            return name, value, why
+    so_far: dict[str, Any] = {}
+    for name, value in options.items():
+        so_far[name] = value
+        why = reason(so_far)
+        if why is not None:
+            return name, value, why
+    return None
+
+
+def _reason(err) -> str:
+    """PETSc's own words of an error: the last line of its message, after the call stack
+    and the error class."""
+    lines = [re.sub(r"^\[\d+\] ", "", line).strip() for line in str(err).splitlines()[1:]]
+    words = [line for line in lines if line and not re.search(r"\(\) at \S+:\d+$", line)]
+    return words[-1] if words else f"PETSc error code {err.ierr}"
+
+
+def refused(name: str, value: Any, why: str, context: dict | None = None) -> ConfigError:
+    """The message of a value PETSc refused, with the values PETSc lists for it."""
+    hint = ""
+    if isinstance(value, str):
+        choices = help_choices(name, context)
+        close = did_you_mean(value.lower(), [c.lower() for c in choices], heads=False)
+        hint = f" (did you mean '{close}'?)" if close else ""
+        if choices and not hint:
+            hint = f"; PETSc lists {' '.join(choices)}"
+    return ConfigError(
+        f"config key 'solver.petsc.{name}' = {_show(value)}: PETSc refused it: {why}{hint}"
+    )
+
+
+def help_text(options: dict[str, Any] | None = None) -> str:
+    """PETSc's ``-help`` listing of the options of a scratch SNES (its line search, KSP and
+    PC, with a factorisation of a 2 x 2 matrix) configured by ``options``, and a factor
+    solve with each direct solver of this build, without the scratch prefixes. Captured from
+    file descriptor 1, where PETSc prints it."""
+    from petsc4py import PETSc
+
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    saved = os.dup(1)
+    prefixes = []
+    # PETSc prints to file descriptor 1, or through Python's sys.stdout where petsc4py
+    # sends it there (e.g. under pytest's capture): both are captured
+    python_side = io.StringIO()
+    with tempfile.TemporaryFile(mode="w+") as capture, contextlib.redirect_stdout(python_side):
+        os.dup2(capture.fileno(), 1)
+        try:
+            for solver in (None, "mumps", "cholmod", "umfpack", "superlu", "petsc"):
+                opts = dict(options or {})
+                if solver is not None:
+                    if solver != "petsc" and not PETSc.Sys.hasExternalPackage(
+                        "suitesparse" if solver in ("cholmod", "umfpack") else solver
+                    ):
+                        continue
+                    pc = "cholesky" if solver in ("cholmod", "petsc") else "lu"
+                    opts = {"ksp_type": "preonly", "pc_type": pc}
+                    opts["pc_factor_mat_solver_type"] = solver
+                try:
+                    # a failure prints no help, so try the PETSc defaults too
+                    prefixes.append(_probe(opts, setup=True, extra={"help": ""}))
+                except PETSc.Error:
+                    if solver is None:
+                        prefixes.append(_probe({}, setup=True, extra={"help": ""}))
+        finally:
+            libc.fflush(None)
+            os.dup2(saved, 1)
+            os.close(saved)
+        capture.seek(0)
+        text = capture.read() + python_side.getvalue()
+    for prefix in prefixes:
+        text = text.replace("-" + prefix, "-")
+    return text
+
+
+def help_names(options: dict[str, Any] | None = None) -> list[str]:
+    """The option names (without prefix) PETSc lists for solvers configured by
+    ``options`` (``help_text``)."""
+    text = help_text(options)
+    # after white space, not only at a line's start: PETSc 3.18 ends some help lines
+    # without a newline (-snes_divergence_tolerance)
+    return sorted(set(re.findall(r"(?:^|\s)-([a-z][A-Za-z0-9_]*)(?=[\s<:])", text, re.M)))
+
+
+def help_choices(name: str, options: dict[str, Any] | None = None) -> list[str]:
+    """The values PETSc lists for option ``name`` ("(one of) ..."), if it lists any."""
+    rest = {k: v for k, v in (options or {}).items() if k != name}
+    text = help_text(rest)
+    tail = name.split("_", 1)[1] if name.startswith(("npc_", "fieldsplit_")) else name
+    for line in text.splitlines():
+        match = re.match(rf"\s*-({re.escape(name)}|{re.escape(tail)}) <.*?\(.*one of\) (.*)", line)
+        if match:
+            words = match.group(2).split()
+            return [w for w in itertools.takewhile(lambda w: not w.startswith("("), words)]
+    return []
 
 
 def _edits(a: str, b: str) -> int:
@@ -232,103 +314,139 @@ def _edits(a: str, b: str) -> int:
     return row[-1]
 
 
-def check_petsc_options(prefix: str, options: dict[str, Any]) -> None:
-    """Validate PETSc option names (typos, prefixes, dashes) and the values of known ones.
+def did_you_mean(name: str, known: list[str], heads: bool = True) -> str | None:
+    """The known name closest to ``name`` (the first of equally close ones), with
+    ``heads`` also after a sub-solver's prefix (``npc_``, ``fieldsplit_u_``: the rest
+    compared), or None."""
+    best, score = None, None
+    starts = [""] + ([name[: i + 1] for i, c in enumerate(name) if c == "_"] if heads else [])
+    for head in starts:
+        tail = name[len(head) :]
+        if len(tail) < 2 or (head and len(tail) < 4):
+            continue
+        limit = 2 if len(tail) >= 6 else 1
+        for k in known:
+            d = _edits(tail, k)
+            if d <= limit and (score is None or (d, len(head)) < score):
+                best, score = head + k, (d, len(head))
+    if best is None:
+        close = difflib.get_close_matches(name, known, n=1, cutoff=0.85)
+        best = close[0] if close else None
+    return best
 
-    Raises:
-        ConfigError: naming ``solver.prefix`` or ``solver.petsc.<option>``.
+
+# -- which options PETSc read -------------------------------------------------------------
+@functools.cache
+def _petsc_lib():
+    """PETSc's C functions through ctypes: the symbols of petsc4py's extension module and
+    of the libraries it links, i.e. the PETSc library petsc4py loaded."""
+    from petsc4py import PETSc
+
+    return ctypes.CDLL(PETSc.__file__)
+
+
+def options_left() -> set[str]:
+    """The names (without '-') of the options in PETSc's database that nothing has read
+    (``PetscOptionsLeftGet``)."""
+    from petsc4py import PETSc
+
+    lib = _petsc_lib()
+    integer = ctypes.c_int64 if PETSc.IntType().itemsize == 8 else ctypes.c_int32
+    n = integer()
+    names = ctypes.POINTER(ctypes.c_char_p)()
+    values = ctypes.POINTER(ctypes.c_char_p)()
+    if lib.PetscOptionsLeftGet(None, ctypes.byref(n), ctypes.byref(names), ctypes.byref(values)):
+        raise RuntimeError("PetscOptionsLeftGet failed")
+    try:
+        return {names[i].decode().lstrip("-") for i in range(n.value)}
+    finally:
+        lib.PetscOptionsLeftRestore(
+            None, ctypes.byref(n), ctypes.byref(names), ctypes.byref(values)
+        )
+
+
+class OptionsAudit:
+    """Which of the user's PETSc options (``solver.petsc``, ``--petsc``) PETSc read.
+
+    The state puts the options into PETSc's database while it sets its solvers up (and
+    again around the first factorisation, whose solvers read the factor's options), and
+    removes them after: ``collect`` (before each removal) records which of them PETSc has
+    read; ``finish`` (after the first solve, collective) reports those never read, the same
+    on every rank.
     """
-    if not isinstance(prefix, str) or not (prefix == "" or _IDENT_RE.match(prefix)):
-        _fail("solver.prefix", prefix, "must be a PETSc options prefix: letters, digits, '_'")
-    table = _known_options() if options else PETSC_OPTIONS
-    known = list(table)
-    for name, value in options.items():
-        key = f"solver.petsc.{name}"
-        if not isinstance(name, str) or not _IDENT_RE.match(name):
-            hint = " without the leading '-'" if str(name).startswith("-") else ""
-            _fail(
-                key, value, f"the option name must be letters, digits and '_'{hint}, e.g. snes_rtol"
-            )
-        if prefix and name.startswith(prefix) and name[len(prefix) :] in PETSC_OPTIONS:
-            _fail(
-                key,
-                value,
-                f"must be written without the prefix '{prefix}' (solver.prefix adds it): "
-                f"{name[len(prefix) :]}",
-            )
-        # a nonlinear preconditioner's options are the SNES options under ``npc_``
-        sub = "npc_" if name.startswith("npc_snes_") else ""
-        name = name[len(sub) :]
-        known_name = name in table or any(p.match(name) for p, _ in _PETSC_FAMILIES)
-        if not known_name:
-            # a near miss of a known option is a typo (PETSc would silently ignore it)
-            near = [k for k in known if len(name) >= 6 and _edits(name, k) <= 2]
-            best = min(near, key=lambda k: _edits(name, k)) if near else None
-            hint = f" (did you mean '{sub}{best}'?)" if best else ""
-            hint = hint or _suggest(name, known, cutoff=0.88)
-            if hint:
-                raise ConfigError(f"unknown PETSc option '{key}' = {_show(value)}{hint}")
-        _check_petsc_value(key, name, value, table)
+
+    def __init__(self, prefix: str, options: dict[str, Any], defaults: dict[str, Any]) -> None:
+        self.prefix = prefix
+        self.options = dict(options)
+        self.context = {k: v for k, v in defaults.items() if k not in options}
+        self.read: set[str] = set()
+        self.done = False
+
+    def collect(self) -> None:
+        from petsc4py import PETSc
+
+        if self.done or not self.options:
+            return
+        present = set(PETSc.Options().getAll())
+        names = {self.prefix + k for k in self.options} & present
+        self.read |= names - options_left()
+
+    def finish(self, comm) -> None:
+        """Raise ``ConfigError`` for the options PETSc never read (collective)."""
+        if self.done:
+            return
+        self.done = True
+        if not self.options:
+            return
+        read = set().union(*comm.allgather(self.read))
+        unused = [k for k in self.options if self.prefix + k not in read]
+        if unused:
+            raise unused_error(unused, self.options, {**self.context, **self.options})
+
+    def explain(self, err, setup: bool = True) -> ConfigError | None:
+        """A ``ConfigError`` naming the user's option behind PETSc error ``err``, if one
+        option's value is to blame (PETSc refuses it over the state's defaults)."""
+        found = blame(self.options, self.context, setup=setup)
+        if found is None:
+            return None
+        return refused(*found, context={**self.context, **self.options})
 
 
-# Options of the state solver (``dea_fenicsx.state``) read from the PETSc options database
-# under the prefix (they can be set in the ``solver.petsc`` table like the PETSc ones; they
-# live here so that the config checks them without importing the state):
-# - ``predictor`` (bool): before a warm-started solve, one chord step with the last factorised
-#   tangent, ``w <- w - K^-1 R(w)`` (the linear predictor ``dw = -K^-1 dR/dd . delta_d`` plus
-#   the nonlinear design terms, at the cost of one residual and one back-substitution);
-# - ``adjoint_reuse_rtol`` (float): if the last factorised tangent was assembled at the
-#   current design and voltage, at a state within this relative (max-norm) distance of the
-#   solution (the Newton step of the warm solve), the adjoint is solved by GMRES on the
-#   tangent assembled at the solution, preconditioned by that factorisation (a matrix
-#   assembly and ~6 back-substitutions at 40 x 40); otherwise, or if GMRES does not
-#   converge, the tangent at the solution is factorised; 0 always refactorises. On fine
-#   meshes the chord steps after the Newton step move the state further than 1e-2 and the
-#   adjoint refactorises: GMRES would need ~16 back-substitutions at 160 x 160, the same time.
-# - ``condense`` (bool): for degree 1 (lambda3 in DG0, whose tangent block is diagonal) the
-#   linear solves eliminate lambda3 exactly (``CondensedPC``): the ``ksp_*``/``pc_*`` options
-#   then configure the solver of the displacement Schur complement, half the size.
-# - ``lag_rtol`` (float): a Newton step whose iterate is within this relative distance of the
-#   last factorised tangent (same design and voltage) reuses it, i.e. is a chord step (no
-#   assembly, no factorisation; contraction ~1e-3 per step after a first Newton step at a
-#   new design). A warm-started solve is then one factorisation plus two or three chord
-#   steps; 0 always uses the current tangent.
-# - ``warm_atol`` (float, N): absolute residual tolerance of warm-started solves (each design
-#   of the optimisation loop, the steps of a sweep) in place of ``snes_atol``: at 1e-7 N the
-#   objective is converged to ~1e-8 relative, and the Newton step from ~1e-7 to ~1e-12 N
-#   that ``snes_atol`` would add changes nothing the optimiser can see. Cold solves (the
-#   prestretch, the voltage continuation of a first solve) keep ``snes_atol``; a config or
-#   command line that sets ``snes_atol`` gets it for warm solves too.
-# - ``warm_full_steps`` (bool): warm-started solves take full Newton and chord steps (line
-#   search "basic"): they start within the quadratic basin, and the energy line search
-#   costs a second residual per step (docs/decisions.md). A failed warm solve
-#   falls back to the voltage continuation with the configured line search; a config that
-#   sets any ``snes_linesearch_*`` option keeps its line search for warm solves too.
-# - ``warm_anderson`` (memory, an integer >= 0): warm-started solves take one Newton step
-#   (tangent assembled and factorised at the predicted state) and then chord steps with that
-#   factorisation, accelerated by Anderson mixing of the last ``warm_anderson`` steps
-#   (``_anderson_solve``), up to ``snes_max_it`` steps, to ``warm_atol``. The slow error of
-#   a new design is local (where the electrode edge moves, near the targets), where Newton
-#   contracts only 3-30 x per step on fine meshes and a plain chord step 2 x; Anderson
-#   mixing takes 7-9 chord steps (a residual and a back-substitution each, 1/10 of a
-#   factorisation at 160 x 160) where Newton needed three factorisations. 0: the warm
-#   solve is a Newton solve with ``lag_rtol`` chord steps (``warm_snes``).
-# - ``warm_krylov`` (bool): the step after each Newton step of ``warm_anderson`` is a Newton
-#   step too if the factorisation was assembled within ``adjoint_reuse_rtol`` of its iterate
-#   (the rule of the adjoint's GMRES): the tangent assembled there, solved by GMRES
-#   preconditioned by the factorisation (``_newton_krylov_step``: an assembly and ~2
-#   back-substitutions at 40 x 40, no factorisation); the chord steps follow. The first
-#   chord step after a Newton step contracts the residual 1.2-20 x, this step 20-60 x: fewer
-#   steps per warm solve for a little more time per iteration (docs/decisions.md). On fine
-#   meshes the Newton step moves the state further (GMRES
-#   would take 4-7 iterations at 160 x 160) and the chord steps follow it directly.
-STATE_OPTIONS = {
-    "predictor": True,
-    "warm_anderson": 5,
-    "warm_krylov": True,
-    "adjoint_reuse_rtol": 1e-2,
-    "condense": True,
-    "lag_rtol": 1e-2,
-    "warm_atol": 1e-7,
-    "warm_full_steps": True,
-}
+def unused_error(unused: list[str], options: dict[str, Any], effective: dict) -> ConfigError:
+    """The message of options PETSc never read, each with a did-you-mean among the names
+    PETSc lists for the solvers configured (or a ``[solver]`` key)."""
+    known = help_names(_probe_safe(effective))
+    listed = set(help_names()) | set(known)  # every direct solver's options too
+    parts = []
+    for name in unused:
+        head = f"config key 'solver.petsc.{name}' = {_show(options[name])} (or --petsc {name}): "
+        best = did_you_mean(name, [k for k in known if k != name])
+        if name in listed:
+            parts.append(head + "an option of PETSc, but not of the solvers configured")
+        elif best is not None:
+            parts.append(head + f"did you mean '{best}'?")
+        else:
+            close = difflib.get_close_matches(name, STRATEGIES, n=1, cutoff=0.75)
+            hint = f": did you mean the [solver] key '{close[0]}'?" if close else ""
+            parts.append(head + "not an option of the solvers configured" + hint)
+    during = [n for n in unused if n.endswith(("_view", "_converged_reason"))]
+    note = (
+        " (options PETSc reads during a solve, such as *_view and *_converged_reason, "
+        "are not supported)"
+        if during
+        else ""
+    )
+    return ConfigError("PETSc did not use " + "; ".join(parts) + note)
+
+
+__all__ = [
+    "REFUSED",
+    "STRATEGIES",
+    "OptionsAudit",
+    "blame",
+    "check_petsc_options",
+    "did_you_mean",
+    "help_names",
+    "options_left",
+    "split_strategies",
+]

@@ -67,6 +67,10 @@ class Config:
     petsc_prefix: str = "dea_"
     petsc_options: dict[str, Any] = field(default_factory=dict)
     backend: str = "auto"  # solver.backend (dea_fenicsx.linalg.backend)
+    # the state solver's strategies, the [solver] keys of ``STRATEGY_KEYS``
+    strategies: dict[str, Any] = field(
+        default_factory=lambda: {k: SCHEMA["solver"][k][1] for k in STRATEGY_KEYS}
+    )
     # [breakdown] in SI: field (V/m), exponent, safety (``dea_fenicsx.state.margins``)
     breakdown: dict[str, float] = field(
         default_factory=lambda: breakdown_si({k: v[1] for k, v in SCHEMA["breakdown"].items()})
@@ -272,9 +276,68 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             "where the C helpers build (auto)",
         ),
         "prefix": (str, "dea_", None, "PETSc options prefix"),
-        "petsc": (dict, {}, None, "PETSc options (without prefix)"),
+        "petsc": (dict, {}, None, "PETSc options (without prefix), checked by PETSc"),
+        # the state solver's own strategies (``dea_fenicsx.state.solvers``), not PETSc's
+        "predictor": (
+            bool,
+            True,
+            None,
+            "before a warm-started solve, one chord step w <- w - K^-1 R(w) with the last "
+            "factorised tangent (the linear predictor of the design change)",
+        ),
+        "warm_anderson": (
+            int,
+            5,
+            _range(0, 100),
+            "warm solves: one Newton step, then chord steps accelerated by Anderson mixing "
+            "of the last this many steps; 0: a Newton solve with lag_rtol chord steps",
+        ),
+        "warm_krylov": (
+            bool,
+            True,
+            None,
+            "warm_anderson: the step after each Newton step is a Newton step too, by GMRES "
+            "preconditioned by the factorisation, if that is within adjoint_reuse_rtol",
+        ),
+        "adjoint_reuse_rtol": (
+            float,
+            1e-2,
+            _range(0.0, 1.0),
+            "the adjoint is solved by GMRES preconditioned by the last factorisation if it "
+            "was assembled within this relative distance of the solution; 0: refactorise",
+        ),
+        "condense": (
+            bool,
+            True,
+            None,
+            "degree 1: the linear solves eliminate lambda3 exactly (the ksp_*/pc_* options "
+            "then configure the solver of the displacement Schur complement)",
+        ),
+        "lag_rtol": (
+            float,
+            1e-2,
+            _range(0.0, 1.0),
+            "a Newton step within this relative distance of the last factorised tangent "
+            "(same design and voltage) reuses it (a chord step); 0: always the current one",
+        ),
+        "warm_atol": (
+            float,
+            1e-7,
+            _range(0.0, 1.0, lo_open=True),
+            "absolute residual tolerance (N) of warm-started solves in place of snes_atol "
+            "(a config that sets snes_atol gets it for warm solves too)",
+        ),
+        "warm_full_steps": (
+            bool,
+            True,
+            None,
+            "warm solves take full steps (line search basic) unless a snes_linesearch_* "
+            "option is set; a failed warm solve falls back to the voltage continuation",
+        ),
     },
 }
+#: The [solver] keys that are the state solver's strategies (``Config.strategies``).
+STRATEGY_KEYS = tuple(k for k in SCHEMA["solver"] if k not in ("backend", "prefix", "petsc"))
 
 
 #: Keys of [material] that only make sense with one model (a silent no-op otherwise).

@@ -11,16 +11,18 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from dea_fenicsx.config.petsc import check_petsc_options
+from dea_fenicsx.config.petsc import check_petsc_options, split_strategies
 from dea_fenicsx.config.schema import (
     _NAME_RE,
     BUILTIN_CASES,
     MODEL_KEYS,
     SCHEMA,
+    STRATEGY_KEYS,
     Config,
     ConfigError,
     IntuitiveDesign,
     Target,
+    _check_value,
     _fail,
     _number,
     _section,
@@ -246,7 +248,25 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
     backends = SCHEMA["solver"]["backend"][2]
     if cfg.backend not in backends:  # from_dict checked it; replace() may not have
         fail("solver.backend", cfg.backend, f"must be one of {list(backends)}")
-    check_petsc_options(cfg.petsc_prefix, cfg.petsc_options)
+    return _check_solver(cfg, fail)
+
+
+def _check_solver(cfg: Config, fail) -> Config:
+    """The [solver] strategies (typed keys; their old names in ``solver.petsc`` moved to
+    them, with a warning) and the PETSc options (``config.petsc``)."""
+    petsc, moved = split_strategies(cfg.petsc_options)
+    strategies = {**cfg.strategies, **moved}
+    for key, value in strategies.items():
+        if key not in STRATEGY_KEYS:
+            _unknown(f"solver.{key}", value, "in [solver]", SCHEMA["solver"])
+        typ, _, rule, help = SCHEMA["solver"][key]
+        try:
+            _check_value(f"solver.{key}", value, typ, rule, help)
+        except ConfigError as err:
+            fail(f"solver.{key}", value, str(err).split(": ", 1)[1])
+    check_petsc_options(cfg.petsc_prefix, petsc)
+    if moved or strategies != cfg.strategies:
+        cfg = dataclasses.replace(cfg, petsc_options=petsc, strategies=strategies)
     return cfg
 
 
@@ -347,6 +367,7 @@ def from_dict(raw: dict[str, Any]) -> Config:
         petsc_prefix=sol["prefix"],
         petsc_options=dict(sol["petsc"]),
         backend=sol["backend"],
+        strategies={k: sol[k] for k in STRATEGY_KEYS},
         breakdown=breakdown_si(brk),
     )
     given: dict[str, Any] = {}

@@ -267,6 +267,8 @@ class CondensedPC:
             or (key.endswith("pc_python_type") and value == schur.PYTHON_TYPE)
             for key, value in self.setup_options.items()
         )
+        # told which options PETSc read before they are removed (``config.OptionsAudit``)
+        self.audit = None
         self.Kuu = self.Kul = self.Klu = self.S = self.P = self.B = None
         self.dinv = None
 
@@ -393,6 +395,8 @@ class CondensedPC:
             if not self.refuses_indefinite:
                 raise
         finally:
+            if self.audit is not None:
+                self.audit.collect()
             for key in added:
                 opts.delValue(key)
         self.ksp.reset()  # the next factorisation starts afresh

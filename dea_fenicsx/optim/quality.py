@@ -83,11 +83,20 @@ def area_error_percent(history: list[dict], f: float, mode: str) -> float:
     return float(max(error.max(), 0.0) / f * 100)
 
 
-def evaluate(cfg: Config, mode: str, comm: MPI.Comm = MPI.COMM_WORLD, **changes) -> dict:
+def evaluate(
+    cfg: Config,
+    mode: str,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    petsc: dict | None = None,
+    **changes,
+) -> dict:
     """Optimise ``cfg`` in ``mode`` and compare with its intuitive designs, sharp.
 
-    ``changes`` are ``config.replace`` arguments (e.g. a coarser mesh for a test).
+    ``changes`` are ``config.replace`` arguments (e.g. a coarser mesh for a test);
+    ``petsc``: PETSc options over the case's ``solver.petsc`` (``bench --petsc``).
     """
+    if petsc:
+        changes["petsc_options"] = {**cfg.petsc_options, **petsc}
     cfg = config.replace(
         cfg, **{"optimization": {**cfg.optimization, "area_constraint": mode}, **changes}
     )

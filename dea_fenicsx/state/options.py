@@ -8,7 +8,6 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from dea_fenicsx.config import Config
-from dea_fenicsx.config.petsc import STATE_OPTIONS
 from dea_fenicsx.linalg import schur
 from dea_fenicsx.linalg.backend import resolve as resolve_backend
 
@@ -74,8 +73,6 @@ FIELDSPLIT_SOLVER = {
     "fieldsplit_u_pc_type": "cholesky",
     "fieldsplit_u_pc_factor_mat_solver_type": "mumps",
 }
-# the spellings of a true boolean option that PETSc accepts (case-insensitive)
-PETSC_TRUE = ("1", "true", "yes", "on")
 
 
 def default_petsc_options(comm: MPI.Comm, cfg: Config, backend: str | None = None) -> dict:
@@ -92,9 +89,7 @@ def default_petsc_options(comm: MPI.Comm, cfg: Config, backend: str | None = Non
         key in cfg.petsc_options or opts.hasName(cfg.petsc_prefix + key)
         for key in ("pc_type", "pc_factor_mat_solver_type")
     )
-    # the ``condense`` switch as the state will read it: the command line over the config
-    in_config = str(cfg.petsc_options.get("condense", STATE_OPTIONS["condense"]))
-    condense = opts.getBool(cfg.petsc_prefix + "condense", in_config.lower() in PETSC_TRUE)
+    condense = cfg.strategies["condense"]
     if cfg.degree == 1 and condense and not chosen and backend == "petsc":
         defaults.update(FIELDSPLIT_SOLVER)
     elif cfg.degree == 1 and condense and not chosen:

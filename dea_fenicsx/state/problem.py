@@ -5,7 +5,8 @@ Unknowns: in-plane displacement ``u`` (vector Lagrange, degree k) and thickness 
 cell). Residual and tangent are ``ufl.derivative`` of one Gibbs free energy
 (``dea_fenicsx.forms``). Load path: the equibiaxial prestretch by continuation (stored as
 the reference of the voltage-induced displacement), then the voltage by continuation with
-step halving. Every solver setting is a PETSc option under the configured prefix.
+step halving. The solvers are PETSc's, set by PETSc options under the configured prefix;
+the state's own strategies (predictor, chord steps, ...) are typed ``[solver]`` keys.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from dolfinx import fem
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from dea_fenicsx.config.petsc import STATE_OPTIONS
+from dea_fenicsx.config import OptionsAudit
 from dea_fenicsx.linalg.condensation import CondensedPC
 from dea_fenicsx.linalg.tangent import FactorisedPC
 from dea_fenicsx.state.errors import SNES_REASONS
@@ -52,6 +52,8 @@ class StateSolvers:
         )
         user_atol = opts.hasName(prefix + "snes_atol") or "snes_atol" in self.cfg.petsc_options
         defaults = default_petsc_options(self.comm, self.cfg, self.backend)
+        # which of the config's options PETSc reads (``_snes_solve`` reports the others)
+        self._audit = OptionsAudit(prefix, self.cfg.petsc_options, defaults)
         try:
             for key, value in {**defaults, **self.cfg.petsc_options}.items():
                 name = prefix + key
@@ -60,7 +62,13 @@ class StateSolvers:
                 saved[name] = opts.getString(name) if opts.hasName(name) else None
                 opts[name] = value
             return self._create_solvers(prefix, user_search, user_atol)
+        except PETSc.Error as err:
+            refused = self._audit.explain(err, setup=False)  # a value PETSc refuses
+            if refused is not None:
+                raise refused from None
+            raise
         finally:
+            self._audit.collect()
             # restored even if PETSc refuses an option, so that no later state inherits it
             for name, old in saved.items():
                 if old is None:
@@ -79,7 +87,8 @@ class StateSolvers:
         snes.setJacobian(self._assemble_jacobian, self.A)
         snes.setFromOptions()
         snes.getKSP().setFromOptions()
-        self._switches = {key: self._read_option(key) for key in STATE_OPTIONS}
+        # the state's own strategies, the [solver] keys (``config.STRATEGY_KEYS``)
+        self._switches = dict(self.cfg.strategies)
         self.condensed = None
         self._split_options: dict[str, str] | None = None
         if self.cfg.degree == 1 and self._option("condense") and self.backend == "fast":
@@ -145,6 +154,7 @@ class StateSolvers:
             ksp.setOperators(self.A)
             ksp.setUp()
         finally:
+            self._audit.collect()
             for key in added:
                 opts.delValue(key)
 
@@ -182,6 +192,7 @@ class StateSolvers:
             nodes=(node[u_local], fixed[u_local]),
             numbering=numbering,
         )
+        ctx.audit = self._audit  # its inner solver reads the factor's options
         ksp.setType(PETSc.KSP.Type.PREONLY)
         pc = ksp.getPC()
         pc.setType(PETSc.PC.Type.PYTHON)
@@ -189,18 +200,9 @@ class StateSolvers:
         return ctx
 
     def _option(self, key: str):
-        """A ``STATE_OPTIONS`` switch as read when the solver was created."""
+        """A strategy of the state (a ``[solver]`` key) as it was when the solver was
+        created."""
         return self._switches[key]
-
-    def _read_option(self, key: str):
-        """A ``STATE_OPTIONS`` value, overridden by the PETSc options database (prefix)."""
-        default = STATE_OPTIONS[key]
-        opts = PETSc.Options(self.cfg.petsc_prefix)
-        if isinstance(default, bool):
-            return opts.getBool(key, default)
-        if isinstance(default, int):
-            return opts.getInt(key, default)
-        return opts.getReal(key, default)
 
     def tangent_distance(self) -> float:
         """Relative max-norm distance of the state to where the tangent in ``A`` was assembled.
@@ -254,7 +256,10 @@ class StateSolvers:
         snes = self.snes if snes is None else snes
         self.w.vector.copy(self.x)
         dolfinx.fem.petsc.set_bc(self.x, self.bcs)
-        snes.solve(None, self.x)
+        if self._audit.done:
+            snes.solve(None, self.x)
+        else:
+            self._first_solve(snes)
         reason = snes.getConvergedReason()
         its = snes.getIterationNumber()
         ok = reason > 0 and bool(np.isfinite(self.x.norm()))
@@ -263,6 +268,19 @@ class StateSolvers:
             self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         self.total_snes_iterations += its
         return ok, its, SNES_REASONS.get(reason, str(reason))
+
+    def _first_solve(self, snes: PETSc.SNES) -> None:
+        """The first SNES solve, which factorises the first tangent: then every solver has
+        read its options, and those PETSc never read are reported (``ConfigError``, with
+        a did-you-mean), as is an option whose value PETSc refuses at the factorisation."""
+        try:
+            snes.solve(None, self.x)
+        except PETSc.Error as err:
+            refused = self._audit.explain(err)
+            if refused is not None:
+                raise refused from None
+            raise
+        self._audit.finish(self.comm)
 
     def _anderson_solve(self, memory: int) -> tuple[bool, int, str]:
         """Warm solve from the current ``w``: a Newton step, then accelerated chord steps.
