@@ -37,7 +37,7 @@ def _objective_and_gradients(cfg: config.Config) -> tuple[list[float], list[np.n
 
 
 # the fast backend's assembly with PETSc's elimination of lambda3 instead of CondensedPC
-FAST_FIELDSPLIT = {"condense": False, **FIELDSPLIT_SOLVER}
+FAST_FIELDSPLIT = FIELDSPLIT_SOLVER  # with solver.condense = false
 
 
 @pytest.mark.mpi
@@ -51,9 +51,16 @@ def test_case1_is_the_same_on_both_backends(reuse, backend, options):
     the fast backend to 1e-8 relative, serial and on several ranks."""
     if clib.disabled():
         pytest.skip("the fast backend is disabled (DEA_FENICSX_NO_C)")
-    cfg = config.replace(config.load(SMALL_CASE1), petsc_options={"adjoint_reuse_rtol": reuse})
+    cfg = config.load(SMALL_CASE1)
+    cfg = config.replace(cfg, strategies={**cfg.strategies, "adjoint_reuse_rtol": reuse})
     fast = _objective_and_gradients(config.replace(cfg, backend="fast"))
-    other = config.replace(cfg, backend=backend, petsc_options={**cfg.petsc_options, **options})
+    strategies = {**cfg.strategies, "condense": not options}
+    other = config.replace(
+        cfg,
+        backend=backend,
+        petsc_options={**cfg.petsc_options, **options},
+        strategies=strategies,
+    )
     plain = _objective_and_gradients(other)
     for j_fast, j_plain in zip(fast[0], plain[0], strict=True):
         assert j_fast < 0 and abs(j_plain - j_fast) <= 1e-8 * abs(j_fast)

@@ -54,7 +54,7 @@ sys.exit(main(sys.argv[1:]))
 SMALL_CASE1 = Path(__file__).parent / "data" / "small_case1.toml"
 # the warm solves converged to 1e-10 N (default 1e-7): a resumed run's first, cold solve then
 # lands on the uninterrupted run's state to round-off, not to the solver tolerance
-OPT_ARGS = ["optimize", str(SMALL_CASE1), "--quiet", "--petsc", "warm_atol=1e-10"]
+OPT_ARGS = ["optimize", str(SMALL_CASE1), "--quiet", "--solver", "warm_atol=1e-10"]
 # relative difference of the final objective and the history after kill + resume (issue 20
 # asks 1e-8; measured at the default warm_atol up to 8e-7)
 TIGHT_RESUME = 1e-8

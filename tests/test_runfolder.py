@@ -250,7 +250,7 @@ def test_every_output_file_follows_the_umask(tmp_path):
 
 # warm solves to 1e-10 N instead of 1e-7 N: a resumed run starts its first solve cold, and
 # this keeps the difference to the uninterrupted run's warm start at round-off
-TIGHT = ["--petsc", "warm_atol=1e-10"]
+TIGHT = ["--solver", "warm_atol=1e-10"]
 # 40: the run stops by itself after ~28 iterations, well after the signals at 6 and 12
 # (with 20 a run could end before the poller saw its 12th iteration on a loaded machine)
 OPTIMIZE = ["optimize", SMALL_CASE1, "--quiet", "--no-verify", "--max-iter", "40", *TIGHT]

@@ -260,8 +260,8 @@ def test_accelerated_chord_solve_matches_newton(anderson):
     results = {}
     for memory in (anderson, 0):
         cfg = config.load("case1")
-        petsc = {**cfg.petsc_options, "warm_anderson": memory}
-        cfg = config.replace(cfg, mesh_n=16, petsc_options=petsc)
+        strategies = {**cfg.strategies, "warm_anderson": memory}
+        cfg = config.replace(cfg, mesh_n=16, strategies=strategies)
         problem = Problem.build(cfg)
         st = problem.state
         phi = problem.intuitive()
@@ -281,13 +281,13 @@ def test_accelerated_chord_solve_matches_newton(anderson):
     assert info_acc.snes_iterations >= 2  # the Newton step plus chord steps
 
 
-def _moved_edge_solve(petsc: dict):
+def _moved_edge_solve(strategies: dict):
     """Case I at 16 x 16 solved for the intuitive design, then warm for its edge moved by
-    0.3 mm, unevenly: the state and the warm solve's info."""
+    0.3 mm, unevenly: the state and the warm solve's info (``strategies``: [solver] keys)."""
     from dea_fenicsx.optim.analysis import Problem
 
     cfg = config.load("case1")
-    cfg = config.replace(cfg, mesh_n=16, petsc_options={**cfg.petsc_options, **petsc})
+    cfg = config.replace(cfg, mesh_n=16, strategies={**cfg.strategies, **strategies})
     problem = Problem.build(cfg)
     phi = problem.intuitive()
     problem.solve(phi)

@@ -118,6 +118,7 @@ def bench_mesh(
     workdir: Path,
     petsc: dict | None = None,
     diagonal: str | None = None,
+    solver: dict | None = None,
 ) -> dict:
     """Benchmark one mesh size; the returned dict is identical on every rank."""
     from dea_fenicsx import config, levelset
@@ -134,6 +135,8 @@ def bench_mesh(
         changes["diagonal"] = diagonal
     if petsc:
         changes["petsc_options"] = {**cfg.petsc_options, **petsc}
+    if solver:
+        changes["strategies"] = {**cfg.strategies, **solver}
     cfg = config.replace(cfg, **changes)
 
     t0 = time.perf_counter()
@@ -321,11 +324,13 @@ def run(
     comm: MPI.Comm = MPI.COMM_WORLD,
     petsc: dict | None = None,
     diagonal: str | None = None,
+    solver: dict | None = None,
 ) -> dict:
     """Benchmark the optimisation iteration at each mesh size; the JSON-ready record.
 
-    ``petsc`` adds PETSc options (without prefix) to the case's ``solver.petsc`` table;
-    ``diagonal`` replaces the case's ``mesh.diagonal``.
+    ``petsc`` adds PETSc options (without prefix) to the case's ``solver.petsc`` table,
+    ``solver`` strategies to its ``[solver]`` keys; ``diagonal`` replaces the case's
+    ``mesh.diagonal``.
     """
     import dolfinx
     from petsc4py import PETSc
@@ -337,11 +342,16 @@ def run(
     with tempfile.TemporaryDirectory(prefix="dea-bench-") as tmp:
         workdir = Path(comm.bcast(tmp if comm.rank == 0 else None, root=0))
         out = [
-            bench_mesh(case, n, iterations, warmup, grid, comm, workdir, petsc, diagonal)
+            bench_mesh(case, n, iterations, warmup, grid, comm, workdir, petsc, diagonal, solver)
             for n in meshes
         ]
         comm.barrier()
-    options = {**cfg.petsc_options, **(petsc or {})}
+    cfg = config.replace(
+        cfg,
+        petsc_options={**cfg.petsc_options, **(petsc or {})},
+        strategies={**cfg.strategies, **(solver or {})},
+    )
+    options = cfg.petsc_options  # the state's strategies moved out of them
     record = {
         "benchmark": "optimisation iteration",
         "case": cfg.name,
@@ -351,9 +361,10 @@ def run(
         "warmup": warmup,
         "mesh_diagonal": diagonal or cfg.diagonal,
         "petsc_options": {
-            **default_petsc_options(comm, config.replace(cfg, petsc_options=options)),
+            **default_petsc_options(comm, cfg),
             **options,
         },
+        "solver": cfg.strategies,
         "petsc_prefix": cfg.petsc_prefix,
         "meshes": out,
         "versions": {
@@ -369,31 +380,19 @@ def run(
     return record
 
 
-def parse_options(items: list[str] | None) -> dict:
-    """``KEY=VALUE`` strings (PETSc options without prefix or dash) as a dict."""
-    from dea_fenicsx.config import ConfigError
-
-    out = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        key = key.strip().lstrip("-")
-        if not key:
-            raise ConfigError(f"--petsc {item!r}: expected KEY=VALUE")
-        out[key] = value if sep else ""
-    return out
-
-
 def main(args) -> int:
     """The ``bench`` subcommand (arguments from ``cli``)."""
     from dea_fenicsx import config
-    from dea_fenicsx.app.cli import with_petsc
+    from dea_fenicsx.app.options import parse_options, with_petsc
 
     comm = MPI.COMM_WORLD
     petsc = parse_options(getattr(args, "petsc", None))
-    if petsc:  # checked at once, named as the command line's (``cli.with_petsc``)
-        with_petsc(config.load(args.case), args.petsc)
+    solver = getattr(args, "solver", None)
+    # checked at once, named as the command line's (``app.options.with_petsc``)
+    checked = with_petsc(config.load(args.case), args.petsc, solver)
+    solver = checked.strategies if solver else None
     if getattr(args, "quality", False):
-        return _quality(args, comm, petsc)
+        return _quality(args, comm, petsc, solver)
     record = run(
         list(args.mesh),
         iterations=args.iterations,
@@ -404,6 +403,7 @@ def main(args) -> int:
         comm=comm,
         petsc=petsc,
         diagonal=args.diagonal,
+        solver=solver,
     )
     if comm.rank == 0:
         text = json.dumps(record, indent=2)
@@ -413,11 +413,11 @@ def main(args) -> int:
     return 0
 
 
-def _quality(args, comm: MPI.Comm, petsc: dict | None = None) -> int:
+def _quality(args, comm: MPI.Comm, petsc: dict | None = None, solver: dict | None = None) -> int:
     """``bench --quality``: JSON records and the Markdown table of ``quality.run``."""
     from dea_fenicsx.optim import quality
 
-    changes = {"mesh_n": args.mesh[0], "petsc": petsc}
+    changes = {"mesh_n": args.mesh[0], "petsc": petsc, "solver": solver}
     if args.grid is not None:
         changes["grid_n"] = args.grid
     rows = quality.run(

@@ -16,6 +16,7 @@ from pathlib import Path
 from mpi4py import MPI
 
 from dea_fenicsx.app import memory, runlock
+from dea_fenicsx.app.options import petsc_arguments, solver_options, with_petsc
 
 EXAMPLES = {
     "solve": "dea-fenicsx solve case1 --voltage 6 --json\n"
@@ -75,7 +76,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--critical-step", type=float, default=0.5, metavar="KV", help="its step (kV, 0.5)"
     )
-    _solver_options(s)
+    solver_options(s)
     _comfort(s)
 
     o = sub.add_parser(
@@ -116,7 +117,7 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument(
         "--no-verify", action="store_true", help="skip the conforming-mesh check of the result"
     )
-    _solver_options(o)
+    solver_options(o)
     _comfort(o)
     _results_parsers(sub)
 
@@ -165,12 +166,7 @@ def _parser() -> argparse.ArgumentParser:
         help="triangle diagonals of the mesh (default: the case's mesh.diagonal; "
         "'right' is two triangles per square)",
     )
-    b.add_argument(
-        "--petsc",
-        nargs="+",
-        metavar="KEY=VALUE",
-        help="extra PETSc options without prefix, e.g. pc_factor_mat_solver_type=mumps",
-    )
+    petsc_arguments(b)
     b.add_argument(
         "--quality",
         action="store_true",
@@ -201,48 +197,6 @@ def _parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--json", metavar="FILE", help="also write the JSON to FILE")
     return p
-
-
-def _solver_options(parser: argparse.ArgumentParser) -> None:
-    """``--petsc KEY=VALUE ...`` and ``--force`` of a command that solves."""
-    parser.add_argument(
-        "--petsc",
-        nargs="+",
-        metavar="KEY=VALUE",
-        help="PETSc options without prefix over the config's [solver.petsc], checked by "
-        "PETSc like it, e.g. pc_type=cholesky pc_factor_mat_solver_type=mumps",
-    )
-    parser.add_argument(
-        "--force",
-        action="store_true",
-        help="run even if the estimated peak memory exceeds the memory available",
-    )
-
-
-def with_petsc(cfg, items: list[str] | None):
-    """``cfg`` with the ``--petsc`` options added to its ``solver.petsc`` table.
-
-    Raises:
-        ConfigError: a malformed item or a value PETSc refuses, naming the ``--petsc``
-            option (``config.check_petsc_options``; options PETSc does not use are
-            reported when the state has set its solvers up).
-    """
-    from dea_fenicsx import config
-    from dea_fenicsx.app.bench import parse_options
-
-    if not items:
-        return cfg
-    options = parse_options(items)
-    try:
-        # also moves the state's strategies given by their old names to their [solver] keys
-        return config.replace(cfg, petsc_options={**cfg.petsc_options, **options})
-    except config.ConfigError as err:
-        # the config's wording names the table; here the option came from the command line
-        text = str(err)
-        for name in options:
-            text = text.replace(f"config key 'solver.petsc.{name}'", f"'--petsc {name}'")
-            text = text.replace(f"solver.petsc.{name}", f"--petsc {name}")
-        raise config.ConfigError(text) from None
 
 
 def _comfort(parser: argparse.ArgumentParser) -> None:
@@ -287,7 +241,7 @@ def _results_parsers(sub) -> None:
         help="mask: remove electrode parts and gaps narrower than MM (mask configuration)",
     )
     r.add_argument("--config", metavar="CASE", help="case or TOML (default RUN_DIR/config.json)")
-    _solver_options(r)
+    solver_options(r)
     _comfort(r)
 
     w = sub.add_parser(
@@ -315,7 +269,7 @@ def _results_parsers(sub) -> None:
     v.add_argument("--steps", type=int, default=16, metavar="N", help="voltage steps (default 16)")
     v.add_argument("--out", type=Path, metavar="DIR", help="output folder (default RUN_DIR)")
     v.add_argument("--config", metavar="CASE", help="case or TOML (default RUN_DIR/config.json)")
-    _solver_options(v)
+    solver_options(v)
     _comfort(v)
     a = ws.add_parser(
         "area",
@@ -337,7 +291,7 @@ def _results_parsers(sub) -> None:
     a.add_argument(
         "--resume", action="store_true", help="continue each fraction's run from its checkpoint"
     )
-    _solver_options(a)
+    solver_options(a)
     _comfort(a)
 
 
@@ -375,7 +329,7 @@ def _config(args):
     if step is not None and not 0.02 <= step <= 100:
         raise config.ConfigError(f"--critical-step {step}: must lie in [0.02, 100] kV")
     cfg = config.replace(cfg, **changes) if changes else cfg
-    return with_petsc(cfg, getattr(args, "petsc", None))
+    return with_petsc(cfg, getattr(args, "petsc", None), getattr(args, "solver", None))
 
 
 def _design(args, cfg):

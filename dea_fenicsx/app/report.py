@@ -338,19 +338,21 @@ def report(
     comm: MPI.Comm = MPI.COMM_WORLD,
     petsc: list[str] | None = None,
     force: bool = False,
+    solver: list[str] | None = None,
 ) -> dict[str, list[str]]:
     """Regenerate the pictures, fields, animation and masks of an existing run folder.
 
-    ``petsc``: ``KEY=VALUE`` PETSc options over the configuration's (``cli.with_petsc``);
+    ``petsc``: ``KEY=VALUE`` PETSc options over the configuration's, ``solver`` its
+    strategies (``app.options.with_petsc``);
     ``force``: build the problem even if its memory estimate does not fit (``memory``).
     """
-    from dea_fenicsx.app.cli import with_petsc
+    from dea_fenicsx.app.options import with_petsc
     from dea_fenicsx.optim.analysis import Problem
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"{run_dir}: no such run folder")
-    cfg = with_petsc(read_config(run_dir, config), petsc)
+    cfg = with_petsc(read_config(run_dir, config), petsc, solver)
     if mesh_n is not None:
         cfg = dataclasses.replace(cfg, mesh_n=mesh_n)
     memory.check(cfg, "optimize", force, comm)  # the pictures of optimize: its calibration
@@ -388,5 +390,6 @@ def cmd_report(args) -> int:
             comm=comm,
             petsc=args.petsc,
             force=args.force,
+            solver=args.solver,
         )  # the files written are logged ("wrote to DIR/: ...", not with --quiet)
     return 0

@@ -223,19 +223,21 @@ def sweep_voltage(
     comm: MPI.Comm = MPI.COMM_WORLD,
     petsc: list[str] | None = None,
     force: bool = False,
+    solver: list[str] | None = None,
 ) -> dict:
     """Voltage sweep of a run folder's optimised design and its intuitive counterpart.
 
     Writes ``sweep_voltage.csv``, ``sweep_voltage.png`` and ``sweep_voltage.json`` to
     ``out`` (default ``run_dir``); rank 0 writes, the solves are collective. ``petsc``:
-    ``KEY=VALUE`` PETSc options over the configuration's (``cli.with_petsc``); ``force``:
-    build the problem even if its memory estimate does not fit (``memory``).
+    ``KEY=VALUE`` PETSc options over the configuration's, ``solver`` its strategies
+    (``app.options.with_petsc``); ``force``: build the problem even if its memory estimate does
+    not fit (``memory``).
 
     Returns:
         The JSON summary: ``rows`` (``ROW_KEYS``), per design the ``last_converged_kV``,
         ``stopped`` message and ``critical`` record (``stability.Critical``).
     """
-    from dea_fenicsx.app.cli import with_petsc
+    from dea_fenicsx.app.options import with_petsc
     from dea_fenicsx.app.report import on_grid, read_config, read_design
     from dea_fenicsx.optim.analysis import Problem
 
@@ -247,7 +249,7 @@ def sweep_voltage(
     if steps < 1:
         raise ConfigError(f"--steps {steps}: must be at least 1")
     out = Path(out) if out is not None else run_dir
-    cfg = with_petsc(read_config(run_dir, config), petsc)
+    cfg = with_petsc(read_config(run_dir, config), petsc, solver)
     memory.check(cfg, "solve", force, comm)
     grid, phi = read_design(run_dir, cfg)
     problem = Problem.build(cfg, comm)
@@ -341,6 +343,7 @@ def cmd_sweep_voltage(args) -> int:
             comm=comm,
             petsc=args.petsc,
             force=args.force,
+            solver=args.solver,
         )
     if comm.rank == 0 and not args.quiet:
         print(f"{'kV':>7} {'optimized mm':>13} {'intuitive mm':>13} {'alpha %':>9}")
@@ -530,13 +533,13 @@ def parse_fractions(text: str) -> list[float]:
 def cmd_sweep_area(args) -> int:
     """``sweep area``: one optimisation per area fraction (Fig. 5)."""
     from dea_fenicsx import config
-    from dea_fenicsx.app.cli import with_petsc
+    from dea_fenicsx.app.options import with_petsc
 
     fractions = parse_fractions(args.fractions)
     cfg = config.load(args.case)
     if args.mesh is not None:
         cfg = config.replace(cfg, mesh_n=args.mesh)
-    cfg = with_petsc(cfg, args.petsc)
+    cfg = with_petsc(cfg, args.petsc, args.solver)
     memory.check(cfg, "optimize", args.force)
     out = Path(args.out) if args.out is not None else Path("runs") / f"{cfg.name}_area"
     with runlock.hold(out):  # and optimize_case holds each fraction's run folder

@@ -54,15 +54,22 @@ _scratch = itertools.count()
 
 
 # -- form of the options and the old names of the strategies ----------------------------
-def split_strategies(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """``(PETSc options, [solver] strategy keys)``: a strategy given under its old name in
-    ``solver.petsc`` (or ``--petsc``) moves to its ``[solver]`` key, typed and checked like
-    it, with a deprecation warning."""
-    rest, moved = {}, {}
-    for name, value in options.items():
+def strategy_values(items: dict[str, Any], where: str = "solver.") -> dict[str, Any]:
+    """``[solver]`` strategy keys with their values typed (command-line strings in PETSc's
+    spellings: ``true``/``false``/``1``/``0``, numbers) and checked against the schema.
+
+    Raises:
+        ConfigError: naming ``<where><key>``: an unknown key or a bad value.
+    """
+    out = {}
+    for name, value in items.items():
         if name not in STRATEGIES:
-            rest[name] = value
-            continue
+            close = difflib.get_close_matches(str(name), STRATEGIES, n=1, cutoff=0.6)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ConfigError(
+                f"unknown config key '{where}{name}' = {_show(value)}{hint}; allowed: "
+                + ", ".join(STRATEGIES)
+            )
         typ, _, check, help = SCHEMA["solver"][name]
         text = value.strip().lower() if isinstance(value, str) else value
         if isinstance(text, str):  # a command-line value: PETSc's spellings
@@ -75,15 +82,26 @@ def split_strategies(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str,
                     value = float(text)
             except ValueError:
                 pass
-        moved[name] = _check_value(f"solver.petsc.{name}", value, typ, check, help)
+        out[name] = _check_value(f"{where}{name}", value, typ, check, help)
+    return out
+
+
+def split_strategies(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(PETSc options, [solver] strategy keys)``: a strategy given under its old name in
+    ``solver.petsc`` (or ``--petsc``) moves to its ``[solver]`` key, typed and checked like
+    it, with a deprecation warning."""
+    rest = {k: v for k, v in options.items() if k not in STRATEGIES}
+    old = {k: v for k, v in options.items() if k in STRATEGIES}
+    for name in old:
         logging.getLogger(__name__).warning(
-            "solver.petsc.%s (or --petsc %s) is deprecated: it is the [solver] key "
-            "solver.%s (the state's own strategy, not a PETSc option)",
+            "solver.petsc.%s (--petsc %s) is deprecated: it is the [solver] key %s "
+            "(--solver %s=...), the state's own strategy, not a PETSc option",
+            name,
             name,
             name,
             name,
         )
-    return rest, moved
+    return rest, strategy_values(old, where="solver.petsc.")
 
 
 def check_petsc_options(prefix: str, options: dict[str, Any]) -> None:
@@ -427,8 +445,11 @@ def unused_error(unused: list[str], options: dict[str, Any], effective: dict) ->
             parts.append(head + f"did you mean '{best}'?")
         else:
             close = difflib.get_close_matches(name, STRATEGIES, n=1, cutoff=0.75)
-            hint = f": did you mean the [solver] key '{close[0]}'?" if close else ""
-            parts.append(head + "not an option of the solvers configured" + hint)
+            hint = f"; did you mean the [solver] key '{close[0]}'?" if close else ""
+            parts.append(
+                head + "not read by the solvers configured (misspelt, or an option of "
+                "another solver type)" + hint
+            )
     during = [n for n in unused if n.endswith(("_view", "_converged_reason"))]
     note = (
         " (options PETSc reads during a solve, such as *_view and *_converged_reason, "
@@ -449,4 +470,5 @@ __all__ = [
     "help_names",
     "options_left",
     "split_strategies",
+    "strategy_values",
 ]

@@ -88,15 +88,19 @@ def evaluate(
     mode: str,
     comm: MPI.Comm = MPI.COMM_WORLD,
     petsc: dict | None = None,
+    solver: dict | None = None,
     **changes,
 ) -> dict:
     """Optimise ``cfg`` in ``mode`` and compare with its intuitive designs, sharp.
 
     ``changes`` are ``config.replace`` arguments (e.g. a coarser mesh for a test);
-    ``petsc``: PETSc options over the case's ``solver.petsc`` (``bench --petsc``).
+    ``petsc``: PETSc options over the case's ``solver.petsc``, ``solver`` strategies over
+    its ``[solver]`` keys (``bench --petsc``, ``--solver``).
     """
     if petsc:
         changes["petsc_options"] = {**cfg.petsc_options, **petsc}
+    if solver:
+        changes["strategies"] = {**cfg.strategies, **solver}
     cfg = config.replace(
         cfg, **{"optimization": {**cfg.optimization, "area_constraint": mode}, **changes}
     )
