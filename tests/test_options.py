@@ -103,6 +103,22 @@ def test_factor_options_read_at_the_factorisation_count_as_used():
     _solve({"pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps", "mat_mumps_icntl_14": 50})
 
 
+@pytest.mark.mpi
+@pytest.mark.parametrize("degree, petsc_options", [(2, {}), (1, {"pc_type": "lu"})])
+def test_factor_options_reach_the_factor_of_the_whole_tangent(degree, petsc_options):
+    """Without the condensation (degree 2, or a solver of the whole tangent) the factor's
+    options are read at the first factorisation too (they were silently dropped before
+    issue 17: the audit found it)."""
+    from petsc4py import PETSc
+
+    if not PETSc.Sys.hasExternalPackage("mumps"):
+        pytest.skip("MUMPS")
+    options = {**petsc_options, "pc_factor_mat_solver_type": "mumps", "mat_mumps_icntl_14": 50}
+    strategies = {**CFG.strategies, "condense": False}
+    state = _solve(options, degree=degree, strategies=strategies)
+    assert state.snes.getKSP().getPC().getFactorMatrix().getMumpsIcntl(14) == 50
+
+
 def test_petsc_lists_the_names_of_its_options(capfd):
     """The did-you-mean candidates come from PETSc's ``-help``, captured whether PETSc
     writes to file descriptor 1 or through Python's ``sys.stdout``."""

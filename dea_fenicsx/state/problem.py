@@ -250,8 +250,8 @@ class MembraneState(StateSolvers):
             return
         self.jacobian_assemblies += 1
         self.assemble_tangent(self.tangent)  # into ``A``: the SNES passes ``self.A`` back
-        if self._split_options is not None:
-            self._factorise_split()
+        if self._setup_options is not None:
+            self._factorise()
         x.copy(self._x_jac)
         self._jac_design = self.design.x.array.copy()
         self._jac_field = float(self.E.value)

@@ -90,12 +90,19 @@ class StateSolvers:
         # the state's own strategies, the [solver] keys (``config.STRATEGY_KEYS``)
         self._switches = dict(self.cfg.strategies)
         self.condensed = None
-        self._split_options: dict[str, str] | None = None
+        self._setup_options: dict[str, str] | None = None
         if self.cfg.degree == 1 and self._option("condense") and self.backend == "fast":
             self.condensed = self._condense(snes.getKSP())
         elif self.cfg.degree == 1:
             # PCFIELDSPLIT: the petsc backend's default, or a config's choice on either
-            self._split_fields(snes.getKSP(), prefix)
+            self._split_fields(snes.getKSP())
+        if self.condensed is None:
+            # The linear solver reads some options only when it is set up, at the first
+            # factorisation, after ``_create_snes`` restored the options database: the
+            # factor's (``mat_mumps_*``), a PCFIELDSPLIT's split solvers' (``fieldsplit_*``).
+            # They are kept for then (``_factorise``; ``CondensedPC`` does the same).
+            everything = PETSc.Options().getAll()
+            self._setup_options = {k: v for k, v in everything.items() if k.startswith(prefix)}
         # warm-started solves: a second SNES on the same KSP (hence the same factorisation)
         self.warm_snes = PETSc.SNES().create(self.comm)
         self.warm_snes.setOptionsPrefix(prefix)
@@ -128,27 +135,23 @@ class StateSolvers:
         )
         return is_l_local, to_is(~is_l_local), to_is(is_l_local)
 
-    def _split_fields(self, ksp: PETSc.KSP, prefix: str) -> None:
+    def _split_fields(self, ksp: PETSc.KSP) -> None:
         """Give a ``PCFIELDSPLIT`` (``FIELDSPLIT_SOLVER``: the petsc backend's default; the
         fast backend's with ``condense`` false and those options) its fields ``lambda3``
-        and ``u``. Its split solvers read their options (``fieldsplit_*``, the
-        factor's) at the first factorisation, after ``_create_snes`` restored the options
-        database: they are kept for then (``_factorise_split``)."""
+        and ``u``."""
         pc = ksp.getPC()
         if pc.getType() != PETSc.PC.Type.FIELDSPLIT:
             return  # the config chose another solver of the whole tangent
         _, is_u, is_l = self._lambda3_dofs()
         pc.setFieldSplitIS(("lambda3", is_l), ("u", is_u))
-        everything = PETSc.Options().getAll()
-        self._split_options = {k: v for k, v in everything.items() if k.startswith(prefix)}
 
-    def _factorise_split(self) -> None:
-        """Set up (factorise) the fieldsplit solver for the tangent just assembled, with its
-        options put back in the database while it reads them."""
+    def _factorise(self) -> None:
+        """Set up (factorise) the linear solver (not ``CondensedPC``) for the tangent just
+        assembled, with its options put back in the database while it reads them."""
         opts = PETSc.Options()
-        added = [key for key in self._split_options if not opts.hasName(key)]
+        added = [key for key in self._setup_options if not opts.hasName(key)]
         for key in added:
-            opts[key] = self._split_options[key]
+            opts[key] = self._setup_options[key]
         try:
             ksp = self.snes.getKSP()
             ksp.setOperators(self.A)
