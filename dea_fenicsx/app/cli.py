@@ -525,10 +525,13 @@ def main(argv: list[str] | None = None) -> int:
     except _petsc_error() as err:  # e.g. a preconditioner that cannot factor the tangent
         if args.debug:
             raise
+        from dea_fenicsx.config.petsc import petsc_reason
+
         if MPI.COMM_WORLD.rank == 0:
             print(
-                f"dea-fenicsx: error: PETSc failed with error code {err.ierr}; check the "
-                "[solver.petsc] options of the config (--debug shows PETSc's traceback)",
+                f"dea-fenicsx: error: PETSc failed with error code {err.ierr} "
+                f"({petsc_reason(err)}); check the [solver.petsc] options of the config "
+                "(--debug shows PETSc's traceback)",
                 file=sys.stderr,
             )
         return 2

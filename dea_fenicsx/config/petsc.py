@@ -177,7 +177,8 @@ def _probe(options: dict[str, Any], setup: bool = False, extra: dict | None = No
     prefix = f"deaprobe{next(_scratch)}_"
     opts = PETSc.Options()
     entries = {prefix + k: _text(v) for k, v in _probe_safe(options).items()}
-    entries.update(extra or {})
+    # (``help``: not if the process was started with it, whose entry stays)
+    entries.update({k: v for k, v in (extra or {}).items() if not opts.hasName(k)})
     for name, value in entries.items():
         opts[name] = value
     snes = PETSc.SNES().create(PETSc.COMM_SELF)
@@ -217,7 +218,7 @@ def blame(
             _probe({**context, **opts}, setup)
             return None
         except PETSc.Error as err:
-            return _reason(err)
+            return petsc_reason(err)
 
     if reason({}) is not None or reason(options) is None:
         return None
@@ -234,7 +235,7 @@ def blame(
     return None
 
 
-def _reason(err) -> str:
+def petsc_reason(err) -> str:
     """PETSc's own words of an error: the last line of its message, after the call stack
     and the error class."""
     lines = [re.sub(r"^\[\d+\] ", "", line).strip() for line in str(err).splitlines()[1:]]
@@ -313,9 +314,11 @@ def help_choices(name: str, options: dict[str, Any] | None = None) -> list[str]:
     """The values PETSc lists for option ``name`` ("(one of) ..."), if it lists any."""
     rest = {k: v for k, v in (options or {}).items() if k != name}
     text = help_text(rest)
-    tail = name.split("_", 1)[1] if name.startswith(("npc_", "fieldsplit_")) else name
+    # the name, or its tail after a sub-solver's prefix (npc_, fieldsplit_u_, ...)
+    tails = [name] + [name[i + 1 :] for i, c in enumerate(name) if c == "_"]
+    pattern = "|".join(re.escape(t) for t in tails)
     for line in text.splitlines():
-        match = re.match(rf"\s*-({re.escape(name)}|{re.escape(tail)}) <.*?\(.*one of\) (.*)", line)
+        match = re.match(rf"\s*-({pattern}) <.*?\(.*one of\) (.*)", line)
         if match:
             words = match.group(2).split()
             return [w for w in itertools.takewhile(lambda w: not w.startswith("("), words)]
@@ -469,6 +472,7 @@ __all__ = [
     "did_you_mean",
     "help_names",
     "options_left",
+    "petsc_reason",
     "split_strategies",
     "strategy_values",
 ]
