@@ -152,11 +152,26 @@ def test_strategies_are_typed_solver_keys_read_by_the_state():
     assert state._option("warm_krylov") is False and state._option("lag_rtol") == 0.0
 
 
-def test_old_names_in_the_petsc_table_move_to_the_solver_keys(caplog):
-    with caplog.at_level(logging.WARNING):
+class _Records(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.text = ""
+
+    def emit(self, record):
+        self.text += self.format(record) + "\n"
+
+
+def test_old_names_in_the_petsc_table_move_to_the_solver_keys():
+    # a handler of its own: the command line's logging set-up (other tests) may stop the
+    # package's records from reaching the root logger
+    logger, records = logging.getLogger("dea_fenicsx.config.petsc"), _Records()
+    logger.addHandler(records)
+    try:
         cfg = config.load("case1", overrides={"solver.petsc": {"warm_atol": "1e-10"}})
+    finally:
+        logger.removeHandler(records)
     assert cfg.strategies["warm_atol"] == 1e-10 and "warm_atol" not in cfg.petsc_options
-    assert "deprecated" in caplog.text and "--solver warm_atol" in caplog.text
+    assert "deprecated" in records.text and "--solver warm_atol" in records.text
     with pytest.raises(config.ConfigError, match="'solver.petsc.warm_full_steps' = 'often'"):
         config.load("case1", overrides={"solver.petsc": {"warm_full_steps": "often"}})
     # a run folder's config.json from before the [solver] keys
