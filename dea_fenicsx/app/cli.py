@@ -15,7 +15,7 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from dea_fenicsx.app import memory, runlock
+from dea_fenicsx.app import memory, runlock, sweep_electrodes
 from dea_fenicsx.app.options import petsc_arguments, solver_options, with_petsc
 
 EXAMPLES = {
@@ -251,7 +251,7 @@ def _results_parsers(sub) -> None:
         epilog="examples:\n  " + EXAMPLES["sweep"],
         formatter_class=fmt,
     )
-    ws = w.add_subparsers(dest="sweep_command", required=True, metavar="{voltage,area}")
+    ws = w.add_subparsers(dest="sweep_command", required=True)
     v = ws.add_parser(
         "voltage",
         help="directional displacement and improvement alpha from 0 to --to kV",
@@ -271,6 +271,7 @@ def _results_parsers(sub) -> None:
     v.add_argument("--config", metavar="CASE", help="case or TOML (default RUN_DIR/config.json)")
     solver_options(v)
     _comfort(v)
+    sweep_electrodes.add_parsers(ws, v, solver_options, _comfort)
     a = ws.add_parser(
         "area",
         help="one optimisation per area fraction (Fig. 5)",
@@ -356,6 +357,10 @@ def cmd_solve(args) -> int:
     memory.check(cfg, "solve", args.force, comm)
     from dea_fenicsx.optim.analysis import analyse  # after the check: it loads gmsh and DOLFINx
 
+    if cfg.electrodes:
+        from dea_fenicsx.app import electrodes
+
+        return electrodes.cmd_solve(args, cfg, comm)
     phi, name = _design(args, cfg)
     with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
         problem, record = analyse(cfg, phi, name, comm=comm)
@@ -402,12 +407,14 @@ def cmd_optimize(args) -> int:
 
     cfg = _config(args)
     memory.check(cfg, "optimize", args.force)
+    from dea_fenicsx.app.electrodes import optimize_electrodes_case
     from dea_fenicsx.app.run import optimize_case  # after the check: it loads gmsh and DOLFINx
 
     out = args.out if args.out is not None else Path("runs") / cfg.name
+    run = optimize_electrodes_case if cfg.electrodes else optimize_case
     with runlock.hold(out):
         logs.log_to(out)
-        optimize_case(
+        run(
             cfg,
             out,
             resume=args.resume,
@@ -449,7 +456,8 @@ def cmd_sweep(args) -> int:
     """``sweep voltage`` / ``sweep area``."""
     from dea_fenicsx.app import sweep
 
-    run = {"voltage": sweep.cmd_sweep_voltage, "area": sweep.cmd_sweep_area}[args.sweep_command]
+    run = {"voltage": sweep.cmd_sweep_voltage, "area": sweep.cmd_sweep_area}
+    run = sweep_electrodes.command(args, run)
     try:
         return run(args)
     except NotImplementedError as err:

@@ -33,12 +33,14 @@ from dea_fenicsx import levelset
 from dea_fenicsx.app import mask, memory, post, render, runlock
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config, ConfigError, IntuitiveDesign, Target
+from dea_fenicsx.config.schema import Electrode, LoadCase
 from dea_fenicsx.state import SolverDivergedError
 
 log = logging.getLogger(__name__)
 
 PARTS = ("pattern", "deformed", "fields", "history", "animation", "mask")
 CONFIG_FILE = "config.json"
+MASKS = ["mask.svg", "mask.dxf"]
 
 
 # --------------------------------------------------------------------------------------
@@ -49,6 +51,12 @@ CONFIG_FILE = "config.json"
 def config_to_dict(cfg: Config) -> dict:
     """The configuration as a JSON-able dictionary (SI units, ``Config`` field names)."""
     return dataclasses.asdict(cfg)
+
+
+def _intuitive(i: dict) -> IntuitiveDesign:
+    return IntuitiveDesign(
+        kind=i["kind"], point=tuple(i["point"]), normal=tuple(i["normal"]), radius=i["radius"]
+    )
 
 
 def config_from_dict(raw: dict) -> Config:
@@ -62,9 +70,14 @@ def config_from_dict(raw: dict) -> Config:
         d["targets"] = tuple(
             Target(point=tuple(t["point"]), direction=tuple(t["direction"])) for t in d["targets"]
         )
-        i = d["intuitive"]
-        d["intuitive"] = IntuitiveDesign(
-            kind=i["kind"], point=tuple(i["point"]), normal=tuple(i["normal"]), radius=i["radius"]
+        d["intuitive"] = _intuitive(d["intuitive"])
+        d["electrodes"] = tuple(
+            Electrode(e["name"], e["voltage"], e["area_fraction"], _intuitive(e["intuitive"]))
+            for e in d.get("electrodes", ())
+        )
+        d["load_cases"] = tuple(
+            LoadCase(c["name"], tuple(c["voltages"]), c["weight"], tuple(c["targets"]))
+            for c in d.get("load_cases", ())
         )
         return config_mod.check(Config(**d))
     except (KeyError, TypeError) as err:
@@ -356,6 +369,14 @@ def report(
     if mesh_n is not None:
         cfg = dataclasses.replace(cfg, mesh_n=mesh_n)
     memory.check(cfg, "optimize", force, comm)  # the pictures of optimize: its calibration
+    if cfg.electrodes:
+        # several electrodes: their pattern, deformed and mask files (``app.electrodes``)
+        from dea_fenicsx.app import electrodes
+
+        opt, _ = electrodes.solve_electrodes(cfg, comm=comm)
+        phis = electrodes.read_levelsets(run_dir / electrodes.LEVELSETS, cfg, opt.grid)
+        electrodes.produce(opt, run_dir, phis, opt.intuitive())
+        return {"pattern": ["pattern.png"], "deformed": ["deformed.png"], "mask": MASKS}
     grid, phi = read_design(run_dir, cfg)
     problem = Problem.build(cfg, comm)
     phi = on_grid(grid, phi, problem.grid)
