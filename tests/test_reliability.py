@@ -54,7 +54,7 @@ sys.exit(main(sys.argv[1:]))
 SMALL_CASE1 = Path(__file__).parent / "data" / "small_case1.toml"
 # the warm solves converged to 1e-10 N (default 1e-7): a resumed run's first, cold solve then
 # lands on the uninterrupted run's state to round-off, not to the solver tolerance
-OPT_ARGS = ["optimize", str(SMALL_CASE1), "--quiet", "--petsc", "warm_atol=1e-10"]
+OPT_ARGS = ["optimize", str(SMALL_CASE1), "--quiet", "--solver", "warm_atol=1e-10"]
 # relative difference of the final objective and the history after kill + resume (issue 20
 # asks 1e-8; measured at the default warm_atol up to 8e-7)
 TIGHT_RESUME = 1e-8
@@ -173,7 +173,7 @@ TARGET = "[[targets]]\npoint_mm = [0.0, 0.0]\ndirection = [1.0, 0.0]\n"
         ('name = "x"\n' + TARGET + "[materal]\nmodel = 'gent'\n", "did you mean 'material'"),
         (
             'name = "x"\n' + TARGET + "[solver.petsc]\nsnes_max_it = 'many'\n",
-            "'solver.petsc.snes_max_it' = 'many': must be an integer >= 1",
+            "'solver.petsc.snes_max_it' = 'many': PETSc refused it: Input string many",
         ),
     ],
 )

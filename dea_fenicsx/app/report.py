@@ -60,7 +60,10 @@ def _intuitive(i: dict) -> IntuitiveDesign:
 
 
 def config_from_dict(raw: dict) -> Config:
-    """Inverse of ``config_to_dict``."""
+    """Inverse of ``config_to_dict`` (checked again: the state's strategies in the
+    ``petsc_options`` of a run folder older than the ``[solver]`` keys move to them)."""
+    from dea_fenicsx import config as config_mod
+
     names = {f.name for f in dataclasses.fields(Config)}
     d = {k: v for k, v in raw.items() if k in names}
     try:
@@ -76,7 +79,7 @@ def config_from_dict(raw: dict) -> Config:
             LoadCase(c["name"], tuple(c["voltages"]), c["weight"], tuple(c["targets"]))
             for c in d.get("load_cases", ())
         )
-        return Config(**d)
+        return config_mod.check(Config(**d))
     except (KeyError, TypeError) as err:
         raise ConfigError(f"{CONFIG_FILE}: incomplete or malformed ({err})") from err
 
@@ -348,19 +351,21 @@ def report(
     comm: MPI.Comm = MPI.COMM_WORLD,
     petsc: list[str] | None = None,
     force: bool = False,
+    solver: list[str] | None = None,
 ) -> dict[str, list[str]]:
     """Regenerate the pictures, fields, animation and masks of an existing run folder.
 
-    ``petsc``: ``KEY=VALUE`` PETSc options over the configuration's (``cli.with_petsc``);
+    ``petsc``: ``KEY=VALUE`` PETSc options over the configuration's, ``solver`` its
+    strategies (``app.options.with_petsc``);
     ``force``: build the problem even if its memory estimate does not fit (``memory``).
     """
-    from dea_fenicsx.app.cli import with_petsc
+    from dea_fenicsx.app.options import with_petsc
     from dea_fenicsx.optim.analysis import Problem
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"{run_dir}: no such run folder")
-    cfg = with_petsc(read_config(run_dir, config), petsc)
+    cfg = with_petsc(read_config(run_dir, config), petsc, solver)
     if mesh_n is not None:
         cfg = dataclasses.replace(cfg, mesh_n=mesh_n)
     memory.check(cfg, "optimize", force, comm)  # the pictures of optimize: its calibration
@@ -406,5 +411,6 @@ def cmd_report(args) -> int:
             comm=comm,
             petsc=args.petsc,
             force=args.force,
+            solver=args.solver,
         )  # the files written are logged ("wrote to DIR/: ...", not with --quiet)
     return 0

@@ -90,7 +90,7 @@ def workspace(opt, phis, pair: tuple[int, int], to: tuple[float, float], steps: 
 
 def _folder(args):
     from dea_fenicsx.app import electrodes
-    from dea_fenicsx.app.cli import with_petsc
+    from dea_fenicsx.app.options import with_petsc
     from dea_fenicsx.app.report import read_config
     from dea_fenicsx.optim.analysis import Problem
     from dea_fenicsx.optim.multi import MultiOptimizer
@@ -101,7 +101,7 @@ def _folder(args):
             f"{run_dir / electrodes.LEVELSETS}: no design of several electrodes here (run "
             "'dea-fenicsx optimize' with a config that has [[electrodes]])"
         )
-    cfg = with_petsc(read_config(run_dir, args.config), args.petsc)
+    cfg = with_petsc(read_config(run_dir, args.config), args.petsc, args.solver)
     if not cfg.electrodes:
         raise ConfigError(f"{run_dir}: its configuration has no [[electrodes]]")
     opt = MultiOptimizer(Problem.build(cfg, MPI.COMM_WORLD))

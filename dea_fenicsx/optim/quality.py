@@ -83,11 +83,24 @@ def area_error_percent(history: list[dict], f: float, mode: str) -> float:
     return float(max(error.max(), 0.0) / f * 100)
 
 
-def evaluate(cfg: Config, mode: str, comm: MPI.Comm = MPI.COMM_WORLD, **changes) -> dict:
+def evaluate(
+    cfg: Config,
+    mode: str,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    petsc: dict | None = None,
+    solver: dict | None = None,
+    **changes,
+) -> dict:
     """Optimise ``cfg`` in ``mode`` and compare with its intuitive designs, sharp.
 
-    ``changes`` are ``config.replace`` arguments (e.g. a coarser mesh for a test).
+    ``changes`` are ``config.replace`` arguments (e.g. a coarser mesh for a test);
+    ``petsc``: PETSc options over the case's ``solver.petsc``, ``solver`` strategies over
+    its ``[solver]`` keys (``bench --petsc``, ``--solver``).
     """
+    if petsc:
+        changes["petsc_options"] = {**cfg.petsc_options, **petsc}
+    if solver:
+        changes["strategies"] = {**cfg.strategies, **solver}
     cfg = config.replace(
         cfg, **{"optimization": {**cfg.optimization, "area_constraint": mode}, **changes}
     )

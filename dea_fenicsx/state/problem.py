@@ -5,7 +5,8 @@ Unknowns: in-plane displacement ``u`` (vector Lagrange, degree k) and thickness 
 cell). Residual and tangent are ``ufl.derivative`` of one Gibbs free energy
 (``dea_fenicsx.forms``). Load path: the equibiaxial prestretch by continuation (stored as
 the reference of the voltage-induced displacement), then the voltage by continuation with
-step halving. Every solver setting is a PETSc option under the configured prefix.
+step halving. The solvers are PETSc's, set by PETSc options under the configured prefix;
+the state's own strategies (predictor, chord steps, ...) are typed ``[solver]`` keys.
 """
 
 from __future__ import annotations
@@ -272,8 +273,8 @@ class MembraneState(StateSolvers):
             return
         self.jacobian_assemblies += 1
         self.assemble_tangent(self.tangent)  # into ``A``: the SNES passes ``self.A`` back
-        if self._split_options is not None:
-            self._factorise_split()
+        if self._setup_options is not None:
+            self._factorise()
         x.copy(self._x_jac)
         self._jac_design = self.design_key()
         self._jac_field = float(self.E.value)
