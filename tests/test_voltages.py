@@ -153,14 +153,14 @@ def test_stability_voltage_checks_the_tangent_eigenvalue(monkeypatch):
 
 @pytest.mark.mpi
 def test_breakdown_measure_bounds_the_cell_maximum_and_its_gradient_taylor():
-    from dea_fenicsx.optim.breakdown import BreakdownMeasure
+    from dea_fenicsx.optim.breakdown import breakdown_measure
     from dea_fenicsx.state import margins
 
     cfg = _cfg(petsc=TIGHT)
     cfg = config.replace(cfg, breakdown={**cfg.breakdown, "safety": 0.35, "aggregation": 30.0})
     problem = Problem.build(cfg)
     adjoint = Adjoint(problem.state)
-    measure = BreakdownMeasure(adjoint, problem.transfer)
+    measure = breakdown_measure(adjoint, problem.transfer)
     phi = _design(problem.grid, cfg)
 
     def G(p):
@@ -195,3 +195,68 @@ def test_breakdown_constraint_keeps_accepted_designs_within_the_margin():
     # the design returned is the best one within the margin
     problem.solve(run.phi)
     assert margins.breakdown_ratio_max(problem.state) <= 0.3
+
+
+def _tension_cfg(bound_kPa: float, constraint: bool = False, petsc=None):
+    cfg = _cfg(petsc=petsc)
+    return config.replace(
+        cfg,
+        tension={**cfg.tension, "min_stress": bound_kPa * 1e3, "constraint": constraint},
+    )
+
+
+@pytest.mark.mpi
+def test_tension_measure_bounds_the_cell_maximum_and_its_gradient_taylor():
+    from dea_fenicsx.optim.breakdown import tension_measure
+    from dea_fenicsx.state import margins
+
+    cfg = _tension_cfg(60.0, petsc=TIGHT)
+    problem = Problem.build(cfg)
+    measure = tension_measure(Adjoint(problem.state), problem.transfer)
+    s_pre = margins.prestress(problem.state)
+    assert 100e3 < s_pre < 150e3  # mu (lambda_p - lambda_p^-5) for mu = 45 kPa: 135 kPa
+    phi = _design(problem.grid, cfg)
+
+    def G(p):
+        problem.solve(p)
+        return measure.value()
+
+    G0, integral = G(phi)
+    s_min = margins.evaluate(problem.state)["min_principal_stress_kPa"] * 1e3
+    ratio_max = (s_pre - s_min) / (s_pre - 60e3)
+    assert measure.ratio_max() == pytest.approx(ratio_max, rel=1e-3)
+    assert 0.0 < G0 <= ratio_max  # a KS mean over the membrane: below its largest value
+    g = measure.grid_gradient(integral)
+    assert np.abs(g).max() > 0
+    rng = np.random.default_rng(11)
+    X, Y = problem.grid.X / 0.04, problem.grid.Y / 0.04
+    dphi = 1e-3 * (1 - 0.4 * X + 0.8 * Y + 0.3 * rng.uniform(-1, 1, problem.grid.shape))
+    _assert_taylor(lambda p: G(p)[0], G0, g, phi, dphi)
+
+
+def test_tension_constraint_keeps_the_smallest_stress_above_the_bound():
+    from dea_fenicsx.state import margins
+
+    # 90 kPa: the holes start keeps 95 kPa, the unconstrained optimisation falls to 81 kPa
+    # within 30 iterations on this coarse mesh
+    cfg = _tension_cfg(90.0, constraint=True)
+    problem = Problem.build(cfg)
+    opt = Optimizer(problem)
+    seen = []
+    run = opt.run(max_iter=12, callback=lambda row, phi: seen.append(opt.voltages.breakdown_max))
+    assert seen[0] < 1.0 and all(r <= 1.0 for r in seen)
+    assert run.history[-1]["objective_mm"] > run.history[0]["objective_mm"] + 1.0
+    problem.solve(run.phi)
+    assert margins.evaluate(problem.state)["min_principal_stress_kPa"] >= 90.0
+
+
+def test_tension_keys_are_checked():
+    with pytest.raises(ConfigError, match="tension.constraint.*breakdown.constraint"):
+        config.load("case1", overrides={"tension.constraint": True, "breakdown.constraint": True})
+    with pytest.raises(ConfigError, match="tension.min_stress_kPa"):
+        config.load("case1", overrides={"tension.min_stress_kPa": "high"})
+    from dea_fenicsx.optim.breakdown import tension_measure
+
+    problem = Problem.build(_tension_cfg(200.0))
+    with pytest.raises(ConfigError, match="must be below the prestress"):
+        tension_measure(Adjoint(problem.state), problem.transfer)

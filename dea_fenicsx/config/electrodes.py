@@ -41,6 +41,7 @@ _SINGLE_ONLY = {
     "optimization.area_constraint": ("equal", "an 'at-most' area constraint"),
     "optimization.starts": (1, "several starts"),
     "breakdown.constraint": (False, "the breakdown constraint"),
+    "tension.constraint": (False, "the tension constraint"),
 }
 # single-electrode keys that [[electrodes]] replaces
 _PER_ELECTRODE = {

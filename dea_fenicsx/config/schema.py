@@ -97,6 +97,10 @@ class Config:
     breakdown: dict[str, float] = field(
         default_factory=lambda: breakdown_si({k: v[1] for k, v in SCHEMA["breakdown"].items()})
     )
+    # [tension] in SI: min_stress (Pa), constraint, aggregation (``state.margins``)
+    tension: dict[str, Any] = field(
+        default_factory=lambda: tension_si({k: v[1] for k, v in SCHEMA["tension"].items()})
+    )
     # several electrodes (``config.electrodes``): empty for the single electrode of
     # ``intuitive`` and ``area_fraction``; then ``targets`` holds every load case's targets
     electrodes: tuple[Electrode, ...] = ()
@@ -324,6 +328,26 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             "exponent p of the KS aggregate of E_t / (safety E_B) over the electrode",
         ),
     },
+    "tension": {
+        "min_stress_kPa": (
+            float,
+            0.0,
+            _range(-1e6, 1e6),
+            "bound s_b of the smallest in-plane principal nominal stress (kPa; 0: tension)",
+        ),
+        "constraint": (
+            bool,
+            False,
+            None,
+            "optimise with min_principal_stress_kPa >= min_stress_kPa at every design voltage",
+        ),
+        "aggregation": (
+            float,
+            20.0,
+            _range(1.0, 1000.0),
+            "exponent p of the KS aggregate of the tension ratio over the membrane",
+        ),
+    },
     "solver": {
         "backend": (
             str,
@@ -409,6 +433,15 @@ _TYPE_NAMES = {
     list: "an array",
     dict: "a table",
 }
+
+
+def tension_si(section: dict[str, Any]) -> dict[str, Any]:
+    """The ``[tension]`` keys in SI (``Config.tension``)."""
+    return {
+        "min_stress": section["min_stress_kPa"] * 1e3,
+        "constraint": section["constraint"],
+        "aggregation": section["aggregation"],
+    }
 
 
 def breakdown_si(section: dict[str, Any]) -> dict[str, float]:

@@ -31,6 +31,7 @@ from dea_fenicsx.config.schema import (
     _unknown,
     _vector,
     breakdown_si,
+    tension_si,
 )
 
 
@@ -288,6 +289,14 @@ def from_dict(raw: dict[str, Any]) -> Config:
     opt = _section(raw, "optimization")
     sol = _section(raw, "solver")
     brk = _section(raw, "breakdown")
+    ten = _section(raw, "tension")
+    if brk["constraint"] and ten["constraint"]:
+        _fail(
+            "tension.constraint",
+            True,
+            "is not supported together with breakdown.constraint = true (one state "
+            "constraint at a time)",
+        )
     if not isinstance(top["name"], str) or not _NAME_RE.match(top["name"]):
         _fail("name", top["name"], "must be 1-100 letters, digits, '.', '_', '+' or '-'")
     for key, model in MODEL_KEYS.items():
@@ -366,6 +375,7 @@ def from_dict(raw: dict[str, Any]) -> Config:
         backend=sol["backend"],
         strategies={k: sol[k] for k in STRATEGY_KEYS},
         breakdown=breakdown_si(brk),
+        tension=tension_si(ten),
         min_gap=des["min_gap_mm"] * 1e-3,
         **multi,
     )

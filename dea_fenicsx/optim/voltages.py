@@ -35,8 +35,8 @@ import numpy as np
 from dea_fenicsx.config import Config
 from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem
-from dea_fenicsx.optim.breakdown import BreakdownMeasure
-from dea_fenicsx.state import SolveInfo, SolverDivergedError, margins
+from dea_fenicsx.optim.breakdown import MarginMeasure, breakdown_measure, tension_measure
+from dea_fenicsx.state import SolveInfo, SolverDivergedError
 from dea_fenicsx.state.stability import TangentSpectrum
 
 
@@ -78,9 +78,12 @@ class VoltageSet:
         self.stability_eigenvalue: float | None = None
         # the breakdown constraint (``optim.breakdown``): its measure, and the largest
         # breakdown_ratio_max / safety over the design voltages of the last design solved
-        self.breakdown: BreakdownMeasure | None = None
+        self.breakdown: MarginMeasure | None = None
         if problem.cfg.breakdown.get("constraint", False):
-            self.breakdown = BreakdownMeasure(adjoint, problem.transfer)
+            self.breakdown = breakdown_measure(adjoint, problem.transfer)
+        elif problem.cfg.tension.get("constraint", False):
+            # the loss-of-tension margin takes the same place (one state constraint)
+            self.breakdown = tension_measure(adjoint, problem.transfer)
         self.breakdown_max: float | None = None
         self.breakdown_gradient: np.ndarray | None = None
 
@@ -169,8 +172,7 @@ class VoltageSet:
         """The breakdown margin of the current state: ``breakdown_max`` (the largest
         ``breakdown_ratio_max / safety`` over the design voltages so far) and, at the worst
         voltage, the grid gradient of the KS mean ``G`` (``breakdown_gradient``)."""
-        state = self.problem.state
-        ratio = margins.breakdown_ratio_max(state) / state.cfg.breakdown["safety"]
+        ratio = self.breakdown.ratio_max()
         if self.breakdown_max is not None and ratio <= self.breakdown_max:
             return
         self.breakdown_max = ratio

@@ -25,7 +25,9 @@ in-plane principal Cauchy stresses ``sigma_i`` of ``sigma = P F^T / J`` and the 
 stretches ``lambda_i`` (for an isotropic energy ``s_i = dW/dlambda_i``: force per reference
 length and thickness; also ``app.post``'s stress maps); the smallest over the cells, and
 where (cell midpoint, reference configuration, mm): a membrane whose ``s_min`` falls to 0
-loses tension there and wrinkles.
+loses tension there and wrinkles. ``tension_ratio`` measures it against a bound ``s_b``
+(``tension.min_stress_kPa``) on the scale of the prestress ``s_pre``: 0 prestretched, 1 at
+the bound (the optional constraint of the optimisation, ``optim.breakdown``).
 """
 
 from __future__ import annotations
@@ -43,24 +45,56 @@ from dea_fenicsx.state.problem import MembraneState
 TIE_RTOL = 1e-8
 
 
-def eig2(A):
-    """Eigenvalues (larger, smaller) of a symmetric 2 x 2 UFL tensor, in closed form."""
+def eig2(A, eps2=0.0):
+    """Eigenvalues (larger, smaller) of a symmetric 2 x 2 UFL tensor, in closed form.
+
+    ``eps2 > 0`` (squared units of ``A``) smooths the square root of the discriminant,
+    ``sqrt(d + eps2)``: differentiable also where the eigenvalues coincide (the
+    equibiaxial prestretch), each eigenvalue moved by at most ``sqrt(eps2)``.
+    """
     m = 0.5 * (A[0, 0] + A[1, 1])
-    d = ufl.sqrt(ufl.max_value(0.25 * (A[0, 0] - A[1, 1]) ** 2 + A[0, 1] * A[1, 0], 0.0))
+    disc = 0.25 * (A[0, 0] - A[1, 1]) ** 2 + A[0, 1] * A[1, 0]
+    d = ufl.sqrt(disc + eps2) if eps2 > 0 else ufl.sqrt(ufl.max_value(disc, 0.0))
     return m + d, m - d
 
 
-def principal_nominal_stresses(state: MembraneState):
-    """UFL (larger, smaller) in-plane principal nominal stress (Pa; see the module)."""
+def principal_nominal_stresses(state: MembraneState, eps2: float = 0.0):
+    """UFL (larger, smaller) in-plane principal nominal stress (Pa; see the module);
+    ``eps2`` (Pa^2) smooths the eigenvalues of the stress (``eig2``)."""
     cfg = state.cfg
     F = state.F
     F2 = forms.in_plane(F)
     l_max, l_min = (ufl.sqrt(c) for c in eig2(F2.T * F2))
     P = forms.nominal_stress(F, cfg.material, cfg.constants, cfg.permittivity, state.E, state.chi)
     J = ufl.det(F)
-    s_max, s_min = eig2(forms.in_plane(P * F.T) / J)
+    s_max, s_min = eig2(forms.in_plane(P * F.T) / J, eps2)
     s1, s2 = J * s_max / l_max, J * s_min / l_min
     return ufl.max_value(s1, s2), ufl.min_value(s1, s2)
+
+
+def prestress(state: MembraneState) -> float:
+    """The equibiaxial principal nominal stress of the prestretched state (Pa): the same
+    in every cell. Collective."""
+    if state.w_pre is None:
+        state.solve_prestretch()
+    now, field = state.w.x.array.copy(), float(state.E.value)
+    state.w.x.array[:] = state.w_pre
+    state.E.value = 0.0
+    try:
+        local = _cell_values(state, principal_nominal_stresses(state)[1])
+        value = state.comm.allreduce(float(np.min(local, initial=np.inf)), op=MPI.MIN)
+    finally:
+        state.w.x.array[:] = now
+        state.E.value = field
+    return value
+
+
+def tension_ratio(state: MembraneState, s_pre: float, eps2: float = 0.0):
+    """UFL ``(s_pre - s_min) / (s_pre - s_b)``, ``s_b`` = ``tension.min_stress_kPa``: 0 in
+    the prestretched state, 1 where the smallest principal nominal stress reaches the
+    bound (more: below it)."""
+    bound = state.cfg.tension["min_stress"]
+    return (s_pre - principal_nominal_stresses(state, eps2)[1]) / (s_pre - bound)
 
 
 def area_stretch_measure(state: MembraneState):
@@ -83,6 +117,12 @@ def _cell_values(state: MembraneState, expr) -> np.ndarray:
     f.interpolate(fem.Expression(expr, V.element.interpolation_points()))
     owned = state.mesh.topology.index_map(state.mesh.topology.dim).size_local
     return f.x.array[:owned].copy()
+
+
+def ratio_max(state: MembraneState, expr) -> float:
+    """The largest value of a UFL ``expr`` over the cell midpoints. Collective."""
+    local = float(np.max(_cell_values(state, expr), initial=-np.inf))
+    return state.comm.allreduce(local, op=MPI.MAX)
 
 
 def breakdown_ratio_max(state: MembraneState) -> float:
