@@ -14,7 +14,13 @@
 #   design keeps a stable equilibrium at $V_s$ (a state that converges there, whose
 #   condensed tangent $S$ has a positive smallest eigenvalue $\mu$ in $S u = \mu M u$).
 #   It starts from the intuitive design moved to the area $f$ (`optimization.initial =
-#   "intuitive"`), which is stable at $V_s$; the holes pattern is not.
+#   "intuitive"`), which is stable at $V_s$; the holes pattern is not;
+# - **breakdown**: optimised at 6 kV with the breakdown constraint (`breakdown.constraint`,
+#   `breakdown.safety` $= s$): the KS mean $G$ of $E_t/(s\,E_B(\lambda))$ over the
+#   electrode, its first-order change held within the margin left at each step (adjoint
+#   gradient), every accepted design with $\max E_t/E_B \le s$. $s = 0.31$ lies between
+#   the intuitive design's ratio (0.302) and the 6 kV design's (0.311), from the intuitive
+#   start.
 #
 # Each design's branch is continued to its end (`stability.critical_voltage`, to 0.01 kV,
 # a limit point told apart from a solver failure by $\mu^2 \to 0$), and each is solved with
@@ -43,6 +49,7 @@ from dea_fenicsx.state import SolverDivergedError, stability  # noqa: E402
 
 p = _common.parser("Case I designed at 6 kV and robustly over 6-7.5 kV, swept to 8 kV")
 p.add_argument("--stable-up-to", type=float, default=7.7, metavar="KV", help="V_s (kV)")
+p.add_argument("--safety", type=float, default=0.31, help="breakdown.safety of design (c)")
 args = _common.parse(p, "robust_design")
 small = _common.SMALL_CASE if args.small else {}
 max_iter = 3 if args.small else None
@@ -67,10 +74,25 @@ robust_cfg = load_config(
     },
 )
 designs["robust"] = optimize(robust_cfg, out=args.out / "robust", max_iter=max_iter, pictures=False)
+# (c) the breakdown constraint at a safety between the intuitive design's breakdown ratio
+# (0.302 at 6 kV) and the 6 kV design's (0.311): the field must stay below 31 % of E_B
+breakdown_cfg = load_config(
+    "case1",
+    overrides={
+        **small,
+        "breakdown.constraint": True,
+        "breakdown.safety": args.safety,
+        "optimization.initial": "intuitive",
+    },
+)
+designs["breakdown"] = optimize(
+    breakdown_cfg, out=args.out / "breakdown", max_iter=max_iter, pictures=False
+)
 for name, res in designs.items():
     rec = res.record
     say(
         f"{name}: {rec['iterations']} iterations ({rec['reason']}), area {rec['area_fraction']:.3f}"
+        f", breakdown ratio {rec['breakdown_ratio_max']:.4f} at 6 kV"
     )
 
 # %% [markdown]
@@ -131,6 +153,7 @@ if _common.COMM.rank == 0:
     plt = _common.pyplot()
     fig, axes = plt.subplots(1, 1 + len(phis), figsize=(5.2 + 3.6 * len(phis), 4.4))
     colours = {"intuitive": "tab:gray", "6 kV": "tab:blue", "robust": "tab:red"}
+    colours["breakdown"] = "tab:green"
     ax = axes[0]
     for name, s in sweeps.items():
         c = critical[name]["critical_voltage_kV"]

@@ -34,6 +34,7 @@ EXPECTED = {
         "robust_design.png",
         "6kV/result.json",
         "robust/result.json",
+        "breakdown/result.json",
     ],
     "positioner": [
         "run/result.json",
