@@ -179,11 +179,19 @@ if _common.COMM.rank == 0:
 # %% [markdown]
 # ## What we measured
 #
-# Default settings, serial: the 6 kV design gains +5.7 % at 6 kV and +11.9 % at 7 kV (sharp)
-# but its branch ends at 7.45 kV, against 7.79 kV for the intuitive half-plane. The robust
-# design with `stable_up_to_kV = 7.7` stops after 9 iterations at the edge of the stable
-# set: every step that gains at 7-7.5 kV lowers the critical voltage below 7.7 kV and is
-# rejected; it is 3.9-8.6 % below the intuitive design at 6-7.5 kV. On this case the
-# intuitive design is the better compromise between gain and stability among the designs
-# found; the target (stable to 7.8 kV and +15 % at 7.5 kV) is not reached by
-# step rejection: it needs the eigenvalue as a constraint with its sensitivity.
+# Default settings, serial (sharp electrodes): the 6 kV design gains +5.7 % at 6 kV and
+# +11.9 % at 7 kV but its branch ends at 7.45 kV (a limit point: the smallest tangent
+# eigenvalue falls to 0.14 of its 0 kV value), against 7.79 kV for the intuitive
+# half-plane. The intuitive design's end is *not* a limit point (the eigenvalue is still
+# 0.64 of its 0 kV value): Newton fails there with a NaN residual, and its smallest
+# principal nominal stress crosses 0 at 7.76 kV (loss of tension at the electrode edge
+# next to the centre, -4.5 kPa at 7.78 kV), which `tension.constraint` can keep away. The
+# robust design with `stable_up_to_kV = 7.7` stops after 6 iterations at the edge of the
+# stable set (every step that gains at 7-7.5 kV lowers the critical voltage below 7.7 kV
+# and is rejected), 11.5-12.6 % below the intuitive design. The breakdown design (safety
+# 0.31) equals the intuitive design at 6 kV and gains +4.3 % at 7 kV, its breakdown ratio
+# 0.307 at 6 kV, its branch ending at 7.49 kV. So the target (stable to 7.8 kV and
+# +15 % at 7.5 kV) is not reached: the designs found trade gain for critical voltage
+# along 6 kV (+5.7 %, 7.45 kV), breakdown (+0.0 %, 7.49 kV), intuitive (0, 7.79 kV); step
+# rejection at the stability voltage does not find the designs in between, which needs the
+# eigenvalue as a constraint with its sensitivity.
