@@ -110,6 +110,39 @@ def test_projection_holds_the_area_and_at_most_keeps_lambda_nonnegative():
     assert lam > 0.0 and at_most.area_fraction(moved) == pytest.approx(0.45, rel=1e-5)
 
 
+def test_multiplier_search_takes_three_advections_from_the_area_model():
+    """The first trial multiplier is the root of the first-order area model (no advection),
+    the second that model shifted by the first trial's error: on the default grid spacing a
+    step reaches the area to its tolerance with at most 3 advections (the bracket grown from
+    the previous multiplier took 5-9 on these steps)."""
+    cfg = config.replace(_cfg(), grid_n=81, smoothing=0.5e-3)
+    problem = Problem.build(cfg)
+    opt = Optimizer(problem)
+    grid = problem.grid
+    advections = []
+    move = opt.move
+
+    def counted(*args):
+        advections[-1] += 1
+        return move(*args)
+
+    opt.move = counted
+    tol = 1e-3 * cfg.optimization["area_tol"] * 0.45
+    phi = levelset.reinitialize(initial_design(cfg, grid) - 1e-3 * grid.X / 0.02, grid)
+    lam, dt = 0.0, 4e-4
+    for _ in range(6):
+        _, J, g = opt.voltages.solve(phi)
+        _, frac, _, gJ = opt._evaluate(phi, 6e-3, J, g)
+        density = opt.density(phi, gJ)
+        guess = opt._model_root(opt.area_model(phi, density, dt), 0.45 - frac, lam)
+        advections.append(0)
+        moved, lam, _ = opt.project(phi, density, dt, lam)
+        assert abs(opt.area_fraction(moved) - 0.45) <= tol
+        assert abs(guess - lam) < 0.02, (guess, lam)  # the model alone: within 0.02
+        phi = levelset.reinitialize(moved, grid)
+    assert max(advections) <= 3, advections
+
+
 def test_augmented_lagrangian_stays_available():
     cfg = _cfg(method="augmented-lagrangian")
     run = Optimizer(Problem.build(cfg)).run(max_iter=8)

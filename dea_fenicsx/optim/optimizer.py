@@ -14,7 +14,9 @@ The density :math:`j` (read off the mesh, noisy at the grid scale) is replaced b
 :math:`V_n = -s/(|s| + \delta)` with :math:`s = j + \lambda`, :math:`\lambda` found each
 step by a safeguarded secant search on the sharp (marching-squares) area of the *advected*
 level set, so that every trial design has area :math:`f|D|` (or at most, with
-:math:`\lambda \ge 0`), as in the classic level-set codes of Allaire et al. The
+:math:`\lambda \ge 0`), as in the classic level-set codes of Allaire et al.; its first
+trials are roots of the first-order area model :math:`dA = dt\int_\Gamma V_n\,dl` (no
+advection), so that a step takes about two advections. The
 pseudo-time step grows by ``step_growth`` on accepted steps and halves on rejected ones; a
 step is accepted on a non-monotone Armijo decrease of the Lagrangian (``accept``). A step
 that has shrunk below ``step_tol`` restarts from the full step, up to ``stall_restarts``
@@ -169,63 +171,115 @@ class Optimizer:
         delta = self.cfg.optimization["speed_saturation"]
         return -s / (np.abs(s) + delta)
 
+    def area_model(
+        self, phi: np.ndarray, density: np.ndarray, dt: float
+    ) -> Callable[[float], float]:
+        r"""The first-order area change of the step ``V_n(lam)`` for ``dt``, as a function of
+        ``lam`` (area fraction): no advection.
+
+        The area's shape derivative is the boundary integral of the normal speed,
+        :math:`dA = dt \int_\Gamma V_n\,dl`, and its grid version is
+        ``sum(dA_s/dphi * dphi)`` with ``dphi = dt V_n |grad phi|`` (the HJ update; ``dA_s/dphi``
+        the smoothed area's nodal gradient, whose sum over the band is the perimeter for a
+        signed distance). Monotone (decreasing) in ``lam``, like the area it models.
+        """
+        gA = levelset.smoothed_area_gradient(phi, self.grid, self.cfg.smoothing)
+        band = gA > 0.0
+        gy, gx = np.gradient(phi, self.grid.dy, self.grid.dx)
+        weight = gA[band] * np.hypot(gx[band], gy[band]) * (dt / self.domain_area)
+        s = density[band]
+
+        def change(lam: float) -> float:
+            return float(np.sum(weight * self.speed(s + lam)))
+
+        return change
+
+    def _model_root(self, change: Callable[[float], float], rhs: float, lam0: float) -> float:
+        """The ``lam`` where ``change(lam) = rhs`` (``change`` decreasing), searched from
+        ``lam0``; the end of the search closest to it where the model cannot reach ``rhs``."""
+        tol = 1e-6 * self.cfg.optimization["area_tol"] * self.cfg.area_fraction
+
+        def f(lam: float) -> float:
+            return change(lam) - rhs
+
+        lo, f_lo = lam0, f(lam0)
+        if abs(f_lo) <= tol:
+            return lo
+        width = max(0.5, 0.5 * abs(lo))
+        for _ in range(60):
+            hi = lo + width if f_lo > 0 else lo - width
+            f_hi = f(hi)
+            if np.sign(f_hi) != np.sign(f_lo):
+                return illinois(f, lo, f_lo, hi, f_hi, tol, max_iter=100)
+            lo, f_lo, width = hi, f_hi, 2.0 * width
+        return lo
+
     def project(
         self, phi: np.ndarray, density: np.ndarray, dt: float, lam0: float
     ) -> tuple[np.ndarray, float, float]:
         """The step ``V_n = -(density + lam)`` for ``dt`` with the multiplier that holds the area.
 
         ``lam`` solves ``area(move(phi, V_n(lam))) = f |D|`` (safeguarded secant search,
-        Illinois variant, on a bracket grown from ``lam0``); in "at-most" mode ``lam = 0``
-        whenever the unconstrained step keeps the area at most ``f |D|``, else ``lam > 0``.
-        The area is monotone in ``lam`` (a larger multiplier shrinks the electrode
-        everywhere). If no multiplier reaches f (a step too short to restore the area),
-        the one of the closest area is taken.
+        Illinois variant); in "at-most" mode ``lam = 0`` whenever the unconstrained step
+        keeps the area at most ``f |D|``, else ``lam > 0``. The area is monotone in ``lam``
+        (a larger multiplier shrinks the electrode everywhere). The first trial is the root
+        of the first-order area model (``area_model``, no advection), the second the root
+        of that model shifted by the first trial's error, which brackets the multiplier
+        closely; the bracket grows from there if it does not. If no multiplier reaches f (a
+        step too short to restore the area), the one of the closest area is taken.
 
         Returns:
             The moved level set, the multiplier and the largest boundary motion (m).
         """
         target = self.cfg.area_fraction
         tol = 1e-3 * self.cfg.optimization["area_tol"] * target
+        change = self.area_model(phi, density, dt)
+        error0 = self.area_fraction(phi) - target  # the error of the current design
 
         def trial(lam: float) -> tuple[np.ndarray, float, float]:
             vn = self.speed(density + lam)
             moved = self.move(phi, vn, dt)
             return moved, self.area_fraction(moved) - target, dt * float(np.abs(vn).max())
 
-        best = None
+        best = last = None
 
         def keep(lam, out):
-            nonlocal best
+            nonlocal best, last
+            last = out
             if best is None or abs(out[1]) < abs(best[1][1]):
                 best = (lam, out)
             return out[1]
 
-        if self.at_most:
-            lam0 = max(lam0, 0.0)
-            a0 = keep(0.0, trial(0.0))
-            if a0 <= 0.0:
+        lam1 = self._model_root(change, -error0, lam0)
+        if self.at_most and lam1 <= 0.0:
+            lo, a_lo = 0.0, keep(0.0, trial(0.0))
+            if a_lo <= 0.0:
                 return best[1][0], 0.0, best[1][2]
-            if lam0 == 0.0:
-                lo, a_lo = 0.0, a0
-            else:
-                lo, a_lo = lam0, keep(lam0, trial(lam0))
         else:
-            lo, a_lo = lam0, keep(lam0, trial(lam0))
+            lo = max(lam1, 0.0) if self.at_most else lam1
+            a_lo = keep(lo, trial(lo))
         if abs(a_lo) <= tol:
             return best[1][0], best[0], best[1][2]
+        # the model shifted by its error at ``lo``: close to the root, on either side
+        hi = self._model_root(change, change(lo) - a_lo, lo)
+        if self.at_most:
+            hi = max(hi, 0.0)
+        width = abs(hi - lo) if hi != lo else max(0.5, 0.5 * abs(lo))
         # grow a bracket: the area falls as lam rises
-        width = max(0.5, 0.5 * abs(lo))
-        hi, a_hi = lo, a_lo
-        for _ in range(20):
-            hi = lo + width if a_lo > 0 else lo - width
-            if self.at_most and hi < 0.0:
-                hi = 0.0
+        a_hi = a_lo
+        for _ in range(40):
+            if hi == lo:
+                hi = lo + width if a_lo > 0 else lo - width
+                if self.at_most and hi < 0.0:
+                    hi = 0.0
             a_hi = keep(hi, trial(hi))
             if np.sign(a_hi) != np.sign(a_lo) or abs(a_hi) <= tol:
                 break
             if self.at_most and hi == 0.0:
-                break
+                # the unconstrained step keeps the area below f: the constraint is inactive
+                return last[0], 0.0, last[2]
             lo, a_lo, width = hi, a_hi, 2.0 * width
+            hi = lo
         if np.sign(a_hi) == np.sign(a_lo) and abs(a_hi) > tol:
             lam, out = best  # f cannot be reached by this step: the closest area
             return out[0], lam, out[2]
