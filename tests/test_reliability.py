@@ -344,8 +344,9 @@ def test_divergence_writes_last_converged_state(shared_tmp, no_report):
 def _small_case1(**opt) -> config.Config:
     cfg = config.load("case1")
     # no stop on a small step, and no Armijo rejection of a reinitialised step on this
-    # coarse mesh: these tests count iterations and the rejections they force
-    opt = {**cfg.optimization, "min_iter": 0, "step_tol": 1e-9, "reinit_every": 5, **opt}
+    # coarse mesh: these tests count iterations and the rejections they force (the holes
+    # pattern is nearly stationary on it: the area model's multiplier moves it by ~1e-13 m)
+    opt = {**cfg.optimization, "min_iter": 0, "step_tol": 1e-14, "reinit_every": 5, **opt}
     return config.replace(cfg, mesh_n=8, optimization=opt)
 
 
