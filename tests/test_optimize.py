@@ -143,6 +143,26 @@ def test_multiplier_search_takes_three_advections_from_the_area_model():
     assert max(advections) <= 3, advections
 
 
+def test_a_rejected_trial_costs_no_adjoint():
+    """The acceptance test needs J alone: the adjoint is solved for accepted designs only."""
+    opt = Optimizer(Problem.build(_cfg()))
+    accept, adjoint = opt.accept, opt.adjoint.design_gradient
+    calls = {"accept": 0, "adjoint": 0}
+
+    def rejecting(*args):
+        calls["accept"] += 1
+        return accept(*args) and calls["accept"] not in (3, 4, 7)
+
+    def counted(*args, **kwargs):
+        calls["adjoint"] += 1
+        return adjoint(*args, **kwargs)
+
+    opt.accept, opt.adjoint.design_gradient = rejecting, counted
+    run = opt.run(max_iter=8)
+    assert run.iterations == 8 and run.rejected >= 3
+    assert calls["adjoint"] == run.iterations
+
+
 def test_augmented_lagrangian_stays_available():
     cfg = _cfg(method="augmented-lagrangian")
     run = Optimizer(Problem.build(cfg)).run(max_iter=8)

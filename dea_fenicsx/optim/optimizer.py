@@ -75,6 +75,9 @@ from dea_fenicsx.optim.stopping import StopRule
 from dea_fenicsx.optim.voltages import VoltageSet
 from dea_fenicsx.state import SolverDivergedError
 
+# level sets whose sharp area ``Optimizer.area_fraction`` remembers
+AREA_CACHE = 4
+
 
 class Optimizer:
     """The optimisation loop on a compiled ``Problem``."""
@@ -101,10 +104,24 @@ class Optimizer:
         # (scaled objective, smoothed area fraction) of the last accepted iterates: the
         # non-monotone reference of the projected method's acceptance test
         self.recent: list[tuple[float, float]] = []
+        # ``area_fraction``'s last values: (array, copy of its values, area fraction)
+        self._areas: list[tuple[np.ndarray, np.ndarray, float]] = []
 
     def area_fraction(self, phi: np.ndarray) -> float:
-        """Sharp (marching-squares) area fraction of a level set: the painted electrode's."""
-        return levelset.exact_area(phi, self.grid) / self.domain_area
+        """Sharp (marching-squares) area fraction of a level set: the painted electrode's.
+
+        The last few values are kept: a step asks for the area of the same array several
+        times (the iterate's at its evaluation and again in the multiplier search, the
+        projected design's before its reinitialisation). A value is reused for the same
+        array object with the same values as then (compared with a copy: an equality test
+        costs a few per cent of the marching squares).
+        """
+        for ref, copy, value in self._areas:
+            if ref is phi and np.array_equal(copy, phi):
+                return value
+        value = levelset.exact_area(phi, self.grid) / self.domain_area
+        self._areas = [(phi, np.array(phi, dtype=float), value), *self._areas[: AREA_CACHE - 1]]
+        return value
 
     def _evaluate(self, phi: np.ndarray, jref: float, J: float, g: np.ndarray):
         """Objective ``J`` (m), area fraction, scaled constraint and the grid gradient ``g``
@@ -445,6 +462,9 @@ class Optimizer:
         live = None
         if out is not None and comm.rank == 0:
             live = LiveHistory(Path(out) / HISTORY_CSV, result.history)
+        # on the single-voltage path without a state constraint the acceptance test needs
+        # J alone: the adjoint waits for it (a rejected trial costs the state solve only)
+        deferred = self.voltages.single and self.voltages.breakdown is None
         t_iter = time.perf_counter()
         while len(result.history) < max_iter:
             if should_stop is not None and should_stop():
@@ -453,7 +473,7 @@ class Optimizer:
             k = len(result.history)
             failure = None
             try:
-                info, J, g = self.voltages.solve(phi)
+                info, J, g = self.voltages.solve(phi, gradient=not deferred)
                 ok = True
             except SolverDivergedError as err:
                 ok, failure = False, err
@@ -461,15 +481,19 @@ class Optimizer:
                 J, frac, c, gJ = self._evaluate(phi, jref, J, g)
                 # a NaN or Inf (e.g. from a singular tangent) is a failed step, never a value
                 ok = bool(np.isfinite(J) and np.isfinite(frac) and np.all(np.isfinite(gJ)))
-                if not ok:
-                    failure = SolverDivergedError(
-                        self.problem.state.voltage,
-                        self.problem.state.voltage,
-                        "non-finite objective or gradient",
-                        int(info.snes_iterations),
-                    )
             if ok and prev is not None:
                 ok = self.accept(prev, phi, J / jref, c, jref, lam)
+            if ok and deferred:
+                # the adjoint of an accepted design only: a rejected one needs J alone
+                gJ = self.adjoint.grid_gradient(self.problem.transfer) / jref
+                ok = bool(np.all(np.isfinite(gJ)))
+            if not ok and failure is None:
+                failure = SolverDivergedError(
+                    self.problem.state.voltage,
+                    self.problem.state.voltage,
+                    "non-finite objective or gradient",
+                    int(info.snes_iterations),
+                )
             if not ok:
                 if prev is None:
                     # nothing accepted yet: no design to fall back on
