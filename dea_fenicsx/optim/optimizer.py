@@ -8,23 +8,25 @@ set (warm start), evaluates :math:`\tilde J` and its exact grid gradient :math:`
 reads off the shape-gradient density :math:`j` on the interface and moves the level set by
 the Hamilton-Jacobi equation with a normal velocity :math:`V_n`.
 
-``method = "projected"`` (default): a projected gradient flow with an exact multiplier.
-The density :math:`j` (read off the mesh, noisy at the grid scale) is replaced by its
+``method = "projected"`` (default): a projected gradient flow with an exact multiplier. The
+density :math:`j` (read off the mesh, noisy at the grid scale) is replaced by its
 :math:`H^1` representer :math:`(I - \ell^2\Delta)^{-1} j` (``regularization_mm``), and
 :math:`V_n = -s/(|s| + \delta)` with :math:`s = j + \lambda`, :math:`\lambda` found each
 step by a safeguarded secant search on the sharp (marching-squares) area of the *advected*
 level set, so that every trial design has area :math:`f|D|` (or at most, with
 :math:`\lambda \ge 0`), as in the classic level-set codes of Allaire et al.; its first
 trials are roots of the first-order area model :math:`dA = dt\int_\Gamma V_n\,dl` (no
-advection), so that a step takes about two advections. The
-pseudo-time step grows by ``step_growth`` on accepted steps and halves on rejected ones; a
-step is accepted on a non-monotone Armijo decrease of the Lagrangian (``accept``). A step
-that has shrunk below ``step_tol`` restarts from the full step, up to ``stall_restarts``
-times since the last new best design. "at-most" is a continuation: the area is held at f
-until that run has settled, then the inequality (:math:`\lambda \ge 0`) applies from its
-design, so the "at-most" design is at least as good as the "equal" one. :math:`V_n`
-vanishes at a KKT point (:math:`j = -\lambda` on the interface), so the boundary motion
-goes to zero as the design converges; ``step_mm`` caps the motion of a single step.
+advection), so that a step takes about two advections. The pseudo-time step grows by
+``step_growth`` on accepted steps and halves on rejected ones; a step is accepted on a
+non-monotone Armijo decrease of the Lagrangian (``accept``), which needs J alone: the
+adjoint is solved for accepted designs only (one design voltage, no state constraint). A
+step that has shrunk below ``step_tol`` restarts from the full step, up to
+``stall_restarts`` times since the last new best design. "at-most" is a continuation: the
+area is held at f until that run has settled, then the inequality (:math:`\lambda \ge 0`)
+applies from its design, so the "at-most" design is at least as good as the "equal" one.
+:math:`V_n` vanishes at a KKT point (:math:`j = -\lambda` on the interface), so the
+boundary motion goes to zero as the design converges; ``step_mm`` caps the motion of a
+single step.
 
 ``method = "augmented-lagrangian"``: the paper's eq. (18), normalised velocity
 :math:`V_n = -(j + \lambda + \xi c)`, :math:`\lambda_{k+1} = \lambda_k + \xi_k c_k`,
