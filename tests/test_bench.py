@@ -28,6 +28,10 @@ def _check_mesh(m, n, iterations, moved=True):
     # an iteration counts from the previous one's end: the very first has no level-set move
     assert m["split_median_s"]["levelset"] > 0 or not moved
     assert m["state_solves"] >= iterations
+    # a multiplier search per trial design, each at least one advection (none before the
+    # first move)
+    assert m["multiplier_searches_mean"] >= (1 if moved else 0)
+    assert m["advections_mean"] >= m["multiplier_searches_mean"]
     assert 0 < m["snes_iterations_mean"] < 25
     # a warm solve factorises the new design's tangent at most once per SNES step (none when
     # the predictor already converges: a step that barely moved the design)

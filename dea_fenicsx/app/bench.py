@@ -48,6 +48,8 @@ class _Timers:
         self.cpu: dict[str, float] = {}
         self.solves = 0
         self.snes = 0
+        self.advections = 0  # ``Optimizer.move`` calls (HJ advections)
+        self.searches = 0  # ``Optimizer.project`` calls (multiplier searches)
         self._depth: dict[str, int] = {}
 
     def wrap(self, obj, name: str, part: str, on_result=None) -> None:
@@ -103,6 +105,10 @@ def _max_over_ranks(comm: MPI.Comm, a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _count(timers: _Timers, name: str, result) -> None:
+    setattr(timers, name, getattr(timers, name) + 1)
+
+
 def _count_snes(timers: _Timers, info) -> None:
     timers.solves += 1
     timers.snes += int(getattr(info, "snes_iterations", 0))
@@ -150,8 +156,12 @@ def bench_mesh(
     # the mesh -> grid transpose after the adjoint (outside ``_evaluate``)
     timers.wrap(optimizer.adjoint, "grid_gradient", "evaluate")
     timers.wrap(optimizer, "density", "levelset")
-    timers.wrap(optimizer, "project", "levelset")
-    timers.wrap(optimizer, "move", "levelset")
+    timers.wrap(
+        optimizer, "project", "levelset", on_result=functools.partial(_count, timers, "searches")
+    )
+    timers.wrap(
+        optimizer, "move", "levelset", on_result=functools.partial(_count, timers, "advections")
+    )
     timers.wrap(optimizer, "_checkpoint", "io")
     reinitialize = levelset.reinitialize
     timers.wrap(levelset, "reinitialize", "levelset")
@@ -186,6 +196,8 @@ def bench_mesh(
                 "acc": acc,
                 "acc_cpu": acc_cpu,
                 "solves": timers.solves,
+                "advections": timers.advections,
+                "searches": timers.searches,
                 "snes": timers.snes,
                 "tangents": state_factorisations() - tangents[0],
                 "adjoint": adjoint_counts(),
@@ -193,7 +205,7 @@ def bench_mesh(
                 "objective_mm": float(row.get("objective_mm", np.nan)),
             }
         )
-        timers.solves = timers.snes = 0
+        timers.solves = timers.snes = timers.advections = timers.searches = 0
         tangents[0] = state_factorisations()
         last_cpu[0] = time.process_time()
         last[0] = time.perf_counter()
@@ -201,7 +213,7 @@ def bench_mesh(
     def start(*args, **kwargs):
         # the intuitive reference solve precedes the first iteration: not an iteration
         timers.take()
-        timers.solves = timers.snes = 0
+        timers.solves = timers.snes = timers.advections = timers.searches = 0
         tangents[0] = state_factorisations()
         adjoint_start[0] = adjoint_counts()
         krylov_start[0] = krylov_counts()
@@ -239,6 +251,8 @@ def bench_mesh(
         parts[p] = _max_over_ranks(comm, parts[p])
         parts_cpu[p] = _max_over_ranks(comm, parts_cpu[p])
     solves = sum(r["solves"] for r in timed)
+    advections = sum(r["advections"] for r in timed)
+    searches = sum(r["searches"] for r in timed)
     snes = sum(r["snes"] for r in timed)
     factorised = sum(r["tangents"] for r in timed)
     # the adjoint's counters are cumulative: their growth over the timed iterations
@@ -283,6 +297,10 @@ def bench_mesh(
         # factorisation, and refactorisations at the converged state, per iteration
         "adjoint_krylov_iterations_mean": (after[0] - before[0]) / k if k else float("nan"),
         "adjoint_factorisations_mean": (after[1] - before[1]) / k if k else float("nan"),
+        # the level-set step: multiplier searches (``Optimizer.project``, one per trial design)
+        # and HJ advections (``Optimizer.move``) per iteration
+        "multiplier_searches_mean": searches / k if k else float("nan"),
+        "advections_mean": advections / k if k else float("nan"),
         "objective_mm": timed[-1]["objective_mm"] if k else float("nan"),
         "stop_reason": result.reason,
         "peak_rss_mib": comm.allreduce(rss_mib, op=MPI.SUM),
