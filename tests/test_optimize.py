@@ -134,13 +134,28 @@ def test_multiplier_search_takes_three_advections_from_the_area_model():
         _, J, g = opt.voltages.solve(phi)
         _, frac, _, gJ = opt._evaluate(phi, 6e-3, J, g)
         density = opt.density(phi, gJ)
-        guess = opt._model_root(opt.area_model(phi, density, dt), 0.45 - frac, lam)
+        model = opt.area_model(phi, density, dt)
+        guess = opt._model_root(model, 0.45 - frac, lam, opt.saturation(density))
         advections.append(0)
         moved, lam, _ = opt.project(phi, density, dt, lam)
         assert abs(opt.area_fraction(moved) - 0.45) <= tol
         assert abs(guess - lam) < 0.02, (guess, lam)  # the model alone: within 0.02
         phi = levelset.reinitialize(moved, grid)
     assert max(advections) <= 3, advections
+    # a step too short to restore the area (0.5 % too large, 1 um of motion): the closest
+    # area, at a multiplier where every speed is saturated, found without a bracket search
+    # (which took 21 advections out to lam = 5e5)
+    grown = levelset.reinitialize(phi + 1e-4, grid)
+    before = opt.area_fraction(grown)
+    assert before > 0.45 * 1.005
+    advections.append(0)
+    moved, lam, motion = opt.project(grown, opt.density(grown, gJ), 1e-6, lam)
+    assert advections[-1] <= 2 and 0 < lam <= opt.saturation(opt.density(grown, gJ))
+    # it shrinks everywhere at nearly the full speed: by the motion times the perimeter
+    perimeter = levelset.smoothed_area_gradient(grown, grid, cfg.smoothing).sum()
+    shrunk = (before - opt.area_fraction(moved)) * cfg.side**2
+    assert motion == pytest.approx(1e-6, rel=2e-3)
+    assert shrunk == pytest.approx(motion * perimeter, rel=0.05)
 
 
 def test_a_rejected_trial_costs_no_adjoint():

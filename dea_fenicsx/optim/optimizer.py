@@ -213,20 +213,31 @@ class Optimizer:
 
         return change
 
-    def _model_root(self, change: Callable[[float], float], rhs: float, lam0: float) -> float:
-        """The ``lam`` where ``change(lam) = rhs`` (``change`` decreasing), searched from
-        ``lam0``; the end of the search closest to it where the model cannot reach ``rhs``."""
+    def saturation(self, density: np.ndarray) -> float:
+        """A multiplier beyond which (``|lam|``) every speed ``V_n`` is saturated to within
+        1e-3 of -+1: further trials there cannot change the area."""
+        return float(np.max(np.abs(density))) + 1e3 * self.cfg.optimization["speed_saturation"]
+
+    def _model_root(
+        self, change: Callable[[float], float], rhs: float, lam0: float, bound: float
+    ) -> float:
+        """The ``lam`` in ``[-bound, bound]`` where ``change(lam) = rhs`` (``change``
+        decreasing), searched from ``lam0``; the end of the search closest to it where the
+        model cannot reach ``rhs``."""
         tol = 1e-6 * self.cfg.optimization["area_tol"] * self.cfg.area_fraction
 
         def f(lam: float) -> float:
             return change(lam) - rhs
 
-        lo, f_lo = lam0, f(lam0)
+        lo = min(max(lam0, -bound), bound)
+        f_lo = f(lo)
         if abs(f_lo) <= tol:
             return lo
         width = max(0.5, 0.5 * abs(lo))
         for _ in range(60):
-            hi = lo + width if f_lo > 0 else lo - width
+            hi = min(max(lo + width if f_lo > 0 else lo - width, -bound), bound)
+            if hi == lo:
+                break  # saturated: the model cannot reach rhs
             f_hi = f(hi)
             if np.sign(f_hi) != np.sign(f_lo):
                 return illinois(f, lo, f_lo, hi, f_hi, tol, max_iter=100)
@@ -253,6 +264,7 @@ class Optimizer:
         target = self.cfg.area_fraction
         tol = 1e-3 * self.cfg.optimization["area_tol"] * target
         change = self.area_model(phi, density, dt)
+        bound = self.saturation(density)
         error0 = self.area_fraction(phi) - target  # the error of the current design
 
         def trial(lam: float) -> tuple[np.ndarray, float, float]:
@@ -269,7 +281,7 @@ class Optimizer:
                 best = (lam, out)
             return out[1]
 
-        lam1 = self._model_root(change, -error0, lam0)
+        lam1 = self._model_root(change, -error0, lam0, bound)
         if self.at_most and lam1 <= 0.0:
             lo, a_lo = 0.0, keep(0.0, trial(0.0))
             if a_lo <= 0.0:
@@ -280,17 +292,19 @@ class Optimizer:
         if abs(a_lo) <= tol:
             return best[1][0], best[0], best[1][2]
         # the model shifted by its error at ``lo``: close to the root, on either side
-        hi = self._model_root(change, change(lo) - a_lo, lo)
+        hi = self._model_root(change, change(lo) - a_lo, lo, bound)
         if self.at_most:
             hi = max(hi, 0.0)
         width = abs(hi - lo) if hi != lo else max(0.5, 0.5 * abs(lo))
         # grow a bracket: the area falls as lam rises
         a_hi = a_lo
-        for _ in range(40):
+        for _ in range(20):
             if hi == lo:
-                hi = lo + width if a_lo > 0 else lo - width
+                hi = min(max(lo + width if a_lo > 0 else lo - width, -bound), bound)
                 if self.at_most and hi < 0.0:
                     hi = 0.0
+                if hi == lo:
+                    break  # every speed saturated: the area cannot move further
             a_hi = keep(hi, trial(hi))
             if np.sign(a_hi) != np.sign(a_lo) or abs(a_hi) <= tol:
                 break
