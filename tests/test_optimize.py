@@ -110,6 +110,74 @@ def test_projection_holds_the_area_and_at_most_keeps_lambda_nonnegative():
     assert lam > 0.0 and at_most.area_fraction(moved) == pytest.approx(0.45, rel=1e-5)
 
 
+def test_multiplier_search_takes_about_three_advections_from_the_area_model():
+    """The first trial multiplier is the root of the first-order area model (no advection),
+    the second that model shifted by the first trial's error: on the default grid spacing a
+    step reaches the area to its tolerance with about 3 advections (the bracket grown from
+    the previous multiplier took 5-9 on these steps, 39 in all)."""
+    cfg = config.replace(_cfg(), grid_n=81, smoothing=0.5e-3)
+    problem = Problem.build(cfg)
+    opt = Optimizer(problem)
+    grid = problem.grid
+    advections = []
+    move = opt.move
+
+    def counted(*args):
+        advections[-1] += 1
+        return move(*args)
+
+    opt.move = counted
+    tol = 1e-3 * cfg.optimization["area_tol"] * 0.45
+    phi = levelset.reinitialize(initial_design(cfg, grid) - 1e-3 * grid.X / 0.02, grid)
+    lam, dt = 0.0, 4e-4
+    for _ in range(6):
+        _, J, g = opt.voltages.solve(phi)
+        _, frac, _, gJ = opt._evaluate(phi, 6e-3, J, g)
+        density = opt.density(phi, gJ)
+        model = opt.area_model(phi, density, dt)
+        guess = opt._model_root(model, 0.45 - frac, lam, opt.saturation(density))
+        advections.append(0)
+        moved, lam, _ = opt.project(phi, density, dt, lam)
+        assert abs(opt.area_fraction(moved) - 0.45) <= tol
+        assert abs(guess - lam) < 0.02, (guess, lam)  # the model alone: within 0.02
+        phi = levelset.reinitialize(moved, grid)
+    assert max(advections) <= 4 and sum(advections) <= 20, advections  # 3 each when written
+    # a step too short to restore the area (0.5 % too large, 1 um of motion): the closest
+    # area, at a multiplier where every speed is saturated, found without a bracket search
+    # (which took 21 advections out to lam = 5e5)
+    grown = levelset.reinitialize(phi + 1e-4, grid)
+    before = opt.area_fraction(grown)
+    assert before > 0.45 * 1.005
+    advections.append(0)
+    moved, lam, motion = opt.project(grown, opt.density(grown, gJ), 1e-6, lam)
+    assert advections[-1] <= 2 and 0 < lam <= opt.saturation(opt.density(grown, gJ))
+    # it shrinks everywhere at nearly the full speed: by the motion times the perimeter
+    perimeter = levelset.smoothed_area_gradient(grown, grid, cfg.smoothing).sum()
+    shrunk = (before - opt.area_fraction(moved)) * cfg.side**2
+    assert motion == pytest.approx(1e-6, rel=2e-3)
+    assert shrunk == pytest.approx(motion * perimeter, rel=0.05)
+
+
+def test_a_rejected_trial_costs_no_adjoint():
+    """The acceptance test needs J alone: the adjoint is solved for accepted designs only."""
+    opt = Optimizer(Problem.build(_cfg()))
+    accept, adjoint = opt.accept, opt.adjoint.design_gradient
+    calls = {"accept": 0, "adjoint": 0}
+
+    def rejecting(*args):
+        calls["accept"] += 1
+        return accept(*args) and calls["accept"] not in (3, 4, 7)
+
+    def counted(*args, **kwargs):
+        calls["adjoint"] += 1
+        return adjoint(*args, **kwargs)
+
+    opt.accept, opt.adjoint.design_gradient = rejecting, counted
+    run = opt.run(max_iter=8)
+    assert run.iterations == 8 and run.rejected >= 3
+    assert calls["adjoint"] == run.iterations
+
+
 def test_augmented_lagrangian_stays_available():
     cfg = _cfg(method="augmented-lagrangian")
     run = Optimizer(Problem.build(cfg)).run(max_iter=8)

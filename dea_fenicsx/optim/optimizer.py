@@ -8,21 +8,25 @@ set (warm start), evaluates :math:`\tilde J` and its exact grid gradient :math:`
 reads off the shape-gradient density :math:`j` on the interface and moves the level set by
 the Hamilton-Jacobi equation with a normal velocity :math:`V_n`.
 
-``method = "projected"`` (default): a projected gradient flow with an exact multiplier.
-The density :math:`j` (read off the mesh, noisy at the grid scale) is replaced by its
+``method = "projected"`` (default): a projected gradient flow with an exact multiplier. The
+density :math:`j` (read off the mesh, noisy at the grid scale) is replaced by its
 :math:`H^1` representer :math:`(I - \ell^2\Delta)^{-1} j` (``regularization_mm``), and
 :math:`V_n = -s/(|s| + \delta)` with :math:`s = j + \lambda`, :math:`\lambda` found each
 step by a safeguarded secant search on the sharp (marching-squares) area of the *advected*
 level set, so that every trial design has area :math:`f|D|` (or at most, with
-:math:`\lambda \ge 0`), as in the classic level-set codes of Allaire et al. The
-pseudo-time step grows by ``step_growth`` on accepted steps and halves on rejected ones; a
-step is accepted on a non-monotone Armijo decrease of the Lagrangian (``accept``). A step
-that has shrunk below ``step_tol`` restarts from the full step, up to ``stall_restarts``
-times since the last new best design. "at-most" is a continuation: the area is held at f
-until that run has settled, then the inequality (:math:`\lambda \ge 0`) applies from its
-design, so the "at-most" design is at least as good as the "equal" one. :math:`V_n`
-vanishes at a KKT point (:math:`j = -\lambda` on the interface), so the boundary motion
-goes to zero as the design converges; ``step_mm`` caps the motion of a single step.
+:math:`\lambda \ge 0`), as in the classic level-set codes of Allaire et al.; its first
+trials are roots of the first-order area model :math:`dA = dt\int_\Gamma V_n\,dl` (no
+advection), so that a step takes about two advections. The pseudo-time step grows by
+``step_growth`` on accepted steps and halves on rejected ones; a step is accepted on a
+non-monotone Armijo decrease of the Lagrangian (``accept``), which needs J alone: the
+adjoint is solved for accepted designs only (one design voltage, no state constraint). A
+step that has shrunk below ``step_tol`` restarts from the full step, up to
+``stall_restarts`` times since the last new best design. "at-most" is a continuation: the
+area is held at f until that run has settled, then the inequality (:math:`\lambda \ge 0`)
+applies from its design, so the "at-most" design is at least as good as the "equal" one.
+:math:`V_n` vanishes at a KKT point (:math:`j = -\lambda` on the interface), so the
+boundary motion goes to zero as the design converges; ``step_mm`` caps the motion of a
+single step.
 
 ``method = "augmented-lagrangian"``: the paper's eq. (18), normalised velocity
 :math:`V_n = -(j + \lambda + \xi c)`, :math:`\lambda_{k+1} = \lambda_k + \xi_k c_k`,
@@ -73,6 +77,9 @@ from dea_fenicsx.optim.stopping import StopRule
 from dea_fenicsx.optim.voltages import VoltageSet
 from dea_fenicsx.state import SolverDivergedError
 
+# level sets whose sharp area ``Optimizer.area_fraction`` remembers
+AREA_CACHE = 4
+
 
 class Optimizer:
     """The optimisation loop on a compiled ``Problem``."""
@@ -99,10 +106,24 @@ class Optimizer:
         # (scaled objective, smoothed area fraction) of the last accepted iterates: the
         # non-monotone reference of the projected method's acceptance test
         self.recent: list[tuple[float, float]] = []
+        # ``area_fraction``'s last values: (array, copy of its values, area fraction)
+        self._areas: list[tuple[np.ndarray, np.ndarray, float]] = []
 
     def area_fraction(self, phi: np.ndarray) -> float:
-        """Sharp (marching-squares) area fraction of a level set: the painted electrode's."""
-        return levelset.exact_area(phi, self.grid) / self.domain_area
+        """Sharp (marching-squares) area fraction of a level set: the painted electrode's.
+
+        The last few values are kept: a step asks for the area of the same array several
+        times (the iterate's at its evaluation and again in the multiplier search, the
+        projected design's before its reinitialisation). A value is reused for the same
+        array object with the same values as then (compared with a copy: an equality test
+        costs a few per cent of the marching squares).
+        """
+        for ref, copy, value in self._areas:
+            if ref is phi and np.array_equal(copy, phi):
+                return value
+        value = levelset.exact_area(phi, self.grid) / self.domain_area
+        self._areas = [(phi, np.array(phi, dtype=float), value), *self._areas[: AREA_CACHE - 1]]
+        return value
 
     def _evaluate(self, phi: np.ndarray, jref: float, J: float, g: np.ndarray):
         """Objective ``J`` (m), area fraction, scaled constraint and the grid gradient ``g``
@@ -169,6 +190,60 @@ class Optimizer:
         delta = self.cfg.optimization["speed_saturation"]
         return -s / (np.abs(s) + delta)
 
+    def area_model(
+        self, phi: np.ndarray, density: np.ndarray, dt: float
+    ) -> Callable[[float], float]:
+        r"""The first-order area change of the step ``V_n(lam)`` for ``dt``, as a function of
+        ``lam`` (area fraction): no advection.
+
+        The area's shape derivative is the boundary integral of the normal speed,
+        :math:`dA = dt \int_\Gamma V_n\,dl`, and its grid version is
+        ``sum(dA_s/dphi * dphi)`` with ``dphi = dt V_n |grad phi|`` (the HJ update; ``dA_s/dphi``
+        the smoothed area's nodal gradient, whose sum over the band is the perimeter for a
+        signed distance). Monotone (decreasing) in ``lam``, like the area it models.
+        """
+        gA = levelset.smoothed_area_gradient(phi, self.grid, self.cfg.smoothing)
+        band = gA > 0.0
+        gy, gx = np.gradient(phi, self.grid.dy, self.grid.dx)
+        weight = gA[band] * np.hypot(gx[band], gy[band]) * (dt / self.domain_area)
+        s = density[band]
+
+        def change(lam: float) -> float:
+            return float(np.sum(weight * self.speed(s + lam)))
+
+        return change
+
+    def saturation(self, density: np.ndarray) -> float:
+        """A multiplier beyond which (``|lam|``) every speed ``V_n`` is saturated to within
+        1e-3 of -+1: further trials there cannot change the area."""
+        return float(np.max(np.abs(density))) + 1e3 * self.cfg.optimization["speed_saturation"]
+
+    def _model_root(
+        self, change: Callable[[float], float], rhs: float, lam0: float, bound: float
+    ) -> float:
+        """The ``lam`` in ``[-bound, bound]`` where ``change(lam) = rhs`` (``change``
+        decreasing), searched from ``lam0``; the end of the search closest to it where the
+        model cannot reach ``rhs``."""
+        tol = 1e-6 * self.cfg.optimization["area_tol"] * self.cfg.area_fraction
+
+        def f(lam: float) -> float:
+            return change(lam) - rhs
+
+        lo = min(max(lam0, -bound), bound)
+        f_lo = f(lo)
+        if abs(f_lo) <= tol:
+            return lo
+        width = max(0.5, 0.5 * abs(lo))
+        for _ in range(60):
+            hi = min(max(lo + width if f_lo > 0 else lo - width, -bound), bound)
+            if hi == lo:
+                break  # saturated: the model cannot reach rhs
+            f_hi = f(hi)
+            if np.sign(f_hi) != np.sign(f_lo):
+                return illinois(f, lo, f_lo, hi, f_hi, tol, max_iter=100)
+            lo, f_lo, width = hi, f_hi, 2.0 * width
+        return lo
+
     def project(
         self,
         phi: np.ndarray,
@@ -187,17 +262,22 @@ class Optimizer:
         is in contact, and kept out of the others, ``optim.multi``).
 
         ``lam`` solves ``area(move(phi, V_n(lam))) = f |D|`` (safeguarded secant search,
-        Illinois variant, on a bracket grown from ``lam0``); in "at-most" mode ``lam = 0``
-        whenever the unconstrained step keeps the area at most ``f |D|``, else ``lam > 0``.
-        The area is monotone in ``lam`` (a larger multiplier shrinks the electrode
-        everywhere). If no multiplier reaches f (a step too short to restore the area),
-        the one of the closest area is taken.
+        Illinois variant); in "at-most" mode ``lam = 0`` whenever the unconstrained step
+        keeps the area at most ``f |D|``, else ``lam > 0``. The area is monotone in ``lam``
+        (a larger multiplier shrinks the electrode everywhere). The first trial is the root
+        of the first-order area model (``area_model``, no advection), the second the root
+        of that model shifted by the first trial's error, which brackets the multiplier
+        closely; the bracket grows from there if it does not. If no multiplier reaches f (a
+        step too short to restore the area), the one of the closest area is taken.
 
         Returns:
             The moved level set, the multiplier and the largest boundary motion (m).
         """
         target = self.cfg.area_fraction if target is None else target
         tol = 1e-3 * self.cfg.optimization["area_tol"] * target
+        change = self.area_model(phi, density, dt)
+        bound = self.saturation(density)
+        error0 = self.area_fraction(phi) - target  # the error of the current design
 
         def trial(lam: float) -> tuple[np.ndarray, float, float]:
             vn = self.speed(density + lam)
@@ -208,40 +288,47 @@ class Optimizer:
                 moved = after_move(moved)
             return moved, self.area_fraction(moved) - target, dt * float(np.abs(vn).max())
 
-        best = None
+        best = last = None
 
         def keep(lam, out):
-            nonlocal best
+            nonlocal best, last
+            last = out
             if best is None or abs(out[1]) < abs(best[1][1]):
                 best = (lam, out)
             return out[1]
 
-        if self.at_most:
-            lam0 = max(lam0, 0.0)
-            a0 = keep(0.0, trial(0.0))
-            if a0 <= 0.0:
+        lam1 = self._model_root(change, -error0, lam0, bound)
+        if self.at_most and lam1 <= 0.0:
+            lo, a_lo = 0.0, keep(0.0, trial(0.0))
+            if a_lo <= 0.0:
                 return best[1][0], 0.0, best[1][2]
-            if lam0 == 0.0:
-                lo, a_lo = 0.0, a0
-            else:
-                lo, a_lo = lam0, keep(lam0, trial(lam0))
         else:
-            lo, a_lo = lam0, keep(lam0, trial(lam0))
+            lo = max(lam1, 0.0) if self.at_most else lam1
+            a_lo = keep(lo, trial(lo))
         if abs(a_lo) <= tol:
             return best[1][0], best[0], best[1][2]
+        # the model shifted by its error at ``lo``: close to the root, on either side
+        hi = self._model_root(change, change(lo) - a_lo, lo, bound)
+        if self.at_most:
+            hi = max(hi, 0.0)
+        width = abs(hi - lo) if hi != lo else max(0.5, 0.5 * abs(lo))
         # grow a bracket: the area falls as lam rises
-        width = max(0.5, 0.5 * abs(lo))
-        hi, a_hi = lo, a_lo
+        a_hi = a_lo
         for _ in range(20):
-            hi = lo + width if a_lo > 0 else lo - width
-            if self.at_most and hi < 0.0:
-                hi = 0.0
+            if hi == lo:
+                hi = min(max(lo + width if a_lo > 0 else lo - width, -bound), bound)
+                if self.at_most and hi < 0.0:
+                    hi = 0.0
+                if hi == lo:
+                    break  # every speed saturated: the area cannot move further
             a_hi = keep(hi, trial(hi))
             if np.sign(a_hi) != np.sign(a_lo) or abs(a_hi) <= tol:
                 break
             if self.at_most and hi == 0.0:
-                break
+                # the unconstrained step keeps the area below f: the constraint is inactive
+                return last[0], 0.0, last[2]
             lo, a_lo, width = hi, a_hi, 2.0 * width
+            hi = lo
         if np.sign(a_hi) == np.sign(a_lo) and abs(a_hi) > tol:
             lam, out = best  # f cannot be reached by this step: the closest area
             return out[0], lam, out[2]
@@ -407,6 +494,9 @@ class Optimizer:
         live = None
         if out is not None and comm.rank == 0:
             live = LiveHistory(Path(out) / HISTORY_CSV, result.history)
+        # on the single-voltage path without a state constraint the acceptance test needs
+        # J alone: the adjoint waits for it (a rejected trial costs the state solve only)
+        deferred = self.voltages.single and self.voltages.breakdown is None
         t_iter = time.perf_counter()
         while len(result.history) < max_iter:
             if should_stop is not None and should_stop():
@@ -415,7 +505,7 @@ class Optimizer:
             k = len(result.history)
             failure = None
             try:
-                info, J, g = self.voltages.solve(phi)
+                info, J, g = self.voltages.solve(phi, gradient=not deferred)
                 ok = True
             except SolverDivergedError as err:
                 ok, failure = False, err
@@ -423,15 +513,19 @@ class Optimizer:
                 J, frac, c, gJ = self._evaluate(phi, jref, J, g)
                 # a NaN or Inf (e.g. from a singular tangent) is a failed step, never a value
                 ok = bool(np.isfinite(J) and np.isfinite(frac) and np.all(np.isfinite(gJ)))
-                if not ok:
-                    failure = SolverDivergedError(
-                        self.problem.state.voltage,
-                        self.problem.state.voltage,
-                        "non-finite objective or gradient",
-                        int(info.snes_iterations),
-                    )
             if ok and prev is not None:
                 ok = self.accept(prev, phi, J / jref, c, jref, lam)
+            if ok and deferred:
+                # the adjoint of an accepted design only: a rejected one needs J alone
+                gJ = self.adjoint.grid_gradient(self.problem.transfer) / jref
+                ok = bool(np.all(np.isfinite(gJ)))
+            if not ok and failure is None:
+                failure = SolverDivergedError(
+                    self.problem.state.voltage,
+                    self.problem.state.voltage,
+                    "non-finite objective or gradient",
+                    int(info.snes_iterations),
+                )
             if not ok:
                 if prev is None:
                     # nothing accepted yet: no design to fall back on
