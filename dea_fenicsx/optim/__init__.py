@@ -6,8 +6,10 @@ Modules: ``analysis`` (``Problem``, ``analyse``), ``transfer`` (grid to mesh), `
 ``history`` (history, result, checkpoint fingerprint, initial design), ``voltages`` (the
 design voltages of a robust objective, the stability voltage), ``breakdown`` (the KS
 measure of the breakdown margin and its gradient), ``constraints`` (a state constraint in
-the projected step), ``stopping`` (the stop rule), ``optimizer`` (``Optimizer``,
-``optimize``), ``verify`` (``conforming_solve``), ``quality``.
+the projected step), ``stopping`` (the stop rule), ``step`` (the projected flow's step and its
+exact multiplier), ``optimizer`` (``Optimizer``, ``optimize``), ``loadcases`` and ``multi``
+(several electrodes: the load cases' objective, ``MultiOptimizer``), ``verify``
+(``conforming_solve``), ``quality``.
 
 Imports: ``dea_fenicsx.cases``, ``state``, ``levelset``, ``config``, ``base``, ``meshes`` and
 the layers below them; not the application.
