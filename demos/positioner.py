@@ -92,8 +92,9 @@ for case, ref in zip(rec["load_cases"], rec["intuitive"]["load_cases"], strict=T
 # %% [markdown]
 # ## The workspace
 #
-# The end point's displacement over the $(N+1)^2$ grid of $(V_A, V_B)$ in $[0, 6]^2$ kV, the
-# states continued from grid point to grid point; the workspace area is the shoelace area of
+# The end point's displacement over the $(N+1)^2$ grid of $(V_A, V_B)$ in $[0, 6]^2$ kV,
+# sharp electrodes on a mesh conforming to them, the states continued from grid point to
+# grid point; the workspace area is the shoelace area of
 # the image of the grid's boundary (`dea-fenicsx sweep workspace` does the same from a run
 # folder).
 
@@ -101,7 +102,8 @@ for case, ref in zip(rec["load_cases"], rec["intuitive"]["load_cases"], strict=T
 opt = MultiOptimizer(Problem.build(cfg))
 curves, areas = [], {}
 for label, phis in (("optimized", result.phi), ("intuitive", opt.intuitive())):
-    pos = sweep_electrodes.workspace(opt, phis, (0, 1), (6e3, 6e3), steps, 0)
+    state = sweep_electrodes.design_state(opt, phis, sharp=True)
+    pos = sweep_electrodes.workspace(state, (0, 1), (6e3, 6e3), steps, 0)
     areas[label] = sweep_electrodes.shoelace(sweep_electrodes.boundary(pos))
     curves.append((label, pos, areas[label]))
 gain = 100 * (areas["optimized"] / areas["intuitive"] - 1)

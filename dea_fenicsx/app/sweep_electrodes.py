@@ -1,7 +1,8 @@
 r"""Sweeps of a run with several electrodes: the workspace of an end point over the voltage
 grid of two electrodes, and one electrode's voltage with the others held.
 
-``sweep workspace RUN_DIR --steps N``: for the optimised and the intuitive design, the
+``sweep workspace RUN_DIR --steps N``: for the optimised and the intuitive design (sharp
+electrodes on a mesh conforming to them, ``--smoothed``: the optimiser's own), the
 end point's voltage-induced displacement :math:`u(p) - u_{pre}(p)` at every
 :math:`(V_a, V_b)` of the :math:`(N+1)^2` grid over :math:`[0, V]^2` (``--to``, default each
 electrode's largest load-case voltage), the other electrodes at 0. The *workspace* is the
@@ -59,10 +60,9 @@ def boundary(pos: np.ndarray) -> np.ndarray:
     return np.vstack([pos[:, 0], pos[-1, 1:], pos[-2::-1, -1], pos[0, -2:0:-1]])
 
 
-def _solve(opt, voltages) -> None:
+def _solve(state, voltages) -> None:
     from dea_fenicsx.state import SolverDivergedError
 
-    state = opt.problem.state
     volts = state.set_electrode_voltages(voltages)
     try:
         state.solve(volts)  # from the neighbour's state, else ramped
@@ -70,22 +70,31 @@ def _solve(opt, voltages) -> None:
         state.solve(volts, warm=False)
 
 
-def workspace(opt, phis, pair: tuple[int, int], to: tuple[float, float], steps: int, point: int):
-    """End-point displacements (mm) on the voltage grid, shape ``(N+1, N+1, 2)`` indexed
-    ``[i, j]`` for ``(V_a[i], V_b[j])``. Collective."""
-    opt.problem.set_levelsets(list(phis))
-    n = len(opt.cfg.electrodes)
+def workspace(state, pair: tuple[int, int], to: tuple[float, float], steps: int, point: int):
+    """End-point displacements (mm) of the design in ``state`` on the voltage grid, shape
+    ``(N+1, N+1, 2)`` indexed ``[i, j]`` for ``(V_a[i], V_b[j])``. Collective."""
+    n = len(state.cfg.electrodes)
     va, vb = (np.linspace(0.0, v, steps + 1) for v in to)
     pos = np.zeros((steps + 1, steps + 1, 2))
-    state = opt.problem.state
     for i in range(steps + 1):
         cols = range(steps + 1) if i % 2 == 0 else range(steps, -1, -1)
         for j in cols:
             volts = [0.0] * n
             volts[pair[0]], volts[pair[1]] = va[i], vb[j]
-            _solve(opt, volts)
+            _solve(state, volts)
             pos[i, j] = state.target_displacements()[point] * 1e3
     return pos
+
+
+def design_state(opt, phis, sharp: bool):
+    """The state to sweep a design in: sharp electrodes on a conforming mesh, else the
+    optimiser's smoothed electrodes on its mesh. Collective."""
+    if sharp:
+        from dea_fenicsx.optim.verify import conforming_electrodes
+
+        return conforming_electrodes(opt.cfg, opt.grid, phis, comm=opt.problem.state.comm)
+    opt.problem.set_levelsets(list(phis))
+    return opt.problem.state
 
 
 def _folder(args):
@@ -147,10 +156,13 @@ def cmd_sweep_workspace(args) -> int:
         raise ConfigError(f"--to {args.to}: the voltages must lie in (0, 100] kV")
     point = end_point(cfg, args.point)
     with runlock.hold(out, comm):
-        result, rows = {"electrodes": chosen, "to_kV": to, "steps": args.steps}, []
+        result = {"electrodes": chosen, "to_kV": to, "steps": args.steps}
+        result["electrode_model"] = "smoothed" if args.smoothed else "sharp"
+        rows = []
         curves = []
         for label, phis in designs.items():
-            pos = workspace(opt, phis, pair, (to[0] * 1e3, to[1] * 1e3), args.steps, point)
+            state = design_state(opt, phis, not args.smoothed)
+            pos = workspace(state, pair, (to[0] * 1e3, to[1] * 1e3), args.steps, point)
             area = shoelace(boundary(pos))
             result[f"{label}_area_mm2"] = area
             curves.append((label, pos, area))
@@ -209,16 +221,16 @@ def cmd_sweep_electrode(args) -> int:
     table = {}
     with runlock.hold(out, comm):
         for label, phis in designs.items():
-            opt.problem.set_levelsets(list(phis))
+            state = design_state(opt, phis, not args.smoothed)
             reached = []
             for v in volts:
                 voltages = list(held)
                 voltages[k] = v * 1e3
                 try:
-                    _solve(opt, voltages)
+                    _solve(state, voltages)
                 except SolverDivergedError:  # the branch ended: the rest stays empty
                     break
-                reached.append(opt.problem.state.target_displacements()[point] * 1e3)
+                reached.append(state.target_displacements()[point] * 1e3)
             table[label] = reached
         rows = []
         for i, v in enumerate(volts):
@@ -246,6 +258,11 @@ def add_parsers(sweeps, voltage, solver_options, comfort) -> None:
     voltage.add_argument(
         "--hold", nargs="*", metavar="NAME=KV", help="with --electrode: the others' voltages (0)"
     )
+    voltage.add_argument(
+        "--smoothed",
+        action="store_true",
+        help="with --electrode: the optimiser's smoothed electrodes, not sharp ones",
+    )
     w = sweeps.add_parser(
         "workspace",
         help="end-point workspace over the voltage grid of two electrodes",
@@ -258,6 +275,11 @@ def add_parsers(sweeps, voltage, solver_options, comfort) -> None:
     w.add_argument("--electrodes", metavar="A,B", help="the two electrodes (default: first two)")
     w.add_argument(
         "--point", type=float, nargs=2, metavar=("X", "Y"), help="end point (mm): a target"
+    )
+    w.add_argument(
+        "--smoothed",
+        action="store_true",
+        help="the optimiser's smoothed electrodes on its mesh (default: sharp, conforming mesh)",
     )
     w.add_argument("--out", type=Path, metavar="DIR", help="output folder (default RUN_DIR)")
     w.add_argument("--config", metavar="CASE", help="case or TOML (default RUN_DIR/config.json)")

@@ -18,6 +18,8 @@ from dea_fenicsx.config import Config
 
 # level sets whose sharp area ``ProjectedStep.area_fraction`` remembers
 AREA_CACHE = 4
+# the multiplier search's tolerance on the area, relative to ``area_tol * f``
+SEARCH_RTOL = 1e-3
 
 
 class ProjectedStep:
@@ -189,7 +191,7 @@ class ProjectedStep:
             The moved level set, the multiplier and the largest boundary motion (m).
         """
         target = self.cfg.area_fraction if target is None else target
-        tol = 1e-3 * self.cfg.optimization["area_tol"] * target
+        tol = SEARCH_RTOL * self.cfg.optimization["area_tol"] * target
         change = self.area_model(phi, density, dt, speed_cap)
         bound = self.saturation(density)
         error0 = self.area_fraction(phi) - target  # the error of the current design

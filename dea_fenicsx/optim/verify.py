@@ -65,23 +65,16 @@ def conforming_solve(
     }
 
 
-def conforming_solve_electrodes(
+def conforming_electrodes(
     cfg: Config,
     grid: levelset.Grid,
     phis,
     refinement: float = 0.5,
     comm: MPI.Comm = MPI.COMM_WORLD,
-) -> dict:
-    """``conforming_solve`` of a design of several electrodes (``cfg.electrodes``): one
-    conforming mesh with every electrode's boundary, a sharp indicator per electrode, a cold
-    solve per load case.
-
-    Returns:
-        ``load_cases`` (name, ``targets_mm``, ``objective_mm`` each), the weighted
-        ``objective_mm``, ``electrode_area_fractions`` (of the mesh), ``cells``, ``dofs``,
-        ``wall_s``.
-    """
-    t0 = time.perf_counter()
+) -> MembraneState:
+    """The state of a design of several electrodes (``cfg.electrodes``) on one gmsh mesh
+    conforming to every electrode's boundary, a sharp cell indicator per electrode
+    (``electrode_<name>`` groups), not yet solved."""
     points = list(dict.fromkeys(t.point for t in cfg.targets))  # shared points once
     params = replace(
         mesh_params(cfg),
@@ -106,6 +99,27 @@ def conforming_solve_electrodes(
         if f"electrode_{name}" in data.names:
             design.x.array[cell_dofs[data.cells(f"electrode_{name}")]] = 1.0
         design.x.scatter_forward()
+    return state
+
+
+def conforming_solve_electrodes(
+    cfg: Config,
+    grid: levelset.Grid,
+    phis,
+    refinement: float = 0.5,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> dict:
+    """``conforming_solve`` of a design of several electrodes: the state of
+    ``conforming_electrodes``, a cold solve per load case.
+
+    Returns:
+        ``load_cases`` (name, ``targets_mm``, ``objective_mm`` each), the weighted
+        ``objective_mm``, ``electrode_area_fractions`` (of the mesh), ``cells``, ``dofs``,
+        ``wall_s``.
+    """
+    t0 = time.perf_counter()
+    state = conforming_electrodes(cfg, grid, phis, refinement, comm)
+    names = [e.name for e in cfg.electrodes]
     directions = np.array([t.direction for t in cfg.targets])
     cases, total, its = [], 0.0, 0
     for case in cfg.load_cases:
