@@ -11,6 +11,7 @@ from dea_fenicsx.optim import (
     area_ok,
     history_csv,
     initial_design,
+    step,
 )
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.stopping import StopRule
@@ -114,7 +115,8 @@ def test_multiplier_search_takes_about_three_advections_from_the_area_model():
     """The first trial multiplier is the root of the first-order area model (no advection),
     the second that model shifted by the first trial's error: on the default grid spacing a
     step reaches the area to its tolerance with about 3 advections (the bracket grown from
-    the previous multiplier took 5-9 on these steps, 39 in all)."""
+    the previous multiplier took 5-9 on these steps, 39 in all; with the tolerance at 1e-4
+    of ``area_tol * f`` 3-4 each, 23 in all)."""
     cfg = config.replace(_cfg(), grid_n=81, smoothing=0.5e-3)
     problem = Problem.build(cfg)
     opt = Optimizer(problem)
@@ -127,7 +129,7 @@ def test_multiplier_search_takes_about_three_advections_from_the_area_model():
         return move(*args)
 
     opt.move = counted
-    tol = 1e-3 * cfg.optimization["area_tol"] * 0.45
+    tol = step.SEARCH_RTOL * cfg.optimization["area_tol"] * 0.45
     phi = levelset.reinitialize(initial_design(cfg, grid) - 1e-3 * grid.X / 0.02, grid)
     lam, dt = 0.0, 4e-4
     for _ in range(6):
@@ -141,7 +143,7 @@ def test_multiplier_search_takes_about_three_advections_from_the_area_model():
         assert abs(opt.area_fraction(moved) - 0.45) <= tol
         assert abs(guess - lam) < 0.02, (guess, lam)  # the model alone: within 0.02
         phi = levelset.reinitialize(moved, grid)
-    assert max(advections) <= 4 and sum(advections) <= 20, advections  # 3 each when written
+    assert max(advections) <= 5 and sum(advections) <= 26, advections  # 3-4 when written
     # a step too short to restore the area (0.5 % too large, 1 um of motion): the closest
     # area, at a multiplier where every speed is saturated, found without a bracket search
     # (which took 21 advections out to lam = 5e5)

@@ -18,8 +18,10 @@ from dea_fenicsx.config import Config
 
 # level sets whose sharp area ``ProjectedStep.area_fraction`` remembers
 AREA_CACHE = 4
-# the multiplier search's tolerance on the area, relative to ``area_tol * f``
-SEARCH_RTOL = 1e-3
+# the multiplier search's tolerance on the area, relative to ``area_tol * f``: at 1e-3 the
+# run's path drifts within it (Case I: 183 iterations and unsettled, its "at-most" run 405
+# iterations; at 1e-4 199 and 342, both settled, 0.3 advections more per search)
+SEARCH_RTOL = 1e-4
 
 
 class ProjectedStep:
