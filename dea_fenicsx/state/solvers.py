@@ -192,7 +192,7 @@ class StateSolvers:
             is_l,
             self.cfg.petsc_prefix,
             self.tangent,
-            nodes=(node[u_local], fixed[u_local]),
+            nodes=(node[u_local], fixed[u_local]) if self._option("eliminate_nodes") else None,
             numbering=numbering,
         )
         ctx.audit = self._audit  # its inner solver reads the factor's options
