@@ -91,3 +91,20 @@ def test_elimination_refuses_coupled_nodes_and_other_block_sizes():
         NodeElimination(ptr, idx, np.vstack([nodes[:1], corner[None, :]]))
     with pytest.raises(ValueError, match="2 dofs"):
         NodeElimination(ptr, idx, nodes[:, :1])
+
+
+def test_eliminate_nodes_false_leaves_the_ordering_to_cholmod():
+    """``solver.eliminate_nodes = false``: no elimination, the same state to round-off."""
+    from dea_fenicsx import config
+    from dea_fenicsx.meshes import MembraneMeshParams, square_membrane
+
+    objectives = {}
+    for eliminate in (True, False):
+        cfg = config.load("case1", overrides={"mesh.n": 12, "solver.eliminate_nodes": eliminate})
+        data = square_membrane(MPI.COMM_WORLD, MembraneMeshParams(n=12, structured=True))
+        st = MembraneState(cfg, data)
+        st.set_design_values(-st.Q.tabulate_dof_coordinates()[:, 0])  # the left half
+        st.solve()
+        assert (st.condensed.nodes is not None) == (eliminate and MPI.COMM_WORLD.size == 1)
+        objectives[eliminate] = st.objective()
+    assert objectives[False] == pytest.approx(objectives[True], rel=1e-9)
