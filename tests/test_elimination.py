@@ -101,7 +101,8 @@ def test_eliminate_nodes_false_leaves_the_ordering_to_cholmod():
     objectives = {}
     for eliminate in (True, False):
         cfg = config.load("case1", overrides={"mesh.n": 12, "solver.eliminate_nodes": eliminate})
-        data = square_membrane(MPI.COMM_WORLD, MembraneMeshParams(n=12, structured=True))
+        params = MembraneMeshParams(n=12, structured=True, diagonal="crossed")
+        data = square_membrane(MPI.COMM_WORLD, params)
         st = MembraneState(cfg, data)
         st.set_design_values(-st.Q.tabulate_dof_coordinates()[:, 0])  # the left half
         st.solve()
