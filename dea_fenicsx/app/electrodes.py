@@ -81,11 +81,7 @@ def cold_record(opt: MultiOptimizer, phis: np.ndarray, design: str) -> dict:
     cases = LoadCaseSet(opt.problem, opt.adjoint)
     t0 = time.perf_counter()
     info, _, _ = cases.solve(list(phis), gradient=False)
-    saved, opt.cases = opt.cases, cases
-    try:
-        return opt.record(phis, design, info, time.perf_counter() - t0)
-    finally:
-        opt.cases = saved
+    return opt.record(phis, design, info, time.perf_counter() - t0, cases)
 
 
 def solve_electrodes(cfg: Config, phis=None, design: str = "intuitive", comm=MPI.COMM_WORLD):

@@ -74,16 +74,18 @@ class MultiOptimizer(Optimizer):
         info, J, grads = self.cases.solve(list(phis), gradient)
         return info, J, np.stack(grads)
 
-    def record(self, phis: np.ndarray, design: str, info, wall_s: float) -> dict:
-        """The JSON record (mm, kV) of the last design solved: every load case."""
-        J = sum(
-            c.weight * Jk for c, Jk in zip(self.cfg.load_cases, self.cases.objectives, strict=True)
-        )
+    def record(
+        self, phis: np.ndarray, design: str, info, wall_s: float, cases: LoadCaseSet | None = None
+    ) -> dict:
+        """The JSON record (mm, kV) of the design last solved by ``cases`` (default the
+        optimiser's): every load case."""
+        cases = self.cases if cases is None else cases
+        J = sum(c.weight * Jk for c, Jk in zip(self.cfg.load_cases, cases.objectives, strict=True))
         return {
             "case": self.cfg.name,
             "design": design,
             "objective_mm": -J * 1e3,
-            "load_cases": self.cases.records(),
+            "load_cases": cases.records(),
             "area_fractions": {
                 e.name: levelset.exact_area(p, self.grid) / self.domain_area
                 for e, p in zip(self.cfg.electrodes, phis, strict=True)
