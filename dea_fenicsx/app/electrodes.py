@@ -164,18 +164,31 @@ def optimize_electrodes_case(
             checkpoint.write_json(out / CONFIG_FILE, config_to_dict(cfg))
         t0 = time.perf_counter()
         opt = MultiOptimizer(Problem.build(cfg, comm))
+        bar = None
+        if not quiet:
+            from dea_fenicsx.base import logs
+
+            total = cfg.optimization["max_iter"] if max_iter is None else max_iter
+            bar = logs.progress(total, "optimize", comm=comm)
 
         def show(row, phis):
             if callback is not None:
                 callback(row, opt.problem.state, phis)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(J=f"{row['objective_mm']:.4f} mm", s=f"{row['step_s']:.2f}")
 
-        result = opt.run(
-            out=out,
-            resume=resume,
-            max_iter=max_iter,
-            callback=show,
-            should_stop=lambda: bool(interrupt.requested(comm)),
-        )
+        try:
+            result = opt.run(
+                out=out,
+                resume=resume,
+                max_iter=max_iter,
+                callback=show,
+                should_stop=lambda: bool(interrupt.requested(comm)),
+            )
+        finally:
+            if bar is not None:
+                bar.close()
         names = [e.name for e in cfg.electrodes]
         if comm.rank == 0:
             write_levelsets(out / LEVELSETS, opt.grid, result.phi, names)
