@@ -262,3 +262,13 @@ def test_each_load_case_moves_the_centre_its_way():
     records = cases.records()
     assert records[0]["voltages_kV"] == {"A": 6.0, "B": 0.0}
     assert records[1]["objective_mm"] == pytest.approx(y * 1e3)
+
+
+def test_outside_disk_electrodes_may_centre_on_the_frame_but_not_cover_the_membrane():
+    raw = _raw()
+    raw["electrodes"][1].update(intuitive="outside-disk", point_mm=[20.0, 20.0], radius_mm=30.0)
+    cfg = config.from_dict(raw)
+    assert cfg.electrodes[1].intuitive.point == (0.02, 0.02)
+    raw["electrodes"][1]["radius_mm"] = 60.0
+    with pytest.raises(ConfigError, match=r"'electrodes\[1\].radius_mm' = 60.0: must be below"):
+        config.from_dict(raw)

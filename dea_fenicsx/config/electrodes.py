@@ -120,12 +120,33 @@ def _electrode(entry: Any, i: int, half: float) -> Electrode:
             "starting with a letter (it names a DXF layer)",
         )
     point = _vector(f"{where}.point_mm", e["point_mm"])
-    if max(abs(point[0]), abs(point[1])) * 1e-3 >= half:
+    reach = max(abs(point[0]), abs(point[1])) * 1e-3
+    if e["intuitive"] == "half-plane" and reach >= half:
         _fail(
             f"{where}.point_mm",
             e["point_mm"],
-            f"must lie inside the membrane (-{half * 1e3:g}, {half * 1e3:g})^2 mm",
+            f"must lie inside the membrane (-{half * 1e3:g}, {half * 1e3:g})^2 mm, else the "
+            "intuitive half-plane electrode is empty or covers everything",
         )
+    if e["intuitive"] == "outside-disk":
+        far = max(
+            math.hypot(point[0] * 1e-3 - sx * half, point[1] * 1e-3 - sy * half)
+            for sx in (-1, 1)
+            for sy in (-1, 1)
+        )
+        if reach > half:
+            _fail(
+                f"{where}.point_mm",
+                e["point_mm"],
+                f"the disk centre must lie in the membrane [-{half * 1e3:g}, {half * 1e3:g}]^2 mm",
+            )
+        if e["radius_mm"] * 1e-3 >= far:
+            _fail(
+                f"{where}.radius_mm",
+                e["radius_mm"],
+                f"must be below {far * 1e3:g} mm, else the disk covers the membrane and the "
+                "intuitive electrode is empty",
+            )
     intuitive = IntuitiveDesign(
         kind=e["intuitive"],
         point=(point[0] * 1e-3, point[1] * 1e-3),
