@@ -46,3 +46,19 @@ def loaded_state(diagonal: str, n: int, seed: int = 4):
     st.E.value = 3.0e7
     st.solve(warm=True)
     return st
+
+
+def taylor_rates(f, g, phi, dphi, hs):
+    """Convergence rates of ``|f(phi + h dphi) - f(phi)|`` (about 1) and of the remainder
+    ``|f(phi + h dphi) - f(phi) - h <g, dphi>|`` (about 2 for an exact gradient ``g``) over
+    the steps ``hs``."""
+    import numpy as np
+
+    f0 = f(phi)
+    r0, r1 = [], []
+    for h in hs:
+        fh = f(phi + h * dphi)
+        r0.append(abs(fh - f0))
+        r1.append(abs(fh - f0 - h * np.sum(g * dphi)))
+    print("remainders without / with gradient:", r0, r1)
+    return np.log2(np.array(r0[:-1]) / r0[1:]), np.log2(np.array(r1[:-1]) / r1[1:])

@@ -6,6 +6,7 @@ the gradient term), with a fixed seed and an asymmetric perturbation.
 
 import numpy as np
 import pytest
+from conftest import taylor_rates
 
 from dea_fenicsx import config, levelset
 from dea_fenicsx.optim import Optimizer, initial_design
@@ -27,17 +28,6 @@ def _perturbation(grid, seed=1):
     return 1e-3 * (1 + X + 0.5 * Y + 0.3 * rng.uniform(-1, 1, grid.shape))
 
 
-def _rates(f, g, phi, dphi, hs):
-    f0 = f(phi)
-    r0, r1 = [], []
-    for h in hs:
-        fh = f(phi + h * dphi)
-        r0.append(abs(fh - f0))
-        r1.append(abs(fh - f0 - h * np.sum(g * dphi)))
-    print("remainders without / with gradient:", r0, r1)
-    return np.log2(np.array(r0[:-1]) / r0[1:]), np.log2(np.array(r1[:-1]) / r1[1:])
-
-
 @pytest.mark.mpi
 @pytest.mark.parametrize("case", ["case1", "case2", "case3"])
 def test_taylor_objective_gradient(case):
@@ -53,7 +43,7 @@ def test_taylor_objective_gradient(case):
     J(phi)
     g = Adjoint(problem.state).grid_gradient(problem.transfer)
     assert np.abs(g).max() > 0
-    rate0, rate1 = _rates(J, g, phi, _perturbation(grid), [0.04, 0.02, 0.01, 0.005])
+    rate0, rate1 = taylor_rates(J, g, phi, _perturbation(grid), [0.04, 0.02, 0.01, 0.005])
     assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
     assert np.all(rate1 > 1.9), rate1
 
@@ -82,10 +72,10 @@ def test_taylor_area_and_lagrangian_gradient():
         Jp, cp, _, _ = parts(p)
         return Jp / jref + lam * cp + 0.5 * xi * cp * cp
 
-    _, rate1 = _rates(L, g, phi, _perturbation(problem.grid, 2), [0.08, 0.04, 0.02, 0.01])
+    _, rate1 = taylor_rates(L, g, phi, _perturbation(problem.grid, 2), [0.08, 0.04, 0.02, 0.01])
     assert np.all(rate1 > 1.9), rate1
     area = lambda p: levelset.smoothed_area(p, problem.grid, problem.cfg.smoothing)  # noqa: E731
-    _, rate_area = _rates(
+    _, rate_area = taylor_rates(
         area,
         gA * problem.cfg.side**2,
         phi,

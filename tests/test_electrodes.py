@@ -5,6 +5,7 @@ from importlib import resources
 
 import numpy as np
 import pytest
+from conftest import taylor_rates
 
 from dea_fenicsx import config, levelset
 from dea_fenicsx.cases import design_gap, intuitive_electrodes, intuitive_levelset
@@ -214,17 +215,6 @@ def test_one_electrode_in_the_state_is_the_single_path():
     assert cases.objectives[1] == pytest.approx(p1.state.objective(), rel=1e-9)
 
 
-def _rates(f, g, phi, dphi, hs):
-    f0 = f(phi)
-    r0, r1 = [], []
-    for h in hs:
-        fh = f(phi + h * dphi)
-        r0.append(abs(fh - f0))
-        r1.append(abs(fh - f0 - h * np.sum(g * dphi)))
-    print("remainders without / with gradient:", r0, r1)
-    return np.log2(np.array(r0[:-1]) / r0[1:]), np.log2(np.array(r1[:-1]) / r1[1:])
-
-
 @pytest.mark.mpi
 @pytest.mark.parametrize("electrode", [0, 1])
 def test_taylor_gradient_per_electrode(electrode):
@@ -246,7 +236,9 @@ def test_taylor_gradient_per_electrode(electrode):
     rng = np.random.default_rng(7 + electrode)
     X, Y = grid.X / 0.04, grid.Y / 0.04
     dphi = 1e-3 * (1 + X + 0.5 * Y + 0.3 * rng.uniform(-1, 1, grid.shape))
-    rate0, rate1 = _rates(J, grads[electrode], phis[electrode], dphi, [0.04, 0.02, 0.01, 0.005])
+    rate0, rate1 = taylor_rates(
+        J, grads[electrode], phis[electrode], dphi, [0.04, 0.02, 0.01, 0.005]
+    )
     assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
     assert np.all(rate1 > 1.9), rate1
 

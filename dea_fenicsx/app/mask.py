@@ -253,30 +253,36 @@ def write_svg(mask: Mask, path: Path) -> Path:
     return path
 
 
-def write_dxf(mask: Mask, path: Path) -> Path:
-    """DXF (R2010, millimetres) of the closed polylines on layers ELECTRODE and HOLES."""
+def _write_dxf(path: Path, layers, frame: Mask) -> Path:
+    """DXF (R2010, millimetres): ``layers`` of ``(name, colour, closed rings)``, then the
+    layers ``FRAME`` (the membrane's edge) and ``TARGETS`` (crosses) of ``frame``."""
     import ezdxf
 
     doc = ezdxf.new("R2010", setup=False)
     doc.units = ezdxf.units.MM
     doc.header["$MEASUREMENT"] = 1
-    for name, colour in (("ELECTRODE", 7), ("HOLES", 1), ("FRAME", 8), ("TARGETS", 3)):
+    for name, colour in [*((n, c) for n, c, _ in layers), ("FRAME", 8), ("TARGETS", 3)]:
         doc.layers.add(name, color=colour)
     msp = doc.modelspace()
-    for layer, rings in (("ELECTRODE", mask.outers), ("HOLES", mask.holes)):
+    for layer, _, rings in layers:
         for r in rings:
             msp.add_lwpolyline(r[:-1].tolist(), close=True, dxfattribs={"layer": layer})
-    a = mask.frame_half_mm
+    a = frame.frame_half_mm
     msp.add_lwpolyline(
         [(-a, -a), (a, -a), (a, a), (-a, a)], close=True, dxfattribs={"layer": "FRAME"}
     )
     c = 0.02 * a
-    for x, y in mask.targets_mm:
+    for x, y in frame.targets_mm:
         msp.add_line((x - c, y), (x + c, y), dxfattribs={"layer": "TARGETS"})
         msp.add_line((x, y - c), (x, y + c), dxfattribs={"layer": "TARGETS"})
     path = Path(path)
     doc.saveas(path)
     return path
+
+
+def write_dxf(mask: Mask, path: Path) -> Path:
+    """DXF (R2010, millimetres) of the closed polylines on layers ELECTRODE and HOLES."""
+    return _write_dxf(path, [("ELECTRODE", 7, mask.outers), ("HOLES", 1, mask.holes)], mask)
 
 
 def read_dxf_area(path: Path) -> float:
@@ -301,6 +307,10 @@ def write_masks(mask: Mask, folder: Path, stem: str = "mask") -> list[Path]:
 
 
 # -- several electrodes ------------------------------------------------------------------
+#: Fill colours of several electrodes (pattern pictures and SVG groups), in their order.
+ELECTRODE_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
+
+
 def electrode_masks(
     grid: levelset.Grid,
     phis,
@@ -348,40 +358,13 @@ def write_electrodes_svg(masks: dict[str, Mask], path: Path) -> Path:
     return path
 
 
-#: Fill colours of several electrodes (pattern pictures and SVG groups), in their order.
-ELECTRODE_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
-
-
 def write_electrodes_dxf(masks: dict[str, Mask], path: Path) -> Path:
     """DXF (R2010, mm): layers ``ELECTRODE_<name>`` and ``HOLES_<name>`` per electrode,
     ``FRAME`` and ``TARGETS``."""
-    import ezdxf
-
-    doc = ezdxf.new("R2010", setup=False)
-    doc.units = ezdxf.units.MM
-    doc.header["$MEASUREMENT"] = 1
+    layers = []
     for i, (name, m) in enumerate(masks.items()):
-        doc.layers.add(f"ELECTRODE_{name}", color=5 + i)
-        doc.layers.add(f"HOLES_{name}", color=1)
-        msp = doc.modelspace()
-        for layer, rings in ((f"ELECTRODE_{name}", m.outers), (f"HOLES_{name}", m.holes)):
-            for r in rings:
-                msp.add_lwpolyline(r[:-1].tolist(), close=True, dxfattribs={"layer": layer})
-    first = next(iter(masks.values()))
-    doc.layers.add("FRAME", color=8)
-    doc.layers.add("TARGETS", color=3)
-    msp = doc.modelspace()
-    a = first.frame_half_mm
-    msp.add_lwpolyline(
-        [(-a, -a), (a, -a), (a, a), (-a, a)], close=True, dxfattribs={"layer": "FRAME"}
-    )
-    c = 0.02 * a
-    for x, y in first.targets_mm:
-        msp.add_line((x - c, y), (x + c, y), dxfattribs={"layer": "TARGETS"})
-        msp.add_line((x, y - c), (x, y + c), dxfattribs={"layer": "TARGETS"})
-    path = Path(path)
-    doc.saveas(path)
-    return path
+        layers += [(f"ELECTRODE_{name}", 5 + i, m.outers), (f"HOLES_{name}", 1, m.holes)]
+    return _write_dxf(path, layers, next(iter(masks.values())))
 
 
 def read_dxf_electrodes(path: Path) -> dict[str, list[np.ndarray]]:
