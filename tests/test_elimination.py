@@ -106,6 +106,6 @@ def test_eliminate_nodes_false_leaves_the_ordering_to_cholmod():
         st = MembraneState(cfg, data)
         st.set_design_values(-st.Q.tabulate_dof_coordinates()[:, 0])  # the left half
         st.solve()
-        assert (st.condensed.nodes is not None) == (eliminate and MPI.COMM_WORLD.size == 1)
+        assert (st.condensed.nodes is not None) == eliminate
         objectives[eliminate] = st.objective()
     assert objectives[False] == pytest.approx(objectives[True], rel=1e-9)

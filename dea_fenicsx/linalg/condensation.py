@@ -228,9 +228,12 @@ class CondensedPC:
         tangent: TangentMatrix | None = None,
         nodes: tuple[np.ndarray, np.ndarray] | None = None,
         numbering: tuple[np.ndarray, np.ndarray, int] | None = None,
+        eliminate_nodes: bool = True,
     ) -> None:
         """``numbering``: the global u and lambda3 indices of the local dofs and the number
-        of owned dofs, for the condensation on the coordinate list (``_CellCondensation``)."""
+        of owned dofs, for the condensation on the coordinate list (``_CellCondensation``);
+        ``eliminate_nodes``: whether the node elimination is made (also by a subdomain
+        solver, ``schur.SubdomainCholesky``)."""
         self.is_u, self.is_l = is_u, is_l
         # (node of each u dof, its Dirichlet mask): on one rank, mutually uncoupled nodes
         # of at most 4 neighbours (the crossed mesh's square centres, the union-jack
@@ -250,6 +253,10 @@ class CondensedPC:
         self.ksp = PETSc.KSP().create(comm)
         self.ksp.setOptionsPrefix(prefix)
         self.ksp.setFromOptions()
+        if self.ksp.getPC().getType() == PETSc.PC.Type.PYTHON:
+            inner = self.ksp.getPC().getPythonContext()
+            if isinstance(inner, schur.SubdomainCholesky):
+                inner.eliminate_nodes = eliminate_nodes
         # Some options are read only when the inner solver is set up, at the first
         # factorisation, after the state has restored the options database: the factor's
         # own (``mat_cholmod_*``, ``mat_mumps_*``) and those of inner solvers such as

@@ -90,6 +90,9 @@ class SubdomainCholesky:
         self._operator: tuple | None = None
         self._handle = None
         self._sub: list[PETSc.Mat] | None = None
+        # the square-centre nodes eliminated from the subdomain matrix (``solver.
+        # eliminate_nodes``; ``CondensedPC`` sets it before the first set-up)
+        self.eliminate_nodes = True
 
     def setUp(self, pc) -> None:  # noqa: N802 - PETSc's name
         _, A = pc.getOperators()
@@ -129,7 +132,7 @@ class SubdomainCholesky:
         self.n, self.g, self.ranks = local.size, gamma.size, comm.size
         is_gamma = np.zeros(self.n, dtype=bool)
         is_gamma[self.pos_gamma] = True
-        self.nodes = self._nodes(local, mi, mj, is_gamma)
+        self.nodes = self._nodes(local, mi, mj, is_gamma) if self.eliminate_nodes else None
         if self.nodes is None:
             indptr, indices, renumber = mi, mj, np.arange(self.n)
         else:

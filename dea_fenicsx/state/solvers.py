@@ -194,6 +194,7 @@ class StateSolvers:
             self.tangent,
             nodes=(node[u_local], fixed[u_local]) if self._option("eliminate_nodes") else None,
             numbering=numbering,
+            eliminate_nodes=self._option("eliminate_nodes"),
         )
         ctx.audit = self._audit  # its inner solver reads the factor's options
         ksp.setType(PETSc.KSP.Type.PREONLY)
