@@ -112,3 +112,24 @@ def test_subdomain_factorisation_refuses_an_indefinite_matrix():
     with pytest.raises(FactorisationError, match="not positive definite"):
         ksp.setUp()
     ksp.destroy()
+
+
+@pytest.mark.mpi
+def test_eliminate_nodes_false_switches_the_subdomain_elimination_off():
+    """``solver.eliminate_nodes = false`` on two ranks: the subdomain solver keeps the square
+    centres in its matrix, and the state is the same to round-off."""
+    if MPI.COMM_WORLD.size != 2:
+        pytest.skip("the subdomain solver is the default on two ranks")
+    from dea_fenicsx import config
+    from dea_fenicsx.optim.analysis import Problem
+
+    objectives = {}
+    for eliminate in (True, False):
+        cfg = config.load("case1", overrides={"mesh.n": 16, "solver.eliminate_nodes": eliminate})
+        problem = Problem.build(cfg)
+        problem.solve(problem.intuitive())
+        inner = problem.state.condensed.ksp.getPC().getPythonContext()
+        assert isinstance(inner, SubdomainCholesky)
+        assert (inner.nodes is not None) == eliminate
+        objectives[eliminate] = problem.state.objective()
+    assert objectives[False] == pytest.approx(objectives[True], rel=1e-9)
