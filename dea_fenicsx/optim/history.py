@@ -168,6 +168,25 @@ class Iterate:
     xi: float
 
 
+def restore_records(data: dict[str, np.ndarray], result: OptimizationResult) -> None:
+    """The history, snapshots, rejections and best design of a checkpoint's ``data`` into
+    ``result`` (with several electrodes also the history's extra columns)."""
+    extra = [str(k) for k in data.get("extra_names", [])]
+    more = data.get("extra", np.zeros((len(data["history"]), 0)))
+    for values, others in zip(data["history"], more, strict=True):
+        row = dict(zip(HISTORY_FIELDS, values.tolist(), strict=True))
+        row["iteration"] = int(row["iteration"])
+        row["snes_iterations"] = int(row["snes_iterations"])
+        row.update(zip(extra, others.tolist(), strict=True))
+        result.history.append(row)
+    result.snapshots = list(data["snapshots"])
+    result.rejected = int(data.get("rejected", 0))
+    if int(data.get("best_iteration", -1)) >= 0:
+        result.best_iteration = int(data["best_iteration"])
+        result.best_phi = data["best_phi"]
+        result.best_objective_mm = float(data["best_objective_mm"])
+
+
 def read_checkpoint(path: Path, cfg: Config, shape: tuple[int, ...]) -> dict[str, np.ndarray]:
     """The checkpoint's arrays, checked against a run of ``cfg`` on a grid of ``shape``.
 

@@ -49,6 +49,7 @@ from dea_fenicsx.optim.history import (
     area_ok,
     checkpoint_arrays,
     read_checkpoint,
+    restore_records,
 )
 from dea_fenicsx.optim.loadcases import LoadCaseSet
 from dea_fenicsx.optim.optimizer import Optimizer
@@ -207,19 +208,7 @@ class MultiOptimizer(Optimizer):
             phis, lams = data["phi"], data["lams"]
             step, jref, motion = (float(data[k]) for k in ("step", "jref", "motion"))
             rejections, stalls = int(data["rejections"]), int(data["stalls"])
-            extra = [str(k) for k in data["extra_names"]]
-            for values, more in zip(data["history"], data["extra"], strict=True):
-                row = dict(zip(HISTORY_FIELDS, values.tolist(), strict=True))
-                row["iteration"] = int(row["iteration"])
-                row["snes_iterations"] = int(row["snes_iterations"])
-                row.update(zip(extra, more.tolist(), strict=True))
-                result.history.append(row)
-            result.snapshots = list(data["snapshots"])
-            result.rejected = int(data["rejected"])
-            if int(data["best_iteration"]) >= 0:
-                result.best_iteration = int(data["best_iteration"])
-                result.best_phi = data["best_phi"]
-                result.best_objective_mm = float(data["best_objective_mm"])
+            restore_records(data, result)
             if "prev_phi" in data:
                 self.scale = float(data["scale"])
                 self.recent = [(float(r[0]), r[1:]) for r in data["recent_multi"]]

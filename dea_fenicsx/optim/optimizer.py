@@ -63,7 +63,6 @@ from dea_fenicsx.optim.history import (
     CONVERGED_REASONS,
     FINAL_REASONS,
     HISTORY_CSV,
-    HISTORY_FIELDS,
     Iterate,
     LiveHistory,
     OptimizationResult,
@@ -71,6 +70,7 @@ from dea_fenicsx.optim.history import (
     checkpoint_arrays,
     initial_design,
     read_checkpoint,
+    restore_records,
 )
 from dea_fenicsx.optim.step import ProjectedStep
 from dea_fenicsx.optim.stopping import StopRule
@@ -224,17 +224,7 @@ class Optimizer(ProjectedStep):
             stalls = int(data.get("stalls", 0))
             if int(data.get("phase_start", -1)) >= 0:
                 self.at_most, self.stop.phase_start = True, int(data["phase_start"])
-            for values in data["history"]:
-                row = dict(zip(HISTORY_FIELDS, values.tolist(), strict=True))
-                row["iteration"] = int(row["iteration"])
-                row["snes_iterations"] = int(row["snes_iterations"])
-                result.history.append(row)
-            result.snapshots = list(data["snapshots"])
-            result.rejected = int(data.get("rejected", 0))
-            if int(data.get("best_iteration", -1)) >= 0:
-                result.best_iteration = int(data["best_iteration"])
-                result.best_phi = data["best_phi"]
-                result.best_objective_mm = float(data["best_objective_mm"])
+            restore_records(data, result)
             if "prev_phi" in data:
                 self.scale = float(data["scale"])
                 self.recent = [tuple(r) for r in data["recent"].tolist()]

@@ -21,6 +21,18 @@ from dea_fenicsx.optim.transfer import bilinear_matrix
 from dea_fenicsx.state import MembraneState
 
 
+def _conforming_params(cfg: Config, refinement: float):
+    """The gmsh parameters of a conforming mesh: the targets embedded (a point shared by
+    several targets once), refined to ``refinement`` h along the electrode boundaries."""
+    return replace(
+        mesh_params(cfg),
+        structured=False,
+        targets=tuple(dict.fromkeys(t.point for t in cfg.targets)),
+        boundary_refinement=refinement,
+        boundary_width=2 * cfg.side / cfg.mesh_n,
+    )
+
+
 def conforming_solve(
     cfg: Config,
     grid: levelset.Grid,
@@ -35,13 +47,7 @@ def conforming_solve(
         ``electrode_area_fraction`` (of the mesh), ``cells``, ``dofs``, ``wall_s``.
     """
     t0 = time.perf_counter()
-    params = replace(
-        mesh_params(cfg),
-        structured=False,
-        targets=tuple(t.point for t in cfg.targets),
-        boundary_refinement=refinement,
-        boundary_width=2 * cfg.side / cfg.mesh_n,
-    )
+    params = _conforming_params(cfg, refinement)
 
     def inside(points: np.ndarray) -> np.ndarray:
         return bilinear_matrix(grid.x, grid.y, np.asarray(points)[:, :2]) @ phi.ravel() > 0
@@ -75,14 +81,7 @@ def conforming_electrodes(
     """The state of a design of several electrodes (``cfg.electrodes``) on one gmsh mesh
     conforming to every electrode's boundary, a sharp cell indicator per electrode
     (``electrode_<name>`` groups), not yet solved."""
-    points = list(dict.fromkeys(t.point for t in cfg.targets))  # shared points once
-    params = replace(
-        mesh_params(cfg),
-        structured=False,
-        targets=tuple(points),
-        boundary_refinement=refinement,
-        boundary_width=2 * cfg.side / cfg.mesh_n,
-    )
+    params = _conforming_params(cfg, refinement)
     names = [e.name for e in cfg.electrodes]
 
     def label(xy: np.ndarray) -> np.ndarray:
