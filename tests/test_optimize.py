@@ -77,13 +77,19 @@ def test_small_run_converges_with_area_band():
         assert np.all(np.abs(J[tail] - J[-1]) <= 0.002 * abs(J[-1])), mode
         assert J[-1] > 0.9 * run.intuitive["objective_mm"], mode
     # "at-most" continues from the "equal" run's settled design: the same history up to
-    # there, then a design at least as good with an area at most f
+    # there (where "equal" goes on with the narrower smoothing, from the same design: no
+    # move), then a design at least as good with an area at most f
     equal, at_most = runs["equal"].history, runs["at-most"].history
-    assert len(at_most) > len(equal)
-    assert at_most[: len(equal) - 1] == [
-        {**r, "step_s": a["step_s"]} for r, a in zip(equal[:-1], at_most, strict=False)
+    sharper = next(k for k, r in enumerate(equal) if k and r["move_mm"] == 0.0)
+    assert sharper < len(equal) < len(at_most)
+    assert at_most[:sharper] == [
+        {**r, "step_s": a["step_s"]} for r, a in zip(equal[:sharper], at_most, strict=False)
     ]
     assert runs["at-most"].best_objective_mm >= runs["equal"].best_objective_mm
+    # its last phase (the narrower smoothing) holds the area it settled at, below f
+    last = next(k for k in range(len(at_most) - 1, 0, -1) if at_most[k]["move_mm"] == 0.0)
+    f = np.array([r["area_fraction"] for r in at_most[last:]])
+    assert f[0] < 0.44 and np.all(np.abs(f - f[0]) <= 1e-3 * f[0])
 
 
 def test_projection_holds_the_area_and_at_most_keeps_lambda_nonnegative():
@@ -261,3 +267,38 @@ def test_a_stall_ends_a_phase_once_settled_or_the_step_cap_is_spent():
     # 0.5 mm / 2^6 < 0.01 mm: the cap is spent, the run ends even if still moving
     assert not opt.stall_ends_phase(8, rising)
     assert opt.stall_ends_phase(9, rising)
+
+
+def test_final_phase_sharpens_the_smoothing_holds_the_area_and_resumes(tmp_path):
+    """``smoothing_continuation``: once settled, a last phase at the narrower Heaviside from
+    the same design (no move) that holds its area; the state's smoothing is the configured
+    one again after the run, and a run stopped inside the phase resumes to the same history."""
+    cfg = _cfg(max_iter=400)
+    problem = Problem.build(cfg)
+    opt = Optimizer(problem)
+    assert [p[1] for p in opt.phases] == [1.5e-3, 0.75e-3]
+    run = opt.run()
+    assert run.converged and float(problem.state.eps.value) == cfg.smoothing
+    h = run.history
+    start = next(k for k, r in enumerate(h) if k and r["move_mm"] == 0.0)
+    assert len(h) - start >= 5
+    # the same design, its objective at the narrower smoothing (a sharper electrode: more)
+    assert h[start]["area_fraction"] == h[start - 1]["area_fraction"]
+    assert h[start]["objective_mm"] > h[start - 1]["objective_mm"]
+    f = np.array([r["area_fraction"] for r in h[start:]])
+    assert np.all(np.abs(f - f[0]) <= 2e-4 * f[0])
+    # the best design is the best of the last phase
+    assert run.best_iteration >= start
+    # without the phase: the first phase alone
+    off = Optimizer(Problem.build(_cfg(max_iter=400, smoothing_continuation=1.0))).run()
+    assert len(off.history) == start
+    assert [r["objective_mm"] for r in off.history] == [r["objective_mm"] for r in h[:start]]
+    # stopped two iterations into the phase, then resumed
+    part = Optimizer(Problem.build(cfg)).run(out=tmp_path, max_iter=start + 2)
+    assert len(part.history) == start + 2
+    again = Optimizer(Problem.build(cfg)).run(out=tmp_path, resume=True)
+    assert len(again.history) == len(h)
+    # the resumed state is solved cold: the same history to the solver's tolerance
+    for key in ("objective_mm", "area_fraction", "lagrange_multiplier", "move_mm"):
+        a, b = (np.array([r[key] for r in rows]) for rows in (again.history, h))
+        assert np.allclose(a, b, rtol=1e-7, atol=1e-9), key

@@ -221,6 +221,13 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             _range(0.0, 1.0, lo_open=True),
             "stop once the boundary moves less than this fraction of a grid spacing",
         ),
+        "smoothing_continuation": (
+            float,
+            0.5,
+            _range(0.0, 1.0, lo_open=True),
+            "projected flow: a last phase at this fraction of levelset.smoothing_mm (at least "
+            "half a grid spacing), from the settled design; 1: none",
+        ),
         "stall_restarts": (
             int,
             3,

@@ -168,7 +168,7 @@ class MultiOptimizer(Optimizer):
     def accept(self, it: Iterate, phis: np.ndarray, J: float, lams: np.ndarray) -> bool:
         """Non-monotone Armijo decrease of ``L = J + sum_e lam_e A_s,e / |D|`` (see
         ``Optimizer.accept``), ``J`` scaled."""
-        eps, area = self.cfg.smoothing, self.domain_area
+        eps, area = self.smoothing, self.domain_area
         pred = merit = 0.0
         for e in range(self.n):
             gA = levelset.smoothed_area_gradient(it.phi[e], self.grid, eps) / area
@@ -314,7 +314,7 @@ class MultiOptimizer(Optimizer):
                 stalls = 0
             prev = Iterate(phis, J / jref, 0.0, g / jref, self.densities(phis, g / jref), lams, 0.0)
             areas = np.array(
-                [levelset.smoothed_area(p, self.grid, self.cfg.smoothing) for p in phis]
+                [levelset.smoothed_area(p, self.grid, self.smoothing) for p in phis]
             )
             self.recent = [*self.recent, (J / jref, areas / self.domain_area)]
             self.recent = self.recent[-opt["nonmonotone"] :]

@@ -24,6 +24,9 @@ step that has shrunk below ``step_tol`` restarts from the full step, up to
 ``stall_restarts`` times since the last new best design. "at-most" is a continuation: the
 area is held at f until that run has settled, then the inequality (:math:`\lambda \ge 0`)
 applies from its design, so the "at-most" design is at least as good as the "equal" one.
+Once the last of these has settled, a final phase (``smoothing_continuation``) continues
+from its design with a narrower Heaviside, the area held at that design's: the optimum of
+the smoothed problem approaches the sharp electrode's.
 :math:`V_n` vanishes at a KKT point (:math:`j = -\lambda` on the interface), so the
 boundary motion goes to zero as the design converges; ``step_mm`` caps the motion of a
 single step.
@@ -92,6 +95,20 @@ class Optimizer(ProjectedStep):
         # the area only shrinks where that gains (a flow that may shrink from the start
         # settles in a worse optimum); ``at_most`` is the current phase's constraint
         self.inequality = self.cfg.optimization["area_constraint"] == "at-most"
+        # the phases, each (at_most, smoothing, hold): the area held at f, then "at-most"'s
+        # inequality, then the smoothed electrode made sharper (``smoothing_continuation``)
+        # with the area held at the settled design's. A flow started with the narrower
+        # Heaviside sees the sensitivity in a narrower band and settles in a worse optimum;
+        # an "at-most" phase at the narrower one wanders off its settled area without gain
+        eps = self.cfg.smoothing
+        final = max(
+            self.cfg.optimization["smoothing_continuation"] * eps,
+            0.5 * min(self.grid.dx, self.grid.dy),
+        )
+        self.phases = [(False, eps, False)] + [(True, eps, False)] * self.inequality
+        if final < eps * (1 - 1e-9):
+            self.phases.append((False, final, True))
+        self.phase = 0
         self.stop = StopRule(self.cfg, self.grid)  # phase_start: first iteration of the phase
         self.feasible = False  # the last accepted design is within its breakdown margin
         self.step_constraint: constraints.StepConstraint | None = None  # ``optim.constraints``
@@ -106,7 +123,7 @@ class Optimizer(ProjectedStep):
         gJ = g / jref
         c = frac - self.cfg.area_fraction
         if not self.projected:
-            c = levelset.smoothed_area(phi, self.grid, self.cfg.smoothing) / self.domain_area
+            c = levelset.smoothed_area(phi, self.grid, self.smoothing) / self.domain_area
             c -= self.cfg.area_fraction
         return J, frac, c, gJ
 
@@ -170,7 +187,9 @@ class Optimizer(ProjectedStep):
         if self.feasible and over is not None and over > 1.0:
             return False  # out of the breakdown margin, from a design within it
         if self.projected:
-            eps, area = self.cfg.smoothing, self.domain_area
+            if not self.recent:
+                return True  # the first design of a phase with another smoothing
+            eps, area = self.smoothing, self.domain_area
             gA = levelset.smoothed_area_gradient(it.phi, self.grid, eps) / area
             pred = float(np.sum((it.gradient + lam * gA) * (phi - it.phi)))
             merit = J + lam * levelset.smoothed_area(phi, self.grid, eps) / area
@@ -204,6 +223,24 @@ class Optimizer(ProjectedStep):
             should_stop: Asked before each iteration (collectively); True ends the run
                 with reason "interrupted" and its checkpoint, from which a resume carries on.
         """
+        try:
+            return self._loop(phi0, out, resume, max_iter, callback, snapshot_every, should_stop)
+        finally:
+            # what follows a run (the records of the final and the intuitive designs) is
+            # solved at the configured smoothing, as ``solve``, ``sweep`` and ``report`` do
+            self._smooth(self.cfg.smoothing)
+
+    def _loop(
+        self,
+        phi0: np.ndarray | None,
+        out: Path | None,
+        resume: bool,
+        max_iter: int | None,
+        callback: Callable[[dict, np.ndarray], None] | None,
+        snapshot_every: int,
+        should_stop: Callable[[], bool] | None,
+    ) -> OptimizationResult:
+        """The loop of ``run``."""
         opt = self.cfg.optimization
         max_iter = opt["max_iter"] if max_iter is None else max_iter
         comm = self.problem.state.comm
@@ -223,7 +260,8 @@ class Optimizer(ProjectedStep):
             rejections = int(data["rejections"])
             stalls = int(data.get("stalls", 0))
             if int(data.get("phase_start", -1)) >= 0:
-                self.at_most, self.stop.phase_start = True, int(data["phase_start"])
+                self._set_phase(int(data.get("phase", 1)), int(data["phase_start"]))
+                self.target = float(data.get("target", self.cfg.area_fraction))
             restore_records(data, result)
             if "prev_phi" in data:
                 self.scale = float(data["scale"])
@@ -272,6 +310,13 @@ class Optimizer(ProjectedStep):
                 break
             k = len(result.history)
             failure = None
+            if prev is not None and not self.recent:
+                # a phase with another smoothing begins at the accepted design itself (it
+                # holds that design's area), and its best design is the best by its own
+                # objective
+                phi, lam, motion = prev.phi, prev.lam, 0.0
+                self.target = self.area_fraction(phi)
+                result.best_iteration, result.best_phi, result.best_objective_mm = -1, None, -np.inf
             try:
                 info, J, g = self.voltages.solve(phi, gradient=not deferred)
                 ok = True
@@ -353,7 +398,7 @@ class Optimizer(ProjectedStep):
                 self.step_constraint = constraints.StepConstraint(
                     gC, jC, 1 - constraints.MARGIN - over
                 )
-            area_s = levelset.smoothed_area(phi, self.grid, self.cfg.smoothing)
+            area_s = levelset.smoothed_area(phi, self.grid, self.smoothing)
             self.recent = [*self.recent, (J / jref, area_s / self.domain_area)]
             self.recent = self.recent[-opt["nonmonotone"] :]
             growth = opt["step_growth"] if self.projected else 1.25
@@ -407,15 +452,33 @@ class Optimizer(ProjectedStep):
         return result
 
     def _next_phase(self, k: int) -> bool:
-        """At the end of the first phase of an "at-most" run, start the second.
+        """At the end of a phase of the projected flow, start the next (``phases``).
 
         Returns:
             Whether a phase began at iteration ``k`` (the run goes on).
         """
-        if not self.projected or not self.inequality or self.at_most:
+        if not self.projected or self.phase + 1 >= len(self.phases):
             return False
-        self.at_most, self.stop.phase_start = True, k
+        self._set_phase(self.phase + 1, k)
         return True
+
+    def _set_phase(self, phase: int, start: int) -> None:
+        """Enter ``phases[phase]`` at iteration ``start``: its area constraint and smoothing.
+
+        A new smoothing changes J and the densities of every design: the non-monotone
+        reference of the acceptance test is dropped, so that the next design is compared
+        with designs of its own smoothing only.
+        """
+        self.phase, self.stop.phase_start = phase, start
+        self.at_most, eps, _ = self.phases[phase]
+        if eps != self.smoothing:
+            self._smooth(eps)
+            self.recent = []
+
+    def _smooth(self, eps: float) -> None:
+        """Use the Heaviside half width ``eps`` (m) on the grid and in the state's forms."""
+        self.smoothing = eps
+        self.problem.state.eps.value = eps
 
     def _checkpoint(
         self,
@@ -436,10 +499,11 @@ class Optimizer(ProjectedStep):
         after any pending write, before returning."""
         loop = {"lam": lam, "xi": xi, "step": step, "jref": jref, "motion": motion}
         counts = {"rejections": rejections, "stalls": stalls}
-        phase_start = self.stop.phase_start if self.at_most else -1
+        phase_start = self.stop.phase_start if self.phase else -1
         arrays = checkpoint_arrays(
             self.cfg, phi, loop, counts, phase_start, result, prev, self.scale, self.recent
         )
+        arrays["phase"], arrays["target"] = np.int64(self.phase), np.float64(self.target)
         self._writer.write_npz(path, **arrays)
         if not background:
             self._writer.wait()

@@ -34,6 +34,8 @@ class ProjectedStep:
         self.scale: float | None = None  # j_0, the density scale (first iteration)
         self.projected = cfg.optimization["method"] == "projected"
         self.at_most = False  # the current phase holds area <= f (lam >= 0)
+        self.smoothing = cfg.smoothing  # the current phase's Heaviside half width (m)
+        self.target = cfg.area_fraction  # the area fraction the current phase holds
         # ``area_fraction``'s last values: (array, copy of its values, area fraction)
         self._areas: list[tuple[np.ndarray, np.ndarray, float]] = []
 
@@ -62,7 +64,7 @@ class ProjectedStep:
         is a fixed scale (95th percentile of ``|j|`` at the first iteration), so that the
         multiplier and the penalty are dimensionless.
         """
-        dA = levelset.smoothed_area_gradient(phi, self.grid, self.cfg.smoothing)
+        dA = levelset.smoothed_area_gradient(phi, self.grid, self.smoothing)
         band = dA > 0.25 * dA.max()
         j = np.where(band, gJ / np.where(band, dA, 1.0), 0.0) * self.domain_area
         if self.scale is None:
@@ -120,7 +122,7 @@ class ProjectedStep:
         signed distance). Monotone (decreasing) in ``lam``, like the area it models;
         ``speed_cap`` as in ``project``.
         """
-        gA = levelset.smoothed_area_gradient(phi, self.grid, self.cfg.smoothing)
+        gA = levelset.smoothed_area_gradient(phi, self.grid, self.smoothing)
         band = gA > 0.0
         gy, gx = np.gradient(phi, self.grid.dy, self.grid.dx)
         weight = gA[band] * np.hypot(gx[band], gy[band]) * (dt / self.domain_area)
@@ -175,7 +177,7 @@ class ProjectedStep:
     ) -> tuple[np.ndarray, float, float]:
         """The step ``V_n = -(density + lam)`` for ``dt`` with the multiplier that holds the area.
 
-        ``target`` is the area fraction to hold (default ``area_fraction``); ``speed_cap``
+        ``target`` is the area fraction to hold (default the phase's, ``self.target``); ``speed_cap``
         bounds ``V_n`` from above node by node, and ``after_move`` maps each moved level set
         before its area is measured (several electrodes: no growth where another electrode
         is in contact, and kept out of the others, ``optim.multi``).
@@ -192,7 +194,7 @@ class ProjectedStep:
         Returns:
             The moved level set, the multiplier and the largest boundary motion (m).
         """
-        target = self.cfg.area_fraction if target is None else target
+        target = self.target if target is None else target
         tol = SEARCH_RTOL * self.cfg.optimization["area_tol"] * target
         change = self.area_model(phi, density, dt, speed_cap)
         bound = self.saturation(density)

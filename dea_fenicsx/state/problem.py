@@ -308,12 +308,13 @@ class MembraneState(StateSolvers):
 
     # -- design ------------------------------------------------------------------------
     def design_key(self) -> np.ndarray:
-        """A copy of what the indicator depends on: the design fields' local values and,
-        with several electrodes, their field scales (caches compare it)."""
-        if not self.electrode_scales:
-            return self.design.x.array.copy()
-        scales = np.array([float(s.value) for s in self.electrode_scales])
-        return np.concatenate([d.x.array for d in self.designs] + [scales])
+        """A copy of what the indicator depends on: the design fields' local values, the
+        smoothing of a level-set electrode and, with several electrodes, their field scales
+        (caches compare it)."""
+        scales = [float(s.value) for s in self.electrode_scales]
+        if self.electrode == "levelset":
+            scales.append(float(self.eps.value))
+        return np.concatenate([d.x.array for d in self.designs] + [np.array(scales)])
 
     def set_design_values(self, values: np.ndarray) -> None:
         """Set the local (owned + ghost) values of the design field."""
