@@ -313,9 +313,7 @@ class MultiOptimizer(Optimizer):
             if result.best_objective_mm > best_before + opt["rel_tol"] * abs(best_before):
                 stalls = 0
             prev = Iterate(phis, J / jref, 0.0, g / jref, self.densities(phis, g / jref), lams, 0.0)
-            areas = np.array(
-                [levelset.smoothed_area(p, self.grid, self.smoothing) for p in phis]
-            )
+            areas = np.array([levelset.smoothed_area(p, self.grid, self.smoothing) for p in phis])
             self.recent = [*self.recent, (J / jref, areas / self.domain_area)]
             self.recent = self.recent[-opt["nonmonotone"] :]
             step = min(step * opt["step_growth"], self.stop.step_cap(stalls))

@@ -177,10 +177,10 @@ class ProjectedStep:
     ) -> tuple[np.ndarray, float, float]:
         """The step ``V_n = -(density + lam)`` for ``dt`` with the multiplier that holds the area.
 
-        ``target`` is the area fraction to hold (default the phase's, ``self.target``); ``speed_cap``
-        bounds ``V_n`` from above node by node, and ``after_move`` maps each moved level set
-        before its area is measured (several electrodes: no growth where another electrode
-        is in contact, and kept out of the others, ``optim.multi``).
+        ``target`` is the area fraction to hold (default the phase's, ``self.target``);
+        ``speed_cap`` bounds ``V_n`` from above node by node, and ``after_move`` maps each
+        moved level set before its area is measured (several electrodes: no growth where
+        another electrode is in contact, and kept out of the others, ``optim.multi``).
 
         ``lam`` solves ``area(move(phi, V_n(lam))) = f |D|`` (safeguarded secant search,
         Illinois variant); in "at-most" mode ``lam = 0`` whenever the unconstrained step
