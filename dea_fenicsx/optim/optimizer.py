@@ -95,7 +95,7 @@ class Optimizer(ProjectedStep):
         # the area only shrinks where that gains (a flow that may shrink from the start
         # settles in a worse optimum); ``at_most`` is the current phase's constraint
         self.inequality = self.cfg.optimization["area_constraint"] == "at-most"
-        # the phases, each (at_most, smoothing, hold): the area held at f, then "at-most"'s
+        # the phases, each (at_most, smoothing): the area held at f, then "at-most"'s
         # inequality, then the smoothed electrode made sharper (``smoothing_continuation``)
         # with the area held at the settled design's. A flow started with the narrower
         # Heaviside sees the sensitivity in a narrower band and settles in a worse optimum;
@@ -105,9 +105,9 @@ class Optimizer(ProjectedStep):
             self.cfg.optimization["smoothing_continuation"] * eps,
             0.5 * min(self.grid.dx, self.grid.dy),
         )
-        self.phases = [(False, eps, False)] + [(True, eps, False)] * self.inequality
+        self.phases = [(False, eps)] + [(True, eps)] * self.inequality
         if final < eps * (1 - 1e-9):
-            self.phases.append((False, final, True))
+            self.phases.append((False, final))
         self.phase = 0
         self.stop = StopRule(self.cfg, self.grid)  # phase_start: first iteration of the phase
         self.feasible = False  # the last accepted design is within its breakdown margin
@@ -470,7 +470,7 @@ class Optimizer(ProjectedStep):
         with designs of its own smoothing only.
         """
         self.phase, self.stop.phase_start = phase, start
-        self.at_most, eps, _ = self.phases[phase]
+        self.at_most, eps = self.phases[phase]
         if eps != self.smoothing:
             self._smooth(eps)
             self.recent = []
