@@ -58,14 +58,12 @@ def _solver(A: PETSc.Mat, python: bool) -> PETSc.KSP:
 
 
 @pytest.mark.mpi
-@pytest.mark.parametrize(
-    ("diagonal", "n", "eliminated"), [("crossed", 12, True), ("right", 12, False)]
-)
-def test_subdomain_solve_is_exact(diagonal, n, eliminated):
+@pytest.mark.parametrize("diagonal", ["crossed", "right"])
+def test_subdomain_solve_is_exact(diagonal):
     """Against MUMPS on the same matrix (serial: no interface; 2 ranks: the interface
-    separates the ranks' interiors), after a change of values (refactorisation on the kept
-    analysis), and with the crossed mesh's square centres eliminated in each subdomain."""
-    A = _condensed_tangent(diagonal, n)
+    separates the ranks' interiors), and after a change of values (refactorisation on the
+    kept analysis)."""
+    A = _condensed_tangent(diagonal, 12)
     comm = A.getComm().tompi4py()
     rng = np.random.default_rng(11 + comm.rank)
     b = A.createVecLeft()
@@ -73,7 +71,6 @@ def test_subdomain_solve_is_exact(diagonal, n, eliminated):
     ksp = _solver(A, python=True)
     ctx = ksp.getPC().getPythonContext()
     assert isinstance(ctx, SubdomainCholesky)
-    assert (ctx.nodes is not None) == eliminated
     assert (ctx.g > 0) == (comm.size > 1)
     # no coupling between two ranks' interiors
     lo, hi = A.getOwnershipRange()
@@ -112,24 +109,3 @@ def test_subdomain_factorisation_refuses_an_indefinite_matrix():
     with pytest.raises(FactorisationError, match="not positive definite"):
         ksp.setUp()
     ksp.destroy()
-
-
-@pytest.mark.mpi
-def test_eliminate_nodes_false_switches_the_subdomain_elimination_off():
-    """``solver.eliminate_nodes = false`` on two ranks: the subdomain solver keeps the square
-    centres in its matrix, and the state is the same to round-off."""
-    if MPI.COMM_WORLD.size != 2:
-        pytest.skip("the subdomain solver is the default on two ranks")
-    from dea_fenicsx import config
-    from dea_fenicsx.optim.analysis import Problem
-
-    objectives = {}
-    for eliminate in (True, False):
-        cfg = config.load("case1", overrides={"mesh.n": 16, "solver.eliminate_nodes": eliminate})
-        problem = Problem.build(cfg)
-        problem.solve(problem.intuitive())
-        inner = problem.state.condensed.ksp.getPC().getPythonContext()
-        assert isinstance(inner, SubdomainCholesky)
-        assert (inner.nodes is not None) == eliminate
-        objectives[eliminate] = problem.state.objective()
-    assert objectives[False] == pytest.approx(objectives[True], rel=1e-9)

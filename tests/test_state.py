@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import loaded_state
 from mpi4py import MPI
 from scipy.optimize import brentq
 
@@ -462,6 +463,33 @@ def test_condensation_on_the_arrays_equals_submatrices():
         exact = mine is not cpc.S
         assert diff.norm() <= (0.0 if exact else 1e-14 * theirs.norm()) and theirs.norm() > 0
     assert np.array_equal(cpc.dinv.getArray(), ref.dinv.getArray())
+
+
+@pytest.mark.mpi
+def test_linear_solve_equals_an_undecomposed_solve():
+    """``K x = b`` by the state's linear solver (lambda3 condensed, the displacement Schur
+    complement factorised; PETSc's ``PCFIELDSPLIT`` on the petsc backend) is MUMPS's LU
+    solve of the whole tangent, to round-off."""
+    from petsc4py import PETSc
+
+    st = loaded_state("crossed", 6)
+    b = st.A.createVecLeft()
+    b.setArray(np.random.default_rng(6).standard_normal(b.getLocalSize()))
+    x = b.duplicate()
+    st.snes.getKSP().solve(b, x)
+    r = b.duplicate()
+    st.A.mult(x, r)
+    r.axpy(-1.0, b)
+    assert r.norm() <= 1e-11 * b.norm()
+    plain = PETSc.KSP().create(st.comm)
+    plain.setOperators(st.A)
+    plain.setType("preonly")
+    plain.getPC().setType("lu")
+    plain.getPC().setFactorSolverType("mumps")
+    y = b.duplicate()
+    plain.solve(b, y)
+    y.axpy(-1.0, x)
+    assert y.norm() <= 1e-10 * x.norm()
 
 
 @pytest.mark.fast_path

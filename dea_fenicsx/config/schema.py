@@ -394,14 +394,6 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             "degree 1: the linear solves eliminate lambda3 exactly (the ksp_*/pc_* options "
             "then configure the solver of the displacement Schur complement)",
         ),
-        "eliminate_nodes": (
-            bool,
-            True,
-            None,
-            "condense, one rank: the crossed mesh's square-centre nodes are eliminated from "
-            "the displacement Schur complement before it is factorised (false: CHOLMOD "
-            "orders them with the rest)",
-        ),
         "lag_rtol": (
             float,
             1e-2,

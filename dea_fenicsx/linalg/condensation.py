@@ -18,7 +18,6 @@ from dea_fenicsx.linalg.assembly import (
     set_coo_values,
 )
 from dea_fenicsx.linalg.clib import library, pointer
-from dea_fenicsx.linalg.elimination import NodeElimination
 from dea_fenicsx.linalg.tangent import TangentMatrix
 
 
@@ -74,7 +73,7 @@ class _CondensationArrays:
             index[pos] = np.arange(pos.size)
             return pos, values, mat, index, csr[:2]
 
-        uu, self.s_values, self.S, s_index, self.s_pattern = block(~row_l & ~col_l, u.size, u.size)
+        uu, self.s_values, self.S, s_index, _ = block(~row_l & ~col_l, u.size, u.size)
         _, self.kul, self.Kul, ul_index, _ = block(~row_l & col_l, u.size, lam.size)
         _, self.klu, self.Klu, lu_index, pattern = block(row_l & ~col_l, lam.size, u.size)
         self.b = np.zeros(self.klu.size)
@@ -214,9 +213,7 @@ class CondensedPC:
     blocks come from the CSR arrays of ``tangent`` (a ``TangentMatrix``) when it is the
     operator on one rank (``_CondensationArrays``), from its coordinate list on several
     (``_CellCondensation``), else from PETSc's submatrices: the same blocks, and ``S`` to
-    round-off. On one rank the crossed mesh's square-centre nodes are then eliminated from
-    ``S`` as well (``elimination.NodeElimination``); on several, the default inner solver
-    does so in each rank's subdomain (``schur.SubdomainCholesky``).
+    round-off.
     """
 
     def __init__(
@@ -226,21 +223,11 @@ class CondensedPC:
         is_l: PETSc.IS,
         prefix: str,
         tangent: TangentMatrix | None = None,
-        nodes: tuple[np.ndarray, np.ndarray] | None = None,
         numbering: tuple[np.ndarray, np.ndarray, int] | None = None,
-        eliminate_nodes: bool = True,
     ) -> None:
         """``numbering``: the global u and lambda3 indices of the local dofs and the number
-        of owned dofs, for the condensation on the coordinate list (``_CellCondensation``);
-        ``eliminate_nodes``: whether the node elimination is made (also by a subdomain
-        solver, ``schur.SubdomainCholesky``)."""
+        of owned dofs, for the condensation on the coordinate list (``_CellCondensation``)."""
         self.is_u, self.is_l = is_u, is_l
-        # (node of each u dof, its Dirichlet mask): on one rank, mutually uncoupled nodes
-        # of at most 4 neighbours (the crossed mesh's square centres, the union-jack
-        # mesh's vertices without diagonals) are eliminated too
-        self._node_data = nodes if comm.size == 1 else None
-        self._elimination: NodeElimination | None = None
-        self.nodes: NodeElimination | None = None
         # with the operator's CSR arrays (one rank) or coordinate list (several) at hand,
         # the condensation runs on them
         usable = tangent is not None and (
@@ -253,10 +240,6 @@ class CondensedPC:
         self.ksp = PETSc.KSP().create(comm)
         self.ksp.setOptionsPrefix(prefix)
         self.ksp.setFromOptions()
-        if self.ksp.getPC().getType() == PETSc.PC.Type.PYTHON:
-            inner = self.ksp.getPC().getPythonContext()
-            if isinstance(inner, schur.SubdomainCholesky):
-                inner.eliminate_nodes = eliminate_nodes
         # Some options are read only when the inner solver is set up, at the first
         # factorisation, after the state has restored the options database: the factor's
         # own (``mat_cholmod_*``, ``mat_mumps_*``) and those of inner solvers such as
@@ -303,21 +286,6 @@ class CondensedPC:
         else:
             self._submatrices(K)
             self._subtract_product()
-        self.nodes = None
-        if arrays and self._node_data is not None:
-            if self._elimination is None:
-                try:
-                    self._elimination = NodeElimination.find(
-                        *self._arrays.s_pattern, *self._node_data
-                    )
-                except ValueError as err:
-                    logging.getLogger(__name__).info("no elimination of nodes: %s", err)
-                if self._elimination is None:
-                    self._node_data = None  # not this mesh: not tried again
-            if self._elimination is not None:
-                self.nodes = self._elimination
-                self.nodes.update(self._arrays.s_values)
-        self.inner = self.S if self.nodes is None else self.nodes.S
         self._factorise()
         if self._scatter_u is None:
             self._bu, self._xu = self.S.createVecLeft(), self.S.createVecRight()
@@ -369,7 +337,6 @@ class CondensedPC:
     _scatter_u = None
     _on_arrays: bool | None = None  # whether the blocks come from ``_CondensationArrays``
     _same_pattern: bool | None = None  # whether K_ul D^-1 K_lu has the pattern of K_uu
-    _inner_size: tuple[int, int] | None = None  # of the matrix the inner solvers factorise
     fallback: PETSc.KSP | None = None  # MUMPS LU, for factorisations that failed
     fallbacks = 0
 
@@ -381,13 +348,7 @@ class CondensedPC:
         (``apply``). Either way that one factorisation is made by MUMPS LU, and the
         configured solver is tried again at the next one.
         """
-        if self.inner.getSize() != self._inner_size:
-            # another path's matrix (the node elimination's is smaller): start afresh
-            self.ksp.reset()
-            if self.fallback is not None:
-                self.fallback.reset()
-            self._inner_size = self.inner.getSize()
-        self.ksp.setOperators(self.inner)
+        self.ksp.setOperators(self.S)
         self.active = self.ksp
         # the set-up options, with CHOLMOD's own "not positive definite" message silenced
         # (the fallback answers it), for the inner solver set up at the first factorisation
@@ -417,7 +378,7 @@ class CondensedPC:
             pc = self.fallback.getPC()
             pc.setType(PETSc.PC.Type.LU)
             pc.setFactorSolverType("mumps")
-        self.fallback.setOperators(self.inner)
+        self.fallback.setOperators(self.S)
         self.fallback.setUp()
         self.active = self.fallback
         self.fallbacks += 1
@@ -431,10 +392,10 @@ class CondensedPC:
         self._tl.pointwiseMult(self.dinv, self._bl)
         self.Kul.mult(self._tl, self._ru)
         self._ru.aypx(-1.0, self._bu)  # b_u - K_ul D^-1 b_l
-        self._inner_solve()
+        self.active.solve(self._ru, self._xu)
         if self.active.getConvergedReason() < 0 and self.active is not self.fallback:
             self._use_fallback(f"condensed solve failed ({self._failure()})")
-            self._inner_solve()
+            self.active.solve(self._ru, self._xu)
         failed = self.active.getConvergedReason() < 0
         if failed:
             logging.getLogger(__name__).warning("condensed solve failed (%s)", self._failure())
@@ -448,13 +409,6 @@ class CondensedPC:
 
     def applyTranspose(self, pc, b, x) -> None:  # noqa: N802 - PETSc's name
         self.apply(pc, b, x)
-
-    def _inner_solve(self) -> None:
-        """``S x_u = r_u`` by the active inner solver, through the node elimination if any."""
-        if self.nodes is None:
-            self.active.solve(self._ru, self._xu)
-        else:
-            self.nodes.solve(self.active, self._ru.getArray(readonly=True), self._xu.getArray())
 
     def _failure(self) -> str:
         """Why the active inner solve failed: KSP reason, MUMPS INFOG(1) if it is MUMPS."""

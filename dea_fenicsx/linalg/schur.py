@@ -35,7 +35,6 @@ from petsc4py import PETSc
 
 from .assembly import seqaij_values
 from .clib import ffi, library, pointer
-from .elimination import NodeElimination
 
 __all__ = ["PYTHON_TYPE", "FactorisationError", "SubdomainCholesky"]
 
@@ -90,9 +89,6 @@ class SubdomainCholesky:
         self._operator: tuple | None = None
         self._handle = None
         self._sub: list[PETSc.Mat] | None = None
-        # the square-centre nodes eliminated from the subdomain matrix (``solver.
-        # eliminate_nodes``; ``CondensedPC`` sets it before the first set-up)
-        self.eliminate_nodes = True
 
     def setUp(self, pc) -> None:  # noqa: N802 - PETSc's name
         _, A = pc.getOperators()
@@ -130,29 +126,17 @@ class SubdomainCholesky:
         self.owned_gamma = (mine - lo).astype(np.int64)
         self.mine_in_gamma = np.searchsorted(gamma, mine)
         self.n, self.g, self.ranks = local.size, gamma.size, comm.size
-        is_gamma = np.zeros(self.n, dtype=bool)
-        is_gamma[self.pos_gamma] = True
-        self.nodes = self._nodes(local, mi, mj, is_gamma) if self.eliminate_nodes else None
-        if self.nodes is None:
-            indptr, indices, renumber = mi, mj, np.arange(self.n)
-        else:
-            indptr, indices, _ = self.nodes.S.getValuesCSR()
-            renumber = np.full(self.n, -1, dtype=np.int64)
-            renumber[self.nodes.kept] = np.arange(self.nodes.kept.size)
-        interior_kept = renumber[self.pos_interior]
-        order = np.concatenate([interior_kept[interior_kept >= 0], renumber[self.pos_gamma]])
-        order = order.astype(np.int32)
-        self.nchol = order.size
+        order = np.concatenate([self.pos_interior, self.pos_gamma]).astype(np.int32)
         lib = library()
         self._handle = ffi.gc(lib.subdomain_create(), lib.subdomain_free)
-        self._indptr = np.ascontiguousarray(indptr, dtype=np.int32)
-        self._indices = np.ascontiguousarray(indices, dtype=np.int32)
+        self._indptr = np.ascontiguousarray(mi, dtype=np.int32)
+        self._indices = np.ascontiguousarray(mj, dtype=np.int32)
         failed = lib.subdomain_analyse(
             self._handle,
-            self.nchol,
+            self.n,
             pointer(self._indptr, "int32_t*"),
             pointer(self._indices, "int32_t*"),
-            self.nchol - self.g,
+            self.n - self.g,
             pointer(order, "int32_t*"),
         )
         if comm.allreduce(failed, op=MPI.MAX):
@@ -167,38 +151,13 @@ class SubdomainCholesky:
         self._gg_flat = in_gamma[m_rows[gg]] * self.g + in_gamma[mj[gg]]
         self.lc = np.zeros((self.g, self.g))
         self._rhs, self._x = np.zeros(self.n), np.zeros(self.n)
-        self._y, self._xk = np.zeros(self.nchol), np.zeros(self.nchol)
-
-    @staticmethod
-    def _nodes(
-        local: np.ndarray, indptr: np.ndarray, indices: np.ndarray, is_gamma: np.ndarray
-    ) -> NodeElimination | None:
-        """The elimination of interior nodes of at most 4 neighbours (the crossed mesh's
-        square centres) from the subdomain matrix, as on one rank, if its rows are the two
-        displacements of each node in turn (global numbering by nodes)."""
-        pairs = (
-            local.size % 2 == 0
-            and np.all(local[0::2] % 2 == 0)
-            and np.array_equal(local[1::2], local[0::2] + 1)
-        )
-        if not pairs:
-            return None
-        node = np.arange(local.size) // 2
-        # identity (Dirichlet) rows and the interface are never eliminated
-        fixed = (np.diff(indptr) == 1) | is_gamma
-        try:
-            return NodeElimination.find(indptr, indices, node, fixed)
-        except ValueError:
-            return None
+        self._y = np.zeros(self.n)
 
     def _factorise(self, A: PETSc.Mat) -> None:
         self._sub = A.createSubMatrices(self._is, self._is, submats=self._sub)
         with seqaij_values(self._sub[0], self._nnz) as values:
-            if self.nodes is not None:
-                self.nodes.update(values)
-            factor_values = values if self.nodes is None else self.nodes.values
             status = library().subdomain_factorise(
-                self._handle, pointer(factor_values, "double*"), pointer(self.lc, "double*")
+                self._handle, pointer(values, "double*"), pointer(self.lc, "double*")
             )
             a_gg = np.zeros(self.g * self.g)
             a_gg[self._gg_flat] = values[self._gg_entries]
@@ -228,17 +187,10 @@ class SubdomainCholesky:
         b_owned = b.getArray(readonly=True)
         rhs, y = self._rhs, self._y
         rhs[self.pos_interior] = b_owned[self.owned_interior]  # zero on the interface
-        if self.nodes is None:
-            source = rhs
-        else:
-            source = self._xk
-            self.nodes.reduce(rhs, source)
-        failed = lib.subdomain_forward(
-            self._handle, pointer(source, "double*"), pointer(y, "double*")
-        )
+        failed = lib.subdomain_forward(self._handle, pointer(rhs, "double*"), pointer(y, "double*"))
         x_owned = x.getArray()
         if self.g:
-            n0 = self.nchol - self.g
+            n0 = self.n - self.g
             # -A_Gr A_rr^-1 b_r = L_c y_G, and this rank's share of b_G, summed over the ranks
             right = self.lc @ y[n0:]
             right[self.mine_in_gamma] += b_owned[self.owned_gamma]
@@ -246,12 +198,9 @@ class SubdomainCholesky:
             x_gamma = scipy.linalg.cho_solve(self.schur, right, check_finite=False)
             y[n0:] = self.lc.T @ x_gamma
             x_owned[self.owned_gamma] = x_gamma[self.mine_in_gamma]
-        out = self._x if self.nodes is None else self._xk
         failed |= lib.subdomain_backward(
-            self._handle, pointer(y, "double*"), pointer(out, "double*")
+            self._handle, pointer(y, "double*"), pointer(self._x, "double*")
         )
-        if self.nodes is not None:
-            self.nodes.expand(rhs, out, self._x)
         x_owned[self.owned_interior] = self._x[self.pos_interior]
         if failed:
             x_owned[:] = np.nan

@@ -166,13 +166,6 @@ class StateSolvers:
         im = self.W.dofmap.index_map
         owned = im.size_local * self.W.dofmap.index_map_bs
         is_l_local, is_u, is_l = self._lambda3_dofs()
-        bs = self.V.dofmap.index_map_bs
-        node = np.full(self.w.x.array.size, -1, dtype=np.int64)
-        node[self.V_to_W] = np.arange(self.V_to_W.size) // bs
-        fixed = np.zeros(self.w.x.array.size, dtype=bool)
-        for bc in self.bcs:
-            fixed[bc.dof_indices()[0]] = True
-        u_local = np.flatnonzero(~is_l_local)
         numbering = None
         if self.comm.size > 1:
             # the global indices of the local dofs (ghosts too) among the displacements
@@ -192,9 +185,7 @@ class StateSolvers:
             is_l,
             self.cfg.petsc_prefix,
             self.tangent,
-            nodes=(node[u_local], fixed[u_local]) if self._option("eliminate_nodes") else None,
             numbering=numbering,
-            eliminate_nodes=self._option("eliminate_nodes"),
         )
         ctx.audit = self._audit  # its inner solver reads the factor's options
         ksp.setType(PETSc.KSP.Type.PREONLY)
