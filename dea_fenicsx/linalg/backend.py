@@ -1,7 +1,7 @@
 """Which linear-algebra path a state solve takes: ``solver.backend``.
 
 - ``fast``: the C helpers of ``dea_fenicsx.linalg.clib`` (cell-loop assembly, the condensation of
-  lambda3, the node elimination, the subdomain CHOLMOD Schur solver on several ranks);
+  lambda3, the subdomain CHOLMOD Schur solver on several ranks);
 - ``petsc``: DOLFINx's assemblers and PETSc's solvers only: lambda3 is eliminated by
   ``PCFIELDSPLIT`` (Schur complement, ``selfp``), and the displacement block is factorised
   by MUMPS through PETSc (``dea_fenicsx.state.FIELDSPLIT_SOLVER``);

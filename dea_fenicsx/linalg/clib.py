@@ -1,15 +1,14 @@
 """C helpers of dea-fenicsx, compiled once per machine with cffi and cached.
 
 The loops that numpy cannot vectorise well (over cells calling an FFCx kernel, over the
-lambda3 dofs of the condensation, over the nodes of an elimination) and the CHOLMOD
-subdomain factorisation are C: the files of ``dea_fenicsx/linalg/csrc`` (``dea_clib.h``
-declares what Python may call; ``csrc/README.md`` lists the invariants and the tests that
-guard them). ``linalg.assembly``, ``linalg.condensation``, ``linalg.elimination`` and
-``linalg.schur`` call them through :func:`library` with :func:`pointer`s to their numpy
-arrays. The library is built like FFCx builds its kernels, on first use, into
-``$XDG_CACHE_HOME/dea-fenicsx`` (default ``~/.cache/dea-fenicsx``; a folder in the
-temporary directory if that cannot be written), named by the hash of its sources, and
-loaded from there afterwards.
+lambda3 dofs of the condensation) and the CHOLMOD subdomain factorisation are C: the files
+of ``dea_fenicsx/linalg/csrc`` (``dea_clib.h`` declares what Python may call;
+``csrc/README.md`` lists the invariants and the tests that guard them).
+``linalg.assembly``, ``linalg.condensation`` and ``linalg.schur`` call them through
+:func:`library` with :func:`pointer`s to their numpy arrays. The library is built like
+FFCx builds its kernels, on first use, into ``$XDG_CACHE_HOME/dea-fenicsx`` (default
+``~/.cache/dea-fenicsx``; a folder in the temporary directory if that cannot be written),
+named by the hash of its sources, and loaded from there afterwards.
 
 The fast path is optional (``solver.backend``, ``dea_fenicsx.linalg.backend``): when the build
 fails, or ``DEA_FENICSX_NO_C=1`` disables it, :func:`library` raises :class:`CBuildError`.

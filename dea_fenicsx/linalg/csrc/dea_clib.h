@@ -16,16 +16,6 @@ void condense_cells(int64_t nuu, const int32_t* uu, int64_t nl, int m, const dou
                     const int32_t* ll, const int32_t* p_ul, const int32_t* p_lu,
                     const int32_t* spos, const int32_t* q_ul, const int32_t* q_lu, double* s,
                     double* kul, double* klu, double* b, double* dinv);
-void eliminate_nodes(int64_t nodes, int m, const double* s, const int32_t* ee,
-                     const int32_t* ek, const int32_t* ke, int64_t nkk, const int32_t* kk,
-                     const int32_t* kk_in, const int32_t* fill, int64_t nvalues,
-                     double* inv, double* s_ek, double* s_ke, double* values);
-void reduce_nodes(int64_t nodes, int m, const double* inv, const double* s_ke,
-                  const int32_t* eliminated, const int32_t* neighbours, int64_t nkept,
-                  const int32_t* kept, const double* r, double* reduced);
-void expand_nodes(int64_t nodes, int m, const double* inv, const double* s_ek,
-                  const int32_t* eliminated, const int32_t* neighbours, int64_t nkept,
-                  const int32_t* kept, const double* r, const double* x_kept, double* x);
 void* subdomain_create(void);
 void subdomain_free(void* handle);
 int subdomain_analyse(void* handle, int64_t n, const int32_t* indptr, const int32_t* indices,
