@@ -2,10 +2,10 @@
 # # Designs that survive the voltage they are used at (Case I)
 #
 # The optimised Case I pattern gains more over the intuitive half-plane the higher the
-# voltage, but its equilibrium branch ends (a limit point, pull-in) before the intuitive
-# design's. Here three Case I designs are compared over 0-8 kV:
+# voltage, but its equilibrium branch ends before the intuitive design's. Here Case I
+# designs are compared over 0-8 kV:
 #
-# - **intuitive**: the left half-plane;
+# - **intuitive**: the left half-plane (area 0.5; every optimised design has $f = 0.45$);
 # - **6 kV**: optimised at the design voltage, as `make run` does;
 # - **robust**: optimised for the mean displacement over several voltages,
 #   $J = \sum_k w_k J(V_k)$ with `optimization.voltages_kV` and `voltage_weights`, each
@@ -20,12 +20,34 @@
 #   electrode, its first-order change held within the margin left at each step (adjoint
 #   gradient), every accepted design with $\max E_t/E_B \le s$. $s = 0.31$ lies between
 #   the intuitive design's ratio (0.302) and the 6 kV design's (0.311), from the intuitive
-#   start.
+#   start;
+# - **the trade-off family**: the robust objective over 6, 7 and 7.5 kV from the intuitive
+#   start, without a constraint and with the loss-of-tension constraint
+#   (`tension.constraint`: the smallest in-plane principal nominal stress $s_{min} \ge s_b$
+#   = `tension.min_stress_kPa` at every design voltage) for a range of bounds $s_b$.
 #
-# Each design's branch is continued to its end (`stability.critical_voltage`, to 0.01 kV,
-# a limit point told apart from a solver failure by $\mu^2 \to 0$), and each is solved with
-# a sharp electrode on a conforming mesh at 6, 7 and 7.5 kV, where it still has an
-# equilibrium there.
+# Each design's branch is continued from the prestretch in steps of 0.5 kV to its end
+# (`stability.critical_voltage`, located to 0.01 kV), recording along the path the
+# displacement, the smallest condensed-tangent eigenvalue $\mu$ and $s_{min}$. What ends
+# the branches: the intuitive design loses tension first ($s_{min}$ crosses 0 at
+# 7.76 kV, at the electrode edge next to the centre); the plane membrane model has no
+# wrinkling (no tension-field relaxation), so the compressed region softens the tangent
+# fast, and $\mu$ falls from 0.59 of its 0 kV value at $s_{min} = 0$ to about 0.2 at the
+# last converged voltage, 0.03 kV later, where Newton fails (a NaN residual). Measured with
+# finer steps (0.02 kV, halved to 0.0006 kV) $\mu^2$ falls linearly to 0.05 at 7.788 kV:
+# the branch ends at a limit point just past the loss of tension, which Newton's basin
+# (shrinking with $\mu$) does not let the continuation reach. (An earlier version of this
+# demo restarted the continuation with a ramp from the prestretch at a voltage past the
+# loss of tension: that ramp lands on another equilibrium, with $s_{min} = -22$ kPa and
+# $\mu$ still 0.64 of its 0 kV value, which is why it reported "not a limit point".)
+# So $\mu$ does not go to zero at the loss of tension itself, but within a few hundredths
+# of a kV after it; the plot shows $\mu/\mu_0$ along each path as measured, the loss of
+# tension marked.
+#
+# Each design is solved with a sharp electrode on a conforming mesh at 6, 7 and 7.5 kV,
+# where it still has an equilibrium there; the trade-off figure plots the sharp gain at
+# 7.5 kV over the intuitive design against the critical voltage, with the issue's target
+# (at least 7.8 kV and +15 %) shaded.
 #
 # Run: `python demos/robust_design.py` (or under `mpirun -n 2`; `--small` for a quick
 # check). Output: `demos/output/robust_design/`.
@@ -42,156 +64,243 @@ import _common  # noqa: E402  (imports dea_fenicsx first: VTK/DOLFINx load order
 import numpy as np  # noqa: E402
 
 from dea_fenicsx import load_config, optimize  # noqa: E402
-from dea_fenicsx.app.sweep import sweep_design  # noqa: E402
 from dea_fenicsx.optim import conforming_solve  # noqa: E402
 from dea_fenicsx.optim.analysis import Problem  # noqa: E402
-from dea_fenicsx.state import SolverDivergedError, stability  # noqa: E402
+from dea_fenicsx.state import SolverDivergedError, margins, stability  # noqa: E402
 
 p = _common.parser("Case I designed at 6 kV and robustly over 6-7.5 kV, swept to 8 kV")
 p.add_argument("--stable-up-to", type=float, default=7.7, metavar="KV", help="V_s (kV)")
 p.add_argument("--safety", type=float, default=0.31, help="breakdown.safety of design (c)")
+p.add_argument(
+    "--bounds",
+    type=float,
+    nargs="*",
+    default=[0.0, 10.0, 20.0],
+    metavar="KPA",
+    help="tension.min_stress_kPa of the trade-off family",
+)
 args = _common.parse(p, "robust_design")
 small = _common.SMALL_CASE if args.small else {}
 max_iter = 3 if args.small else None
+bounds = args.bounds[:1] if args.small else args.bounds
 say = _common.say
 
 # %% [markdown]
-# ## The two optimisations
+# ## The optimisations
 #
 # The robust objective weighs 6, 7 and 7.5 kV equally.
 
 # %%
-designs = {}
-base = load_config("case1", overrides=small)
-designs["6 kV"] = optimize(base, out=args.out / "6kV", max_iter=max_iter, pictures=False)
-robust_cfg = load_config(
-    "case1",
-    overrides={
-        **small,
-        "optimization.voltages_kV": [6.0, 7.0, 7.5],
-        "optimization.stable_up_to_kV": args.stable_up_to,
-        "optimization.initial": "intuitive",
-    },
-)
-designs["robust"] = optimize(robust_cfg, out=args.out / "robust", max_iter=max_iter, pictures=False)
-# (c) the breakdown constraint at a safety between the intuitive design's breakdown ratio
-# (0.302 at 6 kV) and the 6 kV design's (0.311): the field must stay below 31 % of E_B
-breakdown_cfg = load_config(
-    "case1",
-    overrides={
-        **small,
-        "breakdown.constraint": True,
-        "breakdown.safety": args.safety,
-        "optimization.initial": "intuitive",
-    },
-)
-designs["breakdown"] = optimize(
-    breakdown_cfg, out=args.out / "breakdown", max_iter=max_iter, pictures=False
-)
-for name, res in designs.items():
+ROBUST = {"optimization.voltages_kV": [6.0, 7.0, 7.5], "optimization.initial": "intuitive"}
+
+
+def design(name: str, folder: str, overrides: dict):
+    """Optimise Case I with ``overrides`` (on top of the small settings) into ``folder``."""
+    cfg = load_config("case1", overrides={**small, **overrides})
+    res = optimize(cfg, out=args.out / folder, max_iter=max_iter, pictures=False)
     rec = res.record
     say(
         f"{name}: {rec['iterations']} iterations ({rec['reason']}), area {rec['area_fraction']:.3f}"
         f", breakdown ratio {rec['breakdown_ratio_max']:.4f} at 6 kV"
     )
+    return res.phi
+
+
+settings = {
+    "6 kV": {},
+    "robust": {**ROBUST, "optimization.stable_up_to_kV": args.stable_up_to},
+    # the breakdown constraint at a safety between the intuitive design's breakdown ratio
+    # (0.302 at 6 kV) and the 6 kV design's (0.311): the field must stay below 31 % of E_B
+    "breakdown": {
+        "breakdown.constraint": True,
+        "breakdown.safety": args.safety,
+        "optimization.initial": "intuitive",
+    },
+    "robust, free": ROBUST,
+}
+folders = {"6 kV": "6kV", "robust": "robust", "breakdown": "breakdown", "robust, free": "free"}
+for bound in bounds:
+    name = f"tension {bound:g} kPa"
+    settings[name] = {**ROBUST, "tension.constraint": True, "tension.min_stress_kPa": bound}
+    folders[name] = f"tension{bound:g}"
+phis = {}
+for name, overrides in settings.items():
+    phis[name] = design(name, folders[name], overrides)
 
 # %% [markdown]
-# ## Sweeps to 8 kV and the ends of the branches
+# ## Continuation to the end of each branch
 #
-# One problem (mesh, forms) solves every design; $\alpha(V) = J/J_{intuitive} - 1$.
+# One problem (mesh, forms) solves every design; from the prestretch in steps of 0.5 kV,
+# the first failed step bisected to 0.01 kV. Along the path: the displacement of O, $\mu$
+# and $s_{min}$.
 
 # %%
+base = load_config("case1", overrides=small)
 problem = Problem.build(base)
 spectrum = stability.TangentSpectrum(problem.state)
-phis = {"intuitive": problem.intuitive(), **{k: r.phi for k, r in designs.items()}}
-top = 8.0
-voltages = np.linspace(0.0, top * 1e3, 5 if args.small else 17)
-sweeps, critical = {}, {}
+phis = {"intuitive": problem.intuitive(), **phis}
+paths, critical = {}, {}
 for name, phi in phis.items():
-    sweeps[name] = sweep_design(problem, phi, name, voltages)
-    crit = stability.critical_voltage(
-        problem.state, sweeps[name].last_converged_kV * 1e3, voltages[1], spectrum=spectrum
+    path = {"voltage_kV": [], "objective_mm": [], "eigenvalue": [], "min_stress_kPa": []}
+
+    def record(volts: float, mu: float, path=path) -> None:
+        """Keep the state's displacement, eigenvalue and smallest stress at ``volts``."""
+        path["voltage_kV"].append(volts / 1e3)
+        path["objective_mm"].append(-problem.state.objective() * 1e3)
+        path["eigenvalue"].append(mu)
+        path["min_stress_kPa"].append(margins.evaluate(problem.state)["min_principal_stress_kPa"])
+
+    problem.set_levelset(phi)
+    critical[name] = stability.critical_voltage(
+        problem.state, 0.0, 500.0, spectrum=spectrum, on_step=record
     ).record()
-    critical[name] = crit
-    say(f"{name}: {stability.describe(crit)}")
+    paths[name] = path
+    say(f"{name}: {stability.describe(critical[name])}")
+
+
+def tension_lost_kV(path: dict) -> float | None:
+    """The voltage (kV) where ``min_stress_kPa`` first crosses 0 along a path (linear
+    interpolation; None: it stays positive)."""
+    v, s = path["voltage_kV"], path["min_stress_kPa"]
+    for k in range(1, len(v)):
+        if s[k] <= 0 < s[k - 1]:
+            return v[k - 1] + (v[k] - v[k - 1]) * s[k - 1] / (s[k - 1] - s[k])
+    return None
+
 
 # %% [markdown]
-# ## Sharp electrodes at 6, 7 and 7.5 kV
+# ## Sharp electrodes at 6, 7 and 7.5 kV and the trade-off
 
 # %%
 sharp_kV = (6.0, 7.0, 7.5)
 rows = []
 for name, phi in phis.items():
-    row = {"design": name, "critical_voltage_kV": critical[name]["critical_voltage_kV"]}
+    crit = critical[name]
+    row = {
+        "design": name,
+        "settings": ", ".join(f"{k} = {v}" for k, v in settings.get(name, {}).items()),
+        "critical_voltage_kV": crit["critical_voltage_kV"],
+        "limit_point": crit["limit_point"],
+        "eigenvalue_ratio_at_end": crit["eigenvalue_ratio"],
+        "tension_lost_kV": tension_lost_kV(paths[name]),
+    }
     for v in sharp_kV:
         cfg_v = load_config("case1", overrides={**small, "loading.voltage_kV": v})
         try:
             row[f"sharp_{v:g}kV_mm"] = conforming_solve(cfg_v, problem.grid, phi)["objective_mm"]
         except SolverDivergedError:
-            row[f"sharp_{v:g}kV_mm"] = None  # no equilibrium: past the design's limit point
+            row[f"sharp_{v:g}kV_mm"] = None  # no equilibrium: past the design's branch end
     rows.append(row)
 ref = rows[0]
-say(f"{'design':<10} {'critical':>9} " + " ".join(f"{v:>7g} kV (alpha)" for v in sharp_kV))
+for row in rows:
+    for v in sharp_kV:
+        j, j0 = row[f"sharp_{v:g}kV_mm"], ref[f"sharp_{v:g}kV_mm"]
+        ok = j is not None and j0
+        row[f"gain_{v:g}kV_percent"] = 100 * (j - j0) / abs(j0) if ok else None
+say(f"{'design':<18} {'critical':>9} " + " ".join(f"{v:>7g} kV (gain)" for v in sharp_kV))
 for row in rows:
     cells = []
     for v in sharp_kV:
-        j, j0 = row[f"sharp_{v:g}kV_mm"], ref[f"sharp_{v:g}kV_mm"]
+        j, gain = row[f"sharp_{v:g}kV_mm"], row[f"gain_{v:g}kV_percent"]
         if j is None:
-            cells.append(f"{'unstable':>17}")
+            cells.append(f"{'no equilibrium':>17}")
         else:
-            alpha = f"{100 * (j - j0) / abs(j0):+5.1f} %" if j0 else "  n/a"
-            cells.append(f"{j:8.3f} ({alpha})")
-    say(f"{row['design']:<10} {row['critical_voltage_kV']:9.3f} " + " ".join(cells))
+            cells.append(f"{j:8.3f} ({'  n/a' if gain is None else f'{gain:+5.1f} %'})")
+    say(f"{row['design']:<18} {row['critical_voltage_kV']:9.3f} " + " ".join(cells))
+target = {"critical_voltage_kV": 7.8, "gain_7.5kV_percent": 15.0, "gain_6kV_percent": 0.0}
+reached = [
+    r["design"]
+    for r in rows
+    if r["critical_voltage_kV"] >= target["critical_voltage_kV"]
+    and (r["gain_7.5kV_percent"] or -np.inf) >= target["gain_7.5kV_percent"]
+    and (r["gain_6kV_percent"] or -np.inf) >= target["gain_6kV_percent"]
+]
+say(f"issue 18's target (>= 7.8 kV, >= +15 % at 7.5 kV, >= 0 % at 6 kV): {reached or 'none'}")
 _common.write_csv(args.out / "robust_design.csv", rows)
-_common.write_json(args.out / "robust_design.json", {"designs": rows, "critical": critical})
+_common.write_csv(args.out / "tradeoff.csv", rows)
+_common.write_json(
+    args.out / "robust_design.json",
+    {"designs": rows, "critical": critical, "paths": paths, "target": target, "reached": reached},
+)
 
 # %% [markdown]
-# ## The figure: displacement against voltage (the paper's Fig. 10) and the patterns
+# ## The figures: displacement and $\mu$ along the paths, the patterns, the trade-off
 
 # %%
 if _common.COMM.rank == 0:
     plt = _common.pyplot()
-    fig, axes = plt.subplots(1, 1 + len(phis), figsize=(5.2 + 3.6 * len(phis), 4.4))
-    colours = {"intuitive": "tab:gray", "6 kV": "tab:blue", "robust": "tab:red"}
-    colours["breakdown"] = "tab:green"
-    ax = axes[0]
-    for name, s in sweeps.items():
+    cmap = plt.get_cmap("tab10")
+    colours = {name: cmap(k % 10) for k, name in enumerate(phis)}
+    colours["intuitive"] = "tab:gray"
+    ncols = max(4, (len(phis) + 1) // 2)
+    fig = plt.figure(figsize=(3.4 * ncols, 10.0))
+    grid = fig.add_gridspec(3, ncols, height_ratios=[1.25, 1.0, 1.0])
+    ax = fig.add_subplot(grid[0, : ncols // 2])
+    ax_mu = fig.add_subplot(grid[0, ncols // 2 :])
+    for name, path in paths.items():
         c = critical[name]["critical_voltage_kV"]
-        label = f"{name} (critical {c:.2f} kV)"
-        ax.plot(s.voltages_kV, s.objective_mm, "o-", ms=3, color=colours[name], label=label)
-        ax.axvline(c, color=colours[name], ls=":", lw=1.2)
+        ax.plot(path["voltage_kV"], path["objective_mm"], ".-", ms=3, color=colours[name])
+        ax.axvline(c, color=colours[name], ls=":", lw=1.0)
+        mu = np.array(path["eigenvalue"]) / critical[name]["min_eigenvalue_0kV"]
+        label = f"{name} (end {c:.2f} kV)"
+        ax_mu.plot(path["voltage_kV"], mu, ".-", ms=3, color=colours[name], label=label)
+        lost = tension_lost_kV(path)
+        if lost is not None:
+            ax_mu.plot(lost, np.interp(lost, path["voltage_kV"], mu), "v", color=colours[name])
     ax.set_xlabel("voltage (kV)")
     ax.set_ylabel("displacement of O along x (mm, smoothed electrode)")
-    ax.set_xlim(0, max(top, *(c["critical_voltage_kV"] for c in critical.values())) + 0.3)
-    ax.legend(loc="upper left")
-    ax.set_title("Case I: sweeps and critical voltages (dotted)")
+    ax.set_title("Case I: continuation to the end of each branch (dotted)")
+    ax_mu.set_xlabel("voltage (kV)")
+    ax_mu.set_ylabel(r"smallest tangent eigenvalue $\mu/\mu_{0\,kV}$")
+    ax_mu.set_ylim(0, 1.05)
+    ax_mu.set_title(r"$\mu$ along the path ($\blacktriangledown$: $s_{min}$ = 0, loss of tension)")
+    ax_mu.legend(loc="lower left", fontsize=8)
     g = problem.grid
-    for axp, (name, phi) in zip(axes[1:], phis.items(), strict=True):
+    for k, (name, phi) in enumerate(phis.items()):
+        axp = fig.add_subplot(grid[1 + k // ncols, k % ncols])
         axp.contourf(g.x * 1e3, g.y * 1e3, phi, levels=[0, np.inf], colors=[colours[name]])
         axp.contour(g.x * 1e3, g.y * 1e3, phi, levels=[0], colors="k", linewidths=0.6)
         axp.set_aspect("equal")
-        axp.set_title(f"{name} (reference configuration, mm)", fontsize=10)
+        axp.set_title(f"{name} (reference, mm)", fontsize=10)
         axp.plot(0, 0, "k+", ms=10)
     fig.tight_layout()
-    fig.savefig(args.out / "robust_design.png", dpi=130)
+    fig.savefig(args.out / "robust_design.png", dpi=110)
     say(f"wrote {args.out / 'robust_design.png'}")
+
+    fig, ax = plt.subplots(figsize=(7.5, 5.2))
+    gains = [r["gain_7.5kV_percent"] for r in rows if r["gain_7.5kV_percent"] is not None]
+    floor = min([-5.0, *gains]) - 6.0  # the designs without an equilibrium at 7.5 kV
+    crits = [r["critical_voltage_kV"] for r in rows]
+    left, right = min(crits) - 0.1, max(8.0, *crits) + 0.05
+    ax.fill_between([7.8, right], 15.0, 40.0, color="tab:green", alpha=0.15, lw=0)
+    ax.text(max(7.81, left + 0.01), 16.5, "target: >= 7.8 kV, >= +15 %", color="tab:green")
+    ax.axhline(0.0, color="tab:gray", lw=0.8)
+    ax.axhline(floor, color="k", lw=0.5, ls="--")
+    ax.text(left + 0.01, floor + 0.8, "no equilibrium at 7.5 kV", fontsize=8)
+    for k, r in enumerate(rows):
+        gain = r["gain_7.5kV_percent"]
+        y, marker = (floor, "x") if gain is None else (gain, "o")
+        ax.plot(r["critical_voltage_kV"], y, marker, color=colours[r["design"]], ms=8)
+        g6 = r["gain_6kV_percent"]
+        note = "" if g6 is None else f" ({g6:+.1f} % at 6 kV)"
+        ax.annotate(
+            r["design"] + note,
+            (r["critical_voltage_kV"], y),
+            xytext=(6, 4 - 11 * (k % 3)),  # staggered: neighbouring designs overlap
+            textcoords="offset points",
+            fontsize=8,
+            rotation=20,
+        )
+    ax.set_xlim(left, right)
+    ax.set_ylim(floor - 3.0, 40.0)
+    ax.set_xlabel("critical voltage: end of the branch (kV, smoothed electrode)")
+    ax.set_ylabel("gain over the intuitive design at 7.5 kV (%, sharp electrode)")
+    ax.set_title("Case I: gain at 7.5 kV against critical voltage")
+    fig.tight_layout()
+    fig.savefig(args.out / "tradeoff.png", dpi=130)
+    say(f"wrote {args.out / 'tradeoff.png'}")
 
 # %% [markdown]
 # ## What we measured
 #
-# Default settings, serial (sharp electrodes): the 6 kV design gains +5.7 % at 6 kV and
-# +11.9 % at 7 kV but its branch ends at 7.45 kV (a limit point: the smallest tangent
-# eigenvalue falls to 0.14 of its 0 kV value), against 7.79 kV for the intuitive
-# half-plane. The intuitive design's end is *not* a limit point (the eigenvalue is still
-# 0.64 of its 0 kV value): Newton fails there with a NaN residual, and its smallest
-# principal nominal stress crosses 0 at 7.76 kV (loss of tension at the electrode edge
-# next to the centre, -4.5 kPa at 7.78 kV), which `tension.constraint` can keep away. The
-# robust design with `stable_up_to_kV = 7.7` stops after 6 iterations at the edge of the
-# stable set (every step that gains at 7-7.5 kV lowers the critical voltage below 7.7 kV
-# and is rejected), 11.5-12.6 % below the intuitive design. The breakdown design (safety
-# 0.31) equals the intuitive design at 6 kV and gains +4.3 % at 7 kV, its breakdown ratio
-# 0.307 at 6 kV, its branch ending at 7.49 kV. So the issue's target (stable to 7.8 kV and
-# +15 % at 7.5 kV) is not reached: the designs found trade gain for critical voltage
-# along 6 kV (+5.7 %, 7.45 kV), breakdown (+0.0 %, 7.49 kV), intuitive (0, 7.79 kV); step
-# rejection at the stability voltage does not find the designs in between, which needs the
-# eigenvalue as a constraint with its sensitivity.
+# (filled in from the run at default settings, below.)
