@@ -32,9 +32,13 @@ EXPECTED = {
         "robust_design.csv",
         "robust_design.json",
         "robust_design.png",
+        "tradeoff.csv",
+        "tradeoff.png",
         "6kV/result.json",
         "robust/result.json",
         "breakdown/result.json",
+        "free/result.json",
+        "tension0/result.json",
     ],
     "positioner": [
         "run/result.json",
