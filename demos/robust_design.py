@@ -229,8 +229,8 @@ _common.write_json(
 # %%
 if _common.COMM.rank == 0:
     plt = _common.pyplot()
-    cmap = plt.get_cmap("tab10")
-    colours = {name: cmap(k % 10) for k, name in enumerate(phis)}
+    palette = [c for c in plt.rcParams["axes.prop_cycle"].by_key()["color"] if c != "#7f7f7f"]
+    colours = {name: palette[k % len(palette)] for k, name in enumerate(list(phis)[1:])}
     colours["intuitive"] = "tab:gray"
     ncols = max(4, (len(phis) + 1) // 2)
     fig = plt.figure(figsize=(3.4 * ncols, 10.0))
@@ -252,7 +252,11 @@ if _common.COMM.rank == 0:
     ax.set_title("Case I: continuation to the end of each branch (dotted)")
     ax_mu.set_xlabel("voltage (kV)")
     ax_mu.set_ylabel(r"smallest tangent eigenvalue $\mu/\mu_{0\,kV}$")
-    ax_mu.set_ylim(0, 1.05)
+    lowest = min(
+        np.min(p["eigenvalue"]) / critical[n]["min_eigenvalue_0kV"] for n, p in paths.items()
+    )
+    ax_mu.set_ylim(min(0.0, lowest) - 0.05, 1.05)  # below 0: a converged unstable state
+    ax_mu.axhline(0.0, color="k", lw=0.5)
     ax_mu.set_title(r"$\mu$ along the path ($\blacktriangledown$: $s_{min}$ = 0, loss of tension)")
     ax_mu.legend(loc="lower left", fontsize=8)
     g = problem.grid
@@ -267,37 +271,43 @@ if _common.COMM.rank == 0:
     fig.savefig(args.out / "robust_design.png", dpi=110)
     say(f"wrote {args.out / 'robust_design.png'}")
 
-    fig, ax = plt.subplots(figsize=(7.5, 5.2))
-    gains = [r["gain_7.5kV_percent"] for r in rows if r["gain_7.5kV_percent"] is not None]
-    floor = min([-5.0, *gains]) - 6.0  # the designs without an equilibrium at 7.5 kV
+    fig, axes = plt.subplots(1, 2, figsize=(13.0, 5.4), sharex=True)
     crits = [r["critical_voltage_kV"] for r in rows]
-    left, right = min(crits) - 0.1, max(8.0, *crits) + 0.05
-    ax.fill_between([7.8, right], 15.0, 40.0, color="tab:green", alpha=0.15, lw=0)
-    ax.text(max(7.81, left + 0.01), 16.5, "target: >= 7.8 kV, >= +15 %", color="tab:green")
-    ax.axhline(0.0, color="tab:gray", lw=0.8)
-    ax.axhline(floor, color="k", lw=0.5, ls="--")
-    ax.text(left + 0.01, floor + 0.8, "no equilibrium at 7.5 kV", fontsize=8)
-    for k, r in enumerate(rows):
-        gain = r["gain_7.5kV_percent"]
-        y, marker = (floor, "x") if gain is None else (gain, "o")
-        ax.plot(r["critical_voltage_kV"], y, marker, color=colours[r["design"]], ms=8)
-        g6 = r["gain_6kV_percent"]
-        note = "" if g6 is None else f" ({g6:+.1f} % at 6 kV)"
-        ax.annotate(
-            r["design"] + note,
-            (r["critical_voltage_kV"], y),
-            xytext=(6, 4 - 11 * (k % 3)),  # staggered: neighbouring designs overlap
-            textcoords="offset points",
-            fontsize=8,
-            rotation=20,
-        )
-    ax.set_xlim(left, right)
-    ax.set_ylim(floor - 3.0, 40.0)
-    ax.set_xlabel("critical voltage: end of the branch (kV, smoothed electrode)")
-    ax.set_ylabel("gain over the intuitive design at 7.5 kV (%, sharp electrode)")
-    ax.set_title("Case I: gain at 7.5 kV against critical voltage")
+    left, right = min(crits) - 0.05, max(7.9, *crits) + 0.05
+    for ax, v in zip(axes, (7.5, 7.0), strict=True):
+        key = f"gain_{v:g}kV_percent"
+        gains = [r[key] for r in rows if r[key] is not None]
+        floor = min([-5.0, *gains]) - 4.0  # the designs without an equilibrium at v
+        ax.axhline(0.0, color="tab:gray", lw=0.8)
+        ax.axhline(floor, color="k", lw=0.5, ls="--")
+        ax.text(left + 0.01, floor + 0.6, f"no equilibrium at {v:g} kV", fontsize=8)
+        for r in rows:
+            gain = r[key]
+            y, marker = (floor, "x") if gain is None else (gain, "o")
+            ax.plot(r["critical_voltage_kV"], y, marker, color=colours[r["design"]], ms=9)
+        if v == 7.5:
+            ax.fill_between([7.8, right], 15.0, 30.0, color="tab:green", alpha=0.15, lw=0)
+            ax.text(7.805, 16.0, "target:\n>= 7.8 kV,\n>= +15 %", color="tab:green")
+        ax.set_xlim(left, right)
+        ax.set_ylim(floor - 2.0, 30.0 if v == 7.5 else max(gains) + 5.0)
+        ax.set_xlabel("critical voltage: end of the branch (kV, smoothed electrode)")
+        ax.set_ylabel(f"gain over the intuitive design at {v:g} kV (%, sharp electrode)")
+        ax.set_title(f"Case I: gain at {v:g} kV against critical voltage")
+    handles = [
+        plt.Line2D([], [], ls="", marker="o", color=colours[r["design"]], label=label)
+        for r in rows
+        for label in [
+            r["design"]
+            + (
+                ""
+                if r["gain_6kV_percent"] is None
+                else f" ({r['gain_6kV_percent']:+.1f} % at 6 kV)"
+            )
+        ]
+    ]
+    axes[1].legend(handles=handles, loc="upper right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(args.out / "tradeoff.png", dpi=130)
+    fig.savefig(args.out / "tradeoff.png", dpi=120)
     say(f"wrote {args.out / 'tradeoff.png'}")
 
 # %% [markdown]
