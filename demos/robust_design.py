@@ -28,21 +28,19 @@
 #
 # Each design's branch is continued from the prestretch in steps of 0.5 kV to its end
 # (`stability.critical_voltage`, located to 0.01 kV), recording along the path the
-# displacement, the smallest condensed-tangent eigenvalue $\mu$ and $s_{min}$. What ends
-# the branches: the intuitive design loses tension first ($s_{min}$ crosses 0 at
-# 7.76 kV, at the electrode edge next to the centre); the plane membrane model has no
-# wrinkling (no tension-field relaxation), so the compressed region softens the tangent
-# fast, and $\mu$ falls from 0.59 of its 0 kV value at $s_{min} = 0$ to about 0.2 at the
-# last converged voltage, 0.03 kV later, where Newton fails (a NaN residual). Measured with
-# finer steps (0.02 kV, halved to 0.0006 kV) $\mu^2$ falls linearly to 0.05 at 7.788 kV:
-# the branch ends at a limit point just past the loss of tension, which Newton's basin
-# (shrinking with $\mu$) does not let the continuation reach. (An earlier version of this
-# demo restarted the continuation with a ramp from the prestretch at a voltage past the
-# loss of tension: that ramp lands on another equilibrium, with $s_{min} = -22$ kPa and
-# $\mu$ still 0.64 of its 0 kV value, which is why it reported "not a limit point".)
-# So $\mu$ does not go to zero at the loss of tension itself, but within a few hundredths
-# of a kV after it; the plot shows $\mu/\mu_0$ along each path as measured, the loss of
-# tension marked.
+# displacement, the smallest condensed-tangent eigenvalue $\mu$ and the smallest principal
+# nominal stress $s_{min}$. What ends the branches: the intuitive design loses tension
+# first ($s_{min}$ crosses 0 at 7.76 kV, at the electrode edge next to the centre), with
+# $\mu$ still 0.59 of its 0 kV value. The plane membrane model has no wrinkling, so the
+# compressed region softens the tangent fast: $\mu/\mu_0$ is 0.47 at the last converged
+# voltage of the continuation, 7.78 kV, where Newton fails (a NaN residual); with finer
+# steps (0.02 kV, halved on failure) it falls to 0.22 at 7.788 kV, $\mu^2$ linearly towards
+# 0. So the branch ends at a limit point a few hundredths of a kV after the loss of tension;
+# $\mu$ does not reach 0 on the computed path because Newton's basin shrinks with it. (An
+# earlier version of this demo restarted the continuation by a ramp from the prestretch at
+# a voltage past the loss of tension: that ramp lands on another equilibrium, $s_{min} =
+# -22$ kPa and $\mu/\mu_0 = 0.64$, hence its "not a limit point".) The plot shows
+# $\mu/\mu_0$ along each path as measured, the loss of tension marked.
 #
 # Each design is solved with a sharp electrode on a conforming mesh at 6, 7 and 7.5 kV,
 # where it still has an equilibrium there; the trade-off figure plots the sharp gain at
@@ -287,7 +285,9 @@ if _common.COMM.rank == 0:
             ax.plot(r["critical_voltage_kV"], y, marker, color=colours[r["design"]], ms=9)
         if v == 7.5:
             ax.fill_between([7.8, right], 15.0, 30.0, color="tab:green", alpha=0.15, lw=0)
-            ax.text(7.805, 16.0, "target:\n>= 7.8 kV,\n>= +15 %", color="tab:green")
+            ax.text(
+                max(7.805, left + 0.005), 16.0, "target:\n>= 7.8 kV,\n>= +15 %", color="tab:green"
+            )
         ax.set_xlim(left, right)
         ax.set_ylim(floor - 2.0, 30.0 if v == 7.5 else max(gains) + 5.0)
         ax.set_xlabel("critical voltage: end of the branch (kV, smoothed electrode)")
@@ -313,4 +313,25 @@ if _common.COMM.rank == 0:
 # %% [markdown]
 # ## What we measured
 #
-# (filled in from the run at default settings, below.)
+# Default settings, serial (sharp electrodes; gains over the half-plane's 6.333 / 9.315 /
+# 11.483 mm at 6 / 7 / 7.5 kV; critical voltage of the smoothed design):
+#
+# | design | critical (kV) | 6 kV | 7 kV | 7.5 kV |
+# |---|---|---|---|---|
+# | intuitive | 7.78 | 0 | 0 | 0 |
+# | 6 kV | 7.45 | +5.6 % | +11.8 % | no equilibrium |
+# | tension 0 kPa | 7.50 | +4.0 % | +9.4 % | no equilibrium |
+# | tension 10 kPa | 7.51 | +2.2 % | +6.9 % | no equilibrium |
+# | breakdown | 7.49 | +0.0 % | +4.3 % | no equilibrium |
+# | robust, free | 7.50 | -4.5 % | -1.7 % | no equilibrium |
+# | tension 20 kPa | 7.65 | -12.6 % | -12.0 % | -11.2 % |
+# | robust ($V_s$ = 7.7 kV) | 7.70 | -12.6 % | -12.1 % | -11.5 % |
+#
+# No design reaches the target (at least 7.8 kV, +15 % at 7.5 kV, not worse at
+# 6 kV). The trade-off is steep: the gain at 7 kV falls from +11.8 % to -12 % as the
+# critical voltage rises from 7.45 to 7.65-7.70 kV, and no design with a (sharp)
+# equilibrium at 7.5 kV beats the half-plane there. An objective containing the top design
+# voltage pulls the design onto the end of its branch just above it (the free robust
+# design: 7.50 kV); the tension bound and the stability voltage hold the critical voltage
+# up only by holding the design near its start, the half-plane moved to f = 0.45, 12 %
+# below the area-0.5 half-plane. See `docs/robust_design.md`.
