@@ -34,12 +34,13 @@
 # $\mu$ still 0.59 of its 0 kV value. The plane membrane model has no wrinkling, so the
 # compressed region softens the tangent fast: $\mu/\mu_0$ is 0.47 at the last converged
 # voltage of the continuation, 7.78 kV, where Newton fails (a NaN residual); with finer
-# steps (0.02 kV, halved on failure) it falls to 0.22 at 7.788 kV, $\mu^2$ linearly towards
-# 0. So the branch ends at a limit point a few hundredths of a kV after the loss of tension;
-# $\mu$ does not reach 0 on the computed path because Newton's basin shrinks with it. (An
-# earlier version of this demo restarted the continuation by a ramp from the prestretch at
-# a voltage past the loss of tension: that ramp lands on another equilibrium, $s_{min} =
-# -22$ kPa and $\mu/\mu_0 = 0.64$, hence its "not a limit point".) The plot shows
+# steps (0.02 kV, halved on failure) $\mu^2/\mu_0^2$ falls ever faster, 0.23, 0.08, 0.05 at
+# 7.780, 7.7875, 7.7881 kV. So the branch ends at a limit point a few hundredths of a kV
+# after the loss of tension; $\mu$ does not reach 0 on the computed path because Newton's
+# basin shrinks with it. (An earlier version of this demo restarted the continuation by a
+# ramp from the prestretch at a voltage past the loss of tension: that ramp lands on
+# another equilibrium, $s_{min} = -22$ kPa and $\mu/\mu_0 = 0.64$, hence its "not a limit
+# point".) The plot shows
 # $\mu/\mu_0$ along each path as measured, the loss of tension marked.
 #
 # Each design is solved with a sharp electrode on a conforming mesh at 6, 7 and 7.5 kV,
