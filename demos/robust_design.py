@@ -40,8 +40,8 @@
 # basin shrinks with it. (An earlier version of this demo restarted the continuation by a
 # ramp from the prestretch at a voltage past the loss of tension: that ramp lands on
 # another equilibrium, $s_{min} = -22$ kPa and $\mu/\mu_0 = 0.64$, hence its "not a limit
-# point".) The plot shows
-# $\mu/\mu_0$ along each path as measured, the loss of tension marked.
+# point".) The plot shows $\mu/\mu_0$ along each path as measured, the loss of tension
+# marked.
 #
 # Each design is solved with a sharp electrode on a conforming mesh at 6, 7 and 7.5 kV,
 # where it still has an equilibrium there; the trade-off figure plots the sharp gain at
