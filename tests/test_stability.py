@@ -94,6 +94,23 @@ def test_solver_failure_is_not_a_limit_point(intuitive, monkeypatch):
     assert crit.eigenvalue_ratio > 0.9
 
 
+def test_converged_unstable_state_ends_the_branch(intuitive, monkeypatch):
+    """A continuation step that converges to an equilibrium with a negative smallest
+    eigenvalue (here: every state above 5 kV, by a patched spectrum) is past the end of the
+    stable branch: the end is located below it and the state left is the last stable one."""
+    problem, spectrum, _ = intuitive
+    state = problem.state
+    smallest = spectrum.smallest
+    monkeypatch.setattr(spectrum, "smallest", lambda: -1.0 if state.voltage > 5e3 else smallest())
+    crit = stability.critical_voltage(state, step=1e3, spectrum=spectrum)
+    assert 4.99 <= crit.critical_voltage_kV <= 5.0 < crit.first_failed_kV <= 5.01
+    assert min(crit.path_eigenvalue) > 0 and max(crit.path_kV) == crit.critical_voltage_kV
+    assert state.voltage <= 5e3
+    u_end = state.objective()
+    state.solve(state.voltage, warm=False)
+    assert state.objective() == pytest.approx(u_end, rel=1e-6)
+
+
 @pytest.mark.mpi
 def test_critical_voltage_same_on_two_ranks(intuitive):
     """Serial and mpirun -n 2 give the same end of the branch and eigenvalues (1e-6): the

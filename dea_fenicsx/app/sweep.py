@@ -272,9 +272,11 @@ def sweep_voltage(
     def design(levels: np.ndarray, name: str) -> DesignSweep:
         s = sweep_design(problem, levels, name, voltages, step, spectrum)
         if not interrupt.requested(comm):
-            # on from the last converged voltage, in the sweep's step, to the branch's end
+            # the branch continued from 0 kV in the sweep's step to its end: a cold solve at
+            # the sweep's last voltage may land on another equilibrium past the loss of
+            # tension (the sweep's own warm steps may have crossed to one too)
             s.critical = stability.critical_voltage(
-                problem.state, s.last_converged_kV * 1e3, voltages[1], spectrum=spectrum
+                problem.state, 0.0, voltages[1], spectrum=spectrum
             ).record()
         return s
 

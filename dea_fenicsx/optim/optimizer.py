@@ -109,7 +109,8 @@ class Optimizer(ProjectedStep):
         if final < eps * (1 - 1e-9):
             self.phases.append((False, final))
         self.phase = 0
-        self.stop = StopRule(self.cfg, self.grid)  # phase_start: first iteration of the phase
+        self.stop = StopRule(self.cfg, self.grid)
+        self.stop.enter(0, last=len(self.phases) == 1)
         self.feasible = False  # the last accepted design is within its breakdown margin
         self.step_constraint: constraints.StepConstraint | None = None  # ``optim.constraints``
         # (scaled objective, smoothed area fraction) of the last accepted iterates: the
@@ -469,7 +470,8 @@ class Optimizer(ProjectedStep):
         reference of the acceptance test is dropped, so that the next design is compared
         with designs of its own smoothing only.
         """
-        self.phase, self.stop.phase_start = phase, start
+        self.phase = phase
+        self.stop.enter(start, last=phase + 1 == len(self.phases))
         self.at_most, eps = self.phases[phase]
         if eps != self.smoothing:
             self._smooth(eps)

@@ -306,6 +306,13 @@ class MembraneState(StateSolvers):
     def _set_voltage(self, voltage: float) -> None:
         self.E.value = voltage / self.cfg.thickness
 
+    def set_state(self, values: np.ndarray, voltage: float) -> None:
+        """Put back a converged state: the local values of ``w`` and their voltage (V)."""
+        self.w.x.array[:] = values
+        self.voltage = float(voltage)
+        self._set_voltage(self.voltage)
+        self._store()
+
     # -- design ------------------------------------------------------------------------
     def design_key(self) -> np.ndarray:
         """A copy of what the indicator depends on: the design fields' local values, the

@@ -198,8 +198,8 @@ def critical_voltage(
     spectrum = TangentSpectrum(state) if spectrum is None else spectrum
     path: list[tuple[float, float]] = []
 
-    def converged() -> None:
-        mu = spectrum.smallest()
+    def converged(mu: float | None = None) -> None:
+        mu = spectrum.smallest() if mu is None else mu
         path.append((state.voltage, mu))
         log.debug("continuation: %.4g kV, smallest eigenvalue %.6g N/m^3", state.voltage, mu)
         if on_step is not None:
@@ -230,6 +230,7 @@ def critical_voltage(
         high is not None and high - state.voltage > tol
     ):
         trial = min(state.voltage + step, limit) if high is None else 0.5 * (state.voltage + high)
+        last = (state.w.x.array.copy(), state.voltage)
         try:
             with quiet:
                 state.solve(trial, ramp=False)
@@ -237,7 +238,16 @@ def critical_voltage(
             high = trial
             fresh_tangent()
             continue
-        converged()
+        mu = spectrum.smallest()
+        if mu <= 0:
+            # converged, but to an unstable equilibrium: past the end of the stable branch
+            # (a step across the limit point onto the branch that returns), a failure
+            log.debug("continuation: unstable at %.4g kV (%.6g N/m^3)", trial / 1e3, mu)
+            high = trial
+            state.set_state(*last)
+            fresh_tangent()
+            continue
+        converged(mu)
     end, mu0, mu = state.voltage, path[0][1], path[-1][1]
     vanishes, extrapolated = False, None
     if high is not None and end - BACK_STEPS * tol > path[0][0]:
