@@ -110,7 +110,6 @@ class Optimizer(ProjectedStep):
             self.phases.append((False, final))
         self.phase = 0
         self.stop = StopRule(self.cfg, self.grid)
-        self.stop.enter(0, last=len(self.phases) == 1)
         self.feasible = False  # the last accepted design is within its breakdown margin
         self.step_constraint: constraints.StepConstraint | None = None  # ``optim.constraints``
         # (scaled objective, smoothed area fraction) of the last accepted iterates: the
@@ -471,8 +470,8 @@ class Optimizer(ProjectedStep):
         with designs of its own smoothing only.
         """
         self.phase = phase
-        self.stop.enter(start, last=phase + 1 == len(self.phases))
         self.at_most, eps = self.phases[phase]
+        self.stop.enter(start, refinement=eps != self.cfg.smoothing)
         if eps != self.smoothing:
             self._smooth(eps)
             self.recent = []

@@ -12,21 +12,18 @@ from dea_fenicsx.optim.history import area_ok
 
 class StopRule:
     """The stop tests of an optimisation on ``grid``; ``phase_start`` is the first
-    iteration of the current phase (``Optimizer.phases``), ``window`` the iterations over
-    which it must settle: ``stop_window``, half of it in a phase that another follows (the
-    last phase's window is what the result is judged on)."""
+    iteration of the current phase (``Optimizer.phases``), ``refinement`` whether that
+    phase continues a converged design with a narrower smoothing."""
 
     def __init__(self, cfg: Config, grid: levelset.Grid) -> None:
         self.cfg = cfg
         self.grid = grid
         self.phase_start = 0
-        self.window = cfg.optimization["stop_window"]
+        self.refinement = False
 
-    def enter(self, start: int, last: bool) -> None:
-        """A phase begins at iteration ``start``; ``last``: no other follows it."""
-        self.phase_start = start
-        window = self.cfg.optimization["stop_window"]
-        self.window = window if last else max(2, window // 2)
+    def enter(self, start: int, refinement: bool) -> None:
+        """A phase begins at iteration ``start``."""
+        self.phase_start, self.refinement = start, refinement
 
     def step_cap(self, stalls: int) -> float:
         """The largest step (m): ``step_mm``, halved by every stall beyond ``stall_restarts``
@@ -39,24 +36,24 @@ class StopRule:
     def stall_ends_phase(self, stalls: int, history: list[dict]) -> bool:
         """Whether a stalled step ends the current phase: the restarts are used up, and the
         design has settled (``settled``) or the step cap has fallen below the stall
-        threshold (``step_tol`` grid spacings)."""
+        threshold (``step_tol`` grid spacings). A later phase lasts a window at least: its
+        start, the previous phase's design, may stall at once, and the stalls then shrink
+        the step until the design has settled."""
         opt = self.cfg.optimization
         if stalls < opt["stall_restarts"]:
             return False
-        if self.phase_start and len(history) < self.phase_start + self.window:
-            # a later phase lasts a window (its start, the previous phase's design, may stall
-            # at once): the stalls shrink the step until the design has settled
+        if self.phase_start and len(history) < self.phase_start + opt["stop_window"]:
             return False
         threshold = opt["step_tol"] * min(self.grid.dx, self.grid.dy)
         return self.settled(history) or self.step_cap(stalls) < threshold
 
     def settled(self, history: list[dict]) -> bool:
-        """Over the last ``window`` iterations of the phase the area stayed within 1 %
+        """Over the last ``stop_window`` iterations of the phase the area stayed within 1 %
         and J within ``2 rel_tol`` of their last values, and the area meets the constraint.
         A stall while the design still drifts (e.g. an "at-most" area still shrinking for
         small gains) restarts the step."""
         opt = self.cfg.optimization
-        window = self.window
+        window = opt["stop_window"]
         if len(history) < window + self.phase_start:
             return False
         J = np.array([r["objective_mm"] for r in history[-window:]])
@@ -68,11 +65,14 @@ class StopRule:
         )
 
     def converged(self, history: list[dict]) -> bool:
-        """The stop rule: after ``min_iter`` iterations, over the last ``window``
+        """The stop rule: after ``min_iter`` iterations, over the last ``stop_window``
         iterations (of the current phase) J varied by less than ``rel_tol`` and the area by
-        less than 1 % (relative to the last values), and the area meets the constraint."""
+        less than 1 % (relative to the last values), and the area meets the constraint. A
+        refinement, whose start had converged, has converged once it has ``settled``."""
         opt = self.cfg.optimization
-        window = self.window
+        if self.refinement:
+            return self.settled(history)
+        window = opt["stop_window"]
         if len(history) < max(opt["min_iter"], window + self.phase_start):
             return False
         J = np.array([r["objective_mm"] for r in history[-window:]])
