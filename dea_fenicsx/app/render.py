@@ -395,10 +395,15 @@ def history_png(
 
     Args:
         history: Columns of ``history.csv`` (``iteration``, ``objective_mm``,
-            ``area_fraction``, ``lagrange_multiplier``).
+            ``area_fraction``, ``lagrange_multiplier``; ``smoothing_mm``, if there, marks
+            where the smoothing changes).
         snapshots: ``(iteration, phi)`` pairs to show in the strip (at most 6 are used).
     """
     it = history["iteration"]
+    # where the smoothing changes: the refinement phase (``smoothing_continuation``); its J
+    # is that of a sharper electrode, a step up by construction
+    eps = history.get("smoothing_mm")
+    changes = [] if eps is None else np.flatnonzero(np.diff(eps) != 0) + 1
     nstrip = min(len(snapshots), 6)
     pick = np.unique(np.linspace(0, len(snapshots) - 1, nstrip).round().astype(int))
     shown = [snapshots[i] for i in pick] if nstrip else []
@@ -417,6 +422,19 @@ def history_png(
         if r == 2:
             ax.set_xlabel("iteration")
         ax.plot(it, history[key], color=colour, lw=1.5)
+        for i in changes:
+            ax.axvline(it[i], color="C3", lw=0.9, ls="--")
+            if r == 0:
+                ax.annotate(
+                    f"smoothing {eps[i]:g} mm",
+                    (it[i], 0.04),
+                    xycoords=("data", "axes fraction"),
+                    xytext=(-3, 0),
+                    textcoords="offset points",
+                    ha="right",
+                    fontsize=8,
+                    color="C3",
+                )
         if key == "area_fraction" and area_target is not None:
             ax.axhline(area_target, color="k", ls="--", lw=0.8, label=f"target {area_target:g}")
             ax.legend(fontsize=8, loc="best")

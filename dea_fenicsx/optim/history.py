@@ -25,6 +25,7 @@ HISTORY_FIELDS = (
     "lagrange_multiplier",
     "penalty",
     "move_mm",
+    "smoothing_mm",
     "snes_iterations",
     "step_s",
 )

@@ -288,6 +288,7 @@ class MultiOptimizer(Optimizer):
                 "lagrange_multiplier": float(lams[0]),
                 "penalty": 0.0,
                 "move_mm": motion * 1e3,
+                "smoothing_mm": self.smoothing * 1e3,
                 "snes_iterations": int(info.snes_iterations),
                 "step_s": time.perf_counter() - t_iter,
                 **{f"area_{e.name}": f for e, f in zip(self.cfg.electrodes, fracs, strict=True)},

@@ -375,6 +375,7 @@ class Optimizer(ProjectedStep):
                 "lagrange_multiplier": lam,
                 "penalty": xi,
                 "move_mm": motion * 1e3,
+                "smoothing_mm": self.smoothing * 1e3,
                 "snes_iterations": int(info.snes_iterations),
                 "step_s": time.perf_counter() - t_iter,
             }
