@@ -77,18 +77,22 @@ def test_small_run_converges_with_area_band():
         assert np.all(np.abs(J[tail] - J[-1]) <= 0.002 * abs(J[-1])), mode
         assert J[-1] > 0.9 * run.intuitive["objective_mm"], mode
     # "at-most" continues from the "equal" run's settled design: the same history up to
-    # there (where "equal" goes on with the narrower smoothing, from the same design: no
-    # move), then a design at least as good with an area at most f
+    # there, then a design at least as good with an area at most f
     equal, at_most = runs["equal"].history, runs["at-most"].history
-    sharper = next(k for k, r in enumerate(equal) if k and r["move_mm"] == 0.0)
-    assert sharper < len(equal) < len(at_most)
-    assert at_most[:sharper] == [
-        {**r, "step_s": a["step_s"]} for r, a in zip(equal[:sharper], at_most, strict=False)
+    assert len(at_most) > len(equal)
+    assert at_most[: len(equal) - 1] == [
+        {**r, "step_s": a["step_s"]} for r, a in zip(equal[:-1], at_most, strict=False)
     ]
     assert runs["at-most"].best_objective_mm >= runs["equal"].best_objective_mm
-    # its last phase (the narrower smoothing) holds the area it settled at, below f
-    last = next(k for k in range(len(at_most) - 1, 0, -1) if at_most[k]["move_mm"] == 0.0)
-    f = np.array([r["area_fraction"] for r in at_most[last:]])
+    # with the continuation, the last phase (the narrower smoothing) holds the area the
+    # "at-most" run settled at, below f
+    cfg = _cfg(area_constraint="at-most", max_iter=500, smoothing_continuation=0.5)
+    sharper = Optimizer(Problem.build(cfg)).run()
+    assert sharper.converged
+    h = sharper.history
+    assert [r["objective_mm"] for r in h[: len(at_most)]] == [r["objective_mm"] for r in at_most]
+    assert np.all(np.array([r["smoothing_mm"] for r in h[len(at_most) :]]) == 0.75)
+    f = np.array([r["area_fraction"] for r in h[len(at_most) :]])
     assert f[0] < 0.44 and np.all(np.abs(f - f[0]) <= 1e-3 * f[0])
 
 
@@ -273,7 +277,7 @@ def test_final_phase_sharpens_the_smoothing_holds_the_area_and_resumes(tmp_path)
     """``smoothing_continuation``: once settled, a last phase at the narrower Heaviside from
     the same design (no move) that holds its area; the state's smoothing is the configured
     one again after the run, and a run stopped inside the phase resumes to the same history."""
-    cfg = _cfg(max_iter=400)
+    cfg = _cfg(max_iter=400, smoothing_continuation=0.5)
     problem = Problem.build(cfg)
     opt = Optimizer(problem)
     assert [p[1] for p in opt.phases] == [1.5e-3, 0.75e-3]
@@ -290,7 +294,7 @@ def test_final_phase_sharpens_the_smoothing_holds_the_area_and_resumes(tmp_path)
     # the best design is the best of the last phase
     assert run.best_iteration >= start
     # without the phase: the first phase alone
-    off = Optimizer(Problem.build(_cfg(max_iter=400, smoothing_continuation=1.0))).run()
+    off = Optimizer(Problem.build(_cfg(max_iter=400))).run()
     assert len(off.history) == start
     assert [r["objective_mm"] for r in off.history] == [r["objective_mm"] for r in h[:start]]
     # stopped two iterations into the phase, then resumed

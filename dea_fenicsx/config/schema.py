@@ -223,7 +223,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         ),
         "smoothing_continuation": (
             float,
-            0.5,
+            1.0,
             _range(0.0, 1.0, lo_open=True),
             "projected flow: a last phase at this fraction of levelset.smoothing_mm (at least "
             "half a grid spacing), from the settled design; 1: none",

@@ -36,13 +36,9 @@ class StopRule:
     def stall_ends_phase(self, stalls: int, history: list[dict]) -> bool:
         """Whether a stalled step ends the current phase: the restarts are used up, and the
         design has settled (``settled``) or the step cap has fallen below the stall
-        threshold (``step_tol`` grid spacings). A later phase lasts a window at least: its
-        start, the previous phase's design, may stall at once, and the stalls then shrink
-        the step until the design has settled."""
+        threshold (``step_tol`` grid spacings)."""
         opt = self.cfg.optimization
         if stalls < opt["stall_restarts"]:
-            return False
-        if self.phase_start and len(history) < self.phase_start + opt["stop_window"]:
             return False
         threshold = opt["step_tol"] * min(self.grid.dx, self.grid.dy)
         return self.settled(history) or self.step_cap(stalls) < threshold
