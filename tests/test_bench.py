@@ -36,9 +36,6 @@ def _check_mesh(m, n, iterations, moved=True):
     # a warm solve factorises the new design's tangent at most once per SNES step (none when
     # the predictor already converges: a step that barely moved the design)
     assert 0 <= m["tangent_factorisations_mean"] <= m["snes_iterations_mean"] + 1
-    # at most one Newton-Krylov step per factorisation, each at least one GMRES iteration
-    assert 0 <= m["newton_krylov_steps_mean"] <= m["tangent_factorisations_mean"]
-    assert m["newton_krylov_iterations_mean"] >= m["newton_krylov_steps_mean"]
     # the chord steps: the warm solves' other steps, never more than all of them
     assert 0 <= m["chord_steps_mean"] < m["snes_iterations_mean"]
     # every adjoint takes GMRES iterations with the state's factorisation or a factorisation

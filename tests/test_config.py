@@ -422,7 +422,7 @@ def test_accepted_random_configs_build_and_solve(raw):
         ({"solver__warm_anderson": -1}, "solver.warm_anderson", "must lie in [0, 100]"),
         ({"solver__warm_atol": 0.0}, "solver.warm_atol", "must lie in (0, 1]"),
         ({"solver__condense": "no"}, "solver.condense", "must be true or false"),
-        ({"solver__warm_krylov_": True}, "solver.warm_krylov_", "did you mean 'warm_krylov'"),
+        ({"solver__warm_atoll": 1e-7}, "solver.warm_atoll", "did you mean 'warm_atol'"),
         ({"solver__petsc": {"-snes_rtol": 1e-8}}, "solver.petsc.-snes_rtol", "leading '-'"),
         (
             {"solver__petsc": {"dea_snes_rtol": 1e-8}},

@@ -263,14 +263,31 @@ def test_a_stall_ends_a_phase_once_settled_or_the_step_cap_is_spent():
     rising = rows(5.0 * (1 + 3e-3 * np.arange(12)))  # J still rising 3 % over the window
     assert opt.step_cap(3) == pytest.approx(0.5e-3)
     assert opt.step_cap(5) == pytest.approx(0.125e-3)
-    assert not opt.stall_ends_phase(2, flat)  # restarts left
+    # settled: the first stall ends the phase, with restarts left
+    assert opt.stall_ends_phase(0, flat)
     assert opt.stall_ends_phase(3, flat)
+    assert not opt.stall_ends_phase(0, rising)  # restarts left
     assert not opt.stall_ends_phase(3, rising)
     assert not opt.stall_ends_phase(3, flat[:9])  # fewer iterations than the window
     assert not opt.stall_ends_phase(3, rows(5.0 + 1e-4 * np.arange(12), f=0.46))  # off f
     # 0.5 mm / 2^6 < 0.01 mm: the cap is spent, the run ends even if still moving
     assert not opt.stall_ends_phase(8, rising)
     assert opt.stall_ends_phase(9, rising)
+
+
+def test_a_design_without_an_acceptable_step_ends_after_one_restart():
+    """Every trial rejected from the 6th design on: the step halves to a stall, restarts
+    once from the full step, and the second stall ends the run (a further restart would
+    repeat the same trials), not after ``stall_restarts`` and the spent cap's halvings."""
+    cfg = _cfg(max_iter=60, stall_restarts=3, max_rejections=100)
+    opt = Optimizer(Problem.build(cfg))
+    rows, accept = [], opt.accept
+    opt.accept = lambda *args: len(rows) < 6 and accept(*args)
+    run = opt.run(callback=lambda row, phi: rows.append(row))
+    assert len(run.history) == 6 and run.reason == "step below tolerance"
+    # each ladder halves 0.5 mm to below 0.01 grid spacings (0.01 mm) in at most 7 steps
+    # (the first ladder starts at the grown step, at most 0.5 mm): two ladders
+    assert run.rejected <= 2 * 7
 
 
 def test_final_phase_sharpens_the_smoothing_holds_the_area_and_resumes(tmp_path):

@@ -148,8 +148,8 @@ def test_strategies_are_typed_solver_keys_read_by_the_state():
         config.replace(cfg, strategies={**cfg.strategies, "warm_anderson": 101})
     with pytest.raises(config.ConfigError, match="did you mean 'predictor'"):
         config.replace(cfg, strategies={**cfg.strategies, "predicter": True})
-    state = _solve(strategies={**CFG.strategies, "warm_krylov": False, "lag_rtol": 0.0})
-    assert state._option("warm_krylov") is False and state._option("lag_rtol") == 0.0
+    state = _solve(strategies={**CFG.strategies, "predictor": False, "lag_rtol": 0.0})
+    assert state._option("predictor") is False and state._option("lag_rtol") == 0.0
 
 
 class _Records(logging.Handler):

@@ -121,7 +121,7 @@ def test_critical_voltage_same_on_two_ranks(intuitive):
     assert crit.limit_point
     np.testing.assert_allclose(
         [crit.min_eigenvalue_0kV, crit.min_eigenvalue, crit.extrapolated_kV],
-        [511612.3644274281, 105575.5624845514, 8.005933358039833],
+        [511612.3644274281, 105575.67533408568, 8.005933374487705],
         rtol=1e-6,
     )
 

@@ -282,65 +282,6 @@ def test_accelerated_chord_solve_matches_newton(anderson):
     assert info_acc.snes_iterations >= 2  # the Newton step plus chord steps
 
 
-def _moved_edge_solve(strategies: dict):
-    """Case I at 16 x 16 solved for the intuitive design, then warm for its edge moved by
-    0.3 mm, unevenly: the state and the warm solve's info (``strategies``: [solver] keys)."""
-    from dea_fenicsx.optim.analysis import Problem
-
-    cfg = config.load("case1")
-    cfg = config.replace(cfg, mesh_n=16, strategies={**cfg.strategies, **strategies})
-    problem = Problem.build(cfg)
-    phi = problem.intuitive()
-    problem.solve(phi)
-    problem.set_levelset(phi + 3e-4 * (1 + 0.5 * np.sin(300 * problem.grid.Y)))
-    return problem.state, problem.state.solve()
-
-
-@pytest.mark.mpi
-def test_newton_krylov_step_after_the_newton_step():
-    """With ``warm_krylov`` the step after the Newton step is an exact-tangent Newton step
-    (GMRES with the factorisation): the same state, still one factorisation, fewer steps."""
-    runs = {}
-    for krylov in (True, False):
-        st, info = _moved_edge_solve({"warm_krylov": krylov})
-        factorisations = st.jacobian_assemblies
-        runs[krylov] = (st.objective(), info.snes_iterations, st.newton_krylov_steps)
-        r = st.b.copy()
-        st._assemble_residual(None, st.w.vector, r)
-        assert r.norm() <= st.warm_snes.getTolerances()[1]
-        st.solve()  # converged already: no step, no factorisation
-        assert st.jacobian_assemblies == factorisations
-    (j_k, its_k, nk_k), (j_c, its_c, nk_c) = runs[True], runs[False]
-    assert j_k == pytest.approx(j_c, rel=1e-7)
-    assert (nk_k, nk_c) == (1, 0)
-    assert its_k < its_c
-
-
-def test_newton_krylov_step_needs_a_nearby_factorisation():
-    """Beyond ``adjoint_reuse_rtol`` of where the factorisation was assembled (here: any
-    distance) GMRES is not tried: the step after the Newton step is a chord step."""
-    st, _ = _moved_edge_solve({"warm_krylov": True, "adjoint_reuse_rtol": 1e-12})
-    assert st.newton_krylov_steps == st.newton_krylov_iterations == 0
-    r = st.b.copy()
-    st._assemble_residual(None, st.w.vector, r)
-    assert r.norm() <= st.warm_snes.getTolerances()[1]
-
-
-def test_newton_krylov_step_falls_back_to_a_chord_step(monkeypatch):
-    """GMRES that cannot converge (one iteration to 1e-14) makes that step a chord step:
-    the warm solve converges all the same, without a Newton-Krylov step."""
-    from dea_fenicsx.state import solvers
-
-    monkeypatch.setattr(solvers, "NEWTON_KRYLOV_RTOL", 1e-14)
-    monkeypatch.setattr(solvers, "NEWTON_KRYLOV_MAX_IT", 1)
-    st, info = _moved_edge_solve({"warm_krylov": True})
-    assert st.newton_krylov_steps == 0
-    assert st.newton_krylov_iterations >= 1  # GMRES was tried
-    r = st.b.copy()
-    st._assemble_residual(None, st.w.vector, r)
-    assert r.norm() <= st.warm_snes.getTolerances()[1]
-
-
 def test_options_database_restored_when_solver_creation_fails(monkeypatch):
     """A solver that PETSc refuses to create leaves no option behind for the next state."""
     from petsc4py import PETSc

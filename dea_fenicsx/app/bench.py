@@ -182,11 +182,7 @@ def bench_mesh(
     def adjoint_counts() -> tuple[int, int]:
         return optimizer.adjoint.krylov_iterations, optimizer.adjoint.factorisations
 
-    def krylov_counts() -> tuple[int, int]:
-        return state.newton_krylov_steps, state.newton_krylov_iterations
-
     adjoint_start = [adjoint_counts()]  # at the start of the first iteration
-    krylov_start = [krylov_counts()]
 
     def callback(row: dict, phi: np.ndarray) -> None:
         now = time.perf_counter()
@@ -204,7 +200,6 @@ def bench_mesh(
                 "snes": timers.snes,
                 "tangents": state_factorisations() - tangents[0],
                 "adjoint": adjoint_counts(),
-                "krylov": krylov_counts(),
                 "objective_mm": float(row.get("objective_mm", np.nan)),
             }
         )
@@ -219,7 +214,6 @@ def bench_mesh(
         timers.solves = timers.snes = timers.advections = timers.searches = 0
         tangents[0] = state_factorisations()
         adjoint_start[0] = adjoint_counts()
-        krylov_start[0] = krylov_counts()
         last_cpu[0] = time.process_time()
         last[0] = time.perf_counter()
 
@@ -261,9 +255,6 @@ def bench_mesh(
     # the adjoint's counters are cumulative: their growth over the timed iterations
     before = rows[warmup - 1]["adjoint"] if warmup > 0 else adjoint_start[0]
     after = timed[-1]["adjoint"] if k else before
-    krylov_before = rows[warmup - 1]["krylov"] if warmup > 0 else krylov_start[0]
-    krylov_after = timed[-1]["krylov"] if k else krylov_before
-    newton_krylov = krylov_after[0] - krylov_before[0]
     rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     med = float(np.median(walls)) if k else float("nan")
     return {
@@ -285,17 +276,10 @@ def bench_mesh(
         },
         "state_solves": solves,
         "snes_iterations_mean": snes / solves if solves else float("nan"),
-        # Newton steps with a tangent assembled and factorised afresh, Newton steps with the
-        # tangent assembled and solved by GMRES preconditioned by the last factorisation
-        # (and their GMRES iterations); the other SNES iterations are chord steps with it
+        # Newton steps with a tangent assembled and factorised afresh; the other SNES
+        # iterations are chord steps with the last factorisation
         "tangent_factorisations_mean": factorised / solves if solves else float("nan"),
-        "newton_krylov_steps_mean": newton_krylov / solves if solves else float("nan"),
-        "newton_krylov_iterations_mean": (
-            (krylov_after[1] - krylov_before[1]) / solves if solves else float("nan")
-        ),
-        "chord_steps_mean": (
-            (snes - factorised - newton_krylov) / solves if solves else float("nan")
-        ),
+        "chord_steps_mean": (snes - factorised) / solves if solves else float("nan"),
         # adjoint solves: GMRES iterations (each a back-substitution) with the state's
         # factorisation, and refactorisations at the converged state, per iteration
         "adjoint_krylov_iterations_mean": (after[0] - before[0]) / k if k else float("nan"),

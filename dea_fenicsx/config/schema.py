@@ -380,13 +380,6 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             "warm solves: one Newton step, then chord steps accelerated by Anderson mixing "
             "of the last this many steps; 0: a Newton solve with lag_rtol chord steps",
         ),
-        "warm_krylov": (
-            bool,
-            True,
-            None,
-            "warm_anderson: the step after each Newton step is a Newton step too, by GMRES "
-            "preconditioned by the factorisation, if that is within adjoint_reuse_rtol",
-        ),
         "adjoint_reuse_rtol": (
             float,
             1e-2,

@@ -39,11 +39,14 @@ rises by more than ``reject_tol``.
 Stops after ``max_iter`` iterations; ``converged`` once ``min_iter`` are done and over the
 last ``stop_window`` iterations J varied by less than ``rel_tol`` (relative) with the area
 within ``area_tol`` of f (at most that much above f in "at-most" mode), or on a stalled
-step (boundary motion below ``step_tol`` grid spacings) once the ``stall_restarts`` are
-used up and the last ``stop_window`` iterations have settled (J within ``2 rel_tol``, the
-area within 1 % of their last values, the area in its band). While the design has not
-settled, each further stall halves the step cap, so that restarts that dip J, or an area
-that still drifts, die out; a cap below the stall threshold ends the run too.
+step (boundary motion below ``step_tol`` grid spacings) once the last ``stop_window``
+iterations have settled (J within ``2 rel_tol``, the area within 1 % of their last values,
+the area in its band). A stall before that restarts from the full step, up to
+``stall_restarts`` times since the last new best design; a stall of the retries after a
+rejection (no reinitialisation) that follows another such stall with no step accepted in
+between ends the phase, as its restart would repeat the same trials. Each further stall
+halves the step cap, so that restarts that dip J, or an area that still
+drifts, die out; a cap below the stall threshold ends the run too.
 Every iteration writes a checkpoint atomically; ``resume`` continues from it.
 """
 
@@ -249,6 +252,7 @@ class Optimizer(ProjectedStep):
         lam, xi = opt["lagrange_init"], opt["penalty_init"] * (not self.projected)
         step = opt["step_mm"] * 1e-3  # pseudo-time step = largest boundary motion (|V_n| <= 1)
         motion, rejections, stalls, jref = 0.0, 0, 0, None
+        restarted = False  # a stall restart after a rejection since the last accepted step
         result = OptimizationResult(phi=phi, grid=self.grid)
         ckpt = Path(out) / CHECKPOINT if out is not None else None
         prev: Iterate | None = None  # the last accepted iterate
@@ -259,6 +263,7 @@ class Optimizer(ProjectedStep):
             motion = float(data.get("motion", 0.0))
             rejections = int(data["rejections"])
             stalls = int(data.get("stalls", 0))
+            restarted = bool(data.get("restarted", 0))
             if int(data.get("phase_start", -1)) >= 0:
                 self._set_phase(int(data.get("phase", 1)), int(data["phase_start"]))
                 self.target = float(data.get("target", self.cfg.area_fraction))
@@ -352,20 +357,24 @@ class Optimizer(ProjectedStep):
                 phi, lam, motion = self.trial(prev, step, k, reinit=False)
                 if self.projected and motion < opt["step_tol"] * h:
                     # a stall of the first-order model, not necessarily an optimum: start
-                    # again from the largest step (the non-monotone test may take it)
-                    if self.stop.stall_ends_phase(stalls, result.history):
+                    # again from the largest step (the non-monotone test may take it),
+                    # without reinitialisation. A second stall of this kind before a step
+                    # is accepted ends the phase: its restart would repeat the trials of
+                    # the first (the same design, direction and steps; e.g. 60 rejected
+                    # solves at the end of generated5 "at-most")
+                    if restarted or self.stop.stall_ends_phase(stalls, result.history):
                         if not self._next_phase(k):
                             result.reason = "step below tolerance"
                             break
                         stalls = 0
-                    stalls, rejections = stalls + 1, 0
+                    stalls, rejections, restarted = stalls + 1, 0, True
                     step = self.stop.step_cap(stalls)
                     phi, lam, motion = self.trial(prev, step, k, reinit=False)
                 if rejections > opt["max_rejections"]:
                     result.reason = "too many rejected steps"
                     break
                 continue
-            rejections = 0
+            rejections, restarted = 0, False
             over = self.voltages.breakdown_max
             self.feasible = over is not None and over <= 1.0
             row = {
@@ -431,7 +440,7 @@ class Optimizer(ProjectedStep):
                     step,
                     jref,
                     rejections,
-                    stalls,
+                    (stalls, restarted),
                     motion,
                     result,
                     prev,
@@ -448,7 +457,17 @@ class Optimizer(ProjectedStep):
         result.phi = result.final_design(prev.phi if prev is not None else phi)
         if ckpt is not None and comm.rank == 0:
             self._checkpoint(
-                ckpt, phi, lam, xi, step, jref or 1.0, rejections, stalls, motion, result, prev
+                ckpt,
+                phi,
+                lam,
+                xi,
+                step,
+                jref or 1.0,
+                rejections,
+                (stalls, restarted),
+                motion,
+                result,
+                prev,
             )
         return result
 
@@ -491,16 +510,18 @@ class Optimizer(ProjectedStep):
         step: float,
         jref: float,
         rejections: int,
-        stalls: int,
+        stalls: tuple[int, bool],
         motion: float,
         result: OptimizationResult,
         prev: Iterate | None,
         background: bool = False,
     ) -> None:
-        """Write the loop state to ``path`` (atomically); ``background``: in a thread, else
-        after any pending write, before returning."""
+        """Write the loop state to ``path`` (atomically); ``stalls`` is the stall count and
+        whether a stall restart after a rejection came after the last accepted step;
+        ``background``: in a
+        thread, else after any pending write, before returning."""
         loop = {"lam": lam, "xi": xi, "step": step, "jref": jref, "motion": motion}
-        counts = {"rejections": rejections, "stalls": stalls}
+        counts = {"rejections": rejections, "stalls": stalls[0], "restarted": int(stalls[1])}
         phase_start = self.stop.phase_start if self.phase else -1
         arrays = checkpoint_arrays(
             self.cfg, phi, loop, counts, phase_start, result, prev, self.scale, self.recent

@@ -180,11 +180,6 @@ class MembraneState(StateSolvers):
         self.residual_assemblies = 0
         self.jacobian_assemblies = 0
         self.lagged_jacobians = 0
-        # Newton-Krylov steps of warm solves (``_newton_krylov_step``): their tangent, GMRES
-        self._tangent_now: TangentMatrix | None = None
-        self._krylov: PETSc.KSP | None = None
-        self.newton_krylov_steps = 0
-        self.newton_krylov_iterations = 0
         self.snes = self._create_snes()
         self.adjoint_rhs = self.w.vector.copy()
 

@@ -1,5 +1,5 @@
 """SNES and KSP set-up of the membrane state and its warm-solve strategies: the predictor,
-chord steps accelerated by Anderson mixing, the Newton-Krylov step.
+chord steps accelerated by Anderson mixing.
 """
 
 from __future__ import annotations
@@ -15,15 +15,8 @@ from petsc4py import PETSc
 
 from dea_fenicsx.config import OptionsAudit
 from dea_fenicsx.linalg.condensation import CondensedPC
-from dea_fenicsx.linalg.tangent import FactorisedPC
 from dea_fenicsx.state.errors import SNES_REASONS
 from dea_fenicsx.state.options import default_petsc_options
-
-# Newton-Krylov step of a warm solve (option ``warm_krylov``): GMRES relative residual (the
-# Newton step's own error, ~|R|^2, dominates below it: 1e-3 takes as many steps) and the
-# iteration limit beyond which it is a chord step instead
-NEWTON_KRYLOV_RTOL = 1e-2
-NEWTON_KRYLOV_MAX_IT = 10
 
 
 class StateSolvers:
@@ -288,11 +281,7 @@ class StateSolvers:
         same step; the Gram matrix is kept, each step adds its new row in one reduction). A
         step that finds the residual less than 10 x below that of 5 steps before (the
         factorisation too far from the tangent, as after a large design change) is a Newton
-        step again, with the history cleared. With option ``warm_krylov`` the step after
-        each Newton step is a Newton step on the tangent at its iterate, solved by GMRES
-        with the factorisation (``_newton_krylov_step``; a chord step if GMRES does not
-        converge), and the chord steps start their history after it. Stops at the warm
-        SNES's ``atol`` on ``|R|``,
+        step again, with the history cleared. Stops at the warm SNES's ``atol`` on ``|R|``,
         fails after its ``max_it`` steps or on a non-finite residual (the caller then runs
         Newton).
 
@@ -305,31 +294,6 @@ class StateSolvers:
             self.x.copy(self.w.vector)
             self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         return ok, its, reason
-
-    def _newton_krylov_step(self, r: PETSc.Vec, step: PETSc.Vec) -> bool:
-        """``step = K(w)^-1 r`` to ``NEWTON_KRYLOV_RTOL`` by GMRES on the tangent assembled
-        at the current ``w``, right-preconditioned by the last factorisation (an assembly and
-        a few back-substitutions, no factorisation). Returns whether GMRES converged in
-        ``NEWTON_KRYLOV_MAX_IT`` iterations."""
-        if self._krylov is None:
-            self._tangent_now = self.tangent_matrix()
-            self._krylov = PETSc.KSP().create(self.comm)
-            self._krylov.setType(PETSc.KSP.Type.GMRES)
-            # right preconditioning: GMRES minimises the true residual of the Newton system
-            self._krylov.setPCSide(PETSc.PC.Side.RIGHT)
-            self._krylov.setOperators(self._tangent_now.mat)
-            pc = self._krylov.getPC()
-            pc.setType(PETSc.PC.Type.PYTHON)
-            pc.setPythonContext(FactorisedPC(self.snes.getKSP()))
-            self._krylov.setTolerances(
-                rtol=NEWTON_KRYLOV_RTOL, atol=0.0, max_it=NEWTON_KRYLOV_MAX_IT
-            )
-        self.assemble_tangent(self._tangent_now)
-        self._krylov.solve(r, step)
-        self.newton_krylov_iterations += self._krylov.getIterationNumber()
-        converged = self._krylov.getConvergedReason() > 0
-        self.newton_krylov_steps += converged
-        return converged
 
     def _anderson_steps(self, memory: int) -> tuple[bool, int, str]:
         """The iteration of ``_anderson_solve`` on ``self.x``, from the current ``w``."""
@@ -359,20 +323,7 @@ class StateSolvers:
                 self._assemble_jacobian(None, x, self.A, self.A)
                 ksp.setOperators(self.A)
                 norms = [norm]
-            # GMRES with the factorisation converges in ~2 iterations within
-            # ``adjoint_reuse_rtol`` of where it was assembled, 4-7 beyond (160 x 160)
-            krylov = len(norms) == 2 and self._option("warm_krylov")
-            if krylov and self.tangent_is_current() and self._newton_krylov_step(r, step):
-                # a Newton step whose iterate is not a chord step of the fixed-point map:
-                # the chord steps after it start a new history
-                f_old = None
-                x.axpy(-1.0, step)
-                its += 1
-                self._assemble_residual(None, x, r)
-                norm = r.norm()
-                logging.getLogger(__name__).debug("Newton-Krylov step %d: |R| = %.3e N", its, norm)
-                continue
-            if f_old is None:  # a Newton step, or the first chord step after a Krylov one
+            if f_old is None:  # a Newton step
                 history.clear()
                 gram = np.zeros((0, 0))
             ksp.solve(r, step)
