@@ -200,6 +200,7 @@ class MultiOptimizer(Optimizer):
         lams = np.zeros(self.n)
         step = opt["step_mm"] * 1e-3
         motion, rejections, stalls, jref = 0.0, 0, 0, None
+        restarted = False  # as in ``Optimizer.run``
         result = OptimizationResult(phi=phis, grid=self.grid)
         ckpt = Path(out) / CHECKPOINT if out is not None else None
         prev: Iterate | None = None
@@ -208,6 +209,7 @@ class MultiOptimizer(Optimizer):
             phis, lams = data["phi"], data["lams"]
             step, jref, motion = (float(data[k]) for k in ("step", "jref", "motion"))
             rejections, stalls = int(data["rejections"]), int(data["stalls"])
+            restarted = bool(data.get("restarted", 0))
             restore_records(data, result)
             if "prev_phi" in data:
                 self.scale = float(data["scale"])
@@ -269,17 +271,19 @@ class MultiOptimizer(Optimizer):
                 step *= 0.5
                 phis, lams, motion = self.trial(prev, step, k, reinit=False)
                 if motion < opt["step_tol"] * h:
-                    if self.stop.stall_ends_phase(stalls, result.history):
+                    # a second such stall with no step accepted in between would repeat
+                    # the restart's trials (``Optimizer.run``)
+                    if restarted or self.stop.stall_ends_phase(stalls, result.history):
                         result.reason = "step below tolerance"
                         break
-                    stalls, rejections = stalls + 1, 0
+                    stalls, rejections, restarted = stalls + 1, 0, True
                     step = self.stop.step_cap(stalls)
                     phis, lams, motion = self.trial(prev, step, k, reinit=False)
                 if rejections > opt["max_rejections"]:
                     result.reason = "too many rejected steps"
                     break
                 continue
-            rejections = 0
+            rejections, restarted = 0, False
             fracs = [self.area_fraction(p) for p in phis]
             row = {
                 "iteration": k,
@@ -337,7 +341,7 @@ class MultiOptimizer(Optimizer):
                     step,
                     jref,
                     rejections,
-                    stalls,
+                    (stalls, restarted),
                     motion,
                     result,
                     prev,
@@ -351,7 +355,16 @@ class MultiOptimizer(Optimizer):
         result.phi = result.final_design(prev.phi if prev is not None else phis)
         if ckpt is not None and comm.rank == 0:
             self._checkpoint_multi(
-                ckpt, phis, lams, step, jref or 1.0, rejections, stalls, motion, result, prev
+                ckpt,
+                phis,
+                lams,
+                step,
+                jref or 1.0,
+                rejections,
+                (stalls, restarted),
+                motion,
+                result,
+                prev,
             )
         return result
 
@@ -369,10 +382,11 @@ class MultiOptimizer(Optimizer):
         prev,
         background: bool = False,
     ) -> None:
-        """The loop state to ``path`` (atomically), as ``Optimizer._checkpoint`` with the
-        multipliers and the non-monotone references per electrode."""
+        """The loop state to ``path`` (atomically), as ``Optimizer._checkpoint`` (``stalls``:
+        the stall count and the restart flag) with the multipliers and the non-monotone
+        references per electrode."""
         loop = {"lam": 0.0, "xi": 0.0, "step": step, "jref": jref, "motion": motion}
-        counts = {"rejections": rejections, "stalls": stalls}
+        counts = {"rejections": rejections, "stalls": stalls[0], "restarted": int(stalls[1])}
         # the history's own columns; the per-electrode ones are rebuilt on a resume
         single = dataclasses.replace(prev, lam=0.0) if prev is not None else None
         arrays = checkpoint_arrays(self.cfg, phis, loop, counts, -1, result, single, self.scale, [])
