@@ -45,8 +45,8 @@ the area in its band). A stall before that restarts from the full step, up to
 ``stall_restarts`` times since the last new best design; a stall of the retries after a
 rejection (no reinitialisation) that follows another such stall with no step accepted in
 between ends the phase, as its restart would repeat the same trials. Each further stall
-halves the step cap, so that restarts that dip J, or an area that still
-drifts, die out; a cap below the stall threshold ends the run too.
+halves the step cap, so that restarts that dip J, or an area that still drifts, die out;
+a cap below the stall threshold ends the run too.
 Every iteration writes a checkpoint atomically; ``resume`` continues from it.
 """
 
@@ -518,8 +518,7 @@ class Optimizer(ProjectedStep):
     ) -> None:
         """Write the loop state to ``path`` (atomically); ``stalls`` is the stall count and
         whether a stall restart after a rejection came after the last accepted step;
-        ``background``: in a
-        thread, else after any pending write, before returning."""
+        ``background``: in a thread, else after any pending write, before returning."""
         loop = {"lam": lam, "xi": xi, "step": step, "jref": jref, "motion": motion}
         counts = {"rejections": rejections, "stalls": stalls[0], "restarted": int(stalls[1])}
         phase_start = self.stop.phase_start if self.phase else -1
