@@ -277,17 +277,26 @@ def test_a_stall_ends_a_phase_once_settled_or_the_step_cap_is_spent():
 
 def test_a_design_without_an_acceptable_step_ends_after_one_restart():
     """Every trial rejected from the 6th design on: the step halves to a stall, restarts
-    once from the full step, and the second stall ends the run (a further restart would
-    repeat the same trials), not after ``stall_restarts`` and the spent cap's halvings."""
+    once from the full step, then once more along the unregularised shape gradient, and
+    the third stall ends the run (a further restart would repeat the same trials), not
+    after ``stall_restarts`` and the spent cap's halvings."""
     cfg = _cfg(max_iter=60, stall_restarts=3, max_rejections=100)
     opt = Optimizer(Problem.build(cfg))
-    rows, accept = [], opt.accept
+    rows, accept, density = [], opt.accept, opt.density
+    unregularised = []
+
+    def counted(phi, gJ, own_scale=False, regularize=True):
+        unregularised.append(not regularize)
+        return density(phi, gJ, own_scale, regularize)
+
     opt.accept = lambda *args: len(rows) < 6 and accept(*args)
+    opt.density = counted
     run = opt.run(callback=lambda row, phi: rows.append(row))
     assert len(run.history) == 6 and run.reason == "step below tolerance"
+    assert sum(unregularised) == 1
     # each ladder halves 0.5 mm to below 0.01 grid spacings (0.01 mm) in at most 7 steps
-    # (the first ladder starts at the grown step, at most 0.5 mm): two ladders
-    assert run.rejected <= 2 * 7
+    # (the first ladder starts at the grown step, at most 0.5 mm): three ladders
+    assert run.rejected <= 3 * 7
 
 
 def test_final_phase_sharpens_the_smoothing_holds_the_area_and_resumes(tmp_path):

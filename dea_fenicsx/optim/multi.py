@@ -103,8 +103,9 @@ class MultiOptimizer(Optimizer):
         bound = levelset.exclude(np.full_like(phis[e], np.inf), others, self.gap)
         return phis[e] > bound - 0.1 * min(self.grid.dx, self.grid.dy)
 
-    def densities(self, phis: np.ndarray, grads: np.ndarray) -> np.ndarray:
-        """Each electrode's shape-gradient density (one scale ``j_0`` for all).
+    def densities(self, phis: np.ndarray, grads: np.ndarray, regularize: bool = True) -> np.ndarray:
+        """Each electrode's shape-gradient density (one scale ``j_0`` for all; ``regularize``
+        as in ``density``).
 
         Where another electrode blocks growth (``contact``), the part of the gradient that
         asks for growth is left out before the density is regularised: the smoothing would
@@ -113,7 +114,8 @@ class MultiOptimizer(Optimizer):
         """
         out = []
         for e, (p, g) in enumerate(zip(phis, grads, strict=True)):
-            out.append(self.density(p, np.where(self.contact(phis, e), np.maximum(g, 0.0), g)))
+            grow = np.where(self.contact(phis, e), np.maximum(g, 0.0), g)
+            out.append(self.density(p, grow, regularize=regularize))
         return np.stack(out)
 
     def separated(self, phis: list[np.ndarray], order) -> list[np.ndarray]:
@@ -200,7 +202,7 @@ class MultiOptimizer(Optimizer):
         lams = np.zeros(self.n)
         step = opt["step_mm"] * 1e-3
         motion, rejections, stalls, jref = 0.0, 0, 0, None
-        restarted = False  # as in ``Optimizer.run``
+        restarted = unregularised = False  # as in ``Optimizer.run``
         result = OptimizationResult(phi=phis, grid=self.grid)
         ckpt = Path(out) / CHECKPOINT if out is not None else None
         prev: Iterate | None = None
@@ -210,6 +212,7 @@ class MultiOptimizer(Optimizer):
             step, jref, motion = (float(data[k]) for k in ("step", "jref", "motion"))
             rejections, stalls = int(data["rejections"]), int(data["stalls"])
             restarted = bool(data.get("restarted", 0))
+            unregularised = bool(data.get("unregularised", 0))
             restore_records(data, result)
             if "prev_phi" in data:
                 self.scale = float(data["scale"])
@@ -271,19 +274,26 @@ class MultiOptimizer(Optimizer):
                 step *= 0.5
                 phis, lams, motion = self.trial(prev, step, k, reinit=False)
                 if motion < opt["step_tol"] * h:
-                    # a second such stall with no step accepted in between would repeat
-                    # the restart's trials (``Optimizer.run``)
-                    if restarted or self.stop.stall_ends_phase(stalls, result.history):
+                    # a second such stall with no step accepted in between: one ladder along
+                    # the unregularised shape gradients, then the end (``Optimizer.run``)
+                    ends = self.stop.stall_ends_phase(stalls, result.history)
+                    if restarted and not ends and not unregularised and self.regularized:
+                        density = self.densities(prev.phi, prev.gradient, regularize=False)
+                        prev = dataclasses.replace(prev, density=density)
+                        unregularised = True
+                    elif restarted or ends:
                         result.reason = "step below tolerance"
                         break
-                    stalls, rejections, restarted = stalls + 1, 0, True
+                    else:
+                        stalls += 1
+                    rejections, restarted = 0, True
                     step = self.stop.step_cap(stalls)
                     phis, lams, motion = self.trial(prev, step, k, reinit=False)
                 if rejections > opt["max_rejections"]:
                     result.reason = "too many rejected steps"
                     break
                 continue
-            rejections, restarted = 0, False
+            rejections, restarted, unregularised = 0, False, False
             fracs = [self.area_fraction(p) for p in phis]
             row = {
                 "iteration": k,
@@ -340,8 +350,12 @@ class MultiOptimizer(Optimizer):
                     lams,
                     step,
                     jref,
-                    rejections,
-                    (stalls, restarted),
+                    {
+                        "rejections": rejections,
+                        "stalls": stalls,
+                        "restarted": restarted,
+                        "unregularised": unregularised,
+                    },
                     motion,
                     result,
                     prev,
@@ -360,8 +374,12 @@ class MultiOptimizer(Optimizer):
                 lams,
                 step,
                 jref or 1.0,
-                rejections,
-                (stalls, restarted),
+                {
+                    "rejections": rejections,
+                    "stalls": stalls,
+                    "restarted": restarted,
+                    "unregularised": unregularised,
+                },
                 motion,
                 result,
                 prev,
@@ -375,18 +393,16 @@ class MultiOptimizer(Optimizer):
         lams,
         step,
         jref,
-        rejections,
-        stalls,
+        counts,
         motion,
         result,
         prev,
         background: bool = False,
     ) -> None:
-        """The loop state to ``path`` (atomically), as ``Optimizer._checkpoint`` (``stalls``:
-        the stall count and the restart flag) with the multipliers and the non-monotone
-        references per electrode."""
+        """The loop state to ``path`` (atomically), as ``Optimizer._checkpoint``, with the
+        multipliers and the non-monotone references per electrode."""
         loop = {"lam": 0.0, "xi": 0.0, "step": step, "jref": jref, "motion": motion}
-        counts = {"rejections": rejections, "stalls": stalls[0], "restarted": int(stalls[1])}
+        counts = {k: int(v) for k, v in counts.items()}
         # the history's own columns; the per-electrode ones are rebuilt on a resume
         single = dataclasses.replace(prev, lam=0.0) if prev is not None else None
         arrays = checkpoint_arrays(self.cfg, phis, loop, counts, -1, result, single, self.scale, [])

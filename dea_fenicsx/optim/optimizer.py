@@ -42,16 +42,19 @@ within ``area_tol`` of f (at most that much above f in "at-most" mode), or on a 
 step (boundary motion below ``step_tol`` grid spacings) once the last ``stop_window``
 iterations have settled (J within ``2 rel_tol``, the area within 1 % of their last values,
 the area in its band). A stall before that restarts from the full step, up to
-``stall_restarts`` times since the last new best design; a stall of the retries after a
+``stall_restarts`` times since the last new best design. A stall of the retries after a
 rejection (no reinitialisation) that follows another such stall with no step accepted in
-between ends the phase, as its restart would repeat the same trials. Each further stall
-halves the step cap, so that restarts that dip J, or an area that still drifts, die out;
-a cap below the stall threshold ends the run too.
+between would repeat the same trials: one more ladder then follows the shape gradient
+without its H1 regularisation (near a stationary point the regularised direction can
+point uphill for the exact gradient), and a stall of that one ends the phase. Each
+further stall halves the step cap, so that restarts that dip J, or an area that still
+drifts, die out; a cap below the stall threshold ends the run too.
 Every iteration writes a checkpoint atomically; ``resume`` continues from it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -252,7 +255,9 @@ class Optimizer(ProjectedStep):
         lam, xi = opt["lagrange_init"], opt["penalty_init"] * (not self.projected)
         step = opt["step_mm"] * 1e-3  # pseudo-time step = largest boundary motion (|V_n| <= 1)
         motion, rejections, stalls, jref = 0.0, 0, 0, None
-        restarted = False  # a stall restart after a rejection since the last accepted step
+        # since the last accepted step: a stall restart after a rejection, a ladder along the
+        # unregularised shape gradient
+        restarted = unregularised = False
         result = OptimizationResult(phi=phi, grid=self.grid)
         ckpt = Path(out) / CHECKPOINT if out is not None else None
         prev: Iterate | None = None  # the last accepted iterate
@@ -264,6 +269,7 @@ class Optimizer(ProjectedStep):
             rejections = int(data["rejections"])
             stalls = int(data.get("stalls", 0))
             restarted = bool(data.get("restarted", 0))
+            unregularised = bool(data.get("unregularised", 0))
             if int(data.get("phase_start", -1)) >= 0:
                 self._set_phase(int(data.get("phase", 1)), int(data["phase_start"]))
                 self.target = float(data.get("target", self.cfg.area_fraction))
@@ -359,22 +365,31 @@ class Optimizer(ProjectedStep):
                     # a stall of the first-order model, not necessarily an optimum: start
                     # again from the largest step (the non-monotone test may take it),
                     # without reinitialisation. A second stall of this kind before a step
-                    # is accepted ends the phase: its restart would repeat the trials of
-                    # the first (the same design, direction and steps; e.g. 60 rejected
-                    # solves at the end of generated5 "at-most")
-                    if restarted or self.stop.stall_ends_phase(stalls, result.history):
-                        if not self._next_phase(k):
-                            result.reason = "step below tolerance"
-                            break
-                        stalls = 0
-                    stalls, rejections, restarted = stalls + 1, 0, True
+                    # is accepted would repeat the trials of the first (the same design,
+                    # direction and steps): unless the design has settled, one more ladder
+                    # follows the shape gradient without its H1 regularisation, which near
+                    # a stationary point can point uphill for the exact gradient (the end of
+                    # generated5 "at-most"); a stall after that ends the phase
+                    ends = self.stop.stall_ends_phase(stalls, result.history)
+                    if restarted and not ends and not unregularised and self.regularized:
+                        density = self.density(prev.phi, prev.gradient, regularize=False)
+                        prev = dataclasses.replace(prev, density=density)
+                        unregularised = True
+                    else:
+                        if restarted or ends:
+                            if not self._next_phase(k):
+                                result.reason = "step below tolerance"
+                                break
+                            stalls = 0
+                        stalls += 1
+                    rejections, restarted = 0, True
                     step = self.stop.step_cap(stalls)
                     phi, lam, motion = self.trial(prev, step, k, reinit=False)
                 if rejections > opt["max_rejections"]:
                     result.reason = "too many rejected steps"
                     break
                 continue
-            rejections, restarted = 0, False
+            rejections, restarted, unregularised = 0, False, False
             over = self.voltages.breakdown_max
             self.feasible = over is not None and over <= 1.0
             row = {
@@ -439,8 +454,12 @@ class Optimizer(ProjectedStep):
                     xi,
                     step,
                     jref,
-                    rejections,
-                    (stalls, restarted),
+                    {
+                        "rejections": rejections,
+                        "stalls": stalls,
+                        "restarted": restarted,
+                        "unregularised": unregularised,
+                    },
                     motion,
                     result,
                     prev,
@@ -463,8 +482,12 @@ class Optimizer(ProjectedStep):
                 xi,
                 step,
                 jref or 1.0,
-                rejections,
-                (stalls, restarted),
+                {
+                    "rejections": rejections,
+                    "stalls": stalls,
+                    "restarted": restarted,
+                    "unregularised": unregularised,
+                },
                 motion,
                 result,
                 prev,
@@ -509,18 +532,17 @@ class Optimizer(ProjectedStep):
         xi: float,
         step: float,
         jref: float,
-        rejections: int,
-        stalls: tuple[int, bool],
+        counts: dict[str, int | bool],
         motion: float,
         result: OptimizationResult,
         prev: Iterate | None,
         background: bool = False,
     ) -> None:
-        """Write the loop state to ``path`` (atomically); ``stalls`` is the stall count and
-        whether a stall restart after a rejection came after the last accepted step;
-        ``background``: in a thread, else after any pending write, before returning."""
+        """Write the loop state to ``path`` (atomically); ``counts``: the rejections and
+        stalls in a row and the flags of the stall ladders; ``background``: in a thread,
+        else after any pending write, before returning."""
         loop = {"lam": lam, "xi": xi, "step": step, "jref": jref, "motion": motion}
-        counts = {"rejections": rejections, "stalls": stalls[0], "restarted": int(stalls[1])}
+        counts = {k: int(v) for k, v in counts.items()}
         phase_start = self.stop.phase_start if self.phase else -1
         arrays = checkpoint_arrays(
             self.cfg, phi, loop, counts, phase_start, result, prev, self.scale, self.recent

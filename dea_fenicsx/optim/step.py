@@ -55,9 +55,17 @@ class ProjectedStep:
         self._areas = [(phi, np.array(phi, dtype=float), value), *self._areas[: AREA_CACHE - 1]]
         return value
 
-    def density(self, phi: np.ndarray, gJ: np.ndarray, own_scale: bool = False) -> np.ndarray:
+    @property
+    def regularized(self) -> bool:
+        """Whether ``density`` regularises the shape gradient (projected flow, a positive
+        ``regularization_mm``)."""
+        return self.projected and self.cfg.optimization["regularization_mm"] > 0
+
+    def density(
+        self, phi: np.ndarray, gJ: np.ndarray, own_scale: bool = False, regularize: bool = True
+    ) -> np.ndarray:
         """Shape-gradient density of the scaled objective, ``j / j_0``, extended off the
-        interface.
+        interface (``regularize``: then, in the projected flow, its H1 representer).
 
         ``j`` is read off the exact grid gradient as ``dJ/dphi_ij / (dA/dphi_ij)`` (the
         area's density is 1) in the interface band and extended along the normals; ``j_0``
@@ -74,7 +82,7 @@ class ProjectedStep:
         # ``own_scale``: a constraint's density, scaled by its own 95th percentile
         scale = max(float(np.percentile(np.abs(j[band]), 95)), 1e-30) if own_scale else self.scale
         extended = levelset.extend_velocity(j / scale, phi, self.grid, band=band)
-        if not self.projected:
+        if not self.projected or not regularize:
             return extended
         # the density read off the mesh is noisy at the grid scale (the mesh is coarser than
         # the grid): its H1 representer moves the boundary along a descent direction without
