@@ -241,6 +241,16 @@ class MultiOptimizer(Optimizer):
                 raise
             result.intuitive = self.record(intuitive, "intuitive", info, time.perf_counter() - t0)
             jref = max(abs(J0), 1e-9)
+
+        def counts() -> dict[str, int | bool]:
+            # the ladders' state for the checkpoint
+            return {
+                "rejections": rejections,
+                "stalls": stalls,
+                "restarted": restarted,
+                "unregularised": unregularised,
+            }
+
         live = None
         if out is not None and comm.rank == 0:
             live = LiveHistory(Path(out) / HISTORY_CSV, result.history)
@@ -350,12 +360,7 @@ class MultiOptimizer(Optimizer):
                     lams,
                     step,
                     jref,
-                    {
-                        "rejections": rejections,
-                        "stalls": stalls,
-                        "restarted": restarted,
-                        "unregularised": unregularised,
-                    },
+                    counts(),
                     motion,
                     result,
                     prev,
@@ -374,12 +379,7 @@ class MultiOptimizer(Optimizer):
                 lams,
                 step,
                 jref or 1.0,
-                {
-                    "rejections": rejections,
-                    "stalls": stalls,
-                    "restarted": restarted,
-                    "unregularised": unregularised,
-                },
+                counts(),
                 motion,
                 result,
                 prev,

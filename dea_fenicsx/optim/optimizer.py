@@ -308,6 +308,16 @@ class Optimizer(ProjectedStep):
                 # the robust objective's own value for the intuitive design
                 jref = self.voltages.solve(self.problem.intuitive(), gradient=False)[1]
             jref = max(abs(jref), 1e-9)
+
+        def counts() -> dict[str, int | bool]:
+            # the ladders' state for the checkpoint
+            return {
+                "rejections": rejections,
+                "stalls": stalls,
+                "restarted": restarted,
+                "unregularised": unregularised,
+            }
+
         live = None
         if out is not None and comm.rank == 0:
             live = LiveHistory(Path(out) / HISTORY_CSV, result.history)
@@ -454,12 +464,7 @@ class Optimizer(ProjectedStep):
                     xi,
                     step,
                     jref,
-                    {
-                        "rejections": rejections,
-                        "stalls": stalls,
-                        "restarted": restarted,
-                        "unregularised": unregularised,
-                    },
+                    counts(),
                     motion,
                     result,
                     prev,
@@ -482,12 +487,7 @@ class Optimizer(ProjectedStep):
                 xi,
                 step,
                 jref or 1.0,
-                {
-                    "rejections": rejections,
-                    "stalls": stalls,
-                    "restarted": restarted,
-                    "unregularised": unregularised,
-                },
+                counts(),
                 motion,
                 result,
                 prev,
