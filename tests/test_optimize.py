@@ -14,7 +14,7 @@ from dea_fenicsx.optim import (
     step,
 )
 from dea_fenicsx.optim.analysis import Problem
-from dea_fenicsx.optim.stopping import StopRule
+from dea_fenicsx.optim.stopping import Ladder, StopRule
 
 
 def _cfg(case="case1", **opt):
@@ -273,6 +273,23 @@ def test_a_stall_ends_a_phase_once_settled_or_the_step_cap_is_spent():
     # 0.5 mm / 2^6 < 0.01 mm: the cap is spent, the run ends even if still moving
     assert not opt.stall_ends_phase(8, rising)
     assert opt.stall_ends_phase(9, rising)
+
+
+def test_a_stall_after_rejections_restarts_then_tries_unregularised_then_ends():
+    cfg = _cfg(stop_window=10, stall_restarts=3, step_mm=0.5, step_tol=0.01)
+    stop = StopRule(cfg, levelset.Grid.square(cfg.half, cfg.grid_n))
+    rising = [{"objective_mm": 5.0 * (1 + 3e-3 * i), "area_fraction": 0.4501} for i in range(12)]
+    flat = [{"objective_mm": 5.0, "area_fraction": 0.4501} for _ in range(12)]
+    assert stop.after_stall(Ladder(), rising, regularized=True) == "restart"
+    assert stop.after_stall(Ladder(restarted=True), rising, regularized=True) == "unregularised"
+    assert stop.after_stall(Ladder(restarted=True), rising, regularized=False) == "end"
+    done = Ladder(restarted=True, unregularised=True)
+    assert stop.after_stall(done, rising, regularized=True) == "end"
+    assert stop.after_stall(Ladder(), flat, regularized=True) == "end"  # settled
+    ladder = Ladder(rejections=4, stalls=2, restarted=True, unregularised=True)
+    assert Ladder.restore(ladder.counts()) == ladder
+    ladder.accepted()
+    assert ladder == Ladder(stalls=2)
 
 
 def test_a_design_without_an_acceptable_step_ends_after_one_restart():

@@ -53,6 +53,7 @@ from dea_fenicsx.optim.history import (
 )
 from dea_fenicsx.optim.loadcases import LoadCaseSet
 from dea_fenicsx.optim.optimizer import Optimizer
+from dea_fenicsx.optim.stopping import Ladder
 from dea_fenicsx.state import SolverDivergedError
 
 
@@ -201,8 +202,8 @@ class MultiOptimizer(Optimizer):
         phis = self.intuitive() if phi0 is None else np.array(phi0, dtype=float)
         lams = np.zeros(self.n)
         step = opt["step_mm"] * 1e-3
-        motion, rejections, stalls, jref = 0.0, 0, 0, None
-        restarted = unregularised = False  # as in ``Optimizer.run``
+        motion, jref = 0.0, None
+        ladder = Ladder()
         result = OptimizationResult(phi=phis, grid=self.grid)
         ckpt = Path(out) / CHECKPOINT if out is not None else None
         prev: Iterate | None = None
@@ -210,9 +211,7 @@ class MultiOptimizer(Optimizer):
             data = read_checkpoint(ckpt, self.cfg, phis.shape)
             phis, lams = data["phi"], data["lams"]
             step, jref, motion = (float(data[k]) for k in ("step", "jref", "motion"))
-            rejections, stalls = int(data["rejections"]), int(data["stalls"])
-            restarted = bool(data.get("restarted", 0))
-            unregularised = bool(data.get("unregularised", 0))
+            ladder = Ladder.restore(data)
             restore_records(data, result)
             if "prev_phi" in data:
                 self.scale = float(data["scale"])
@@ -242,15 +241,6 @@ class MultiOptimizer(Optimizer):
             result.intuitive = self.record(intuitive, "intuitive", info, time.perf_counter() - t0)
             jref = max(abs(J0), 1e-9)
 
-        def counts() -> dict[str, int | bool]:
-            # the ladders' state for the checkpoint
-            return {
-                "rejections": rejections,
-                "stalls": stalls,
-                "restarted": restarted,
-                "unregularised": unregularised,
-            }
-
         live = None
         if out is not None and comm.rank == 0:
             live = LiveHistory(Path(out) / HISTORY_CSV, result.history)
@@ -279,31 +269,30 @@ class MultiOptimizer(Optimizer):
                 if prev is None:
                     failure.args = (f"{failure} (initial design, iteration {k})",)
                     raise failure
-                rejections += 1
+                ladder.rejections += 1
                 result.rejected += 1
                 step *= 0.5
                 phis, lams, motion = self.trial(prev, step, k, reinit=False)
                 if motion < opt["step_tol"] * h:
-                    # a second such stall with no step accepted in between: one ladder along
-                    # the unregularised shape gradients, then the end (``Optimizer.run``)
-                    ends = self.stop.stall_ends_phase(stalls, result.history)
-                    if restarted and not ends and not unregularised and self.regularized:
+                    # as in ``Optimizer.run`` (``StopRule.after_stall``), without phases
+                    action = self.stop.after_stall(ladder, result.history, self.regularized)
+                    if action == "unregularised":
                         density = self.densities(prev.phi, prev.gradient, regularize=False)
                         prev = dataclasses.replace(prev, density=density)
-                        unregularised = True
-                    elif restarted or ends:
+                        ladder.unregularised = True
+                    elif action == "end":
                         result.reason = "step below tolerance"
                         break
                     else:
-                        stalls += 1
-                    rejections, restarted = 0, True
-                    step = self.stop.step_cap(stalls)
+                        ladder.stalls += 1
+                    ladder.rejections, ladder.restarted = 0, True
+                    step = self.stop.step_cap(ladder.stalls)
                     phis, lams, motion = self.trial(prev, step, k, reinit=False)
-                if rejections > opt["max_rejections"]:
+                if ladder.rejections > opt["max_rejections"]:
                     result.reason = "too many rejected steps"
                     break
                 continue
-            rejections, restarted, unregularised = 0, False, False
+            ladder.accepted()
             fracs = [self.area_fraction(p) for p in phis]
             row = {
                 "iteration": k,
@@ -336,22 +325,22 @@ class MultiOptimizer(Optimizer):
             ):
                 result.keep_if_best(row, phis, self.cfg)
             if result.best_objective_mm > best_before + opt["rel_tol"] * abs(best_before):
-                stalls = 0
+                ladder.stalls = 0
             prev = Iterate(phis, J / jref, 0.0, g / jref, self.densities(phis, g / jref), lams, 0.0)
             areas = np.array([levelset.smoothed_area(p, self.grid, self.smoothing) for p in phis])
             self.recent = [*self.recent, (J / jref, areas / self.domain_area)]
             self.recent = self.recent[-opt["nonmonotone"] :]
-            step = min(step * opt["step_growth"], self.stop.step_cap(stalls))
+            step = min(step * opt["step_growth"], self.stop.step_cap(ladder.stalls))
             if self.stop.converged(result.history):
                 result.reason = "converged"
                 break
             phis, lams, motion = self.trial(prev, step, k + 1)
             if motion < opt["step_tol"] * h:
-                if self.stop.stall_ends_phase(stalls, result.history):
+                if self.stop.stall_ends_phase(ladder.stalls, result.history):
                     result.reason = "step below tolerance"
                     break
-                stalls += 1
-                step = self.stop.step_cap(stalls)
+                ladder.stalls += 1
+                step = self.stop.step_cap(ladder.stalls)
                 phis, lams, motion = self.trial(prev, step, k + 1)
             if ckpt is not None and comm.rank == 0:
                 self._checkpoint_multi(
@@ -360,7 +349,7 @@ class MultiOptimizer(Optimizer):
                     lams,
                     step,
                     jref,
-                    counts(),
+                    ladder.counts(),
                     motion,
                     result,
                     prev,
@@ -379,7 +368,7 @@ class MultiOptimizer(Optimizer):
                 lams,
                 step,
                 jref or 1.0,
-                counts(),
+                ladder.counts(),
                 motion,
                 result,
                 prev,
@@ -402,7 +391,6 @@ class MultiOptimizer(Optimizer):
         """The loop state to ``path`` (atomically), as ``Optimizer._checkpoint``, with the
         multipliers and the non-monotone references per electrode."""
         loop = {"lam": 0.0, "xi": 0.0, "step": step, "jref": jref, "motion": motion}
-        counts = {k: int(v) for k, v in counts.items()}
         # the history's own columns; the per-electrode ones are rebuilt on a resume
         single = dataclasses.replace(prev, lam=0.0) if prev is not None else None
         arrays = checkpoint_arrays(self.cfg, phis, loop, counts, -1, result, single, self.scale, [])

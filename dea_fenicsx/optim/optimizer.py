@@ -82,7 +82,7 @@ from dea_fenicsx.optim.history import (
     restore_records,
 )
 from dea_fenicsx.optim.step import ProjectedStep
-from dea_fenicsx.optim.stopping import StopRule
+from dea_fenicsx.optim.stopping import Ladder, StopRule
 from dea_fenicsx.optim.voltages import VoltageSet
 from dea_fenicsx.state import SolverDivergedError
 
@@ -254,10 +254,8 @@ class Optimizer(ProjectedStep):
         phi = initial_design(self.cfg, self.grid) if phi0 is None else phi0.copy()
         lam, xi = opt["lagrange_init"], opt["penalty_init"] * (not self.projected)
         step = opt["step_mm"] * 1e-3  # pseudo-time step = largest boundary motion (|V_n| <= 1)
-        motion, rejections, stalls, jref = 0.0, 0, 0, None
-        # since the last accepted step: a stall restart after a rejection, a ladder along the
-        # unregularised shape gradient
-        restarted = unregularised = False
+        motion, jref = 0.0, None
+        ladder = Ladder()
         result = OptimizationResult(phi=phi, grid=self.grid)
         ckpt = Path(out) / CHECKPOINT if out is not None else None
         prev: Iterate | None = None  # the last accepted iterate
@@ -266,10 +264,7 @@ class Optimizer(ProjectedStep):
             phi = data["phi"]
             lam, xi, step, jref = (float(data[k]) for k in ("lam", "xi", "step", "jref"))
             motion = float(data.get("motion", 0.0))
-            rejections = int(data["rejections"])
-            stalls = int(data.get("stalls", 0))
-            restarted = bool(data.get("restarted", 0))
-            unregularised = bool(data.get("unregularised", 0))
+            ladder = Ladder.restore(data)
             if int(data.get("phase_start", -1)) >= 0:
                 self._set_phase(int(data.get("phase", 1)), int(data["phase_start"]))
                 self.target = float(data.get("target", self.cfg.area_fraction))
@@ -308,15 +303,6 @@ class Optimizer(ProjectedStep):
                 # the robust objective's own value for the intuitive design
                 jref = self.voltages.solve(self.problem.intuitive(), gradient=False)[1]
             jref = max(abs(jref), 1e-9)
-
-        def counts() -> dict[str, int | bool]:
-            # the ladders' state for the checkpoint
-            return {
-                "rejections": rejections,
-                "stalls": stalls,
-                "restarted": restarted,
-                "unregularised": unregularised,
-            }
 
         live = None
         if out is not None and comm.rank == 0:
@@ -365,7 +351,7 @@ class Optimizer(ProjectedStep):
                     # nothing accepted yet: no design to fall back on
                     failure.args = (f"{failure} (initial design, iteration {k})",)
                     raise failure
-                rejections += 1
+                ladder.rejections += 1
                 result.rejected += 1
                 step *= 0.5
                 # no reinitialisation on a retry: its change of phi does not shrink with
@@ -374,32 +360,27 @@ class Optimizer(ProjectedStep):
                 if self.projected and motion < opt["step_tol"] * h:
                     # a stall of the first-order model, not necessarily an optimum: start
                     # again from the largest step (the non-monotone test may take it),
-                    # without reinitialisation. A second stall of this kind before a step
-                    # is accepted would repeat the trials of the first (the same design,
-                    # direction and steps): unless the design has settled, one more ladder
-                    # follows the shape gradient without its H1 regularisation, which near
-                    # a stationary point can point uphill for the exact gradient (the end of
-                    # generated5 "at-most"); a stall after that ends the phase
-                    ends = self.stop.stall_ends_phase(stalls, result.history)
-                    if restarted and not ends and not unregularised and self.regularized:
+                    # without reinitialisation (``StopRule.after_stall``)
+                    action = self.stop.after_stall(ladder, result.history, self.regularized)
+                    if action == "unregularised":
                         density = self.density(prev.phi, prev.gradient, regularize=False)
                         prev = dataclasses.replace(prev, density=density)
-                        unregularised = True
+                        ladder.unregularised = True
                     else:
-                        if restarted or ends:
+                        if action == "end":
                             if not self._next_phase(k):
                                 result.reason = "step below tolerance"
                                 break
-                            stalls = 0
-                        stalls += 1
-                    rejections, restarted = 0, True
-                    step = self.stop.step_cap(stalls)
+                            ladder.stalls = 0
+                        ladder.stalls += 1
+                    ladder.rejections, ladder.restarted = 0, True
+                    step = self.stop.step_cap(ladder.stalls)
                     phi, lam, motion = self.trial(prev, step, k, reinit=False)
-                if rejections > opt["max_rejections"]:
+                if ladder.rejections > opt["max_rejections"]:
                     result.reason = "too many rejected steps"
                     break
                 continue
-            rejections, restarted, unregularised = 0, False, False
+            ladder.accepted()
             over = self.voltages.breakdown_max
             self.feasible = over is not None and over <= 1.0
             row = {
@@ -425,7 +406,7 @@ class Optimizer(ProjectedStep):
             if self.voltages.breakdown is None or self.feasible:  # the best within the margin
                 result.keep_if_best(row, phi, self.cfg)
             if result.best_objective_mm > best_before + opt["rel_tol"] * abs(best_before):
-                stalls = 0  # restarts are counted since the last clear improvement
+                ladder.stalls = 0  # restarts are counted since the last clear improvement
             prev = Iterate(phi, J / jref, c, gJ, self.density(phi, gJ), lam, xi)
             if self.projected and self.voltages.breakdown_gradient is not None:
                 gC, over = self.voltages.breakdown_gradient, self.voltages.breakdown_max
@@ -437,23 +418,23 @@ class Optimizer(ProjectedStep):
             self.recent = [*self.recent, (J / jref, area_s / self.domain_area)]
             self.recent = self.recent[-opt["nonmonotone"] :]
             growth = opt["step_growth"] if self.projected else 1.25
-            step = min(step * growth, self.stop.step_cap(stalls))
+            step = min(step * growth, self.stop.step_cap(ladder.stalls))
             if self.stop.converged(result.history):
                 if not self._next_phase(k + 1):
                     result.reason = "converged"
                     break
-                stalls, step = 0, opt["step_mm"] * 1e-3
+                ladder.stalls, step = 0, opt["step_mm"] * 1e-3
             phi, lam, motion = self.trial(prev, step, k + 1)
             if not self.projected:
                 xi = min(xi * opt["penalty_growth"], opt["penalty_max"])
             if self.projected and motion < opt["step_tol"] * h:
-                if self.stop.stall_ends_phase(stalls, result.history):
+                if self.stop.stall_ends_phase(ladder.stalls, result.history):
                     if not self._next_phase(k + 1):
                         result.reason = "step below tolerance"
                         break
-                    stalls = 0
-                stalls += 1
-                step = self.stop.step_cap(stalls)
+                    ladder.stalls = 0
+                ladder.stalls += 1
+                step = self.stop.step_cap(ladder.stalls)
                 phi, lam, motion = self.trial(prev, step, k + 1)
             if ckpt is not None and comm.rank == 0:
                 # written while the next iteration runs (fsync of a growing archive)
@@ -464,7 +445,7 @@ class Optimizer(ProjectedStep):
                     xi,
                     step,
                     jref,
-                    counts(),
+                    ladder.counts(),
                     motion,
                     result,
                     prev,
@@ -487,7 +468,7 @@ class Optimizer(ProjectedStep):
                 xi,
                 step,
                 jref or 1.0,
-                counts(),
+                ladder.counts(),
                 motion,
                 result,
                 prev,
@@ -532,17 +513,16 @@ class Optimizer(ProjectedStep):
         xi: float,
         step: float,
         jref: float,
-        counts: dict[str, int | bool],
+        counts: dict[str, int],
         motion: float,
         result: OptimizationResult,
         prev: Iterate | None,
         background: bool = False,
     ) -> None:
-        """Write the loop state to ``path`` (atomically); ``counts``: the rejections and
-        stalls in a row and the flags of the stall ladders; ``background``: in a thread,
+        """Write the loop state to ``path`` (atomically); ``counts``: the step ladders'
+        state (``Ladder.counts``); ``background``: in a thread,
         else after any pending write, before returning."""
         loop = {"lam": lam, "xi": xi, "step": step, "jref": jref, "motion": motion}
-        counts = {k: int(v) for k, v in counts.items()}
         phase_start = self.stop.phase_start if self.phase else -1
         arrays = checkpoint_arrays(
             self.cfg, phi, loop, counts, phase_start, result, prev, self.scale, self.recent

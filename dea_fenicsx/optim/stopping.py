@@ -1,13 +1,45 @@
-"""The optimiser's stop rule: when J and the area have settled, and the step cap after
-stalled steps (see ``optimizer``'s module docstring)."""
+"""The optimiser's stop rule: when J and the area have settled, the step cap after stalled
+steps and what a stall of the retries leads to (see ``optimizer``'s module docstring)."""
 
 from __future__ import annotations
+
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from dea_fenicsx import levelset
 from dea_fenicsx.config import Config
 from dea_fenicsx.optim.history import area_ok
+
+
+@dataclass
+class Ladder:
+    """The step ladders' state of an optimisation loop: rejected trials in a row, stalls
+    since the last clear improvement, and since the last accepted step whether a stall
+    restart after a rejection and a ladder along the unregularised shape gradient came."""
+
+    rejections: int = 0
+    stalls: int = 0
+    restarted: bool = False
+    unregularised: bool = False
+
+    @classmethod
+    def restore(cls, data) -> Ladder:
+        """The state written by ``counts`` into a checkpoint's ``data``."""
+        return cls(
+            int(data["rejections"]),
+            int(data.get("stalls", 0)),
+            bool(data.get("restarted", 0)),
+            bool(data.get("unregularised", 0)),
+        )
+
+    def counts(self) -> dict[str, int]:
+        """The state as integers, for a checkpoint."""
+        return {k: int(v) for k, v in asdict(self).items()}
+
+    def accepted(self) -> None:
+        """A trial was accepted: the next rejection starts a new ladder."""
+        self.rejections, self.restarted, self.unregularised = 0, False, False
 
 
 class StopRule:
@@ -40,6 +72,19 @@ class StopRule:
         has fallen below the stall threshold (``step_tol`` grid spacings)."""
         threshold = self.cfg.optimization["step_tol"] * min(self.grid.dx, self.grid.dy)
         return self.settled(history) or self.step_cap(stalls) < threshold
+
+    def after_stall(self, ladder: Ladder, history: list[dict], regularized: bool) -> str:
+        """What a stall of the retries after a rejection leads to: ``"restart"`` from the
+        full step; ``"unregularised"``, one ladder along the shape gradient without its H1
+        regularisation, when a restart since the last accepted step has stalled already (a
+        second one would repeat its trials: the same design, direction and steps) and the
+        design has not settled (near a stationary point the regularised direction can point
+        uphill for the exact gradient); ``"end"`` of the phase after that, or when
+        ``stall_ends_phase``."""
+        ends = self.stall_ends_phase(ladder.stalls, history)
+        if ladder.restarted and not ends and not ladder.unregularised and regularized:
+            return "unregularised"
+        return "end" if ladder.restarted or ends else "restart"
 
     def settled(self, history: list[dict]) -> bool:
         """Over the last ``stop_window`` iterations of the phase the area stayed within 1 %
