@@ -37,6 +37,22 @@ def domain_area(cfg: Config, grid) -> float:
     return levelset.exact_area(grid.region, grid)
 
 
+def terminal_distance(cfg: Config, grid) -> np.ndarray:
+    """Each grid node's distance (m) to the terminals of ``cfg`` (``design.terminals``, or
+    the clamped frame), the input of ``levelset.features.wired``."""
+    import shapely
+
+    from dea_fenicsx import geometry
+
+    curves = geometry.terminal_curves(cfg.membrane, cfg.terminals)
+    points = shapely.points(np.c_[grid.X.ravel(), grid.Y.ravel()])
+    d = shapely.distance(points, curves).reshape(grid.shape)
+    if grid.region is None:
+        # the square's frame runs through the edge nodes: exactly 0 there, not round-off
+        d[np.isclose(d, 0.0, rtol=0.0, atol=1e-9 * grid.h)] = 0.0
+    return d
+
+
 def area_fraction(cfg: Config, grid, phi: np.ndarray) -> float:
     """The sharp area fraction of a level set's electrode in the membrane."""
     from dea_fenicsx import levelset

@@ -97,6 +97,38 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             _range(0.0, 100.0),
             "insulating gap between electrodes, prestretched configuration (mm)",
         ),
+        "min_feature_mm": (
+            float,
+            1.0,
+            _range(0.0, 1e4),
+            "smallest width of an electrode part and of a gap or hole, held during the "
+            "optimisation (mm, in feature_configuration); 0: off",
+        ),
+        "min_area_mm2": (
+            float,
+            10.0,
+            _range(0.0, 1e8),
+            "smallest island and hole of the design (mm^2, in feature_configuration); 0: off",
+        ),
+        "feature_configuration": (
+            str,
+            "prestretched",
+            ("prestretched", "reference"),
+            "configuration min_feature_mm and min_area_mm2 are measured in (the mask's)",
+        ),
+        "wiring": (
+            bool,
+            True,
+            None,
+            "every electrode island touches a terminal; the others are dropped in the loop",
+        ),
+        "terminals": (
+            list,
+            [],
+            None,
+            "where islands are wired: tables {side = name} (a clamped boundary part) or "
+            "{box_mm = [xmin, ymin, xmax, ymax]} (the clamped boundary in it); []: the frame",
+        ),
     },
     "electrodes": {
         "name": (str, None, None, "electrode name (a DXF layer, an SVG group)"),

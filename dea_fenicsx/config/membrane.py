@@ -172,3 +172,26 @@ def describe(m: geometry.Membrane) -> str:
         text = f"the {m.shape} in ({x0:g}, {x1:g}) x ({y0:g}, {y1:g}) mm"
     count = len(m.holes)
     return text + (f" with {count} hole{'s' if count > 1 else ''}" if count else "")
+
+
+def terminals(value: Any, membrane: geometry.Membrane) -> tuple:
+    """``design.terminals`` in metres (``Config.terminals``), each checked against the
+    membrane (``geometry.terminal_curves``: a clamped side, or a box on the clamped
+    boundary)."""
+    key = "design.terminals"
+    out = []
+    for t in value:
+        if isinstance(t, dict) and set(t) == {"box_mm"}:
+            box = t["box_mm"]
+            if not (isinstance(box, list) and len(box) == 4 and all(_number(b) for b in box)):
+                _fail(key, value, "a zone must be {box_mm = [xmin, ymin, xmax, ymax]} (mm)")
+            out.append({"box": tuple(float(b) * 1e-3 for b in box)})
+        elif isinstance(t, dict) and set(t) == {"side"} and isinstance(t["side"], str | int):
+            out.append({"side": t["side"]})
+        else:
+            _fail(key, value, "must hold tables {side = name} or {box_mm = [x0, y0, x1, y1]}")
+    try:
+        geometry.terminal_curves(membrane, out)
+    except geometry.GeometryError as err:
+        raise ConfigError(f"config key '{key}' = {_show(value)}: {err}") from None
+    return tuple(out)

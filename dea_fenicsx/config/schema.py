@@ -108,6 +108,14 @@ class Config:
     electrodes: tuple[Electrode, ...] = ()
     load_cases: tuple[LoadCase, ...] = ()
     min_gap: float = 1e-3  # m, between electrodes in the prestretched configuration
+    # the fabricable design ([design]): the smallest width (m) and island or hole (m^2) in
+    # ``feature_configuration``, every island wired at ``terminals`` (tables {"side": name}
+    # or {"box": (xmin, ymin, xmax, ymax)} in m; empty: the clamped frame)
+    min_feature: float = 1e-3
+    min_area: float = 10e-6
+    feature_configuration: str = "prestretched"
+    wiring: bool = True
+    terminals: tuple = ()
     # the non-equilibrium branches of a viscoelastic material (``forms.Branch``); empty:
     # hyperelastic
     branches: tuple = ()
@@ -153,6 +161,21 @@ class Config:
         membrane's prestretch is the homogeneous ``x = diag(lambda_x, lambda_y) X``, whose
         smaller stretch bounds how much a reference gap opens."""
         return self.min_gap / min(self.stretches)
+
+    @property
+    def feature_radius(self) -> float:
+        """Half ``min_feature`` in the reference configuration of the design grid (m), the
+        radius of the opening and closing: mapped back by the smaller stretch like the gap
+        (a width in any direction holds in the prestretched configuration)."""
+        scale = min(self.stretches) if self.feature_configuration == "prestretched" else 1.0
+        return 0.5 * self.min_feature / scale
+
+    @property
+    def reference_min_area(self) -> float:
+        """``min_area`` in the reference configuration (m^2): the frame's homogeneous
+        prestretch scales areas by ``lambda_x lambda_y``."""
+        lx, ly = self.stretches
+        return self.min_area / (lx * ly if self.feature_configuration == "prestretched" else 1.0)
 
 
 #: The [solver] keys that are the state solver's strategies (``Config.strategies``).

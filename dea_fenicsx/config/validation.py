@@ -127,7 +127,7 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
     _check_ranges(cfg, fail)
     _check_geometry(cfg, fail)
     cfg = _follow(cfg, given)
-    for rule in (_check_optimization, _check_mesh):
+    for rule in (_check_optimization, _check_mesh, _check_features):
         rule(cfg, fail)
     return _check_solver(cfg, fail)
 
@@ -208,6 +208,21 @@ def _check_geometry(cfg: Config, fail) -> None:
 def _check_optimization(cfg: Config, fail) -> None:
     """The design voltages and their weights."""
     _check_design_voltages({**_defaults("optimization"), **cfg.optimization}, fail)
+
+
+def _check_features(cfg: Config, fail) -> None:
+    """A minimum feature that fits the membrane, terminals only with the wiring on."""
+    x0, y0, x1, y1 = cfg.membrane.bounds
+    if 2.0 * cfg.feature_radius >= min(x1 - x0, y1 - y0):
+        lx, ly = cfg.stretches if cfg.feature_configuration == "prestretched" else (1.0, 1.0)
+        size = min((x1 - x0) * lx, (y1 - y0) * ly) * 1e3
+        fail(
+            "design.min_feature_mm",
+            _r(cfg.min_feature * 1e3),
+            f"must be smaller than the membrane ({size:g} mm across, {cfg.feature_configuration})",
+        )
+    if cfg.terminals and not cfg.wiring:
+        fail("design.terminals", list(cfg.terminals), "is only used with design.wiring = true")
 
 
 def _check_mesh(cfg: Config, fail) -> None:
@@ -313,6 +328,11 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         breakdown=breakdown_si(brk),
         tension=tension_si(ten),
         min_gap=des["min_gap_mm"] * 1e-3,
+        min_feature=des["min_feature_mm"] * 1e-3,
+        min_area=des["min_area_mm2"] * 1e-6,
+        feature_configuration=des["feature_configuration"],
+        wiring=des["wiring"],
+        terminals=membrane_table.terminals(des["terminals"], membrane),
         branches=branches,
         **multi,
     )

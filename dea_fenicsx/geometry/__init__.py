@@ -24,6 +24,7 @@ from dea_fenicsx.geometry.membrane import (
     rectangle,
     select,
     square,
+    terminal_curves,
 )
 
 __all__ = [
@@ -43,5 +44,6 @@ __all__ = [
     "rectangle",
     "select",
     "square",
+    "terminal_curves",
     "write_outline",
 ]

@@ -350,3 +350,57 @@ def from_dict(data: dict) -> Membrane:
         clamped=list(data["clamped"]),
         prestretch=list(data["prestretch"]),
     )
+
+
+def _curve(membrane: Membrane, part: BoundaryPart):
+    """A boundary part as a shapely curve (a segment, a circle's or a hole's ring)."""
+    if part.edge >= 0:
+        return shapely.LineString(membrane.segment(part))
+    ring = membrane.holes[part.ring] if part.is_hole else membrane.outline
+    return ring.polygon.exterior
+
+
+def terminal_curves(membrane: Membrane, terminals=()):
+    """The parts of the clamped boundary an electrode may be wired at (a shapely geometry).
+
+    ``terminals``: tables ``{"side": selector}`` (a name or index of :func:`select`: the
+    part must be clamped) or ``{"box": (xmin, ymin, xmax, ymax)}`` (m: the clamped
+    boundary inside the box); none: the whole clamped boundary (the frame).
+
+    Raises:
+        GeometryError: (part ``"terminals"``) for a free side, or a box that holds no
+            clamped boundary.
+    """
+    parts = {p.name: p for p in membrane.parts}
+    clamped = [_curve(membrane, p) for p in membrane.parts if p.clamped]
+    frame = shapely.union_all(clamped)
+    if not terminals:
+        return frame
+    pieces = []
+    for t in terminals:
+        if "box" in t:
+            box = t["box"]
+            if not (box[0] < box[2] and box[1] < box[3]):
+                raise GeometryError(f"a box {list(box)} must have min < max", "terminals")
+            piece = frame.intersection(shapely.box(*box))
+            if piece.length == 0.0:
+                raise GeometryError(
+                    f"the box {list(box)} must hold a part of the clamped boundary (a "
+                    "contact on the frame); it lies off it",
+                    "terminals",
+                )
+            pieces.append(piece)
+            continue
+        try:
+            names = select(membrane, [t["side"]])
+        except GeometryError as err:
+            raise GeometryError(str(err), "terminals") from None
+        free = [n for n in names if not parts[n].clamped]
+        if free:
+            raise GeometryError(
+                f"{t['side']!r} is not clamped ({', '.join(free)} free): the electrode is "
+                f"wired at the frame; clamped: {', '.join(membrane.clamped)}",
+                "terminals",
+            )
+        pieces += [_curve(membrane, parts[n]) for n in names]
+    return shapely.union_all(pieces)

@@ -26,6 +26,10 @@ Modules:
   :func:`from_polygons`, :func:`from_image`; set operations; :func:`resample`.
 * ``separation``: several electrodes kept apart by an insulating gap, :func:`exclude`,
   :func:`separate`, :func:`min_gap`.
+* ``features``: what fabrication asks of a design: :func:`features.opening`,
+  :func:`features.closing`, :func:`features.open_close` (a minimum width), islands and
+  holes with their areas, the wiring of islands to terminals, :func:`features.clean`,
+  :func:`features.measure`.
 * ``io``: the file format :func:`save_npz` / :func:`load_npz` (keys ``x``, ``y``, ``phi``,
   metres).
 * ``bench``: :func:`benchmark` (also ``python -m dea_fenicsx.levelset --n 641``, prints JSON).
@@ -34,6 +38,7 @@ Imports: numpy, scikit-fmm, ``dea_fenicsx.forms`` and ``dea_fenicsx.base`` only 
 DOLFINx: the level set knows nothing of the mesh or the state).
 """
 
+from dea_fenicsx.levelset import features
 from dea_fenicsx.levelset.area import (
     heaviside,
     heaviside_derivative,
@@ -71,6 +76,7 @@ __all__ = [
     "evolve",
     "exact_area",
     "exclude",
+    "features",
     "shift_to_area",
     "extend_velocity",
     "from_image",

@@ -171,14 +171,16 @@ def contours(phi: np.ndarray, grid: Grid) -> list[np.ndarray]:
     return rings
 
 
-def shift_to_area(phi: np.ndarray, grid: Grid, area: float, tol: float) -> np.ndarray:
+def shift_to_area(
+    phi: np.ndarray, grid: Grid, area: float, tol: float, reach: float = 1.0
+) -> np.ndarray:
     """``phi + c`` with the constant ``c`` for which :func:`exact_area` is ``area`` (m^2).
 
     The area grows with ``c`` (about the perimeter times ``c`` for a signed distance): a
     secant search (``base.roots.illinois``) on a bracket grown from ``c = 0``, to within ``tol``
     (m^2). The volume correction after a reinitialisation, whose contour moves by a
-    fraction of a grid spacing. Without a contour, or without a bracket within one grid
-    spacing, ``phi`` is returned unchanged.
+    fraction of a grid spacing. Without a contour, or without a bracket within ``reach``
+    grid spacings, ``phi`` is returned unchanged.
     """
     phi = grid.check(phi)
 
@@ -190,7 +192,7 @@ def shift_to_area(phi: np.ndarray, grid: Grid, area: float, tol: float) -> np.nd
         return phi
     h = min(grid.dx, grid.dy)
     width, hi, a_hi = 1e-3 * h, 0.0, a_lo
-    while width <= h:
+    while width <= reach * h:
         hi = -width if a_lo > 0 else width
         a_hi = error(hi)
         if np.sign(a_hi) != np.sign(a_lo):

@@ -17,6 +17,7 @@ from dea_fenicsx import levelset
 from dea_fenicsx.cases import area_fraction, intuitive_levelset, membrane_grid
 from dea_fenicsx.config import Config
 from dea_fenicsx.meshes import MembraneMeshParams, MeshData, square_membrane
+from dea_fenicsx.optim.features import FeatureFilter
 from dea_fenicsx.optim.transfer import GridTransfer
 from dea_fenicsx.state import MembraneState, SolveInfo, SolverDivergedError, margins, stability
 from dea_fenicsx.state.meshing import outline_mesh
@@ -104,6 +105,7 @@ class Problem:
             "objective_mm": float(np.sum(directional)) * 1e3,
             "mean_displacement_mm": float(np.mean(directional)) * 1e3,
             "area_fraction": area_fraction(self.cfg, self.grid, phi),
+            "features": FeatureFilter(self.cfg, self.grid).record(phi),
             "snes_iterations": int(info.snes_iterations),
             **margins.evaluate(st),
             "dofs": st.ndofs(),

@@ -27,6 +27,7 @@ from dea_fenicsx.cases import domain_area, intuitive_electrodes
 from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.constraints import MarginConstraint
+from dea_fenicsx.optim.features import FeatureFilter
 from dea_fenicsx.optim.loadcases import LoadCaseSet
 from dea_fenicsx.optim.voltages import VoltageSet
 from dea_fenicsx.state import SolveInfo, SolverDivergedError
@@ -139,6 +140,10 @@ class LoadCaseObjective:
                 for e, p in zip(cfg.electrodes, phis, strict=True)
             },
             "min_gap_mm": levelset.min_gap(list(phis)) * cfg.prestretch * 1e3,
+            "features": {
+                e.name: FeatureFilter(cfg, grid).record(p)
+                for e, p in zip(cfg.electrodes, phis, strict=True)
+            },
             "snes_iterations": int(info.snes_iterations),
             "wall_s": wall_s,
         }

@@ -30,6 +30,7 @@ import numpy as np
 from dea_fenicsx import levelset
 from dea_fenicsx.optim import constraints
 from dea_fenicsx.optim.designs import Designs
+from dea_fenicsx.optim.features import FeatureFilter
 from dea_fenicsx.optim.loopstate import Iterate
 from dea_fenicsx.optim.step import ProjectedStep
 
@@ -42,6 +43,7 @@ class TrialStep:
         self.designs = designs
         self.cfg = projection.cfg
         self.grid = projection.grid
+        self.features = FeatureFilter(self.cfg, self.grid)
 
     def contact(self, phis: list[np.ndarray], e: int) -> np.ndarray:
         """Nodes where electrode ``e`` is within a tenth of a grid spacing of its bound
@@ -95,6 +97,8 @@ class TrialStep:
             motion = max(motion, m)
         if k % self.cfg.optimization["reinit_every"] == 0 and reinit:
             phis = self._reinitialized(phis, order)
+        if self.features.active:
+            phis = self._cleaned(phis, order)
         return phis, lams, motion
 
     def _project(
@@ -155,8 +159,25 @@ class TrialStep:
                 tol = 1e-3 * opt["area_tol"] * f * p.domain_area
                 phi = levelset.shift_to_area(phi, self.grid, held * p.domain_area, tol)
             out.append(phi)
-        # the reinitialisation moved contours by a fraction of a spacing: the gap again
+        return self._separated(out, order)
+
+    def _separated(self, phis: list[np.ndarray], order: list[int]) -> list[np.ndarray]:
+        """The electrodes kept apart again (the reinitialisation or the clean-up moved
+        contours)."""
+        out = list(phis)
         for e in order if len(out) > 1 else []:
             others = [q for j, q in enumerate(out) if j != e]
             out[e] = levelset.exclude(out[e], others, self.designs.gap)
         return out
+
+    def _cleaned(self, phis: list[np.ndarray], order: list[int]) -> list[np.ndarray]:
+        """Every electrode cleaned (``features.FeatureFilter``: the minimum feature and
+        area, the wiring), holding the area its step held, then kept apart again."""
+        p, tol = self.projection, self.cfg.optimization["area_tol"]
+        out = []
+        for phi, f in zip(phis, self.designs.fractions, strict=True):
+            held = p.area_fraction(phi) * p.domain_area
+            # shifted beyond half the area tolerance only: the next step's projection
+            # restores the area anyway, and shifting at every iteration made designs zigzag
+            out.append(self.features.apply(phi, held, 0.5 * tol * f * p.domain_area))
+        return self._separated(out, order)

@@ -1,0 +1,240 @@
+r"""Features of the electrode a person must be able to fabricate: the morphological opening
+and closing of a level set (the smallest width of an electrode and of a gap), its islands
+and holes with their areas, which islands touch a terminal (are wired), and the clean-up
+of a design that holds all three (``clean``).
+
+Everything here lives on the design grid in the reference configuration and in metres;
+the caller maps the sizes of the mask's configuration back (``optim.features``). The
+connectivity is that of the marching-squares region of :func:`exact_area` and
+:func:`polygons`: 4-neighbours, plus the diagonal of a saddle cell whose bilinear centre
+value (the mean of its corners) is on the same side, so that an island here is one
+polygon of the mask.
+
+The API other layers use:
+
+* :func:`opening`, :func:`closing`, :func:`open_close` (radius ``r``: features narrower
+  than ``2 r`` removed), :func:`narrow_area` (the area open/close changes: 0 when the
+  design has no feature narrower than ``2 r``);
+* :func:`islands`, :func:`holes` (:class:`Components`: labels and areas),
+  :func:`wired` (which islands reach a terminal, given the nodes' distance to it);
+* :func:`clean` and :func:`measure` (the record a run reports).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dea_fenicsx.levelset.geometry import exact_area
+from dea_fenicsx.levelset.grid import Grid
+from dea_fenicsx.levelset.reinit import reinitialize
+
+
+def opening(phi: np.ndarray, grid: Grid, radius: float) -> np.ndarray:
+    """The morphological opening of ``{phi > 0}`` by a disk of ``radius`` (m): the union of
+    the disks of that radius inside the electrode. Removes islands and slivers narrower
+    than ``2 radius`` and rounds convex corners to ``radius``.
+
+    Erosion and dilation of a signed distance are shifts, ``d - r`` and ``d_E + r``; each
+    needs the signed distance of its own set again, hence two reinitialisations (fast
+    marching; its contour moves by well under a tenth of a spacing). The grid's edge is no
+    boundary of a feature (the electrode runs on under the frame to its contact): only
+    the zero contour inside the grid counts.
+
+    Returns:
+        A signed distance (m), positive inside the opened set; ``phi`` reinitialised for
+        ``radius = 0``; the constant ``-L`` (no electrode) if nothing survives.
+    """
+    d = reinitialize(phi, grid)
+    if radius <= 0.0 or not np.any(d > radius):
+        return d if radius <= 0.0 else np.minimum(d, -grid.h)
+    return reinitialize(d - radius, grid) + radius
+
+
+def closing(phi: np.ndarray, grid: Grid, radius: float) -> np.ndarray:
+    """The closing of ``{phi > 0}``: the opening of its complement. Fills holes and gaps
+    narrower than ``2 radius`` (m)."""
+    return -opening(-phi, grid, radius)
+
+
+def open_close(phi: np.ndarray, grid: Grid, radius: float) -> np.ndarray:
+    """Opening, then closing, by ``radius`` (m): no electrode part and no gap or hole
+    narrower than ``2 radius``, up to features the closing creates where two parts come
+    within ``2 radius`` (the closing joins them, as a stencil's bridge would)."""
+    return closing(opening(phi, grid, radius), grid, radius)
+
+
+def narrow_area(phi: np.ndarray, grid: Grid, radius: float) -> float:
+    """The area (m^2) by which :func:`open_close` changes ``{phi > 0}`` (the symmetric
+    difference, at the nodes' cells): 0 up to the reinitialisation's drift when no part
+    and no gap is narrower than ``2 radius``. A measure for checks, not a width."""
+    if radius <= 0.0:
+        return 0.0
+    oc = open_close(phi, grid, radius)
+    grow = exact_area(np.minimum(oc, -phi), grid)
+    shrink = exact_area(np.minimum(phi, -oc), grid)
+    return grow + shrink
+
+
+@dataclass(frozen=True)
+class Components:
+    """The connected components of one side of a level set: ``labels`` (ny, nx), 0 off the
+    side, ``1 .. count`` on it, and ``areas`` (m^2) indexed ``label - 1``."""
+
+    labels: np.ndarray
+    areas: np.ndarray
+
+    @property
+    def count(self) -> int:
+        """Number of components."""
+        return int(self.areas.size)
+
+
+def _label(side: np.ndarray, joined: np.ndarray) -> np.ndarray:
+    """Labels (0 off ``side``) of ``side``'s 4-connected nodes merged across the diagonals
+    of the saddle cells ``joined`` (lower-left node indices, a boolean (ny-1, nx-1))."""
+    from scipy import ndimage, sparse
+    from scipy.sparse import csgraph
+
+    labels, n = ndimage.label(side)
+    if n == 0:
+        return labels
+    a, b = [], []
+    c0, c1 = side[:-1, :-1], side[:-1, 1:]
+    c2, c3 = side[1:, 1:], side[1:, :-1]
+    for on, (pa, pb) in (
+        (c0 & c2 & ~c1 & ~c3 & joined, (labels[:-1, :-1], labels[1:, 1:])),
+        (c1 & c3 & ~c0 & ~c2 & joined, (labels[:-1, 1:], labels[1:, :-1])),
+    ):
+        a.append(pa[on])
+        b.append(pb[on])
+    a, b = np.concatenate(a), np.concatenate(b)
+    if a.size == 0:
+        return labels
+    graph = sparse.coo_matrix((np.ones(a.size), (a - 1, b - 1)), shape=(n, n))
+    _, merged = csgraph.connected_components(graph, directed=False)
+    # relabel 1 .. count in the order of first appearance of the merged labels
+    _, first = np.unique(merged, return_inverse=True)
+    out = np.zeros_like(labels)
+    out[labels > 0] = first[labels[labels > 0] - 1] + 1
+    return out
+
+
+def _centre_positive(phi: np.ndarray) -> np.ndarray:
+    """The sign of the bilinear centre value of each cell (the saddles' resolution)."""
+    return (phi[:-1, :-1] + phi[:-1, 1:] + phi[1:, 1:] + phi[1:, :-1]) > 0
+
+
+def _areas(phi: np.ndarray, grid: Grid, labels: np.ndarray, count: int) -> np.ndarray:
+    """The marching-squares area (m^2) of each labelled part of ``{phi > 0}``: the level set
+    with every other node pushed out of the electrode."""
+    out = np.empty(count)
+    off = -np.maximum(np.abs(phi), 1e-9 * grid.h)
+    for k in range(count):
+        out[k] = exact_area(np.where(labels == k + 1, phi, off), grid)
+    return out
+
+
+def islands(phi: np.ndarray, grid: Grid) -> Components:
+    """The electrode's islands (the electrode cut to the membrane, ``Grid.confine``)."""
+    phi = grid.confine(grid.check(phi))
+    labels = _label(phi > 0, _centre_positive(phi))
+    count = int(labels.max())
+    return Components(labels, _areas(phi, grid, labels, count))
+
+
+def holes(phi: np.ndarray, grid: Grid) -> Components:
+    """The holes of the electrode: parts of the membrane without electrode that reach
+    neither the grid's edge nor the outside of the membrane (a gap open to the frame or to
+    a hole of the membrane is no hole of the electrode)."""
+    phi = grid.confine(grid.check(phi))
+    labels = _label(phi <= 0, ~_centre_positive(phi))
+    edge = np.zeros_like(labels, dtype=bool)
+    edge[[0, -1], :] = edge[:, [0, -1]] = True
+    if grid.region is not None:
+        edge |= grid.region <= 0
+    open_labels = np.unique(labels[edge & (labels > 0)])
+    labels = np.where(np.isin(labels, open_labels), 0, labels)
+    kept = np.unique(labels[labels > 0])
+    relabel = np.zeros(int(labels.max()) + 1, dtype=labels.dtype)
+    relabel[kept] = np.arange(1, kept.size + 1)
+    labels = relabel[labels]
+    return Components(labels, _areas(-phi, grid, labels, kept.size))
+
+
+def wired(phi: np.ndarray, comps: Components, terminal: np.ndarray) -> np.ndarray:
+    """Which islands touch a terminal (boolean, indexed ``label - 1``).
+
+    ``terminal`` is each node's distance (m) to the terminals (0 on them). An island
+    touches one where one of its nodes has ``phi >= terminal``: ``phi`` is a signed
+    distance, so the disk of radius ``phi`` about the node lies in the electrode and
+    reaches the terminal. On the frame's own nodes that is ``phi > 0``.
+    """
+    hit = (comps.labels > 0) & (phi >= terminal - 1e-12)
+    out = np.zeros(comps.count, dtype=bool)
+    out[np.unique(comps.labels[hit]) - 1] = True
+    return out
+
+
+def _push(phi: np.ndarray, where: np.ndarray, sign: float, h: float) -> np.ndarray:
+    """``phi`` with the nodes ``where`` moved to the side ``sign`` (their magnitudes kept,
+    at least ``1e-3 h``, so that the next reinitialisation puts the contour near them)."""
+    return np.where(where, sign * np.maximum(np.abs(phi), 1e-3 * h), phi)
+
+
+def clean(
+    phi: np.ndarray,
+    grid: Grid,
+    radius: float = 0.0,
+    min_area: float = 0.0,
+    terminal: np.ndarray | None = None,
+) -> np.ndarray:
+    """A design that can be fabricated: opened and closed by ``radius`` (m), islands and
+    holes smaller than ``min_area`` (m^2) removed and filled, and with ``terminal`` (the
+    nodes' distance to the terminals, m) every island that reaches none dropped.
+
+    Returns:
+        A signed distance (m), ``phi`` itself if ``radius`` is 0 and nothing was removed;
+        the area is *not* held (the caller restores it).
+    """
+    if radius > 0.0:
+        phi = open_close(phi, grid, radius)
+    changed = False
+    if min_area > 0.0:
+        hs = holes(phi, grid)
+        small = np.flatnonzero(hs.areas < min_area) + 1
+        if small.size:
+            phi, changed = _push(phi, np.isin(hs.labels, small), 1.0, grid.h), True
+    if min_area > 0.0 or terminal is not None:
+        isl = islands(phi, grid)
+        drop = isl.areas < min_area
+        if terminal is not None:
+            unwired = ~wired(phi, isl, terminal)
+            # unwired islands go once a wired one is left: a design with none wired is
+            # reported, not erased
+            if np.any(~drop & ~unwired):
+                drop |= unwired
+        if drop.all() and drop.size:
+            drop[np.argmax(isl.areas)] = False  # never the whole electrode
+        if drop.any():
+            where = np.isin(isl.labels, np.flatnonzero(drop) + 1)
+            phi, changed = _push(phi, where, -1.0, grid.h), True
+    return reinitialize(phi, grid) if changed else phi
+
+
+def measure(phi: np.ndarray, grid: Grid, terminal: np.ndarray | None, radius: float = 0.0) -> dict:
+    """The features of a design (SI): islands and holes (count, smallest area), the
+    unwired islands (count, total area; none without ``terminal``) and, for ``radius``
+    > 0, the ``narrow_area`` of open/close by it."""
+    isl, hs = islands(phi, grid), holes(phi, grid)
+    unwired = ~wired(phi, isl, terminal) if terminal is not None else np.zeros(isl.count, bool)
+    return {
+        "islands": isl.count,
+        "smallest_island": float(isl.areas.min()) if isl.count else 0.0,
+        "holes": hs.count,
+        "smallest_hole": float(hs.areas.min()) if hs.count else 0.0,
+        "unwired_islands": int(unwired.sum()),
+        "unwired_area": float(isl.areas[unwired].sum()),
+        "narrow_area": narrow_area(phi, grid, radius),
+    }

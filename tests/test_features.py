@@ -1,0 +1,201 @@
+"""The fabricable design (issue 31): opening and closing against closed forms, islands and
+holes against the mask's own polygons, the wiring to the terminals, the clean-up, the
+``[design]`` keys' bad values, and the loop: every accepted design holds the minimum
+area and the wiring, on two ranks as on one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from dea_fenicsx import cases, config, levelset
+from dea_fenicsx.config import ConfigError
+from dea_fenicsx.levelset import features
+
+GRID = levelset.Grid.square(0.02, 161)  # 0.25 mm
+MM = 1e-3
+
+
+def _frame(grid: levelset.Grid) -> np.ndarray:
+    """The distance of the nodes to the square's frame."""
+    X, Y = grid.X, grid.Y
+    return np.minimum.reduce([grid.x[-1] - X, X - grid.x[0], grid.y[-1] - Y, Y - grid.y[0]])
+
+
+def _square(half: float, cx: float = 0.0, cy: float = 0.0) -> np.ndarray:
+    return levelset.reinitialize(half - np.maximum(np.abs(GRID.X - cx), np.abs(GRID.Y - cy)), GRID)
+
+
+def test_opening_rounds_a_squares_corners_to_the_closed_form():
+    # the opening of a square of side a by a disk of radius r: a^2 - (4 - pi) r^2
+    a, r = 16 * MM, 3 * MM
+    opened = features.opening(_square(a / 2), GRID, r)
+    expected = a**2 - (4 - np.pi) * r**2
+    # fast marching 12 spacings out from the eroded square errs by ~0.06 spacings (0.4 %
+    # of the area here; the exact distance gives 0.02 %); without the rounding the area
+    # would be 0.6 % larger
+    assert levelset.exact_area(opened, GRID) == pytest.approx(expected, rel=5e-3)
+    assert levelset.exact_area(opened, GRID) < a**2 * (1 - 4e-3)
+    # the closing of the square's complement is the same: the hole's corners fill
+    closed = features.closing(-_square(a / 2), GRID, r)
+    hole = GRID.total_area - levelset.exact_area(closed, GRID)
+    assert hole == pytest.approx(expected, rel=5e-3)
+    # a disk wider than the radius is (nearly) unchanged: no feature below 2 r
+    disk = 5 * MM - np.hypot(GRID.X, GRID.Y)
+    assert features.narrow_area(disk, GRID, 2 * MM) < 1e-3 * np.pi * 25 * MM**2
+
+
+def test_open_close_removes_what_is_narrower_than_the_minimum_feature():
+    disk = 6 * MM - np.hypot(GRID.X - 5 * MM, GRID.Y)
+    strip = 0.4 * MM - np.abs(GRID.Y - 12 * MM)  # an electrode 0.8 mm wide
+    # a gap 0.6 mm wide through the disk, not through the strip
+    slit = np.minimum(0.3 * MM - np.abs(GRID.X - 5 * MM), 8 * MM - np.abs(GRID.Y))
+    phi = np.minimum(np.maximum(disk, strip), -slit)
+    kept = features.open_close(phi, GRID, 0.25 * MM)  # 0.5 mm: nothing is narrower
+    assert features.islands(kept, GRID).count == 3  # two halves of the disk, the strip
+    gone = features.open_close(phi, GRID, 0.5 * MM)  # 1 mm: strip and slit go
+    isl = features.islands(gone, GRID)
+    assert isl.count == 1
+    # the slit closed but for the notches where it met the edge (a few r^2), the strip
+    # gone: the disk alone is 113.1 mm^2 on the grid, with the slit 105.8 mm^2
+    assert 109.5 * MM**2 < isl.areas[0] < np.pi * 36 * MM**2
+    assert features.narrow_area(gone, GRID, 0.5 * MM) < 1e-3 * isl.areas[0]
+
+
+def test_islands_and_holes_are_the_polygons_of_the_mask():
+    # a random design: the islands are the polygons (contourpy, an independent
+    # marching-squares), the holes their rings off the edge, each with its area
+    rng = np.random.default_rng(31)
+    grid = levelset.Grid.square(0.02, 41)
+    coarse = rng.standard_normal((9, 9))
+    from scipy.ndimage import zoom
+
+    phi = zoom(coarse, 41 / 9, order=3)[:41, :41] - 0.3
+    polys = levelset.polygons(phi, grid)
+    isl = features.islands(phi, grid)
+    assert isl.count == len(polys) > 3
+    outer = sorted(
+        abs(levelset.geometry._ring_area(o)) - sum(abs(levelset.geometry._ring_area(h)) for h in hs)
+        for o, hs in polys
+    )
+    np.testing.assert_allclose(sorted(isl.areas), outer, rtol=1e-9, atol=1e-12)
+    hs = features.holes(phi, grid)
+    rings = [h for _, hh in polys for h in hh]
+    assert hs.count == len(rings)
+    np.testing.assert_allclose(
+        sorted(hs.areas), sorted(abs(levelset.geometry._ring_area(h)) for h in rings), rtol=1e-9
+    )
+
+
+def test_islands_touching_the_frame_or_a_terminal_are_wired():
+    inner = _square(3 * MM)  # in the middle: touches nothing
+    left = _square(3 * MM, cx=-18 * MM)  # on the left side of the frame
+    phi = np.maximum(inner, left)
+    isl = features.islands(phi, GRID)
+    order = np.argsort([isl.labels[GRID.ny // 2, 0], isl.labels[GRID.ny // 2, GRID.nx // 2]])
+    assert isl.count == 2
+    assert list(features.wired(phi, isl, _frame(GRID))[order]) == [True, False]
+    # the clean-up drops the unwired island and keeps the wired one
+    cleaned = features.clean(phi, GRID, terminal=_frame(GRID))
+    after = features.islands(cleaned, GRID)
+    assert after.count == 1 and after.labels[GRID.ny // 2, 0] == 1
+    assert after.areas[0] == pytest.approx(isl.areas[order[0]], rel=1e-3)
+    # a terminal on the right side only: none wired, and nothing is erased
+    right = np.abs(GRID.X - GRID.x[-1])
+    assert not features.wired(phi, isl, right).any()
+    assert features.islands(features.clean(phi, GRID, terminal=right), GRID).count == 2
+
+
+def test_clean_removes_small_islands_and_fills_small_holes():
+    big = _square(10 * MM)
+    speck = 0.5 * MM - np.hypot(GRID.X - 15 * MM, GRID.Y - 15 * MM)  # 0.79 mm^2
+    pinhole = 0.4 * MM - np.hypot(GRID.X, GRID.Y)  # 0.5 mm^2
+    phi = np.minimum(np.maximum(big, speck), -pinhole)
+    assert features.islands(phi, GRID).count == 2 and features.holes(phi, GRID).count == 1
+    cleaned = features.clean(phi, GRID, min_area=1 * MM**2)
+    assert features.islands(cleaned, GRID).count == 1
+    assert features.holes(cleaned, GRID).count == 0
+    assert levelset.exact_area(cleaned, GRID) == pytest.approx(400 * MM**2, rel=2e-3)
+    # below the minimum area nothing changes
+    assert features.holes(features.clean(phi, GRID, min_area=0.1 * MM**2), GRID).count == 1
+
+
+def test_the_minimum_feature_and_area_are_mapped_to_the_reference_configuration():
+    cfg = config.load("case1", overrides={"design.min_feature_mm": 1.5})
+    assert cfg.feature_radius == pytest.approx(0.25e-3)  # 1.5 mm / 3 / 2
+    assert cfg.reference_min_area == pytest.approx(10e-6 / 9)
+    ref = config.load("case1", overrides={"design.feature_configuration": "reference"})
+    assert ref.feature_radius == pytest.approx(0.5e-3)
+    assert ref.reference_min_area == pytest.approx(10e-6)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [
+        ({"design.min_feature_mm": -1.0}, "design.min_feature_mm"),
+        ({"design.min_area_mm2": -1.0}, "design.min_area_mm2"),
+        ({"design.min_feature_mm": 120.0}, "design.min_feature_mm"),  # 40 mm x 3
+        ({"design.terminals": [{"box_mm": [-5, -5, 5, 5]}]}, "design.terminals"),
+        ({"design.terminals": [{"side": "middle"}]}, "design.terminals"),
+        ({"design.terminals": [{"corner": 1}]}, "design.terminals"),
+        (
+            {"design.terminals": [{"side": "left"}], "design.wiring": False},
+            "design.terminals",
+        ),
+    ],
+)
+def test_bad_feature_keys_are_refused_naming_the_key(overrides, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        config.load("case1", overrides=overrides)
+
+
+def test_a_terminal_on_a_free_side_is_refused(tmp_path, capsys):
+    from dea_fenicsx.app.cli import main
+
+    toml = tmp_path / "strip.toml"
+    toml.write_text(
+        'name = "strip"\n[membrane]\nshape = "rectangle"\nwidth_mm = 40\nheight_mm = 20\n'
+        'clamped = ["top", "bottom"]\n[[targets]]\npoint_mm = [0, 0]\ndirection = [1, 0]\n'
+        '[[design.terminals]]\nside = "left"\n'
+    )
+    assert main(["solve", str(toml), "--json"]) == 2
+    assert "design.terminals" in capsys.readouterr().err
+    # a zone over the top edge's left half: the terminal is that part of the frame
+    ok = config.load(toml, overrides={"design.terminals": [{"box_mm": [-25, 5, 0, 15]}]})
+    grid = cases.membrane_grid(ok)
+    d = cases.terminal_distance(ok, grid)
+    row = np.argmin(np.abs(grid.y - 10e-3))  # the top edge
+    assert d[row, np.argmin(np.abs(grid.x + 10e-3))] < 1e-9
+    assert d[row, np.argmin(np.abs(grid.x - 5e-3))] == pytest.approx(5e-3, abs=grid.h)
+
+
+def _small(**overrides) -> config.Config:
+    base = {"mesh.n": 16, "levelset.grid": 41, "design.min_area_mm2": 40.0}
+    return config.load("case1", overrides={**base, **overrides})
+
+
+@pytest.mark.mpi
+def test_every_accepted_design_is_clean_and_two_ranks_agree():
+    from dea_fenicsx.optim import Optimizer
+    from dea_fenicsx.optim.analysis import Problem
+    from dea_fenicsx.optim.features import FeatureFilter
+
+    histories = []
+    for comm in (MPI.COMM_WORLD, MPI.COMM_SELF):
+        problem = Problem.build(_small(), comm)
+        filt = FeatureFilter(problem.cfg, problem.grid)
+        seen = []
+
+        def check(row, phi, filt=filt, seen=seen):
+            seen.append(filt.record(phi))
+
+        result = Optimizer(problem).run(max_iter=12, callback=check)
+        histories.append([h["objective_mm"] for h in result.history])
+        for rec in seen[1:]:  # the first is the initial design, before any step
+            assert rec["unwired_islands"] == 0
+            assert rec["islands"] == 0 or rec["smallest_island_mm2"] >= 40.0
+            assert rec["holes"] == 0 or rec["smallest_hole_mm2"] >= 40.0
+    assert histories[0][-1] > histories[0][0]
+    # the initial design moves nothing (J ~ 1e-8 mm): an absolute tolerance there
+    np.testing.assert_allclose(histories[0], histories[1], rtol=1e-8, atol=1e-10)
