@@ -116,6 +116,13 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             ("prestretched", "reference"),
             "configuration min_feature_mm and min_area_mm2 are measured in (the mask's)",
         ),
+        "feature_continuation": (
+            float,
+            1.0,
+            _range(1.0, 50.0),
+            "a first phase holds this many times min_feature_mm (a coarse design first, a "
+            "way out of optima with thin slits); 1: none",
+        ),
         "wiring": (
             bool,
             True,

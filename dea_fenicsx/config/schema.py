@@ -114,6 +114,7 @@ class Config:
     min_feature: float = 1e-3
     min_area: float = 10e-6
     feature_configuration: str = "prestretched"
+    feature_continuation: float = 1.0  # the first phase's min_feature factor (1: none)
     wiring: bool = True
     terminals: tuple = ()
     # the non-equilibrium branches of a viscoelastic material (``forms.Branch``); empty:

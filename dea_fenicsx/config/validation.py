@@ -221,6 +221,12 @@ def _check_features(cfg: Config, fail) -> None:
             _r(cfg.min_feature * 1e3),
             f"must be smaller than the membrane ({size:g} mm across, {cfg.feature_configuration})",
         )
+    if cfg.feature_continuation > 1.0 and cfg.min_feature == 0.0:
+        fail(
+            "design.feature_continuation",
+            cfg.feature_continuation,
+            "needs design.min_feature_mm > 0 (it multiplies it)",
+        )
     if cfg.terminals and not cfg.wiring:
         fail("design.terminals", list(cfg.terminals), "is only used with design.wiring = true")
 
@@ -331,6 +337,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         min_feature=des["min_feature_mm"] * 1e-3,
         min_area=des["min_area_mm2"] * 1e-6,
         feature_configuration=des["feature_configuration"],
+        feature_continuation=des["feature_continuation"],
         wiring=des["wiring"],
         terminals=membrane_table.terminals(des["terminals"], membrane),
         branches=branches,

@@ -195,12 +195,20 @@ def clean(
     nodes' distance to the terminals, m) every island that reaches none dropped.
 
     Returns:
-        A signed distance (m), ``phi`` itself if ``radius`` is 0 and nothing was removed;
-        the area is *not* held (the caller restores it).
+        A signed distance (m) where anything changed, else ``phi`` itself; the area is
+        *not* held (the caller restores it).
     """
-    if radius > 0.0:
-        phi = open_close(phi, grid, radius)
     changed = False
+    if radius > 0.0:
+        # only the nodes open/close moves to the other side take its values: elsewhere
+        # the contour stays where it was, not where four reinitialisations drifted it
+        # (~0.01 spacings each, which a settled design would see as a moving area); and
+        # not the nodes within a twentieth of a spacing of the contour, which that drift
+        # alone flips (a flip by round-off made resumed runs differ by 1e-6)
+        oc = open_close(phi, grid, radius)
+        flipped = ((oc > 0) != (phi > 0)) & (np.abs(phi) > 0.05 * grid.h)
+        if flipped.any():
+            phi, changed = np.where(flipped, oc, phi), True
     if min_area > 0.0:
         hs = holes(phi, grid)
         small = np.flatnonzero(hs.areas < min_area) + 1

@@ -40,15 +40,19 @@ class FeatureFilter:
         return self.radius > 0.0 or self.min_area > 0.0 or self.terminal is not None
 
     def apply(self, phi: np.ndarray, area: float, tol: float) -> np.ndarray:
-        """``phi`` cleaned, its sharp area (m^2) brought back to ``area`` within ``tol``
-        where the clean-up moved it further (a constant shift of the signed distance)."""
+        """``phi`` cleaned; where that changed it, its sharp area (m^2) brought back to
+        ``area`` within ``tol`` (a constant shift of the signed distance). A design the
+        clean-up leaves alone is returned as it is (no shift: shifting at every iteration
+        made designs zigzag, see ``TrialStep._reinitialized``)."""
         out = features.clean(phi, self.grid, self.radius, self.min_area, self.terminal)
         for _ in range(3):
-            if abs(levelset.exact_area(out, self.grid) - area) <= tol:
+            if out is phi or abs(levelset.exact_area(out, self.grid) - area) <= tol:
                 break
             # removing an island or filling a hole moves the area by more than the
             # reinitialisation's drift: the shift may have to reach several spacings
-            out = levelset.shift_to_area(out, self.grid, area, 2e-3 * tol, reach=8.0)
+            # to far below ``tol``: where the secant search stops within its tolerance
+            # must not depend on round-off (a resumed run, solved cold, reproduces it)
+            out = levelset.shift_to_area(out, self.grid, area, 1e-6 * tol, reach=8.0)
             # the shift may take a hole or an island below the minimum area again
             again = features.clean(out, self.grid, 0.0, self.min_area, self.terminal)
             if again is out:

@@ -140,7 +140,7 @@ class Optimizer:
         self.acceptance = Acceptance(self.projection)
         self.stop = StopRule(self.cfg, self.grid)
         self.phases = PhaseSchedule(
-            self.cfg, self.grid, self.projection, self.stop, problem.state.eps
+            self.cfg, self.grid, self.projection, self.stop, problem.state.eps, self.trials.features
         )
         self._writer = checkpoint.BackgroundWriter(keep=True)
         self._clock = 0.0  # start of the current iteration (wall time)

@@ -9,12 +9,18 @@ the settled design's. A flow started with the narrower Heaviside sees the sensit
 narrower band and settles in a worse optimum; an "at-most" phase at the narrower one
 wanders off its settled area without gain. The schedule is the same for one electrode and
 for several (each holds its own area).
+
+With ``design.feature_continuation`` = c > 1 a first phase holds c times the minimum
+feature (``radii``: the clean-up's radius of each phase, ``features.FeatureFilter``): the
+slits and fingers a holes start leaves narrower than that close while the design is
+still coarse, and the phases after it refine at the minimum feature itself.
 """
 
 from __future__ import annotations
 
 from dea_fenicsx import levelset
 from dea_fenicsx.config import Config
+from dea_fenicsx.optim.features import FeatureFilter
 from dea_fenicsx.optim.loopstate import LoopState
 from dea_fenicsx.optim.step import ProjectedStep
 from dea_fenicsx.optim.stopping import StopRule
@@ -25,12 +31,19 @@ class PhaseSchedule:
     step's constraint and smoothing, the stop rule's phase start, the state's Heaviside."""
 
     def __init__(
-        self, cfg: Config, grid: levelset.Grid, projection: ProjectedStep, stop: StopRule, eps
+        self,
+        cfg: Config,
+        grid: levelset.Grid,
+        projection: ProjectedStep,
+        stop: StopRule,
+        eps,
+        features: FeatureFilter | None = None,
     ) -> None:
         self.cfg = cfg
         self.projection = projection
         self.stop = stop
         self.eps = eps  # the state's Heaviside half width (a UFL constant)
+        self.features = features
         smoothing = cfg.smoothing
         final = max(
             cfg.optimization["smoothing_continuation"] * smoothing, 0.5 * min(grid.dx, grid.dy)
@@ -39,10 +52,16 @@ class PhaseSchedule:
         self.phases = [(False, smoothing)] + [(True, smoothing)] * inequality
         if final < smoothing * (1 - 1e-9):
             self.phases.append((False, final))
+        self.radii = [cfg.feature_radius] * len(self.phases)
+        if cfg.feature_continuation > 1.0:
+            self.phases.insert(0, (False, smoothing))
+            self.radii.insert(0, cfg.feature_continuation * cfg.feature_radius)
 
     def apply(self, phase: int, start: int) -> None:
         """Set the parts to ``phases[phase]``, begun at iteration ``start``."""
         self.projection.at_most, eps = self.phases[phase]
+        if self.features is not None:
+            self.features.radius = self.radii[phase]
         self.stop.enter(start, refinement=eps != self.cfg.smoothing)
         if eps != self.projection.smoothing:
             self.smooth(eps)
