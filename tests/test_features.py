@@ -136,6 +136,15 @@ def test_the_minimum_feature_and_area_are_mapped_to_the_reference_configuration(
         ({"design.min_feature_mm": -1.0}, "design.min_feature_mm"),
         ({"design.min_area_mm2": -1.0}, "design.min_area_mm2"),
         ({"design.min_feature_mm": 120.0}, "design.min_feature_mm"),  # 40 mm x 3
+        ({"design.feature_continuation": 200.0}, "design.feature_continuation"),
+        (  # 130 mm across on a membrane 120 mm wide (prestretched)
+            {"design.feature_continuation": 13.0, "design.min_feature_mm": 10.0},
+            "design.feature_continuation",
+        ),
+        (
+            {"design.feature_continuation": 2.0, "design.min_feature_mm": 0.0},
+            "design.feature_continuation",
+        ),
         ({"design.terminals": [{"box_mm": [-5, -5, 5, 5]}]}, "design.terminals"),
         ({"design.terminals": [{"side": "middle"}]}, "design.terminals"),
         ({"design.terminals": [{"corner": 1}]}, "design.terminals"),
@@ -199,3 +208,20 @@ def test_every_accepted_design_is_clean_and_two_ranks_agree():
     assert histories[0][-1] > histories[0][0]
     # the initial design moves nothing (J ~ 1e-8 mm): an absolute tolerance there
     np.testing.assert_allclose(histories[0], histories[1], rtol=1e-8, atol=1e-10)
+
+
+def test_the_length_scale_continuation_runs_a_coarse_phase_first():
+    from dea_fenicsx.optim import Optimizer
+    from dea_fenicsx.optim.analysis import Problem
+
+    cfg = _small(**{"design.feature_continuation": 4.0, "optimization.min_iter": 3})
+    cfg = config.replace(cfg, optimization={**cfg.optimization, "stop_window": 3, "rel_tol": 0.05})
+    opt = Optimizer(Problem.build(cfg))
+    r = cfg.feature_radius
+    assert opt.phases.radii == pytest.approx([4 * r, r])
+    assert opt.phases.phases == [(False, cfg.smoothing)] * 2
+    radii = []
+    opt.run(max_iter=40, callback=lambda row, phi: radii.append(opt.trials.features.radius))
+    # the coarse phase first, then the minimum feature itself to the end
+    assert radii[0] == pytest.approx(4 * r) and radii[-1] == pytest.approx(r)
+    assert radii == sorted(radii, reverse=True)

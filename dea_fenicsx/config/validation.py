@@ -221,6 +221,13 @@ def _check_features(cfg: Config, fail) -> None:
             _r(cfg.min_feature * 1e3),
             f"must be smaller than the membrane ({size:g} mm across, {cfg.feature_configuration})",
         )
+    if 2.0 * cfg.feature_continuation * cfg.feature_radius >= min(x1 - x0, y1 - y0):
+        fail(
+            "design.feature_continuation",
+            cfg.feature_continuation,
+            f"times design.min_feature_mm = {_r(cfg.min_feature * 1e3)} must be smaller than "
+            "the membrane (its first phase would open the electrode away)",
+        )
     if cfg.feature_continuation > 1.0 and cfg.min_feature == 0.0:
         fail(
             "design.feature_continuation",
