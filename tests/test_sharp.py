@@ -139,12 +139,13 @@ def test_start_designs_pass_the_checks():
     assert labels == [
         "holes 8 x 8",
         "intuitive (same area)",
+        "holes 8 x 8, coarse first (x 8)",
         "holes 4 x 4",
         "holes 6 x 6",
         "holes 10 x 10",
-        "holes 12 x 12",
     ]
-    for _, phi in designs[1:]:
+    assert [d[2] for d in designs] == [1.0, 1.0, 8.0, 1.0, 1.0, 1.0]
+    for _, phi, _ in designs[1:2] + designs[3:]:
         frac = levelset.exact_area(phi, problem.grid) / cfg.side**2
         assert frac == pytest.approx(0.45, abs=0.05)  # holes of ~1 grid spacing: coarse
 

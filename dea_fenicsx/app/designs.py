@@ -9,6 +9,7 @@ pattern and mask files).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from dea_fenicsx import levelset
 from dea_fenicsx.app import electrodes, sharpcheck
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.cases import intuitive_same_area
-from dea_fenicsx.config import Config
+from dea_fenicsx.config import Config, replace
 from dea_fenicsx.optim import OptimizationResult, Optimizer, history_csv
 from dea_fenicsx.optim.analysis import Problem, design_grid
 from dea_fenicsx.optim.verify import conforming_solve, conforming_solve_electrodes
@@ -53,9 +54,13 @@ class OneElectrode:
         self.grid = problem.grid
         self.comm: MPI.Comm = problem.state.comm
 
-    def optimizer(self) -> Optimizer:
-        """A fresh optimiser (one per start)."""
-        return Optimizer(self.problem)
+    def optimizer(self, continuation: float | None = None) -> Optimizer:
+        """A fresh optimiser (one per start); ``continuation``: its own
+        ``design.feature_continuation`` (a loop setting: the compiled problem is shared)."""
+        if continuation is None or continuation == self.cfg.feature_continuation:
+            return Optimizer(self.problem)
+        cfg = replace(self.cfg, feature_continuation=continuation)
+        return Optimizer(dataclasses.replace(self.problem, cfg=cfg))
 
     def start(self, out: Path) -> None:
         """What the run folder holds before the optimisation: nothing more."""
@@ -157,8 +162,10 @@ class SeveralElectrodes:
         self.comm: MPI.Comm = problem.state.comm
         self._optimizer = Optimizer(problem)
 
-    def optimizer(self) -> Optimizer:
-        """The optimiser (its load cases' records serve the final records too)."""
+    def optimizer(self, continuation: float | None = None) -> Optimizer:
+        """The optimiser (its load cases' records serve the final records too); several
+        electrodes have one start (``continuation`` is the config's)."""
+        assert continuation in (None, self.cfg.feature_continuation)
         return self._optimizer
 
     def start(self, out: Path) -> None:

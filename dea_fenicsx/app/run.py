@@ -98,27 +98,44 @@ def save_failure(problem: Problem, out: Path, err: SolverDivergedError, stage: s
 #: Hole lattices (holes per row = per column) of the further starts, in the order tried.
 START_DENSITIES = (4, 6, 10, 12, 5, 7, 9, 11, 3, 13, 14, 15, 16, 2, *range(17, 65))
 
+#: ``design.feature_continuation`` of the coarse-first start (Case III: the slits of the
+#: holes start close, 14.357 against 14.319 mm sharp; Case I loses its corner strips)
+COARSE_START = 8.0
 
-def start_designs(cfg: Config, problem: Problem, count: int) -> list[tuple[str, np.ndarray | None]]:
-    """The initial designs of a multi-start run: (label, phi0), phi0 None = the default.
+#: A start: its label, its initial design (None: the configured one) and its
+#: ``design.feature_continuation``.
+Start = tuple[str, np.ndarray | None, float]
+
+
+def start_designs(cfg: Config, problem: Problem, count: int) -> list[Start]:
+    """The initial designs of a multi-start run: (label, phi0, continuation), phi0 None =
+    the default.
 
     Start 0 is the configured holes lattice, start 1 the intuitive design moved to the area
     fraction f (``cases.intuitive_same_area``; the intuitive design itself for a ``full``
-    one), then hole lattices of other densities (``START_DENSITIES``) whose configuration
+    one), start 2 (with a minimum feature and no continuation of its own) the holes
+    lattice again with a coarse first phase (``COARSE_START`` times the minimum feature),
+    then hole lattices of other densities (``START_DENSITIES``) whose configuration
     passes the checks (the holes at least one grid spacing wide, not merging).
     """
     from dea_fenicsx.config import ConfigError, replace
     from dea_fenicsx.optim import initial_design
 
-    opt = cfg.optimization
-    designs: list[tuple[str, np.ndarray | None]] = [
-        (f"holes {opt['holes_x']} x {opt['holes_y']}", None)
-    ]
+    opt, own = cfg.optimization, cfg.feature_continuation
+    lattice = f"holes {opt['holes_x']} x {opt['holes_y']}"
+    designs: list[Start] = [(lattice, None, own)]
     if count > 1:
         try:
-            designs.append(("intuitive (same area)", intuitive_same_area(cfg, problem.grid)))
+            same = intuitive_same_area(cfg, problem.grid)
+            designs.append(("intuitive (same area)", same, own))
         except ValueError:
-            designs.append(("intuitive", problem.intuitive()))
+            designs.append(("intuitive", problem.intuitive(), own))
+    if count > 2 and cfg.min_feature > 0.0 and own == 1.0:
+        try:
+            replace(cfg, feature_continuation=COARSE_START)
+            designs.append((f"{lattice}, coarse first (x {COARSE_START:g})", None, COARSE_START))
+        except ConfigError:
+            pass  # the coarse feature would not fit the membrane
     for n in START_DENSITIES:
         if len(designs) >= count:
             break
@@ -128,7 +145,7 @@ def start_designs(cfg: Config, problem: Problem, count: int) -> list[tuple[str, 
             c = replace(cfg, optimization={**opt, "holes_x": n, "holes_y": n})
         except ConfigError:
             continue
-        designs.append((f"holes {n} x {n}", initial_design(c, problem.grid)))
+        designs.append((f"holes {n} x {n}", initial_design(c, problem.grid), own))
     return designs[:count]
 
 
@@ -141,10 +158,12 @@ def _optimise(
     phi0: np.ndarray | None = None,
     desc: str = "optimize",
     callback: Callable[[dict, MembraneState, np.ndarray], None] | None = None,
+    continuation: float | None = None,
 ) -> OptimizationResult:
     """One optimisation from ``phi0`` with its checkpoint in ``out``; its design files.
 
-    ``callback`` gets every accepted iteration's history row, solved state and design.
+    ``callback`` gets every accepted iteration's history row, solved state and design;
+    ``continuation``: the start's ``design.feature_continuation`` (None: the config's).
     """
     problem, comm = kind.problem, kind.comm
     total = problem.cfg.optimization["max_iter"] if max_iter is None else max_iter
@@ -164,7 +183,7 @@ def _optimise(
             )
 
     try:
-        result: OptimizationResult = kind.optimizer().run(
+        result: OptimizationResult = kind.optimizer(continuation).run(
             phi0=phi0,
             out=out,
             resume=resume,
@@ -218,10 +237,11 @@ def _interrupted(
 
 
 def _run_start(
-    kind: RunKind, out: Path, i: int, label: str, phi0, args: tuple, verify: bool
+    kind: RunKind, out: Path, i: int, start: Start, args: tuple, verify: bool
 ) -> tuple[OptimizationResult | None, dict | None, dict]:
     """Start ``i`` of a multi-start run in ``out/starts/<i>``: its result (None if it
     cannot run), its conforming solve (None without ``verify``) and its summary."""
+    label, phi0, continuation = start
     comm = kind.comm
     sub = out / "starts" / f"{i}"
     if comm.rank == 0:
@@ -231,7 +251,9 @@ def _run_start(
     summary: dict = {"start": i, "initial": label}
     resume, max_iter, quiet, callback = args
     try:
-        res = _optimise(kind, sub, resume, max_iter, quiet, phi0, f"start {i}", callback)
+        res = _optimise(
+            kind, sub, resume, max_iter, quiet, phi0, f"start {i}", callback, continuation
+        )
         if res.reason == "interrupted":
             kind.write_design(out, res)
             raise _interrupted(kind, out, res, start=i)
@@ -284,10 +306,7 @@ def _multi_start(
             len(designs),
             count,
         )
-    runs = [
-        _run_start(kind, out, i, label, phi0, args, verify)
-        for i, (label, phi0) in enumerate(designs)
-    ]
+    runs = [_run_start(kind, out, i, start, args, verify) for i, start in enumerate(designs)]
     results, sharps, summaries = (list(column) for column in zip(*runs, strict=True))
     ok = [i for i, r in enumerate(results) if r is not None]
     if not ok:
