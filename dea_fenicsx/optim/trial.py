@@ -177,7 +177,9 @@ class TrialStep:
         out = []
         for phi, f in zip(phis, self.designs.fractions, strict=True):
             held = p.area_fraction(phi) * p.domain_area
-            # as close as the reinitialisation's area restoration: a design that settles
-            # while the clean-up still removes a sliver holds its area (the last phase)
-            out.append(self.features.apply(phi, held, 1e-3 * tol * f * p.domain_area))
+            # restored beyond half the area tolerance only, as the reinitialisation's: the
+            # next step's projection restores the area anyway (measured, Case I "at-most":
+            # 312 iterations to converge, 426 with the area restored to 1e-3 of the
+            # tolerance whenever the clean-up changed the design)
+            out.append(self.features.apply(phi, held, 0.5 * tol * f * p.domain_area))
         return self._separated(out, order)
