@@ -116,8 +116,9 @@ def _optimize_parser(sub) -> None:
         type=int,
         metavar="K",
         help="initial designs tried (default optimization.starts): the holes lattice, the "
-        "same-area intuitive design, other hole lattices; the best sharp design is kept "
-        "(checkpoints in DIR/starts/<i>)",
+        "same-area intuitive design, the holes lattice with a coarse first phase "
+        "(design.feature_continuation = 8), other hole lattices; the best sharp design is "
+        "kept (checkpoints in DIR/starts/<i>)",
     )
     o.add_argument(
         "--area-constraint",

@@ -31,7 +31,14 @@ from dea_fenicsx.levelset.grid import Grid
 from dea_fenicsx.levelset.reinit import reinitialize
 
 
-def opening(phi: np.ndarray, grid: Grid, radius: float) -> np.ndarray:
+def _band(grid: Grid, radius: float) -> float:
+    """The narrow band of the reinitialisations of an opening (m): the dilation needs the
+    eroded set's distance out to ``radius``, the closing after it the opened set's out to
+    ``2 radius`` (three times faster than marching the whole 81 x 81 grid)."""
+    return 2.0 * radius + 3.0 * grid.h
+
+
+def opening(phi: np.ndarray, grid: Grid, radius: float, signed: bool = False) -> np.ndarray:
     """The morphological opening of ``{phi > 0}`` by a disk of ``radius`` (m): the union of
     the disks of that radius inside the electrode. Removes islands and slivers narrower
     than ``2 radius`` and rounds convex corners to ``radius``.
@@ -42,27 +49,37 @@ def opening(phi: np.ndarray, grid: Grid, radius: float) -> np.ndarray:
     boundary of a feature (the electrode runs on under the frame to its contact): only
     the zero contour inside the grid counts.
 
+    ``signed``: ``phi`` is a signed distance already (its first reinitialisation is
+    skipped). Both reinitialisations march a narrow band (``_band``): beyond it the
+    values are the band's, with the right sign.
+
     Returns:
-        A signed distance (m), positive inside the opened set; ``phi`` reinitialised for
-        ``radius = 0``; the constant ``-L`` (no electrode) if nothing survives.
+        A signed distance (m) within the band, positive inside the opened set; ``phi``
+        (reinitialised unless ``signed``) for ``radius = 0``; a design without electrode
+        (at most ``-h``) if nothing survives.
     """
-    d = reinitialize(phi, grid)
+    band = _band(grid, radius)
+    d = phi if signed else reinitialize(phi, grid, band=band)
     if radius <= 0.0 or not np.any(d > radius):
         return d if radius <= 0.0 else np.minimum(d, -grid.h)
-    return reinitialize(d - radius, grid) + radius
+    return reinitialize(d - radius, grid, band=band) + radius
 
 
-def closing(phi: np.ndarray, grid: Grid, radius: float) -> np.ndarray:
+def closing(phi: np.ndarray, grid: Grid, radius: float, signed: bool = False) -> np.ndarray:
     """The closing of ``{phi > 0}``: the opening of its complement. Fills holes and gaps
     narrower than ``2 radius`` (m)."""
-    return -opening(-phi, grid, radius)
+    return -opening(-phi, grid, radius, signed)
 
 
-def open_close(phi: np.ndarray, grid: Grid, radius: float) -> np.ndarray:
+def open_close(phi: np.ndarray, grid: Grid, radius: float, signed: bool = False) -> np.ndarray:
     """Opening, then closing, by ``radius`` (m): no electrode part and no gap or hole
     narrower than ``2 radius``, up to features the closing creates where two parts come
-    within ``2 radius`` (the closing joins them, as a stencil's bridge would)."""
-    return closing(opening(phi, grid, radius), grid, radius)
+    within ``2 radius`` (the closing joins them, as a stencil's bridge would).
+
+    The opening's result is the exact signed distance of the opened set outside it (the
+    dilation's), which is all the closing's erosion of the complement reads: two
+    reinitialisations in all for a ``signed`` input."""
+    return closing(opening(phi, grid, radius, signed), grid, radius, signed=True)
 
 
 def narrow_area(phi: np.ndarray, grid: Grid, radius: float) -> float:
@@ -189,10 +206,13 @@ def clean(
     radius: float = 0.0,
     min_area: float = 0.0,
     terminal: np.ndarray | None = None,
+    signed: bool = False,
 ) -> np.ndarray:
     """A design that can be fabricated: opened and closed by ``radius`` (m), islands and
     holes smaller than ``min_area`` (m^2) removed and filled, and with ``terminal`` (the
-    nodes' distance to the terminals, m) every island that reaches none dropped.
+    nodes' distance to the terminals, m) every island that reaches none dropped;
+    ``signed``: ``phi`` is a signed distance already. An opening that would leave no
+    electrode at all is not applied (the design is reported, not erased).
 
     Returns:
         A signed distance (m) where anything changed, else ``phi`` itself; the area is
@@ -205,9 +225,9 @@ def clean(
         # (~0.01 spacings each, which a settled design would see as a moving area); and
         # not the nodes within a twentieth of a spacing of the contour, which that drift
         # alone flips (a flip by round-off made resumed runs differ by 1e-6)
-        oc = open_close(phi, grid, radius)
+        oc = open_close(phi, grid, radius, signed)
         flipped = ((oc > 0) != (phi > 0)) & (np.abs(phi) > 0.05 * grid.h)
-        if flipped.any():
+        if flipped.any() and np.any(oc > 0):
             phi, changed = np.where(flipped, oc, phi), True
     if min_area > 0.0:
         hs = holes(phi, grid)

@@ -39,12 +39,15 @@ class FeatureFilter:
         """Whether anything is held (all of it off: the designs are left alone)."""
         return self.radius > 0.0 or self.min_area > 0.0 or self.terminal is not None
 
-    def apply(self, phi: np.ndarray, area: float, tol: float) -> np.ndarray:
+    def apply(self, phi: np.ndarray, area: float, tol: float, signed: bool = False) -> np.ndarray:
         """``phi`` cleaned; where that changed it, its sharp area (m^2) brought back to
         ``area`` within ``tol`` (a constant shift of the signed distance). A design the
         clean-up leaves alone is returned as it is (no shift: shifting at every iteration
-        made designs zigzag, see ``TrialStep._reinitialized``)."""
-        out = features.clean(phi, self.grid, self.radius, self.min_area, self.terminal)
+        made designs zigzag, see ``TrialStep._reinitialized``). ``signed``: ``phi`` has
+        just been reinitialised (the opening skips its own first reinitialisation)."""
+        out = features.clean(
+            phi, self.grid, self.radius, self.min_area, self.terminal, signed=signed
+        )
         for _ in range(3):
             if out is phi or abs(levelset.exact_area(out, self.grid) - area) <= tol:
                 break

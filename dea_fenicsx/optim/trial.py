@@ -95,10 +95,11 @@ class TrialStep:
         for e in order if self.projection.projected else []:
             phis[e], lams[e], m = self._project(it, phis, e, step, targets[e], constraint)
             motion = max(motion, m)
-        if k % self.cfg.optimization["reinit_every"] == 0 and reinit:
+        signed = k % self.cfg.optimization["reinit_every"] == 0 and reinit
+        if signed:
             phis = self._reinitialized(phis, order)
         if self.features.active:
-            phis = self._cleaned(phis, order)
+            phis = self._cleaned(phis, order, signed)
         return phis, lams, motion
 
     def _project(
@@ -170,16 +171,17 @@ class TrialStep:
             out[e] = levelset.exclude(out[e], others, self.designs.gap)
         return out
 
-    def _cleaned(self, phis: list[np.ndarray], order: list[int]) -> list[np.ndarray]:
+    def _cleaned(self, phis: list[np.ndarray], order: list[int], signed: bool) -> list[np.ndarray]:
         """Every electrode cleaned (``features.FeatureFilter``: the minimum feature and
-        area, the wiring), holding the area its step held, then kept apart again."""
+        area, the wiring), holding the area its step held, then kept apart again;
+        ``signed``: the level sets have just been reinitialised."""
         p, tol = self.projection, self.cfg.optimization["area_tol"]
         out = []
         for phi, f in zip(phis, self.designs.fractions, strict=True):
             held = p.area_fraction(phi) * p.domain_area
-            # restored beyond half the area tolerance only, as the reinitialisation's: the
-            # next step's projection restores the area anyway (measured, Case I "at-most":
-            # 312 iterations to converge, 426 with the area restored to 1e-3 of the
-            # tolerance whenever the clean-up changed the design)
-            out.append(self.features.apply(phi, held, 0.5 * tol * f * p.domain_area))
+            # restored beyond a tenth of the area tolerance only: the next step's
+            # projection restores the area anyway (Case I "at-most" took 426 iterations
+            # to converge with the area restored to 1e-3 of the tolerance at every
+            # change), and a settled design's last phase holds its area to 1e-3
+            out.append(self.features.apply(phi, held, 0.1 * tol * f * p.domain_area, signed))
         return self._separated(out, order)
