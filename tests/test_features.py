@@ -225,3 +225,23 @@ def test_the_length_scale_continuation_runs_a_coarse_phase_first():
     # the coarse phase first, then the minimum feature itself to the end
     assert radii[0] == pytest.approx(4 * r) and radii[-1] == pytest.approx(r)
     assert radii == sorted(radii, reverse=True)
+
+
+def test_the_circles_edge_wires_and_the_record_counts_unwired_islands_with_the_wiring_off():
+    from dea_fenicsx.optim.features import FeatureFilter
+
+    cfg = config.load("circle", overrides={"design.wiring": False})
+    grid = cases.membrane_grid(cfg)
+    X, Y = grid.X, grid.Y
+    edge = 3 * MM - np.hypot(X + 20 * MM, Y)  # a disk over the circle's left edge
+    inner = 3 * MM - np.hypot(X - 5 * MM, Y)  # inside: touches nothing
+    phi = np.maximum(edge, inner)
+    isl = features.islands(phi, grid)
+    assert isl.count == 2
+    d = cases.terminal_distance(cfg, grid)
+    wired = features.wired(phi, isl, d)
+    assert sorted(wired) == [False, True]
+    rec = FeatureFilter(cfg, grid).record(phi)
+    assert not rec["wiring_enforced"] and rec["unwired_islands"] == 1
+    # the inner disk, in the prestretched configuration (x 9)
+    assert rec["unwired_area_mm2"] == pytest.approx(9 * np.pi * 9, rel=2e-2)
