@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dea_fenicsx.levelset.geometry import exact_area
+from dea_fenicsx.levelset.geometry import cut_cell_areas, exact_area
 from dea_fenicsx.levelset.grid import Grid
 from dea_fenicsx.levelset.reinit import reinitialize
 
@@ -144,13 +144,24 @@ def _centre_positive(phi: np.ndarray) -> np.ndarray:
 
 
 def _areas(phi: np.ndarray, grid: Grid, labels: np.ndarray, count: int) -> np.ndarray:
-    """The marching-squares area (m^2) of each labelled part of ``{phi > 0}``: the level set
-    with every other node pushed out of the electrode."""
-    out = np.empty(count)
-    off = -np.maximum(np.abs(phi), 1e-9 * grid.h)
-    for k in range(count):
-        out[k] = exact_area(np.where(labels == k + 1, phi, off), grid)
-    return out
+    """The marching-squares area (m^2) of each labelled part of ``{phi > 0}`` (confined
+    already), in one pass: a full cell counts for the label of its corners, a cut cell's
+    part (``cut_cell_areas``) for the label of its first positive corner, a saddle read as
+    two corners a triangle for each (the 64 holes of the holes start cost one marching
+    squares, not 64)."""
+    pos = phi > 0
+    full = pos[:-1, :-1] & pos[:-1, 1:] & pos[1:, 1:] & pos[1:, :-1]
+    out = np.bincount(labels[:-1, :-1][full], minlength=count + 1).astype(float)
+    jy, jx, a, P, separate, corner = cut_cell_areas(phi)
+    if a.size:
+        L = np.stack(
+            [labels[jy, jx], labels[jy, jx + 1], labels[jy + 1, jx + 1], labels[jy + 1, jx]],
+            axis=1,
+        )
+        first = L[np.arange(a.size), np.argmax(P, axis=1)]
+        np.add.at(out, first[~separate], a[~separate])
+        np.add.at(out, L[separate][P[separate]], corner[separate][P[separate]])
+    return out[1 : count + 1] * grid.cell_area
 
 
 def islands(phi: np.ndarray, grid: Grid) -> Components:

@@ -87,9 +87,25 @@ def exact_area(phi: np.ndarray, grid: Grid) -> float:
     phi = grid.confine(grid.check(phi))
     pos = phi > 0
     full = int(np.count_nonzero(pos[:-1, :-1] & pos[:-1, 1:] & pos[1:, 1:] & pos[1:, :-1]))
-    _, _, F, P = _cut_cells(phi)  # corners counter-clockwise from (x_i, y_j)
+    cut = cut_cell_areas(phi)
+    return (full + float(np.sum(cut[2]))) * grid.cell_area
+
+
+def cut_cell_areas(
+    phi: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The part of each cut cell inside ``{phi > 0}`` (in cells), as :func:`exact_area`
+    sums it; the islands' areas (``features``) share it out by the corners.
+
+    Returns:
+        ``(jy, jx, a, P, separate, corner)``: the cut cells' lower-left nodes, their areas,
+        the corners' signs ``P`` (m, 4), whether the cell is a saddle read as two corners,
+        and for those the triangle at each positive corner (m, 4; they sum to ``a``).
+    """
+    jy, jx, F, P = _cut_cells(phi)  # corners counter-clockwise from (x_i, y_j)
     if F.shape[0] == 0:
-        return full * grid.cell_area
+        empty = np.zeros((0, 4))
+        return jy, jx, np.zeros(0), P, np.zeros(0, dtype=bool), empty
     cross, t = _edge_fractions(F, P)  # crossing fraction along edge k -> k + 1
     edge_pts = _CORNERS[None] + t[..., None] * (np.roll(_CORNERS, -1, axis=0) - _CORNERS)[None]
     cand = np.empty((F.shape[0], 8, 2))
@@ -106,11 +122,10 @@ def exact_area(phi: np.ndarray, grid: Grid) -> float:
     nxt = np.roll(pts, -1, axis=1)
     a = 0.5 * np.sum(pts[..., 0] * nxt[..., 1] - nxt[..., 0] * pts[..., 1], axis=1)
     separate = cross.all(axis=1) & (F.mean(axis=1) <= 0)  # saddles read as two corners
-    if np.any(separate):
-        # two corner triangles: legs t_k and 1 - t_{k-1} at each positive corner k
-        tri = 0.5 * t * (1.0 - np.roll(t, 1, axis=1))
-        a = np.where(separate, np.sum(np.where(P, tri, 0.0), axis=1), a)
-    return (full + float(np.sum(a))) * grid.cell_area
+    # two corner triangles: legs t_k and 1 - t_{k-1} at each positive corner k
+    corner = np.where(P & separate[:, None], 0.5 * t * (1.0 - np.roll(t, 1, axis=1)), 0.0)
+    a = np.where(separate, np.sum(corner, axis=1), a)
+    return jy, jx, a, P, separate, corner
 
 
 def _ring_area(r: np.ndarray) -> float:
