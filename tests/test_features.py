@@ -245,3 +245,17 @@ def test_the_circles_edge_wires_and_the_record_counts_unwired_islands_with_the_w
     assert not rec["wiring_enforced"] and rec["unwired_islands"] == 1
     # the inner disk, in the prestretched configuration (x 9)
     assert rec["unwired_area_mm2"] == pytest.approx(9 * np.pi * 9, rel=2e-2)
+
+
+def test_clean_removes_a_sliver_and_keeps_the_rest():
+    disk = 6 * MM - np.hypot(GRID.X, GRID.Y)
+    # a sliver 0.15 mm wide (0.6 spacings: its nodes 0.3 spacings inside) out to 14 mm
+    sliver = np.minimum(0.075 * MM - np.abs(GRID.Y), 14 * MM - np.abs(GRID.X))
+    phi = levelset.reinitialize(np.maximum(disk, sliver), GRID)
+    before = levelset.exact_area(phi, GRID)
+    cleaned = features.clean(phi, GRID, radius=0.25 * MM, signed=True)
+    after = levelset.exact_area(cleaned, GRID)
+    assert before - after > 1.2 * MM**2  # nearly all of the sliver's 1.3 mm^2 (on the grid)
+    assert not np.any((cleaned > 0) & (np.abs(GRID.X) > 6.5 * MM))
+    # a design without narrow features is left exactly as it is
+    assert features.clean(disk, GRID, radius=0.25 * MM) is disk
