@@ -99,7 +99,7 @@ def save_failure(problem: Problem, out: Path, err: SolverDivergedError, stage: s
 START_DENSITIES = (4, 6, 10, 12, 5, 7, 9, 11, 3, 13, 14, 15, 16, 2, *range(17, 65))
 
 #: ``design.feature_continuation`` of the coarse-first start (Case III: the slits of the
-#: holes start close, 14.357 against 14.319 mm sharp; Case I loses its corner strips)
+#: holes start close, four clean trapezoids; Case I loses its corner strips with it)
 COARSE_START = 8.0
 
 #: A start: its label, its initial design (None: the configured one) and its
