@@ -1,6 +1,8 @@
 """Mesh builders of the membrane (gmsh on rank 0, distributed by DOLFINx): the framed square
-(``membrane``) and any membrane description with its named boundary parts (``outline``)."""
+(``membrane``), any membrane description with its named boundary parts (``outline``), and
+meshes conforming to electrode boundaries on either (``conforming``)."""
 
+from .conforming import ConformingMeshParams, conforming_membrane, conforming_mesh
 from .io import read_mesh, write_mesh
 from .membrane import (
     ELECTRODE,
@@ -10,7 +12,6 @@ from .membrane import (
     PASSIVE,
     MembraneMeshParams,
     MeshData,
-    conforming_membrane,
     square_membrane,
 )
 from .outline import OutlineMeshParams, clamped_facets, outline_membrane
@@ -21,11 +22,13 @@ __all__ = [
     "INTERFACE",
     "MEMBRANE",
     "PASSIVE",
+    "ConformingMeshParams",
     "MembraneMeshParams",
     "MeshData",
     "OutlineMeshParams",
     "clamped_facets",
     "conforming_membrane",
+    "conforming_mesh",
     "outline_membrane",
     "read_mesh",
     "square_membrane",

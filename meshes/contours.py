@@ -19,17 +19,25 @@ def as_points(points, what: str) -> np.ndarray:
     return arr
 
 
-def prepare_contour(points, half: float, min_spacing: float) -> np.ndarray | None:
-    """Open polygon (k, 2) from a closed polyline: snapped to the frame, thinned."""
+def prepare_contour(
+    points, half: float, min_spacing: float, bounds: tuple[float, ...] | None = None
+) -> np.ndarray | None:
+    """Open polygon (k, 2) from a closed polyline: snapped to the frame, thinned.
+
+    ``half`` sets the length scale of the closing and snapping tolerances; the frame is
+    the square ``[-half, half]^2``, or the axis-parallel box ``bounds`` ``(xmin, ymin,
+    xmax, ymax)`` when given (``()``: no frame to snap to, e.g. a circle).
+    """
     p = as_points(points, "contour").copy()
     if len(p) > 1 and np.linalg.norm(p[0] - p[-1]) < 1e-12 * half:
         p = p[:-1]
     # only round-off: level-set contours already end exactly on the frame, and snapping a
     # nearby interior point onto it would make the polygon touch itself
     snap = 1e-9 * half
-    for d in range(2):
-        near = np.abs(np.abs(p[:, d]) - half) < snap
-        p[near, d] = np.sign(p[near, d]) * half
+    box = (-half, -half, half, half) if bounds is None else tuple(bounds)
+    for d in range(2) if box else ():
+        for edge in (box[d], box[d + 2]):
+            p[np.abs(p[:, d] - edge) < snap, d] = edge
     kept = [p[0]] if len(p) else []
     for q in p[1:]:
         if np.linalg.norm(q - kept[-1]) >= min_spacing:

@@ -9,7 +9,7 @@ Physical groups:
 
 * :func:`square_membrane`: ``"membrane"`` (2, 1) and ``"frame"`` (1, 2), the whole outer
   boundary (the rigid frame, Dirichlet).
-* :func:`conforming_membrane`: ``"electrode"`` (2, 1), ``"passive"`` (2, 2), ``"frame"``
+* ``conforming.conforming_membrane``: ``"electrode"`` (2, 1), ``"passive"`` (2, 2), ``"frame"``
   (1, 3) and ``"interface"`` (1, 4), the interior facets between electrode and passive
   material. A group whose set is empty (e.g. no passive region) is left out of ``names``.
 """
@@ -27,8 +27,7 @@ import numpy as np
 import ufl
 from mpi4py import MPI
 
-from .contours import as_points, has_area, prepare_contour
-from .pinning import pin_targets, pin_tolerance
+from .contours import as_points
 
 __all__ = [
     "ELECTRODE",
@@ -38,7 +37,6 @@ __all__ = [
     "PASSIVE",
     "MembraneMeshParams",
     "MeshData",
-    "conforming_membrane",
     "square_membrane",
 ]
 
@@ -464,105 +462,3 @@ def square_membrane(comm: MPI.Comm, params: MembraneMeshParams | None = None) ->
         return names
 
     return _run_gmsh(comm, build, params)
-
-
-def _polygons(contours, params: MembraneMeshParams, hb: float) -> list[np.ndarray]:
-    """The polygons of the contours: thinned, on the targets they pass near (pinning)."""
-    half = 0.5 * params.length
-    thinned = [q for q in (prepare_contour(c, half, 0.25 * hb) for c in contours) if q is not None]
-    # 1 % of the finest mesh size near a target
-    size = min(hb, params.size * params.target_refinement)
-    pinned = pin_targets(thinned, params.targets, pin_tolerance(size))
-    return [q for q in pinned if has_area(q, 0.25 * hb)]
-
-
-def _label_surfaces(gmsh, surfaces: list, curves: list, inside: Callable) -> tuple[dict, list]:
-    """Each surface's label (``inside`` at the majority of its cell midpoints) and the
-    ``curves`` between surfaces of different labels."""
-    label = {}
-    for s in surfaces:
-        votes = []
-        for etype in gmsh.model.mesh.getElementTypes(2, s):
-            mid = gmsh.model.mesh.getBarycenters(etype, s, False, True).reshape(-1, 3)
-            votes.append(np.asarray(inside(mid[:, :2]), dtype=int).reshape(-1))
-        votes = np.concatenate(votes)
-        # the majority label of the surface's cell midpoints
-        label[s] = int(np.argmax(np.bincount(votes, minlength=2)))
-    interface = []
-    for c in curves:
-        up, _ = gmsh.model.getAdjacencies(1, c)
-        if len({label[int(s)] for s in up}) == 2:
-            interface.append(c)
-    return label, interface
-
-
-def conforming_membrane(
-    comm: MPI.Comm,
-    params: MembraneMeshParams,
-    contours: Sequence[np.ndarray],
-    inside: Callable[[np.ndarray], np.ndarray],
-    electrodes: Sequence[str] = (),
-) -> MeshData:
-    """Mesh whose edges follow the closed electrode ``contours`` (polylines (k, 2), m).
-
-    With ``electrodes`` (names of several electrodes) ``inside`` returns an integer label
-    per point instead (0: passive, ``i``: electrode ``electrodes[i - 1]``) and each
-    electrode's surfaces are the group ``"electrode_<name>"`` (2, 10 + i).
-
-    The contours may touch or leave the square; they are clipped to it (OCC intersection),
-    points closer than h_b/4 (h_b = h * boundary_refinement) are dropped, a contour that
-    passes within 1 % of the mesh size of a target is moved onto it (``pinning``: every
-    target is a mesh vertex whatever the contours do near it), then the square is
-    fragmented by the polygons (and the target points). Each resulting surface is
-    ``"electrode"`` (2, 1) when ``inside(points (k, 2)) -> bool (k,)`` holds at the majority
-    of its cell midpoints, else ``"passive"`` (2, 2). Groups ``"frame"`` (1, 3) and
-    ``"interface"`` (1, 4, electrode/passive curves) tag the facets. The mesh is refined
-    to h_b within ``boundary_width`` of the contours (in addition to ``params.boundary``
-    polylines, if any, which are only used for refinement).
-    """
-    if params.structured:
-        raise ValueError("conforming meshes are made with gmsh (structured=False)")
-    half = 0.5 * params.length
-    hb = params.size * min(1.0, params.boundary_refinement)
-    polygons = _polygons(contours, params, hb)
-
-    def build(gmsh) -> dict:
-        occ = gmsh.model.occ
-        rect = occ.addRectangle(-half, -half, 0.0, params.length, params.length)
-        pieces = []
-        for poly in polygons:
-            pts = [occ.addPoint(x, y, 0.0) for x, y in poly]
-            lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
-            surf = occ.addPlaneSurface([occ.addCurveLoop(lines)])
-            clip = occ.addRectangle(-half, -half, 0.0, params.length, params.length)
-            out, _ = occ.intersect([(2, surf)], [(2, clip)])
-            pieces += [dt for dt in out if dt[0] == 2]
-        target_tags = _fragment_targets(occ, [(2, rect)], pieces, params.targets)
-        occ.synchronize()
-        surfaces = [t for _, t in gmsh.model.getEntities(2)]
-        frame = _boundary_curves(gmsh)
-        contour_curves = [c for _, c in gmsh.model.getEntities(1) if c not in set(frame)]
-        helpers = _add_polylines(occ, params.boundary, 1e-9 * params.length)
-        occ.synchronize()
-        refine = contour_curves + helpers
-        lengths = [_curve_length(gmsh, c) for c in refine]
-        scale = _mesh_options(gmsh, params, surfaces)
-        _size_fields(gmsh, params, target_tags, refine, lengths, scale)
-        _generate(gmsh, params)
-        _drop_helpers(gmsh, helpers)
-        label, interface = _label_surfaces(gmsh, surfaces, contour_curves, inside)
-        names: dict = {}
-        if electrodes:
-            for i, name in enumerate(electrodes, start=1):
-                group = [s for s in surfaces if label[s] == i]
-                _add_group(gmsh, 2, group, 10 + i, f"{ELECTRODE}_{name}", names)
-        else:
-            _add_group(gmsh, 2, [s for s in surfaces if label[s]], 1, ELECTRODE, names)
-        _add_group(gmsh, 2, [s for s in surfaces if not label[s]], 2, PASSIVE, names)
-        _add_group(gmsh, 1, frame, 3, FRAME, names)
-        _add_group(gmsh, 1, interface, 4, INTERFACE, names)
-        return names
-
-    data = _run_gmsh(comm, build, params)
-    data.info["polygons"] = [len(p) for p in polygons]
-    return data

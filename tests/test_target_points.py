@@ -126,9 +126,9 @@ def test_targets_stay_vertices_near_the_boundary(shape, where):
 def test_point_search_finds_a_vertex_moved_by_occ(monkeypatch):
     """Without the pinning, OCC moves the target's vertex (by 6.6e-10 m here) and DOLFINx's
     collision test misses the target: the point search still finds its cell."""
-    import dea_fenicsx.meshes.membrane as membrane
+    import dea_fenicsx.meshes.conforming as conforming
 
-    monkeypatch.setattr(membrane, "pin_tolerance", lambda size: 0.0)
+    monkeypatch.setattr(conforming, "pin_tolerance", lambda size: 0.0)
     t = TARGETS["node"]
     for offset in (-1e-6 * H, 1e-6 * H):
         data = _mesh(t, _shape("disk", t, offset))

@@ -8,38 +8,51 @@ sharp cell indicator of the ``electrode`` surfaces.
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 import numpy as np
 from mpi4py import MPI
 
 from dea_fenicsx import levelset
-from dea_fenicsx.config import Config, ConfigError
-from dea_fenicsx.meshes import conforming_membrane
-from dea_fenicsx.optim.analysis import mesh_params
-from dea_fenicsx.optim.transfer import bilinear_matrix
+from dea_fenicsx.config import Config
+from dea_fenicsx.meshes import ConformingMeshParams, MeshData, conforming_mesh
 from dea_fenicsx.state import MembraneState
+from dea_fenicsx.state.meshing import element_size
 
 
-def _conforming_params(cfg: Config, refinement: float):
-    """The gmsh parameters of a conforming mesh: the targets embedded (a point shared by
-    several targets once), refined to ``refinement`` h along the electrode boundaries.
-
-    Raises:
-        ConfigError: for a membrane other than today's square (not meshed conformingly yet).
-    """
-    if not cfg.is_default_membrane:
-        raise ConfigError(
-            f"the conforming-mesh check (sharp electrode) of {cfg.membrane.shape} membranes is "
-            "not supported yet (issue 30): run with --no-verify"
-        )
-    return replace(
-        mesh_params(cfg),
-        structured=False,
+def conforming_params(
+    cfg: Config, electrodes, refinement: float = 0.5, names=()
+) -> ConformingMeshParams:
+    """The gmsh parameters of a conforming mesh of ``cfg.membrane``: the electrodes' rings
+    (one list per electrode, even-odd), the targets embedded (a point shared by several
+    targets once), refined to ``refinement`` h along the electrode boundaries within 2 h.
+    The cells are curved (``mesh.degree``) only where a boundary is a circle."""
+    m = cfg.membrane
+    curved = m.outline.is_circle or any(h.is_circle for h in m.holes)
+    size = element_size(cfg)
+    return ConformingMeshParams(
+        m,
+        size,
+        electrodes=electrodes,
+        names=names,
         targets=tuple(dict.fromkeys(t.point for t in cfg.targets)),
         boundary_refinement=refinement,
-        boundary_width=2 * cfg.side / cfg.mesh_n,
+        boundary_width=2 * size,
+        cell_type=cfg.cell_type,
+        degree=cfg.degree if curved else 1,
     )
+
+
+def _sharp_state(cfg: Config, data: MeshData, names: list[str]) -> MembraneState:
+    """The state on a conforming mesh with the sharp cell indicator of each electrode's
+    group (``electrode``, or ``electrode_<name>`` with ``names``), not yet solved."""
+    state = MembraneState(cfg, data, electrode="cells")
+    cell_dofs = state.Q.dofmap.list.array.reshape(-1)
+    groups = [f"electrode_{n}" for n in names] if names else ["electrode"]
+    for group, design in zip(groups, state.designs, strict=True):
+        if group in data.names:
+            design.x.array[cell_dofs[data.cells(group)]] = 1.0
+        design.x.scatter_forward()
+    return state
 
 
 def conforming_solve(
@@ -56,23 +69,14 @@ def conforming_solve(
         ``electrode_area_fraction`` (of the mesh), ``cells``, ``dofs``, ``wall_s``.
     """
     t0 = time.perf_counter()
-    params = _conforming_params(cfg, refinement)
-
-    def inside(points: np.ndarray) -> np.ndarray:
-        return bilinear_matrix(grid.x, grid.y, np.asarray(points)[:, :2]) @ phi.ravel() > 0
-
-    data = conforming_membrane(comm, params, levelset.contours(phi, grid), inside)
-    state = MembraneState(cfg, data, electrode="cells")
-    if "electrode" in data.names:
-        dofs = state.Q.dofmap.list.array.reshape(-1)[data.cells("electrode")]
-        state.design.x.array[dofs] = 1.0
-    state.design.x.scatter_forward()
+    params = conforming_params(cfg, [levelset.contours(phi, grid)], refinement)
+    state = _sharp_state(cfg, conforming_mesh(comm, params), [])
     info = state.solve(warm=False)
     directional = state.directional_displacements() * 1e3
     return {
         "targets_mm": [float(d) for d in directional],
         "objective_mm": float(np.sum(directional)),
-        "electrode_area_fraction": state.area() / cfg.side**2,
+        "electrode_area_fraction": state.area() / cfg.membrane.area,
         "cells": state.ncells(),
         "dofs": state.ndofs(),
         "snes_iterations": info.snes_iterations,
@@ -90,24 +94,10 @@ def conforming_electrodes(
     """The state of a design of several electrodes (``cfg.electrodes``) on one gmsh mesh
     conforming to every electrode's boundary, a sharp cell indicator per electrode
     (``electrode_<name>`` groups), not yet solved."""
-    params = _conforming_params(cfg, refinement)
     names = [e.name for e in cfg.electrodes]
-
-    def label(xy: np.ndarray) -> np.ndarray:
-        B = bilinear_matrix(grid.x, grid.y, np.asarray(xy)[:, :2])
-        values = np.stack([B @ p.ravel() for p in phis])
-        # the electrode whose level set is positive (they do not overlap), else 0
-        return np.where(values.max(axis=0) > 0, values.argmax(axis=0) + 1, 0)
-
-    rings = [r for p in phis for r in levelset.contours(p, grid)]
-    data = conforming_membrane(comm, params, rings, label, electrodes=names)
-    state = MembraneState(cfg, data, electrode="cells")
-    cell_dofs = state.Q.dofmap.list.array.reshape(-1)
-    for name, design in zip(names, state.designs, strict=True):
-        if f"electrode_{name}" in data.names:
-            design.x.array[cell_dofs[data.cells(f"electrode_{name}")]] = 1.0
-        design.x.scatter_forward()
-    return state
+    rings = [levelset.contours(p, grid) for p in phis]
+    params = conforming_params(cfg, rings, refinement, names)
+    return _sharp_state(cfg, conforming_mesh(comm, params), names)
 
 
 def conforming_solve_electrodes(cfg: Config, grid: levelset.Grid, phis, **options) -> dict:
@@ -136,7 +126,9 @@ def conforming_solve_electrodes(cfg: Config, grid: levelset.Grid, phis, **option
     return {
         "load_cases": cases,
         "objective_mm": total,
-        "electrode_area_fractions": {n: state.area(i) / cfg.side**2 for i, n in enumerate(names)},
+        "electrode_area_fractions": {
+            n: state.area(i) / cfg.membrane.area for i, n in enumerate(names)
+        },
         "cells": state.ncells(),
         "dofs": state.ndofs(),
         "snes_iterations": its,
