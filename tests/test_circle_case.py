@@ -57,3 +57,36 @@ def test_optimize_runs_on_the_circle_case(tmp_path):
     assert result["objective_mm"] > result["intuitive"]["objective_mm"] > 0
     assert result["area_fraction"] == pytest.approx(0.45, abs=0.45 * 0.005)
     assert report.read_config(out).membrane == config.load("circle").membrane
+
+
+@pytest.mark.mpi
+def test_optimize_on_the_circle_writes_sharp_values_and_masks(tmp_path):
+    """With the sharp check and the report: the headline improvement is the conforming
+    mesh's sharp one (the smoothed beside it), for the optimised and both intuitive designs,
+    and mask.dxf holds the disk's outline (3 x 3 prestretched) and the clipped electrode."""
+    import json
+
+    from dea_fenicsx.app.cli import main
+    from dea_fenicsx.app.mask import read_dxf_area
+
+    out = MPI.COMM_WORLD.bcast(str(tmp_path / "run"), root=0)
+    args = ["--mesh", "12", "--grid", "41", "--max-iter", "4"]
+    assert main(["optimize", "circle", *args, "--out", out, "-q"]) == 0
+    result = json.loads(open(f"{out}/result.json").read())
+    assert result["improvement_basis"] == "sharp"
+    sharp = [
+        result["objective_sharp_mm"],
+        result["intuitive"]["objective_sharp_mm"],
+        result["intuitive_same_area"]["objective_sharp_mm"],
+    ]
+    assert sharp[0] > sharp[1] > sharp[2] > 0
+    assert result["improvement_percent"] == pytest.approx(100 * (sharp[0] / sharp[1] - 1))
+    assert result["improvement_smoothed_percent"] > 0
+    # the sharp electrode's area on the conforming mesh is the design's (grid) area
+    assert result["conforming"]["electrode_area_fraction"] == pytest.approx(
+        result["area_fraction"], rel=5e-3
+    )
+    disk_mm2 = 9 * np.pi * 20.0**2
+    assert read_dxf_area(f"{out}/mask.dxf") == pytest.approx(
+        result["area_fraction"] * disk_mm2, rel=5e-3
+    )

@@ -8,7 +8,10 @@ feature size removes electrode slivers and islands, and gaps and holes, narrower
 (morphological opening then closing of the signed distance function).
 
 DXF layers: ``ELECTRODE`` (outer boundaries), ``HOLES`` (holes), ``FRAME`` (the membrane's
-edge, i.e. the inner edge of the frame) and ``TARGETS`` (small crosses at the target points).
+outline, i.e. the inner edge of the frame), ``FRAME_HOLES`` (the membrane's holes, if any) and
+``TARGETS`` (small crosses at the target points). A membrane other than today's square has
+its outline and holes mapped like the electrode (with free edges the solved prestretched
+state places them) and the electrode clipped to the mapped membrane.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import shapely
 
 from dea_fenicsx import levelset
 from dea_fenicsx.config import Config
@@ -107,6 +111,8 @@ class Mask:
     min_feature_mm: float = 0.0
     # the membrane's outline, then its holes, closed, in the same configuration (mm)
     membrane_mm: list[np.ndarray] = field(default_factory=list)
+    # today's square: the frame drawn as the square of frame_half_mm (else membrane_mm)
+    square_frame: bool = True
 
     @property
     def membrane_area_mm2(self) -> float:
@@ -129,9 +135,36 @@ class Mask:
         return self.outers + self.holes
 
 
-def membrane_ring(ring) -> np.ndarray:
-    """A ``geometry.Ring`` of the membrane as a closed polyline (m); circles as 256-gons."""
-    return np.asarray(ring.polygon.exterior.coords, dtype=float)
+def clip_to_membrane(mask: Mask) -> None:
+    """Cut the mask's electrode to its membrane (``membrane_mm``, same configuration):
+    outer boundaries counter-clockwise, holes clockwise, as before."""
+    from shapely.geometry.polygon import orient
+
+    outline, *holes = mask.membrane_mm
+    region = shapely.Polygon(outline, holes).buffer(0)
+    electrode = shapely.Polygon()
+    for r in mask.outers:
+        electrode = electrode.union(shapely.Polygon(r).buffer(0))
+    for r in mask.holes:
+        electrode = electrode.difference(shapely.Polygon(r).buffer(0))
+    cut = electrode.intersection(region)
+    parts = [g for g in getattr(cut, "geoms", [cut]) if g.geom_type == "Polygon" and g.area > 0]
+    mask.outers, mask.holes = [], []
+    for poly in parts:
+        poly = orient(poly, sign=1.0)
+        mask.outers.append(np.asarray(poly.exterior.coords, dtype=float))
+        mask.holes += [np.asarray(h.coords, dtype=float) for h in poly.interiors]
+
+
+def membrane_ring(ring, spacing: float = 0.0) -> np.ndarray:
+    """A ``geometry.Ring`` of the membrane as a closed polyline (m); circles as 256-gons.
+
+    ``spacing`` > 0 splits longer edges (a free straight edge does not stay straight
+    under the prestretch map)."""
+    curve = ring.polygon.exterior
+    if spacing > 0:
+        curve = shapely.segmentize(curve, spacing)
+    return np.asarray(curve.coords, dtype=float)
 
 
 def homogeneous_map(prestretch: float) -> Mapping:
@@ -143,7 +176,9 @@ def prestretch_map(state) -> Mapping:
     """``x = X + u_pre(X)`` with the solved prestretched displacement of ``state``.
 
     Collective: the returned function must be called on all ranks with the same points.
-    Points found in no cell (round-off at the edge) use the homogeneous prestretch.
+    Points found in no cell (round-off at the edge, or just off a curved edge) use the
+    frame's ``diag(lambda_x, lambda_y) X`` when every boundary part is clamped, else the
+    solved displacement of their closest cell (a free edge is not where the frame is).
     """
     from dolfinx import fem
 
@@ -154,10 +189,11 @@ def prestretch_map(state) -> Mapping:
     u_pre = fem.Function(state.V)
     u_pre.x.array[:] = state.w_pre[state.V_to_W]
     frame = np.asarray(state.cfg.stretches)
+    free = not all(p.clamped for p in state.cfg.membrane.parts)
 
     def mapping(X: np.ndarray) -> np.ndarray:
         X = np.asarray(X, dtype=float)
-        u = point_values(u_pre, X)[:, :2]
+        u = point_values(u_pre, X, nearest=free)[:, :2]
         x = X + u
         bad = ~np.all(np.isfinite(x), axis=1)
         x[bad] = X[bad] * frame  # the frame's diag(lambda_x, lambda_y) X
@@ -193,27 +229,40 @@ def electrode_mask(
         raise ValueError(f"minimum feature size must be >= 0 mm, got {min_feature_mm}")
     pre = configuration == "prestretched"
     scale = cfg.prestretch if pre else 1.0
-    if mapping is None or not pre:
-        mapping = homogeneous_map(scale)
+    square_frame = cfg.is_default_membrane
+    if not pre:
+        mapping = homogeneous_map(1.0)
+    elif mapping is None:  # the frame's diag(lambda_x, lambda_y) X
+        mapping = homogeneous_map(scale) if square_frame else cfg.membrane.frame_map
     radius_ref = 0.5 * min_feature_mm * 1e-3 / scale
     if radius_ref > 0:
         phi = open_close(phi, grid, radius_ref)
     min_area = np.pi * (0.5 * min_feature_mm) ** 2
     polys = levelset.polygons(phi, grid)
-    membrane = [membrane_ring(r) for r in (cfg.membrane.outline, *cfg.membrane.holes)]
+    # an outline membrane's edges every grid spacing, so that they follow the map
+    spacing = 0.0 if square_frame else min(grid.dx, grid.dy)
+    membrane = [membrane_ring(r, spacing) for r in (cfg.membrane.outline, *cfg.membrane.holes)]
     # one call of the (possibly collective) mapping for all points
+    targets = np.array([t.point for t in cfg.targets]).reshape(-1, 2)
+    # an outline membrane's targets move with it (its free edges, the solved state)
     rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane
+    rings += [] if square_frame else [targets]
     sizes = [len(r) for r in rings]
     pts = np.vstack(rings) if rings else np.zeros((0, 2))
     mapped = mapping(pts) * 1e3 if len(pts) else pts
     mapped_rings = np.split(mapped, np.cumsum(sizes)[:-1]) if rings else []
+    if not square_frame:
+        targets_mm = mapped_rings.pop()
     out = Mask(
         configuration=configuration,
         frame_half_mm=cfg.half * scale * 1e3,
-        targets_mm=np.array([t.point for t in cfg.targets]) * scale * 1e3,
+        targets_mm=targets * scale * 1e3 if square_frame else targets_mm,
         min_feature_mm=min_feature_mm,
+        square_frame=square_frame,
     )
     outline, *holes = mapped_rings[len(mapped_rings) - len(membrane) :]
+    if not square_frame:  # the view's half width: the mapped membrane's extent
+        out.frame_half_mm = float(np.max(np.abs(np.vstack([outline, *holes]))))
     # counter-clockwise outline, clockwise holes: a nonzero fill leaves the holes out
     out.membrane_mm = [outline if ring_area(outline) > 0 else outline[::-1]] + [
         h if ring_area(h) < 0 else h[::-1] for h in holes
@@ -236,7 +285,26 @@ def electrode_mask(
             out.holes.append(h if ring_area(h) < 0 else h[::-1])
     if dropped:
         log.debug("mask: dropped %d contours smaller than %g mm", dropped, min_feature_mm)
+    if not square_frame:
+        clip_to_membrane(out)
     return out
+
+
+def _svg_frame(mask: Mask, margin: float) -> str:
+    """The SVG element of the membrane's edge: the frame's square, or the membrane's
+    outline and holes (``id="frame"``, unfilled)."""
+    a = mask.frame_half_mm
+    style = f'fill="none" stroke="#888" stroke-width="{0.004 * a:.4f}"'
+    if mask.square_frame:
+        return (
+            f'  <rect id="frame" x="{margin:.4f}" y="{margin:.4f}" width="{2 * a:.4f}" '
+            f'height="{2 * a:.4f}" {style} />\n'
+        )
+    d = " ".join(
+        "M " + " L ".join(f"{x + a + margin:.4f},{a + margin - y:.4f}" for x, y in r[:-1]) + " Z"
+        for r in mask.membrane_mm
+    )
+    return f'  <path id="frame" d="{d}" {style} />\n'
 
 
 def write_svg(mask: Mask, path: Path) -> Path:
@@ -263,8 +331,7 @@ def write_svg(mask: Mask, path: Path) -> Path:
         f'viewBox="0 0 {size:.4f} {size:.4f}">\n'
         f"  <title>electrode mask, {mask.configuration} configuration, mm; "
         f"area {mask.area_mm2:.3f} mm^2</title>\n"
-        f'  <rect id="frame" x="{margin:.4f}" y="{margin:.4f}" width="{2 * a:.4f}" '
-        f'height="{2 * a:.4f}" fill="none" stroke="#888" stroke-width="{0.004 * a:.4f}" />\n'
+        f"{_svg_frame(mask, margin)}"
         f'  <path id="electrode" d="{d}" fill="black" fill-rule="evenodd" stroke="none" />\n'
         f'  <g id="targets" stroke="red" stroke-width="{0.004 * a:.4f}" fill="none">{marks}</g>\n'
         "</svg>\n"
@@ -276,22 +343,26 @@ def write_svg(mask: Mask, path: Path) -> Path:
 
 def _write_dxf(path: Path, layers, frame: Mask) -> Path:
     """DXF (R2010, millimetres): ``layers`` of ``(name, colour, closed rings)``, then the
-    layers ``FRAME`` (the membrane's edge) and ``TARGETS`` (crosses) of ``frame``."""
+    layers ``FRAME`` (the membrane's outline), ``FRAME_HOLES`` (its holes, if any) and
+    ``TARGETS`` (crosses) of ``frame``."""
     import ezdxf
 
     doc = ezdxf.new("R2010", setup=False)
     doc.units = ezdxf.units.MM
     doc.header["$MEASUREMENT"] = 1
-    for name, colour in [*((n, c) for n, c, _ in layers), ("FRAME", 8), ("TARGETS", 3)]:
+    a = frame.frame_half_mm
+    if frame.square_frame:
+        edges = [("FRAME", 8, [np.array([(-a, -a), (a, -a), (a, a), (-a, a), (-a, -a)])])]
+    else:
+        outline, *holes = frame.membrane_mm
+        edges = [("FRAME", 8, [outline])] + ([("FRAME_HOLES", 9, holes)] if holes else [])
+    for name, colour, _ in [*layers, *edges]:
         doc.layers.add(name, color=colour)
+    doc.layers.add("TARGETS", color=3)
     msp = doc.modelspace()
-    for layer, _, rings in layers:
+    for layer, _, rings in [*layers, *edges]:
         for r in rings:
             msp.add_lwpolyline(r[:-1].tolist(), close=True, dxfattribs={"layer": layer})
-    a = frame.frame_half_mm
-    msp.add_lwpolyline(
-        [(-a, -a), (a, -a), (a, a), (-a, a)], close=True, dxfattribs={"layer": "FRAME"}
-    )
     c = 0.02 * a
     for x, y in frame.targets_mm:
         msp.add_line((x - c, y), (x + c, y), dxfattribs={"layer": "TARGETS"})
@@ -370,8 +441,7 @@ def write_electrodes_svg(masks: dict[str, Mask], path: Path) -> Path:
         f'viewBox="0 0 {size:.4f} {size:.4f}">\n'
         f"  <title>electrode masks ({', '.join(masks)}), {first.configuration} "
         "configuration, mm</title>\n"
-        f'  <rect id="frame" x="{margin:.4f}" y="{margin:.4f}" width="{2 * a:.4f}" '
-        f'height="{2 * a:.4f}" fill="none" stroke="#888" stroke-width="{0.004 * a:.4f}" />\n'
+        f"{_svg_frame(first, margin)}"
         f"{groups}</svg>\n"
     )
     path = Path(path)

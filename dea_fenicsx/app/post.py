@@ -131,11 +131,12 @@ def write_xdmf(state: MembraneState, path: Path, fields: bool = False) -> Path:
     return path
 
 
-def point_values(f: fem.Function, points: np.ndarray) -> np.ndarray:
+def point_values(f: fem.Function, points: np.ndarray, nearest: bool = False) -> np.ndarray:
     """Values of ``f`` at points ``(n, 2)`` (m) of the reference configuration, on all ranks.
 
     Each point is evaluated on the lowest rank owning a cell that contains it. Points found
-    in no cell are NaN. Collective.
+    in no cell are NaN, or with ``nearest`` the values of the closest cell's polynomial
+    there (points just off a curved boundary, which the mesh's chords cut off). Collective.
     """
     mesh = f.function_space.mesh
     comm = mesh.comm
@@ -157,7 +158,35 @@ def point_values(f: fem.Function, points: np.ndarray) -> np.ndarray:
     if len(mine):
         cells = np.array([coll.links(i)[0] for i in mine], dtype=np.int32)
         local[mine] = f.eval(p3[mine], cells).reshape(len(mine), vs)
+    missing = np.flatnonzero(owner == comm.size)
+    if nearest and comm.allreduce(len(missing), op=MPI.MAX):
+        _nearest_values(f, p3, missing, owned, local)
     total = np.empty_like(local)
     comm.Allreduce(local, total, op=MPI.SUM)
-    total[owner == comm.size] = np.nan
+    if not nearest:
+        total[missing] = np.nan
     return total
+
+
+def _nearest_values(f: fem.Function, p3, missing: np.ndarray, owned, local: np.ndarray) -> None:
+    """``local[missing]`` from each point's closest owned cell, on the rank (the lowest of
+    equals) whose closest cell is closest. Collective."""
+    mesh = f.function_space.mesh
+    comm, tdim = mesh.comm, mesh.topology.dim
+    pts = p3[missing]
+    dist = np.full(len(missing), np.inf)
+    cells = np.zeros(len(missing), dtype=np.int32)
+    if len(owned):
+        tree = dolfinx.geometry.BoundingBoxTree(mesh, tdim, owned)
+        mid = dolfinx.geometry.create_midpoint_tree(mesh, tdim, owned)
+        cells = np.asarray(dolfinx.geometry.compute_closest_entity(tree, mid, mesh, pts))
+        dist = dolfinx.geometry.squared_distance(mesh, tdim, cells, pts)
+    best = np.empty_like(dist)
+    comm.Allreduce(dist, best, op=MPI.MIN)
+    rank = np.where(dist == best, comm.rank, comm.size).astype(np.int64)
+    chosen = np.empty_like(rank)
+    comm.Allreduce(rank, chosen, op=MPI.MIN)
+    mine = np.flatnonzero(chosen == comm.rank)
+    if len(mine):
+        values = f.eval(pts[mine], cells[mine]).reshape(len(mine), -1)
+        local[missing[mine]] = values

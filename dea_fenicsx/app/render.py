@@ -323,8 +323,9 @@ def fields_png(view: MembraneView, path: Path, title: str = "") -> Path:
     return path
 
 
-def _draw_mask(ax, mask, targets: bool = True) -> None:
-    """Electrode of a ``mask.Mask`` (mm) filled on the membrane square."""
+def draw_membrane(ax, mask) -> None:
+    """The membrane of a ``mask.Mask`` (mm): its own outline with its holes left out, or
+    the frame's square."""
     from matplotlib.patches import PathPatch, Rectangle
     from matplotlib.path import Path as MPath
 
@@ -340,6 +341,15 @@ def _draw_mask(ax, mask, targets: bool = True) -> None:
         ax.add_patch(PathPatch(MPath(verts, codes), fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
     else:
         ax.add_patch(Rectangle((-a, -a), 2 * a, 2 * a, fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
+
+
+def _draw_mask(ax, mask, targets: bool = True) -> None:
+    """Electrode of a ``mask.Mask`` (mm) filled on the membrane."""
+    from matplotlib.patches import PathPatch
+    from matplotlib.path import Path as MPath
+
+    a = mask.frame_half_mm
+    draw_membrane(ax, mask)
     rings = mask.rings
     if rings:
         verts = np.vstack(rings)

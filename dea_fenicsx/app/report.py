@@ -294,11 +294,7 @@ def _pattern_and_mask(
         title = f"{cfg.name}: electrode pattern"
         render.pattern_png([m_ref, m_pre], directions, out / "pattern.png", title)
         files["pattern"] = ["pattern.png"]
-    if "mask" in parts and not cfg.is_default_membrane:
-        log.warning(
-            "mask files of a %s membrane are not written yet (issue 30)", cfg.membrane.shape
-        )
-    elif "mask" in parts:
+    if "mask" in parts:
         if mask_configuration == "reference":
             m = mask.electrode_mask(grid, phi, cfg, "reference", min_feature_mm)
         elif min_feature_mm > 0:
