@@ -267,6 +267,16 @@ def electrode_mask(
     out.membrane_mm = [outline if ring_area(outline) > 0 else outline[::-1]] + [
         h if ring_area(h) < 0 else h[::-1] for h in holes
     ]
+    _add_electrode(out, polys, mapped_rings, min_area)
+    if not square_frame:
+        clip_to_membrane(out)
+    return out
+
+
+def _add_electrode(out: Mask, polys, mapped_rings: list[np.ndarray], min_area: float) -> None:
+    """The mapped rings of ``polys`` (outer then holes each, in that order at the start of
+    ``mapped_rings``) as the mask's outers (counter-clockwise) and holes (clockwise),
+    those of an area below ``min_area`` (mm^2) dropped."""
     k = 0
     dropped = 0
     for _, hs in polys:
@@ -284,10 +294,7 @@ def electrode_mask(
                 continue
             out.holes.append(h if ring_area(h) < 0 else h[::-1])
     if dropped:
-        log.debug("mask: dropped %d contours smaller than %g mm", dropped, min_feature_mm)
-    if not square_frame:
-        clip_to_membrane(out)
-    return out
+        log.debug("mask: dropped %d contours smaller than %g mm", dropped, out.min_feature_mm)
 
 
 def _svg_frame(mask: Mask, margin: float) -> str:
