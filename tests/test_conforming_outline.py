@@ -10,6 +10,7 @@ import dolfinx.fem
 import dolfinx.mesh
 import numpy as np
 import pytest
+import shapely
 from axisymmetric import Model, solve
 from mpi4py import MPI
 
@@ -102,6 +103,31 @@ def test_a_rectangle_with_a_hole_keeps_its_free_parts_free():
     mid = dolfinx.mesh.compute_midpoints(data.mesh, 1, held)
     assert np.allclose(np.abs(mid[:, 1]), 0.01)  # top and bottom only
     assert COMM.allreduce(len(held), op=MPI.SUM) >= 2 * 40
+
+
+@pytest.mark.mpi
+def test_a_polygon_with_two_named_electrodes_one_leaving_it():
+    """An L-shaped polygon with a square hole, clamped on edges 0 and 1: electrode a a
+    rectangle reaching past the outline (clipped there), b a triangle; straight edges, so
+    the areas are shapely's to round-off and each edge its own length."""
+    outline = [(-0.02, -0.02), (0.02, -0.02), (0.02, 0.0), (0.0, 0.0), (0.0, 0.02), (-0.02, 0.02)]
+    hole = [(-0.012, -0.012), (-0.008, -0.012), (-0.008, -0.008), (-0.012, -0.008)]
+    m = geometry.polygon(outline, holes=[geometry.Ring(points=tuple(hole))], clamped=[0, 1])
+    a = [(0.005, -0.015), (0.03, -0.015), (0.03, -0.005), (0.005, -0.005)]
+    b = [(-0.015, 0.005), (-0.005, 0.005), (-0.01, 0.015)]
+    params = ConformingMeshParams(m, 1.5e-3, electrodes=[[a], [b]], names=("a", "b"))
+    data = conforming_mesh(COMM, params)
+    region = shapely.Polygon(outline, [hole])
+    for name, ring in (("a", a), ("b", b)):
+        expected = region.intersection(shapely.Polygon(ring)).area
+        area = _integral(data, data.dx(data.tag(f"electrode_{name}")))
+        assert area == pytest.approx(expected, rel=1e-9), name
+    assert _integral(data, data.dx) == pytest.approx(region.area, rel=1e-12)
+    for i in range(6):
+        length = shapely.LineString([outline[i], outline[(i + 1) % 6]]).length
+        assert _integral(data, data.ds(data.tag(f"edge{i}"))) == pytest.approx(length, rel=1e-12)
+    assert _integral(data, data.ds(data.tag("hole0"))) == pytest.approx(0.016, rel=1e-12)
+    assert m.clamped == ("edge0", "edge1")
 
 
 def _reference(cfg, radii: np.ndarray) -> np.ndarray:
