@@ -130,6 +130,42 @@ def test_a_polygon_with_two_named_electrodes_one_leaving_it():
     assert m.clamped == ("edge0", "edge1")
 
 
+@pytest.mark.mpi
+def test_the_sharp_check_leaves_free_edges_free():
+    """A strip electrode X in (-14, -2) mm on the 40 x 20 mm rectangle with a hole at
+    [1.5, 2]: clamped top and bottom only, the sharp solve is the smoothed one's (measured
+    0.6 % apart); clamped all round, both are less than half of it (the free sides let the
+    strip spread: measured -0.197 against -0.084 mm)."""
+    from dea_fenicsx.optim.analysis import Problem
+
+    sharp, smoothed = {}, {}
+    for clamped in (("top", "bottom"), ("outer",)):
+        cfg = config.from_dict(
+            {
+                "name": "slot",
+                "membrane": {
+                    "shape": "rectangle",
+                    "width_mm": 40.0,
+                    "height_mm": 20.0,
+                    "holes": [{"center_mm": [5.0, 0.0], "radius_mm": 3.0}],
+                    "clamped": list(clamped),
+                    "prestretch": [1.5, 2.0],
+                },
+                "mesh": {"n": 24},
+                "targets": [{"point_mm": [-10.0, 0.0], "direction": [1.0, 0.0]}],
+            }
+        )
+        problem = Problem.build(cfg, COMM)
+        grid = problem.grid
+        phi = 0.006 - np.abs(grid.X + 0.008)
+        problem.solve(phi)
+        smoothed[clamped[0]] = float(problem.state.directional_displacements()[0] * 1e3)
+        sharp[clamped[0]] = conforming_solve(cfg, grid, phi, comm=COMM)["objective_mm"]
+    assert sharp["top"] == pytest.approx(smoothed["top"], rel=0.02)
+    assert sharp["outer"] == pytest.approx(smoothed["outer"], rel=0.05)
+    assert abs(sharp["outer"]) < 0.5 * abs(sharp["top"])
+
+
 def _reference(cfg, radii: np.ndarray) -> np.ndarray:
     model = Model(
         mu=cfg.constants["mu"],
