@@ -139,3 +139,20 @@ def test_the_default_install_writes_the_evolution_mp4(tmp_path):
     # lossy codec: the last frame close to the GIF's on average
     assert np.abs(video[-1].astype(float) - still[-1][..., :3].astype(float)).mean() < 12
     assert video[-1].std() > 20  # not blank
+
+
+def test_pattern_thumbnails_draw_an_outline_membrane_and_its_confined_electrode():
+    """The history and animation frames of the circle: electrode everywhere in phi, drawn
+    only inside the disk (the corners outside are the background), the disk's edge drawn."""
+    from matplotlib.colors import to_rgb
+
+    from dea_fenicsx.cases import membrane_grid
+
+    grid = membrane_grid(config.load("circle", overrides={"levelset.grid": 41}))
+    image = render._frame(grid, np.full(grid.shape, 0.01), 20.0, "", 200).astype(float) / 255
+    electrode = np.array(to_rgb(render.ELECTRODE_COLOUR))
+    # the square axes: 176 px high from 4 px above the bottom, centred across (12-188 px)
+    centre = image[200 - 4 - 88, 100]
+    corner = image[200 - 4 - 8, 12 + 8]
+    assert np.allclose(centre, electrode, atol=0.02)
+    assert not np.allclose(corner, electrode, atol=0.2)

@@ -385,15 +385,25 @@ def pattern_png(masks: list, directions: np.ndarray, path: Path, title: str = ""
 
 
 def _pattern_ax(ax, grid, phi, half_mm: float, label: str = "") -> None:
-    """A small picture of ``{phi > 0}`` (reference configuration, mm)."""
+    """A small picture of ``{phi > 0}`` (reference configuration, mm); on a grid with a
+    membrane ``region``, the electrode cut to it on the membrane's own outline and holes
+    (the grid's extent shown)."""
     X, Y = grid.X * 1e3, grid.Y * 1e3
-    ax.set_facecolor(MEMBRANE_COLOUR)
+    if grid.region is None:
+        ax.set_facecolor(MEMBRANE_COLOUR)
+        ax.set_xlim(-half_mm, half_mm)
+        ax.set_ylim(-half_mm, half_mm)
+    else:
+        phi = grid.confine(phi)
+        top = max(float(grid.region.max()), 1e-12) * 2
+        ax.contourf(X, Y, grid.region, levels=[0.0, top], colors=[MEMBRANE_COLOUR])
+        ax.contour(X, Y, grid.region, levels=[0.0], colors="0.3", linewidths=0.8)
+        ax.set_xlim(X[0, 0], X[0, -1])
+        ax.set_ylim(Y[0, 0], Y[-1, 0])
     if np.any(phi > 0):
         top = max(float(phi.max()), 1e-12) * 2
         ax.contourf(X, Y, phi, levels=[0.0, top], colors=[ELECTRODE_COLOUR])
         ax.contour(X, Y, phi, levels=[0.0], colors="k", linewidths=0.5)
-    ax.set_xlim(-half_mm, half_mm)
-    ax.set_ylim(-half_mm, half_mm)
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])

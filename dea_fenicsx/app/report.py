@@ -362,6 +362,8 @@ def _history_and_animation(
     g_run, phi_run = grid, phi
     if (run_dir / "levelset.npz").is_file():
         g_run, phi_run = read_design(run_dir, cfg)
+        if g_run == grid:  # the design grid's own nodes: its membrane region drawn too
+            g_run = grid
     snaps = read_snapshots(run_dir, g_run, phi_run, history)
     half = cfg.half * 1e3
     if "history" in parts:
