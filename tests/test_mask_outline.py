@@ -102,3 +102,22 @@ def test_free_edges_and_hole_follow_the_solved_prestretch(tmp_path):
     )
     assert electrode.area == pytest.approx(membrane_mm2, rel=3e-3)
     assert m.area_mm2 == pytest.approx(electrode.area, rel=1e-9)
+
+
+@pytest.mark.mpi
+def test_points_just_off_a_curved_edge_take_their_closest_cell():
+    """The 256-gon of the disk lies partly outside the P1 mesh of the disk (its chords): a
+    linear field is extrapolated exactly there with ``nearest``, NaN without."""
+    from dea_fenicsx import geometry
+    from dea_fenicsx.app.post import point_values
+    from dea_fenicsx.meshes import OutlineMeshParams, outline_membrane
+
+    data = outline_membrane(COMM, OutlineMeshParams(geometry.circle(0.02), 2e-3))
+    u = fem.Function(fem.VectorFunctionSpace(data.mesh, ("Lagrange", 1)))
+    u.interpolate(lambda x: np.vstack([2 * x[0] + x[1] + 1e-3, -x[0] + 3 * x[1]]))
+    points = mask.membrane_ring(geometry.circle(0.02).outline)[:-1]
+    plain = point_values(u, points)
+    assert np.isnan(plain[:, 0]).sum() > 10  # off the mesh
+    found = point_values(u, points, nearest=True)
+    exact = np.c_[2 * points[:, 0] + points[:, 1] + 1e-3, -points[:, 0] + 3 * points[:, 1]]
+    np.testing.assert_allclose(found[:, :2], exact, rtol=0, atol=1e-12)
