@@ -1,8 +1,10 @@
 """Verification of a final design on a gmsh mesh that conforms to its electrode boundary.
 
 The optimiser sees a smoothed electrode on a mesh independent of the design; here the zero
-contour of the level set becomes mesh edges (refined along them) and the electrode is the
-sharp cell indicator of the ``electrode`` surfaces.
+contour of the level set (cut to the membrane) becomes mesh edges (refined along them) and
+the electrode is the sharp cell indicator of the ``electrode`` surfaces. Any membrane:
+``meshes.conforming_mesh`` meshes the outline and holes with a facet group per boundary
+part, so the state holds the clamped parts and leaves the free ones free.
 """
 
 from __future__ import annotations
