@@ -121,3 +121,31 @@ def test_points_just_off_a_curved_edge_take_their_closest_cell():
     found = point_values(u, points, nearest=True)
     exact = np.c_[2 * points[:, 0] + points[:, 1] + 1e-3, -points[:, 0] + 3 * points[:, 1]]
     np.testing.assert_allclose(found[:, :2], exact, rtol=0, atol=1e-12)
+
+
+@pytest.mark.mpi
+def test_a_masks_outlines_feed_the_conforming_mesh(tmp_path):
+    """The circle's reference-configuration mask, read back from mask.dxf (mm), is a list
+    of electrode rings for ``meshes.conforming_mesh``: its electrode cells cover the mask's
+    area (the outline's chords along the disk's edge put back on the arc, which the 1 mm
+    mesh's chords cut again: 0.04 %)."""
+    from dea_fenicsx.meshes import ConformingMeshParams, conforming_mesh
+
+    cfg = config.load("circle", overrides={"mesh.n": 16})
+    problem = Problem.build(cfg, COMM)
+    grid = problem.grid
+    m = mask.electrode_mask(grid, intuitive_levelset(cfg, grid.X, grid.Y), cfg, "reference")
+    folder = COMM.bcast(str(tmp_path), root=0)
+    if COMM.rank == 0:
+        mask.write_dxf(m, f"{folder}/mask.dxf")
+    COMM.barrier()
+    layers = _layers(f"{folder}/mask.dxf")
+    rings = [np.asarray(p.exterior.coords) * 1e-3 for p in layers["ELECTRODE"]]
+    rings += [np.asarray(p.exterior.coords) * 1e-3 for p in layers.get("HOLES", [])]
+    params = ConformingMeshParams(cfg.membrane, 1e-3, electrodes=[rings])
+    data = conforming_mesh(COMM, params)
+    one = fem.Constant(data.mesh, 1.0)
+    measure = ufl.Measure("dx", domain=data.mesh, subdomain_data=data.cell_tags)
+    local = fem.assemble_scalar(fem.form(one * measure(data.tag("electrode"))))
+    area_mm2 = COMM.allreduce(local, op=MPI.SUM) * 1e6
+    assert area_mm2 == pytest.approx(m.area_mm2, rel=1e-3)
