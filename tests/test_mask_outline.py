@@ -128,7 +128,7 @@ def test_a_masks_outlines_feed_the_conforming_mesh(tmp_path):
     """The circle's reference-configuration mask, read back from mask.dxf (mm), is a list
     of electrode rings for ``meshes.conforming_mesh``: its electrode cells cover the mask's
     area (the outline's chords along the disk's edge put back on the arc, which the 1 mm
-    mesh's chords cut again: 0.04 %)."""
+    mesh's chords cut again: measured 0.024 %)."""
     from dea_fenicsx.meshes import ConformingMeshParams, conforming_mesh
 
     cfg = config.load("circle", overrides={"mesh.n": 16})
