@@ -62,6 +62,10 @@ def test_a_circle_with_an_electrode_reaching_its_edge():
     assert electrode == pytest.approx(disk / 2, rel=1e-9)  # the arc's own chords
     assert _integral(data, data.dS(data.tag("interface"))) == pytest.approx(2 * B, rel=1e-12)
     assert _integral(data, data.ds(data.tag("outer"))) == pytest.approx(2 * np.pi * B, rel=2e-3)
+    # the target is a vertex of the mesh
+    x = data.mesh.geometry.x[:, :2]
+    near = np.min(np.linalg.norm(x - [0.008, 0.0], axis=1), initial=np.inf)
+    assert COMM.allreduce(near, op=MPI.MIN) < 1e-12
     # no sliver between chords and arc: the smallest altitude of a cell is a fraction of
     # the boundary's element size (0.5 mm)
     assert COMM.allreduce(_min_altitude(data), op=MPI.MIN) > 0.1e-3
