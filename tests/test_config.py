@@ -288,9 +288,8 @@ def _tiny_run(raw: dict) -> None:
         assert "kV" in str(err) and err.voltage_reached <= err.voltage_tried
         return
     except ConfigError as err:
-        # a PETSc option PETSc did not use (reported once the solvers are set up), or a
-        # viscoelastic material, which only the time march solves (solve --history)
-        said = ("PETSc did not use", "PETSc refused", "is solved in time only")
+        # a PETSc option PETSc did not use (reported once the solvers are set up)
+        said = ("PETSc did not use", "PETSc refused")
         assert any(s in str(err) for s in said), err
         assert_good_message(err, raw)
         return

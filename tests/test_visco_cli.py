@@ -66,7 +66,6 @@ def test_step_history_creeps_and_writes_csv_and_plot(tmp_path):
             ["--history", "step:4"],
             "material.relaxation_times_s",
         ),
-        (PRESET, [], "solved in time only"),
     ],
 )
 def test_bad_input_exits_2_naming_it(tmp_path, capsys, material, extra, words):

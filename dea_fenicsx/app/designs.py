@@ -4,7 +4,8 @@ one interface, so that ``app.run`` has one run path for both.
 ``kind_of(cfg)`` is the one place that tells them apart: ``OneElectrode`` (a level set,
 ``levelset.npz``, the same-area intuitive design, several starts) or ``SeveralElectrodes``
 (stacked level sets, ``levelsets.npz``, every load case in the records, the electrodes'
-pattern and mask files).
+pattern and mask files), or ``TimeDesign`` (one electrode whose records are marches
+through the ``[time]`` history).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from dea_fenicsx.cases import intuitive_same_area
 from dea_fenicsx.config import Config
 from dea_fenicsx.optim import OptimizationResult, Optimizer, history_csv
 from dea_fenicsx.optim.analysis import Problem, design_grid
+from dea_fenicsx.optim.timeobjective import TimeResponseObjective, conforming_march
 from dea_fenicsx.optim.verify import conforming_solve, conforming_solve_electrodes
 
 
@@ -247,11 +249,48 @@ class SeveralElectrodes:
         return grid, electrodes.read_levelsets(Path(out) / electrodes.LEVELSETS, cfg, grid)
 
 
-RunKind = OneElectrode | SeveralElectrodes
+class TimeDesign(OneElectrode):
+    """A run of one electrode designed for its time response (``[time]``): every record,
+    sharp or smoothed, is of the march through the history."""
+
+    def __init__(self, problem: Problem) -> None:
+        super().__init__(problem)
+        self.response = TimeResponseObjective(problem)
+
+    def cold_record(self, phi: np.ndarray, design: str) -> dict:
+        """The record of the march of ``phi``: its time objective and response."""
+        info, J = self.response.march(phi)
+        return self.response.record(phi, design, info, J)
+
+    def conforming(self, phi: np.ndarray) -> dict:
+        """The sharp electrode's march on a conforming mesh."""
+        return conforming_march(self.cfg, self.grid, phi, comm=self.comm)
+
+    def pictures(self, out: Path, phi: np.ndarray, intuitive_phi: np.ndarray) -> dict:
+        """The electrode pattern, masks, history and animation (the equilibrium's deformed
+        state and fields are not the objective's), and ``response.png``: the optimised and
+        the intuitive designs' displacements against time (smoothed electrodes)."""
+        from dea_fenicsx.app.report import produce
+        from dea_fenicsx.app.timeresponse import write_responses
+
+        self.comm.barrier()
+        produce(self.problem, out, phi=phi, parts=("pattern", "mask", "history", "animation"))
+        curves = {}
+        for name, p in (("optimized", phi), ("intuitive", intuitive_phi)):
+            self.response.march(p)
+            curves[name] = self.response.response
+        if self.comm.rank == 0:
+            write_responses(out / "response.png", curves, self.cfg)
+        return {}
+
+
+RunKind = OneElectrode | SeveralElectrodes | TimeDesign
 
 
 def kind_of(cfg: Config) -> type[RunKind]:
-    """The kind of run of ``cfg``: one electrode or several."""
+    """The kind of run of ``cfg``: one electrode, several, or one for its time response."""
+    if cfg.time is not None:
+        return TimeDesign
     return SeveralElectrodes if cfg.electrodes else OneElectrode
 
 

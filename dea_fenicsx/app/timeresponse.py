@@ -82,3 +82,25 @@ def run(args, cfg, phi, name: str, comm) -> tuple[dict, object]:
         write_csv(args.out / "history.csv", response, cfg)
         write_plot(args.out / "history.png", response, f"{cfg.name} {name}: {args.history}")
     return record, response
+
+
+def write_responses(path: Path, curves: dict, cfg) -> None:
+    """The summed directional displacement (mm) of each design's ``TimeResponse`` against
+    time (s), one curve per design, the objective's window shaded."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4), dpi=100, layout="constrained")
+    ax = fig.add_subplot()
+    for name, response in curves.items():
+        disp = 1e3 * np.array(response.displacements).sum(axis=1)
+        ax.plot(response.times, disp, label=name)
+    spec = cfg.time
+    if spec.objective == "mean":
+        ax.axvspan(spec.start, spec.end, color="0.9", label="objective window")
+    else:
+        ax.axvline(spec.end, color="0.5", ls="--", lw=1, label="objective time")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("summed target displacement (mm)")
+    ax.set_title(f"{cfg.name}: {spec.spec}, objective {spec.objective}")
+    ax.legend(loc="lower right")
+    fig.savefig(path)

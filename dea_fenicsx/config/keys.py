@@ -276,6 +276,24 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             "exponent p of the KS aggregate of the tension ratio over the membrane",
         ),
     },
+    "time": {
+        "history": (
+            str,
+            "",
+            None,
+            "voltage history of a time objective: step:KV, ramp:KV:RISE_S, sine:KV:FREQ_HZ or "
+            "a CSV of (t in s, kV) relative to the config file; empty: the equilibrium",
+        ),
+        "objective": (
+            str,
+            "at",
+            ("at", "mean"),
+            "the targets' displacement at time_s, or its mean over window_s",
+        ),
+        "time_s": (float, 0.0, _range(0.0, 1e6), "time of the 'at' objective (s)"),
+        "window_s": (list, [], None, "[start, end] of the 'mean' objective's window (s)"),
+        "dt_s": (float, 0.05, _range(0.0, 1e5, lo_open=True), "backward-Euler time step (s)"),
+    },
     "solver": {
         "backend": (
             str,

@@ -111,6 +111,8 @@ class Config:
     # the non-equilibrium branches of a viscoelastic material (``forms.Branch``); empty:
     # hyperelastic
     branches: tuple = ()
+    # the objective over the time response (``config.timeobjective``); None: equilibrium
+    time: Any = None
 
     # the membrane's description (``dea_fenicsx.geometry``); None: the square of ``side``
     # clamped on its whole outline with the equibiaxial ``prestretch`` (today's membrane),

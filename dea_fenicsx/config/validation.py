@@ -13,6 +13,7 @@ from typing import Any
 
 from dea_fenicsx.config import electrodes, petsc_files, relations
 from dea_fenicsx.config import membrane as membrane_table
+from dea_fenicsx.config import timeobjective as time_objective
 from dea_fenicsx.config.petsc import check_petsc_options, split_strategies
 from dea_fenicsx.config.schema import (
     _NAME_RE,
@@ -127,7 +128,7 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
     _check_ranges(cfg, fail)
     _check_geometry(cfg, fail)
     cfg = _follow(cfg, given)
-    for rule in (_check_optimization, _check_mesh):
+    for rule in (_check_optimization, _check_mesh, time_objective.check):
         rule(cfg, fail)
     return _check_solver(cfg, fail)
 
@@ -272,7 +273,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
     if not isinstance(raw, dict):
         raise ConfigError(f"config must be a TOML table, not {_show(raw)}")
     sec = _sections(raw)
-    top, mem, mat, load, mesh, ls, des, opt, sol, brk, ten = (sec[k] for k in _SECTIONS)
+    top, mem, mat, load, mesh, ls, des, opt, sol, brk, ten, tim = (sec[k] for k in _SECTIONS)
     given_membrane = raw.get("membrane", {})
     membrane = membrane_table.parse(mem, given_membrane, base)
     side = membrane_table.extent(membrane)
@@ -314,6 +315,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         tension=tension_si(ten),
         min_gap=des["min_gap_mm"] * 1e-3,
         branches=branches,
+        time=time_objective.parse(tim, raw.get("time", {}), base),
         **multi,
     )
     single_targets = None if "electrodes" in raw else raw.get("targets")  # electrodes.parse
@@ -333,6 +335,7 @@ _SECTIONS = (
     "solver",
     "breakdown",
     "tension",
+    "time",
 )
 
 

@@ -13,7 +13,8 @@ Both objectives have the interface the loop calls:
 ``VoltageObjective``: one electrode over its design voltages (``voltages.VoltageSet``:
 one voltage, or a robust objective, the stability voltage, the breakdown or tension
 margin). ``LoadCaseObjective``: several electrodes over their load cases
-(``loadcases.LoadCaseSet``).
+(``loadcases.LoadCaseSet``). ``timeobjective.TimeResponseObjective``: one electrode's
+response at a time or over a window of a voltage history (``[time]``).
 """
 
 from __future__ import annotations
@@ -28,12 +29,18 @@ from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.constraints import MarginConstraint
 from dea_fenicsx.optim.loadcases import LoadCaseSet
+from dea_fenicsx.optim.timeobjective import TimeResponseObjective
 from dea_fenicsx.optim.voltages import VoltageSet
 from dea_fenicsx.state import SolveInfo, SolverDivergedError
 
 
-def objective_for(problem: Problem, adjoint: Adjoint) -> VoltageObjective | LoadCaseObjective:
-    """The objective of ``problem``'s config: its load cases with ``[[electrodes]]``."""
+def objective_for(
+    problem: Problem, adjoint: Adjoint
+) -> VoltageObjective | LoadCaseObjective | TimeResponseObjective:
+    """The objective of ``problem``'s config: its load cases with ``[[electrodes]]``, its
+    time response with ``[time]``."""
+    if problem.cfg.time is not None:
+        return TimeResponseObjective(problem)
     if problem.cfg.electrodes:
         return LoadCaseObjective(problem, adjoint)
     return VoltageObjective(problem, adjoint)

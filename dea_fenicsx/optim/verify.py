@@ -42,6 +42,29 @@ def _conforming_params(cfg: Config, refinement: float):
     )
 
 
+def conforming_state(
+    cfg: Config,
+    grid: levelset.Grid,
+    phi: np.ndarray,
+    refinement: float = 0.5,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> MembraneState:
+    """The state of a design with a sharp electrode on a conforming, boundary-refined mesh
+    (the ``electrode`` cells), not yet solved."""
+    params = _conforming_params(cfg, refinement)
+
+    def inside(points: np.ndarray) -> np.ndarray:
+        return bilinear_matrix(grid.x, grid.y, np.asarray(points)[:, :2]) @ phi.ravel() > 0
+
+    data = conforming_membrane(comm, params, levelset.contours(phi, grid), inside)
+    state = MembraneState(cfg, data, electrode="cells")
+    if "electrode" in data.names:
+        dofs = state.Q.dofmap.list.array.reshape(-1)[data.cells("electrode")]
+        state.design.x.array[dofs] = 1.0
+    state.design.x.scatter_forward()
+    return state
+
+
 def conforming_solve(
     cfg: Config,
     grid: levelset.Grid,
@@ -56,17 +79,7 @@ def conforming_solve(
         ``electrode_area_fraction`` (of the mesh), ``cells``, ``dofs``, ``wall_s``.
     """
     t0 = time.perf_counter()
-    params = _conforming_params(cfg, refinement)
-
-    def inside(points: np.ndarray) -> np.ndarray:
-        return bilinear_matrix(grid.x, grid.y, np.asarray(points)[:, :2]) @ phi.ravel() > 0
-
-    data = conforming_membrane(comm, params, levelset.contours(phi, grid), inside)
-    state = MembraneState(cfg, data, electrode="cells")
-    if "electrode" in data.names:
-        dofs = state.Q.dofmap.list.array.reshape(-1)[data.cells("electrode")]
-        state.design.x.array[dofs] = 1.0
-    state.design.x.scatter_forward()
+    state = conforming_state(cfg, grid, phi, refinement, comm)
     info = state.solve(warm=False)
     directional = state.directional_displacements() * 1e3
     return {

@@ -10,7 +10,7 @@ from collections.abc import Callable
 import numpy as np
 from dolfinx import fem
 
-from dea_fenicsx.config import Config, ConfigError
+from dea_fenicsx.config import Config
 from dea_fenicsx.state.errors import SolveInfo, SolverDivergedError
 from dea_fenicsx.state.fields import StateFields
 from dea_fenicsx.state.solvers import StateSolver
@@ -136,11 +136,10 @@ class LoadPath:
             SolverDivergedError: naming the voltage reached; the state is the last converged.
         """
         if self.fields.viscous is not None:
-            raise ConfigError(
-                "a viscoelastic material (material.preset, material.branch_moduli_kPa) is "
-                "solved in time only (solve --history); optimize and sweeps with it are not "
-                "supported yet"
-            )
+            # the equilibrium of a viscoelastic membrane: held long enough, every branch has
+            # relaxed to the state (C_v = C) and carries no stress, so the equilibrium branch
+            # alone holds the load (a time march sets the branches back on)
+            self.fields.viscous.switch.value = 0.0
         t0 = time.perf_counter()
         target = self.cfg.voltage if voltage is None else float(voltage)
         if self.w_pre is None:

@@ -2,17 +2,20 @@
 
 The forward steps ``n = 1..N`` solve ``R(w_n, q_n) = 0`` (equilibrium at fixed internal
 variables) and ``G(w_n, q_n, q_n-1) = 0`` (the pointwise backward-Euler law, weighted by
-the quadrature weights so that ``mu . G`` is an integral). For ``J = sum_i T_i . u_N(p_i)``
-(the targets' directional displacements at ``t_N``) the Lagrangian's stationarity gives,
-from ``n = N`` down to 1, with ``mu_N+1 = 0``:
+the quadrature weights so that ``mu . G`` is an integral). For
+``J = sum_n c_n sum_i T_i . u_n(p_i)`` (a weighted sum over the times of the targets'
+directional displacements; ``c_n = delta_nN``: at ``t_N``) the Lagrangian's stationarity
+gives, from ``n = N`` down to 1, with ``mu_N+1 = 0``:
 
-    K_n^T lambda_n = delta_nN dJ/dw - (dG_n/dw)^T mu_n,
+    K_n^T lambda_n = c_n dJ/dw - (dG_n/dw)^T mu_n,
     mu_n = (dG_n/dq)^-T (mu_n+1 - W^-1 (dR_n/dq)^T lambda_n)   (point by point),
 
 solved together by the same fixed point as the forward step, and
 ``dJ/dd = -sum_n lambda_n^T dR_n/dd``; the sign convention of ``lambda`` is the one of the
 hyperelastic adjoint (``K^T a = dJ/dw``). The prestretched, relaxed start does not depend
-on the design (no field at t = 0 there).
+on the design; the state at ``t = 0`` does only under a voltage at 0 (its instantaneous
+response at the relaxed internal variables, which no later step sees): then ``n = 0`` adds
+``K_0^T lambda_0 = c_0 dJ/dw``.
 """
 
 from __future__ import annotations
@@ -89,7 +92,7 @@ class TimeAdjoint:
         """Put step ``n``'s state, internal variables (new and old), step and field back."""
         st, v = self.state, self.viscous
         _, w, qs, dt, voltage = snapshots.steps[n]
-        _, _, qs_old, _, _ = snapshots.steps[n - 1]
+        _, _, qs_old, _, _ = snapshots.steps[max(n - 1, 0)]
         st.w.x.array[:] = w
         for q, q_old, a, b in zip(v.q, v.q_old, qs, qs_old, strict=True):
             q.x.array[:] = a
@@ -106,13 +109,31 @@ class TimeAdjoint:
         ksp.solve(b, a)  # the tangent is symmetric (a Hessian at fixed internal variables)
         a.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
 
-    def gradient(self, snapshots: Snapshots, tol: float = 1e-12, max_it: int = 500) -> np.ndarray:
-        """``dJ/dd`` on the owned dofs of the (first) design field, ``J`` the sum of the
-        targets' directional displacements at the last time of ``snapshots``."""
+    def gradient(
+        self,
+        snapshots: Snapshots,
+        weights: np.ndarray | None = None,
+        tol: float = 1e-12,
+        max_it: int = 500,
+    ) -> np.ndarray:
+        """``dJ/dd`` on the owned dofs of the (first) design field.
+
+        Args:
+            snapshots: The forward march.
+            weights: ``c_n`` per snapshot (0 first): ``J = sum_n c_n sum_i T_i . u_n(p_i)``;
+                None: the last time alone.
+            tol: Relative tolerance of each step's fixed point.
+            max_it: Fixed-point iterations allowed per step.
+        """
         st, v = self.state, self.viscous
+        count = len(snapshots.steps)
+        if weights is None:
+            weights = np.eye(count)[-1]
+        if len(weights) != count:
+            raise ValueError(f"{len(weights)} weights for {count} snapshots")
         grad = np.zeros_like(self.sensitivity.array)
         mu_next = [np.zeros_like(self._weights) for _ in v.q]
-        for n in range(len(snapshots.steps) - 1, 0, -1):
+        for n in range(count - 1, 0, -1):
             self._restore(snapshots, n)
             st.fields.sync_indicator()
             Gq = [g.eval(v._cells).reshape(-1, 4, 4) for g in self._Gq]
@@ -121,7 +142,7 @@ class TimeAdjoint:
                 for mu, values in zip(self.mu, mus, strict=True):
                     v._set(mu, values)
                     mu.x.scatter_forward()
-                self._rhs(last=n == len(snapshots.steps) - 1)
+                self._rhs(weights[n])
                 self._adjoint_solve(self.rhs)
                 change = 0.0
                 for k, form in enumerate(self._Rq):
@@ -136,15 +157,23 @@ class TimeAdjoint:
                     break
             mu_next = mus
             grad += self._sensitivity()
+        if weights[0] != 0.0 and snapshots.steps[0][4] != 0.0:
+            self._restore(snapshots, 0)
+            st.fields.sync_indicator()
+            for mu in self.mu:
+                mu.x.array[:] = 0.0
+            self._rhs(weights[0])
+            self._adjoint_solve(self.rhs)
+            grad += self._sensitivity()
         return grad
 
-    def _rhs(self, last: bool) -> None:
-        """``delta_nN dJ/dw - (dG/dw)^T mu`` into ``self.rhs`` (zero on Dirichlet rows)."""
+    def _rhs(self, weight: float) -> None:
+        """``c_n dJ/dw - (dG/dw)^T mu`` into ``self.rhs`` (zero on Dirichlet rows)."""
         st = self.state
         with self.rhs.localForm() as local:
             local.set(0.0)
-            if last:
-                st.targets.add_gradient(local.getArray(), st.directions)
+            if weight != 0.0:
+                st.targets.add_gradient(local.getArray(), weight * st.directions)
         self.rhs.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         gw = self.rhs.copy()
         gw.set(0.0)

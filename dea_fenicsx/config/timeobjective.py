@@ -1,0 +1,152 @@
+r"""The ``[time]`` section: an objective over the time response of a viscoelastic membrane.
+
+With ``time.history`` set, the design's objective is no longer the equilibrium: the membrane,
+prestretched and fully relaxed, is stepped through the voltage history (backward Euler,
+``time.dt_s``), and the objective is the targets' displacement
+
+- ``objective = "at"``: at ``time_s`` after the history starts,
+  :math:`J = -\sum_i T_i\cdot u(p_i, t)`;
+- ``objective = "mean"``: its mean over ``window_s = [t_a, t_b]`` (the trapezoidal rule on
+  the time steps, :math:`t_a` rounded to the nearest step),
+  :math:`J = -\frac{1}{t_b - t_a}\int_{t_a}^{t_b}\sum_i T_i\cdot u(p_i, t)\,dt`.
+
+The march ends at ``time_s`` (``at``) or :math:`t_b` (``mean``), in steps of at most
+``dt_s`` that divide it. Without ``time.history`` a viscoelastic material is designed for its
+equilibrium: the long-time response to a held voltage, where every branch has relaxed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dea_fenicsx.config.history import VoltageHistory, parse_history, time_grid
+from dea_fenicsx.config.schema import ConfigError, _fail, _number
+
+
+@dataclass(frozen=True)
+class TimeObjective:
+    """A time objective (SI): the history, its kind, the window and the time step.
+
+    Attributes:
+        history: The voltage history.
+        spec: The history as the user wrote it (``time.history``).
+        objective: ``"at"`` or ``"mean"``.
+        start: Start of the window (s; ``end`` for ``"at"``).
+        end: Time of the objective, or end of the window (s): the end of the march.
+        dt: The largest time step allowed (s).
+    """
+
+    history: VoltageHistory
+    spec: str
+    objective: str
+    start: float
+    end: float
+    dt: float
+
+    def times(self) -> np.ndarray:
+        """The times of the march after 0 (s), ``end`` last."""
+        return time_grid(self.end, self.dt)
+
+    def weights(self) -> np.ndarray:
+        """The objective's weight of each time of the march, 0 first: ``J = -sum_n w_n
+        sum_i T_i . u_n(p_i)``."""
+        times = np.concatenate([[0.0], self.times()])
+        w = np.zeros(times.size)
+        if self.objective == "at":
+            w[-1] = 1.0
+            return w
+        k0 = int(np.argmin(np.abs(times - self.start)))
+        dt = np.diff(times[k0:])
+        w[k0:-1] += dt / 2
+        w[k0 + 1 :] += dt / 2
+        return w / (times[-1] - times[k0])
+
+
+def _window(objective: str, sec: dict[str, Any], given: dict[str, Any]) -> tuple[float, float]:
+    """The objective's window (s): ``(time_s, time_s)`` or ``window_s``."""
+    unused = "window_s" if objective == "at" else "time_s"
+    if unused in given:
+        _fail(
+            f"time.{unused}",
+            given[unused],
+            f"is not used by time.objective = '{objective}' (use time."
+            f"{'time_s' if objective == 'at' else 'window_s'})",
+        )
+    if objective == "at":
+        t = sec["time_s"]
+        if not t > 0:
+            _fail("time.time_s", t, "must be a positive time (s): the time of the objective")
+        return t, t
+    win = sec["window_s"]
+    ok = isinstance(win, list) and len(win) == 2 and all(_number(v) for v in win)
+    if not ok or not (math.isfinite(win[0]) and math.isfinite(win[1]) and 0 <= win[0] < win[1]):
+        _fail("time.window_s", win, "must be [start, end] in s with 0 <= start < end")
+    return float(win[0]), float(win[1])
+
+
+def parse(sec: dict[str, Any], given: dict[str, Any], base: Path | None) -> TimeObjective | None:
+    """The time objective of a checked ``[time]`` section (None without ``history``).
+
+    Args:
+        sec: The section with defaults filled in.
+        given: The keys the user wrote.
+        base: Folder of the config file (a relative CSV path), None: the working directory.
+
+    Raises:
+        ConfigError: naming the key.
+    """
+    spec = sec["history"]
+    if not spec:
+        for key in given:
+            if key != "history":
+                _fail(f"time.{key}", given[key], "is only used with time.history")
+        return None
+    path = Path(spec)
+    if base is not None and spec.lower().endswith(".csv") and not path.is_absolute():
+        spec_path = str(base / path)
+    else:
+        spec_path = spec
+    try:
+        history = parse_history(spec_path)
+    except ConfigError as err:
+        _fail("time.history", spec, str(err).split(": ", 1)[-1])
+    start, end = _window(sec["objective"], sec, given)
+    if history.kind == "table" and end > history.times[-1]:
+        key = "time.time_s" if sec["objective"] == "at" else "time.window_s"
+        _fail(
+            key,
+            given.get(key.split(".")[1], end),
+            f"lies outside the history (its last time is {history.times[-1]:g} s)",
+        )
+    if sec["dt_s"] > end:
+        _fail("time.dt_s", sec["dt_s"], f"must not exceed the end of the march ({end:g} s)")
+    return TimeObjective(history, spec, sec["objective"], start, end, sec["dt_s"])
+
+
+def check(cfg, fail) -> None:
+    """What a time objective cannot go with, refused naming the key (``validation.check``)."""
+    if cfg.time is None:
+        return
+    if not cfg.branches:
+        fail(
+            "time.history",
+            cfg.time.spec,
+            "needs a viscoelastic material (material.preset, or material.branch_moduli_kPa "
+            "with material.relaxation_times_s)",
+        )
+    if cfg.electrodes:
+        fail("time.history", cfg.time.spec, "is not supported with [[electrodes]] yet")
+    opt = cfg.optimization
+    for key, on in (
+        ("optimization.voltages_kV", bool(opt.get("voltages_kV"))),
+        ("optimization.stable_up_to_kV", opt.get("stable_up_to_kV", 0.0) > 0),
+        ("breakdown.constraint", bool(cfg.breakdown.get("constraint"))),
+        ("tension.constraint", bool(cfg.tension.get("constraint"))),
+    ):
+        if on:
+            fail(key, True, "is not supported with a time objective (time.history)")

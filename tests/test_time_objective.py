@@ -1,0 +1,178 @@
+"""Designs for the time response of a viscoelastic membrane (``[time]``): the keys, the
+weights of the objective, its adjoint gradient (Taylor), the equilibrium design of a
+viscoelastic material, and an optimisation whose every record is a march."""
+
+import json
+
+import numpy as np
+import pytest
+from test_cli import _run
+from test_visco_reference import BRANCHES
+from test_visco_state import _cfg, _state
+
+from dea_fenicsx import config
+from dea_fenicsx.config.history import VoltageHistory
+from dea_fenicsx.optim.analysis import Problem
+from dea_fenicsx.optim.timeobjective import TimeResponseObjective
+from dea_fenicsx.state.timestep import march
+
+PRESET = {"preset": "vhb4910-wang2016"}
+
+
+def _raw(time=None, material=None, **extra):
+    raw = {
+        "name": "timed",
+        "material": dict(PRESET if material is None else material),
+        "targets": [{"point_mm": [10.0, 0.0], "direction": [1.0, 0.0]}],
+        "mesh": {"n": 8},
+        "levelset": {"grid": 21},
+        "loading": {"voltage_kV": 4.0},
+        "time": {"history": "step:4", "time_s": 0.3, "dt_s": 0.1} if time is None else time,
+    }
+    raw.update(extra)
+    return raw
+
+
+@pytest.mark.parametrize(
+    ("time", "extra", "key", "words"),
+    [
+        ({"history": "step:4"}, {}, "time.time_s", "positive time"),
+        ({"history": "stp:4", "time_s": 1.0}, {}, "time.history", "step:KV"),
+        ({"objective": "mean"}, {}, "time.objective", "only used with time.history"),
+        ({"history": "step:4", "time_s": 0.1, "dt_s": 0.5}, {}, "time.dt_s", "must not exceed"),
+        (
+            {"history": "step:4", "objective": "mean", "window_s": [1.0, 0.5]},
+            {},
+            "time.window_s",
+            "0 <= start < end",
+        ),
+        (
+            {"history": "step:4", "time_s": 1.0, "window_s": [0.0, 1.0]},
+            {},
+            "time.window_s",
+            "is not used",
+        ),
+        (None, {"material": {"model": "neo-hookean"}}, "time.history", "viscoelastic"),
+        (
+            None,
+            {"optimization": {"voltages_kV": [3.0, 4.0]}},
+            "optimization.voltages_kV",
+            "time objective",
+        ),
+        (None, {"breakdown": {"constraint": True}}, "breakdown.constraint", "time objective"),
+    ],
+)
+def test_bad_time_keys_are_refused_naming_the_key(time, extra, key, words):
+    raw = _raw(time)
+    raw.update(extra)
+    with pytest.raises(config.ConfigError, match=words) as err:
+        config.from_dict(raw)
+    assert f"'{key}'" in str(err.value)
+
+
+def test_a_time_outside_a_csv_history_is_refused(tmp_path):
+    (tmp_path / "v.csv").write_text("t,kV\n0,0\n0.2,4\n1.0,4\n")
+    raw = _raw({"history": "v.csv", "time_s": 2.0, "dt_s": 0.5})
+    with pytest.raises(config.ConfigError, match="outside the history .* 1 s"):
+        config.from_dict(raw, base=tmp_path)
+    raw["time"]["time_s"] = 1.0  # the CSV is found relative to the config file
+    assert config.from_dict(raw, base=tmp_path).time.history.kind == "table"
+
+
+def test_the_weights_pick_the_time_or_integrate_the_window():
+    at = config.from_dict(_raw()).time
+    np.testing.assert_array_equal(at.weights(), [0, 0, 0, 1])
+    mean = config.from_dict(
+        _raw({"history": "step:4", "objective": "mean", "window_s": [0.2, 1.0], "dt_s": 0.1})
+    ).time
+    w, t = mean.weights(), np.concatenate([[0.0], mean.times()])
+    assert w.sum() == pytest.approx(1.0)
+    # the trapezoidal mean of a linear function over [0.2, 1] is its midpoint value
+    assert w @ (3 * t + 1) == pytest.approx(3 * 0.6 + 1)
+    assert np.all(w[t < 0.15] == 0)
+
+
+@pytest.mark.mpi
+def test_a_viscoelastic_material_is_designed_for_its_equilibrium():
+    """Without [time] a viscoelastic state solves the equilibrium branch alone (every
+    branch relaxed), which a long held march reaches."""
+    visco = _state(_cfg(BRANCHES))
+    X = visco.Q.tabulate_dof_coordinates()[:, 0]
+    visco.set_design_values(-X)
+    visco.solve(6e3)
+    equilibrium = visco.directional_displacements().copy()
+    elastic = _state(_cfg(()))
+    elastic.set_design_values(-X)
+    elastic.solve(6e3)
+    np.testing.assert_allclose(equilibrium, elastic.directional_displacements(), rtol=1e-10)
+    response = march(visco, VoltageHistory("step", 6.0), np.cumsum(10.0 ** np.arange(-1, 7)))
+    np.testing.assert_allclose(response.displacements[-1], equilibrium, rtol=1e-6)
+    visco.solve(6e3)  # and after the march the equilibrium again
+    np.testing.assert_allclose(visco.directional_displacements(), equilibrium, rtol=1e-8)
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("objective", ["at", "mean"])
+def test_time_objective_gradient_passes_the_taylor_test(tmp_path, objective):
+    """The grid gradient of the loop's objective; the mean's window starts at 0 under a
+    voltage at 0 (a CSV history), so the instantaneous response's term is in it."""
+    (tmp_path / "v.csv").write_text("0,2\n0.25,5\n1,5\n")
+    spec = {"history": str(tmp_path / "v.csv"), "dt_s": 0.1, "objective": objective}
+    spec.update({"time_s": 0.3} if objective == "at" else {"window_s": [0.0, 0.3]})
+    raw = _raw(spec)
+    raw["solver"] = {"petsc": {"snes_rtol": 1e-13, "snes_atol": 1e-13}}
+    problem = Problem.build(config.from_dict(raw))
+    obj = TimeResponseObjective(problem)
+    X, Y = problem.grid.X, problem.grid.Y
+    phi = -X + 0.002 * np.cos(300 * Y)
+    dphi = 2e-3 * np.sin(200 * X + 100 * Y + 0.3)
+    _, j0, (g,) = obj.solve([phi])
+    dot = float(np.sum(g * dphi))
+    assert abs(dot) > 1e-3 * abs(j0)
+    r1 = []
+    for h in (0.1, 0.05, 0.025, 0.0125):
+        r1.append(abs(obj.solve([phi + h * dphi], gradient=False)[1] - j0 - h * dot))
+    rates = np.log2(np.array(r1[:-1]) / r1[1:])
+    assert np.all(rates > 1.9), (r1, rates)
+
+
+@pytest.mark.slow
+def test_optimize_for_a_time_improves_and_records_marches(tmp_path):
+    """A few iterations on a coarse mesh, serial and under mpirun -n 2: the same history;
+    every record is a march, the sharp one on the conforming mesh too."""
+    path = tmp_path / "timed.toml"
+    lines = [
+        'name = "timed"',
+        "[material]",
+        'preset = "vhb4910-wang2016"',
+        "[loading]",
+        "voltage_kV = 4.0",
+        "[[targets]]",
+        "point_mm = [10.0, 0.0]",
+        "direction = [1.0, 0.0]",
+        "[mesh]",
+        "n = 8",
+        "[levelset]",
+        "grid = 21",
+        "[time]",
+        'history = "step:4"',
+        "time_s = 0.3",
+        "dt_s = 0.1",
+    ]
+    path.write_text("\n".join(lines) + "\n")
+    runs = {}
+    for ranks in (1, 2):
+        out = tmp_path / f"run{ranks}"
+        args = ["optimize", str(path), "--out", str(out), "--max-iter", "6", "--quiet"]
+        done = _run(args, nproc=ranks)
+        assert done.returncode == 0, done.stderr
+        runs[ranks] = json.loads((out / "result.json").read_text())
+        assert (out / "response.png").stat().st_size > 0
+    one, two = runs[1], runs[2]
+    assert one["time_objective"]["objective"] == "at"
+    assert one["times_s"][-1] == pytest.approx(0.3)
+    assert one["objective_mm"] > one["intuitive"]["objective_mm"]
+    # the sharp electrode on the conforming mesh is marched too (8 x 8 cells: 13 % apart)
+    assert one["objective_sharp_mm"] == pytest.approx(one["objective_mm"], rel=0.2)
+    assert one["objective_sharp_mm"] > one["intuitive"]["objective_sharp_mm"]
+    assert two["objective_mm"] == pytest.approx(one["objective_mm"], rel=1e-6)
