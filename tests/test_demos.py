@@ -48,6 +48,14 @@ EXPECTED = {
         "workspace.png",
         "workspace.json",
     ],
+    "viscoelastic_design": [
+        "curves.png",
+        "gains.json",
+        "gains.csv",
+        "t0.5/result.json",
+        "t0.5/response.png",
+        "equilibrium/result.json",
+    ],
     "area_fraction_study": [
         "area_fraction.csv",
         "area_fraction.png",

@@ -11,6 +11,7 @@ from test_visco_reference import BRANCHES
 from test_visco_state import _cfg, _state
 
 from dea_fenicsx import config
+from dea_fenicsx.app.report import read_config
 from dea_fenicsx.config.history import VoltageHistory
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.timeobjective import TimeResponseObjective
@@ -176,3 +177,5 @@ def test_optimize_for_a_time_improves_and_records_marches(tmp_path):
     assert one["objective_sharp_mm"] == pytest.approx(one["objective_mm"], rel=0.2)
     assert one["objective_sharp_mm"] > one["intuitive"]["objective_sharp_mm"]
     assert two["objective_mm"] == pytest.approx(one["objective_mm"], rel=1e-6)
+    # the run folder's config.json gives back the time objective (report, resume)
+    assert read_config(tmp_path / "run1") == config.load(path)

@@ -40,7 +40,8 @@ def test_step_history_creeps_and_writes_csv_and_plot(tmp_path):
     args = ["solve", _case(tmp_path), "--history", "step:4", "--until", "2", "--dt", "0.5"]
     assert main([*args, "--out", str(out), "--json", str(rec_file)]) == 0
     rows = list(csv.reader((out / "history.csv").open()))
-    assert rows[0] == ["t_s", "voltage_kV", "target_0_mm"]
+    energies = ["stored_energy_mJ", "dissipated_energy_mJ", "gibbs_energy_mJ"]
+    assert rows[0] == ["t_s", "voltage_kV", "target_0_mm", *energies]
     table = np.array(rows[1:], dtype=float)
     np.testing.assert_allclose(table[:, 0], [0.0, 0.5, 1.0, 1.5, 2.0])
     np.testing.assert_allclose(table[:, 1], [0.0, 4.0, 4.0, 4.0, 4.0])
@@ -52,6 +53,24 @@ def test_step_history_creeps_and_writes_csv_and_plot(tmp_path):
     assert (out / "history.png").stat().st_size > 1000
     rec = json.loads(rec_file.read_text())
     np.testing.assert_allclose(rec["displacements_mm"][0], disp, rtol=1e-8)
+    # what the branches dissipate only grows; the held voltage's Gibbs energy only falls
+    assert rec["dissipated_energy_mJ"][0] == 0 and np.all(np.diff(table[:, 4]) > 0)
+    assert np.all(np.diff(table[1:, 5]) < 0)
+    np.testing.assert_allclose(rec["stored_energy_mJ"], table[:, 3], rtol=1e-8)
+
+
+def test_a_held_prestretch_and_fields_at_chosen_times(tmp_path):
+    out = tmp_path / "run"
+    args = ["solve", _case(tmp_path), "--history", "step:4", "--until", "1", "--dt", "0.5"]
+    assert main([*args, "--hold", "2", "--fields-at", "0,0.9", "--out", str(out)]) == 0
+    text = (out / "fields.xdmf").read_text()
+    # u_mm, u_induced_mm and lambda3 at 0 and at the step nearest 0.9 s
+    assert text.count('Time Value="0"') == 3 and text.count('Time Value="1"') == 3
+    held = np.loadtxt(out / "history.csv", delimiter=",", skiprows=1)
+    assert main([*args, "--out", str(tmp_path / "relaxed")]) == 0
+    relaxed = np.loadtxt(tmp_path / "relaxed" / "history.csv", delimiter=",", skiprows=1)
+    # held for 2 s only, the branches still carry prestress: a stiffer, smaller response
+    assert 0 < held[-1, 2] < 0.99 * relaxed[-1, 2]
 
 
 @pytest.mark.parametrize(
@@ -60,6 +79,8 @@ def test_step_history_creeps_and_writes_csv_and_plot(tmp_path):
         (PRESET, ["--history", "ramp:4"], "takes 2 value"),
         (PRESET, ["--history", "step:4", "--dt", "0"], "--dt"),
         (PRESET, ["--history", "step:4", "--voltage", "3"], "without --voltage"),
+        (PRESET, ["--history", "step:4", "--hold", "-1"], "--hold"),
+        (PRESET, ["--history", "step:4", "--fields-at", "1"], "needs --out"),
         ('model = "neo-hookean"', ["--history", "step:4"], "must be viscoelastic"),
         (
             "branch_moduli_kPa = [20.0]\nrelaxation_times_s = [0.0]",

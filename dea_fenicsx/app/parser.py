@@ -84,6 +84,20 @@ def _solve_parser(sub) -> None:
     )
     s.add_argument("--until", type=float, default=10.0, metavar="S", help="end time (s, 10)")
     s.add_argument("--dt", type=float, default=0.1, metavar="S", help="time step (s, 0.1)")
+    s.add_argument(
+        "--hold",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --history: the prestretch held this long before t = 0 (s; default: fully "
+        "relaxed)",
+    )
+    s.add_argument(
+        "--fields-at",
+        metavar="T,...",
+        help="with --history and --out: the fields at these times (s, the nearest step) in "
+        "fields.xdmf, a time series",
+    )
     solver_options(s)
     _comfort(s)
 

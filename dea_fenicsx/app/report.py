@@ -35,6 +35,7 @@ from dea_fenicsx.app import mask, memory, post, render, runlock
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config, ConfigError, IntuitiveDesign, Target, petsc_files
 from dea_fenicsx.config.schema import Electrode, LoadCase
+from dea_fenicsx.config.timeobjective import TimeObjective
 from dea_fenicsx.forms import Branch
 from dea_fenicsx.state import SolverDivergedError
 
@@ -84,6 +85,8 @@ def config_from_dict(raw: dict) -> Config:
             d["membrane"] = geometry.from_dict(d["membrane"])
         # JSON keeps a viscoelastic material's branches as lists
         d["branches"] = tuple(Branch(*b) for b in d.get("branches", ()))
+        if d.get("time") is not None:
+            d["time"] = TimeObjective.from_dict(d["time"])
         d["load_cases"] = tuple(
             LoadCase(c["name"], tuple(c["voltages"]), c["weight"], tuple(c["targets"]))
             for c in d.get("load_cases", ())

@@ -4,6 +4,7 @@ displacement against time (CSV and a plot in ``--out``, a table or JSON on stdou
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import numpy as np
@@ -23,15 +24,80 @@ def check_arguments(args, cfg) -> None:
         raise ConfigError("--history with [[electrodes]] is not supported yet")
     if args.voltage is not None or args.critical:
         raise ConfigError("--history must come without --voltage and --critical")
+    if args.hold is not None and not (math.isfinite(args.hold) and args.hold > 0):
+        raise ConfigError(f"--hold {args.hold:g}: must be a positive time (s)")
+    if args.fields_at is not None:
+        if args.out is None:
+            raise ConfigError("--fields-at writes fields.xdmf: it needs --out DIR")
+        field_times(args)
 
 
-def write_csv(path: Path, response, cfg) -> None:
-    """``t_s, voltage_kV, target_<i>_mm ...`` per time (rank 0)."""
+def field_times(args) -> list[float]:
+    """The times of ``--fields-at`` (s), each in [0, --until].
+
+    Raises:
+        ConfigError: naming ``--fields-at``.
+    """
+    try:
+        times = [float(t) for t in args.fields_at.split(",")]
+    except ValueError:
+        times = []
+    if not times or not all(math.isfinite(t) and 0 <= t <= args.until for t in times):
+        raise ConfigError(
+            f"--fields-at {args.fields_at}: must be times (s) separated by commas, each in "
+            f"[0, --until = {args.until:g}]"
+        )
+    return times
+
+
+class FieldSeries:
+    """``on_step`` of ``march``: ``fields.xdmf``, the displacement ``u_mm`` (prestretch
+    included), ``u_induced_mm`` and ``lambda3`` at the steps nearest the chosen times."""
+
+    def __init__(self, state, path: Path, wanted: list[float], times: np.ndarray) -> None:
+        import dolfinx.io
+
+        self.state = state
+        steps = np.concatenate([[0.0], times])
+        self.at = {float(steps[np.argmin(np.abs(steps - t))]) for t in wanted}
+        self.xdmf = dolfinx.io.XDMFFile(state.comm, str(path), "w")
+        self.xdmf.write_mesh(state.mesh)
+
+    def __call__(self, t: float) -> None:
+        """Write the state at ``t`` if it is a chosen step (collective)."""
+        import ufl
+
+        from dea_fenicsx.app.post import cellwise, nodal, prestretched_split
+
+        if t not in self.at:
+            return
+        st = self.state
+        u, lam3 = ufl.split(st.w)
+        (u_pre, _), _ = prestretched_split(st)
+        for f in (
+            nodal(st, 1e3 * u, "u_mm"),
+            nodal(st, 1e3 * (u - u_pre), "u_induced_mm"),
+            cellwise(st, lam3, "lambda3"),
+        ):
+            self.xdmf.write_function(f, t)
+
+    def close(self) -> None:
+        """Close the file."""
+        self.xdmf.close()
+
+
+def write_csv(path: Path, response, cfg, energies: dict[str, list[float]]) -> None:
+    """``t_s, voltage_kV, target_<i>_mm ..., <energy>_mJ ...`` per time (rank 0)."""
     with path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["t_s", "voltage_kV", *[f"target_{i}_mm" for i in range(len(cfg.targets))]])
-        for t, v, d in zip(response.times, response.voltages, response.displacements, strict=True):
-            w.writerow([f"{t:.9g}", f"{v / 1e3:.9g}", *[f"{x * 1e3:.9g}" for x in d]])
+        targets = [f"target_{i}_mm" for i in range(len(cfg.targets))]
+        w.writerow(["t_s", "voltage_kV", *targets, *energies])
+        rows = zip(response.times, response.voltages, response.displacements, strict=True)
+        for k, (t, v, d) in enumerate(rows):
+            w.writerow(
+                [f"{t:.9g}", f"{v / 1e3:.9g}", *[f"{x * 1e3:.9g}" for x in d]]
+                + [f"{e[k]:.9g}" for e in energies.values()]
+            )
 
 
 def write_plot(path: Path, response, title: str) -> None:
@@ -60,13 +126,29 @@ def run(args, cfg, phi, name: str, comm) -> tuple[dict, object]:
         The JSON record (mm, kV, s) and the time response.
     """
     from dea_fenicsx.optim.analysis import Problem
+    from dea_fenicsx.state.timeenergy import EnergyBudget
     from dea_fenicsx.state.timestep import march
 
     history = parse_history(args.history)
     times = time_grid(args.until, args.dt)
     problem = Problem.build(cfg, comm)
     problem.set_levelset(problem.intuitive() if phi is None else phi)
-    response = march(problem.state, history, times)
+    budget = EnergyBudget(problem.state)
+    series = None
+    if args.fields_at is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        series = FieldSeries(problem.state, args.out / "fields.xdmf", field_times(args), times)
+
+    def on_step(t: float) -> None:
+        budget(t)
+        if series is not None:
+            series(t)
+
+    try:
+        response = march(problem.state, history, times, on_step=on_step, hold=args.hold)
+    finally:
+        if series is not None:
+            series.close()
     record = {
         "case": cfg.name,
         "design": name,
@@ -76,10 +158,12 @@ def run(args, cfg, phi, name: str, comm) -> tuple[dict, object]:
         "displacements_mm": (1e3 * np.array(response.displacements)).T.tolist(),
         "fixed_point_iterations": response.iterations,
         "snes_iterations": response.snes_iterations,
+        "hold_s": args.hold,
+        **budget.as_dict(),
     }
     if args.out is not None and comm.rank == 0:
         args.out.mkdir(parents=True, exist_ok=True)
-        write_csv(args.out / "history.csv", response, cfg)
+        write_csv(args.out / "history.csv", response, cfg, budget.as_dict())
         write_plot(args.out / "history.png", response, f"{cfg.name} {name}: {args.history}")
     return record, response
 

@@ -293,6 +293,12 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "time_s": (float, 0.0, _range(0.0, 1e6), "time of the 'at' objective (s)"),
         "window_s": (list, [], None, "[start, end] of the 'mean' objective's window (s)"),
         "dt_s": (float, 0.05, _range(0.0, 1e5, lo_open=True), "backward-Euler time step (s)"),
+        "hold_s": (
+            float,
+            float("inf"),
+            _range(0.0, float("inf"), lo_open=True),
+            "how long the prestretch was held before the history (s); inf: fully relaxed",
+        ),
     },
     "solver": {
         "backend": (

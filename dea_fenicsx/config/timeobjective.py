@@ -39,6 +39,7 @@ class TimeObjective:
         start: Start of the window (s; ``end`` for ``"at"``).
         end: Time of the objective, or end of the window (s): the end of the march.
         dt: The largest time step allowed (s).
+        hold: How long the prestretch was held before the history (s); None: fully relaxed.
     """
 
     history: VoltageHistory
@@ -47,6 +48,14 @@ class TimeObjective:
     start: float
     end: float
     dt: float
+    hold: float | None = None
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TimeObjective:
+        """Inverse of ``dataclasses.asdict`` (a run folder's ``config.json``)."""
+        h = dict(data["history"])
+        h["times"], h["levels"] = tuple(h["times"]), tuple(h["levels"])
+        return cls(**{**data, "history": VoltageHistory(**h)})
 
     def times(self) -> np.ndarray:
         """The times of the march after 0 (s), ``end`` last."""
@@ -125,7 +134,8 @@ def parse(sec: dict[str, Any], given: dict[str, Any], base: Path | None) -> Time
         )
     if sec["dt_s"] > end:
         _fail("time.dt_s", sec["dt_s"], f"must not exceed the end of the march ({end:g} s)")
-    return TimeObjective(history, spec, sec["objective"], start, end, sec["dt_s"])
+    hold = None if math.isinf(sec["hold_s"]) else sec["hold_s"]
+    return TimeObjective(history, spec, sec["objective"], start, end, sec["dt_s"], hold)
 
 
 def check(cfg, fail) -> None:

@@ -49,7 +49,8 @@ class TimeResponseObjective:
         st = self.problem.state
         self.problem.set_levelset(phi)
         self._snapshots = Snapshots(st) if keep else None
-        self.response = march(st, self.spec.history, self.times, on_step=self._snapshots)
+        spec = self.spec
+        self.response = march(st, spec.history, self.times, on_step=self._snapshots, hold=spec.hold)
         disp = np.array(self.response.displacements)  # (times, targets), m
         J = -float(self.weights @ disp.sum(axis=1))
         its = int(sum(self.response.snes_iterations))
@@ -88,6 +89,7 @@ class TimeResponseObjective:
                 "objective": spec.objective,
                 "window_s": [spec.start, spec.end],
                 "dt_s": float(self.times[0]),
+                "hold_s": spec.hold,  # None: fully relaxed
             },
             times_s=response.times,
             displacements_mm=(1e3 * np.array(response.displacements)).T.tolist(),
@@ -112,7 +114,7 @@ def conforming_march(
     """
     t0 = time.perf_counter()
     state = conforming_state(cfg, grid, phi, comm=comm)
-    response = march(state, cfg.time.history, cfg.time.times())
+    response = march(state, cfg.time.history, cfg.time.times(), hold=cfg.time.hold)
     disp = 1e3 * np.array(response.displacements)
     return {
         "targets_mm": [float(d) for d in disp[-1]],

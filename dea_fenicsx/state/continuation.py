@@ -123,9 +123,14 @@ class LoadPath:
             if reached is not None:
                 self._restore()
         self._store()
+        self.set_reference()
+        return SolveInfo(0.0, its, steps, halvings, time.perf_counter() - t0)
+
+    def set_reference(self) -> None:
+        """The current state (at zero voltage) is the prestretched reference of the
+        voltage-induced displacements (after ``solve_prestretch``, or a held prestretch)."""
         self.w_pre = self.w.x.array.copy()
         self._on_prestretch(self.w.x.array)
-        return SolveInfo(0.0, its, steps, halvings, time.perf_counter() - t0)
 
     def solve(
         self, voltage: float | None = None, warm: bool = True, ramp: bool = True

@@ -5,7 +5,8 @@ internal variables at ``t_n+1``, which solve the local backward-Euler law at the
 ``C``. The two are iterated to a fixed point (a warm SNES solve at fixed ``C_v``, then the
 pointwise update of ``C_v``) until ``C_v`` changes by less than ``tol``; the converged pair
 is the monolithic backward-Euler step. At ``t = 0`` the prestretched membrane is fully
-relaxed (``C_v = C``), and the voltage history starts.
+relaxed (``C_v = C``), or has been held prestretched for a given time from its virgin state,
+and the voltage history starts.
 """
 
 from __future__ import annotations
@@ -17,6 +18,9 @@ import numpy as np
 
 from dea_fenicsx.config.history import VoltageHistory
 from dea_fenicsx.state.errors import SolverDivergedError
+
+#: Steps of a held prestretch (``held_prestretch``), growing geometrically over the hold.
+HOLD_STEPS = 20
 
 
 @dataclass
@@ -50,6 +54,47 @@ def relaxed_prestretch(state) -> None:
     viscous.switch.value = 1.0
 
 
+def held_prestretch(state, hold: float, steps: int = HOLD_STEPS, tol: float = 1e-10) -> None:
+    """The frame's prestretch applied at ``t = -hold`` to the virgin membrane (``C_v = I``:
+    the branches carry their share at once), then held at zero voltage for ``hold`` s in
+    ``steps`` steps growing geometrically (relaxation is fastest at first); the state at
+    ``t = 0`` is the reference of the displacements."""
+    viscous = state.fields.viscous
+    viscous.switch.value = 1.0
+    viscous.virgin()
+    state.solve_prestretch()
+    # the first step a tenth of the fastest relaxation time at most: a step much longer
+    # than it from C_v = I is beyond the pointwise Newton's reach
+    first = min(1e-3 * hold, 0.1 * min(br.tau for br in viscous.branches))
+    t_prev = 0.0
+    for t in np.geomspace(first, hold, steps):
+        viscous.begin_step(t - t_prev)
+        _step(state, 0.0, t - hold, tol, 500)
+        t_prev = t
+    state.path.set_reference()
+
+
+def _step(state, voltage: float, t: float, tol: float, max_iterations: int) -> tuple[int, int]:
+    """One backward-Euler step to ``t`` at ``voltage``: the fixed point of the state and its
+    internal variables; (fixed-point iterations, SNES iterations)."""
+    viscous = state.fields.viscous
+    snes = 0
+    for its in range(1, max_iterations + 1):
+        try:
+            snes += state.path.solve_at(voltage)
+        except SolverDivergedError as err:
+            # e.g. creep past the limit point of the equilibrium branch
+            reason = f"t = {t:g} s: {err.reason}"
+            raise SolverDivergedError(
+                err.voltage_reached, voltage, reason, snes + err.iterations
+            ) from err
+        # branches all of modulus 0 do not act on the state: one solve is the step
+        if viscous.update() <= tol or viscous.inert:
+            return its, snes
+    reason = f"t = {t:g} s: no fixed point in {max_iterations} iterations"
+    raise SolverDivergedError(voltage, voltage, reason, snes)
+
+
 def march(
     state,
     history: VoltageHistory,
@@ -57,6 +102,7 @@ def march(
     tol: float = 1e-10,
     max_iterations: int = 500,
     on_step: Callable[[float], None] | None = None,
+    hold: float | None = None,
 ) -> TimeResponse:
     """Step ``state`` (a ``MembraneState`` of a viscoelastic config) through ``times``.
 
@@ -68,6 +114,7 @@ def march(
         max_iterations: Fixed-point iterations allowed per step.
         on_step: Called with each time (0 included) once its state is converged (fields
             to write, values to keep).
+        hold: How long the prestretch was held before t = 0 (s); None: fully relaxed.
 
     Raises:
         ValueError: for a hyperelastic state or times that do not increase from 0.
@@ -79,7 +126,10 @@ def march(
     times = np.asarray(times, dtype=float)
     if times.size == 0 or times[0] <= 0 or np.any(np.diff(times) <= 0):
         raise ValueError("times must increase from t > 0")
-    relaxed_prestretch(state)
+    if hold is None:
+        relaxed_prestretch(state)
+    else:
+        held_prestretch(state, hold, tol=tol)
     out = TimeResponse()
     v0 = history.voltage(0.0)
     if v0 != 0.0:
@@ -91,23 +141,7 @@ def march(
     for t in times:
         viscous.begin_step(t - t_prev)
         voltage = history.voltage(t)
-        snes = 0
-        its = 0
-        while its < max_iterations:
-            its += 1
-            try:
-                snes += state.path.solve_at(voltage)
-            except SolverDivergedError as err:
-                # e.g. creep past the limit point of the equilibrium branch
-                reason = f"t = {t:g} s: {err.reason}"
-                its_all = snes + err.iterations
-                raise SolverDivergedError(err.voltage_reached, voltage, reason, its_all) from err
-            # branches all of modulus 0 do not act on the state: one solve is the step
-            if viscous.update() <= tol or viscous.inert:
-                break
-        else:
-            reason = f"t = {t:g} s: no fixed point in {max_iterations} iterations"
-            raise SolverDivergedError(voltage, voltage, reason, snes)
+        its, snes = _step(state, voltage, t, tol, max_iterations)
         out.record(state, t, voltage, its, snes)
         if on_step is not None:
             on_step(float(t))

@@ -62,8 +62,7 @@ class InternalVariables:
         self.inert = all(br.mu == 0 for br in self.branches)
         if not self.inert:
             self.energy_branches = tuple(br._replace(mu=self.switch * br.mu) for br in branches)
-        for q in self.q:
-            q.x.array.reshape(-1, 4)[:] = (1.0, 0.0, 1.0, 1.0)  # virgin: C_v = I
+        self.virgin()
         tdim = mesh.topology.dim
         imap = mesh.topology.index_map(tdim)
         self._cells = np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32)
@@ -90,6 +89,11 @@ class InternalVariables:
 
     def _eval(self, expr: fem.Expression, shape: tuple[int, ...]) -> np.ndarray:
         return expr.eval(self._cells).reshape((self._blocks.size, *shape))
+
+    def virgin(self) -> None:
+        """The virgin membrane: ``C_v = I`` (every branch strained as the state)."""
+        for q in (*self.q, *self.q_old):
+            q.x.array.reshape(-1, 4)[:] = (1.0, 0.0, 1.0, 1.0)
 
     def relax(self) -> None:
         """Fully relaxed in the current state: ``C_v = C`` (every branch stress-free)."""
