@@ -122,3 +122,25 @@ def test_generated_cases_are_reproducible_and_valid():
         a, b = generated_case(seed), generated_case(seed)
         assert a == b and 1 <= len(a.targets) <= 4 and 0.3 <= a.area_fraction <= 0.6
         assert a.material == ("gent" if seed % 2 else "neo-hookean")
+
+
+def test_time_steps_benchmark_small(tmp_path, capsys):
+    """``bench --time-steps``: a march and its adjoint per step count, the snapshots'
+    memory growing with the steps, beside Case I's iteration."""
+    out = tmp_path / "t.json"
+    assert main(["bench", "--mesh", "8", "--time-steps", "1", "2", "--json", str(out)]) == 0
+    rec = json.loads(out.read_text())
+    assert rec["benchmark"].startswith("time history") and rec["mesh_n"] == 8
+    assert rec["hyperelastic_iteration_s"] > 0
+    one, two = rec["histories"]
+    assert (one["steps"], two["steps"]) == (1, 2)
+    for row in (one, two):
+        assert row["forward_s"] > 0 and row["adjoint_s"] > 0
+        assert row["fixed_point_iterations_mean"] >= 1 and row["snes_iterations"] >= row["steps"]
+        assert row["per_hyperelastic_iteration"] == pytest.approx(
+            row["forward_adjoint_s"] / rec["hyperelastic_iteration_s"]
+        )
+    # one more step stored: the initial state and every step (displacement, C_v per branch)
+    assert two["snapshot_mib"] == pytest.approx(one["snapshot_mib"] * 3 / 2)
+    assert main(["bench", "--mesh", "8", "--time-steps", "0"]) == 2
+    assert "--time-steps" in capsys.readouterr().err

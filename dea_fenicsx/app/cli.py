@@ -176,6 +176,10 @@ def cmd_bench(args) -> int:
         from dea_fenicsx.config import ConfigError
 
         raise ConfigError("--iterations must be >= 1 and --warmup >= 0")
+    if args.time_steps:
+        from dea_fenicsx.app import benchtime
+
+        return benchtime.main(args)
     return bench.main(args)
 
 

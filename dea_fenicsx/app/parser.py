@@ -187,6 +187,14 @@ def _bench_parser(sub) -> None:
     )
     b.add_argument("--case", default="case1", help="case1, case2, case3 or a TOML config file")
     b.add_argument(
+        "--time-steps",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="instead: a viscoelastic Case I's march (4 kV step, to 1 s) in N steps and its "
+        "adjoint, against Case I's iteration at --mesh",
+    )
+    b.add_argument(
         "--startup",
         action="store_true",
         help="also time 'dea-fenicsx solve CASE' in a fresh process (serial)",
@@ -198,6 +206,12 @@ def _bench_parser(sub) -> None:
         "'right' is two triangles per square)",
     )
     petsc_arguments(b)
+    _quality_arguments(b)
+    b.add_argument("--json", metavar="FILE", help="also write the JSON to FILE")
+
+
+def _quality_arguments(b: argparse.ArgumentParser) -> None:
+    """``bench --quality`` and its settings."""
     b.add_argument(
         "--quality",
         action="store_true",
@@ -226,7 +240,6 @@ def _bench_parser(sub) -> None:
         default=["equal", "at-most"],
         help="--quality: area-constraint modes (default both)",
     )
-    b.add_argument("--json", metavar="FILE", help="also write the JSON to FILE")
 
 
 def _comfort(parser: argparse.ArgumentParser) -> None:
