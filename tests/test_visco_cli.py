@@ -102,3 +102,38 @@ def test_csv_history_that_does_not_parse_exits_2(tmp_path, capsys):
     bad.write_text("0,0\n1,2\n0.5,3\n")
     assert main(["solve", _case(tmp_path), "--history", str(bad)]) == 2
     assert "times must increase" in capsys.readouterr().err
+
+
+def test_each_electrode_has_its_own_history(tmp_path, capsys):
+    """The positioner's two electrodes driven in time: A alone and B alone move the centre
+    by mirror images about the diagonal (the design is symmetric about y = x); both with
+    the same history move it along the diagonal."""
+    from importlib import resources
+
+    text = resources.files("dea_fenicsx.cases").joinpath("positioner.toml").read_text()
+    head, rest = text.split("[material]", 1)
+    body = rest.split("[design]", 1)[1]
+    path = tmp_path / "pos.toml"
+    path.write_text(f"{head}[material]\n{PRESET}\n[mesh]\nn = 8\n[design]{body}")
+    base = ["solve", str(path), "--until", "1", "--dt", "0.5"]
+    runs = {}
+    for name, specs in {
+        "A": ["A=step:4"],
+        "B": ["B=step:4"],
+        "AB": ["A=step:4", "B=step:4"],
+    }.items():
+        out = tmp_path / name
+        args = [a for s in specs for a in ("--history", s)]
+        assert main([*base, *args, "--out", str(out)]) == 0
+        rows = list(csv.reader((out / "history.csv").open()))
+        assert rows[0][:5] == ["t_s", "voltage_A_kV", "voltage_B_kV", "target_0_mm", "target_1_mm"]
+        runs[name] = np.array(rows[1:], dtype=float)
+    a, b, both = runs["A"], runs["B"], runs["AB"]
+    np.testing.assert_allclose(a[:, 1:3], [[0, 0], [4, 0], [4, 0]])
+    np.testing.assert_allclose(b[:, 1:3], [[0, 0], [0, 4], [0, 4]])
+    assert a[-1, 3] > 0.1  # A moves the centre along +x
+    np.testing.assert_allclose(b[:, 3:5], a[:, [4, 3]], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(both[:, 3], both[:, 4], rtol=1e-6, atol=1e-9)
+    for bad, words in ((["C=step:4"], "NAME one of A, B"), (["step:4"], "NAME=SPEC")):
+        assert main([*base, *[a for s in bad for a in ("--history", s)]]) == 2
+        assert words in capsys.readouterr().err

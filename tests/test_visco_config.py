@@ -141,3 +141,21 @@ def test_viscoelastic_config_round_trips_through_config_json():
     assert cfg.branches
     data = json.loads(json.dumps(report.config_to_dict(cfg), default=list))
     assert report.config_from_dict(data) == cfg
+
+
+def test_histories_per_electrode_and_their_refusals():
+    from dea_fenicsx.config.history import ElectrodeHistories, parse_histories
+
+    both = parse_histories(["B=ramp:4:2", "A=step:2"], ("A", "B", "C"))
+    assert isinstance(both, ElectrodeHistories)
+    assert both.voltages(1.0) == [2e3, 2e3, 0.0]  # C not given: 0 V throughout
+    assert parse_histories(["sine:3:1"], ()).kind == "sine"
+    for specs, names, words in (
+        (["A=step:4"], (), "one SPEC"),
+        (["step:4", "step:2"], (), "one SPEC"),
+        (["A=step:4", "A=step:2"], ("A",), "given twice"),
+        (["D=step:4"], ("A", "B"), "NAME one of A, B"),
+        (["A=ramp:4"], ("A",), "takes 2 value"),
+    ):
+        with pytest.raises(ConfigError, match=words):
+            parse_histories(specs, names)

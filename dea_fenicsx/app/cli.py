@@ -75,19 +75,32 @@ def _design(args, cfg):
     return phi, str(args.design)
 
 
+def _electrode_designs(args, cfg):
+    """The stacked level sets named by ``--design`` (None: the intuitive designs)."""
+    from dea_fenicsx.app.electrodes import read_levelsets
+    from dea_fenicsx.optim.analysis import design_grid
+
+    if args.design == "intuitive":
+        return None, "intuitive"
+    return read_levelsets(args.design, cfg, design_grid(cfg)), str(args.design)
+
+
 def _solve_history(args, cfg, comm) -> int:
     """``solve --history``: the time response of one design (``app.timeresponse``)."""
     from dea_fenicsx.app import timeresponse
 
     timeresponse.check_arguments(args, cfg)
-    phi, name = _design(args, cfg)
+    if cfg.electrodes:
+        phi, name = _electrode_designs(args, cfg)
+    else:
+        phi, name = _design(args, cfg)
     with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
         record, _ = timeresponse.run(args, cfg, phi, name, comm)
     if comm.rank == 0 and json_output(args, record):
         for i, t in enumerate(cfg.targets):
             disp = record["displacements_mm"][i]
             print(
-                f"{cfg.name} ({name}, {args.history}): target {i} at "
+                f"{cfg.name} ({name}, {' '.join(args.history)}): target {i} at "
                 f"{[round(float(c) * 1e3, 6) for c in t.point]} mm: {disp[-1]:.4f} mm at "
                 f"t = {record['times_s'][-1]:g} s (max {max(disp, key=abs):.4f} mm)"
             )

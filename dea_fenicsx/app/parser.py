@@ -78,9 +78,11 @@ def _solve_parser(sub) -> None:
     s.add_argument(
         "--history",
         metavar="SPEC",
+        action="append",
         help="a viscoelastic material in time under a voltage history: step:KV, "
-        "ramp:KV:RISE_S, sine:KV:FREQ_HZ or a CSV of (t in s, kV); writes each target's "
-        "displacement against time (history.csv, history.png in --out)",
+        "ramp:KV:RISE_S, sine:KV:FREQ_HZ or a CSV of (t in s, kV); with [[electrodes]] "
+        "NAME=SPEC, once per electrode driven; writes each target's displacement against "
+        "time (history.csv, history.png in --out)",
     )
     s.add_argument("--until", type=float, default=10.0, metavar="S", help="end time (s, 10)")
     s.add_argument("--dt", type=float, default=0.1, metavar="S", help="time step (s, 0.1)")

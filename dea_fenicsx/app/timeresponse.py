@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from dea_fenicsx.config import ConfigError
-from dea_fenicsx.config.history import parse_history, time_grid
+from dea_fenicsx.config.history import parse_histories, time_grid
 
 
 def check_arguments(args, cfg) -> None:
@@ -20,8 +20,6 @@ def check_arguments(args, cfg) -> None:
             "--history: the material must be viscoelastic (material.preset, or "
             "material.branch_moduli_kPa with material.relaxation_times_s)"
         )
-    if cfg.electrodes:
-        raise ConfigError("--history with [[electrodes]] is not supported yet")
     if args.voltage is not None or args.critical:
         raise ConfigError("--history must come without --voltage and --critical")
     if args.hold is not None and not (math.isfinite(args.hold) and args.hold > 0):
@@ -86,16 +84,24 @@ class FieldSeries:
         self.xdmf.close()
 
 
+def voltage_columns(cfg) -> list[str]:
+    """``voltage_kV``, or ``voltage_<name>_kV`` per electrode."""
+    if cfg.electrodes:
+        return [f"voltage_{e.name}_kV" for e in cfg.electrodes]
+    return ["voltage_kV"]
+
+
 def write_csv(path: Path, response, cfg, energies: dict[str, list[float]]) -> None:
-    """``t_s, voltage_kV, target_<i>_mm ..., <energy>_mJ ...`` per time (rank 0)."""
+    """``t_s, voltage(s)_kV, target_<i>_mm ..., <energy>_mJ ...`` per time (rank 0)."""
     with path.open("w", newline="") as f:
         w = csv.writer(f)
         targets = [f"target_{i}_mm" for i in range(len(cfg.targets))]
-        w.writerow(["t_s", "voltage_kV", *targets, *energies])
+        w.writerow(["t_s", *voltage_columns(cfg), *targets, *energies])
         rows = zip(response.times, response.voltages, response.displacements, strict=True)
         for k, (t, v, d) in enumerate(rows):
             w.writerow(
-                [f"{t:.9g}", f"{v / 1e3:.9g}", *[f"{x * 1e3:.9g}" for x in d]]
+                [f"{t:.9g}", *[f"{x / 1e3:.9g}" for x in np.atleast_1d(v)]]
+                + [f"{x * 1e3:.9g}" for x in d]
                 + [f"{e[k]:.9g}" for e in energies.values()]
             )
 
@@ -114,8 +120,10 @@ def write_plot(path: Path, response, title: str) -> None:
     ax.set_title(title)
     ax.legend(loc="upper left")
     right = ax.twinx()
-    right.plot(response.times, np.array(response.voltages) / 1e3, "k:", lw=1)
-    right.set_ylabel("voltage (kV), dotted")
+    volts = np.array(response.voltages, dtype=float).reshape(len(response.times), -1) / 1e3
+    for k, style in zip(range(volts.shape[1]), ["k:", "k-.", "k--", "k:"] * 8, strict=False):
+        right.plot(response.times, volts[:, k], style, lw=1)
+    right.set_ylabel("voltage (kV), dotted" + (" / dash-dotted ..." if volts.shape[1] > 1 else ""))
     fig.savefig(path)
 
 
@@ -125,14 +133,18 @@ def run(args, cfg, phi, name: str, comm) -> tuple[dict, object]:
     Returns:
         The JSON record (mm, kV, s) and the time response.
     """
+    from dea_fenicsx.cases import intuitive_electrodes
     from dea_fenicsx.optim.analysis import Problem
     from dea_fenicsx.state.timeenergy import EnergyBudget
     from dea_fenicsx.state.timestep import march
 
-    history = parse_history(args.history)
+    history = parse_histories(args.history, tuple(e.name for e in cfg.electrodes))
     times = time_grid(args.until, args.dt)
     problem = Problem.build(cfg, comm)
-    problem.set_levelset(problem.intuitive() if phi is None else phi)
+    if cfg.electrodes:
+        problem.set_levelsets(intuitive_electrodes(cfg, problem.grid) if phi is None else phi)
+    else:
+        problem.set_levelset(problem.intuitive() if phi is None else phi)
     budget = EnergyBudget(problem.state)
     series = None
     if args.fields_at is not None:
@@ -152,9 +164,9 @@ def run(args, cfg, phi, name: str, comm) -> tuple[dict, object]:
     record = {
         "case": cfg.name,
         "design": name,
-        "history": args.history,
+        "history": " ".join(args.history),
         "times_s": response.times,
-        "voltages_kV": [v / 1e3 for v in response.voltages],
+        "voltages_kV": (np.array(response.voltages) / 1e3).tolist(),
         "displacements_mm": (1e3 * np.array(response.displacements)).T.tolist(),
         "fixed_point_iterations": response.iterations,
         "snes_iterations": response.snes_iterations,
@@ -164,7 +176,8 @@ def run(args, cfg, phi, name: str, comm) -> tuple[dict, object]:
     if args.out is not None and comm.rank == 0:
         args.out.mkdir(parents=True, exist_ok=True)
         write_csv(args.out / "history.csv", response, cfg, budget.as_dict())
-        write_plot(args.out / "history.png", response, f"{cfg.name} {name}: {args.history}")
+        title = f"{cfg.name} {name}: {' '.join(args.history)}"
+        write_plot(args.out / "history.png", response, title)
     return record, response
 
 

@@ -2,7 +2,8 @@
 
 A history is written ``step:KV``, ``ramp:KV:RISE_S``, ``sine:KV:FREQ_HZ`` or the path of a
 CSV file with two columns, time (s) and voltage (kV), times increasing (linear in between,
-the last value held after). Voltages are kV for people, V inside (``voltage``).
+the last value held after). Voltages are kV for people, V inside (``voltage``). With
+several electrodes each has its own (``ElectrodeHistories``).
 """
 
 from __future__ import annotations
@@ -126,6 +127,50 @@ def parse_history(spec: str) -> VoltageHistory:
         freq = _number(parts[1], "frequency (Hz)", spec, True)
         return VoltageHistory("sine", level, frequency=freq)
     return VoltageHistory("step", level)
+
+
+@dataclass(frozen=True)
+class ElectrodeHistories:
+    """One voltage history per electrode (in the order of ``cfg.electrodes``; an electrode
+    not given is at 0 V throughout)."""
+
+    names: tuple[str, ...]
+    histories: tuple[VoltageHistory, ...]
+
+    def voltages(self, t: float) -> list[float]:
+        """Each electrode's voltage (V) at time ``t`` (s)."""
+        return [h.voltage(t) for h in self.histories]
+
+
+def parse_histories(specs: list[str], electrodes: tuple[str, ...]):
+    """The ``--history`` arguments: one ``SPEC`` (one electrode), or ``NAME=SPEC`` per
+    electrode of ``electrodes`` (several; the others at 0 V).
+
+    Returns:
+        A ``VoltageHistory`` or an ``ElectrodeHistories``.
+
+    Raises:
+        ConfigError: naming ``--history`` and what is wrong.
+    """
+    if not electrodes:
+        if len(specs) != 1 or "=" in specs[0].split(":")[0]:
+            raise ConfigError(
+                f"--history {' '.join(specs)}: one electrode takes one SPEC (no NAME=)"
+            )
+        return parse_history(specs[0])
+    given: dict[str, VoltageHistory] = {}
+    for spec in specs:
+        name, sep, rest = spec.partition("=")
+        if not sep or name not in electrodes:
+            raise ConfigError(
+                f"--history {spec!r}: with [[electrodes]] each must be NAME=SPEC, NAME one of "
+                + ", ".join(electrodes)
+            )
+        if name in given:
+            raise ConfigError(f"--history {spec!r}: electrode {name!r} given twice")
+        given[name] = parse_history(rest)
+    zero = VoltageHistory("step", 0.0)
+    return ElectrodeHistories(tuple(electrodes), tuple(given.get(n, zero) for n in electrodes))
 
 
 def time_grid(end: float, dt: float) -> np.ndarray:

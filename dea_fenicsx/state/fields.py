@@ -174,12 +174,12 @@ class StateFields:
         """Drive each electrode at its voltage (V, in the order of ``cfg.electrodes``).
 
         Returns:
-            The voltage ``V = max V_i`` to solve at; each electrode's field scale is
-            ``V_i / V`` (all 0 when every voltage is 0).
+            The voltage ``V = max |V_i|`` to solve at; each electrode's field scale is
+            ``V_i / V`` (all 0 when every voltage is 0; the energy sees its square).
         """
         if len(voltages) != len(self.designs):
             raise ValueError(f"{len(voltages)} voltages for {len(self.designs)} electrodes")
-        top = max(float(v) for v in voltages)
+        top = max(abs(float(v)) for v in voltages)
         if not self.electrode_scales:
             return top
         for scale, v in zip(self.electrode_scales, voltages, strict=True):

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dea_fenicsx.config.history import VoltageHistory
+from dea_fenicsx.config.history import ElectrodeHistories, VoltageHistory
 from dea_fenicsx.state.errors import SolverDivergedError
 
 #: Steps of a held prestretch (``held_prestretch``), growing geometrically over the hold.
@@ -35,13 +35,24 @@ class TimeResponse:
     iterations: list[int] = field(default_factory=list)
     snes_iterations: list[int] = field(default_factory=list)
 
-    def record(self, state, t: float, voltage: float, its: int = 0, snes: int = 0) -> None:
-        """Append the state's values at ``t``."""
+    def record(self, state, t: float, voltage, its: int = 0, snes: int = 0) -> None:
+        """Append the state's values at ``t`` (``voltage``: V, a list with several
+        electrodes)."""
         self.times.append(float(t))
-        self.voltages.append(float(voltage))
+        self.voltages.append(voltage if isinstance(voltage, list) else float(voltage))
         self.displacements.append(state.directional_displacements().copy())
         self.iterations.append(its)
         self.snes_iterations.append(snes)
+
+
+def drive(state, history, t: float) -> tuple[float, float | list[float]]:
+    """Set the electrodes' voltages of ``history`` at ``t``: the voltage to solve at (V)
+    and what the response records (V; one per electrode with ``ElectrodeHistories``)."""
+    if isinstance(history, ElectrodeHistories):
+        volts = history.voltages(t)
+        return state.fields.set_electrode_voltages(volts), volts
+    v = history.voltage(t)
+    return v, v
 
 
 def relaxed_prestretch(state) -> None:
@@ -108,7 +119,7 @@ def march(
 
     Args:
         state: The membrane state; its config has ``branches``.
-        history: The voltage history.
+        history: The voltage history (``ElectrodeHistories``: one per electrode).
         times: Increasing times (s) after 0.
         tol: Fixed-point tolerance on the components of ``C_v``.
         max_iterations: Fixed-point iterations allowed per step.
@@ -131,18 +142,18 @@ def march(
     else:
         held_prestretch(state, hold, tol=tol)
     out = TimeResponse()
-    v0 = history.voltage(0.0)
+    v0, shown = drive(state, history, 0.0)
     if v0 != 0.0:
         state.path.solve_at(v0)  # the instantaneous response: no time to flow
-    out.record(state, 0.0, v0)
+    out.record(state, 0.0, shown)
     if on_step is not None:
         on_step(0.0)
     t_prev = 0.0
     for t in times:
         viscous.begin_step(t - t_prev)
-        voltage = history.voltage(t)
+        voltage, shown = drive(state, history, t)
         its, snes = _step(state, voltage, t, tol, max_iterations)
-        out.record(state, t, voltage, its, snes)
+        out.record(state, t, shown, its, snes)
         if on_step is not None:
             on_step(float(t))
         t_prev = t
