@@ -80,6 +80,31 @@ def test_a_time_outside_a_csv_history_is_refused(tmp_path):
     assert config.from_dict(raw, base=tmp_path).time.history.kind == "table"
 
 
+def test_a_tracking_error_is_the_rms_distance_to_the_trajectory(tmp_path):
+    (tmp_path / "r.csv").write_text("t_s,target_0_mm\n0,0\n1,2\n")
+    spec = {"history": "step:4", "objective": "track", "window_s": [0.0, 1.0], "dt_s": 0.25}
+    spec["trajectory"] = "r.csv"
+    t = config.from_dict(_raw(spec), base=tmp_path).time
+    times = np.concatenate([[0.0], t.times()])
+    np.testing.assert_allclose(t.wanted()[:, 0], 2e-3 * times)
+    J, dJ = t.value(t.wanted() + 1e-3)  # 1 mm off all along: an RMS error of 1 mm
+    assert J == pytest.approx(1e-3)
+    np.testing.assert_allclose(dJ[:, 0], t.weights())  # d sqrt(sum c e^2) = c e / J
+    for bad, words in (
+        ({"trajectory": "missing.csv"}, "cannot be read"),
+        ({"window_s": [0.0, 2.0]}, "within the trajectory's times"),
+        ({"trajectory": ""}, "must name a CSV"),
+    ):
+        with pytest.raises(config.ConfigError, match=words) as err:
+            config.from_dict(_raw({**spec, **bad}), base=tmp_path)
+        assert "time." in str(err.value)
+    (tmp_path / "two.csv").write_text("0,1,2\n1,1,2\n")
+    with pytest.raises(config.ConfigError, match="1 value"):
+        config.from_dict(_raw({**spec, "trajectory": "two.csv"}), base=tmp_path)
+    with pytest.raises(config.ConfigError, match="only used with time.objective = 'track'"):
+        config.from_dict(_raw({"history": "step:4", "time_s": 1.0, "trajectory": "r.csv"}))
+
+
 def test_the_weights_pick_the_time_or_integrate_the_window():
     at = config.from_dict(_raw()).time
     np.testing.assert_array_equal(at.weights(), [0, 0, 0, 1])
@@ -113,13 +138,17 @@ def test_a_viscoelastic_material_is_designed_for_its_equilibrium():
 
 
 @pytest.mark.mpi
-@pytest.mark.parametrize("objective", ["at", "mean"])
+@pytest.mark.parametrize("objective", ["at", "mean", "track"])
 def test_time_objective_gradient_passes_the_taylor_test(tmp_path, objective):
-    """The grid gradient of the loop's objective; the mean's window starts at 0 under a
-    voltage at 0 (a CSV history), so the instantaneous response's term is in it."""
+    """The grid gradient of the loop's objective; the mean's and the tracking error's
+    window starts at 0 under a voltage at 0 (a CSV history), so the instantaneous
+    response's term is in it."""
     (tmp_path / "v.csv").write_text("0,2\n0.25,5\n1,5\n")
+    (tmp_path / "r.csv").write_text("t_s,target_0_mm\n0,0.5\n0.4,3\n")
     spec = {"history": str(tmp_path / "v.csv"), "dt_s": 0.1, "objective": objective}
     spec.update({"time_s": 0.3} if objective == "at" else {"window_s": [0.0, 0.3]})
+    if objective == "track":
+        spec["trajectory"] = str(tmp_path / "r.csv")
     raw = _raw(spec)
     raw["solver"] = {"petsc": {"snes_rtol": 1e-13, "snes_atol": 1e-13}}
     problem = Problem.build(config.from_dict(raw))

@@ -287,8 +287,16 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "objective": (
             str,
             "at",
-            ("at", "mean"),
-            "the targets' displacement at time_s, or its mean over window_s",
+            ("at", "mean", "track"),
+            "the targets' displacement at time_s, its mean over window_s, or the RMS error "
+            "to a wanted trajectory over window_s",
+        ),
+        "trajectory": (
+            str,
+            "",
+            None,
+            "the 'track' objective's wanted displacements: a CSV of t in s and one column "
+            "per target (mm, along its direction)",
         ),
         "time_s": (float, 0.0, _range(0.0, 1e6), "time of the 'at' objective (s)"),
         "window_s": (list, [], None, "[start, end] of the 'mean' objective's window (s)"),

@@ -8,7 +8,11 @@ prestretched and fully relaxed, is stepped through the voltage history (backward
   :math:`J = -\sum_i T_i\cdot u(p_i, t)`;
 - ``objective = "mean"``: its mean over ``window_s = [t_a, t_b]`` (the trapezoidal rule on
   the time steps, :math:`t_a` rounded to the nearest step),
-  :math:`J = -\frac{1}{t_b - t_a}\int_{t_a}^{t_b}\sum_i T_i\cdot u(p_i, t)\,dt`.
+  :math:`J = -\frac{1}{t_b - t_a}\int_{t_a}^{t_b}\sum_i T_i\cdot u(p_i, t)\,dt`;
+- ``objective = "track"``: the RMS error to a wanted trajectory :math:`r_i(t)`
+  (``trajectory``, a CSV, linear in between) over the window,
+  :math:`J = \big(\frac{1}{t_b - t_a}\int_{t_a}^{t_b}\sum_i (T_i\cdot u(p_i, t) -
+  r_i(t))^2\,dt\big)^{1/2}`.
 
 The march ends at ``time_s`` (``at``) or :math:`t_b` (``mean``), in steps of at most
 ``dt_s`` that divide it. Without ``time.history`` a viscoelastic material is designed for its
@@ -17,6 +21,7 @@ equilibrium: the long-time response to a held voltage, where every branch has re
 
 from __future__ import annotations
 
+import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,21 +54,27 @@ class TimeObjective:
     end: float
     dt: float
     hold: float | None = None
+    # the "track" objective's wanted trajectory: times (s) and one row per time of each
+    # target's directional displacement (m)
+    trajectory: tuple = ()
 
     @classmethod
     def from_dict(cls, data: dict) -> TimeObjective:
         """Inverse of ``dataclasses.asdict`` (a run folder's ``config.json``)."""
         h = dict(data["history"])
         h["times"], h["levels"] = tuple(h["times"]), tuple(h["levels"])
-        return cls(**{**data, "history": VoltageHistory(**h)})
+        track = data.get("trajectory") or ()
+        if track:
+            track = (tuple(track[0]), tuple(map(tuple, track[1])))
+        return cls(**{**data, "history": VoltageHistory(**h), "trajectory": track})
 
     def times(self) -> np.ndarray:
         """The times of the march after 0 (s), ``end`` last."""
         return time_grid(self.end, self.dt)
 
     def weights(self) -> np.ndarray:
-        """The objective's weight of each time of the march, 0 first: ``J = -sum_n w_n
-        sum_i T_i . u_n(p_i)``."""
+        """The weight of each time of the march, 0 first: ``J = -sum_n w_n sum_i T_i .
+        u_n(p_i)`` (``at``, ``mean``), or the quadrature of the squared error (``track``)."""
         times = np.concatenate([[0.0], self.times()])
         w = np.zeros(times.size)
         if self.objective == "at":
@@ -74,6 +85,50 @@ class TimeObjective:
         w[k0:-1] += dt / 2
         w[k0 + 1 :] += dt / 2
         return w / (times[-1] - times[k0])
+
+    def wanted(self) -> np.ndarray:
+        """The trajectory at the times of the march, 0 first (m; rows: times)."""
+        times = np.concatenate([[0.0], self.times()])
+        t, r = np.array(self.trajectory[0]), np.array(self.trajectory[1])
+        return np.stack([np.interp(times, t, col) for col in r.T], axis=1)
+
+    def value(self, disp: np.ndarray) -> tuple[float, np.ndarray]:
+        """J (m) of the directional displacements ``disp`` (m; rows: the times of the
+        march, 0 first; columns: targets) and ``dJ/d disp`` (the same shape)."""
+        c = self.weights()
+        if self.objective != "track":
+            return -float(c @ disp.sum(axis=1)), -np.repeat(c[:, None], disp.shape[1], 1)
+        err = disp - self.wanted()
+        J = float(np.sqrt(c @ (err**2).sum(axis=1)))
+        return J, c[:, None] * err / max(J, 1e-300)
+
+
+def _trajectory(sec: dict[str, Any], base: Path | None, targets: int) -> tuple:
+    """The ``track`` objective's trajectory: (times, rows of displacements in m)."""
+    key = "time.trajectory"
+    if not sec["trajectory"]:
+        _fail(key, "", "must name a CSV of t in s and one column per target (mm)")
+    path = Path(sec["trajectory"])
+    if base is not None and not path.is_absolute():
+        path = base / path
+    try:
+        rows = [r for r in csv.reader(path.open(newline="")) if r and any(c.strip() for c in r)]
+    except OSError as err:
+        _fail(key, sec["trajectory"], f"cannot be read ({err.strerror})")
+    table = []
+    for line, row in enumerate(rows, start=1):
+        try:
+            table.append([float(c) for c in row])
+        except ValueError:
+            if line == 1:
+                continue  # a header
+            _fail(key, sec["trajectory"], f"row {line} {row!r} is not numbers")
+    data = np.array(table) if table else np.zeros((0, 0))
+    if data.ndim != 2 or data.shape[0] < 2 or data.shape[1] != targets + 1:
+        _fail(key, sec["trajectory"], f"needs 2 rows or more of t and {targets} value(s)")
+    if not np.all(np.isfinite(data)) or np.any(np.diff(data[:, 0]) <= 0):
+        _fail(key, sec["trajectory"], "times must increase and every value be finite")
+    return tuple(data[:, 0]), tuple(map(tuple, 1e-3 * data[:, 1:]))
 
 
 def _window(objective: str, sec: dict[str, Any], given: dict[str, Any]) -> tuple[float, float]:
@@ -98,13 +153,16 @@ def _window(objective: str, sec: dict[str, Any], given: dict[str, Any]) -> tuple
     return float(win[0]), float(win[1])
 
 
-def parse(sec: dict[str, Any], given: dict[str, Any], base: Path | None) -> TimeObjective | None:
+def parse(
+    sec: dict[str, Any], given: dict[str, Any], base: Path | None, targets: int
+) -> TimeObjective | None:
     """The time objective of a checked ``[time]`` section (None without ``history``).
 
     Args:
         sec: The section with defaults filled in.
         given: The keys the user wrote.
         base: Folder of the config file (a relative CSV path), None: the working directory.
+        targets: The number of targets (the trajectory's columns).
 
     Raises:
         ConfigError: naming the key.
@@ -135,7 +193,18 @@ def parse(sec: dict[str, Any], given: dict[str, Any], base: Path | None) -> Time
     if sec["dt_s"] > end:
         _fail("time.dt_s", sec["dt_s"], f"must not exceed the end of the march ({end:g} s)")
     hold = None if math.isinf(sec["hold_s"]) else sec["hold_s"]
-    return TimeObjective(history, spec, sec["objective"], start, end, sec["dt_s"], hold)
+    track = ()
+    if sec["objective"] == "track":
+        track = _trajectory(sec, base, targets)
+        if start < track[0][0] or end > track[0][-1]:
+            _fail(
+                "time.window_s",
+                given.get("window_s"),
+                f"must lie within the trajectory's times [{track[0][0]:g}, {track[0][-1]:g}] s",
+            )
+    elif "trajectory" in given:
+        _fail("time.trajectory", given["trajectory"], "is only used with time.objective = 'track'")
+    return TimeObjective(history, spec, sec["objective"], start, end, sec["dt_s"], hold, track)
 
 
 def check(cfg, fail) -> None:

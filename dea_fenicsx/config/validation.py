@@ -315,7 +315,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         tension=tension_si(ten),
         min_gap=des["min_gap_mm"] * 1e-3,
         branches=branches,
-        time=time_objective.parse(tim, raw.get("time", {}), base),
+        time=time_objective.parse(tim, raw.get("time", {}), base, len(targets)),
         **multi,
     )
     single_targets = None if "electrodes" in raw else raw.get("targets")  # electrodes.parse

@@ -6,10 +6,12 @@ membrane (``state.timestep.march``), and
 .. math:: J = -\sum_n c_n \sum_i T_i\cdot u_n(p_i)
 
 with the weights :math:`c_n` of ``config.timeobjective.TimeObjective.weights`` (the time
-``time_s``, or the trapezoidal mean over ``window_s``). Its gradient is the discrete adjoint
-backward in time through the internal variables (``state.timeadjoint``), computed for
-accepted designs only (``deferred``): the forward march keeps its states (``Snapshots``),
-the memory of ``N`` displacement and internal-variable fields.
+``time_s``, or the trapezoidal mean over ``window_s``), or the RMS error to a trajectory
+(``track``); ``TimeObjective.value`` gives J and its derivative by each displacement.
+Its gradient is the discrete adjoint backward in time through the internal variables
+(``state.timeadjoint``), computed for accepted designs only (``deferred``): the forward
+march keeps its states (``Snapshots``), the memory of ``N`` displacement and
+internal-variable fields.
 """
 
 from __future__ import annotations
@@ -28,6 +30,12 @@ from dea_fenicsx.state.timeadjoint import Snapshots, TimeAdjoint
 from dea_fenicsx.state.timestep import TimeResponse, march
 
 
+def objective_mm(spec, J: float) -> float:
+    """The record's ``objective_mm`` of J (m): the displacement (``at``, ``mean``), or the
+    RMS error with a minus sign (``track``): larger is better either way."""
+    return -J * 1e3
+
+
 class TimeResponseObjective:
     """One electrode's objective at a time, or over a window, of its response."""
 
@@ -35,7 +43,7 @@ class TimeResponseObjective:
         self.problem = problem
         self.spec = problem.cfg.time
         self.times = self.spec.times()
-        self.weights = self.spec.weights()
+        self._dJ: np.ndarray | None = None  # dJ/d(displacements) of the design last solved
         self.deferred = True
         self.margin = None
         self._adjoint: TimeAdjoint | None = None  # compiled at the first gradient
@@ -52,7 +60,7 @@ class TimeResponseObjective:
         spec = self.spec
         self.response = march(st, spec.history, self.times, on_step=self._snapshots, hold=spec.hold)
         disp = np.array(self.response.displacements)  # (times, targets), m
-        J = -float(self.weights @ disp.sum(axis=1))
+        J, self._dJ = self.spec.value(disp)
         its = int(sum(self.response.snes_iterations))
         return SolveInfo(st.voltage, its, len(self.times), 0, time.perf_counter() - t0), J
 
@@ -68,8 +76,8 @@ class TimeResponseObjective:
         """The grid gradient of the design last solved."""
         if self._adjoint is None:
             self._adjoint = TimeAdjoint(self.problem.state)
-        g = self._adjoint.gradient(self._snapshots, weights=self.weights)
-        return [self.problem.transfer.to_grid(-g)]
+        g = self._adjoint.gradient(self._snapshots, weights=self._dJ)
+        return [self.problem.transfer.to_grid(g)]
 
     def reference(self) -> tuple[float, dict]:
         """The intuitive design's objective (m) and its record."""
@@ -83,7 +91,7 @@ class TimeResponseObjective:
         problem, spec, response = self.problem, self.spec, self.response
         rec = problem.record(phi, design, info, info.wall_s)
         rec.update(
-            objective_mm=-J * 1e3,
+            objective_mm=objective_mm(spec, J),
             time_objective={
                 "history": spec.spec,
                 "objective": spec.objective,
@@ -115,10 +123,10 @@ def conforming_march(
     t0 = time.perf_counter()
     state = conforming_state(cfg, grid, phi, comm=comm)
     response = march(state, cfg.time.history, cfg.time.times(), hold=cfg.time.hold)
-    disp = 1e3 * np.array(response.displacements)
+    disp = np.array(response.displacements)
     return {
-        "targets_mm": [float(d) for d in disp[-1]],
-        "objective_mm": float(cfg.time.weights() @ disp.sum(axis=1)),
+        "targets_mm": [1e3 * float(d) for d in disp[-1]],
+        "objective_mm": objective_mm(cfg.time, cfg.time.value(disp)[0]),
         "electrode_area_fraction": state.area() / cfg.side**2,
         "cells": state.ncells(),
         "dofs": state.ndofs(),

@@ -120,8 +120,10 @@ class TimeAdjoint:
 
         Args:
             snapshots: The forward march.
-            weights: ``c_n`` per snapshot (0 first): ``J = sum_n c_n sum_i T_i . u_n(p_i)``;
-                None: the last time alone.
+            weights: ``c_n`` per snapshot (0 first): ``J = sum_n c_n sum_i T_i . u_n(p_i)``,
+                or a row per snapshot of one ``c_ni`` per target (``sum_n sum_i c_ni T_i .
+                u_n(p_i)``, the linearisation of any J of the displacements); None: the last
+                time alone.
             tol: Relative tolerance of each step's fixed point.
             max_it: Fixed-point iterations allowed per step.
         """
@@ -129,6 +131,7 @@ class TimeAdjoint:
         count = len(snapshots.steps)
         if weights is None:
             weights = np.eye(count)[-1]
+        weights = np.asarray(weights, dtype=float)
         if len(weights) != count:
             raise ValueError(f"{len(weights)} weights for {count} snapshots")
         grad = np.zeros_like(self.sensitivity.array)
@@ -157,7 +160,7 @@ class TimeAdjoint:
                     break
             mu_next = mus
             grad += self._sensitivity()
-        if weights[0] != 0.0 and snapshots.steps[0][4] != 0.0:
+        if np.any(weights[0] != 0.0) and snapshots.steps[0][4] != 0.0:
             self._restore(snapshots, 0)
             st.fields.sync_indicator()
             for mu in self.mu:
@@ -167,13 +170,15 @@ class TimeAdjoint:
             grad += self._sensitivity()
         return grad
 
-    def _rhs(self, weight: float) -> None:
-        """``c_n dJ/dw - (dG/dw)^T mu`` into ``self.rhs`` (zero on Dirichlet rows)."""
+    def _rhs(self, weight) -> None:
+        """``c_n dJ/dw - (dG/dw)^T mu`` into ``self.rhs`` (zero on Dirichlet rows);
+        ``weight``: ``c_n``, one number or one per target."""
         st = self.state
+        c = np.broadcast_to(np.asarray(weight, dtype=float).reshape(-1, 1), (len(st.directions), 1))
         with self.rhs.localForm() as local:
             local.set(0.0)
-            if weight != 0.0:
-                st.targets.add_gradient(local.getArray(), weight * st.directions)
+            if np.any(c != 0.0):
+                st.targets.add_gradient(local.getArray(), c * st.directions)
         self.rhs.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         gw = self.rhs.copy()
         gw.set(0.0)
