@@ -57,6 +57,19 @@ def _sharp_state(cfg: Config, data: MeshData, names: list[str]) -> MembraneState
     return state
 
 
+def conforming_state(
+    cfg: Config,
+    grid: levelset.Grid,
+    phi: np.ndarray,
+    refinement: float = 0.5,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> MembraneState:
+    """The state of a design with a sharp electrode on a conforming, boundary-refined mesh
+    (the ``electrode`` cells), not yet solved."""
+    params = conforming_params(cfg, [levelset.contours(phi, grid)], refinement)
+    return _sharp_state(cfg, conforming_mesh(comm, params), [])
+
+
 def conforming_solve(
     cfg: Config,
     grid: levelset.Grid,
@@ -71,8 +84,7 @@ def conforming_solve(
         ``electrode_area_fraction`` (of the mesh), ``cells``, ``dofs``, ``wall_s``.
     """
     t0 = time.perf_counter()
-    params = conforming_params(cfg, [levelset.contours(phi, grid)], refinement)
-    state = _sharp_state(cfg, conforming_mesh(comm, params), [])
+    state = conforming_state(cfg, grid, phi, refinement, comm)
     info = state.solve(warm=False)
     directional = state.directional_displacements() * 1e3
     return {

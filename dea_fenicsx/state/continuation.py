@@ -10,7 +10,7 @@ from collections.abc import Callable
 import numpy as np
 from dolfinx import fem
 
-from dea_fenicsx.config import Config, ConfigError
+from dea_fenicsx.config import Config
 from dea_fenicsx.state.errors import SolveInfo, SolverDivergedError
 from dea_fenicsx.state.fields import StateFields
 from dea_fenicsx.state.solvers import StateSolver
@@ -123,9 +123,14 @@ class LoadPath:
             if reached is not None:
                 self._restore()
         self._store()
+        self.set_reference()
+        return SolveInfo(0.0, its, steps, halvings, time.perf_counter() - t0)
+
+    def set_reference(self) -> None:
+        """The current state (at zero voltage) is the prestretched reference of the
+        voltage-induced displacements (after ``solve_prestretch``, or a held prestretch)."""
         self.w_pre = self.w.x.array.copy()
         self._on_prestretch(self.w.x.array)
-        return SolveInfo(0.0, its, steps, halvings, time.perf_counter() - t0)
 
     def solve(
         self, voltage: float | None = None, warm: bool = True, ramp: bool = True
@@ -136,11 +141,10 @@ class LoadPath:
             SolverDivergedError: naming the voltage reached; the state is the last converged.
         """
         if self.fields.viscous is not None:
-            raise ConfigError(
-                "a viscoelastic material (material.preset, material.branch_moduli_kPa) is "
-                "solved in time only (solve --history); optimize and sweeps with it are not "
-                "supported yet"
-            )
+            # the equilibrium of a viscoelastic membrane: held long enough, every branch has
+            # relaxed to the state (C_v = C) and carries no stress, so the equilibrium branch
+            # alone holds the load (a time march sets the branches back on)
+            self.fields.viscous.switch.value = 0.0
         t0 = time.perf_counter()
         target = self.cfg.voltage if voltage is None else float(voltage)
         if self.w_pre is None:
