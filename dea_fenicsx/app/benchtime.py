@@ -38,7 +38,7 @@ def timed_case(n: int, steps: int):
 
 def _snapshot_bytes(snapshots, comm: MPI.Comm) -> int:
     """The bytes of the stored forward states over all ranks."""
-    local = sum(w.nbytes + sum(q.nbytes for q in qs) for _, w, qs, _, _ in snapshots.steps)
+    local = sum(step[1].nbytes + sum(q.nbytes for q in step[2]) for step in snapshots.steps)
     return comm.allreduce(local, op=MPI.SUM)
 
 

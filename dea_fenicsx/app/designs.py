@@ -4,8 +4,8 @@ one interface, so that ``app.run`` has one run path for both.
 ``kind_of(cfg)`` is the one place that tells them apart: ``OneElectrode`` (a level set,
 ``levelset.npz``, the same-area intuitive design, several starts) or ``SeveralElectrodes``
 (stacked level sets, ``levelsets.npz``, every load case in the records, the electrodes'
-pattern and mask files), or ``TimeDesign`` (one electrode whose records are marches
-through the ``[time]`` history).
+pattern and mask files), or ``TimeDesign`` and ``TimeElectrodes`` (one electrode or
+several whose records are marches through the ``[time]`` history).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from dea_fenicsx.cases import intuitive_same_area
 from dea_fenicsx.config import Config
 from dea_fenicsx.optim import OptimizationResult, Optimizer, history_csv
 from dea_fenicsx.optim.analysis import Problem, design_grid
+from dea_fenicsx.optim.timeloadcases import conforming_march_electrodes
 from dea_fenicsx.optim.timeobjective import TimeResponseObjective, conforming_march
 from dea_fenicsx.optim.verify import conforming_solve, conforming_solve_electrodes
 
@@ -284,13 +285,45 @@ class TimeDesign(OneElectrode):
         return {}
 
 
-RunKind = OneElectrode | SeveralElectrodes | TimeDesign
+class TimeElectrodes(SeveralElectrodes):
+    """A run of several electrodes designed for their load cases' time responses: every
+    record, sharp or smoothed, is of the marches through the histories."""
+
+    def cold_record(self, phis: np.ndarray, design: str) -> dict:
+        """The record of every load case's march of ``phis``."""
+        objective = self._optimizer.objective
+        info, J = objective.march(phis)
+        return objective.record(phis, design, info, J)
+
+    def conforming(self, phis: np.ndarray) -> dict:
+        """The sharp electrodes' marches on a conforming mesh, every load case."""
+        return conforming_march_electrodes(self.cfg, self.grid, phis, comm=self.comm)
+
+    def pictures(self, out: Path, phis: np.ndarray, intuitive_phis: np.ndarray) -> dict:
+        """``pattern.png`` and the masks (no equilibrium ``deformed.png``), and
+        ``response.png``: each load case's summed target displacement against time, the
+        optimised and the intuitive designs."""
+        from dea_fenicsx.app.timeresponse import write_case_responses
+
+        gap = electrodes.produce(self._optimizer, out, phis, intuitive_phis, deformed=False)
+        objective = self._optimizer.objective
+        curves = {}
+        for name, p in (("optimized", phis), ("intuitive", intuitive_phis)):
+            objective.march(p)
+            curves[name] = [c[0] for c in objective.cases]
+        if self.comm.rank == 0:
+            write_case_responses(out / "response.png", curves, self.cfg)
+        return {"mask_min_gap_mm": gap}
+
+
+RunKind = OneElectrode | SeveralElectrodes | TimeDesign | TimeElectrodes
 
 
 def kind_of(cfg: Config) -> type[RunKind]:
-    """The kind of run of ``cfg``: one electrode, several, or one for its time response."""
+    """The kind of run of ``cfg``: one electrode or several, at equilibrium or for their
+    time response."""
     if cfg.time is not None:
-        return TimeDesign
+        return TimeElectrodes if cfg.electrodes else TimeDesign
     return SeveralElectrodes if cfg.electrodes else OneElectrode
 
 

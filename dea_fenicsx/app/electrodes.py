@@ -144,9 +144,12 @@ def cmd_solve(args, cfg: Config, comm) -> int:
     return 0
 
 
-def produce(opt: Optimizer, out: Path, phis, intuitive_phis) -> float | None:
-    """``pattern.png``, ``deformed.png`` and the masks; returns the smallest gap (mm)
-    between electrodes in the DXF read back. Collective; rank 0 writes."""
+def produce(
+    opt: Optimizer, out: Path, phis, intuitive_phis, deformed: bool = True
+) -> float | None:
+    """``pattern.png``, ``deformed.png`` (the load cases' equilibria; not without
+    ``deformed``) and the masks; returns the smallest gap (mm) between electrodes in the
+    DXF read back. Collective; rank 0 writes."""
     cfg, grid, comm = opt.cfg, opt.grid, opt.problem.state.comm
     pre_map = mask.prestretch_map(opt.problem.state)
     masks = mask.electrode_masks(grid, phis, cfg, mapping=pre_map)
@@ -155,7 +158,7 @@ def produce(opt: Optimizer, out: Path, phis, intuitive_phis) -> float | None:
     opt.problem.set_levelsets(list(phis))
     points = [t.point for t in cfg.targets]
     panels = []
-    for k, case in enumerate(cfg.load_cases):
+    for k, case in enumerate(cfg.load_cases if deformed else ()):
         cases.solve_case(k)
         panels.append(electrode_pictures.gather_actuated(opt.problem.state, case, points))
     gap = None
@@ -171,9 +174,10 @@ def produce(opt: Optimizer, out: Path, phis, intuitive_phis) -> float | None:
             f"{cfg.name}: electrode patterns (prestretched configuration)",
         )
         names = [e.name for e in cfg.electrodes]
-        electrode_pictures.deformed_png(
-            panels, names, out / "deformed.png", f"{cfg.name}: optimized design"
-        )
+        if deformed:
+            electrode_pictures.deformed_png(
+                panels, names, out / "deformed.png", f"{cfg.name}: optimized design"
+            )
         mask.write_electrodes_svg(masks, out / "mask.svg")
         mask.write_electrodes_dxf(masks, out / "mask.dxf")
         gap = mask.dxf_min_gap(out / "mask.dxf")

@@ -201,3 +201,23 @@ def write_responses(path: Path, curves: dict, cfg) -> None:
     ax.set_title(f"{cfg.name}: {spec.spec}, objective {spec.objective}")
     ax.legend(loc="lower right")
     fig.savefig(path)
+
+
+def write_case_responses(path: Path, curves: dict, cfg) -> None:
+    """Each load case's summed directional displacement of its targets (mm) against time,
+    one panel per case, one curve per design (``curves``: design -> responses per case)."""
+    from matplotlib.figure import Figure
+
+    cases = cfg.load_cases
+    fig = Figure(figsize=(4.5 * len(cases), 3.8), dpi=100, layout="constrained")
+    axes = fig.subplots(1, len(cases), squeeze=False)[0]
+    for k, (ax, case) in enumerate(zip(axes, cases, strict=True)):
+        for name, responses in curves.items():
+            disp = 1e3 * np.array(responses[k].displacements)[:, list(case.targets)]
+            ax.plot(responses[k].times, disp.sum(axis=1), label=name)
+        ax.set_title(f"load case {case.name}")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("summed target displacement (mm)")
+        ax.legend(loc="lower right")
+    fig.suptitle(f"{cfg.name}: {cfg.time.spec} (each electrode to its load case's voltage)")
+    fig.savefig(path)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +55,19 @@ class VoltageHistory:
     def voltage(self, t: float) -> float:
         """The voltage (V) at time ``t`` (s)."""
         return 1e3 * self.kv(t)
+
+    def peak(self) -> float:
+        """The largest voltage magnitude (kV): the level, or the table's largest."""
+        if self.kind == "table":
+            return max(abs(v) for v in self.levels)
+        return abs(self.level)
+
+    def scaled(self, kv: float) -> VoltageHistory:
+        """The same waveform with its peak at ``kv`` (kV; a zero history stays zero)."""
+        factor = kv / self.peak() if self.peak() > 0 else 0.0
+        if self.kind == "table":
+            return replace(self, levels=tuple(factor * v for v in self.levels))
+        return replace(self, level=factor * self.level)
 
 
 def _number(text: str, what: str, spec: str, positive: bool = False) -> float:

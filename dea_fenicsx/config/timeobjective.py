@@ -14,7 +14,10 @@ prestretched and fully relaxed, is stepped through the voltage history (backward
   :math:`J = \big(\frac{1}{t_b - t_a}\int_{t_a}^{t_b}\sum_i (T_i\cdot u(p_i, t) -
   r_i(t))^2\,dt\big)^{1/2}`.
 
-The march ends at ``time_s`` (``at``) or :math:`t_b` (``mean``), in steps of at most
+With ``[[electrodes]]`` the history is the waveform: in load case :math:`k` electrode
+:math:`e` follows it scaled to its peak :math:`V_{k,e}`, and :math:`J = \sum_k w_k J_k`
+with :math:`J_k` the objective of the case's targets. The march ends at ``time_s``
+(``at``) or :math:`t_b` (``mean``, ``track``), in steps of at most
 ``dt_s`` that divide it. Without ``time.history`` a viscoelastic material is designed for its
 equilibrium: the long-time response to a held voltage, where every branch has relaxed.
 """
@@ -29,7 +32,12 @@ from typing import Any
 
 import numpy as np
 
-from dea_fenicsx.config.history import VoltageHistory, parse_history, time_grid
+from dea_fenicsx.config.history import (
+    ElectrodeHistories,
+    VoltageHistory,
+    parse_history,
+    time_grid,
+)
 from dea_fenicsx.config.schema import ConfigError, _fail, _number
 
 
@@ -85,6 +93,13 @@ class TimeObjective:
         w[k0:-1] += dt / 2
         w[k0 + 1 :] += dt / 2
         return w / (times[-1] - times[k0])
+
+    def case_histories(self, cfg, k: int) -> ElectrodeHistories:
+        """Load case ``k``'s history of each electrode: the waveform with its peak at the
+        electrode's voltage in that case (``cfg.load_cases[k].voltages``)."""
+        volts = cfg.load_cases[k].voltages
+        names = tuple(e.name for e in cfg.electrodes)
+        return ElectrodeHistories(names, tuple(self.history.scaled(v / 1e3) for v in volts))
 
     def wanted(self) -> np.ndarray:
         """The trajectory at the times of the march, 0 first (m; rows: times)."""
@@ -218,8 +233,13 @@ def check(cfg, fail) -> None:
             "needs a viscoelastic material (material.preset, or material.branch_moduli_kPa "
             "with material.relaxation_times_s)",
         )
-    if cfg.electrodes:
-        fail("time.history", cfg.time.spec, "is not supported with [[electrodes]] yet")
+    if cfg.electrodes and cfg.time.history.peak() == 0:
+        fail(
+            "time.history",
+            cfg.time.spec,
+            "with [[electrodes]] gives the waveform each electrode follows to its load "
+            "case's voltage: it must not be zero throughout",
+        )
     opt = cfg.optimization
     for key, on in (
         ("optimization.voltages_kV", bool(opt.get("voltages_kV"))),

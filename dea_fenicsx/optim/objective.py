@@ -14,7 +14,8 @@ Both objectives have the interface the loop calls:
 one voltage, or a robust objective, the stability voltage, the breakdown or tension
 margin). ``LoadCaseObjective``: several electrodes over their load cases
 (``loadcases.LoadCaseSet``). ``timeobjective.TimeResponseObjective``: one electrode's
-response at a time or over a window of a voltage history (``[time]``).
+response at a time or over a window of a voltage history (``[time]``);
+``timeloadcases.TimeLoadCaseObjective``: several electrodes' over their load cases.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.constraints import MarginConstraint
 from dea_fenicsx.optim.loadcases import LoadCaseSet
+from dea_fenicsx.optim.timeloadcases import TimeLoadCaseObjective
 from dea_fenicsx.optim.timeobjective import TimeResponseObjective
 from dea_fenicsx.optim.voltages import VoltageSet
 from dea_fenicsx.state import SolveInfo, SolverDivergedError
@@ -36,10 +38,12 @@ from dea_fenicsx.state import SolveInfo, SolverDivergedError
 
 def objective_for(
     problem: Problem, adjoint: Adjoint
-) -> VoltageObjective | LoadCaseObjective | TimeResponseObjective:
+) -> VoltageObjective | LoadCaseObjective | TimeResponseObjective | TimeLoadCaseObjective:
     """The objective of ``problem``'s config: its load cases with ``[[electrodes]]``, its
     time response with ``[time]``."""
     if problem.cfg.time is not None:
+        if problem.cfg.electrodes:
+            return TimeLoadCaseObjective(problem)
         return TimeResponseObjective(problem)
     if problem.cfg.electrodes:
         return LoadCaseObjective(problem, adjoint)

@@ -30,12 +30,6 @@ from dea_fenicsx.state.timeadjoint import Snapshots, TimeAdjoint
 from dea_fenicsx.state.timestep import TimeResponse, march
 
 
-def objective_mm(spec, J: float) -> float:
-    """The record's ``objective_mm`` of J (m): the displacement (``at``, ``mean``), or the
-    RMS error with a minus sign (``track``): larger is better either way."""
-    return -J * 1e3
-
-
 class TimeResponseObjective:
     """One electrode's objective at a time, or over a window, of its response."""
 
@@ -91,7 +85,7 @@ class TimeResponseObjective:
         problem, spec, response = self.problem, self.spec, self.response
         rec = problem.record(phi, design, info, info.wall_s)
         rec.update(
-            objective_mm=objective_mm(spec, J),
+            objective_mm=-J * 1e3,
             time_objective={
                 "history": spec.spec,
                 "objective": spec.objective,
@@ -126,7 +120,7 @@ def conforming_march(
     disp = np.array(response.displacements)
     return {
         "targets_mm": [1e3 * float(d) for d in disp[-1]],
-        "objective_mm": objective_mm(cfg.time, cfg.time.value(disp)[0]),
+        "objective_mm": -1e3 * cfg.time.value(disp)[0],
         "electrode_area_fraction": state.area() / cfg.membrane.area,
         "cells": state.ncells(),
         "dofs": state.ndofs(),

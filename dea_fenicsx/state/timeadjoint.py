@@ -40,9 +40,10 @@ class Snapshots:
 
     def __call__(self, t: float) -> None:
         st, v = self.state, self.state.fields.viscous
+        scales = [float(s.value) for s in st.fields.electrode_scales]  # several electrodes
         self.steps.append(
             (t, st.w.x.array.copy(), [q.x.array.copy() for q in v.q], float(v.dt.value),
-             st.voltage)
+             st.voltage, scales)
         )  # fmt: skip
 
 
@@ -91,13 +92,15 @@ class TimeAdjoint:
     def _restore(self, snapshots: Snapshots, n: int) -> None:
         """Put step ``n``'s state, internal variables (new and old), step and field back."""
         st, v = self.state, self.viscous
-        _, w, qs, dt, voltage = snapshots.steps[n]
-        _, _, qs_old, _, _ = snapshots.steps[max(n - 1, 0)]
+        _, w, qs, dt, voltage, scales = snapshots.steps[n]
+        qs_old = snapshots.steps[max(n - 1, 0)][2]
         st.w.x.array[:] = w
         for q, q_old, a, b in zip(v.q, v.q_old, qs, qs_old, strict=True):
             q.x.array[:] = a
             q_old.x.array[:] = b
         v.dt.value = dt
+        for scale, value in zip(st.fields.electrode_scales, scales, strict=True):
+            scale.value = value
         st.fields.set_field(voltage)
 
     def _adjoint_solve(self, b: PETSc.Vec) -> None:
@@ -109,14 +112,18 @@ class TimeAdjoint:
         ksp.solve(b, a)  # the tangent is symmetric (a Hessian at fixed internal variables)
         a.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
 
-    def gradient(
+    def gradient(self, snapshots: Snapshots, weights: np.ndarray | None = None) -> np.ndarray:
+        """``dJ/dd`` on the owned dofs of the (first) design field (see ``gradients``)."""
+        return self.gradients(snapshots, weights)[0]
+
+    def gradients(
         self,
         snapshots: Snapshots,
         weights: np.ndarray | None = None,
         tol: float = 1e-12,
         max_it: int = 500,
-    ) -> np.ndarray:
-        """``dJ/dd`` on the owned dofs of the (first) design field.
+    ) -> list[np.ndarray]:
+        """``dJ/dd_e`` on the owned dofs of each electrode's design field.
 
         Args:
             snapshots: The forward march.
@@ -134,7 +141,7 @@ class TimeAdjoint:
         weights = np.asarray(weights, dtype=float)
         if len(weights) != count:
             raise ValueError(f"{len(weights)} weights for {count} snapshots")
-        grad = np.zeros_like(self.sensitivity.array)
+        grads = [np.zeros_like(self.sensitivity.array) for _ in st.designs]
         mu_next = [np.zeros_like(self._weights) for _ in v.q]
         for n in range(count - 1, 0, -1):
             self._restore(snapshots, n)
@@ -159,7 +166,8 @@ class TimeAdjoint:
                 if st.comm.allreduce(change, op=MPI.MAX) < tol:
                     break
             mu_next = mus
-            grad += self._sensitivity()
+            for e, g in enumerate(grads):
+                g += self._sensitivity(e)
         if np.any(weights[0] != 0.0) and snapshots.steps[0][4] != 0.0:
             self._restore(snapshots, 0)
             st.fields.sync_indicator()
@@ -167,8 +175,9 @@ class TimeAdjoint:
                 mu.x.array[:] = 0.0
             self._rhs(weights[0])
             self._adjoint_solve(self.rhs)
-            grad += self._sensitivity()
-        return grad
+            for e, g in enumerate(grads):
+                g += self._sensitivity(e)
+        return grads
 
     def _rhs(self, weight) -> None:
         """``c_n dJ/dw - (dG/dw)^T mu`` into ``self.rhs`` (zero on Dirichlet rows);
@@ -188,10 +197,10 @@ class TimeAdjoint:
         self.rhs.axpy(-1.0, gw)
         dolfinx.fem.petsc.set_bc(self.rhs, st.bcs, scale=0.0)
 
-    def _sensitivity(self) -> np.ndarray:
-        """``-lambda^T dR/dd`` (owned dofs) for the adjoint in ``state.adjoint``."""
+    def _sensitivity(self, electrode: int) -> np.ndarray:
+        """``-lambda^T dR/dd_e`` (owned dofs) for the adjoint in ``state.adjoint``."""
         with self.sensitivity.localForm() as local:
             local.set(0.0)
-            self.state.sensitivity_assemblers[0].vector(local.array)
+            self.state.sensitivity_assemblers[electrode].vector(local.array)
         self.sensitivity.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         return -self.sensitivity.array.copy()
