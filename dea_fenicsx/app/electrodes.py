@@ -144,9 +144,7 @@ def cmd_solve(args, cfg: Config, comm) -> int:
     return 0
 
 
-def produce(
-    opt: Optimizer, out: Path, phis, intuitive_phis, deformed: bool = True
-) -> float | None:
+def produce(opt: Optimizer, out: Path, phis, intuitive_phis, deformed: bool = True) -> float | None:
     """``pattern.png``, ``deformed.png`` (the load cases' equilibria; not without
     ``deformed``) and the masks; returns the smallest gap (mm) between electrodes in the
     DXF read back. Collective; rank 0 writes."""
