@@ -58,6 +58,7 @@ from dea_fenicsx.state.timestep import march  # noqa: E402
 
 p = _common.parser("Case I designed for the displacement at 0.5 s, at 10 s and at equilibrium")
 p.add_argument("--kv", type=float, default=4.0, help="voltage of the step (kV)")
+p.add_argument("--mesh", type=int, default=24, help="elements per side (a march per iteration)")
 args = _common.parse(p, "viscoelastic_design")
 say = _common.say
 small = args.small
@@ -74,9 +75,9 @@ def case(time: tuple[float, float] | None) -> config.Config:
     permittivity = raw["material"]["permittivity"]
     raw["material"] = {"preset": "vhb4910-wang2016", "permittivity": permittivity}
     raw["loading"]["voltage_kV"] = args.kv
-    if small:
-        raw["mesh"] = {"n": 8}
-        raw["levelset"] = {"grid": 21}
+    n = 8 if small else args.mesh
+    raw["mesh"] = {"n": n}
+    raw["levelset"] = {"grid": 2 * n + 1}
     if time is not None:
         raw["time"] = {"history": f"step:{args.kv:g}", "time_s": time[0], "dt_s": time[1]}
     return config.from_dict(raw)

@@ -170,3 +170,24 @@ def test_quadrature_space_internal_variables_step_like_the_homogeneous_update(re
     homogeneous = _forms_history(FormsUpdate(BRANCHES), state0, 40, TIMES)
     for t in TIMES:
         np.testing.assert_allclose(fe[t], homogeneous[t], rtol=1e-9, atol=0)
+
+
+@pytest.mark.mpi
+def test_anderson_mixing_reaches_the_same_steps_in_fewer_iterations(monkeypatch):
+    """The fixed point of each time step, mixed or plain: the same response (to the
+    fixed-point tolerance), fewer iterations mixed."""
+    from dea_fenicsx.state import timestep
+
+    def run():
+        st = _state(_cfg(BRANCHES))
+        st.set_design_values(-st.Q.tabulate_dof_coordinates()[:, 0])  # a half electrode
+        return march(st, RAMP_HISTORY, time_grid(2.0, 0.25))
+
+    mixed = run()
+    monkeypatch.setattr(timestep, "ANDERSON_MEMORY", 0)
+    plain = run()
+    np.testing.assert_allclose(mixed.displacements, plain.displacements, rtol=1e-8, atol=1e-13)
+    assert sum(mixed.iterations) < 0.85 * sum(plain.iterations), (
+        mixed.iterations,
+        plain.iterations,
+    )

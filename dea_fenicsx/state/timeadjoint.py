@@ -103,11 +103,16 @@ class TimeAdjoint:
             scale.value = value
         st.fields.set_field(voltage)
 
-    def _adjoint_solve(self, b: PETSc.Vec) -> None:
+    def _factorise(self) -> None:
+        """The tangent at the restored step's state, factorised at the next solve: the
+        fixed point of a step solves with it again and again (its state does not change)."""
         st = self.state
         st.refresh_tangent()
+        st.snes.getKSP().setOperators(st.A)
+
+    def _adjoint_solve(self, b: PETSc.Vec) -> None:
+        st = self.state
         ksp = st.snes.getKSP()
-        ksp.setOperators(st.A)
         a = st.adjoint.vector
         ksp.solve(b, a)  # the tangent is symmetric (a Hessian at fixed internal variables)
         a.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
@@ -146,6 +151,7 @@ class TimeAdjoint:
         for n in range(count - 1, 0, -1):
             self._restore(snapshots, n)
             st.fields.sync_indicator()
+            self._factorise()
             Gq = [g.eval(v._cells).reshape(-1, 4, 4) for g in self._Gq]
             mus = [m.copy() for m in mu_next]
             for _ in range(max_it):
@@ -171,6 +177,7 @@ class TimeAdjoint:
         if np.any(weights[0] != 0.0) and snapshots.steps[0][4] != 0.0:
             self._restore(snapshots, 0)
             st.fields.sync_indicator()
+            self._factorise()
             for mu in self.mu:
                 mu.x.array[:] = 0.0
             self._rhs(weights[0])

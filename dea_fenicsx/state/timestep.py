@@ -15,12 +15,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from mpi4py import MPI
 
 from dea_fenicsx.config.history import ElectrodeHistories, VoltageHistory
 from dea_fenicsx.state.errors import SolverDivergedError
 
 #: Steps of a held prestretch (``held_prestretch``), growing geometrically over the hold.
 HOLD_STEPS = 20
+#: Past iterates of the Anderson mixing of a time step's fixed point (0: plain iteration).
+ANDERSON_MEMORY = 3
 
 
 @dataclass
@@ -85,10 +88,77 @@ def held_prestretch(state, hold: float, steps: int = HOLD_STEPS, tol: float = 1e
     state.path.set_reference()
 
 
+class FixedPointMixing:
+    """Anderson mixing of the fixed point ``C_v <- update(solve(C_v))`` of a time step.
+
+    The iteration converges linearly (the state and its internal variables pull each other
+    a little less each time); with the last ``memory`` pairs of (iterate, update) the next
+    iterate is the update minus the combination of past update changes that best cancels
+    the residual ``update - iterate`` (least squares over every rank's owned values), the
+    standard type-II Anderson step. The fixed point, and so the step's solution, is the same.
+    """
+
+    def __init__(self, viscous, memory: int | None = None) -> None:
+        self.viscous = viscous
+        self.memory = ANDERSON_MEMORY if memory is None else memory
+        imap = viscous.space.dofmap.index_map
+        owned, size = imap.size_local * viscous.space.dofmap.index_map_bs, viscous.q[0].x.array.size
+        # the owned values of every branch in the stacked vector (inner products once each)
+        self.owned = np.concatenate(
+            [np.arange(k * size, k * size + owned) for k in range(len(viscous.q))]
+        )
+        self.size = size
+        self.history: list[tuple[np.ndarray, np.ndarray]] = []  # (g, f) of past iterates
+        self.start: np.ndarray | None = None
+        self.unmixed: np.ndarray | None = None  # the last update, before it was mixed
+
+    def _values(self) -> np.ndarray:
+        return np.concatenate([q.x.array for q in self.viscous.q])
+
+    def before(self) -> None:
+        """Keep the iterate the update starts from."""
+        self.start = self._values()
+
+    def after(self) -> None:
+        """Replace the update just made by the mixed iterate."""
+        g = self._values()
+        f = g - self.start
+        self.history.append((g, f))
+        if len(self.history) > self.memory + 1:
+            self.history.pop(0)
+        if len(self.history) < 2 or self.memory == 0:
+            return
+        pairs = list(zip(self.history[:-1], self.history[1:], strict=True))
+        dG = np.stack([b[0] - a[0] for a, b in pairs], axis=1)
+        dF = np.stack([b[1] - a[1] for a, b in pairs], axis=1)
+        mine, comm = self.owned, self.viscous.comm
+        gram = comm.allreduce(dF[mine].T @ dF[mine], op=MPI.SUM)
+        rhs = comm.allreduce(dF[mine].T @ f[mine], op=MPI.SUM)
+        gamma = np.linalg.lstsq(gram, rhs, rcond=1e-12)[0]
+        self._set(g - dG @ gamma)
+        self.unmixed = g
+
+    def _set(self, values: np.ndarray) -> None:
+        n = self.size
+        for k, q in enumerate(self.viscous.q):
+            q.x.array[:] = values[k * n : (k + 1) * n]
+
+    def undo(self) -> bool:
+        """Back to the last update unmixed, and no more mixing in this step (a mixed iterate
+        the pointwise update could not start from: long steps far from relaxed); whether
+        there was a mixed iterate to undo."""
+        if self.unmixed is None:
+            return False
+        self._set(self.unmixed)
+        self.unmixed, self.memory, self.history = None, 0, []
+        return True
+
+
 def _step(state, voltage: float, t: float, tol: float, max_iterations: int) -> tuple[int, int]:
     """One backward-Euler step to ``t`` at ``voltage``: the fixed point of the state and its
-    internal variables; (fixed-point iterations, SNES iterations)."""
+    internal variables, Anderson-mixed; (fixed-point iterations, SNES iterations)."""
     viscous = state.fields.viscous
+    mixing = FixedPointMixing(viscous)
     snes = 0
     for its in range(1, max_iterations + 1):
         try:
@@ -99,9 +169,17 @@ def _step(state, voltage: float, t: float, tol: float, max_iterations: int) -> t
             raise SolverDivergedError(
                 err.voltage_reached, voltage, reason, snes + err.iterations
             ) from err
+        mixing.before()
+        try:
+            change = viscous.update()
+        except RuntimeError:
+            if not mixing.undo():
+                raise
+            continue  # the state again, from the last update unmixed
         # branches all of modulus 0 do not act on the state: one solve is the step
-        if viscous.update() <= tol or viscous.inert:
+        if change <= tol or viscous.inert:
             return its, snes
+        mixing.after()
     reason = f"t = {t:g} s: no fixed point in {max_iterations} iterations"
     raise SolverDivergedError(voltage, voltage, reason, snes)
 
