@@ -36,6 +36,7 @@ from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config, ConfigError, IntuitiveDesign, Target, petsc_files
 from dea_fenicsx.config.schema import Electrode, LoadCase
 from dea_fenicsx.forms import Branch
+from dea_fenicsx.geometry import zones
 from dea_fenicsx.state import SolverDivergedError
 
 if TYPE_CHECKING:
@@ -82,6 +83,7 @@ def config_from_dict(raw: dict) -> Config:
         )
         if "membrane" in d:
             d["membrane"] = geometry.from_dict(d["membrane"])
+        d["zones"] = tuple(zones.from_dict(z) for z in d.get("zones", ()))
         # JSON keeps a viscoelastic material's branches as lists
         d["branches"] = tuple(Branch(*b) for b in d.get("branches", ()))
         d["load_cases"] = tuple(

@@ -11,19 +11,34 @@ def membrane_grid(cfg: Config):
     """The level-set grid: ``levelset.grid`` nodes across the square of side ``cfg.side``
     about the centre of the membrane's bounding box; for a membrane other than today's
     square, with the membrane's signed distance as its ``region`` (the electrode is
-    confined to the membrane: never outside it or in a hole)."""
+    confined to the membrane: never outside it or in a hole); the keep-out and keep-in
+    zones as its ``excluded`` and ``forced`` bounds (``Grid.hold``)."""
     from dea_fenicsx import levelset
+    from dea_fenicsx.geometry import zones
 
     if cfg.is_default_membrane:
-        return levelset.Grid.square(cfg.half, cfg.grid_n)
-    m = cfg.membrane
-    x0, y0, x1, y1 = m.bounds
-    cx, cy, half = 0.5 * (x0 + x1), 0.5 * (y0 + y1), cfg.half
-    box = levelset.Grid.over(cx - half, cx + half, cy - half, cy + half, cfg.grid_n, cfg.grid_n)
+        box, region = levelset.Grid.square(cfg.half, cfg.grid_n), None
+    else:
+        m = cfg.membrane
+        x0, y0, x1, y1 = m.bounds
+        cx, cy, half = 0.5 * (x0 + x1), 0.5 * (y0 + y1), cfg.half
+        box = levelset.Grid.over(cx - half, cx + half, cy - half, cy + half, cfg.grid_n, cfg.grid_n)
     points = np.c_[box.X.ravel(), box.Y.ravel()]
-    sign = np.where(m.contains(points), 1.0, -1.0)
-    region = (sign * m.distance_to_boundary(points)).reshape(box.shape)
-    return levelset.Grid(box.x, box.y, region)
+    if not cfg.is_default_membrane:
+        sign = np.where(m.contains(points), 1.0, -1.0)
+        region = (sign * m.distance_to_boundary(points)).reshape(box.shape)
+    if region is None and not cfg.zones:
+        return box
+    # the zones hold the level set with the Heaviside half width as margin: the smoothed
+    # electrode the state sees is exactly 0 in a keep-out zone and 1 in a keep-in zone
+    excluded, forced = zones.bounds(cfg.zones, points, cfg.smoothing)
+    return levelset.Grid(
+        box.x,
+        box.y,
+        region,
+        excluded=tuple(b.reshape(box.shape) for b in excluded),
+        forced=tuple(b.reshape(box.shape) for b in forced),
+    )
 
 
 def domain_area(cfg: Config, grid) -> float:
@@ -34,7 +49,8 @@ def domain_area(cfg: Config, grid) -> float:
 
     if grid.region is None:
         return cfg.side**2
-    return levelset.exact_area(grid.region, grid)
+    # the membrane itself: the zones' bounds (``Grid.hold``) do not change what f counts
+    return levelset.exact_area(grid.region, levelset.Grid(grid.x, grid.y, grid.region))
 
 
 def area_fraction(cfg: Config, grid, phi: np.ndarray) -> float:

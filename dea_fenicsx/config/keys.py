@@ -97,6 +97,18 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             _range(0.0, 100.0),
             "insulating gap between electrodes, prestretched configuration (mm)",
         ),
+        "keep_out": (
+            list,
+            [],
+            None,
+            "zones never electroded: tables with center_mm and radius_mm, or outline_mm",
+        ),
+        "keep_in": (
+            list,
+            [],
+            None,
+            "zones always electroded: tables with center_mm and radius_mm, or outline_mm",
+        ),
     },
     "electrodes": {
         "name": (str, None, None, "electrode name (a DXF layer, an SVG group)"),

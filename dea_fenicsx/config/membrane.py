@@ -2,7 +2,9 @@
 
 Each geometry key belongs to one shape (``side_mm``: square, ``width_mm``/``height_mm``:
 rectangle, ``radius_mm``: circle, ``outline_mm`` or ``dxf``: polygon); a bad outline, hole,
-selector or prestretch is refused naming its key.
+selector or prestretch is refused naming its key. The electrode's keep-out and keep-in
+zones (``[[design.keep_out]]``, ``[[design.keep_in]]``) are read here too: they are
+geometry of the same kind, checked against the membrane.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from typing import Any
 
 from dea_fenicsx import geometry
 from dea_fenicsx.config.schema import ConfigError, _fail, _number, _show, _suggest
+from dea_fenicsx.geometry import zones
 
 #: The shape each geometry key belongs to.
 SHAPE_KEYS = {
@@ -37,30 +40,58 @@ def _points_mm(key: str, value: Any, raw: Any) -> list[tuple[float, float]]:
     return [(p[0] * 1e-3, p[1] * 1e-3) for p in value]
 
 
-def _hole(k: int, hole: Any, holes: Any) -> dict:
-    """One ``[[membrane.holes]]`` table in SI (``geometry.hole_ring``'s input)."""
-    key = "membrane.holes"
-    if not isinstance(hole, dict):
-        _fail(key, holes, f"hole {k} must be a table with center_mm and radius_mm, or outline_mm")
-    for name in hole:
+def _ring_table(key: str, what: str, k: int, table: Any, tables: Any) -> dict:
+    """One circle-or-polygon table of the array ``key`` (a hole, a zone) in SI: ``{"center",
+    "radius"}`` or ``{"points"}`` (``geometry.hole_ring``'s and ``zones.make``'s input)."""
+    if not isinstance(table, dict):
+        _fail(
+            key, tables, f"{what} {k} must be a table with center_mm and radius_mm, or outline_mm"
+        )
+    for name in table:
         if name not in _HOLE_KEYS:
             _fail(
                 key,
-                holes,
-                f"hole {k}: unknown key '{name}'{_suggest(name, _HOLE_KEYS)}; allowed: "
+                tables,
+                f"{what} {k}: unknown key '{name}'{_suggest(name, _HOLE_KEYS)}; allowed: "
                 + ", ".join(_HOLE_KEYS),
             )
-    if "outline_mm" in hole:
-        if set(hole) != {"outline_mm"}:
-            _fail(key, holes, f"hole {k} must have either outline_mm or center_mm and radius_mm")
-        return {"points": _points_mm(key, hole["outline_mm"], holes)}
-    if set(hole) != {"center_mm", "radius_mm"}:
-        _fail(key, holes, f"hole {k} must have center_mm and radius_mm (or outline_mm)")
-    (center,) = _points_mm(key, [hole["center_mm"]], holes)
-    r = hole["radius_mm"]
+    if "outline_mm" in table:
+        if set(table) != {"outline_mm"}:
+            _fail(key, tables, f"{what} {k} must have either outline_mm or center_mm and radius_mm")
+        return {"points": _points_mm(key, table["outline_mm"], tables)}
+    if set(table) != {"center_mm", "radius_mm"}:
+        _fail(key, tables, f"{what} {k} must have center_mm and radius_mm (or outline_mm)")
+    (center,) = _points_mm(key, [table["center_mm"]], tables)
+    r = table["radius_mm"]
     if not (_number(r) and math.isfinite(r) and r > 0):
-        _fail(key, holes, f"hole {k}: radius_mm must be a positive number")
+        _fail(key, tables, f"{what} {k}: radius_mm must be a positive number")
     return {"center": center, "radius": r * 1e-3}
+
+
+def parse_zones(des: dict[str, Any], m: geometry.Membrane) -> tuple[zones.Zone, ...]:
+    """The ``[[design.keep_out]]`` and ``[[design.keep_in]]`` zones of a checked
+    ``[design]`` section, validated against the membrane ``m``.
+
+    Raises:
+        ConfigError: naming ``design.keep_out`` or ``design.keep_in``.
+    """
+    out: list[zones.Zone] = []
+    for kind in zones.KINDS:
+        key, tables = f"design.{kind}", des[kind]
+        what = kind.replace("_", "-") + " zone"
+        try:
+            out += [
+                zones.make(kind, k, _ring_table(key, what, k, t, tables))
+                for k, t in enumerate(tables)
+            ]
+        except geometry.GeometryError as err:
+            raise ConfigError(f"config key '{key}' = {_show(tables)}: {err}") from None
+    try:
+        zones.check(m, tuple(out))
+    except geometry.GeometryError as err:
+        key = f"design.{err.part}"
+        raise ConfigError(f"config key '{key}' = {_show(des[err.part])}: {err}") from None
+    return tuple(out)
 
 
 def _selectors(value: Any) -> list:
@@ -133,7 +164,10 @@ def parse(mem: dict[str, Any], given: dict[str, Any], base: Path | None = None):
                 given[key],
                 f"is only used with membrane.shape = '{shapes[0]}', not '{mem['shape']}'",
             )
-    holes = [_hole(k, h, mem["holes"]) for k, h in enumerate(mem["holes"])]
+    holes = [
+        _ring_table("membrane.holes", "hole", k, h, mem["holes"])
+        for k, h in enumerate(mem["holes"])
+    ]
     clamped = _selectors(mem["clamped"])
     prestretch = mem["prestretch"]
     key, (kind, *args) = _outline(mem, given, base)

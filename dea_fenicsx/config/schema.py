@@ -15,7 +15,7 @@ from typing import Any
 from dea_fenicsx.config.keys import SCHEMA, Stretch
 from dea_fenicsx.geometry import Membrane, square
 
-BUILTIN_CASES = ("case1", "case2", "case3", "positioner", "circle")
+BUILTIN_CASES = ("case1", "case2", "case3", "positioner", "circle", "pure-shear")
 
 
 class ConfigError(ValueError):
@@ -116,6 +116,8 @@ class Config:
     # clamped on its whole outline with the equibiaxial ``prestretch`` (today's membrane),
     # filled in by ``__post_init__``
     membrane: Membrane | None = None
+    # the electrode's keep-out and keep-in zones (``geometry.zones.Zone``); empty: none
+    zones: tuple = ()
 
     def __post_init__(self) -> None:
         if self.membrane is None:
@@ -129,11 +131,13 @@ class Config:
 
     def as_dict(self) -> dict:
         """The fields as plain data (``config.json``, checkpoint fingerprints); today's
-        square is left out (its ``side`` and ``prestretch`` describe it), so that run
-        folders and checkpoints of the square keep their layout."""
+        square is left out (its ``side`` and ``prestretch`` describe it), and so are empty
+        ``zones``, so that run folders and checkpoints of the square keep their layout."""
         data = dataclasses.asdict(self)
         if self.is_default_membrane:
             del data["membrane"]
+        if not self.zones:  # the layout of a run without zones unchanged
+            del data["zones"]
         return data
 
     @property

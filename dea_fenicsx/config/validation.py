@@ -37,6 +37,7 @@ from dea_fenicsx.config.schema import (
     tension_si,
 )
 from dea_fenicsx.config.viscous import parse_material
+from dea_fenicsx.geometry import GeometryError, zones
 
 
 # -- relations between keys ------------------------------------------------------------
@@ -127,7 +128,7 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
     _check_ranges(cfg, fail)
     _check_geometry(cfg, fail)
     cfg = _follow(cfg, given)
-    for rule in (_check_optimization, _check_mesh):
+    for rule in (_check_zones, _check_optimization, _check_mesh):
         rule(cfg, fail)
     return _check_solver(cfg, fail)
 
@@ -205,6 +206,45 @@ def _check_geometry(cfg: Config, fail) -> None:
             )
 
 
+def _check_zones(cfg: Config, fail) -> None:
+    """The keep-out and keep-in zones: valid against the membrane (a replaced one too), and
+    an area fraction they leave reachable."""
+    if not cfg.zones:
+        return
+    shown = {k: [dataclasses.asdict(z.ring) for z in cfg.zones if z.kind == k] for k in zones.KINDS}
+    try:
+        zones.check(cfg.membrane, cfg.zones)
+    except GeometryError as err:
+        fail(f"design.{err.part}", shown[err.part], str(err))
+    if cfg.electrodes and shown["keep_in"]:
+        fail(
+            "design.keep_in",
+            shown["keep_in"],
+            "is not supported with several [[electrodes]] (it names no electrode to cover it); "
+            "use keep-out zones",
+        )
+    forced, allowed = zones.areas(cfg.membrane, cfg.zones, cfg.smoothing)
+    area, f = cfg.membrane.area, cfg.area_fraction
+    key = "electrodes.area_fraction" if cfg.electrodes else "optimization.area_fraction"
+    what = "the sum of electrodes' area_fraction" if cfg.electrodes else "the area fraction"
+    margin = f"levelset.smoothing_mm = {_r(cfg.smoothing * 1e3):g} mm"
+    if f * area > allowed * (1 - 1e-9):
+        fail(
+            key,
+            _r(f),
+            f"{what} must be below {allowed / area:.4g}: the free area (the membrane minus "
+            f"its holes and the keep-out zones, the electrode {margin} clear of them) allows "
+            "no more",
+        )
+    if f * area < forced * (1 + 1e-9):
+        fail(
+            key,
+            _r(f),
+            f"{what} must be above {forced / area:.4g}: the keep-in zones (covered with a "
+            f"margin of {margin}) count towards it",
+        )
+
+
 def _check_optimization(cfg: Config, fail) -> None:
     """The design voltages and their weights."""
     _check_design_voltages({**_defaults("optimization"), **cfg.optimization}, fail)
@@ -275,6 +315,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
     top, mem, mat, load, mesh, ls, des, opt, sol, brk, ten = (sec[k] for k in _SECTIONS)
     given_membrane = raw.get("membrane", {})
     membrane = membrane_table.parse(mem, given_membrane, base)
+    design_zones = membrane_table.parse_zones(des, membrane)
     side = membrane_table.extent(membrane)
     targets, intuitive, area_fraction, voltage, multi = _electrodes(raw, sec, side / 2)
     if not isinstance(sol["petsc"], dict):
@@ -288,6 +329,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         thickness=mem["thickness_mm"] * 1e-3,
         prestretch=membrane.prestretch[0],
         membrane=membrane,
+        zones=design_zones,
         material=model,
         constants=constants,
         permittivity=mat["permittivity"],

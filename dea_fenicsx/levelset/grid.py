@@ -46,6 +46,11 @@ class Grid:
     # the membrane's signed distance at the nodes (m, positive inside, negative outside
     # and in holes), None: the membrane fills the grid (today's square)
     region: np.ndarray | None = None
+    # bounds that hold the level set (each ``(ny, nx)``, m): ``phi <= b`` for each of
+    # ``excluded`` (where the electrode may not go: keep-out zones, glued bodies),
+    # ``phi >= b`` for each of ``forced`` (where it must: keep-in zones); see ``hold``
+    excluded: tuple[np.ndarray, ...] = ()
+    forced: tuple[np.ndarray, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("x", "y"):
@@ -61,11 +66,32 @@ class Grid:
                 raise ValueError(f"invalid grid: region has shape {r.shape}, not (ny, nx)")
             r.setflags(write=False)
             object.__setattr__(self, "region", r)
+        for name in ("excluded", "forced"):
+            arrays = tuple(np.array(b, dtype=float) for b in getattr(self, name))
+            for b in arrays:
+                if b.shape != (self.y.size, self.x.size):
+                    raise ValueError(f"invalid grid: a bound in {name} has shape {b.shape}")
+                b.setflags(write=False)
+            object.__setattr__(self, name, arrays)
+
+    def hold(self, phi: np.ndarray) -> np.ndarray:
+        """``phi`` held by the bounds: ``max(min(phi, *excluded), *forced)`` (``phi``
+        itself without bounds). Idempotent, and 1-Lipschitz bounds keep a 1-Lipschitz
+        level set so (a minimum and a maximum of such functions)."""
+        if not (self.excluded or self.forced):
+            return phi
+        out = phi
+        for b in self.excluded:
+            out = np.minimum(out, b)
+        for b in self.forced:
+            out = np.maximum(out, b)
+        return out
 
     def confine(self, phi: np.ndarray) -> np.ndarray:
-        """``min(phi, region)``: the electrode ``{phi > 0}`` cut to the membrane (``phi``
-        itself without a region)."""
-        return phi if self.region is None else np.minimum(phi, self.region)
+        """``hold(min(phi, region))``: the electrode ``{phi > 0}`` cut to the membrane and
+        held by the bounds (``phi`` itself without a region or bounds); the forced regions
+        lie in the membrane, so the order does not matter."""
+        return self.hold(phi if self.region is None else np.minimum(phi, self.region))
 
     @classmethod
     def over(cls, xmin: float, xmax: float, ymin: float, ymax: float, nx: int, ny: int) -> Grid:

@@ -47,10 +47,13 @@ class Designs:
         """The first design: ``phi0`` if given, else the holes pattern (one electrode) or the
         intuitive designs (several)."""
         if phi0 is not None:
-            return self.inside(np.array(phi0, dtype=float))
-        if self.several:
-            return list(np.stack(intuitive_electrodes(self.cfg, self.grid)))
-        return [initial_design(self.cfg, self.grid)]
+            phis = self.inside(np.array(phi0, dtype=float))
+        elif self.several:
+            phis = list(np.stack(intuitive_electrodes(self.cfg, self.grid)))
+        else:
+            phis = [initial_design(self.cfg, self.grid)]
+        # the loop's level sets are held by the zones from the start (``Grid.hold``)
+        return [self.grid.hold(p) for p in phis]
 
     def intuitive(self) -> np.ndarray:
         """The intuitive design, as seen ``outside``."""

@@ -45,9 +45,12 @@ class TrialStep:
 
     def contact(self, phis: list[np.ndarray], e: int) -> np.ndarray:
         """Nodes where electrode ``e`` is within a tenth of a grid spacing of its bound
-        ``min_j (-g - phi_j)``: where another electrode blocks its growth."""
+        ``min_j (-g - phi_j)`` and the grid's ``excluded`` bounds: where another electrode
+        or a keep-out zone blocks its growth."""
         others = [p for j, p in enumerate(phis) if j != e]
         bound = levelset.exclude(np.full_like(phis[e], np.inf), others, self.designs.gap)
+        for b in self.grid.excluded:
+            bound = np.minimum(bound, b)
         return phis[e] > bound - 0.1 * min(self.grid.dx, self.grid.dy)
 
     def densities(
@@ -63,7 +66,7 @@ class TrialStep:
         """
         out = []
         for e, (p, g) in enumerate(zip(phis, grads, strict=True)):
-            if len(phis) > 1:
+            if len(phis) > 1 or self.grid.excluded:
                 g = np.where(self.contact(phis, e), np.maximum(g, 0.0), g)
             out.append(self.projection.density(p, g, regularize=regularize))
         return out
@@ -109,16 +112,18 @@ class TrialStep:
         """Electrode ``e`` of ``it`` moved by ``step``, kept out of the others as they are
         in ``phis``: level set, multiplier, largest motion."""
         others = [p for j, p in enumerate(phis) if j != e]
+        grid = self.grid
         keep_out = cap = None
-        if others:
+        if others or grid.excluded or grid.forced:
 
             def keep_out(moved: np.ndarray) -> np.ndarray:
-                return levelset.exclude(moved, others, self.designs.gap)
+                # kept out of the others, and held by the zones (``Grid.hold``)
+                return grid.hold(levelset.exclude(moved, others, self.designs.gap))
 
-            # no growth where another electrode blocks it (``contact``): there the move is
-            # cut by ``keep_out`` anyway, and the multiplier must hold the area with the
-            # motion that can happen (else it grows the electrode elsewhere, where that
-            # gains less, and the step is no descent step)
+            # no growth where another electrode or a keep-out zone blocks it (``contact``):
+            # there the move is cut by ``keep_out`` anyway, and the multiplier must hold
+            # the area with the motion that can happen (else it grows the electrode
+            # elsewhere, where that gains less, and the step is no descent step)
             cap = np.where(self.contact(phis, e), 0.0, np.inf)
 
         def project(phi, density, dt, lam0):
@@ -137,7 +142,8 @@ class TrialStep:
         vn = -(it.density[0] + it.lam[0] + it.xi * it.constraint)
         vmax = np.abs(vn).max()
         vn = vn / vmax if vmax > 0 else vn
-        return self.projection.move(it.phi[0], vn, step), it.lam[0] + it.xi * it.constraint, step
+        moved = self.grid.hold(self.projection.move(it.phi[0], vn, step))
+        return moved, it.lam[0] + it.xi * it.constraint, step
 
     def _reinitialized(self, phis: list[np.ndarray], order: list[int]) -> list[np.ndarray]:
         """The level sets reinitialised, each area restored where that moved it by more
@@ -154,7 +160,8 @@ class TrialStep:
             if p.projected and abs(p.area_fraction(phi) - held) > opt["area_tol"] * f:
                 tol = 1e-3 * opt["area_tol"] * f * p.domain_area
                 phi = levelset.shift_to_area(phi, self.grid, held * p.domain_area, tol)
-            out.append(phi)
+            # held by the zones again (the areas above are of the held level set already)
+            out.append(self.grid.hold(phi))
         # the reinitialisation moved contours by a fraction of a spacing: the gap again
         for e in order if len(out) > 1 else []:
             others = [q for j, q in enumerate(out) if j != e]
