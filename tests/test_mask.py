@@ -142,3 +142,32 @@ def test_the_mask_carries_the_membranes_outline_and_holes():
         disk = np.pi * (20.0 * scale) ** 2 - np.pi * (3.0 * scale) ** 2
         assert m.membrane_area_mm2 == pytest.approx(disk, rel=2e-4)  # 256-gons
         assert np.max(np.hypot(*outline.T)) == pytest.approx(20.0 * scale, rel=1e-9)
+
+
+@pytest.mark.mpi
+def test_the_prestretched_mask_of_free_edges_is_the_solved_state():
+    """The pure-shear strip (free left and right edges): in the prestretched mask the
+    membrane's free edge curves inwards as the solved prestretch has it (not the frame's
+    diag(lambda_x, lambda_y) X of its corners), and the target sits where that state puts
+    it."""
+    from mpi4py import MPI
+
+    from dea_fenicsx import config
+    from dea_fenicsx.app import mask as mask_mod
+    from dea_fenicsx.optim.analysis import Problem
+
+    cfg = config.load("pure-shear", overrides={"mesh.n": 24, "levelset.grid": 61})
+    problem = Problem.build(cfg, MPI.COMM_WORLD)
+    grid = problem.grid
+    pre_map = mask_mod.prestretch_map(problem.state)
+    m = mask_mod.electrode_mask(grid, -grid.X, cfg, "prestretched", mapping=pre_map)
+    outline = m.membrane_mm[0]
+    mid = outline[np.abs(outline[:, 1]) < 1.0]
+    right = float(mid[:, 0].max())
+    solved = pre_map(np.array([[0.03, 0.0], [0.0299, 0.0]])) * 1e3
+    assert right == pytest.approx(solved[0, 0], abs=1e-6)
+    assert right < 30.0 - 1.0  # the frame's map would leave it at lambda_x W / 2 = 30 mm
+    np.testing.assert_allclose(m.targets_mm[0], solved[1], atol=1e-9)
+    # the corners are clamped: where the frame puts them
+    corner = outline[np.argmin(np.hypot(outline[:, 0] - 30.0, outline[:, 1] - 30.0))]
+    np.testing.assert_allclose(corner, [30.0, 30.0], atol=1e-6)

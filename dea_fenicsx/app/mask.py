@@ -129,14 +129,26 @@ class Mask:
         return self.outers + self.holes
 
 
-def membrane_ring(ring) -> np.ndarray:
-    """A ``geometry.Ring`` of the membrane as a closed polyline (m); circles as 256-gons."""
-    return np.asarray(ring.polygon.exterior.coords, dtype=float)
+def membrane_ring(ring, spacing: float | None = None) -> np.ndarray:
+    """A ``geometry.Ring`` of the membrane as a closed polyline (m); circles as 256-gons.
+
+    ``spacing``: no segment longer (m), so that a map that is not affine (the solved
+    prestretch of a free edge, which curves inwards between clamped corners) bends it.
+    """
+    pts = np.asarray(ring.polygon.exterior.coords, dtype=float)
+    if spacing is None:
+        return pts
+    out = [pts[:1]]
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        n = max(1, int(np.ceil(np.hypot(*(b - a)) / spacing)))
+        out.append(a + (b - a) * (np.arange(1, n + 1)[:, None] / n))
+    return np.vstack(out)
 
 
-def homogeneous_map(prestretch: float) -> Mapping:
-    """``x = lambda_p X``: the prestretched configuration of the framed membrane."""
-    return lambda X: prestretch * np.asarray(X)
+def homogeneous_map(stretches) -> Mapping:
+    """``x = diag(lambda_x, lambda_y) X``: the frame's prestretched configuration (that of
+    a membrane clamped on its whole outline)."""
+    return lambda X: np.asarray(X) * np.asarray(stretches, dtype=float)
 
 
 def prestretch_map(state) -> Mapping:
@@ -184,7 +196,8 @@ def electrode_mask(
         min_feature_mm: Minimum feature size (mm, in the mask's configuration): electrode
             parts and gaps narrower than it are removed; islands and holes of smaller area
             than a disk of that diameter are dropped. 0 keeps the design as is.
-        mapping: Reference (m) -> prestretched (m) point map; default ``lambda_p X``. A
+        mapping: Reference (m) -> prestretched (m) point map; default the frame's
+            ``diag(lambda_x, lambda_y) X``. A
             collective mapping (``prestretch_map``) must be used on all ranks.
     """
     if configuration not in CONFIGURATIONS:
@@ -192,25 +205,28 @@ def electrode_mask(
     if min_feature_mm < 0:
         raise ValueError(f"minimum feature size must be >= 0 mm, got {min_feature_mm}")
     pre = configuration == "prestretched"
-    scale = cfg.prestretch if pre else 1.0
+    stretches = cfg.stretches if pre else (1.0, 1.0)
     if mapping is None or not pre:
-        mapping = homogeneous_map(scale)
-    radius_ref = 0.5 * min_feature_mm * 1e-3 / scale
+        mapping = homogeneous_map(stretches)
+    # a feature of the mask's configuration is at least this wide in the reference one
+    radius_ref = 0.5 * min_feature_mm * 1e-3 / min(stretches)
     if radius_ref > 0:
         phi = open_close(phi, grid, radius_ref)
     min_area = np.pi * (0.5 * min_feature_mm) ** 2
     polys = levelset.polygons(phi, grid)
-    membrane = [membrane_ring(r) for r in (cfg.membrane.outline, *cfg.membrane.holes)]
-    # one call of the (possibly collective) mapping for all points
-    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane
+    membrane = [membrane_ring(r, grid.h) for r in (cfg.membrane.outline, *cfg.membrane.holes)]
+    # one call of the (possibly collective) mapping for all points, the targets last
+    targets = np.array([t.point for t in cfg.targets]).reshape(-1, 2)
+    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane + [targets]
     sizes = [len(r) for r in rings]
     pts = np.vstack(rings) if rings else np.zeros((0, 2))
     mapped = mapping(pts) * 1e3 if len(pts) else pts
-    mapped_rings = np.split(mapped, np.cumsum(sizes)[:-1]) if rings else []
+    *mapped_rings, targets_mm = np.split(mapped, np.cumsum(sizes)[:-1])
     out = Mask(
         configuration=configuration,
-        frame_half_mm=cfg.half * scale * 1e3,
-        targets_mm=np.array([t.point for t in cfg.targets]) * scale * 1e3,
+        frame_half_mm=(cfg.membrane.framed_half if pre else cfg.half) * 1e3,
+        # where the targets are in this configuration (the solved prestretch's map)
+        targets_mm=targets_mm,
         min_feature_mm=min_feature_mm,
     )
     outline, *holes = mapped_rings[len(mapped_rings) - len(membrane) :]

@@ -149,7 +149,7 @@ def membrane_view(
         targets=targets * 1e3,
         targets_pre=targets_pre * 1e3,
         directions=np.array(state.directions, dtype=float),
-        half_mm=state.cfg.half * max(state.cfg.stretches) * 1e3,
+        half_mm=state.cfg.membrane.framed_half * 1e3,
         cell_data=cvals,
     )
 

@@ -93,18 +93,27 @@ def intuitive_levelset(cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
 GAP_MARGIN = 1 / 3
 
 
-def design_gap(cfg: Config, grid) -> float:
+def design_gap(cfg: Config, grid, stretch: float | None = None) -> float:
     """The gap (m, reference configuration) kept between electrodes' level sets on
     ``grid``: ``design.min_gap_mm`` (prestretched) mapped back, plus ``GAP_MARGIN`` grid
-    spacings, so that the exported mask holds ``min_gap_mm``."""
-    return cfg.reference_gap + GAP_MARGIN * min(grid.dx, grid.dy)
+    spacings, so that the exported mask holds ``min_gap_mm``.
+
+    ``stretch``: the smallest principal stretch of the solved prestretched state (a
+    membrane with free parts, ``state.margins.smallest_prestretch``); None: the frame's
+    (``Config.reference_gap``).
+    """
+    reference = cfg.reference_gap if stretch is None else cfg.min_gap / stretch
+    return reference + GAP_MARGIN * min(grid.dx, grid.dy)
 
 
-def intuitive_electrodes(cfg: Config, grid, rtol: float = 1e-6) -> list[np.ndarray]:
+def intuitive_electrodes(
+    cfg: Config, grid, rtol: float = 1e-6, stretch: float | None = None
+) -> list[np.ndarray]:
     """The intuitive designs of several electrodes (``cfg.electrodes``) on the grid.
 
     Each electrode's own intuitive design, the conflicts of every pair split evenly with the
-    gap between them (``levelset.separate``, ``design_gap``), each design then moved along
+    gap between them (``levelset.separate``, ``design_gap`` of ``stretch``), each design
+    then moved along
     its family (a half-plane along its normal, a disk's radius) until its sharp area is its
     ``f`` again (a few Gauss-Seidel sweeps of bisections, to ``rtol`` relative area error).
 
@@ -117,7 +126,7 @@ def intuitive_electrodes(cfg: Config, grid, rtol: float = 1e-6) -> list[np.ndarr
     # the family: the electrode grows with t (a half-plane's offset, minus a disk's radius)
     offsets = [0.0] * len(base)
     span = float(np.hypot(cfg.side, cfg.side))
-    gap = design_gap(cfg, grid)
+    gap = design_gap(cfg, grid, stretch)
 
     def designs(ts):
         return levelset.separate([b + t for b, t in zip(base, ts, strict=True)], gap)

@@ -169,6 +169,14 @@ class Membrane:
             d = np.minimum(d, h.distance(points))
         return d
 
+    @property
+    def framed_half(self) -> float:
+        """Half side (m) of the square about the origin that holds the bounding box under
+        the frame's map (the pictures' extent in the prestretched configuration)."""
+        x0, y0, x1, y1 = self.bounds
+        lx, ly = self.prestretch
+        return max(lx * max(abs(x0), abs(x1)), ly * max(abs(y0), abs(y1)))
+
     def frame_map(self, points) -> np.ndarray:
         """The frame's placement ``x = diag(lambda_x, lambda_y) X`` of reference points."""
         return np.asarray(points, dtype=float).reshape(-1, 2) * np.asarray(self.prestretch)

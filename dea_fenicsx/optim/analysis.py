@@ -64,6 +64,18 @@ class Problem:
         grid = design_grid(cfg)
         return cls(cfg, data, state, grid, GridTransfer(grid.x, grid.y, state.Q))
 
+    def gap_stretch(self) -> float | None:
+        """The stretch that closes a reference gap in the prestretched configuration: None
+        (the frame's, ``Config.reference_gap``) where the whole outline is clamped, else the
+        solved prestretch's smallest principal stretch (``margins.smallest_prestretch``: a
+        free edge necks). Collective; the value is kept."""
+        m = self.cfg.membrane
+        if all(p.clamped for p in m.parts if not p.is_hole) and not m.holes:
+            return None
+        if not hasattr(self, "_gap_stretch"):
+            self._gap_stretch = margins.smallest_prestretch(self.state)
+        return self._gap_stretch
+
     def set_levelset(self, phi: np.ndarray) -> None:
         """Project a grid level set onto the mesh design field, held by the grid's zones
         (``Grid.hold``: whatever the design, no electrode in a keep-out zone)."""

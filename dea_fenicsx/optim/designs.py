@@ -23,13 +23,15 @@ from dea_fenicsx.optim.history import initial_design
 class Designs:
     """The electrodes of a config on ``grid``."""
 
-    def __init__(self, cfg: Config, grid: levelset.Grid) -> None:
+    def __init__(self, cfg: Config, grid: levelset.Grid, stretch: float | None = None) -> None:
+        """``stretch``: what closes a reference gap (``Problem.gap_stretch``)."""
         self.cfg = cfg
         self.grid = grid
         self.several = bool(cfg.electrodes)
+        self.stretch = stretch
         if self.several:
             self.fractions = [e.area_fraction for e in cfg.electrodes]
-            self.gap = design_gap(cfg, grid)
+            self.gap = design_gap(cfg, grid, stretch)
         else:
             self.fractions = [cfg.area_fraction]
             self.gap = 0.0  # no other electrode to keep away from
@@ -49,7 +51,7 @@ class Designs:
         if phi0 is not None:
             phis = self.inside(np.array(phi0, dtype=float))
         elif self.several:
-            phis = list(np.stack(intuitive_electrodes(self.cfg, self.grid)))
+            phis = list(np.stack(intuitive_electrodes(self.cfg, self.grid, stretch=self.stretch)))
         else:
             phis = [initial_design(self.cfg, self.grid)]
         # the loop's level sets are held by the zones from the start (``Grid.hold``)
@@ -58,7 +60,7 @@ class Designs:
     def intuitive(self) -> np.ndarray:
         """The intuitive design, as seen ``outside``."""
         if self.several:
-            return np.stack(intuitive_electrodes(self.cfg, self.grid))
+            return np.stack(intuitive_electrodes(self.cfg, self.grid, stretch=self.stretch))
         return intuitive_levelset(self.cfg, self.grid.X, self.grid.Y)
 
     def columns(self, fracs: list[float]) -> dict[str, float]:

@@ -106,7 +106,9 @@ class LoadCaseObjective:
     def reference(self) -> tuple[float, dict]:
         """The intuitive designs' objective (m) and their record."""
         t0 = time.perf_counter()
-        intuitive = np.stack(intuitive_electrodes(self.cfg, self.problem.grid))
+        intuitive = np.stack(
+            intuitive_electrodes(self.cfg, self.problem.grid, stretch=self.problem.gap_stretch())
+        )
         try:
             info, J, _ = self.solve(list(intuitive), gradient=False)
         except SolverDivergedError as err:

@@ -134,7 +134,8 @@ class Optimizer:
         self.cfg, self.grid = problem.cfg, problem.grid
         self.adjoint = Adjoint(problem.state)
         self.objective = objective_for(problem, self.adjoint)
-        self.designs = Designs(self.cfg, self.grid)
+        stretch = problem.gap_stretch() if self.cfg.electrodes else None
+        self.designs = Designs(self.cfg, self.grid, stretch)
         self.projection = ProjectedStep(self.cfg, self.grid)
         self.trials = TrialStep(self.projection, self.designs)
         self.acceptance = Acceptance(self.projection)

@@ -110,6 +110,27 @@ def breakdown_ratio(state: MembraneState):
     return state.field_chi * state.E / lam3 / strength
 
 
+def smallest_prestretch(state: MembraneState) -> float:
+    """The smallest in-plane principal stretch of the solved prestretched state over the
+    cell midpoints (solved first if it is not). Collective.
+
+    The frame's ``diag(lambda_x, lambda_y)`` bounds it only where the whole outline is
+    clamped: a free edge necks below ``min(lambda_x, lambda_y)``, and a gap drawn in the
+    reference configuration closes by this stretch in the prestretched one.
+    """
+    if state.w_pre is None:
+        state.solve_prestretch()
+    u_pre = fem.Function(state.V)
+    u_pre.x.array[:] = state.w_pre[state.V_to_W]
+    F = ufl.Identity(2) + ufl.grad(u_pre)
+    C = F.T * F
+    tr, det = ufl.tr(C), ufl.det(C)
+    # the smaller eigenvalue of C, the root's argument kept >= 0 against round-off
+    small = 0.5 * (tr - ufl.sqrt(ufl.max_value(tr * tr - 4.0 * det, 0.0)))
+    local = float(np.min(_cell_values(state, ufl.sqrt(small)), initial=np.inf))
+    return state.comm.allreduce(local, op=MPI.MIN)
+
+
 def _cell_values(state: MembraneState, expr) -> np.ndarray:
     """``expr`` at the midpoints of the owned cells."""
     V = fem.FunctionSpace(state.mesh, ("DG", 0))
