@@ -42,6 +42,14 @@ def mm_text(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.4f} mm"
 
 
+def write_config(cfg, out: Path, comm: MPI.Comm) -> None:
+    """``config.json`` of ``cfg`` in the run folder ``out`` (rank 0)."""
+    from dea_fenicsx.app.report import CONFIG_FILE, config_to_dict
+
+    if comm.rank == 0:
+        checkpoint.write_json(out / CONFIG_FILE, config_to_dict(cfg))
+
+
 class OneElectrode:
     """A run of the single electrode of ``cfg.intuitive`` and ``cfg.area_fraction``."""
 
@@ -58,7 +66,10 @@ class OneElectrode:
         return Optimizer(self.problem)
 
     def start(self, out: Path) -> None:
-        """What the run folder holds before the optimisation: nothing more."""
+        """``config.json`` before the optimisation (rank 0): without it a run made with
+        ``--no-report`` was read back by ``report`` and ``sweep`` as the built-in case of
+        its name (another config if a TOML file's name is a case's)."""
+        write_config(self.cfg, out, self.comm)
 
     def intuitive(self) -> np.ndarray:
         """The case's intuitive design."""
@@ -163,10 +174,7 @@ class SeveralElectrodes:
 
     def start(self, out: Path) -> None:
         """``config.json`` before the optimisation (rank 0)."""
-        from dea_fenicsx.app.report import CONFIG_FILE, config_to_dict
-
-        if self.comm.rank == 0:
-            checkpoint.write_json(out / CONFIG_FILE, config_to_dict(self.cfg))
+        write_config(self.cfg, out, self.comm)
 
     def intuitive(self) -> np.ndarray:
         """The electrodes' intuitive designs, stacked."""

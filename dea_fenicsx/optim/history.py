@@ -17,7 +17,7 @@ from mpi4py import MPI
 
 from dea_fenicsx import levelset
 from dea_fenicsx.base import checkpoint
-from dea_fenicsx.cases import intuitive_same_area
+from dea_fenicsx.cases import area_fraction, intuitive_same_area
 from dea_fenicsx.config import Config
 
 HISTORY_FIELDS = (
@@ -106,7 +106,9 @@ def initial_design(cfg: Config, grid: levelset.Grid) -> np.ndarray:
     on the stable side, e.g. for ``stable_up_to_kV``).
 
     With ``hole_radius_mm = 0`` the radius is chosen so that the initial area fraction is
-    f (capped below touching), which leaves the optimiser to rearrange, not to resize.
+    f (capped below touching), which leaves the optimiser to rearrange, not to resize: on
+    the square in closed form, on another membrane (whose outline cuts the pattern) by
+    bisection on its sharp area fraction.
     """
     opt = cfg.optimization
     if opt["initial"] == "intuitive":
@@ -114,17 +116,40 @@ def initial_design(cfg: Config, grid: levelset.Grid) -> np.ndarray:
     nx, ny = opt["holes_x"], opt["holes_y"]
     count = nx * ny
     disks = opt["initial"] == "circles"
+    x0, x1, y0, y1 = grid.extent
+    cx = x0 + (np.arange(nx) + 0.5) * (x1 - x0) / nx
+    cy = y0 + (np.arange(ny) + 0.5) * (y1 - y0) / ny
+    centers = np.array([(x, y) for y in cy for x in cx])
+
+    def pattern(radius: float) -> np.ndarray:
+        if not disks:
+            return levelset.holes(grid, nx, ny, radius)
+        return levelset.circles(grid, centers, radius)
+
     radius = opt["hole_radius_mm"] * 1e-3
     if radius == 0.0:
         covered = cfg.area_fraction if disks else 1 - cfg.area_fraction
-        radius = np.sqrt(covered * cfg.side**2 / (count * np.pi))
-        radius = min(radius, 0.45 * cfg.side / max(nx, ny))
-    if not disks:
-        return levelset.holes(grid, nx, ny, radius)
-    cx = -cfg.half + (np.arange(nx) + 0.5) * cfg.side / nx
-    cy = -cfg.half + (np.arange(ny) + 0.5) * cfg.side / ny
-    centers = np.array([(x, y) for y in cy for x in cx])
-    return levelset.circles(grid, centers, radius)
+        cap = 0.45 * cfg.side / max(nx, ny)
+        radius = min(np.sqrt(covered * cfg.side**2 / (count * np.pi)), cap)
+        if grid.region is not None:
+            radius = _radius_of_fraction(cfg, grid, pattern, cap, disks)
+    return pattern(radius)
+
+
+def _radius_of_fraction(cfg: Config, grid: levelset.Grid, pattern, cap: float, disks: bool):
+    """The radius in ``(0, cap]`` whose ``pattern`` has the sharp area fraction f (the
+    cap where f cannot be reached), by bisection: the area grows with the disks' radius
+    and falls with the holes'."""
+    lo, hi = 0.0, cap
+    if (area_fraction(cfg, grid, pattern(cap)) < cfg.area_fraction) == disks:
+        return cap
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if (area_fraction(cfg, grid, pattern(mid)) < cfg.area_fraction) == disks:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 def history_header() -> str:
