@@ -156,7 +156,8 @@ def test_the_prestretched_mask_of_free_edges_is_the_solved_state():
     from dea_fenicsx.app import mask as mask_mod
     from dea_fenicsx.optim.analysis import Problem
 
-    cfg = config.load("pure-shear", overrides={"mesh.n": 24, "levelset.grid": 61})
+    small = {"mesh.n": 48, "levelset.grid": 121, "levelset.smoothing_mm": 1.0}
+    cfg = config.load("pure-shear", overrides=small)
     problem = Problem.build(cfg, MPI.COMM_WORLD)
     grid = problem.grid
     pre_map = mask_mod.prestretch_map(problem.state)
@@ -164,10 +165,12 @@ def test_the_prestretched_mask_of_free_edges_is_the_solved_state():
     outline = m.membrane_mm[0]
     mid = outline[np.abs(outline[:, 1]) < 1.0]
     right = float(mid[:, 0].max())
-    solved = pre_map(np.array([[0.03, 0.0], [0.0299, 0.0]])) * 1e3
+    half = cfg.membrane.bounds[2]
+    solved = pre_map(np.array([[half, 0.0], [half - 1e-4, 0.0]])) * 1e3
     assert right == pytest.approx(solved[0, 0], abs=1e-6)
-    assert right < 30.0 - 1.0  # the frame's map would leave it at lambda_x W / 2 = 30 mm
+    # the frame's map would leave it at lambda_x W / 2
+    assert right < half * 1e3 - 1.0
     np.testing.assert_allclose(m.targets_mm[0], solved[1], atol=1e-9)
-    # the corners are clamped: where the frame puts them
-    corner = outline[np.argmin(np.hypot(outline[:, 0] - 30.0, outline[:, 1] - 30.0))]
-    np.testing.assert_allclose(corner, [30.0, 30.0], atol=1e-6)
+    # the corners are clamped: where the frame puts them (lambda_y = 3 times 10 mm)
+    corner = outline[np.argmin(np.hypot(outline[:, 0] - half * 1e3, outline[:, 1] - 30.0))]
+    np.testing.assert_allclose(corner, [half * 1e3, 30.0], atol=1e-6)

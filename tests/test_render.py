@@ -139,3 +139,15 @@ def test_the_default_install_writes_the_evolution_mp4(tmp_path):
     # lossy codec: the last frame close to the GIF's on average
     assert np.abs(video[-1].astype(float) - still[-1][..., :3].astype(float)).mean() < 12
     assert video[-1].std() > 20  # not blank
+
+
+def test_the_prestretched_view_spans_the_framed_bounding_box():
+    """The pictures' prestretched extent is the frame's map of the bounding box: the
+    square's lambda L / 2, the pure-shear strip's max(1 x 60, 3 x 10) = 60 mm (the larger
+    side times the larger stretch gave 180 mm)."""
+    from dea_fenicsx import config
+
+    assert config.load("case1").membrane.framed_half == pytest.approx(0.06, rel=1e-15)
+    assert config.load("pure-shear").membrane.framed_half == pytest.approx(0.06, rel=1e-15)
+    strip = config.load("pure-shear", overrides={"membrane.prestretch": [1.0, 9.0]})
+    assert strip.membrane.framed_half == pytest.approx(0.09, rel=1e-15)

@@ -148,6 +148,14 @@ def test_an_optimisation_respects_the_zones():
         )
         assert electrode.intersection(keep_out).area == 0.0
         assert electrode.buffer(1e-9).covers(keep_in)
+    # the mask (reference configuration, mm) carries the zones and respects them
+    from dea_fenicsx.app import mask
+
+    m = mask.electrode_mask(grid, result.phi, cfg, "reference")
+    assert [k for k, _ in m.zones_mm] == ["keep_out", "keep_in"]
+    drawn = shapely.union_all([shapely.Polygon(r) for r in m.outers])
+    assert drawn.intersection(shapely.Polygon(m.zones_mm[0][1])).area == 0.0
+    assert drawn.buffer(1e-6).covers(shapely.Polygon(m.zones_mm[1][1]))
     # the smoothed electrode of the state: 0 over the keep-out disk, 1 over the keep-in one
     problem.set_levelset(result.phi)
     eta = problem.state.design

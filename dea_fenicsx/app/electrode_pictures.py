@@ -90,7 +90,7 @@ def gather_actuated(state, case, points) -> dict | None:
         "actuated": (ref + moved) * 1e3,
         "targets": list(case.targets),
         "name": case.name,
-        "half_mm": state.cfg.half * max(state.cfg.stretches) * 1e3,
+        "half_mm": state.cfg.membrane.framed_half * 1e3,
     }
 
 

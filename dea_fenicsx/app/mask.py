@@ -107,6 +107,8 @@ class Mask:
     min_feature_mm: float = 0.0
     # the membrane's outline, then its holes, closed, in the same configuration (mm)
     membrane_mm: list[np.ndarray] = field(default_factory=list)
+    # the keep-out and keep-in zones: (kind, closed ring (mm)) in the same configuration
+    zones_mm: list[tuple[str, np.ndarray]] = field(default_factory=list)
 
     @property
     def membrane_area_mm2(self) -> float:
@@ -178,6 +180,14 @@ def prestretch_map(state) -> Mapping:
     return mapping
 
 
+def _mapped(mapping: Mapping, rings: list[np.ndarray]) -> list[np.ndarray]:
+    """The rings (m) mapped to mm by one call of the (possibly collective) ``mapping``."""
+    sizes = [len(r) for r in rings]
+    pts = np.vstack(rings)
+    mapped = mapping(pts) * 1e3 if len(pts) else pts
+    return np.split(mapped, np.cumsum(sizes)[:-1])
+
+
 def electrode_mask(
     grid: levelset.Grid,
     phi: np.ndarray,
@@ -215,13 +225,12 @@ def electrode_mask(
     min_area = np.pi * (0.5 * min_feature_mm) ** 2
     polys = levelset.polygons(phi, grid)
     membrane = [membrane_ring(r, grid.h) for r in (cfg.membrane.outline, *cfg.membrane.holes)]
-    # one call of the (possibly collective) mapping for all points, the targets last
+    zones = [membrane_ring(z.ring, grid.h) for z in cfg.zones]
     targets = np.array([t.point for t in cfg.targets]).reshape(-1, 2)
-    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane + [targets]
-    sizes = [len(r) for r in rings]
-    pts = np.vstack(rings) if rings else np.zeros((0, 2))
-    mapped = mapping(pts) * 1e3 if len(pts) else pts
-    *mapped_rings, targets_mm = np.split(mapped, np.cumsum(sizes)[:-1])
+    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane + zones + [targets]
+    *mapped_rings, targets_mm = _mapped(mapping, rings)
+    zones_mm = mapped_rings[len(mapped_rings) - len(zones) :]
+    mapped_rings = mapped_rings[: len(mapped_rings) - len(zones)]
     out = Mask(
         configuration=configuration,
         frame_half_mm=(cfg.membrane.framed_half if pre else cfg.half) * 1e3,
@@ -234,6 +243,7 @@ def electrode_mask(
     out.membrane_mm = [outline if ring_area(outline) > 0 else outline[::-1]] + [
         h if ring_area(h) < 0 else h[::-1] for h in holes
     ]
+    out.zones_mm = [(z.kind, r) for z, r in zip(cfg.zones, zones_mm, strict=True)]
     k = 0
     dropped = 0
     for _, hs in polys:

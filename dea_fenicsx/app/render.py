@@ -347,6 +347,9 @@ def _draw_mask(ax, mask, targets: bool = True) -> None:
             [[MPath.MOVETO] + [MPath.LINETO] * (len(r) - 2) + [MPath.CLOSEPOLY] for r in rings]
         )
         ax.add_patch(PathPatch(MPath(verts, codes), fc=ELECTRODE_COLOUR, ec="k", lw=0.6))
+    for kind, ring in mask.zones_mm:  # keep-out zones red, keep-in zones blue, dashed
+        colour = "tab:red" if kind == "keep_out" else "tab:blue"
+        ax.plot(*ring.T, ls="--", lw=1.0, color=colour)
     ax.set_xlim(-1.04 * a, 1.04 * a)
     ax.set_ylim(-1.04 * a, 1.04 * a)
     ax.set_aspect("equal")
