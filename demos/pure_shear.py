@@ -163,4 +163,12 @@ _common.write_json(
 # %% [markdown]
 # ## What we measured
 #
-# See the README's table of cases (filled in from the default run).
+# Default settings, serial (the same under `mpirun -n 2`): the middle of the mounted strip
+# at $(\lambda_x, \lambda_y) = (0.9994, 3.0000)$, $\lambda_3$ within $5.7 \cdot 10^{-4}$
+# of the closed form at 0 kV and $1.9 \cdot 10^{-4}$ at 6 kV (what is left of the free
+# edges' influence 60 mm away; on a 160 mm section $4 \cdot 10^{-5}$); the free edge's
+# middle prestretched at $x = 55.19$ mm, not the frame's 60 mm, and at 56.32 mm fully
+# electroded at 6 kV. The optimiser converges by the stop rule in 77 iterations: 1.0121 mm
+# (smoothed electrode) against the intuitive strip's 0.9527 mm, +6.2 %. The optimised
+# electrode leaves the clamped edges, where the clamps block its expansion, and gathers at
+# mid-height next to the free edge.

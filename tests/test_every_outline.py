@@ -133,7 +133,9 @@ def test_robust_and_constrained_objectives(tmp_path, outline, extra):
 @pytest.mark.parametrize("outline", OUTLINES)
 def test_several_electrodes_and_load_cases(tmp_path, outline):
     cfg = _config(tmp_path, outline, several=True)
-    problem, result = _run(cfg, 3)
+    problem = Problem.build(cfg)
+    optimizer = Optimizer(problem)
+    result = optimizer.run(max_iter=3)
     h = result.history
     assert len(h) == 3 and np.isfinite(h[-1]["objective_mm"])
     for e in ("A", "B"):
@@ -141,6 +143,10 @@ def test_several_electrodes_and_load_cases(tmp_path, outline):
     phis = list(result.phi)
     gap = cases.design_gap(cfg, problem.grid, problem.gap_stretch())
     assert levelset.min_gap(phis) >= gap * (1 - 1e-9)
+    # the record's gap in the prestretched configuration holds min_gap_mm
+    info, _, _ = optimizer.objective.solve(phis, gradient=False)
+    record = optimizer.objective.record(result.phi, "optimized", info, 0.0)
+    assert record["min_gap_mm"] >= cfg.min_gap * 1e3
 
 
 @pytest.mark.parametrize("outline", OUTLINES)

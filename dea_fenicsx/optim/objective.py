@@ -131,6 +131,9 @@ class LoadCaseObjective:
         cases = self.cases if cases is None else cases
         J = sum(c.weight * Jk for c, Jk in zip(cfg.load_cases, cases.objectives, strict=True))
         area = domain_area(cfg, grid)  # the membrane's, relative to which f is
+        # what a reference gap is at least once prestretched: the solved prestretch's
+        # smallest stretch where a part is free, else the frame's smaller one
+        stretch = self.problem.gap_stretch() or min(cfg.stretches)
         return {
             "case": cfg.name,
             "design": design,
@@ -140,7 +143,7 @@ class LoadCaseObjective:
                 e.name: levelset.exact_area(p, grid) / area
                 for e, p in zip(cfg.electrodes, phis, strict=True)
             },
-            "min_gap_mm": levelset.min_gap(list(phis)) * cfg.prestretch * 1e3,
+            "min_gap_mm": levelset.min_gap(list(phis)) * stretch * 1e3,
             "snes_iterations": int(info.snes_iterations),
             "wall_s": wall_s,
         }
