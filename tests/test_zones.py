@@ -96,9 +96,52 @@ def test_a_keep_in_zone_over_a_hole_exits_2(tmp_path, capsys):
     assert "Traceback" not in err
 
 
-def test_a_keep_in_zone_with_several_electrodes_is_refused():
-    with pytest.raises(config.ConfigError, match="design.keep_in.*several"):
+def test_a_keep_in_zone_names_its_electrode_with_several_and_only_then():
+    with pytest.raises(config.ConfigError, match="keep-in zone 0 must name its electrode"):
         config.load("positioner", overrides={"design.keep_in": KEEP_IN})
+    named = [{**KEEP_IN[0], "electrode": "A"}]
+    with pytest.raises(config.ConfigError, match="only used with several"):
+        _circle(**{"design.keep_in": named})
+    close = [
+        {"center_mm": [0.0, 10.0], "radius_mm": 2.0, "electrode": "A"},
+        {"center_mm": [0.0, 5.0], "radius_mm": 2.0, "electrode": "B"},
+    ]
+    with pytest.raises(config.ConfigError, match="keep-in zones 0 .A. and 1 .B. must be"):
+        config.load("positioner", overrides={"design.keep_in": close})
+
+
+# the positioner's pads: A's where the free A does not go (top right), B's inside A's strip
+PADS = [
+    {"center_mm": [12.0, 12.0], "radius_mm": 2.0, "electrode": "A"},
+    {"center_mm": [-14.0, 12.0], "radius_mm": 2.0, "electrode": "B"},
+]
+
+
+@pytest.mark.mpi
+def test_several_electrodes_cover_their_own_keep_in_zones_and_keep_the_gap_from_others():
+    """The positioner with a contact pad per electrode, where the free design puts none
+    of it (A's pad) or the other electrode (B's, in A's strip): every accepted design
+    covers each pad with its electrode, keeps the other one the gap away, holds the
+    areas."""
+    small = {"mesh.n": 16, "levelset.grid": 41, "levelset.smoothing_mm": 1.5}
+    cfg = config.load("positioner", overrides={**small, "design.keep_in": PADS})
+    problem = Problem.build(cfg, MPI.COMM_WORLD)
+    designs = []
+    result = Optimizer(problem).run(max_iter=3, callback=lambda row, phi: designs.append(phi))
+    grid = problem.grid
+    gap = cases.design_gap(cfg, grid)
+    pads = [z.ring.polygon for z in cfg.zones]
+    for phis in [*designs, result.phi]:
+        assert levelset.min_gap(list(phis)) >= gap * (1 - 1e-9)
+        outlines = [
+            shapely.union_all([shapely.Polygon(o, h) for o, h in levelset.polygons(p, grid)])
+            for p in phis
+        ]
+        for e, (own, other) in enumerate(((0, 1), (1, 0))):
+            assert outlines[e].buffer(1e-9).covers(pads[own])
+            assert outlines[e].distance(pads[other]) >= cfg.reference_gap
+    for e in ("A", "B"):
+        assert result.history[-1][f"area_{e}"] == pytest.approx(0.3, rel=0.005)
 
 
 def test_the_grid_holds_the_level_set_and_the_area_counts_the_zones():

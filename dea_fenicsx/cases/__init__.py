@@ -31,13 +31,15 @@ def membrane_grid(cfg: Config):
         return box
     # the zones hold the level set with the Heaviside half width as margin: the smoothed
     # electrode the state sees is exactly 0 in a keep-out zone and 1 in a keep-in zone
-    excluded, forced = zones.bounds(cfg.zones, points, cfg.smoothing)
+    names = tuple(e.name for e in cfg.electrodes)
+    excluded, forced, owners = zones.bounds(cfg.zones, points, cfg.smoothing, names)
     return levelset.Grid(
         box.x,
         box.y,
         region,
         excluded=tuple(b.reshape(box.shape) for b in excluded),
         forced=tuple(b.reshape(box.shape) for b in forced),
+        forced_for=tuple(owners),
     )
 
 
@@ -129,7 +131,10 @@ def intuitive_electrodes(
     gap = design_gap(cfg, grid, stretch)
 
     def designs(ts):
-        return levelset.separate([b + t for b, t in zip(base, ts, strict=True)], gap)
+        out = levelset.separate([b + t for b, t in zip(base, ts, strict=True)], gap)
+        # held by the zones: each covers its own keep-in zones and keeps the gap from the
+        # others' (the pairs stay apart: an electrode grows only into its own zones)
+        return [grid.hold(p, e, gap) for e, p in enumerate(out)]
 
     for _ in range(8):
         moved = False

@@ -9,6 +9,7 @@ geometry of the same kind, checked against the membrane.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any
@@ -68,6 +69,17 @@ def _ring_table(key: str, what: str, k: int, table: Any, tables: Any) -> dict:
     return {"center": center, "radius": r * 1e-3}
 
 
+def _owner(key: str, k: int, table: Any, tables: Any) -> tuple[Any, str]:
+    """A keep-in table without its ``electrode`` key, and that key's value ("": none)."""
+    if not isinstance(table, dict) or "electrode" not in table:
+        return table, ""
+    rest = {n: v for n, v in table.items() if n != "electrode"}
+    owner = table["electrode"]
+    if not isinstance(owner, str) or not owner:
+        _fail(key, tables, f"keep-in zone {k}: electrode must name one of the [[electrodes]]")
+    return rest, owner
+
+
 def parse_zones(des: dict[str, Any], m: geometry.Membrane) -> tuple[zones.Zone, ...]:
     """The ``[[design.keep_out]]`` and ``[[design.keep_in]]`` zones of a checked
     ``[design]`` section, validated against the membrane ``m``.
@@ -80,10 +92,10 @@ def parse_zones(des: dict[str, Any], m: geometry.Membrane) -> tuple[zones.Zone, 
         key, tables = f"design.{kind}", des[kind]
         what = kind.replace("_", "-") + " zone"
         try:
-            out += [
-                zones.make(kind, k, _ring_table(key, what, k, t, tables))
-                for k, t in enumerate(tables)
-            ]
+            for k, t in enumerate(tables):
+                t, owner = _owner(key, k, t, tables) if kind == "keep_in" else (t, "")
+                zone = zones.make(kind, k, _ring_table(key, what, k, t, tables))
+                out.append(dataclasses.replace(zone, electrode=owner))
         except geometry.GeometryError as err:
             raise ConfigError(f"config key '{key}' = {_show(tables)}: {err}") from None
     try:

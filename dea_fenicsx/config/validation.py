@@ -206,6 +206,51 @@ def _check_geometry(cfg: Config, fail) -> None:
             )
 
 
+def _check_zone_owners(cfg: Config, shown: list, fail) -> None:
+    """Several electrodes: each keep-in zone names one (``electrode``), which it leaves
+    room for (its area fraction), apart from the other electrodes' zones by the gap; one
+    electrode: none names one."""
+    names = [e.name for e in cfg.electrodes]
+    keep_in = [z for z in cfg.zones if z.kind == "keep_in"]
+    for k, z in enumerate(keep_in):
+        if names and z.electrode not in names:
+            fail(
+                "design.keep_in",
+                shown,
+                f"keep-in zone {k} must name its electrode (electrode = one of {names}), "
+                f"not {z.electrode!r}",
+            )
+        if not names and z.electrode:
+            fail(
+                "design.keep_in",
+                shown,
+                f"keep-in zone {k}: electrode = {z.electrode!r} is only used with several "
+                "[[electrodes]]",
+            )
+    eps, area = cfg.smoothing, cfg.membrane.area
+    for e in cfg.electrodes:
+        own = tuple(z for z in keep_in if z.electrode == e.name)
+        forced, _ = zones.areas(cfg.membrane, own, eps)
+        if forced > e.area_fraction * area:
+            fail(
+                "electrodes.area_fraction",
+                e.area_fraction,
+                f"electrode {e.name}'s must be above {forced / area:.4g}: its keep-in zones "
+                f"(covered with a margin of levelset.smoothing_mm) count towards it",
+            )
+    apart = cfg.reference_gap + 2 * eps
+    for i, a in enumerate(keep_in):
+        for j, b in enumerate(keep_in[:i]):
+            if a.electrode != b.electrode and a.ring.polygon.distance(b.ring.polygon) < apart:
+                fail(
+                    "design.keep_in",
+                    shown,
+                    f"keep-in zones {j} ({b.electrode}) and {i} ({a.electrode}) must be at "
+                    f"least {apart * 1e3:.3g} mm apart (design.min_gap_mm in the reference "
+                    "configuration and levelset.smoothing_mm around each)",
+                )
+
+
 def _check_zones(cfg: Config, fail) -> None:
     """The keep-out and keep-in zones: valid against the membrane (a replaced one too), and
     an area fraction they leave reachable."""
@@ -216,13 +261,7 @@ def _check_zones(cfg: Config, fail) -> None:
         zones.check(cfg.membrane, cfg.zones)
     except GeometryError as err:
         fail(f"design.{err.part}", shown[err.part], str(err))
-    if cfg.electrodes and shown["keep_in"]:
-        fail(
-            "design.keep_in",
-            shown["keep_in"],
-            "is not supported with several [[electrodes]] (it names no electrode to cover it); "
-            "use keep-out zones",
-        )
+    _check_zone_owners(cfg, shown["keep_in"], fail)
     forced, allowed = zones.areas(cfg.membrane, cfg.zones, cfg.smoothing)
     area, f = cfg.membrane.area, cfg.area_fraction
     key = "electrodes.area_fraction" if cfg.electrodes else "optimization.area_fraction"

@@ -26,6 +26,8 @@ class Zone:
 
     kind: str
     ring: Ring
+    # the electrode a keep-in zone belongs to (several electrodes); "": the one electrode
+    electrode: str = ""
 
     def signed_distance(self, points) -> np.ndarray:
         """Signed distance (m) of each point (k, 2) to the zone's curve, positive inside."""
@@ -95,24 +97,29 @@ def areas(m: Membrane, zones: tuple[Zone, ...], margin: float = 0.0) -> tuple[fl
 
 
 def bounds(
-    zones: tuple[Zone, ...], points: np.ndarray, margin: float
-) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    zones: tuple[Zone, ...], points: np.ndarray, margin: float, electrodes: tuple[str, ...] = ()
+) -> tuple[list[np.ndarray], list[np.ndarray], list[int]]:
     """The bounds of a level set at ``points`` (k, 2) that hold the zones.
 
     Returns:
-        ``(excluded, forced)``: upper bounds ``-(d + margin)`` of the keep-out zones
-        (``phi <= -margin`` in the zone: the electrode keeps ``margin`` clear of it) and
-        lower bounds ``d + margin`` of the keep-in zones (``phi >= margin`` in it), ``d``
-        the zone's signed distance. With ``margin`` the Heaviside half width, the smoothed
-        electrode is exactly 0 in a keep-out zone and 1 in a keep-in zone.
+        ``(excluded, forced, forced_for)``: upper bounds ``-(d + margin)`` of the keep-out
+        zones (``phi <= -margin`` in the zone: every electrode keeps ``margin`` clear of
+        it), lower bounds ``d + margin`` of the keep-in zones (``phi >= margin`` in it),
+        ``d`` the zone's signed distance, and the index in ``electrodes`` of the electrode
+        each keep-in zone is for (-1: the one electrode). With ``margin`` the Heaviside
+        half width, the smoothed electrode is exactly 0 in a keep-out zone and 1 in a
+        keep-in zone.
     """
     excluded = [-(z.signed_distance(points) + margin) for z in zones if z.kind == "keep_out"]
-    forced = [z.signed_distance(points) + margin for z in zones if z.kind == "keep_in"]
-    return excluded, forced
+    keep_in = [z for z in zones if z.kind == "keep_in"]
+    forced = [z.signed_distance(points) + margin for z in keep_in]
+    owners = [electrodes.index(z.electrode) if z.electrode else -1 for z in keep_in]
+    return excluded, forced, owners
 
 
 def from_dict(data: dict) -> Zone:
     """A zone of ``dataclasses.asdict(zone)`` read back from JSON."""
     r = data["ring"]
     points = tuple((float(x), float(y)) for x, y in r.get("points", ()))
-    return Zone(data["kind"], Ring(points, tuple(map(float, r["center"])), float(r["radius"])))
+    ring = Ring(points, tuple(map(float, r["center"])), float(r["radius"]))
+    return Zone(data["kind"], ring, str(data.get("electrode", "")))

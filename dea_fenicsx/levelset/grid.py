@@ -47,10 +47,13 @@ class Grid:
     # and in holes), None: the membrane fills the grid (today's square)
     region: np.ndarray | None = None
     # bounds that hold the level set (each ``(ny, nx)``, m): ``phi <= b`` for each of
-    # ``excluded`` (where the electrode may not go: keep-out zones, glued bodies),
-    # ``phi >= b`` for each of ``forced`` (where it must: keep-in zones); see ``hold``
+    # ``excluded`` (where no electrode may go: keep-out zones, glued bodies),
+    # ``phi >= b`` for each of ``forced`` (where an electrode must: keep-in zones), the
+    # electrode it is forced for in ``forced_for`` (-1 or none given: every one); see
+    # ``hold``
     excluded: tuple[np.ndarray, ...] = ()
     forced: tuple[np.ndarray, ...] = ()
+    forced_for: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("x", "y"):
@@ -73,24 +76,39 @@ class Grid:
                     raise ValueError(f"invalid grid: a bound in {name} has shape {b.shape}")
                 b.setflags(write=False)
             object.__setattr__(self, name, arrays)
+        owners = tuple(int(k) for k in self.forced_for) or (-1,) * len(self.forced)
+        if len(owners) != len(self.forced):
+            raise ValueError("invalid grid: forced_for must name one electrode per bound")
+        object.__setattr__(self, "forced_for", owners)
 
-    def hold(self, phi: np.ndarray) -> np.ndarray:
-        """``phi`` held by the bounds: ``max(min(phi, *excluded), *forced)`` (``phi``
-        itself without bounds). Idempotent, and 1-Lipschitz bounds keep a 1-Lipschitz
-        level set so (a minimum and a maximum of such functions)."""
+    def hold(self, phi: np.ndarray, electrode: int | None = None, gap: float = 0.0) -> np.ndarray:
+        """``phi`` of ``electrode`` held by the bounds: ``max(min(phi, *excluded, *others),
+        *forced)``, ``forced`` the bounds of every electrode and ``electrode``'s own (None:
+        of every electrode only), ``others`` ``-gap - b`` for the forced bounds ``b`` of
+        the other electrodes (kept ``gap`` away from where they must be, as
+        ``levelset.exclude`` keeps electrodes apart); ``phi`` itself without bounds.
+        Idempotent, and 1-Lipschitz bounds keep a 1-Lipschitz level set so (a minimum and
+        a maximum of such functions)."""
         if not (self.excluded or self.forced):
             return phi
         out = phi
         for b in self.excluded:
             out = np.minimum(out, b)
-        for b in self.forced:
+        own = []
+        for b, owner in zip(self.forced, self.forced_for, strict=True):
+            if owner == -1 or owner == electrode:
+                own.append(b)
+            elif electrode is not None:
+                out = np.minimum(out, -gap - b)
+        for b in own:
             out = np.maximum(out, b)
         return out
 
     def confine(self, phi: np.ndarray) -> np.ndarray:
         """``hold(min(phi, region))``: the electrode ``{phi > 0}`` cut to the membrane and
-        held by the bounds (``phi`` itself without a region or bounds); the forced regions
-        lie in the membrane, so the order does not matter."""
+        held by the bounds of every electrode (``phi`` itself without a region or bounds;
+        an electrode's own keep-in zones are in its level set, held where it is made); the
+        forced regions lie in the membrane, so the order does not matter."""
         return self.hold(phi if self.region is None else np.minimum(phi, self.region))
 
     @classmethod

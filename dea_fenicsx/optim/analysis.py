@@ -79,14 +79,14 @@ class Problem:
     def set_levelset(self, phi: np.ndarray) -> None:
         """Project a grid level set onto the mesh design field, held by the grid's zones
         (``Grid.hold``: whatever the design, no electrode in a keep-out zone)."""
-        self.transfer.to_mesh(self.grid.hold(phi), self.state.design.x.array)
+        self.transfer.to_mesh(self.grid.hold(phi, 0), self.state.design.x.array)
 
     def set_levelsets(self, phis) -> None:
         """Project one grid level set per electrode onto the mesh design fields."""
         if len(phis) != len(self.state.designs):
             raise ValueError(f"{len(phis)} level sets for {len(self.state.designs)} electrodes")
-        for phi, design in zip(phis, self.state.designs, strict=True):
-            self.transfer.to_mesh(self.grid.hold(phi), design.x.array)
+        for e, (phi, design) in enumerate(zip(phis, self.state.designs, strict=True)):
+            self.transfer.to_mesh(self.grid.hold(phi, e), design.x.array)
 
     def solve(self, phi: np.ndarray, voltage: float | None = None, warm: bool = True) -> SolveInfo:
         """Solve the state for a level-set design at ``voltage`` (V)."""

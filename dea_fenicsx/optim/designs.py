@@ -55,7 +55,7 @@ class Designs:
         else:
             phis = [initial_design(self.cfg, self.grid)]
         # the loop's level sets are held by the zones from the start (``Grid.hold``)
-        return [self.grid.hold(p) for p in phis]
+        return [self.grid.hold(p, e, self.gap) for e, p in enumerate(phis)]
 
     def intuitive(self) -> np.ndarray:
         """The intuitive design, as seen ``outside``."""

@@ -118,7 +118,8 @@ class TrialStep:
 
             def keep_out(moved: np.ndarray) -> np.ndarray:
                 # kept out of the others, and held by the zones (``Grid.hold``)
-                return grid.hold(levelset.exclude(moved, others, self.designs.gap))
+                gap = self.designs.gap
+                return grid.hold(levelset.exclude(moved, others, gap), e, gap)
 
             # no growth where another electrode or a keep-out zone blocks it (``contact``):
             # there the move is cut by ``keep_out`` anyway, and the multiplier must hold
@@ -142,7 +143,7 @@ class TrialStep:
         vn = -(it.density[0] + it.lam[0] + it.xi * it.constraint)
         vmax = np.abs(vn).max()
         vn = vn / vmax if vmax > 0 else vn
-        moved = self.grid.hold(self.projection.move(it.phi[0], vn, step))
+        moved = self.grid.hold(self.projection.move(it.phi[0], vn, step), 0)
         return moved, it.lam[0] + it.xi * it.constraint, step
 
     def _reinitialized(self, phis: list[np.ndarray], order: list[int]) -> list[np.ndarray]:
@@ -150,7 +151,7 @@ class TrialStep:
         than its tolerance, then kept apart again."""
         opt, p = self.cfg.optimization, self.projection
         out = []
-        for phi, f in zip(phis, self.designs.fractions, strict=True):
+        for e, (phi, f) in enumerate(zip(phis, self.designs.fractions, strict=True)):
             held = p.area_fraction(phi)
             phi = levelset.reinitialize(phi, self.grid)
             # the reinitialisation moves the contour by a fraction of a grid spacing; where
@@ -161,7 +162,7 @@ class TrialStep:
                 tol = 1e-3 * opt["area_tol"] * f * p.domain_area
                 phi = levelset.shift_to_area(phi, self.grid, held * p.domain_area, tol)
             # held by the zones again (the areas above are of the held level set already)
-            out.append(self.grid.hold(phi))
+            out.append(self.grid.hold(phi, e, self.designs.gap))
         # the reinitialisation moved contours by a fraction of a spacing: the gap again
         for e in order if len(out) > 1 else []:
             others = [q for j, q in enumerate(out) if j != e]
