@@ -151,3 +151,30 @@ def test_the_prestretched_view_spans_the_framed_bounding_box():
     assert config.load("pure-shear").membrane.framed_half == pytest.approx(0.06, rel=1e-15)
     strip = config.load("pure-shear", overrides={"membrane.prestretch": [1.0, 9.0]})
     assert strip.membrane.framed_half == pytest.approx(0.09, rel=1e-15)
+
+
+def test_the_pictures_of_several_electrodes_draw_the_membrane_and_its_zones():
+    """The several electrodes' pattern panel draws the membrane's own outline (a circle,
+    not the bounding square) and its zones, as the one electrode's does."""
+    from dea_fenicsx import config
+    from dea_fenicsx.app import electrode_pictures, mask
+    from dea_fenicsx.optim.analysis import design_grid
+
+    keep_out = [{"center_mm": [4.0, 0.0], "radius_mm": 3.0}]
+    cfg = config.load("circle", overrides={"design.keep_out": keep_out})
+    grid = design_grid(cfg)
+    masks = {"A": mask.electrode_mask(grid, -grid.X, cfg, "reference")}
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure()
+    ax = fig.subplots()
+    electrode_pictures._draw_masks(ax, masks)
+    membrane = ax.patches[0].get_path().vertices
+    assert np.max(np.hypot(*membrane.T)) == pytest.approx(20.0, rel=1e-9)
+    assert np.min(np.hypot(*membrane[:-1].T)) == pytest.approx(20.0, rel=1e-3)  # no corner
+    (zone,) = ax.lines
+    np.testing.assert_allclose(np.hypot(zone.get_xdata() - 4.0, zone.get_ydata()), 3.0, rtol=1e-3)
+    plt.close(fig)

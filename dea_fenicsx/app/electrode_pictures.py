@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from dea_fenicsx.app.mask import ELECTRODE_COLOURS, Mask
-from dea_fenicsx.app.render import MEMBRANE_COLOUR, _figure, _targets_on, gather_p1
+from dea_fenicsx.app.render import MEMBRANE_COLOUR, _figure, _targets_on, draw_membrane, gather_p1
 
 
 def colour(i: int) -> str:
@@ -22,12 +22,12 @@ def colour(i: int) -> str:
 
 
 def _draw_masks(ax, masks: dict[str, Mask]) -> None:
-    from matplotlib.patches import Patch, PathPatch, Rectangle
+    from matplotlib.patches import Patch, PathPatch
     from matplotlib.path import Path as MPath
 
     first = next(iter(masks.values()))
     a = first.frame_half_mm
-    ax.add_patch(Rectangle((-a, -a), 2 * a, 2 * a, fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
+    draw_membrane(ax, first)  # its outline, holes and zones (every mask has the same)
     handles = []
     for i, (name, m) in enumerate(masks.items()):
         if m.rings:

@@ -323,13 +323,15 @@ def fields_png(view: MembraneView, path: Path, title: str = "") -> Path:
     return path
 
 
-def _draw_mask(ax, mask, targets: bool = True) -> None:
-    """Electrode of a ``mask.Mask`` (mm) filled on the membrane square."""
+def draw_membrane(ax, mask) -> None:
+    """The membrane of a ``mask.Mask`` (mm): its own outline and holes (the square of
+    ``frame_half_mm`` without them), and its keep-out (red) and keep-in (blue) zones
+    dashed."""
     from matplotlib.patches import PathPatch, Rectangle
     from matplotlib.path import Path as MPath
 
     a = mask.frame_half_mm
-    if mask.membrane_mm:  # the membrane's own outline and holes
+    if mask.membrane_mm:
         verts = np.vstack(mask.membrane_mm)
         codes = np.concatenate(
             [
@@ -340,6 +342,18 @@ def _draw_mask(ax, mask, targets: bool = True) -> None:
         ax.add_patch(PathPatch(MPath(verts, codes), fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
     else:
         ax.add_patch(Rectangle((-a, -a), 2 * a, 2 * a, fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
+    for kind, ring in mask.zones_mm:
+        colour = "tab:red" if kind == "keep_out" else "tab:blue"
+        ax.plot(*ring.T, ls="--", lw=1.0, color=colour, zorder=3)
+
+
+def _draw_mask(ax, mask, targets: bool = True) -> None:
+    """Electrode of a ``mask.Mask`` (mm) filled on the membrane (``draw_membrane``)."""
+    from matplotlib.patches import PathPatch
+    from matplotlib.path import Path as MPath
+
+    a = mask.frame_half_mm
+    draw_membrane(ax, mask)
     rings = mask.rings
     if rings:
         verts = np.vstack(rings)
@@ -347,9 +361,6 @@ def _draw_mask(ax, mask, targets: bool = True) -> None:
             [[MPath.MOVETO] + [MPath.LINETO] * (len(r) - 2) + [MPath.CLOSEPOLY] for r in rings]
         )
         ax.add_patch(PathPatch(MPath(verts, codes), fc=ELECTRODE_COLOUR, ec="k", lw=0.6))
-    for kind, ring in mask.zones_mm:  # keep-out zones red, keep-in zones blue, dashed
-        colour = "tab:red" if kind == "keep_out" else "tab:blue"
-        ax.plot(*ring.T, ls="--", lw=1.0, color=colour)
     ax.set_xlim(-1.04 * a, 1.04 * a)
     ax.set_ylim(-1.04 * a, 1.04 * a)
     ax.set_aspect("equal")
