@@ -168,3 +168,18 @@ def test_optimize_resume_report_and_sweep(tmp_path, outline):
     assert (out / "pattern.png").is_file() and (out / "deformed.png").is_file()
     assert main(["sweep", "voltage", str(out), "--to", "6", "--steps", "3", "-q"]) == 0
     assert any(out.glob("sweep_voltage*"))
+
+
+def test_the_full_intuitive_electrode_covers_an_off_centre_membrane():
+    """``design.intuitive = "full"`` on a polygon off the origin: the whole membrane (it
+    was the square of side ``cfg.side`` about the origin, which misses most of it)."""
+    raw = {
+        "name": "offset",
+        "membrane": {"shape": "polygon", "outline_mm": [[10, 20], [50, 20], [30, 45]]},
+        "targets": [{"point_mm": [30.0, 30.0], "direction": [1.0, 0.0]}],
+        "design": {"intuitive": "full", "point_mm": [30.0, 30.0]},
+    }
+    cfg = config.from_dict(raw)
+    grid = cases.membrane_grid(cfg)
+    phi = cases.intuitive_levelset(cfg, grid.X, grid.Y)
+    assert cases.area_fraction(cfg, grid, phi) == pytest.approx(1.0, rel=1e-6)

@@ -69,8 +69,11 @@ def _design_levelset(d, cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray
         return -((X - px) * nx + (Y - py) * ny)
     if d.kind == "outside-disk":
         return np.hypot(X - px, Y - py) - d.radius
-    # full electrode: distance to the frame, positive inside D
-    return cfg.half - np.maximum(np.abs(X), np.abs(Y))
+    # full electrode: distance to the square of side ``cfg.side`` about the bounding box's
+    # centre (the grid's), positive inside: the whole membrane, off-centre ones too
+    x0, y0, x1, y1 = cfg.membrane.bounds
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    return cfg.half - np.maximum(np.abs(X - cx), np.abs(Y - cy))
 
 
 def intuitive_levelset(cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
