@@ -156,3 +156,42 @@ def test_pattern_thumbnails_draw_an_outline_membrane_and_its_confined_electrode(
     corner = image[200 - 4 - 8, 12 + 8]
     assert np.allclose(centre, electrode, atol=0.02)
     assert not np.allclose(corner, electrode, atol=0.2)
+
+
+def test_the_prestretched_view_spans_the_framed_bounding_box():
+    """The pictures' prestretched extent is the frame's map of the bounding box: the
+    square's lambda L / 2, the pure-shear strip's max(1 x 60, 3 x 10) = 60 mm (the larger
+    side times the larger stretch gave 180 mm)."""
+    from dea_fenicsx import config
+
+    assert config.load("case1").membrane.framed_half == pytest.approx(0.06, rel=1e-15)
+    assert config.load("pure-shear").membrane.framed_half == pytest.approx(0.06, rel=1e-15)
+    strip = config.load("pure-shear", overrides={"membrane.prestretch": [1.0, 9.0]})
+    assert strip.membrane.framed_half == pytest.approx(0.09, rel=1e-15)
+
+
+def test_the_pictures_of_several_electrodes_draw_the_membrane_and_its_zones():
+    """The several electrodes' pattern panel draws the membrane's own outline (a circle,
+    not the bounding square) and its zones, as the one electrode's does."""
+    from dea_fenicsx import config
+    from dea_fenicsx.app import electrode_pictures, mask
+    from dea_fenicsx.optim.analysis import design_grid
+
+    keep_out = [{"center_mm": [4.0, 0.0], "radius_mm": 3.0}]
+    cfg = config.load("circle", overrides={"design.keep_out": keep_out})
+    grid = design_grid(cfg)
+    masks = {"A": mask.electrode_mask(grid, -grid.X, cfg, "reference")}
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure()
+    ax = fig.subplots()
+    electrode_pictures._draw_masks(ax, masks)
+    membrane = ax.patches[0].get_path().vertices
+    assert np.max(np.hypot(*membrane.T)) == pytest.approx(20.0, rel=1e-9)
+    assert np.min(np.hypot(*membrane[:-1].T)) == pytest.approx(20.0, rel=1e-3)  # no corner
+    (zone,) = ax.lines
+    np.testing.assert_allclose(np.hypot(zone.get_xdata() - 4.0, zone.get_ydata()), 3.0, rtol=1e-3)
+    plt.close(fig)

@@ -113,6 +113,8 @@ class Mask:
     membrane_mm: list[np.ndarray] = field(default_factory=list)
     # today's square: the frame drawn as the square of frame_half_mm (else membrane_mm)
     square_frame: bool = True
+    # the keep-out and keep-in zones: (kind, closed ring (mm)) in the same configuration
+    zones_mm: list[tuple[str, np.ndarray]] = field(default_factory=list)
 
     @property
     def membrane_area_mm2(self) -> float:
@@ -234,7 +236,8 @@ def electrode_mask(
         mapping = homogeneous_map(1.0)
     elif mapping is None:  # the frame's diag(lambda_x, lambda_y) X
         mapping = homogeneous_map(scale) if square_frame else cfg.membrane.frame_map
-    radius_ref = 0.5 * min_feature_mm * 1e-3 / scale
+    # a feature of the mask's configuration is at least this wide in the reference one
+    radius_ref = 0.5 * min_feature_mm * 1e-3 / (min(cfg.stretches) if pre else 1.0)
     if radius_ref > 0:
         phi = open_close(phi, grid, radius_ref)
     min_area = np.pi * (0.5 * min_feature_mm) ** 2
@@ -245,7 +248,8 @@ def electrode_mask(
     # one call of the (possibly collective) mapping for all points
     targets = np.array([t.point for t in cfg.targets]).reshape(-1, 2)
     # an outline membrane's targets move with it (its free edges, the solved state)
-    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane
+    zones = [membrane_ring(z.ring, min(grid.dx, grid.dy)) for z in cfg.zones]
+    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane + zones
     rings += [] if square_frame else [targets]
     sizes = [len(r) for r in rings]
     pts = np.vstack(rings) if rings else np.zeros((0, 2))
@@ -253,6 +257,8 @@ def electrode_mask(
     mapped_rings = np.split(mapped, np.cumsum(sizes)[:-1]) if rings else []
     if not square_frame:
         targets_mm = mapped_rings.pop()
+    zones_mm = mapped_rings[len(mapped_rings) - len(zones) :]
+    mapped_rings = mapped_rings[: len(mapped_rings) - len(zones)]
     out = Mask(
         configuration=configuration,
         frame_half_mm=cfg.half * scale * 1e3,
@@ -267,6 +273,7 @@ def electrode_mask(
     out.membrane_mm = [outline if ring_area(outline) > 0 else outline[::-1]] + [
         h if ring_area(h) < 0 else h[::-1] for h in holes
     ]
+    out.zones_mm = [(z.kind, r) for z, r in zip(cfg.zones, zones_mm, strict=True)]
     _add_electrode(out, polys, mapped_rings, min_area)
     if not square_frame:
         clip_to_membrane(out)

@@ -149,7 +149,7 @@ def membrane_view(
         targets=targets * 1e3,
         targets_pre=targets_pre * 1e3,
         directions=np.array(state.directions, dtype=float),
-        half_mm=state.cfg.half * max(state.cfg.stretches) * 1e3,
+        half_mm=state.cfg.membrane.framed_half * 1e3,
         cell_data=cvals,
     )
 
@@ -324,13 +324,14 @@ def fields_png(view: MembraneView, path: Path, title: str = "") -> Path:
 
 
 def draw_membrane(ax, mask) -> None:
-    """The membrane of a ``mask.Mask`` (mm): its own outline with its holes left out, or
-    the frame's square."""
+    """The membrane of a ``mask.Mask`` (mm): its own outline and holes (the square of
+    ``frame_half_mm`` without them), and its keep-out (red) and keep-in (blue) zones
+    dashed."""
     from matplotlib.patches import PathPatch, Rectangle
     from matplotlib.path import Path as MPath
 
     a = mask.frame_half_mm
-    if mask.membrane_mm:  # the membrane's own outline and holes
+    if mask.membrane_mm:
         verts = np.vstack(mask.membrane_mm)
         codes = np.concatenate(
             [
@@ -341,10 +342,13 @@ def draw_membrane(ax, mask) -> None:
         ax.add_patch(PathPatch(MPath(verts, codes), fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
     else:
         ax.add_patch(Rectangle((-a, -a), 2 * a, 2 * a, fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
+    for kind, ring in mask.zones_mm:
+        colour = "tab:red" if kind == "keep_out" else "tab:blue"
+        ax.plot(*ring.T, ls="--", lw=1.0, color=colour, zorder=3)
 
 
 def _draw_mask(ax, mask, targets: bool = True) -> None:
-    """Electrode of a ``mask.Mask`` (mm) filled on the membrane."""
+    """Electrode of a ``mask.Mask`` (mm) filled on the membrane (``draw_membrane``)."""
     from matplotlib.patches import PathPatch
     from matplotlib.path import Path as MPath
 

@@ -11,19 +11,36 @@ def membrane_grid(cfg: Config):
     """The level-set grid: ``levelset.grid`` nodes across the square of side ``cfg.side``
     about the centre of the membrane's bounding box; for a membrane other than today's
     square, with the membrane's signed distance as its ``region`` (the electrode is
-    confined to the membrane: never outside it or in a hole)."""
+    confined to the membrane: never outside it or in a hole); the keep-out and keep-in
+    zones as its ``excluded`` and ``forced`` bounds (``Grid.hold``)."""
     from dea_fenicsx import levelset
+    from dea_fenicsx.geometry import zones
 
     if cfg.is_default_membrane:
-        return levelset.Grid.square(cfg.half, cfg.grid_n)
-    m = cfg.membrane
-    x0, y0, x1, y1 = m.bounds
-    cx, cy, half = 0.5 * (x0 + x1), 0.5 * (y0 + y1), cfg.half
-    box = levelset.Grid.over(cx - half, cx + half, cy - half, cy + half, cfg.grid_n, cfg.grid_n)
+        box, region = levelset.Grid.square(cfg.half, cfg.grid_n), None
+    else:
+        m = cfg.membrane
+        x0, y0, x1, y1 = m.bounds
+        cx, cy, half = 0.5 * (x0 + x1), 0.5 * (y0 + y1), cfg.half
+        box = levelset.Grid.over(cx - half, cx + half, cy - half, cy + half, cfg.grid_n, cfg.grid_n)
     points = np.c_[box.X.ravel(), box.Y.ravel()]
-    sign = np.where(m.contains(points), 1.0, -1.0)
-    region = (sign * m.distance_to_boundary(points)).reshape(box.shape)
-    return levelset.Grid(box.x, box.y, region)
+    if not cfg.is_default_membrane:
+        sign = np.where(m.contains(points), 1.0, -1.0)
+        region = (sign * m.distance_to_boundary(points)).reshape(box.shape)
+    if region is None and not cfg.zones:
+        return box
+    # the zones hold the level set with the Heaviside half width as margin: the smoothed
+    # electrode the state sees is exactly 0 in a keep-out zone and 1 in a keep-in zone
+    names = tuple(e.name for e in cfg.electrodes)
+    excluded, forced, owners = zones.bounds(cfg.zones, points, cfg.smoothing, names)
+    return levelset.Grid(
+        box.x,
+        box.y,
+        region,
+        excluded=tuple(b.reshape(box.shape) for b in excluded),
+        forced=tuple(b.reshape(box.shape) for b in forced),
+        forced_for=tuple(owners),
+    )
 
 
 def domain_area(cfg: Config, grid) -> float:
@@ -34,7 +51,8 @@ def domain_area(cfg: Config, grid) -> float:
 
     if grid.region is None:
         return cfg.side**2
-    return levelset.exact_area(grid.region, grid)
+    # the membrane itself: the zones' bounds (``Grid.hold``) do not change what f counts
+    return levelset.exact_area(grid.region, levelset.Grid(grid.x, grid.y, grid.region))
 
 
 def area_fraction(cfg: Config, grid, phi: np.ndarray) -> float:
@@ -51,8 +69,11 @@ def _design_levelset(d, cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray
         return -((X - px) * nx + (Y - py) * ny)
     if d.kind == "outside-disk":
         return np.hypot(X - px, Y - py) - d.radius
-    # full electrode: distance to the frame, positive inside D
-    return cfg.half - np.maximum(np.abs(X), np.abs(Y))
+    # full electrode: distance to the square of side ``cfg.side`` about the bounding box's
+    # centre (the grid's), positive inside: the whole membrane, off-centre ones too
+    x0, y0, x1, y1 = cfg.membrane.bounds
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    return cfg.half - np.maximum(np.abs(X - cx), np.abs(Y - cy))
 
 
 def intuitive_levelset(cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -77,18 +98,27 @@ def intuitive_levelset(cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
 GAP_MARGIN = 1 / 3
 
 
-def design_gap(cfg: Config, grid) -> float:
+def design_gap(cfg: Config, grid, stretch: float | None = None) -> float:
     """The gap (m, reference configuration) kept between electrodes' level sets on
     ``grid``: ``design.min_gap_mm`` (prestretched) mapped back, plus ``GAP_MARGIN`` grid
-    spacings, so that the exported mask holds ``min_gap_mm``."""
-    return cfg.reference_gap + GAP_MARGIN * min(grid.dx, grid.dy)
+    spacings, so that the exported mask holds ``min_gap_mm``.
+
+    ``stretch``: the smallest principal stretch of the solved prestretched state (a
+    membrane with free parts, ``state.margins.smallest_prestretch``); None: the frame's
+    (``Config.reference_gap``).
+    """
+    reference = cfg.reference_gap if stretch is None else cfg.min_gap / stretch
+    return reference + GAP_MARGIN * min(grid.dx, grid.dy)
 
 
-def intuitive_electrodes(cfg: Config, grid, rtol: float = 1e-6) -> list[np.ndarray]:
+def intuitive_electrodes(
+    cfg: Config, grid, rtol: float = 1e-6, stretch: float | None = None
+) -> list[np.ndarray]:
     """The intuitive designs of several electrodes (``cfg.electrodes``) on the grid.
 
     Each electrode's own intuitive design, the conflicts of every pair split evenly with the
-    gap between them (``levelset.separate``, ``design_gap``), each design then moved along
+    gap between them (``levelset.separate``, ``design_gap`` of ``stretch``), each design
+    then moved along
     its family (a half-plane along its normal, a disk's radius) until its sharp area is its
     ``f`` again (a few Gauss-Seidel sweeps of bisections, to ``rtol`` relative area error).
 
@@ -101,10 +131,13 @@ def intuitive_electrodes(cfg: Config, grid, rtol: float = 1e-6) -> list[np.ndarr
     # the family: the electrode grows with t (a half-plane's offset, minus a disk's radius)
     offsets = [0.0] * len(base)
     span = float(np.hypot(cfg.side, cfg.side))
-    gap = design_gap(cfg, grid)
+    gap = design_gap(cfg, grid, stretch)
 
     def designs(ts):
-        return levelset.separate([b + t for b, t in zip(base, ts, strict=True)], gap)
+        out = levelset.separate([b + t for b, t in zip(base, ts, strict=True)], gap)
+        # held by the zones: each covers its own keep-in zones and keeps the gap from the
+        # others' (the pairs stay apart: an electrode grows only into its own zones)
+        return [grid.hold(p, e, gap) for e, p in enumerate(out)]
 
     for _ in range(8):
         moved = False

@@ -38,6 +38,7 @@ from dea_fenicsx.config.schema import (
     tension_si,
 )
 from dea_fenicsx.config.viscous import parse_material
+from dea_fenicsx.geometry import GeometryError, zones
 
 
 # -- relations between keys ------------------------------------------------------------
@@ -128,7 +129,7 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
     _check_ranges(cfg, fail)
     _check_geometry(cfg, fail)
     cfg = _follow(cfg, given)
-    for rule in (_check_optimization, _check_mesh, time_objective.check):
+    for rule in (_check_zones, _check_optimization, _check_mesh, time_objective.check):
         rule(cfg, fail)
     return _check_solver(cfg, fail)
 
@@ -206,6 +207,84 @@ def _check_geometry(cfg: Config, fail) -> None:
             )
 
 
+def _check_zone_owners(cfg: Config, shown: list, fail) -> None:
+    """Several electrodes: each keep-in zone names one (``electrode``), which it leaves
+    room for (its area fraction), apart from the other electrodes' zones by the gap; one
+    electrode: none names one."""
+    names = [e.name for e in cfg.electrodes]
+    keep_in = [z for z in cfg.zones if z.kind == "keep_in"]
+    for k, z in enumerate(keep_in):
+        if names and z.electrode not in names:
+            fail(
+                "design.keep_in",
+                shown,
+                f"keep-in zone {k} must name its electrode (electrode = one of {names}), "
+                f"not {z.electrode!r}",
+            )
+        if not names and z.electrode:
+            fail(
+                "design.keep_in",
+                shown,
+                f"keep-in zone {k}: electrode = {z.electrode!r} is only used with several "
+                "[[electrodes]]",
+            )
+    eps, area = cfg.smoothing, cfg.membrane.area
+    for e in cfg.electrodes:
+        own = tuple(z for z in keep_in if z.electrode == e.name)
+        forced, _ = zones.areas(cfg.membrane, own, eps)
+        if forced > e.area_fraction * area:
+            fail(
+                "electrodes.area_fraction",
+                e.area_fraction,
+                f"electrode {e.name}'s must be above {forced / area:.4g}: its keep-in zones "
+                f"(covered with a margin of levelset.smoothing_mm) count towards it",
+            )
+    apart = cfg.reference_gap + 2 * eps
+    for i, a in enumerate(keep_in):
+        for j, b in enumerate(keep_in[:i]):
+            if a.electrode != b.electrode and a.ring.polygon.distance(b.ring.polygon) < apart:
+                fail(
+                    "design.keep_in",
+                    shown,
+                    f"keep-in zones {j} ({b.electrode}) and {i} ({a.electrode}) must be at "
+                    f"least {apart * 1e3:.3g} mm apart (design.min_gap_mm in the reference "
+                    "configuration and levelset.smoothing_mm around each)",
+                )
+
+
+def _check_zones(cfg: Config, fail) -> None:
+    """The keep-out and keep-in zones: valid against the membrane (a replaced one too), and
+    an area fraction they leave reachable."""
+    if not cfg.zones:
+        return
+    shown = {k: [dataclasses.asdict(z.ring) for z in cfg.zones if z.kind == k] for k in zones.KINDS}
+    try:
+        zones.check(cfg.membrane, cfg.zones)
+    except GeometryError as err:
+        fail(f"design.{err.part}", shown[err.part], str(err))
+    _check_zone_owners(cfg, shown["keep_in"], fail)
+    forced, allowed = zones.areas(cfg.membrane, cfg.zones, cfg.smoothing)
+    area, f = cfg.membrane.area, cfg.area_fraction
+    key = "electrodes.area_fraction" if cfg.electrodes else "optimization.area_fraction"
+    what = "the sum of electrodes' area_fraction" if cfg.electrodes else "the area fraction"
+    margin = f"levelset.smoothing_mm = {_r(cfg.smoothing * 1e3):g} mm"
+    if f * area > allowed * (1 - 1e-9):
+        fail(
+            key,
+            _r(f),
+            f"{what} must be below {allowed / area:.4g}: the free area (the membrane minus "
+            f"its holes and the keep-out zones, the electrode {margin} clear of them) allows "
+            "no more",
+        )
+    if f * area < forced * (1 + 1e-9):
+        fail(
+            key,
+            _r(f),
+            f"{what} must be above {forced / area:.4g}: the keep-in zones (covered with a "
+            f"margin of {margin}) count towards it",
+        )
+
+
 def _check_optimization(cfg: Config, fail) -> None:
     """The design voltages and their weights."""
     _check_design_voltages({**_defaults("optimization"), **cfg.optimization}, fail)
@@ -276,6 +355,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
     top, mem, mat, load, mesh, ls, des, opt, sol, brk, ten, tim = (sec[k] for k in _SECTIONS)
     given_membrane = raw.get("membrane", {})
     membrane = membrane_table.parse(mem, given_membrane, base)
+    design_zones = membrane_table.parse_zones(des, membrane)
     side = membrane_table.extent(membrane)
     targets, intuitive, area_fraction, voltage, multi = _electrodes(raw, sec, side / 2)
     if not isinstance(sol["petsc"], dict):
@@ -289,6 +369,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         thickness=mem["thickness_mm"] * 1e-3,
         prestretch=membrane.prestretch[0],
         membrane=membrane,
+        zones=design_zones,
         material=model,
         constants=constants,
         permittivity=mat["permittivity"],
