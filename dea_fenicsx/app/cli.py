@@ -47,7 +47,14 @@ def _config(args):
             changes[field] = value * scale
     if getattr(args, "area_constraint", None) is not None:
         opt["area_constraint"] = args.area_constraint
+    if getattr(args, "levels", None) is not None:
+        overrides["optimization.levels"] = args.levels
     cfg = config.load(args.case, overrides=overrides or None)
+    if cfg.optimization["levels"] and "mesh_n" in changes:
+        raise config.ConfigError(
+            f"config key 'optimization.levels' = {cfg.optimization['levels']}: sets the mesh "
+            f"of every level: do not also give --mesh {args.mesh}"
+        )
     if opt:
         changes["optimization"] = {**cfg.optimization, **opt}
     step = getattr(args, "critical_step", None)

@@ -120,6 +120,14 @@ def _optimize_parser(sub) -> None:
     o.add_argument("--max-iter", type=int, metavar="N", help="maximum iterations")
     o.add_argument("--mesh", type=int, metavar="N", help="elements per side")
     o.add_argument("--grid", type=int, metavar="N", help="level-set grid nodes per side")
+    o.add_argument(
+        "--levels",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="coarse to fine: increasing mesh sizes (optimization.levels; grid 2 N + 1 each, "
+        "not with --mesh or --grid)",
+    )
     o.add_argument("--area-fraction", type=float, metavar="F", help="electrode area fraction")
     o.add_argument("--voltage", type=float, metavar="KV", help="voltage (kV)")
     o.add_argument(

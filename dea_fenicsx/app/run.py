@@ -32,7 +32,7 @@ from dea_fenicsx.app.designs import (
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.cases import intuitive_same_area
 from dea_fenicsx.config import Config, petsc_files
-from dea_fenicsx.optim import OptimizationResult
+from dea_fenicsx.optim import OptimizationResult, levels
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.state import MembraneState, SolverDivergedError
 
@@ -148,6 +148,7 @@ def _optimise(
     """
     problem, comm = kind.problem, kind.comm
     total = problem.cfg.optimization["max_iter"] if max_iter is None else max_iter
+    total *= max(1, len(problem.cfg.optimization["levels"]))  # max_iter holds at each level
     bar = _progress(comm, total, quiet)
     if bar is not None:
         bar.set_description(desc)
@@ -163,8 +164,13 @@ def _optimise(
                 s=f"{row['step_s']:.2f}",
             )
 
+    def build(cfg: Config):  # a coarser level's optimiser (``optimization.levels``)
+        return kind_of(cfg)(Problem.build(cfg, comm)).optimizer()
+
     try:
-        result: OptimizationResult = kind.optimizer().run(
+        result: OptimizationResult = levels.run(
+            kind.optimizer(),
+            build,
             phi0=phi0,
             out=out,
             resume=resume,
@@ -447,6 +453,8 @@ def _final_records(
         best_iteration=result.best_iteration,
         **kind.targets(),
     )
+    if result.levels:
+        record["levels"] = result.levels
     return record, designs
 
 

@@ -213,6 +213,13 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             _range(0.0, _MAX_KV),
             "accepted designs keep a converged equilibrium up to this voltage (kV); 0: off",
         ),
+        "levels": (
+            list,
+            [],
+            None,
+            "coarse to fine: increasing mesh sizes n (>= 5), the grid 2 n + 1 at each; the "
+            "design carried from each level to the next; empty: mesh.n and levelset.grid",
+        ),
         "max_rejections": (int, 12, _range(0, 1000), "rejected steps in a row before stopping"),
         "reject_tol": (
             float,

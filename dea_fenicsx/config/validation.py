@@ -11,7 +11,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from dea_fenicsx.config import electrodes, petsc_files, relations
+from dea_fenicsx.config import electrodes, levels, petsc_files, relations
 from dea_fenicsx.config import membrane as membrane_table
 from dea_fenicsx.config import timeobjective as time_objective
 from dea_fenicsx.config.petsc import check_petsc_options, split_strategies
@@ -125,12 +125,29 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
             _fail(key, given.get(key, value), allowed)
         raise ConfigError(f"config key '{key}' = {_show(value)} (default): {allowed}")
 
+    cfg = levels.apply(cfg, given, fail)
+    if cfg.optimization.get("levels") and given:
+        # the levels set the mesh and the grid: the defaults that depend on them follow
+        given = {**given, "mesh.n": cfg.mesh_n, "levelset.grid": cfg.grid_n}
     _check_ranges(cfg, fail)
     _check_geometry(cfg, fail)
     cfg = _follow(cfg, given)
     for rule in (_check_optimization, _check_mesh, time_objective.check):
         rule(cfg, fail)
-    return _check_solver(cfg, fail)
+    cfg = _check_solver(cfg, fail)
+    _check_levels(cfg, fail)
+    return cfg
+
+
+def _check_levels(cfg: Config, fail) -> None:
+    """Every coarser level of ``optimization.levels`` a valid configuration (e.g. the
+    initial holes at least one of its grid spacings wide), before anything is computed."""
+    sizes = cfg.optimization.get("levels", [])
+    for i, n in enumerate(sizes[:-1]):
+        try:
+            check(levels.level_config(cfg, i))
+        except ConfigError as err:
+            fail(levels.KEY, sizes, f"level {n} (grid {levels.grid_of(n)}): {err}")
 
 
 def _check_ranges(cfg: Config, fail) -> None:

@@ -82,6 +82,8 @@ class OptimizationResult:
     best_iteration: int = -1  # iteration of the best design meeting the area constraint
     best_phi: np.ndarray | None = None
     best_objective_mm: float = -np.inf
+    # coarse to fine (``levels``): per level its mesh, grid, iterations, reason and wall time
+    levels: list[dict] = field(default_factory=list)
 
     def keep_if_best(self, row: dict, phi: np.ndarray, cfg: Config) -> None:
         """Remember ``phi`` if it meets the area constraint and beats the best so far."""
@@ -127,23 +129,33 @@ def initial_design(cfg: Config, grid: levelset.Grid) -> np.ndarray:
     return levelset.circles(grid, centers, radius)
 
 
-def history_header() -> str:
-    """The first line of ``history.csv``."""
-    return ",".join(HISTORY_FIELDS) + "\n"
+def _fields(level: bool) -> tuple[str, ...]:
+    """The columns of ``history.csv``: ``HISTORY_FIELDS``, and ``level`` (the mesh size of
+    each row's level) in a coarse-to-fine run."""
+    return (*HISTORY_FIELDS, "level") if level else HISTORY_FIELDS
+
+
+def history_header(level: bool = False) -> str:
+    """The first line of ``history.csv`` (``level``: with the level column)."""
+    return ",".join(_fields(level)) + "\n"
 
 
 def history_line(row: dict) -> str:
-    """One row of ``history.csv`` (the columns of ``HISTORY_FIELDS``)."""
+    """One row of ``history.csv`` (the columns of ``HISTORY_FIELDS``, and ``level`` if the
+    row has one)."""
+    fields = _fields("level" in row)
     buf = io.StringIO()
-    csv.DictWriter(buf, fieldnames=HISTORY_FIELDS, lineterminator="\n").writerow(
-        {k: row[k] for k in HISTORY_FIELDS}
+    csv.DictWriter(buf, fieldnames=fields, lineterminator="\n").writerow(
+        {k: row[k] for k in fields}
     )
     return buf.getvalue()
 
 
 def history_csv(history: list[dict]) -> str:
-    """The history as CSV text (the columns of ``HISTORY_FIELDS``)."""
-    return history_header() + "".join(history_line(r) for r in history)
+    """The history as CSV text (the columns of ``HISTORY_FIELDS``, and ``level`` in a
+    coarse-to-fine run)."""
+    level = bool(history) and "level" in history[0]
+    return history_header(level) + "".join(history_line(r) for r in history)
 
 
 class LiveHistory:

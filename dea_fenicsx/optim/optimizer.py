@@ -143,6 +143,7 @@ class Optimizer:
             self.cfg, self.grid, self.projection, self.stop, problem.state.eps
         )
         self._writer = checkpoint.BackgroundWriter(keep=True)
+        self.loop: LoopState | None = None  # the last run's loop state (``levels`` carries it)
         self._clock = 0.0  # start of the current iteration (wall time)
 
     def intuitive(self) -> np.ndarray:
@@ -158,6 +159,7 @@ class Optimizer:
         callback: Callback | None = None,
         snapshot_every: int = 5,
         should_stop: Callable[[], bool] | None = None,
+        carry: tuple[np.ndarray, float] | None = None,
     ) -> OptimizationResult:
         """Optimise from ``phi0`` and return the history.
 
@@ -172,6 +174,8 @@ class Optimizer:
             snapshot_every: Keep the design every k iterations (animation).
             should_stop: Asked before each iteration (collectively); True ends the run
                 with reason "interrupted" and its checkpoint, from which a resume carries on.
+            carry: The area multipliers and the step (m) a new run starts with (default:
+                ``lagrange_init`` and ``step_mm``): a coarser level's (``levels``).
 
         The result's ``phi`` has the shape of ``phi0``; with several electrodes each history
         row also has ``area_<name>`` per electrode and ``objective_<load case>_mm`` per
@@ -182,7 +186,7 @@ class Optimizer:
         rank0 = out is not None and self.problem.state.comm.rank == 0
         path = Path(out) / CHECKPOINT if out is not None else None
         try:
-            loop = self._start(phi0, path if resume else None)
+            loop = self.loop = self._start(phi0, path if resume else None, carry)
             if loop.result.reason in FINAL_REASONS:
                 return loop.result  # a finished run: nothing to continue
             if loop.jref is None:
@@ -204,10 +208,15 @@ class Optimizer:
             # solved at the configured smoothing, as ``solve``, ``sweep`` and ``report`` do
             self.phases.smooth(self.cfg.smoothing)
 
-    def _start(self, phi0: np.ndarray | None, path: Path | None) -> LoopState:
-        """The loop state of a new run from ``phi0``, or read from the checkpoint ``path``
-        (if given and there, else its previous generation: ``resume_checkpoint``); a
-        finished run's result is complete."""
+    def _start(
+        self,
+        phi0: np.ndarray | None,
+        path: Path | None,
+        carry: tuple[np.ndarray, float] | None = None,
+    ) -> LoopState:
+        """The loop state of a new run from ``phi0`` (with the multipliers and step of
+        ``carry``), or read from the checkpoint ``path`` (if given and there, else its
+        previous generation: ``resume_checkpoint``); a finished run's result is complete."""
         opt, designs = self.cfg.optimization, self.designs
         result = OptimizationResult(phi=None, grid=self.grid)
         phi = designs.initial(phi0)
@@ -219,11 +228,14 @@ class Optimizer:
             self.projection.scale = None
             self.phases.apply(0, 0)
             result.phi = designs.outside(phi)
+            lam, step = np.full(designs.n, float(opt["lagrange_init"])), opt["step_mm"] * 1e-3
+            if carry is not None:
+                lam, step = np.array(carry[0], dtype=float), min(float(carry[1]), step)
             return LoopState(
                 phi=phi,
-                lam=np.full(designs.n, float(opt["lagrange_init"])),
+                lam=lam,
                 xi=opt["penalty_init"] * (not self.projection.projected),
-                step=opt["step_mm"] * 1e-3,
+                step=step,
                 targets=np.array(designs.fractions, dtype=float),
                 result=result,
             )

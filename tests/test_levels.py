@@ -1,0 +1,210 @@
+"""Coarse to fine (``optimization.levels``, issue 32): small levels [10, 20] converge, the
+history says each row's level, the design ends on the finest grid, a resume from a
+checkpoint of the coarse level ends at the uninterrupted run, two ranks give the serial
+history, and bad values exit 2 naming the key."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from dea_fenicsx import config, levelset
+from dea_fenicsx.app.cli import main
+from dea_fenicsx.config import levels as config_levels
+from dea_fenicsx.optim import (
+    HISTORY_CSV,
+    HISTORY_FIELDS,
+    OptimizationResult,
+    Optimizer,
+    Problem,
+    levels,
+)
+
+SMALL = """
+name = "levels_case1"
+[[targets]]
+point_mm = [0.0, 0.0]
+direction = [1.0, 0.0]
+[design]
+intuitive = "half-plane"
+point_mm = [0.0, 0.0]
+normal = [1.0, 0.0]
+[optimization]
+area_fraction = 0.45
+holes_x = 4
+holes_y = 4
+levels = [10, 20]
+rel_tol = 0.005
+stop_window = 10
+min_iter = 0
+max_iter = 60
+[levelset]
+smoothing_mm = 1.0
+[solver]
+# a resumed level's first solve is cold: warm solves this tight land on the same state
+warm_atol = 1e-10
+"""
+# what a resume or another rank count reproduces: all but the wall time and the Newton
+# iterations (a resumed level's first solve is cold, the uninterrupted one's warm)
+COMPARED = [k for k in (*HISTORY_FIELDS, "level") if k not in ("step_s", "snes_iterations")]
+
+
+def _cfg(**opt) -> config.Config:
+    raw = tomllib.loads(SMALL)
+    raw["optimization"].update(opt)
+    return config.from_dict(raw)
+
+
+def _run(cfg: config.Config, comm: MPI.Comm = MPI.COMM_WORLD, **kwargs):
+    final = Optimizer(Problem.build(cfg, comm))
+    return levels.run(final, lambda c: Optimizer(Problem.build(c, comm)), **kwargs)
+
+
+def _table(history: list[dict]) -> np.ndarray:
+    return np.array([[row[k] for k in COMPARED] for row in history], dtype=float)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("levels")
+    return _run(_cfg(), out=out), out
+
+
+def test_levels_set_the_finest_mesh_and_loosen_the_coarse_stop_rule():
+    cfg = _cfg()
+    assert (cfg.mesh_n, cfg.grid_n) == (20, 41)
+    coarse = config_levels.level_config(cfg, 0)
+    assert (coarse.mesh_n, coarse.grid_n, coarse.optimization["levels"]) == (10, 21, [])
+    assert coarse.optimization["rel_tol"] == pytest.approx(0.01)
+    # 10 // 2 = 5 is below the shortest window: 10, the configured one
+    assert coarse.optimization["stop_window"] == 10
+    assert config_levels.level_config(cfg, 1) is cfg
+    # three levels: rel_tol x 4 and x 2, the window / 4 and / 2 (at least 10)
+    three = config.load("case1", overrides={"optimization.levels": [40, 80, 160]})
+    assert (three.mesh_n, three.grid_n, three.smoothing) == (160, 321, 0.5e-3)
+    first, second = (config_levels.level_config(three, i).optimization for i in (0, 1))
+    assert (first["rel_tol"], first["stop_window"], first["min_iter"]) == (0.004, 12, 30)
+    assert (second["rel_tol"], second["stop_window"], second["min_iter"]) == (0.002, 25, 0)
+
+
+def test_small_levels_converge_and_record_each_rows_level(uninterrupted):
+    result, out = uninterrupted
+    assert result.converged, result.reason
+    h = result.history
+    assert [r["iteration"] for r in h] == list(range(len(h)))
+    lv = [r["level"] for r in h]
+    n10 = lv.count(10)
+    assert lv == [10] * n10 + [20] * (len(h) - n10) and 0 < n10 < len(h)
+    assert [(s["n"], s["grid"]) for s in result.levels] == [(10, 21), (20, 41)]
+    assert [s["iterations"] for s in result.levels] == [n10, len(h) - n10]
+    # the final design on the finest grid, its area the constraint's, better than the
+    # first level's end
+    assert result.phi.shape == (41, 41) and result.grid.shape == (41, 41)
+    assert result.levels[1]["reason"] in ("converged", "step below tolerance")
+    assert abs(h[-1]["area_fraction"] - 0.45) <= 0.005 * 0.45
+    assert result.best_objective_mm > h[n10 - 1]["objective_mm"] > 5.0
+    best = h[result.best_iteration]
+    assert best["level"] == 20 and best["objective_mm"] == result.best_objective_mm
+    # the finest level starts from the coarse design (resampled, reinitialised) and its
+    # multiplier: the first fine row is near the last coarse one, not the holes pattern
+    assert h[n10]["objective_mm"] > 0.9 * h[n10 - 1]["objective_mm"]
+    assert h[n10]["lagrange_multiplier"] == h[n10 - 1]["lagrange_multiplier"]
+    assert all(s.shape == (41, 41) for s in result.snapshots)
+    # the coarse level's checkpoint and live history in levels/10, the finest in the run
+    assert (out / "levels" / "10" / "checkpoint.npz").is_file()
+    assert (out / "checkpoint.npz").is_file()
+
+
+def test_a_carried_design_is_a_signed_distance_on_the_finer_grid():
+    coarse, fine = levelset.Grid.square(0.02, 21), levelset.Grid.square(0.02, 41)
+    # a disk of radius 8 mm, not a signed distance (squared): reinitialised on the fine grid
+    phi = (0.008**2 - coarse.X**2 - coarse.Y**2) * 100
+    carried = levels.carried(OptimizationResult(phi=phi, grid=coarse), fine)
+    exact = 0.008 - np.hypot(fine.X, fine.Y)
+    near = np.abs(exact) < 0.004
+    # the distance to the circle (a signed distance, not the squared form) to a fifth of
+    # the fine spacing: the bilinear resampling of the coarse quadratic moves the contour
+    # by ~0.1 mm at the coarse spacing of 2 mm
+    assert np.max(np.abs(carried[near] - exact[near])) < 0.2 * fine.dx
+
+
+def test_a_resume_from_the_coarse_level_ends_at_the_uninterrupted_run(uninterrupted, tmp_path):
+    result, _ = uninterrupted
+    n10 = result.levels[0]["iterations"]
+    calls = []
+
+    def stop() -> bool:  # after 6 iterations of the coarse level
+        calls.append(1)
+        return len(calls) > 6
+
+    cfg = _cfg()
+    part = _run(cfg, out=tmp_path, should_stop=stop)
+    assert part.reason == "interrupted" and len(part.history) == 6 < n10
+    assert part.phi.shape == (41, 41) and not (tmp_path / "checkpoint.npz").exists()
+    resumed = _run(cfg, out=tmp_path, resume=True)
+    assert resumed.levels == [
+        {**s, "wall_s": r["wall_s"]} for s, r in zip(result.levels, resumed.levels, strict=True)
+    ]
+    np.testing.assert_allclose(
+        _table(resumed.history), _table(result.history), rtol=1e-8, atol=1e-10
+    )
+    np.testing.assert_allclose(resumed.phi, result.phi, rtol=1e-8, atol=1e-12)
+    # a resume of the finished run returns it at once, from every level's checkpoint
+    again = _run(cfg, out=tmp_path, resume=True)
+    np.testing.assert_array_equal(_table(again.history), _table(resumed.history))
+
+
+@pytest.mark.mpi
+def test_two_ranks_give_the_serial_levels_history():
+    cfg = _cfg(max_iter=25)
+    serial = _run(cfg, MPI.COMM_SELF)
+    parallel = _run(cfg, MPI.COMM_WORLD)
+    assert [s["iterations"] for s in parallel.levels] == [s["iterations"] for s in serial.levels]
+    np.testing.assert_allclose(
+        _table(parallel.history), _table(serial.history), rtol=1e-6, atol=1e-9
+    )
+
+
+def test_the_command_writes_the_level_column_and_the_levels(tmp_path, capsys):
+    toml = tmp_path / "small.toml"
+    toml.write_text(SMALL)
+    out = tmp_path / "run"
+    args = ["optimize", str(toml), "--out", str(out), "--max-iter", "4", "--levels", "10", "20"]
+    assert main([*args, "--quiet", "--no-verify", "--no-report"]) == 0
+    lines = (out / HISTORY_CSV).read_text().splitlines()
+    assert lines[0].split(",")[-1] == "level" and len(lines) == 1 + 8
+    assert [line.split(",")[-1] for line in lines[1:]] == ["10"] * 4 + ["20"] * 4
+    record = json.loads((out / "result.json").read_text())
+    assert [(s["n"], s["iterations"]) for s in record["levels"]] == [(10, 4), (20, 4)]
+    assert record["iterations"] == 8
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--levels", "20", "10"], "strictly increasing"),
+        (["--levels", "10", "10"], "strictly increasing"),
+        (["--levels", "3", "10"], "[5, 2048]"),
+        (["--levels", "10", "20", "--mesh", "20"], "--mesh"),
+        (["--levels", "10", "20", "--grid", "41"], "levelset.grid"),
+        (["--levels", "10", "20", "--starts", "2"], "starts"),
+    ],
+)
+def test_bad_levels_exit_2_naming_the_key(argv, message, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["optimize", "case1", "--out", str(out), "--no-verify", *argv]) == 2
+    err = capsys.readouterr().err
+    assert "optimization.levels" in err and message in err, err
+    assert not (out / "history.csv").exists()
+
+
+def test_levels_in_a_file_with_mesh_n_exit_2(tmp_path, capsys):
+    toml = tmp_path / "mixed.toml"
+    toml.write_text(SMALL + "[mesh]\nn = 20\n")
+    assert main(["optimize", str(toml), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "optimization.levels" in err and "leave mesh.n unset" in err, err
