@@ -71,7 +71,8 @@ Modules: ``analysis`` (``Problem``, ``analyse``), ``transfer`` (grid to mesh), `
 ``trial``, ``acceptance``, ``stopping``, ``phases``, ``constraints``; ``voltages`` (the
 design voltages of a robust objective, the stability voltage), ``breakdown`` (the KS
 measure of the breakdown margin and its gradient), ``loadcases`` (the load cases of
-several electrodes), ``verify`` (``conforming_solve``), ``quality``.
+several electrodes), ``verify`` (``conforming_solve``), ``quality``; ``levels`` (coarse to
+fine, ``optimization.levels``: one ``Optimizer`` run per level, the design carried over).
 
 Imports: ``dea_fenicsx.cases``, ``state``, ``levelset``, ``config``, ``base``, ``meshes`` and
 the layers below them; not the application.
