@@ -22,6 +22,7 @@ from dea_fenicsx.optim import (
     Optimizer,
     Problem,
     levels,
+    optimize,
 )
 
 SMALL = """
@@ -71,7 +72,7 @@ def _table(history: list[dict]) -> np.ndarray:
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     out = tmp_path_factory.mktemp("levels")
-    return _run(_cfg(), out=out), out
+    return optimize(_cfg(), out=out), out  # the package's optimize runs the levels
 
 
 def test_levels_set_the_finest_mesh_and_loosen_the_coarse_stop_rule():

@@ -67,12 +67,13 @@ the smoothing continuation, the ladders and resume work for any number of electr
 
 Modules: ``analysis`` (``Problem``, ``analyse``), ``transfer`` (grid to mesh), ``adjoint``,
 ``history`` (history, result, checkpoint reading, initial design), ``loopstate``,
-``optimizer`` (``Optimizer``, ``optimize``), its parts ``objective``, ``designs``, ``step``,
+``optimizer`` (``Optimizer``), its parts ``objective``, ``designs``, ``step``,
 ``trial``, ``acceptance``, ``stopping``, ``phases``, ``constraints``; ``voltages`` (the
 design voltages of a robust objective, the stability voltage), ``breakdown`` (the KS
 measure of the breakdown margin and its gradient), ``loadcases`` (the load cases of
-several electrodes), ``verify`` (``conforming_solve``), ``quality``; ``levels`` (coarse to
-fine, ``optimization.levels``: one ``Optimizer`` run per level, the design carried over).
+several electrodes), ``verify`` (``conforming_solve``), ``quality``; ``levels`` (``optimize``;
+coarse to fine, ``optimization.levels``: one ``Optimizer`` run per level, the design
+carried over).
 
 Imports: ``dea_fenicsx.cases``, ``state``, ``levelset``, ``config``, ``base``, ``meshes`` and
 the layers below them; not the application.
@@ -101,8 +102,9 @@ from dea_fenicsx.optim.history import (
     read_checkpoint,
     resume_checkpoint,
 )
+from dea_fenicsx.optim.levels import optimize
 from dea_fenicsx.optim.loopstate import Iterate, LoopState
-from dea_fenicsx.optim.optimizer import Optimizer, optimize
+from dea_fenicsx.optim.optimizer import Optimizer
 from dea_fenicsx.optim.transfer import GridTransfer, bilinear_matrix
 from dea_fenicsx.optim.verify import conforming_solve
 

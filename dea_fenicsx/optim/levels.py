@@ -27,6 +27,7 @@ import numpy as np
 
 from dea_fenicsx import levelset
 from dea_fenicsx.config import Config, levels, replace
+from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.history import OptimizationResult
 from dea_fenicsx.optim.optimizer import Callback, Optimizer
 
@@ -172,3 +173,9 @@ def _numbered(callback: Callback | None, offset: int, n: int) -> Callback | None
         callback({**row, "iteration": row["iteration"] + offset, "level": n}, phi)
 
     return numbered
+
+
+def optimize(cfg: Config, **kwargs) -> OptimizationResult:
+    """Build the problem for ``cfg`` and run the optimiser (``Optimizer.run``), level by
+    level with ``optimization.levels`` (``run``)."""
+    return run(Optimizer(Problem.build(cfg)), lambda c: Optimizer(Problem.build(c)), **kwargs)

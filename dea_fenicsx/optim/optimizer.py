@@ -69,7 +69,6 @@ import numpy as np
 
 from dea_fenicsx import levelset
 from dea_fenicsx.base import checkpoint
-from dea_fenicsx.config import Config
 from dea_fenicsx.optim.acceptance import Acceptance
 from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem
@@ -481,8 +480,3 @@ class Optimizer:
 def _finite(arrays: list[np.ndarray]) -> bool:
     """Whether every value of ``arrays`` is finite."""
     return all(bool(np.all(np.isfinite(a))) for a in arrays)
-
-
-def optimize(cfg: Config, **kwargs) -> OptimizationResult:
-    """Build the problem for ``cfg`` and run the optimiser (see ``Optimizer.run``)."""
-    return Optimizer(Problem.build(cfg)).run(**kwargs)
