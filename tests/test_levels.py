@@ -60,9 +60,18 @@ def _cfg(**opt) -> config.Config:
     return config.from_dict(raw)
 
 
-def _run(cfg: config.Config, comm: MPI.Comm = MPI.COMM_WORLD, **kwargs):
+def _run(cfg: config.Config, comm: MPI.Comm = MPI.COMM_WORLD, built: list | None = None, **kwargs):
+    """``levels.run`` on ``comm``; ``built`` collects the optimisers, the finest last."""
+    built = [] if built is None else built
+
+    def build(c: config.Config) -> Optimizer:
+        built.append(Optimizer(Problem.build(c, comm)))
+        return built[-1]
+
     final = Optimizer(Problem.build(cfg, comm))
-    return levels.run(final, lambda c: Optimizer(Problem.build(c, comm)), **kwargs)
+    result = levels.run(final, build, **kwargs)
+    built.append(final)
+    return result
 
 
 def _table(history: list[dict]) -> np.ndarray:
@@ -146,7 +155,10 @@ def test_a_resume_from_the_coarse_level_ends_at_the_uninterrupted_run(uninterrup
     part = _run(cfg, out=tmp_path, should_stop=stop)
     assert part.reason == "interrupted" and len(part.history) == 6 < n10
     assert part.phi.shape == (41, 41) and not (tmp_path / "checkpoint.npz").exists()
-    resumed = _run(cfg, out=tmp_path, resume=True)
+    built: list[Optimizer] = []
+    resumed = _run(cfg, out=tmp_path, resume=True, built=built)
+    # the finest level took the coarse level's multiplier in the units of its density scale
+    assert built[1].projection.scale == built[0].projection.scale > 0
     assert resumed.levels == [
         {**s, "wall_s": r["wall_s"]} for s, r in zip(result.levels, resumed.levels, strict=True)
     ]

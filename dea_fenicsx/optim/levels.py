@@ -4,7 +4,8 @@ Each level is its own problem (mesh ``n`` elements per side, level-set grid ``2 
 ``config.levels.level_config``). A coarser level stops by a looser rule (``rel_tol``
 times 2 and ``stop_window`` halved per finer level below it); its best design is
 resampled bilinearly to the next grid and reinitialised to a signed distance there, and
-the next level starts from it with the area multiplier and the step (capped by
+the next level starts from it with the area multiplier, the density scale it is in units
+of and the step (capped by
 ``step_mm``) of the last accepted iterate. The finest level is the configured problem with
 its own stop rule and phases, so its result is what the run returns: its design, reason,
 best iterate; the history of every level before it comes first, numbered on, with the
@@ -29,6 +30,7 @@ from dea_fenicsx import levelset
 from dea_fenicsx.config import Config, levels, replace
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.history import OptimizationResult
+from dea_fenicsx.optim.loopstate import Carry
 from dea_fenicsx.optim.optimizer import Callback, Optimizer
 
 LEVELS_DIR = "levels"
@@ -84,7 +86,7 @@ def run(
         return final.run(phi0, out, resume, max_iter, callback, **kwargs)
     records = _Records()
     previous = None if phi0 is None else OptimizationResult(phi=phi0, grid=final.grid)
-    carry: tuple[np.ndarray, float] | None = None
+    carry: Carry | None = None
     args = {"resume": resume, "max_iter": max_iter, **kwargs}
     for i, n in enumerate(sizes[:-1]):
         opt = build(replace(levels.level_config(final.cfg, i)))
@@ -99,13 +101,15 @@ def run(
     return records.combined(result, final.grid)
 
 
-def _carry(opt: Optimizer) -> tuple[np.ndarray, float] | None:
-    """The area multipliers of the last accepted iterate of ``opt``'s run and its step
-    (None before an accepted iterate)."""
+def _carry(opt: Optimizer) -> Carry | None:
+    """The area multipliers of the last accepted iterate of ``opt``'s run, its step and
+    its density scale (None before an accepted iterate). The multipliers are in units of
+    the scale: a finer level that took them with a scale of its own (the 95th percentile
+    of the density at a settled design, small) would move the boundary by noise."""
     loop = opt.loop
     if loop is None or loop.prev is None:
         return None
-    return loop.prev.lam, loop.step
+    return Carry(loop.prev.lam, loop.step, opt.projection.scale)
 
 
 class _Records:
@@ -123,7 +127,7 @@ class _Records:
         opt: Optimizer,
         n: int,
         previous: OptimizationResult | None,
-        carry: tuple[np.ndarray, float] | None,
+        carry: Carry | None,
         out: Path | None,
         callback: Callback | None,
         args: dict,

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -29,6 +30,16 @@ from dea_fenicsx.optim.history import (
     restore_records,
 )
 from dea_fenicsx.optim.stopping import Ladder
+
+
+class Carry(NamedTuple):
+    """What a new run takes over from another's last accepted iterate (a coarser level's,
+    ``levels``): the area multipliers, the step (m) and the density scale ``j_0`` the
+    multipliers are in units of."""
+
+    lam: np.ndarray
+    step: float
+    scale: float | None
 
 
 @dataclass

@@ -83,7 +83,7 @@ from dea_fenicsx.optim.history import (
     area_ok,
     resume_checkpoint,
 )
-from dea_fenicsx.optim.loopstate import Iterate, LoopState
+from dea_fenicsx.optim.loopstate import Carry, Iterate, LoopState
 from dea_fenicsx.optim.objective import objective_for
 from dea_fenicsx.optim.phases import PhaseSchedule
 from dea_fenicsx.optim.step import ProjectedStep
@@ -158,7 +158,7 @@ class Optimizer:
         callback: Callback | None = None,
         snapshot_every: int = 5,
         should_stop: Callable[[], bool] | None = None,
-        carry: tuple[np.ndarray, float] | None = None,
+        carry: Carry | None = None,
     ) -> OptimizationResult:
         """Optimise from ``phi0`` and return the history.
 
@@ -173,8 +173,9 @@ class Optimizer:
             snapshot_every: Keep the design every k iterations (animation).
             should_stop: Asked before each iteration (collectively); True ends the run
                 with reason "interrupted" and its checkpoint, from which a resume carries on.
-            carry: The area multipliers and the step (m) a new run starts with (default:
-                ``lagrange_init`` and ``step_mm``): a coarser level's (``levels``).
+            carry: The area multipliers, step (m) and density scale a new run starts with
+                (default: ``lagrange_init``, ``step_mm`` and the first iteration's): a
+                coarser level's (``levels``).
 
         The result's ``phi`` has the shape of ``phi0``; with several electrodes each history
         row also has ``area_<name>`` per electrode and ``objective_<load case>_mm`` per
@@ -211,7 +212,7 @@ class Optimizer:
         self,
         phi0: np.ndarray | None,
         path: Path | None,
-        carry: tuple[np.ndarray, float] | None = None,
+        carry: Carry | None = None,
     ) -> LoopState:
         """The loop state of a new run from ``phi0`` (with the multipliers and step of
         ``carry``), or read from the checkpoint ``path`` (if given and there, else its
@@ -224,12 +225,12 @@ class Optimizer:
             shape = designs.outside(phi).shape
             data = resume_checkpoint(path, self.cfg, shape, self.problem.state.comm)
         if data is None:
-            self.projection.scale = None
+            self.projection.scale = None if carry is None else carry.scale
             self.phases.apply(0, 0)
             result.phi = designs.outside(phi)
             lam, step = np.full(designs.n, float(opt["lagrange_init"])), opt["step_mm"] * 1e-3
             if carry is not None:
-                lam, step = np.array(carry[0], dtype=float), min(float(carry[1]), step)
+                lam, step = np.array(carry.lam, dtype=float), min(carry.step, step)
             return LoopState(
                 phi=phi,
                 lam=lam,
