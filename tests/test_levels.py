@@ -173,9 +173,12 @@ def test_a_resume_from_the_coarse_level_ends_at_the_uninterrupted_run(uninterrup
 
 @pytest.mark.mpi
 def test_two_ranks_give_the_serial_levels_history():
-    cfg = _cfg(max_iter=25)
+    if MPI.COMM_WORLD.size == 1:
+        pytest.skip("compares two ranks with one: run under mpirun -n 2")
+    cfg = _cfg()
     serial = _run(cfg, MPI.COMM_SELF)
     parallel = _run(cfg, MPI.COMM_WORLD)
+    assert parallel.converged and parallel.reason == serial.reason
     assert [s["iterations"] for s in parallel.levels] == [s["iterations"] for s in serial.levels]
     np.testing.assert_allclose(
         _table(parallel.history), _table(serial.history), rtol=1e-6, atol=1e-9
