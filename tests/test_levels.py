@@ -224,3 +224,8 @@ def test_levels_in_a_file_with_mesh_n_exit_2(tmp_path, capsys):
     assert main(["optimize", str(toml), "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err
     assert "optimization.levels" in err and "leave mesh.n unset" in err, err
+
+
+def test_levels_with_several_electrodes_are_refused_naming_the_key():
+    with pytest.raises(config.ConfigError, match=r"optimization\.levels.*\[\[electrodes\]\]"):
+        config.load("positioner", overrides={"optimization.levels": [20, 40]})
