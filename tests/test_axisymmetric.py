@@ -115,7 +115,10 @@ def test_a_smooth_indicator_converges_to_the_sharp_disk():
     errors = []
     for eps in (5e-4, 2.5e-4, 1.25e-4):
         chi = lambda r, e=eps: smoothstep(np.clip((A - np.asarray(r)) / e, -1.0, 1.0))  # noqa: E731
-        errors.append(np.abs(solve(model, B, 3.0, 6e3, chi).radial_displacement(R) - sharp))
+        # 400 initial nodes: from 100, solve_bvp refined the narrowest (1.25e-4 m) transition
+        # past its 100000 nodes on one machine (another BLAS) and met the tolerance on others
+        smooth = solve(model, B, 3.0, 6e3, chi, nodes=400)
+        errors.append(np.abs(smooth.radial_displacement(R) - sharp))
     errors = np.array(errors)
     assert np.all(errors[-1] < 2e-3 * sharp)
     np.testing.assert_allclose(errors[:-1] / errors[1:], 2.0, rtol=0.1)
