@@ -48,6 +48,7 @@ EXPECTED = {
         "workspace.png",
         "workspace.json",
     ],
+    "circle_convergence": ["convergence.csv", "convergence.png", "summary.json"],
     "viscoelastic_timestep": ["convergence.csv", "convergence.png", "summary.json"],
     "viscoelastic_design": [
         "curves.png",
