@@ -35,12 +35,15 @@ def test_dxf_area_matches_design_area_times_prestretch_squared(grid, tmp_path):
     phi = _design(grid)
     area_ref_mm2 = levelset.exact_area(phi, grid) * 1e6
     for configuration, ratio in (("prestretched", CFG.prestretch**2), ("reference", 1.0)):
+        # the cleaned polylines (no grid-scale zig-zag) keep the area to 1e-4
         m = mask.electrode_mask(grid, phi, CFG, configuration)
+        assert m.area_mm2 == pytest.approx(area_ref_mm2 * ratio, rel=1e-4)
+        # exact without the cleaning: the same marching-squares polygons as exact_area
+        raw = mask.electrode_mask(grid, phi, CFG, configuration, clean=False)
+        assert raw.area_mm2 == pytest.approx(area_ref_mm2 * ratio, rel=1e-9)
         path = mask.write_dxf(m, tmp_path / f"{configuration}.dxf")
         area = mask.read_dxf_area(path)
-        assert area == pytest.approx(area_ref_mm2 * ratio, rel=0.01)
-        # exact, in fact: the same marching-squares polygons as exact_area
-        assert area == pytest.approx(area_ref_mm2 * ratio, rel=1e-9)
+        assert area == pytest.approx(m.area_mm2, rel=1e-9)
         doc = ezdxf.readfile(path)
         assert doc.units == ezdxf.units.MM
         polylines = list(doc.modelspace().query("LWPOLYLINE"))

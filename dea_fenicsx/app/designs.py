@@ -42,10 +42,19 @@ def mm_text(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.4f} mm"
 
 
+#: The mask files a run scores, by design (``OneElectrode.score``).
+MASK_STEMS = {
+    "optimized": "mask",
+    "intuitive": "mask_intuitive",
+    "intuitive (same area)": "mask_intuitive_same_area",
+}
+
+
 class OneElectrode:
     """A run of the single electrode of ``cfg.intuitive`` and ``cfg.area_fraction``."""
 
     design_file = "levelset.npz"
+    scores_masks = True
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -78,6 +87,13 @@ class OneElectrode:
     def conforming(self, phi: np.ndarray) -> dict:
         """The sharp electrode's solve on a conforming mesh (``verify``)."""
         return conforming_solve(self.cfg, self.grid, phi, comm=self.comm)
+
+    def score(self, out: Path, phi: np.ndarray, design: str) -> dict:
+        """The sharp solve of the design's mask, written to ``out`` (``MASK_STEMS``), read
+        back and meshed conformingly, with its ``mask_check`` (``maskcheck.score_design``)."""
+        from dea_fenicsx.app import maskcheck
+
+        return maskcheck.score_design(self.problem, out, phi, MASK_STEMS[design])
 
     def write_design(self, out: Path, result: OptimizationResult) -> None:
         """``history.csv``, ``levelset.npz`` and ``snapshots.npz`` of a result (rank 0)."""
@@ -149,6 +165,7 @@ class SeveralElectrodes:
     the interface of ``OneElectrode``."""
 
     design_file = electrodes.LEVELSETS
+    scores_masks = False  # the level-set contours are solved (``conforming``)
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -259,3 +276,9 @@ def conforming_or_error(kind: RunKind, phi: np.ndarray, design: str) -> dict:
     """``kind.conforming`` of a design, or ``{"error": ...}`` with a warning when it fails
     (``sharpcheck``: a failed check never loses the finished run)."""
     return sharpcheck.checked(lambda: kind.conforming(phi), design, kind.comm)
+
+
+def scored_or_error(kind: RunKind, out: Path, phi: np.ndarray, design: str) -> dict:
+    """``kind.score`` of a design (its mask solved), or ``{"error": ...}`` with a warning
+    when it fails (``sharpcheck``)."""
+    return sharpcheck.checked(lambda: kind.score(out, phi, design), design, kind.comm)

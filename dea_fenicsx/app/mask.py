@@ -19,8 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import shapely
 
 from dea_fenicsx import levelset
+from dea_fenicsx.app import polylines
 from dea_fenicsx.config import Config
 
 log = logging.getLogger(__name__)
@@ -173,6 +175,7 @@ def electrode_mask(
     configuration: str = "prestretched",
     min_feature_mm: float = 0.0,
     mapping: Mapping | None = None,
+    clean: bool = True,
 ) -> Mask:
     """The electrode ``{phi > 0}`` as closed polylines (mm) in ``configuration``.
 
@@ -186,6 +189,8 @@ def electrode_mask(
             than a disk of that diameter are dropped. 0 keeps the design as is.
         mapping: Reference (m) -> prestretched (m) point map; default ``lambda_p X``. A
             collective mapping (``prestretch_map``) must be used on all ranks.
+        clean: Smooth and simplify the polylines (``polylines.clean_ring``: no grid-scale
+            zig-zag); False keeps the marching-squares vertices.
     """
     if configuration not in CONFIGURATIONS:
         raise ValueError(f"configuration must be one of {CONFIGURATIONS}, not {configuration!r}")
@@ -218,6 +223,11 @@ def electrode_mask(
     out.membrane_mm = [outline if ring_area(outline) > 0 else outline[::-1]] + [
         h if ring_area(h) < 0 else h[::-1] for h in holes
     ]
+    if clean:
+        edge = shapely.MultiLineString([shapely.LineString(r) for r in out.membrane_mm])
+        h = min(grid.dx, grid.dy) * 1e3 * (min(cfg.stretches) if pre else 1.0)
+        n = len(mapped_rings) - len(membrane)  # the electrode's rings, not the membrane's
+        mapped_rings = [polylines.clean_ring(r, h, edge) for r in mapped_rings[:n]]
     k = 0
     dropped = 0
     for _, hs in polys:

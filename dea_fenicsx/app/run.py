@@ -28,6 +28,7 @@ from dea_fenicsx.app.designs import (
     improvement,
     kind_of,
     mm_text,
+    scored_or_error,
 )
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.cases import intuitive_same_area
@@ -384,7 +385,7 @@ def _optimize_case(
         raise _interrupted(kind, out, result)
     record, designs = _final_records(kind, out, result)
     if verify:
-        _verify(kind, record, designs, result, conf)
+        _verify(kind, out, record, designs, result, conf)
     kind.compare(record, designs[0][1])
     if starts is not None:
         record.update(starts=starts, best_start=best)
@@ -452,21 +453,32 @@ def _final_records(
 
 def _verify(
     kind: RunKind,
+    out: Path,
     record: dict,
     designs: list[tuple[str, dict, np.ndarray]],
     result: OptimizationResult,
     conf: dict | None,
 ) -> None:
-    """The sharp electrodes of the optimised design (``conf`` if a start solved it) and of
-    the comparisons on conforming meshes, and the improvements of the sharp objectives."""
+    """The sharp electrodes of the optimised design and of the comparisons on conforming
+    meshes, and the improvements of the sharp objectives. One electrode: each design's
+    mask as written (``mask.dxf``, ...) is read back and solved, with its ``mask_check``;
+    the optimised level set's own contour (``conf`` if a start solved it) stays beside it
+    as ``conforming_levelset``. Several electrodes: their level-set contours."""
     if conf is None:
         conf = conforming_or_error(kind, result.phi, "optimized")
+    if kind.scores_masks:
+        record["conforming_levelset"] = conf
+        record["objective_levelset_sharp_mm"] = conf.get("objective_mm")
+        conf = _scored(kind, out, result.phi, "optimized", record)
     if "objective_mm" in conf:
         conf["difference_percent"] = improvement(conf["objective_mm"], record["objective_mm"])
     record["conforming"] = conf
     record["objective_sharp_mm"] = conf.get("objective_mm")
     for name, rec, phi in designs:
-        rec["conforming"] = conforming_or_error(kind, phi, name)
+        if kind.scores_masks:
+            rec["conforming"] = _scored(kind, out, phi, name, rec)
+        else:
+            rec["conforming"] = conforming_or_error(kind, phi, name)
         rec["objective_sharp_mm"] = rec["conforming"].get("objective_mm")
     s_opt, s_int = record["objective_sharp_mm"], designs[0][1]["objective_sharp_mm"]
     record.update(improvement_percent=improvement(s_opt, s_int), improvement_basis="sharp")
@@ -483,6 +495,15 @@ def _verify(
             "solve failed, see its 'conforming' entry); the smoothed comparison is in "
             "improvement_smoothed_percent"
         )
+
+
+def _scored(kind: RunKind, out: Path, phi: np.ndarray, name: str, rec: dict) -> dict:
+    """The solve of a design's mask (``scored_or_error``); its ``mask_check`` moves to
+    ``rec``."""
+    scored = scored_or_error(kind, out, phi, name)
+    if "mask_check" in scored:
+        rec["mask_check"] = scored.pop("mask_check")
+    return scored
 
 
 def _write_record(kind: RunKind, out: Path, record: dict, quiet: bool, starts: bool) -> None:

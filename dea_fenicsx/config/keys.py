@@ -97,6 +97,19 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             _range(0.0, 100.0),
             "insulating gap between electrodes, prestretched configuration (mm)",
         ),
+        "min_feature_mm": (
+            float,
+            0.0,
+            _range(0.0, 100.0),
+            "smallest electrode width and gap of the mask, prestretched configuration (mm); "
+            "0: not checked",
+        ),
+        "min_area_mm2": (
+            float,
+            0.0,
+            _range(0.0, 1e4),
+            "smallest electrode island and hole of the mask, prestretched (mm^2); 0: not checked",
+        ),
     },
     "electrodes": {
         "name": (str, None, None, "electrode name (a DXF layer, an SVG group)"),

@@ -108,6 +108,8 @@ class Config:
     electrodes: tuple[Electrode, ...] = ()
     load_cases: tuple[LoadCase, ...] = ()
     min_gap: float = 1e-3  # m, between electrodes in the prestretched configuration
+    min_feature: float = 0.0  # m, the mask's smallest width and gap (prestretched); 0: none
+    min_area: float = 0.0  # m^2, the mask's smallest island and hole (prestretched); 0: none
     # the non-equilibrium branches of a viscoelastic material (``forms.Branch``); empty:
     # hyperelastic
     branches: tuple = ()

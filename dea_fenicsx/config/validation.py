@@ -313,6 +313,8 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         breakdown=breakdown_si(brk),
         tension=tension_si(ten),
         min_gap=des["min_gap_mm"] * 1e-3,
+        min_feature=des["min_feature_mm"] * 1e-3,
+        min_area=des["min_area_mm2"] * 1e-6,
         branches=branches,
         **multi,
     )

@@ -62,6 +62,34 @@ def conforming_solve(
         return bilinear_matrix(grid.x, grid.y, np.asarray(points)[:, :2]) @ phi.ravel() > 0
 
     data = conforming_membrane(comm, params, levelset.contours(phi, grid), inside)
+    return _sharp_solve(cfg, data, t0)
+
+
+def polygons_solve(
+    cfg: Config, polygons, refinement: float = 0.5, comm: MPI.Comm = MPI.COMM_WORLD
+) -> dict:
+    """``conforming_solve`` of an electrode given as polygons (a shapely (Multi)Polygon in
+    the reference configuration, m; e.g. a mask read back): their rings are the mesh's
+    electrode boundaries, a surface is electrode where its cell midpoints lie in them.
+    The same polygons on every rank (the mesh is built from rank 0's)."""
+    import shapely
+
+    t0 = time.perf_counter()
+    params = _conforming_params(cfg, refinement)
+    parts = list(getattr(polygons, "geoms", [polygons]))
+    rings = [np.asarray(r.coords) for p in parts for r in (p.exterior, *p.interiors)]
+
+    def inside(points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points)[:, :2]
+        return shapely.contains_xy(polygons, pts[:, 0], pts[:, 1])
+
+    data = conforming_membrane(comm, params, rings, inside)
+    return _sharp_solve(cfg, data, t0)
+
+
+def _sharp_solve(cfg: Config, data, t0: float) -> dict:
+    """The cold solve of the sharp electrode of ``data``'s ``electrode`` cells, its record
+    (``conforming_solve``'s; ``t0`` the start of its wall time)."""
     state = MembraneState(cfg, data, electrode="cells")
     if "electrode" in data.names:
         dofs = state.Q.dofmap.list.array.reshape(-1)[data.cells("electrode")]

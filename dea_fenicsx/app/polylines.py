@@ -1,0 +1,121 @@
+"""Clean mask polylines: no grid-scale zig-zag, a vertex count a cutter handles.
+
+The marching-squares contour of a level set carries the grid: vertices on every grid edge
+it crosses and, where the level set is rough, a zig-zag at the grid spacing ``h``. A
+stencil cutter (plotter, laser) follows every vertex, so each free run of a ring (the
+part off the membrane's edge) is
+
+1. resampled at ``h / 2`` along its length,
+2. smoothed by Taubin's low-pass filter (``TAUBIN_PASSES`` pairs of a shrinking and an
+   inflating umbrella step, ``lambda = 0.5``, ``mu = -0.53``): a zig-zag of wavelength
+   ``2 h`` keeps ``0.765`` of its amplitude per pair (``TAUBIN_PASSES = 16``: 1.4 %),
+   a wavelength of ``h`` none, while a curve of radius ``R`` >> ``h`` keeps its place (the
+   two steps nearly cancel: no shrinkage, unlike plain Laplacian smoothing),
+3. simplified (Douglas-Peucker) to within ``SIMPLIFY * h`` of the smoothed curve.
+
+Vertices on the membrane's edge (the frame) stay where they are, so an electrode that runs
+up to the frame still touches it exactly (collinear ones are dropped); a run whose
+smoothed ring would cross itself keeps its simplified unsmoothed vertices.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+TAUBIN_PASSES = 16
+TAUBIN = (0.5, -0.53)
+#: The simplification tolerance in grid spacings (mask configuration).
+SIMPLIFY = 0.02
+
+
+def _resample(run: np.ndarray, step: float, closed: bool) -> np.ndarray:
+    """Points every ``step`` (about) along a polyline, its end points kept."""
+    seg = np.linalg.norm(np.diff(run, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    n = max(3 if closed else 1, int(np.ceil(s[-1] / step)))
+    t = np.linspace(0.0, s[-1], n + 1)
+    return np.column_stack([np.interp(t, s, run[:, 0]), np.interp(t, s, run[:, 1])])
+
+
+def _taubin(points: np.ndarray, closed: bool) -> np.ndarray:
+    """Taubin's lambda|mu smoothing; the end points of an open run fixed."""
+    p = points.copy()
+    for _ in range(TAUBIN_PASSES):
+        for factor in TAUBIN:
+            if closed:  # the closing point repeats the first: smooth the cycle without it
+                q = p[:-1]
+                lap = 0.5 * (np.roll(q, 1, axis=0) + np.roll(q, -1, axis=0)) - q
+                q = q + factor * lap
+                p = np.vstack([q, q[:1]])
+            else:
+                lap = 0.5 * (p[:-2] + p[2:]) - p[1:-1]
+                p[1:-1] += factor * lap
+    return p
+
+
+def _simplify(points: np.ndarray, tol: float) -> np.ndarray:
+    """Douglas-Peucker within ``tol``, end points kept."""
+    line = shapely.simplify(shapely.LineString(points), tol, preserve_topology=False)
+    return np.asarray(line.coords)
+
+
+def on_edge(points: np.ndarray, edge, tol: float) -> np.ndarray:
+    """Whether each point (k, 2) lies within ``tol`` of ``edge`` (a shapely geometry: the
+    membrane's boundary)."""
+    return shapely.distance(shapely.points(points), edge) <= tol
+
+
+def _runs(ring: np.ndarray, pinned: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges ``[i, j]`` (j may pass the ring's end, wrapping) of the free runs: from
+    a pinned vertex over free ones to the next pinned vertex."""
+    n = len(ring) - 1
+    fixed = np.flatnonzero(pinned[:n])
+    # a segment from one pinned vertex to the next (along the frame, or a straight cut of
+    # a corner) stays as it is
+    nxt = np.r_[fixed[1:], fixed[0] + n]
+    return [(int(a), int(b)) for a, b in zip(fixed, nxt, strict=True) if b - a > 1]
+
+
+def _clean_run(run: np.ndarray, h: float, closed: bool) -> np.ndarray:
+    """Steps 1-3 of the module docstring on one run (closed: a whole free ring)."""
+    smooth = _taubin(_resample(run, 0.5 * h, closed), closed)
+    return _simplify(smooth, SIMPLIFY * h)
+
+
+def clean_ring(ring: np.ndarray, h: float, edge) -> np.ndarray:
+    """A closed ring (k, 2) cleaned (module docstring); ``h`` the grid spacing and
+    ``edge`` the membrane's boundary (shapely), in the ring's units and configuration."""
+    if len(ring) < 4:
+        return ring
+    tol = 1e-6 * h  # the contour's vertices on the edge lie on it to round-off
+    pinned = on_edge(ring, edge, tol)
+    n = len(ring) - 1
+    if not pinned[:n].any():
+        out = _clean_run(ring, h, closed=True)
+    else:
+        start = int(np.flatnonzero(pinned[:n])[0])
+        rolled = np.vstack([ring[start:n], ring[:start], ring[start : start + 1]])
+        pinned = on_edge(rolled, edge, tol)
+        pieces = [rolled[:1]]
+        last = 0
+        for a, b in _runs(rolled, pinned):
+            pieces.append(rolled[last + 1 : a + 1])  # the frame's vertices up to the run
+            pieces.append(_clean_run(rolled[a : b + 1], h, closed=False)[1:])
+            last = b
+        pieces.append(rolled[last + 1 :])
+        out = np.vstack(pieces)
+    if len(out) < 4 or not shapely.LinearRing(out).is_simple:
+        return _simplify(ring, SIMPLIFY * h)
+    # the contour's vertices along the frame's straight edges: only their ends are needed
+    return _simplify(out, 1e-6 * h)
+
+
+def turning_curvature(ring: np.ndarray) -> np.ndarray:
+    """The discrete curvature (1/length) at each vertex of a closed ring: the turning
+    angle over the mean length of the two segments there."""
+    p = ring[:-1]
+    a, b = p - np.roll(p, 1, axis=0), np.roll(p, -1, axis=0) - p
+    turn = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
+    length = 0.5 * (np.linalg.norm(a, axis=1) + np.linalg.norm(b, axis=1))
+    return np.abs(turn) / length

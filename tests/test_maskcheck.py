@@ -1,0 +1,74 @@
+"""The mask check (``app.maskcheck``) on hand-made polygons (mm): widths by opening and
+closing, islands, holes, wiring; and a mask DXF read back."""
+
+import numpy as np
+import pytest
+import shapely
+
+from dea_fenicsx import config
+from dea_fenicsx.app import mask, maskcheck
+
+FRAME = shapely.box(-20, -20, 20, 20)
+EDGE = FRAME.exterior
+
+
+def _mask(*polys) -> maskcheck.MaskPolygons:
+    return maskcheck.MaskPolygons(shapely.MultiPolygon(list(polys)), FRAME, "reference")
+
+
+def _strip(width: float) -> shapely.Polygon:
+    """A strip from the left edge of the frame to x = 10 mm, ``width`` wide."""
+    return shapely.box(-20, -0.5 * width, 10, 0.5 * width)
+
+
+@pytest.mark.parametrize(("width", "passes"), [(0.6, False), (2.0, True)])
+def test_a_strip_passes_a_1mm_check_when_wider(width, passes):
+    out = maskcheck.check(_mask(_strip(width)), EDGE, 1.0, 0.0)
+    assert out["feature_width_mm"]["pass"] is passes
+    # the measured width is the strip's (its free end's 90-degree corners are rounding)
+    assert out["feature_width_mm"]["value"] == pytest.approx(width, rel=0.02)
+    assert out["unwired_islands"]["count"] == 0 and out["pass"] is passes
+
+
+def test_an_island_off_the_frame_is_unwired_and_a_small_hole_fails():
+    wired = shapely.box(-20, -20, -5, 20).difference(shapely.Point(-12, 0).buffer(0.5))
+    island = shapely.Point(8, 8).buffer(3.0)
+    out = maskcheck.check(_mask(wired, island), EDGE, 0.5, 1.0)
+    assert out["islands"] == 2 and out["holes"] == 1
+    assert out["unwired_islands"] == {
+        "count": 1,
+        "area_mm2": pytest.approx(np.pi * 9, rel=2e-3),
+        "pass": False,
+    }
+    hole = out["smallest_hole_mm2"]
+    assert hole["value"] == pytest.approx(np.pi * 0.25, rel=2e-3) and hole["pass"] is False
+    assert out["smallest_island_mm2"]["pass"] is True
+    # the 1 mm hole is a gap of 1 mm: it passes 0.5 mm, the electrode's widths too
+    assert out["gap_mm"]["pass"] and out["feature_width_mm"]["pass"]
+    assert out["gap_mm"]["value"] == pytest.approx(1.0, rel=0.02)
+    assert out["pass"] is False
+
+
+def test_a_narrow_gap_between_islands_fails():
+    left, right = shapely.box(-20, -20, -0.4, 20), shapely.box(0.4, -20, 20, 20)
+    out = maskcheck.check(_mask(left, right), EDGE, 1.0, 0.0)
+    assert out["gap_mm"]["pass"] is False
+    assert out["gap_mm"]["value"] == pytest.approx(0.8, rel=0.02)
+    # the whole-width halves have no free corner: only the gap is narrow
+    assert out["feature_width_mm"]["pass"] is True
+
+
+def test_a_mask_dxf_reads_back_with_its_configuration(tmp_path):
+    from dea_fenicsx import levelset
+
+    cfg = config.load("case1")
+    grid = levelset.Grid.square(cfg.half, 81)
+    phi = levelset.half_plane(grid, (0.0, 0.0), (1.0, 0.0))  # the left half
+    for configuration, scale in (("prestretched", cfg.prestretch), ("reference", 1.0)):
+        m = mask.electrode_mask(grid, phi, cfg, configuration)
+        path = mask.write_dxf(m, tmp_path / f"{configuration}.dxf")
+        back = maskcheck.read(path, cfg.half * 1e3, cfg.prestretch)
+        assert back.configuration == configuration
+        assert back.electrode.area == pytest.approx(0.5 * (40 * scale) ** 2, rel=1e-9)
+        out = maskcheck.check(back, maskcheck.terminals(cfg, configuration), 1.0, 1.0)
+        assert out["unwired_islands"]["count"] == 0 and out["pass"]
