@@ -58,6 +58,8 @@ def solve(
     design: np.ndarray | str | Path | None = None,
     voltage_kV: float | None = None,
     comm: MPI.Comm = MPI.COMM_WORLD,
+    sharp: bool = False,
+    mask: str | Path | None = None,
 ) -> dict:
     """Solve one design, as ``dea-fenicsx solve --json`` does.
 
@@ -67,16 +69,32 @@ def solve(
             intuitive design; with several electrodes the stacked level sets.
         voltage_kV: Voltage (default: the case's).
         comm: Communicator of the solve.
+        sharp: Also the sharp value of the design's mask (``solve --sharp``).
+        mask: Solve this mask DXF instead of a design (``solve --mask``).
 
     Returns:
         The record of ``solve --json``: ``targets``, ``objective_mm``,
-        ``mean_displacement_mm``, ``area_fraction``, ``snes_iterations``, ...
+        ``mean_displacement_mm``, ``area_fraction``, ``snes_iterations``, ...; with
+        ``sharp`` also ``objective_sharp_mm``, ``mask_check``, ``conforming``,
+        ``objective_levelset_sharp_mm``; with ``mask`` the record of ``solve --mask``.
     """
     from dea_fenicsx.base.logs import quiet_compilers
     from dea_fenicsx.optim.analysis import analyse
 
     quiet_compilers()
     name = "intuitive" if design is None else "design"
+    if sharp or mask is not None:
+        from dea_fenicsx.app import sharpsolve
+
+        if voltage_kV is not None:
+            cfg = config.replace(cfg, voltage=voltage_kV * 1e3)
+        if mask is not None:
+            if sharp or design is not None:
+                raise ValueError("mask: the mask is the design (not with sharp or design)")
+            return sharpsolve.mask_record(cfg, Path(mask), comm)
+        if cfg.electrodes:
+            raise ValueError("sharp: one electrode only (the config has [[electrodes]])")
+        return sharpsolve.sharp_record(cfg, _level_set(cfg, design), name, None, comm)
     if cfg.electrodes:
         from dea_fenicsx.app.electrodes import solve_electrodes
 

@@ -94,6 +94,22 @@ def _solve_history(args, cfg, comm) -> int:
     return 0
 
 
+def _solve_sharp(args, cfg, comm) -> int:
+    """``solve --sharp`` / ``solve --mask``: the sharp value (``app.sharpsolve``)."""
+    from dea_fenicsx.app import sharpsolve
+
+    sharpsolve.check_arguments(args, cfg)
+    if args.mask is not None:
+        record = sharpsolve.mask_record(cfg, args.mask, comm)
+    else:
+        phi, name = _design(args, cfg)
+        with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
+            record = sharpsolve.sharp_record(cfg, phi, name, args.out, comm)
+    if comm.rank == 0 and json_output(args, record):
+        print("\n".join(sharpsolve.describe(record)))
+    return 0
+
+
 def cmd_solve(args) -> int:
     """``solve``: one design, one voltage."""
     from dea_fenicsx.config import petsc_files
@@ -103,6 +119,8 @@ def cmd_solve(args) -> int:
     memory.check(cfg, "solve", args.force, comm)
     from dea_fenicsx.optim.analysis import analyse  # after the check: it loads gmsh and DOLFINx
 
+    if args.sharp or args.mask is not None:
+        return _solve_sharp(args, cfg, comm)
     if args.history is not None:
         return _solve_history(args, cfg, comm)
     if cfg.electrodes:

@@ -11,7 +11,9 @@ from dea_fenicsx.config import SCHEMA
 
 EXAMPLES = {
     "solve": "dea-fenicsx solve case1 --voltage 6 --json\n"
-    "  mpirun -n 2 dea-fenicsx solve my_case.toml --design run/levelset.npz --out run",
+    "  mpirun -n 2 dea-fenicsx solve my_case.toml --design run/levelset.npz --out run\n"
+    "  dea-fenicsx solve case1 --sharp --design runs/case1/levelset.npz\n"
+    "  dea-fenicsx solve case1 --mask runs/case1/mask.dxf --json",
     "optimize": "dea-fenicsx optimize case1 --out runs/case1\n"
     "  mpirun -n 2 dea-fenicsx optimize case2 --out runs/case2 --max-iter 300 --resume",
     "sweep": "dea-fenicsx sweep voltage runs/case1 --to 8 --steps 16\n"
@@ -54,6 +56,20 @@ def _solve_parser(sub) -> None:
         "--design",
         default="intuitive",
         help="'intuitive' (the case's intuitive design) or a levelset.npz file",
+    )
+    s.add_argument(
+        "--sharp",
+        action="store_true",
+        help="also the sharp value: the design's mask (prestretched) written, read back, "
+        "meshed conforming and solved, as optimize scores it (objective_sharp_mm, "
+        "mask_check; mask.dxf in --out), and its level-set contour on a conforming mesh",
+    )
+    s.add_argument(
+        "--mask",
+        type=Path,
+        metavar="DXF",
+        help="solve a mask DXF (ELECTRODE, HOLES and FRAME layers, e.g. a run's mask.dxf) "
+        "on a mesh conforming to its polygons: objective_sharp_mm and mask_check",
     )
     s.add_argument("--voltage", type=float, metavar="KV", help="voltage (kV)")
     s.add_argument("--mesh", type=int, metavar="N", help="elements per side")

@@ -1,0 +1,115 @@
+"""``solve --sharp`` and ``solve --mask``: the sharp value of one design or one mask.
+
+``--sharp`` solves a design (``--design``: a level set, or the intuitive design) as
+``optimize`` scores it: its mask drawn (prestretched), written, read back, meshed
+conformingly and solved (``maskcheck.score_design``), beside the smoothed record and the
+level set's own contour on a conforming mesh. ``--mask FILE`` does the last three steps
+for a mask DXF (one electrode: layers ``ELECTRODE``, ``HOLES``, ``FRAME``), e.g. the
+``mask.dxf`` of a run or one edited by hand. Both add the mask's ``mask_check``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from dea_fenicsx.app import maskcheck
+from dea_fenicsx.config import Config, ConfigError
+
+
+def check_arguments(args, cfg: Config) -> None:
+    """The combinations ``--sharp`` and ``--mask`` refuse (exit 2, naming the flags)."""
+    flag = "--mask" if args.mask is not None else "--sharp"
+    if cfg.electrodes:
+        raise ConfigError(f"{flag}: one electrode only (the config has [[electrodes]])")
+    if args.history is not None or args.critical:
+        raise ConfigError(f"{flag}: not with --history or --critical")
+    if args.mask is not None and (args.sharp or args.design != "intuitive"):
+        raise ConfigError("--mask: the mask is the design (not with --sharp or --design)")
+
+
+def sharp_record(
+    cfg: Config, phi: np.ndarray | None, name: str, out: Path | None, comm: MPI.Comm
+) -> dict:
+    """The smoothed record of a design plus its mask's sharp solve (``objective_sharp_mm``,
+    ``conforming``, ``mask_check``; the mask written to ``out/mask.dxf``, or to a
+    temporary folder without ``out``) and its level set's contour solved conformingly
+    (``objective_levelset_sharp_mm``, ``conforming_levelset``). Collective."""
+    from dea_fenicsx.optim.analysis import analyse
+    from dea_fenicsx.optim.verify import conforming_solve
+
+    problem, record = analyse(cfg, phi, name, comm=comm)
+    phi = problem.intuitive() if phi is None else phi
+    folder = out
+    if out is None:
+        folder = Path(comm.bcast(tempfile.mkdtemp() if comm.rank == 0 else None, root=0))
+    elif comm.rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    try:
+        scored = maskcheck.score_design(problem, folder, phi, "mask")
+    finally:
+        comm.barrier()
+        if out is None and comm.rank == 0:
+            shutil.rmtree(folder, ignore_errors=True)
+    contour = conforming_solve(cfg, problem.grid, phi, comm=comm)
+    record.update(
+        objective_sharp_mm=scored["objective_mm"],
+        mask_check=scored.pop("mask_check"),
+        conforming=scored,
+        objective_levelset_sharp_mm=contour["objective_mm"],
+        conforming_levelset=contour,
+    )
+    return record
+
+
+def mask_record(cfg: Config, path: Path, comm: MPI.Comm) -> dict:
+    """The sharp solve of a mask DXF (``maskcheck.score_file``) as a record: ``case``,
+    ``design`` (the file), ``voltage_kV``, ``objective_sharp_mm``, ``targets_mm``,
+    ``conforming`` and ``mask_check``. Collective.
+
+    Raises:
+        ConfigError: the file is no mask DXF of this configuration (naming ``--mask``).
+    """
+    import ezdxf
+
+    try:
+        scored = maskcheck.score_file(cfg, path, comm)
+    except (ValueError, ezdxf.DXFError) as err:
+        raise ConfigError(f"--mask {path}: {err}") from None
+    return {
+        "case": cfg.name,
+        "design": str(path),
+        "voltage_kV": cfg.voltage / 1e3,
+        "objective_sharp_mm": scored["objective_mm"],
+        "targets_mm": scored["targets_mm"],
+        "mask_check": scored.pop("mask_check"),
+        "conforming": scored,
+    }
+
+
+def describe(record: dict) -> list[str]:
+    """The printed lines of a sharp record: the value, the mask check's verdict."""
+    lines = [
+        f"{record['case']} ({record['design']}, {record['voltage_kV']:g} kV): sharp electrode "
+        f"of the mask on a conforming mesh: objective {record['objective_sharp_mm']:.4f} mm "
+        f"({record['conforming']['cells']} cells)"
+    ]
+    if "objective_levelset_sharp_mm" in record:
+        lines.append(
+            f"level-set contour on a conforming mesh {record['objective_levelset_sharp_mm']:.4f}"
+            f" mm, smoothed electrode {record['objective_mm']:.4f} mm"
+        )
+    check = record["mask_check"]
+    failed = [k for k, v in check.items() if isinstance(v, dict) and not v["pass"]]
+    unwired = check["unwired_islands"]
+    lines.append(
+        f"mask check ({check['configuration']}, min feature {check['min_feature_mm']:g} mm, "
+        f"min area {check['min_area_mm2']:g} mm^2): "
+        + ("passed" if not failed else "failed: " + ", ".join(failed))
+        + f"; {check['islands']} islands ({unwired['count']} unwired), {check['holes']} holes"
+    )
+    return lines
