@@ -10,6 +10,7 @@ from dea_fenicsx.app import designs, run
 from dea_fenicsx.app.cli import _config, _parser
 from dea_fenicsx.app.run import optimize_case
 from dea_fenicsx.cases import intuitive_same_area
+from dea_fenicsx.optim import verify
 from dea_fenicsx.optim.analysis import design_grid
 
 
@@ -97,10 +98,12 @@ def test_failed_conforming_solve_is_a_note(tmp_path, monkeypatch):
         raise RuntimeError("gmsh refused")
 
     monkeypatch.setattr(designs, "conforming_solve", fail)
+    monkeypatch.setattr(verify, "polygons_solve", fail)  # the masks' solves
     rec = optimize_case(_cfg(), tmp_path, max_iter=2, quiet=True, pictures=False)
     assert rec["improvement_basis"] == "sharp" and rec["improvement_percent"] is None
     assert rec["objective_sharp_mm"] is None and "gmsh refused" in rec["conforming"]["error"]
     assert rec["intuitive"]["objective_sharp_mm"] is None
+    assert rec["objective_levelset_sharp_mm"] is None and "mask_check" not in rec
     assert "improvement_error" in rec and rec["improvement_smoothed_percent"] is not None
 
 
@@ -116,8 +119,9 @@ def test_two_starts_keep_the_best_sharp(tmp_path):
     best = int(np.argmax(sharp))
     assert rec["best_start"] == best and rec["objective_sharp_mm"] == pytest.approx(sharp[best])
     assert rec["objective_mm"] == pytest.approx(starts[best]["objective_mm"], rel=1e-9)
-    for i in range(2):
+    for i in range(2):  # each start's mask scored in its folder, as the run's
         assert (tmp_path / "starts" / str(i) / "checkpoint.npz").exists()
+        assert (tmp_path / "starts" / str(i) / "mask.dxf").exists()
     _, phi = levelset.load_npz(tmp_path / "levelset.npz")
     _, phi_best = levelset.load_npz(tmp_path / "starts" / str(best) / "levelset.npz")
     assert np.array_equal(phi, phi_best)

@@ -4,7 +4,9 @@ between them in ``designs``; the several electrodes' files and pictures in ``ele
 ``electrode_pictures``), reports (``report``, ``render``, ``post``, ``mask``), sweeps
 (``sweep``, ``sweep_electrodes``), benchmarks (``bench``), the solver options of the
 commands that solve (``options``: ``--petsc``, ``--solver``), run locks, memory estimates,
-interrupts, the sharp check that never loses a run (``sharpcheck``) and the demos' plumbing.
+interrupts, the sharp check that never loses a run (``sharpcheck``), the masks as they are
+cut (``polylines``: clean polylines; ``maskcheck``: a mask DXF read back, checked and
+solved; ``sharpsolve``: ``solve --sharp`` and ``solve --mask``) and the demos' plumbing.
 
 Imports: anything below (``optim``, ``cases``, ``state``, ``levelset``, ``linalg``,
 ``config``, ``base``); nothing imports the application. The modules are imported on their

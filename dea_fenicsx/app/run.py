@@ -241,7 +241,11 @@ def _run_start(
         # one start that cannot run does not end the others
         summary.update(error=str(err), objective_mm=None, objective_sharp_mm=None)
         return None, None, summary
-    conf = conforming_or_error(kind, res.phi, f"start {i}") if verify else None
+    conf = None
+    if verify and kind.scores_masks:  # its mask, in its folder, as the run's is scored
+        conf = scored_or_error(kind, sub, res.phi, "optimized")
+    elif verify:
+        conf = conforming_or_error(kind, res.phi, f"start {i}")
     summary.update(
         iterations=res.iterations,
         converged=res.converged,
@@ -462,14 +466,15 @@ def _verify(
     """The sharp electrodes of the optimised design and of the comparisons on conforming
     meshes, and the improvements of the sharp objectives. One electrode: each design's
     mask as written (``mask.dxf``, ...) is read back and solved, with its ``mask_check``;
-    the optimised level set's own contour (``conf`` if a start solved it) stays beside it
-    as ``conforming_levelset``. Several electrodes: their level-set contours."""
-    if conf is None:
-        conf = conforming_or_error(kind, result.phi, "optimized")
+    the optimised level set's own contour stays beside it as ``conforming_levelset``.
+    Several electrodes: their level-set contours (``conf`` if a start solved them)."""
     if kind.scores_masks:
-        record["conforming_levelset"] = conf
-        record["objective_levelset_sharp_mm"] = conf.get("objective_mm")
+        contour = conforming_or_error(kind, result.phi, "optimized")
+        record["conforming_levelset"] = contour
+        record["objective_levelset_sharp_mm"] = contour.get("objective_mm")
         conf = _scored(kind, out, result.phi, "optimized", record)
+    elif conf is None:
+        conf = conforming_or_error(kind, result.phi, "optimized")
     if "objective_mm" in conf:
         conf["difference_percent"] = improvement(conf["objective_mm"], record["objective_mm"])
     record["conforming"] = conf
