@@ -72,3 +72,11 @@ def test_a_mask_dxf_reads_back_with_its_configuration(tmp_path):
         assert back.electrode.area == pytest.approx(0.5 * (40 * scale) ** 2, rel=1e-9)
         out = maskcheck.check(back, maskcheck.terminals(cfg, configuration), 1.0, 1.0)
         assert out["unwired_islands"]["count"] == 0 and out["pass"]
+
+
+@pytest.mark.parametrize("key", ["design.min_feature_mm", "design.min_area_mm2"])
+def test_negative_limits_are_refused_naming_the_key(key):
+    with pytest.raises(config.ConfigError, match=key.replace(".", r"\.")):
+        config.load("case1", overrides={key: -1.0})
+    cfg = config.load("case1", overrides={key: 2.0})
+    assert (cfg.min_feature, cfg.min_area) == ((2e-3, 0.0) if "feature" in key else (0.0, 2e-6))
