@@ -28,6 +28,9 @@ def test_a_strip_passes_a_1mm_check_when_wider(width, passes):
     # the measured width is the strip's (its free end's 90-degree corners are rounding)
     assert out["feature_width_mm"]["value"] == pytest.approx(width, rel=0.02)
     assert out["unwired_islands"]["count"] == 0 and out["pass"] is passes
+    # the strip's square end: the largest arc in its corners has half its width
+    assert out["curvature_radius_mm"]["value"] == pytest.approx(0.5 * width)
+    assert out["curvature_radius_mm"]["pass"] is passes
 
 
 def test_an_island_off_the_frame_is_unwired_and_a_small_hole_fails():
@@ -46,6 +49,9 @@ def test_an_island_off_the_frame_is_unwired_and_a_small_hole_fails():
     # the 1 mm hole is a gap of 1 mm: it passes 0.5 mm, the electrode's widths too
     assert out["gap_mm"]["pass"] and out["feature_width_mm"]["pass"]
     assert out["gap_mm"]["value"] == pytest.approx(1.0, rel=0.02)
+    # the smallest curvature radius off the frame: the 0.5 mm hole's (the box's corners on
+    # the frame aside)
+    assert out["curvature_radius_mm"]["value"] == pytest.approx(0.5, rel=0.01)
     assert out["pass"] is False
 
 

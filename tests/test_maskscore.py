@@ -126,7 +126,7 @@ def test_case1_mask_has_no_grid_scale_zigzag_and_few_vertices():
     raw = mask.electrode_mask(grid, phi, CASE1, clean=False)
     m = mask.electrode_mask(grid, phi, CASE1)
     h = 1.5  # the grid spacing, prestretched (mm)
-    # curvature radius at least half of a 2 mm minimum feature off the frame (raw: 0.91 mm)
+    # curvature radius at least half of a 2 mm minimum feature off the frame (contour: 0.01 mm)
     assert 1 / _free_curvature(raw).max() < 1.0 <= 1 / _free_curvature(m).max()
     # a cutter's vertex count: fewer than the contour's, at most one per h/4 of outline
     count = sum(len(r) - 1 for r in m.rings)
@@ -144,6 +144,7 @@ def test_case1_mask_has_no_grid_scale_zigzag_and_few_vertices():
     assert check["islands"] == 5 and check["unwired_islands"]["count"] == 0
     assert check["smallest_island_mm2"]["value"] == pytest.approx(5.7, abs=0.1)
     assert not check["smallest_island_mm2"]["pass"] and check["feature_width_mm"]["pass"]
+    assert check["curvature_radius_mm"]["value"] == pytest.approx(1 / _free_curvature(m).max())
 
 
 def test_a_grid_scale_zigzag_is_smoothed_away():

@@ -147,6 +147,24 @@ def smallest_width(region, membrane: shapely.Polygon) -> float | None:
     return 2 * lo
 
 
+def curvature_radius(electrode, membrane: shapely.Polygon) -> float | None:
+    """The smallest radius of curvature (mm) of the electrode's polylines off the
+    membrane's edge (``polylines.turning_curvature``: the turning angle at a vertex over
+    the mean length of its two segments; the vertices on the frame, where a contour meets
+    it at an angle, left out); None without such vertices."""
+    from dea_fenicsx.app import polylines
+
+    edge = membrane.boundary
+    kappa = []
+    for poly in electrode.geoms:
+        for ring in (poly.exterior, *poly.interiors):
+            pts = np.asarray(ring.coords)
+            free = ~polylines.on_edge(pts[:-1], edge, TOUCH_MM)
+            kappa.append(polylines.turning_curvature(pts)[free])
+    largest = max((float(k.max()) for k in kappa if k.size), default=0.0)
+    return 1.0 / largest if largest > 0 else None
+
+
 def _entry(value: float | None, limit: float) -> dict:
     """``value`` and whether it is at least ``limit`` (None: nothing of the kind, passes)."""
     return {"value": value, "pass": value is None or value >= limit}
@@ -156,7 +174,8 @@ def check(mask: MaskPolygons, terminals, min_feature_mm: float, min_area_mm2: fl
     """``result.json["mask_check"]`` of a mask: the smallest feature width and gap, the
     smallest island and hole, the unwired islands (touching none of ``terminals``, a
     shapely geometry in the mask's configuration), each with its pass/fail against
-    ``min_feature_mm`` and ``min_area_mm2`` (0: no limit; an unwired island always fails).
+    ``min_feature_mm`` and ``min_area_mm2`` (0: no limit; an unwired island always fails),
+    and the polylines' smallest curvature radius off the frame against half the feature.
     """
     electrode, membrane = mask.electrode, mask.membrane
     r = 0.5 * min_feature_mm
@@ -170,6 +189,7 @@ def check(mask: MaskPolygons, terminals, min_feature_mm: float, min_area_mm2: fl
         "min_area_mm2": min_area_mm2,
         "feature_width_mm": _entry(smallest_width(electrode, membrane), min_feature_mm),
         "gap_mm": _entry(smallest_width(gaps, membrane), min_feature_mm),
+        "curvature_radius_mm": _entry(curvature_radius(electrode, membrane), r),
         "islands": len(islands),
         "smallest_island_mm2": _entry(min((p.area for p in islands), default=None), min_area_mm2),
         "holes": len(holes),
@@ -184,7 +204,11 @@ def check(mask: MaskPolygons, terminals, min_feature_mm: float, min_area_mm2: fl
     # the limit itself
     for key, region in (("feature_width_mm", electrode), ("gap_mm", gaps)):
         out[key]["pass"] = not narrow_pieces(region, membrane, r)
-    out["pass"] = all(v["pass"] for v in out.values() if isinstance(v, dict))
+    # the fabrication limits; the curvature says how clean the drawing is (a knife cuts a
+    # sharp corner of a hand-drawn mask)
+    out["pass"] = all(
+        v["pass"] for k, v in out.items() if isinstance(v, dict) and k != "curvature_radius_mm"
+    )
     return out
 
 

@@ -112,10 +112,13 @@ def clean_ring(ring: np.ndarray, h: float, edge) -> np.ndarray:
 
 
 def turning_curvature(ring: np.ndarray) -> np.ndarray:
-    """The discrete curvature (1/length) at each vertex of a closed ring: the turning
-    angle over the mean length of the two segments there."""
+    """The curvature (1/length) a closed ring (k, 2) draws at each vertex: ``1 / R`` of
+    the largest arc tangent to both segments there within half the shorter one, ``R =
+    (min(l1, l2) / 2) / tan(delta / 2)`` for the turning angle ``delta`` (on a finely
+    resampled curve the turning angle over the segment length; a square corner between
+    segments of 0.6 mm gets 0.3 mm, whatever their lengths)."""
     p = ring[:-1]
     a, b = p - np.roll(p, 1, axis=0), np.roll(p, -1, axis=0) - p
     turn = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
-    length = 0.5 * (np.linalg.norm(a, axis=1) + np.linalg.norm(b, axis=1))
-    return np.abs(turn) / length
+    shorter = np.minimum(np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1))
+    return 2 * np.tan(0.5 * np.abs(turn)) / shorter
