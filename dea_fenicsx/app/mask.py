@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import shapely
 
 from dea_fenicsx import levelset
 from dea_fenicsx.app import polylines
@@ -189,9 +188,13 @@ def electrode_mask(
             than a disk of that diameter are dropped. 0 keeps the design as is.
         mapping: Reference (m) -> prestretched (m) point map; default ``lambda_p X``. A
             collective mapping (``prestretch_map``) must be used on all ranks.
-        clean: Smooth and simplify the polylines (``polylines.clean_ring``: no grid-scale
+        clean: Smooth and simplify the polylines (``polylines.clean_mask``: no grid-scale
             zig-zag); False keeps the marching-squares vertices.
     """
+    if clean:  # the polylines drawn, then cleaned at the grid spacing of the configuration
+        stretch = min(cfg.stretches) if configuration == "prestretched" else 1.0
+        drawn = electrode_mask(grid, phi, cfg, configuration, min_feature_mm, mapping, False)
+        return polylines.clean_mask(drawn, min(grid.dx, grid.dy) * 1e3 * stretch)
     if configuration not in CONFIGURATIONS:
         raise ValueError(f"configuration must be one of {CONFIGURATIONS}, not {configuration!r}")
     if min_feature_mm < 0:
@@ -223,11 +226,6 @@ def electrode_mask(
     out.membrane_mm = [outline if ring_area(outline) > 0 else outline[::-1]] + [
         h if ring_area(h) < 0 else h[::-1] for h in holes
     ]
-    if clean:
-        edge = shapely.MultiLineString([shapely.LineString(r) for r in out.membrane_mm])
-        h = min(grid.dx, grid.dy) * 1e3 * (min(cfg.stretches) if pre else 1.0)
-        n = len(mapped_rings) - len(membrane)  # the electrode's rings, not the membrane's
-        mapped_rings = [polylines.clean_ring(r, h, edge) for r in mapped_rings[:n]]
     k = 0
     dropped = 0
     for _, hs in polys:

@@ -111,6 +111,19 @@ def clean_ring(ring: np.ndarray, h: float, edge) -> np.ndarray:
     return _simplify(out, 1e-6 * h)
 
 
+def clean_mask(mask, h: float):
+    """A copy of a ``mask.Mask`` with its electrode's rings cleaned (``clean_ring``; ``h``
+    the grid spacing in its configuration, mm), the membrane's edge pinned."""
+    from dataclasses import replace
+
+    edge = shapely.MultiLineString([shapely.LineString(r) for r in mask.membrane_mm])
+    return replace(
+        mask,
+        outers=[clean_ring(r, h, edge) for r in mask.outers],
+        holes=[clean_ring(r, h, edge) for r in mask.holes],
+    )
+
+
 def turning_curvature(ring: np.ndarray) -> np.ndarray:
     """The curvature (1/length) a closed ring (k, 2) draws at each vertex: ``1 / R`` of
     the largest arc tangent to both segments there within half the shorter one, ``R =

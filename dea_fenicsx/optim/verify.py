@@ -62,34 +62,6 @@ def conforming_solve(
         return bilinear_matrix(grid.x, grid.y, np.asarray(points)[:, :2]) @ phi.ravel() > 0
 
     data = conforming_membrane(comm, params, levelset.contours(phi, grid), inside)
-    return _sharp_solve(cfg, data, t0)
-
-
-def polygons_solve(
-    cfg: Config, polygons, refinement: float = 0.5, comm: MPI.Comm = MPI.COMM_WORLD
-) -> dict:
-    """``conforming_solve`` of an electrode given as polygons (a shapely (Multi)Polygon in
-    the reference configuration, m; e.g. a mask read back): their rings are the mesh's
-    electrode boundaries, a surface is electrode where its cell midpoints lie in them.
-    The same polygons on every rank (the mesh is built from rank 0's)."""
-    import shapely
-
-    t0 = time.perf_counter()
-    params = _conforming_params(cfg, refinement)
-    parts = list(getattr(polygons, "geoms", [polygons]))
-    rings = [np.asarray(r.coords) for p in parts for r in (p.exterior, *p.interiors)]
-
-    def inside(points: np.ndarray) -> np.ndarray:
-        pts = np.asarray(points)[:, :2]
-        return shapely.contains_xy(polygons, pts[:, 0], pts[:, 1])
-
-    data = conforming_membrane(comm, params, rings, inside)
-    return _sharp_solve(cfg, data, t0)
-
-
-def _sharp_solve(cfg: Config, data, t0: float) -> dict:
-    """The cold solve of the sharp electrode of ``data``'s ``electrode`` cells, its record
-    (``conforming_solve``'s; ``t0`` the start of its wall time)."""
     state = MembraneState(cfg, data, electrode="cells")
     if "electrode" in data.names:
         dofs = state.Q.dofmap.list.array.reshape(-1)[data.cells("electrode")]
@@ -168,5 +140,45 @@ def conforming_solve_electrodes(cfg: Config, grid: levelset.Grid, phis, **option
         "cells": state.ncells(),
         "dofs": state.ndofs(),
         "snes_iterations": its,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def polygons_solve(
+    cfg: Config, polygons, refinement: float = 0.5, comm: MPI.Comm = MPI.COMM_WORLD
+) -> dict:
+    """``conforming_solve`` of an electrode given as polygons (a shapely (Multi)Polygon in
+    the reference configuration, m; e.g. a mask read back): their rings are the mesh's
+    electrode boundaries, a surface is electrode where its cell midpoints lie in them. The
+    same polygons on every rank (the mesh is built from rank 0's).
+
+    Returns:
+        ``conforming_solve``'s record.
+    """
+    import shapely
+
+    t0 = time.perf_counter()
+    parts = list(getattr(polygons, "geoms", [polygons]))
+    rings = [np.asarray(r.coords) for p in parts for r in (p.exterior, *p.interiors)]
+
+    def inside(points: np.ndarray) -> np.ndarray:
+        pts = np.asarray(points)[:, :2]
+        return shapely.contains_xy(polygons, pts[:, 0], pts[:, 1])
+
+    data = conforming_membrane(comm, _conforming_params(cfg, refinement), rings, inside)
+    state = MembraneState(cfg, data, electrode="cells")
+    if "electrode" in data.names:
+        dofs = state.Q.dofmap.list.array.reshape(-1)[data.cells("electrode")]
+        state.design.x.array[dofs] = 1.0
+    state.design.x.scatter_forward()
+    info = state.solve(warm=False)
+    directional = state.directional_displacements() * 1e3
+    return {
+        "targets_mm": [float(d) for d in directional],
+        "objective_mm": float(np.sum(directional)),
+        "electrode_area_fraction": state.area() / cfg.side**2,
+        "cells": state.ncells(),
+        "dofs": state.ndofs(),
+        "snes_iterations": info.snes_iterations,
         "wall_s": time.perf_counter() - t0,
     }
