@@ -54,13 +54,15 @@ class OneElectrode:
     """A run of the single electrode of ``cfg.intuitive`` and ``cfg.area_fraction``."""
 
     design_file = "levelset.npz"
-    scores_masks = True
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
         self.cfg = problem.cfg
         self.grid = problem.grid
         self.comm: MPI.Comm = problem.state.comm
+        # the square's masks are read back and solved (``score``); another membrane's
+        # mask has no map back to the reference configuration yet: its contour is solved
+        self.scores_masks = self.cfg.is_default_membrane
 
     def optimizer(self) -> Optimizer:
         """A fresh optimiser (one per start)."""
