@@ -69,6 +69,14 @@ def test_solve_mask_gives_the_runs_sharp_value(run, tmp_path):
         r["objective_levelset_sharp_mm"], rel=1e-9
     )
     assert (folder / "mask.dxf").is_file()
+    # the Python API: the same records
+    import dea_fenicsx
+
+    cfg = dea_fenicsx.load_config(SMALL_CASE1)
+    api = dea_fenicsx.solve(cfg, mask=run / "mask.dxf")
+    assert api["objective_sharp_mm"] == pytest.approx(r["objective_sharp_mm"], rel=1e-9)
+    with pytest.raises(ValueError, match="mask"):
+        dea_fenicsx.solve(cfg, design=run / "levelset.npz", mask=run / "mask.dxf")
 
 
 def test_solve_mask_under_mpirun_2_agrees(run, tmp_path):
