@@ -112,6 +112,9 @@ def test_quality_benchmark_small(tmp_path, capsys):
             assert r["area_fraction"] < 1.02 * f, r
         gain = 100 * (r["optimized_sharp_mm"] - r["intuitive_sharp_mm"]) / r["intuitive_sharp_mm"]
         assert r["improvement_percent"] == pytest.approx(gain)
+        # the masks' values, the contour's beside them (a grid spacing apart at most)
+        assert r["sharp_of"] == "mask" and r["mask_check"]["unwired_islands"]["count"] >= 0
+        assert r["optimized_contour_sharp_mm"] == pytest.approx(r["optimized_sharp_mm"], rel=0.05)
     assert "| case1 | equal |" in capsys.readouterr().out
 
 

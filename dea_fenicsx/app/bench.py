@@ -458,14 +458,33 @@ def main(args) -> int:
 
 def _quality(args, comm: MPI.Comm, petsc: dict | None = None, solver: dict | None = None) -> int:
     """``bench --quality``: JSON records and the Markdown table of ``quality.run``."""
+    import shutil
+
+    from dea_fenicsx.app import maskcheck
     from dea_fenicsx.optim import quality
 
     changes = {"mesh_n": args.mesh[0], "petsc": petsc, "solver": solver}
     if args.grid is not None:
         changes["grid_n"] = args.grid
-    rows = quality.run(
-        generated=args.generated, seed=args.seed, cases=args.cases, modes=args.modes, **changes
-    )
+    # the designs are scored by their masks, as optimize scores them (written, read back)
+    folder = Path(comm.bcast(tempfile.mkdtemp() if comm.rank == 0 else None, root=0))
+
+    def score(problem, phi, name: str) -> dict:
+        return maskcheck.score_design(problem, folder, phi, f"mask_{name}")
+
+    try:
+        rows = quality.run(
+            generated=args.generated,
+            seed=args.seed,
+            cases=args.cases,
+            modes=args.modes,
+            score=score,
+            **changes,
+        )
+    finally:
+        comm.barrier()
+        if comm.rank == 0:
+            shutil.rmtree(folder, ignore_errors=True)
     if comm.rank == 0:
         text = json.dumps({"benchmark": "quality", "mpi_size": comm.size, "runs": rows}, indent=2)
         print(text)

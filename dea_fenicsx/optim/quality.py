@@ -3,8 +3,9 @@
 Runs the optimiser on Cases I-III and on seeded generated cases (1-4 targets at random
 points and directions, f in [0.3, 0.6], neo-Hookean and Gent), each in "equal" and
 "at-most" mode, and solves the intuitive design, the same-area intuitive design and the
-optimised design with a sharp electrode on a conforming mesh
-(``verify.conforming_solve``). One JSON record per run and a Markdown table (the README's).
+optimised design with a sharp electrode on a conforming mesh (``bench`` passes the solve
+of each design's mask, ``app.maskcheck``; the level set's contour, ``verify.conforming_solve``,
+beside it). One JSON record per run and a Markdown table (the README's).
 """
 
 from __future__ import annotations
@@ -89,13 +90,17 @@ def evaluate(
     comm: MPI.Comm = MPI.COMM_WORLD,
     petsc: dict | None = None,
     solver: dict | None = None,
+    score=None,
     **changes,
 ) -> dict:
     """Optimise ``cfg`` in ``mode`` and compare with its intuitive designs, sharp.
 
     ``changes`` are ``config.replace`` arguments (e.g. a coarser mesh for a test);
     ``petsc``: PETSc options over the case's ``solver.petsc``, ``solver`` strategies over
-    its ``[solver]`` keys (``bench --petsc``, ``--solver``).
+    its ``[solver]`` keys (``bench --petsc``, ``--solver``). ``score(problem, phi, name)``
+    gives a design's sharp record (``objective_mm``, ``electrode_area_fraction``; the
+    application passes the solve of its mask); default, and beside it as
+    ``optimized_contour_sharp_mm``, the level set's contour (``verify.conforming_solve``).
     """
     if petsc:
         changes["petsc_options"] = {**cfg.petsc_options, **petsc}
@@ -114,9 +119,18 @@ def evaluate(
         "same_area": intuitive_same_area(cfg, grid),
         "optimized": result.phi,
     }
-    sharp = {k: conforming_solve(cfg, grid, phi, comm=comm) for k, phi in designs.items()}
+    contour = conforming_solve(cfg, grid, result.phi, comm=comm)
+    sharp = {
+        k: score(problem, phi, k)
+        if score is not None
+        else (contour if k == "optimized" else conforming_solve(cfg, grid, phi, comm=comm))
+        for k, phi in designs.items()
+    }
     j = {k: v["objective_mm"] for k, v in sharp.items()}
     return {
+        "sharp_of": "contour" if score is None else "mask",
+        "mask_check": sharp["optimized"].get("mask_check"),
+        "optimized_contour_sharp_mm": contour["objective_mm"],
         "case": cfg.name,
         "mode": mode,
         "area_fraction_target": cfg.area_fraction,
@@ -144,7 +158,8 @@ def evaluate(
 def run(
     generated: int = 6, seed: int = 0, cases=("case1", "case2", "case3"), modes=MODES, **changes
 ) -> list[dict]:
-    """Every case (built-in, then ``generated`` seeded ones) in every mode."""
+    """Every case (built-in, then ``generated`` seeded ones) in every mode (``changes``:
+    ``evaluate``'s keywords)."""
     configs = [config.load(c) for c in cases]
     configs += [generated_case(seed + k) for k in range(generated)]
     return [evaluate(cfg, mode, **changes) for cfg in configs for mode in modes]
