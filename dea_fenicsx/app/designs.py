@@ -42,18 +42,16 @@ def mm_text(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.4f} mm"
 
 
-#: The mask files a run scores, by design (``OneElectrode.score``).
-MASK_STEMS = {
-    "optimized": "mask",
-    "intuitive": "mask_intuitive",
-    "intuitive (same area)": "mask_intuitive_same_area",
-}
-
-
 class OneElectrode:
     """A run of the single electrode of ``cfg.intuitive`` and ``cfg.area_fraction``."""
 
     design_file = "levelset.npz"
+    #: The mask files a run scores, by design (``score``).
+    mask_stems = {
+        "optimized": "mask",
+        "intuitive": "mask_intuitive",
+        "intuitive (same area)": "mask_intuitive_same_area",
+    }
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -91,11 +89,11 @@ class OneElectrode:
         return conforming_solve(self.cfg, self.grid, phi, comm=self.comm)
 
     def score(self, out: Path, phi: np.ndarray, design: str) -> dict:
-        """The sharp solve of the design's mask, written to ``out`` (``MASK_STEMS``), read
+        """The sharp solve of the design's mask, written to ``out`` (``mask_stems``), read
         back and meshed conformingly, with its ``mask_check`` (``maskcheck.score_design``)."""
         from dea_fenicsx.app import maskcheck
 
-        return maskcheck.score_design(self.problem, out, phi, MASK_STEMS[design])
+        return maskcheck.score_design(self.problem, out, phi, self.mask_stems[design])
 
     def write_design(self, out: Path, result: OptimizationResult) -> None:
         """``history.csv``, ``levelset.npz`` and ``snapshots.npz`` of a result (rank 0)."""

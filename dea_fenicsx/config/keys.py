@@ -91,12 +91,6 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "point_mm": (list, [0.0, 0.0], None, "half-plane point (mm)"),
         "normal": (list, [1.0, 0.0], None, "half-plane normal; electrode behind it"),
         "radius_mm": (float, 10.0, _range(0.0, 1e4, lo_open=True), "disk radius (mm)"),
-        "min_gap_mm": (
-            float,
-            1.0,
-            _range(0.0, 100.0),
-            "insulating gap between electrodes, prestretched configuration (mm)",
-        ),
         "min_feature_mm": (
             float,
             0.0,
@@ -109,6 +103,12 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             0.0,
             _range(0.0, 1e4),
             "smallest electrode island and hole of the mask, prestretched (mm^2); 0: not checked",
+        ),
+        "min_gap_mm": (
+            float,
+            1.0,
+            _range(0.0, 100.0),
+            "insulating gap between electrodes, prestretched configuration (mm)",
         ),
     },
     "electrodes": {
