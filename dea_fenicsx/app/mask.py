@@ -188,8 +188,7 @@ def electrode_mask(
             than a disk of that diameter are dropped. 0 keeps the design as is.
         mapping: Reference (m) -> prestretched (m) point map; default ``lambda_p X``. A
             collective mapping (``prestretch_map``) must be used on all ranks.
-        clean: Smooth and simplify the polylines (``polylines.clean_mask``: no grid-scale
-            zig-zag); False keeps the marching-squares vertices.
+        clean: No grid-scale zig-zag (``polylines.clean_mask``); False: the contour's vertices.
     """
     if clean:  # the polylines drawn, then cleaned at the grid spacing of the configuration
         stretch = min(cfg.stretches) if configuration == "prestretched" else 1.0
