@@ -25,6 +25,7 @@ import numpy as np
 import shapely
 
 from dea_fenicsx import levelset
+from dea_fenicsx.app import polylines
 from dea_fenicsx.config import Config
 
 log = logging.getLogger(__name__)
@@ -211,6 +212,7 @@ def electrode_mask(
     configuration: str = "prestretched",
     min_feature_mm: float = 0.0,
     mapping: Mapping | None = None,
+    clean: bool = True,
 ) -> Mask:
     """The electrode ``{phi > 0}`` as closed polylines (mm) in ``configuration``.
 
@@ -224,7 +226,12 @@ def electrode_mask(
             than a disk of that diameter are dropped. 0 keeps the design as is.
         mapping: Reference (m) -> prestretched (m) point map; default ``lambda_p X``. A
             collective mapping (``prestretch_map``) must be used on all ranks.
+        clean: No grid-scale zig-zag (``polylines.clean_mask``); False: the contour's vertices.
     """
+    if clean:  # the polylines drawn, then cleaned at the grid spacing of the configuration
+        stretch = min(cfg.stretches) if configuration == "prestretched" else 1.0
+        drawn = electrode_mask(grid, phi, cfg, configuration, min_feature_mm, mapping, False)
+        return polylines.clean_mask(drawn, min(grid.dx, grid.dy) * 1e3 * stretch)
     if configuration not in CONFIGURATIONS:
         raise ValueError(f"configuration must be one of {CONFIGURATIONS}, not {configuration!r}")
     if min_feature_mm < 0:

@@ -91,6 +91,19 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "point_mm": (list, [0.0, 0.0], None, "half-plane point (mm)"),
         "normal": (list, [1.0, 0.0], None, "half-plane normal; electrode behind it"),
         "radius_mm": (float, 10.0, _range(0.0, 1e4, lo_open=True), "disk radius (mm)"),
+        "min_feature_mm": (
+            float,
+            0.0,
+            _range(0.0, 100.0),
+            "smallest electrode width and gap of the mask, prestretched configuration (mm); "
+            "0: not checked",
+        ),
+        "min_area_mm2": (
+            float,
+            0.0,
+            _range(0.0, 1e4),
+            "smallest electrode island and hole of the mask, prestretched (mm^2); 0: not checked",
+        ),
         "min_gap_mm": (
             float,
             1.0,
