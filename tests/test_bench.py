@@ -112,6 +112,9 @@ def test_quality_benchmark_small(tmp_path, capsys):
             assert r["area_fraction"] < 1.02 * f, r
         gain = 100 * (r["optimized_sharp_mm"] - r["intuitive_sharp_mm"]) / r["intuitive_sharp_mm"]
         assert r["improvement_percent"] == pytest.approx(gain)
+        # the masks' values, the contour's beside them (a grid spacing apart at most)
+        assert r["sharp_of"] == "mask" and r["mask_check"]["unwired_islands"]["count"] >= 0
+        assert r["optimized_contour_sharp_mm"] == pytest.approx(r["optimized_sharp_mm"], rel=0.05)
     assert "| case1 | equal |" in capsys.readouterr().out
 
 
@@ -122,3 +125,25 @@ def test_generated_cases_are_reproducible_and_valid():
         a, b = generated_case(seed), generated_case(seed)
         assert a == b and 1 <= len(a.targets) <= 4 and 0.3 <= a.area_fraction <= 0.6
         assert a.material == ("gent" if seed % 2 else "neo-hookean")
+
+
+def test_time_steps_benchmark_small(tmp_path, capsys):
+    """``bench --time-steps``: a march and its adjoint per step count, the snapshots'
+    memory growing with the steps, beside Case I's iteration."""
+    out = tmp_path / "t.json"
+    assert main(["bench", "--mesh", "8", "--time-steps", "1", "2", "--json", str(out)]) == 0
+    rec = json.loads(out.read_text())
+    assert rec["benchmark"].startswith("time history") and rec["mesh_n"] == 8
+    assert rec["hyperelastic_iteration_s"] > 0
+    one, two = rec["histories"]
+    assert (one["steps"], two["steps"]) == (1, 2)
+    for row in (one, two):
+        assert row["forward_s"] > 0 and row["adjoint_s"] > 0
+        assert row["fixed_point_iterations_mean"] >= 1 and row["snes_iterations"] >= row["steps"]
+        assert row["per_hyperelastic_iteration"] == pytest.approx(
+            row["forward_adjoint_s"] / rec["hyperelastic_iteration_s"]
+        )
+    # one more step stored: the initial state and every step (displacement, C_v per branch)
+    assert two["snapshot_mib"] == pytest.approx(one["snapshot_mib"] * 3 / 2)
+    assert main(["bench", "--mesh", "8", "--time-steps", "0"]) == 2
+    assert "--time-steps" in capsys.readouterr().err

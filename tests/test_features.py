@@ -122,12 +122,25 @@ def test_clean_removes_small_islands_and_fills_small_holes():
 
 
 def test_the_minimum_feature_and_area_are_mapped_to_the_reference_configuration():
-    cfg = config.load("case1", overrides={"design.min_feature_mm": 1.5})
+    held = {"design.min_feature_mm": 1.0, "design.min_area_mm2": 10.0}
+    cfg = config.load("case1", overrides={**held, "design.min_feature_mm": 1.5})
     assert cfg.feature_radius == pytest.approx(0.25e-3)  # 1.5 mm / 3 / 2
     assert cfg.reference_min_area == pytest.approx(10e-6 / 9)
-    ref = config.load("case1", overrides={"design.feature_configuration": "reference"})
+    ref = config.load("case1", overrides={**held, "design.feature_configuration": "reference"})
     assert ref.feature_radius == pytest.approx(0.5e-3)
     assert ref.reference_min_area == pytest.approx(10e-6)
+    # the mask's check reads the same limits in the mask's configuration (prestretch 3 x 3)
+    assert cfg.feature_limits("prestretched") == (cfg.min_feature, cfg.min_area)  # as given
+    assert cfg.feature_limits("reference") == pytest.approx((0.5e-3, 10e-6 / 9))
+    assert ref.feature_limits("prestretched") == pytest.approx((3e-3, 90e-6))
+
+
+def test_the_defaults_hold_nothing():
+    from dea_fenicsx.optim.features import FeatureFilter
+
+    cfg = config.load("case1")
+    assert (cfg.min_feature, cfg.min_area, cfg.wiring) == (0.0, 0.0, False)
+    assert not FeatureFilter(cfg, cases.membrane_grid(cfg)).active
 
 
 @pytest.mark.parametrize(
@@ -145,9 +158,12 @@ def test_the_minimum_feature_and_area_are_mapped_to_the_reference_configuration(
             {"design.feature_continuation": 2.0, "design.min_feature_mm": 0.0},
             "design.feature_continuation",
         ),
-        ({"design.terminals": [{"box_mm": [-5, -5, 5, 5]}]}, "design.terminals"),
-        ({"design.terminals": [{"side": "middle"}]}, "design.terminals"),
-        ({"design.terminals": [{"corner": 1}]}, "design.terminals"),
+        (
+            {"design.wiring": True, "design.terminals": [{"box_mm": [-5, -5, 5, 5]}]},
+            "design.terminals",
+        ),
+        ({"design.wiring": True, "design.terminals": [{"side": "middle"}]}, "design.terminals"),
+        ({"design.wiring": True, "design.terminals": [{"corner": 1}]}, "design.terminals"),
         (
             {"design.terminals": [{"side": "left"}], "design.wiring": False},
             "design.terminals",
@@ -166,7 +182,7 @@ def test_a_terminal_on_a_free_side_is_refused(tmp_path, capsys):
     toml.write_text(
         'name = "strip"\n[membrane]\nshape = "rectangle"\nwidth_mm = 40\nheight_mm = 20\n'
         'clamped = ["top", "bottom"]\n[[targets]]\npoint_mm = [0, 0]\ndirection = [1, 0]\n'
-        '[[design.terminals]]\nside = "left"\n'
+        '[design]\nwiring = true\n[[design.terminals]]\nside = "left"\n'
     )
     assert main(["solve", str(toml), "--json"]) == 2
     assert "design.terminals" in capsys.readouterr().err
@@ -180,7 +196,13 @@ def test_a_terminal_on_a_free_side_is_refused(tmp_path, capsys):
 
 
 def _small(**overrides) -> config.Config:
-    base = {"mesh.n": 16, "levelset.grid": 41, "design.min_area_mm2": 40.0}
+    base = {
+        "mesh.n": 16,
+        "levelset.grid": 41,
+        "design.min_feature_mm": 1.0,
+        "design.min_area_mm2": 40.0,
+        "design.wiring": True,
+    }
     return config.load("case1", overrides={**base, **overrides})
 
 
@@ -259,3 +281,24 @@ def test_clean_removes_a_sliver_and_keeps_the_rest():
     assert not np.any((cleaned > 0) & (np.abs(GRID.X) > 6.5 * MM))
     # a design without narrow features is left exactly as it is
     assert features.clean(disk, GRID, radius=0.25 * MM) is disk
+
+
+def test_the_mask_check_wires_at_the_loops_terminals(tmp_path):
+    from dea_fenicsx.app import maskcheck
+
+    toml = tmp_path / "strip.toml"
+    toml.write_text(
+        'name = "strip"\n[membrane]\nshape = "rectangle"\nwidth_mm = 40\nheight_mm = 20\n'
+        'clamped = ["top", "bottom"]\n[[targets]]\npoint_mm = [0, 0]\ndirection = [1, 0]\n'
+    )
+    frame = config.load(toml)
+    # the top edge's left half: 20 mm of the frame's 2 x 40 mm (reference)
+    wired = {"design.wiring": True, "design.terminals": [{"box_mm": [-25, 5, 0, 15]}]}
+    box = config.load(toml, overrides=wired)
+    assert maskcheck.terminals(frame, "reference").length == pytest.approx(80.0)
+    assert maskcheck.terminals(box, "reference").length == pytest.approx(20.0)
+    lx = box.stretches[0]
+    assert maskcheck.terminals(box, "prestretched").length == pytest.approx(20.0 * lx)
+    assert maskcheck.terminals(box, "prestretched").bounds[3] == pytest.approx(
+        10.0 * box.stretches[1]
+    )

@@ -139,3 +139,59 @@ def test_the_default_install_writes_the_evolution_mp4(tmp_path):
     # lossy codec: the last frame close to the GIF's on average
     assert np.abs(video[-1].astype(float) - still[-1][..., :3].astype(float)).mean() < 12
     assert video[-1].std() > 20  # not blank
+
+
+def test_pattern_thumbnails_draw_an_outline_membrane_and_its_confined_electrode():
+    """The history and animation frames of the circle: electrode everywhere in phi, drawn
+    only inside the disk (the corners outside are the background), the disk's edge drawn."""
+    from matplotlib.colors import to_rgb
+
+    from dea_fenicsx.cases import membrane_grid
+
+    grid = membrane_grid(config.load("circle", overrides={"levelset.grid": 41}))
+    image = render._frame(grid, np.full(grid.shape, 0.01), 20.0, "", 200).astype(float) / 255
+    electrode = np.array(to_rgb(render.ELECTRODE_COLOUR))
+    # the square axes: 176 px high from 4 px above the bottom, centred across (12-188 px)
+    centre = image[200 - 4 - 88, 100]
+    corner = image[200 - 4 - 8, 12 + 8]
+    assert np.allclose(centre, electrode, atol=0.02)
+    assert not np.allclose(corner, electrode, atol=0.2)
+
+
+def test_the_prestretched_view_spans_the_framed_bounding_box():
+    """The pictures' prestretched extent is the frame's map of the bounding box: the
+    square's lambda L / 2, the pure-shear strip's max(1 x 60, 3 x 10) = 60 mm (the larger
+    side times the larger stretch gave 180 mm)."""
+    from dea_fenicsx import config
+
+    assert config.load("case1").membrane.framed_half == pytest.approx(0.06, rel=1e-15)
+    assert config.load("pure-shear").membrane.framed_half == pytest.approx(0.06, rel=1e-15)
+    strip = config.load("pure-shear", overrides={"membrane.prestretch": [1.0, 9.0]})
+    assert strip.membrane.framed_half == pytest.approx(0.09, rel=1e-15)
+
+
+def test_the_pictures_of_several_electrodes_draw_the_membrane_and_its_zones():
+    """The several electrodes' pattern panel draws the membrane's own outline (a circle,
+    not the bounding square) and its zones, as the one electrode's does."""
+    from dea_fenicsx import config
+    from dea_fenicsx.app import electrode_pictures, mask
+    from dea_fenicsx.optim.analysis import design_grid
+
+    keep_out = [{"center_mm": [4.0, 0.0], "radius_mm": 3.0}]
+    cfg = config.load("circle", overrides={"design.keep_out": keep_out})
+    grid = design_grid(cfg)
+    masks = {"A": mask.electrode_mask(grid, -grid.X, cfg, "reference")}
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure()
+    ax = fig.subplots()
+    electrode_pictures._draw_masks(ax, masks)
+    membrane = ax.patches[0].get_path().vertices
+    assert np.max(np.hypot(*membrane.T)) == pytest.approx(20.0, rel=1e-9)
+    assert np.min(np.hypot(*membrane[:-1].T)) == pytest.approx(20.0, rel=1e-3)  # no corner
+    (zone,) = ax.lines
+    np.testing.assert_allclose(np.hypot(zone.get_xdata() - 4.0, zone.get_ydata()), 3.0, rtol=1e-3)
+    plt.close(fig)

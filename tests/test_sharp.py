@@ -10,6 +10,7 @@ from dea_fenicsx.app import designs, run
 from dea_fenicsx.app.cli import _config, _parser
 from dea_fenicsx.app.run import optimize_case
 from dea_fenicsx.cases import intuitive_same_area
+from dea_fenicsx.optim import verify
 from dea_fenicsx.optim.analysis import design_grid
 
 
@@ -97,10 +98,12 @@ def test_failed_conforming_solve_is_a_note(tmp_path, monkeypatch):
         raise RuntimeError("gmsh refused")
 
     monkeypatch.setattr(designs, "conforming_solve", fail)
+    monkeypatch.setattr(verify, "polygons_solve", fail)  # the masks' solves
     rec = optimize_case(_cfg(), tmp_path, max_iter=2, quiet=True, pictures=False)
     assert rec["improvement_basis"] == "sharp" and rec["improvement_percent"] is None
     assert rec["objective_sharp_mm"] is None and "gmsh refused" in rec["conforming"]["error"]
     assert rec["intuitive"]["objective_sharp_mm"] is None
+    assert rec["objective_levelset_sharp_mm"] is None and "mask_check" not in rec
     assert "improvement_error" in rec and rec["improvement_smoothed_percent"] is not None
 
 
@@ -116,8 +119,9 @@ def test_two_starts_keep_the_best_sharp(tmp_path):
     best = int(np.argmax(sharp))
     assert rec["best_start"] == best and rec["objective_sharp_mm"] == pytest.approx(sharp[best])
     assert rec["objective_mm"] == pytest.approx(starts[best]["objective_mm"], rel=1e-9)
-    for i in range(2):
+    for i in range(2):  # each start's mask scored in its folder, as the run's
         assert (tmp_path / "starts" / str(i) / "checkpoint.npz").exists()
+        assert (tmp_path / "starts" / str(i) / "mask.dxf").exists()
     _, phi = levelset.load_npz(tmp_path / "levelset.npz")
     _, phi_best = levelset.load_npz(tmp_path / "starts" / str(best) / "levelset.npz")
     assert np.array_equal(phi, phi_best)
@@ -136,18 +140,25 @@ def test_start_designs_pass_the_checks():
     problem = Problem.build(cfg)
     designs = run.start_designs(cfg, problem, 6)
     labels = [d[0] for d in designs]
+    # no minimum feature (the default): no coarse-first start
     assert labels == [
         "holes 8 x 8",
         "intuitive (same area)",
-        "holes 8 x 8, coarse first (x 8)",
         "holes 4 x 4",
         "holes 6 x 6",
         "holes 10 x 10",
+        "holes 12 x 12",
     ]
-    assert [d[2] for d in designs] == [1.0, 1.0, 8.0, 1.0, 1.0, 1.0]
-    for _, phi, _ in designs[1:2] + designs[3:]:
+    assert [d[2] for d in designs] == [1.0] * 6
+    for _, phi, _ in designs[1:]:
         frac = levelset.exact_area(phi, problem.grid) / cfg.side**2
         assert frac == pytest.approx(0.45, abs=0.05)  # holes of ~1 grid spacing: coarse
+    # with one, start 2 is the holes lattice with the coarse first phase
+    held = config.replace(cfg, min_feature=1e-3)
+    coarse = run.start_designs(held, problem, 4)
+    assert [d[0] for d in coarse] == [*labels[:2], "holes 8 x 8, coarse first (x 8)", labels[2]]
+    assert [d[2] for d in coarse] == [1.0, 1.0, run.COARSE_START, 1.0]
+    assert coarse[2][1] is None  # the configured lattice
 
 
 def test_cli_options():

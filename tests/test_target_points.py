@@ -126,9 +126,9 @@ def test_targets_stay_vertices_near_the_boundary(shape, where):
 def test_point_search_finds_a_vertex_moved_by_occ(monkeypatch):
     """Without the pinning, OCC moves the target's vertex (by 6.6e-10 m here) and DOLFINx's
     collision test misses the target: the point search still finds its cell."""
-    import dea_fenicsx.meshes.membrane as membrane
+    import dea_fenicsx.meshes.conforming as conforming
 
-    monkeypatch.setattr(membrane, "pin_tolerance", lambda size: 0.0)
+    monkeypatch.setattr(conforming, "pin_tolerance", lambda size: 0.0)
     t = TARGETS["node"]
     for offset in (-1e-6 * H, 1e-6 * H):
         data = _mesh(t, _shape("disk", t, offset))
@@ -196,8 +196,10 @@ def _fail(*args, **kwargs):
 def test_failed_sharp_check_keeps_the_run(tmp_path, monkeypatch, capsys):
     from dea_fenicsx.app import designs
     from dea_fenicsx.app.cli import main
+    from dea_fenicsx.optim import verify
 
     monkeypatch.setattr(designs, "conforming_solve", _fail)
+    monkeypatch.setattr(verify, "polygons_solve", _fail)  # the masks' solves
     out = _shared(tmp_path) / "run"
     args = ["--max-iter", "2", "--mesh", "12", "--grid", "41", "--no-report", "-q"]
     assert main(["optimize", "case1", "--out", str(out), *args]) == 0

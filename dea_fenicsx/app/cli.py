@@ -47,7 +47,14 @@ def _config(args):
             changes[field] = value * scale
     if getattr(args, "area_constraint", None) is not None:
         opt["area_constraint"] = args.area_constraint
+    if getattr(args, "levels", None) is not None:
+        overrides["optimization.levels"] = args.levels
     cfg = config.load(args.case, overrides=overrides or None)
+    if cfg.optimization["levels"] and "mesh_n" in changes:
+        raise config.ConfigError(
+            f"config key 'optimization.levels' = {cfg.optimization['levels']}: sets the mesh "
+            f"of every level: do not also give --mesh {args.mesh}"
+        )
     if opt:
         changes["optimization"] = {**cfg.optimization, **opt}
     step = getattr(args, "critical_step", None)
@@ -75,22 +82,51 @@ def _design(args, cfg):
     return phi, str(args.design)
 
 
+def _electrode_designs(args, cfg):
+    """The stacked level sets named by ``--design`` (None: the intuitive designs)."""
+    from dea_fenicsx.app.electrodes import read_levelsets
+    from dea_fenicsx.optim.analysis import design_grid
+
+    if args.design == "intuitive":
+        return None, "intuitive"
+    return read_levelsets(args.design, cfg, design_grid(cfg)), str(args.design)
+
+
 def _solve_history(args, cfg, comm) -> int:
     """``solve --history``: the time response of one design (``app.timeresponse``)."""
     from dea_fenicsx.app import timeresponse
 
     timeresponse.check_arguments(args, cfg)
-    phi, name = _design(args, cfg)
+    if cfg.electrodes:
+        phi, name = _electrode_designs(args, cfg)
+    else:
+        phi, name = _design(args, cfg)
     with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
         record, _ = timeresponse.run(args, cfg, phi, name, comm)
     if comm.rank == 0 and json_output(args, record):
         for i, t in enumerate(cfg.targets):
             disp = record["displacements_mm"][i]
             print(
-                f"{cfg.name} ({name}, {args.history}): target {i} at "
+                f"{cfg.name} ({name}, {' '.join(args.history)}): target {i} at "
                 f"{[round(float(c) * 1e3, 6) for c in t.point]} mm: {disp[-1]:.4f} mm at "
                 f"t = {record['times_s'][-1]:g} s (max {max(disp, key=abs):.4f} mm)"
             )
+    return 0
+
+
+def _solve_sharp(args, cfg, comm) -> int:
+    """``solve --sharp`` / ``solve --mask``: the sharp value (``app.sharpsolve``)."""
+    from dea_fenicsx.app import sharpsolve
+
+    sharpsolve.check_arguments(args, cfg)
+    if args.mask is not None:
+        record = sharpsolve.mask_record(cfg, args.mask, comm)
+    else:
+        phi, name = _design(args, cfg)
+        with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
+            record = sharpsolve.sharp_record(cfg, phi, name, args.out, comm)
+    if comm.rank == 0 and json_output(args, record):
+        print("\n".join(sharpsolve.describe(record)))
     return 0
 
 
@@ -103,6 +139,8 @@ def cmd_solve(args) -> int:
     memory.check(cfg, "solve", args.force, comm)
     from dea_fenicsx.optim.analysis import analyse  # after the check: it loads gmsh and DOLFINx
 
+    if args.sharp or args.mask is not None:
+        return _solve_sharp(args, cfg, comm)
     if args.history is not None:
         return _solve_history(args, cfg, comm)
     if cfg.electrodes:
@@ -176,6 +214,10 @@ def cmd_bench(args) -> int:
         from dea_fenicsx.config import ConfigError
 
         raise ConfigError("--iterations must be >= 1 and --warmup >= 0")
+    if args.time_steps:
+        from dea_fenicsx.app import benchtime
+
+        return benchtime.main(args)
     return bench.main(args)
 
 

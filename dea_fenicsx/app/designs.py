@@ -4,7 +4,8 @@ one interface, so that ``app.run`` has one run path for both.
 ``kind_of(cfg)`` is the one place that tells them apart: ``OneElectrode`` (a level set,
 ``levelset.npz``, the same-area intuitive design, several starts) or ``SeveralElectrodes``
 (stacked level sets, ``levelsets.npz``, every load case in the records, the electrodes'
-pattern and mask files).
+pattern and mask files), or ``TimeDesign`` and ``TimeElectrodes`` (one electrode or
+several whose records are marches through the ``[time]`` history).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from dea_fenicsx.cases import intuitive_same_area
 from dea_fenicsx.config import Config, replace
 from dea_fenicsx.optim import OptimizationResult, Optimizer, history_csv
 from dea_fenicsx.optim.analysis import Problem, design_grid
+from dea_fenicsx.optim.timeloadcases import conforming_march_electrodes
+from dea_fenicsx.optim.timeobjective import TimeResponseObjective, conforming_march
 from dea_fenicsx.optim.verify import conforming_solve, conforming_solve_electrodes
 
 
@@ -43,16 +46,33 @@ def mm_text(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.4f} mm"
 
 
+def write_config(cfg, out: Path, comm: MPI.Comm) -> None:
+    """``config.json`` of ``cfg`` in the run folder ``out`` (rank 0)."""
+    from dea_fenicsx.app.report import CONFIG_FILE, config_to_dict
+
+    if comm.rank == 0:
+        checkpoint.write_json(out / CONFIG_FILE, config_to_dict(cfg))
+
+
 class OneElectrode:
     """A run of the single electrode of ``cfg.intuitive`` and ``cfg.area_fraction``."""
 
     design_file = "levelset.npz"
+    #: The mask files a run scores, by design (``score``).
+    mask_stems = {
+        "optimized": "mask",
+        "intuitive": "mask_intuitive",
+        "intuitive (same area)": "mask_intuitive_same_area",
+    }
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
         self.cfg = problem.cfg
         self.grid = problem.grid
         self.comm: MPI.Comm = problem.state.comm
+        # the square's masks are read back and solved (``score``); another membrane's
+        # mask has no map back to the reference configuration yet: its contour is solved
+        self.scores_masks = self.cfg.is_default_membrane
 
     def optimizer(self, continuation: float | None = None) -> Optimizer:
         """A fresh optimiser (one per start); ``continuation``: its own
@@ -63,7 +83,10 @@ class OneElectrode:
         return Optimizer(dataclasses.replace(self.problem, cfg=cfg))
 
     def start(self, out: Path) -> None:
-        """What the run folder holds before the optimisation: nothing more."""
+        """``config.json`` before the optimisation (rank 0): without it a run made with
+        ``--no-report`` was read back by ``report`` and ``sweep`` as the built-in case of
+        its name (another config if a TOML file's name is a case's)."""
+        write_config(self.cfg, out, self.comm)
 
     def intuitive(self) -> np.ndarray:
         """The case's intuitive design."""
@@ -83,6 +106,13 @@ class OneElectrode:
     def conforming(self, phi: np.ndarray) -> dict:
         """The sharp electrode's solve on a conforming mesh (``verify``)."""
         return conforming_solve(self.cfg, self.grid, phi, comm=self.comm)
+
+    def score(self, out: Path, phi: np.ndarray, design: str) -> dict:
+        """The sharp solve of the design's mask, written to ``out`` (``mask_stems``), read
+        back and meshed conformingly, with its ``mask_check`` (``maskcheck.score_design``)."""
+        from dea_fenicsx.app import maskcheck
+
+        return maskcheck.score_design(self.problem, out, phi, self.mask_stems[design])
 
     def write_design(self, out: Path, result: OptimizationResult) -> None:
         """``history.csv``, ``levelset.npz`` and ``snapshots.npz`` of a result (rank 0)."""
@@ -154,6 +184,7 @@ class SeveralElectrodes:
     the interface of ``OneElectrode``."""
 
     design_file = electrodes.LEVELSETS
+    scores_masks = False  # the level-set contours are solved (``conforming``)
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -170,10 +201,7 @@ class SeveralElectrodes:
 
     def start(self, out: Path) -> None:
         """``config.json`` before the optimisation (rank 0)."""
-        from dea_fenicsx.app.report import CONFIG_FILE, config_to_dict
-
-        if self.comm.rank == 0:
-            checkpoint.write_json(out / CONFIG_FILE, config_to_dict(self.cfg))
+        write_config(self.cfg, out, self.comm)
 
     def intuitive(self) -> np.ndarray:
         """The electrodes' intuitive designs, stacked."""
@@ -254,11 +282,80 @@ class SeveralElectrodes:
         return grid, electrodes.read_levelsets(Path(out) / electrodes.LEVELSETS, cfg, grid)
 
 
-RunKind = OneElectrode | SeveralElectrodes
+class TimeDesign(OneElectrode):
+    """A run of one electrode designed for its time response (``[time]``): every record,
+    sharp or smoothed, is of the march through the history."""
+
+    def __init__(self, problem: Problem) -> None:
+        super().__init__(problem)
+        self.response = TimeResponseObjective(problem)
+
+    def cold_record(self, phi: np.ndarray, design: str) -> dict:
+        """The record of the march of ``phi``: its time objective and response."""
+        info, J = self.response.march(phi)
+        return self.response.record(phi, design, info, J)
+
+    def conforming(self, phi: np.ndarray) -> dict:
+        """The sharp electrode's march on a conforming mesh."""
+        return conforming_march(self.cfg, self.grid, phi, comm=self.comm)
+
+    def pictures(self, out: Path, phi: np.ndarray, intuitive_phi: np.ndarray) -> dict:
+        """The electrode pattern, masks, history and animation (the equilibrium's deformed
+        state and fields are not the objective's), and ``response.png``: the optimised and
+        the intuitive designs' displacements against time (smoothed electrodes)."""
+        from dea_fenicsx.app.report import produce
+        from dea_fenicsx.app.timeresponse import write_responses
+
+        self.comm.barrier()
+        produce(self.problem, out, phi=phi, parts=("pattern", "mask", "history", "animation"))
+        curves = {}
+        for name, p in (("optimized", phi), ("intuitive", intuitive_phi)):
+            self.response.march(p)
+            curves[name] = self.response.response
+        if self.comm.rank == 0:
+            write_responses(out / "response.png", curves, self.cfg)
+        return {}
+
+
+class TimeElectrodes(SeveralElectrodes):
+    """A run of several electrodes designed for their load cases' time responses: every
+    record, sharp or smoothed, is of the marches through the histories."""
+
+    def cold_record(self, phis: np.ndarray, design: str) -> dict:
+        """The record of every load case's march of ``phis``."""
+        objective = self._optimizer.objective
+        info, J = objective.march(phis)
+        return objective.record(phis, design, info, J)
+
+    def conforming(self, phis: np.ndarray) -> dict:
+        """The sharp electrodes' marches on a conforming mesh, every load case."""
+        return conforming_march_electrodes(self.cfg, self.grid, phis, comm=self.comm)
+
+    def pictures(self, out: Path, phis: np.ndarray, intuitive_phis: np.ndarray) -> dict:
+        """``pattern.png`` and the masks (no equilibrium ``deformed.png``), and
+        ``response.png``: each load case's summed target displacement against time, the
+        optimised and the intuitive designs."""
+        from dea_fenicsx.app.timeresponse import write_case_responses
+
+        gap = electrodes.produce(self._optimizer, out, phis, intuitive_phis, deformed=False)
+        objective = self._optimizer.objective
+        curves = {}
+        for name, p in (("optimized", phis), ("intuitive", intuitive_phis)):
+            objective.march(p)
+            curves[name] = [c[0] for c in objective.cases]
+        if self.comm.rank == 0:
+            write_case_responses(out / "response.png", curves, self.cfg)
+        return {"mask_min_gap_mm": gap}
+
+
+RunKind = OneElectrode | SeveralElectrodes | TimeDesign | TimeElectrodes
 
 
 def kind_of(cfg: Config) -> type[RunKind]:
-    """The kind of run of ``cfg``: one electrode or several."""
+    """The kind of run of ``cfg``: one electrode or several, at equilibrium or for their
+    time response."""
+    if cfg.time is not None:
+        return TimeElectrodes if cfg.electrodes else TimeDesign
     return SeveralElectrodes if cfg.electrodes else OneElectrode
 
 
@@ -266,3 +363,9 @@ def conforming_or_error(kind: RunKind, phi: np.ndarray, design: str) -> dict:
     """``kind.conforming`` of a design, or ``{"error": ...}`` with a warning when it fails
     (``sharpcheck``: a failed check never loses the finished run)."""
     return sharpcheck.checked(lambda: kind.conforming(phi), design, kind.comm)
+
+
+def scored_or_error(kind: RunKind, out: Path, phi: np.ndarray, design: str) -> dict:
+    """``kind.score`` of a design (its mask solved), or ``{"error": ...}`` with a warning
+    when it fails (``sharpcheck``)."""
+    return sharpcheck.checked(lambda: kind.score(out, phi, design), design, kind.comm)

@@ -11,7 +11,9 @@ from dea_fenicsx.config import SCHEMA
 
 EXAMPLES = {
     "solve": "dea-fenicsx solve case1 --voltage 6 --json\n"
-    "  mpirun -n 2 dea-fenicsx solve my_case.toml --design run/levelset.npz --out run",
+    "  mpirun -n 2 dea-fenicsx solve my_case.toml --design run/levelset.npz --out run\n"
+    "  dea-fenicsx solve case1 --sharp --design runs/case1/levelset.npz\n"
+    "  dea-fenicsx solve case1 --mask runs/case1/mask.dxf --json",
     "optimize": "dea-fenicsx optimize case1 --out runs/case1\n"
     "  mpirun -n 2 dea-fenicsx optimize case2 --out runs/case2 --max-iter 300 --resume",
     "sweep": "dea-fenicsx sweep voltage runs/case1 --to 8 --steps 16\n"
@@ -55,6 +57,20 @@ def _solve_parser(sub) -> None:
         default="intuitive",
         help="'intuitive' (the case's intuitive design) or a levelset.npz file",
     )
+    s.add_argument(
+        "--sharp",
+        action="store_true",
+        help="also the sharp value: the design's mask (prestretched) written, read back, "
+        "meshed conforming and solved, as optimize scores it (objective_sharp_mm, "
+        "mask_check; mask.dxf in --out), and its level-set contour on a conforming mesh",
+    )
+    s.add_argument(
+        "--mask",
+        type=Path,
+        metavar="DXF",
+        help="solve a mask DXF (ELECTRODE, HOLES and FRAME layers, e.g. a run's mask.dxf) "
+        "on a mesh conforming to its polygons: objective_sharp_mm and mask_check",
+    )
     s.add_argument("--voltage", type=float, metavar="KV", help="voltage (kV)")
     s.add_argument("--mesh", type=int, metavar="N", help="elements per side")
     s.add_argument(
@@ -78,12 +94,28 @@ def _solve_parser(sub) -> None:
     s.add_argument(
         "--history",
         metavar="SPEC",
+        action="append",
         help="a viscoelastic material in time under a voltage history: step:KV, "
-        "ramp:KV:RISE_S, sine:KV:FREQ_HZ or a CSV of (t in s, kV); writes each target's "
-        "displacement against time (history.csv, history.png in --out)",
+        "ramp:KV:RISE_S, sine:KV:FREQ_HZ or a CSV of (t in s, kV); with [[electrodes]] "
+        "NAME=SPEC, once per electrode driven; writes each target's displacement against "
+        "time (history.csv, history.png in --out)",
     )
     s.add_argument("--until", type=float, default=10.0, metavar="S", help="end time (s, 10)")
     s.add_argument("--dt", type=float, default=0.1, metavar="S", help="time step (s, 0.1)")
+    s.add_argument(
+        "--hold",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --history: the prestretch held this long before t = 0 (s; default: fully "
+        "relaxed)",
+    )
+    s.add_argument(
+        "--fields-at",
+        metavar="T,...",
+        help="with --history and --out: the fields at these times (s, the nearest step) in "
+        "fields.xdmf, a time series",
+    )
     solver_options(s)
     _comfort(s)
 
@@ -104,6 +136,14 @@ def _optimize_parser(sub) -> None:
     o.add_argument("--max-iter", type=int, metavar="N", help="maximum iterations")
     o.add_argument("--mesh", type=int, metavar="N", help="elements per side")
     o.add_argument("--grid", type=int, metavar="N", help="level-set grid nodes per side")
+    o.add_argument(
+        "--levels",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="coarse to fine: increasing mesh sizes (optimization.levels; grid 2 N + 1 each, "
+        "not with --mesh or --grid)",
+    )
     o.add_argument("--area-fraction", type=float, metavar="F", help="electrode area fraction")
     o.add_argument("--voltage", type=float, metavar="KV", help="voltage (kV)")
     o.add_argument(
@@ -174,6 +214,14 @@ def _bench_parser(sub) -> None:
     )
     b.add_argument("--case", default="case1", help="case1, case2, case3 or a TOML config file")
     b.add_argument(
+        "--time-steps",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="instead: a viscoelastic Case I's march (4 kV step, to 1 s) in N steps and its "
+        "adjoint, against Case I's iteration at --mesh",
+    )
+    b.add_argument(
         "--startup",
         action="store_true",
         help="also time 'dea-fenicsx solve CASE' in a fresh process (serial)",
@@ -185,6 +233,12 @@ def _bench_parser(sub) -> None:
         "'right' is two triangles per square)",
     )
     petsc_arguments(b)
+    _quality_arguments(b)
+    b.add_argument("--json", metavar="FILE", help="also write the JSON to FILE")
+
+
+def _quality_arguments(b: argparse.ArgumentParser) -> None:
+    """``bench --quality`` and its settings."""
     b.add_argument(
         "--quality",
         action="store_true",
@@ -213,7 +267,6 @@ def _bench_parser(sub) -> None:
         default=["equal", "at-most"],
         help="--quality: area-constraint modes (default both)",
     )
-    b.add_argument("--json", metavar="FILE", help="also write the JSON to FILE")
 
 
 def _comfort(parser: argparse.ArgumentParser) -> None:

@@ -35,7 +35,9 @@ from dea_fenicsx.app import mask, memory, post, render, runlock
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config, ConfigError, IntuitiveDesign, Target, petsc_files
 from dea_fenicsx.config.schema import Electrode, LoadCase
+from dea_fenicsx.config.timeobjective import TimeObjective
 from dea_fenicsx.forms import Branch
+from dea_fenicsx.geometry import zones
 from dea_fenicsx.state import SolverDivergedError
 
 if TYPE_CHECKING:
@@ -82,8 +84,11 @@ def config_from_dict(raw: dict) -> Config:
         )
         if "membrane" in d:
             d["membrane"] = geometry.from_dict(d["membrane"])
+        d["zones"] = tuple(zones.from_dict(z) for z in d.get("zones", ()))
         # JSON keeps a viscoelastic material's branches as lists
         d["branches"] = tuple(Branch(*b) for b in d.get("branches", ()))
+        if d.get("time") is not None:
+            d["time"] = TimeObjective.from_dict(d["time"])
         d["load_cases"] = tuple(
             LoadCase(c["name"], tuple(c["voltages"]), c["weight"], tuple(c["targets"]))
             for c in d.get("load_cases", ())
@@ -294,11 +299,7 @@ def _pattern_and_mask(
         title = f"{cfg.name}: electrode pattern"
         render.pattern_png([m_ref, m_pre], directions, out / "pattern.png", title)
         files["pattern"] = ["pattern.png"]
-    if "mask" in parts and not cfg.is_default_membrane:
-        log.warning(
-            "mask files of a %s membrane are not written yet (issue 30)", cfg.membrane.shape
-        )
-    elif "mask" in parts:
+    if "mask" in parts:
         if mask_configuration == "reference":
             m = mask.electrode_mask(grid, phi, cfg, "reference", min_feature_mm)
         elif min_feature_mm > 0:
@@ -366,6 +367,8 @@ def _history_and_animation(
     g_run, phi_run = grid, phi
     if (run_dir / "levelset.npz").is_file():
         g_run, phi_run = read_design(run_dir, cfg)
+        if g_run == grid:  # the design grid's own nodes: its membrane region drawn too
+            g_run = grid
     snaps = read_snapshots(run_dir, g_run, phi_run, history)
     half = cfg.half * 1e3
     if "history" in parts:

@@ -28,11 +28,12 @@ from dea_fenicsx.app.designs import (
     improvement,
     kind_of,
     mm_text,
+    scored_or_error,
 )
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.cases import intuitive_same_area
 from dea_fenicsx.config import Config, petsc_files
-from dea_fenicsx.optim import OptimizationResult
+from dea_fenicsx.optim import OptimizationResult, levels
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.state import MembraneState, SolverDivergedError
 
@@ -167,6 +168,7 @@ def _optimise(
     """
     problem, comm = kind.problem, kind.comm
     total = problem.cfg.optimization["max_iter"] if max_iter is None else max_iter
+    total *= max(1, len(problem.cfg.optimization["levels"]))  # max_iter holds at each level
     bar = _progress(comm, total, quiet)
     if bar is not None:
         bar.set_description(desc)
@@ -182,8 +184,13 @@ def _optimise(
                 s=f"{row['step_s']:.2f}",
             )
 
+    def build(cfg: Config):  # a coarser level's optimiser (``optimization.levels``)
+        return kind_of(cfg)(Problem.build(cfg, comm)).optimizer(continuation)
+
     try:
-        result: OptimizationResult = kind.optimizer(continuation).run(
+        result: OptimizationResult = levels.run(
+            kind.optimizer(continuation),
+            build,
             phi0=phi0,
             out=out,
             resume=resume,
@@ -262,7 +269,11 @@ def _run_start(
         # one start that cannot run does not end the others
         summary.update(error=str(err), objective_mm=None, objective_sharp_mm=None)
         return None, None, summary
-    conf = conforming_or_error(kind, res.phi, f"start {i}") if verify else None
+    conf = None
+    if verify and kind.scores_masks:  # its mask, in its folder, as the run's is scored
+        conf = scored_or_error(kind, sub, res.phi, "optimized")
+    elif verify:
+        conf = conforming_or_error(kind, res.phi, f"start {i}")
     summary.update(
         iterations=res.iterations,
         converged=res.converged,
@@ -403,7 +414,7 @@ def _optimize_case(
         raise _interrupted(kind, out, result)
     record, designs = _final_records(kind, out, result)
     if verify:
-        _verify(kind, record, designs, result, conf)
+        _verify(kind, out, record, designs, result, conf)
     kind.compare(record, designs[0][1])
     if starts is not None:
         record.update(starts=starts, best_start=best)
@@ -466,26 +477,40 @@ def _final_records(
         best_iteration=result.best_iteration,
         **kind.targets(),
     )
+    if result.levels:
+        record["levels"] = result.levels
     return record, designs
 
 
 def _verify(
     kind: RunKind,
+    out: Path,
     record: dict,
     designs: list[tuple[str, dict, np.ndarray]],
     result: OptimizationResult,
     conf: dict | None,
 ) -> None:
-    """The sharp electrodes of the optimised design (``conf`` if a start solved it) and of
-    the comparisons on conforming meshes, and the improvements of the sharp objectives."""
-    if conf is None:
+    """The sharp electrodes of the optimised design and of the comparisons on conforming
+    meshes, and the improvements of the sharp objectives. One electrode: each design's
+    mask as written (``mask.dxf``, ...) is read back and solved, with its ``mask_check``;
+    the optimised level set's own contour stays beside it as ``conforming_levelset``.
+    Several electrodes: their level-set contours (``conf`` if a start solved them)."""
+    if kind.scores_masks:
+        contour = conforming_or_error(kind, result.phi, "optimized")
+        record["conforming_levelset"] = contour
+        record["objective_levelset_sharp_mm"] = contour.get("objective_mm")
+        conf = _scored(kind, out, result.phi, "optimized", record)
+    elif conf is None:
         conf = conforming_or_error(kind, result.phi, "optimized")
     if "objective_mm" in conf:
         conf["difference_percent"] = improvement(conf["objective_mm"], record["objective_mm"])
     record["conforming"] = conf
     record["objective_sharp_mm"] = conf.get("objective_mm")
     for name, rec, phi in designs:
-        rec["conforming"] = conforming_or_error(kind, phi, name)
+        if kind.scores_masks:
+            rec["conforming"] = _scored(kind, out, phi, name, rec)
+        else:
+            rec["conforming"] = conforming_or_error(kind, phi, name)
         rec["objective_sharp_mm"] = rec["conforming"].get("objective_mm")
     s_opt, s_int = record["objective_sharp_mm"], designs[0][1]["objective_sharp_mm"]
     record.update(improvement_percent=improvement(s_opt, s_int), improvement_basis="sharp")
@@ -502,6 +527,15 @@ def _verify(
             "solve failed, see its 'conforming' entry); the smoothed comparison is in "
             "improvement_smoothed_percent"
         )
+
+
+def _scored(kind: RunKind, out: Path, phi: np.ndarray, name: str, rec: dict) -> dict:
+    """The solve of a design's mask (``scored_or_error``); its ``mask_check`` moves to
+    ``rec``."""
+    scored = scored_or_error(kind, out, phi, name)
+    if "mask_check" in scored:
+        rec["mask_check"] = scored.pop("mask_check")
+    return scored
 
 
 def _write_record(kind: RunKind, out: Path, record: dict, quiet: bool, starts: bool) -> None:

@@ -91,24 +91,26 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "point_mm": (list, [0.0, 0.0], None, "half-plane point (mm)"),
         "normal": (list, [1.0, 0.0], None, "half-plane normal; electrode behind it"),
         "radius_mm": (float, 10.0, _range(0.0, 1e4, lo_open=True), "disk radius (mm)"),
+        "min_feature_mm": (
+            float,
+            0.0,
+            _range(0.0, 1e4),
+            "smallest width of an electrode part and of a gap or hole (mm, in "
+            "feature_configuration): held during the optimisation and checked on the mask; "
+            "0: off",
+        ),
+        "min_area_mm2": (
+            float,
+            0.0,
+            _range(0.0, 1e8),
+            "smallest island and hole of the design and its mask (mm^2, in "
+            "feature_configuration); 0: off",
+        ),
         "min_gap_mm": (
             float,
             1.0,
             _range(0.0, 100.0),
             "insulating gap between electrodes, prestretched configuration (mm)",
-        ),
-        "min_feature_mm": (
-            float,
-            1.0,
-            _range(0.0, 1e4),
-            "smallest width of an electrode part and of a gap or hole, held during the "
-            "optimisation (mm, in feature_configuration); 0: off",
-        ),
-        "min_area_mm2": (
-            float,
-            10.0,
-            _range(0.0, 1e8),
-            "smallest island and hole of the design (mm^2, in feature_configuration); 0: off",
         ),
         "feature_configuration": (
             str,
@@ -125,7 +127,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         ),
         "wiring": (
             bool,
-            True,
+            False,
             None,
             "every electrode island touches a terminal; the others are dropped in the loop",
         ),
@@ -135,6 +137,18 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             None,
             "where islands are wired: tables {side = name} (a clamped boundary part) or "
             "{box_mm = [xmin, ymin, xmax, ymax]} (the clamped boundary in it); []: the frame",
+        ),
+        "keep_out": (
+            list,
+            [],
+            None,
+            "zones never electroded: tables with center_mm and radius_mm, or outline_mm",
+        ),
+        "keep_in": (
+            list,
+            [],
+            None,
+            "zones always electroded: tables with center_mm and radius_mm, or outline_mm",
         ),
     },
     "electrodes": {
@@ -252,6 +266,13 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             _range(0.0, _MAX_KV),
             "accepted designs keep a converged equilibrium up to this voltage (kV); 0: off",
         ),
+        "levels": (
+            list,
+            [],
+            None,
+            "coarse to fine: increasing mesh sizes n (>= 5), the grid 2 n + 1 at each; the "
+            "design carried from each level to the next; empty: mesh.n and levelset.grid",
+        ),
         "max_rejections": (int, 12, _range(0, 1000), "rejected steps in a row before stopping"),
         "reject_tol": (
             float,
@@ -313,6 +334,38 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             20.0,
             _range(1.0, 1000.0),
             "exponent p of the KS aggregate of the tension ratio over the membrane",
+        ),
+    },
+    "time": {
+        "history": (
+            str,
+            "",
+            None,
+            "voltage history of a time objective: step:KV, ramp:KV:RISE_S, sine:KV:FREQ_HZ or "
+            "a CSV of (t in s, kV) relative to the config file; empty: the equilibrium",
+        ),
+        "objective": (
+            str,
+            "at",
+            ("at", "mean", "track"),
+            "the targets' displacement at time_s, its mean over window_s, or the RMS error "
+            "to a wanted trajectory over window_s",
+        ),
+        "trajectory": (
+            str,
+            "",
+            None,
+            "the 'track' objective's wanted displacements: a CSV of t in s and one column "
+            "per target (mm, along its direction)",
+        ),
+        "time_s": (float, 0.0, _range(0.0, 1e6), "time of the 'at' objective (s)"),
+        "window_s": (list, [], None, "[start, end] of the 'mean' objective's window (s)"),
+        "dt_s": (float, 0.05, _range(0.0, 1e5, lo_open=True), "backward-Euler time step (s)"),
+        "hold_s": (
+            float,
+            float("inf"),
+            _range(0.0, float("inf"), lo_open=True),
+            "how long the prestretch was held before the history (s); inf: fully relaxed",
         ),
     },
     "solver": {

@@ -15,7 +15,7 @@ from typing import Any
 from dea_fenicsx.config.keys import SCHEMA, Stretch
 from dea_fenicsx.geometry import Membrane, square
 
-BUILTIN_CASES = ("case1", "case2", "case3", "positioner", "circle")
+BUILTIN_CASES = ("case1", "case2", "case3", "positioner", "circle", "pure-shear")
 
 
 class ConfigError(ValueError):
@@ -109,22 +109,27 @@ class Config:
     load_cases: tuple[LoadCase, ...] = ()
     min_gap: float = 1e-3  # m, between electrodes in the prestretched configuration
     # the fabricable design ([design]): the smallest width (m) and island or hole (m^2) in
-    # ``feature_configuration``, every island wired at ``terminals`` (tables {"side": name}
-    # or {"box": (xmin, ymin, xmax, ymax)} in m; empty: the clamped frame)
-    min_feature: float = 1e-3
-    min_area: float = 10e-6
+    # ``feature_configuration``, held in the loop and checked on the mask (0: off), every
+    # island wired at ``terminals`` (tables {"side": name} or {"box": (xmin, ymin, xmax,
+    # ymax)} in m; empty: the clamped frame) when ``wiring``
+    min_feature: float = 0.0
+    min_area: float = 0.0
     feature_configuration: str = "prestretched"
     feature_continuation: float = 1.0  # the first phase's min_feature factor (1: none)
-    wiring: bool = True
+    wiring: bool = False
     terminals: tuple = ()
     # the non-equilibrium branches of a viscoelastic material (``forms.Branch``); empty:
     # hyperelastic
     branches: tuple = ()
+    # the objective over the time response (``config.timeobjective``); None: equilibrium
+    time: Any = None
 
     # the membrane's description (``dea_fenicsx.geometry``); None: the square of ``side``
     # clamped on its whole outline with the equibiaxial ``prestretch`` (today's membrane),
     # filled in by ``__post_init__``
     membrane: Membrane | None = None
+    # the electrode's keep-out and keep-in zones (``geometry.zones.Zone``); empty: none
+    zones: tuple = ()
 
     def __post_init__(self) -> None:
         if self.membrane is None:
@@ -138,11 +143,13 @@ class Config:
 
     def as_dict(self) -> dict:
         """The fields as plain data (``config.json``, checkpoint fingerprints); today's
-        square is left out (its ``side`` and ``prestretch`` describe it), so that run
-        folders and checkpoints of the square keep their layout."""
+        square is left out (its ``side`` and ``prestretch`` describe it), and so are empty
+        ``zones``, so that run folders and checkpoints of the square keep their layout."""
         data = dataclasses.asdict(self)
         if self.is_default_membrane:
             del data["membrane"]
+        if not self.zones:  # the layout of a run without zones unchanged
+            del data["zones"]
         return data
 
     @property
@@ -178,6 +185,17 @@ class Config:
         lx, ly = self.stretches
         return self.min_area / (lx * ly if self.feature_configuration == "prestretched" else 1.0)
 
+    def feature_limits(self, configuration: str) -> tuple[float, float]:
+        """``min_feature`` (m) and ``min_area`` (m^2) in ``configuration`` (a mask's), the
+        limits the loop holds: as given in ``feature_configuration``, else mapped like the
+        loop maps them (widths by the smaller stretch, areas by ``lambda_x lambda_y``)."""
+        if configuration == self.feature_configuration:
+            return self.min_feature, self.min_area
+        if configuration == "reference":
+            return 2.0 * self.feature_radius, self.reference_min_area
+        lx, ly = self.stretches
+        return 2.0 * self.feature_radius * min(lx, ly), self.reference_min_area * lx * ly
+
 
 #: The [solver] keys that are the state solver's strategies (``Config.strategies``).
 STRATEGY_KEYS = tuple(k for k in SCHEMA["solver"] if k not in ("backend", "prefix", "petsc"))
@@ -195,6 +213,11 @@ _TYPE_NAMES = {
     list: "an array",
     dict: "a table",
 }
+
+
+def _r(x: float) -> float:
+    """A value converted back to the user's unit, without the round-off of the conversion."""
+    return float(f"{x:.12g}")
 
 
 def tension_si(section: dict[str, Any]) -> dict[str, Any]:

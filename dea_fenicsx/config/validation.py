@@ -11,8 +11,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from dea_fenicsx.config import electrodes, petsc_files, relations
+from dea_fenicsx.config import design_checks, electrodes, levels, petsc_files, relations
 from dea_fenicsx.config import membrane as membrane_table
+from dea_fenicsx.config import timeobjective as time_objective
 from dea_fenicsx.config.petsc import check_petsc_options, split_strategies
 from dea_fenicsx.config.schema import (
     _NAME_RE,
@@ -26,6 +27,7 @@ from dea_fenicsx.config.schema import (
     _check_value,
     _fail,
     _number,
+    _r,
     _section,
     _show,
     _unit,
@@ -61,11 +63,6 @@ def _follow(cfg: Config, given: dict[str, Any]) -> Config:
     if "levelset.smoothing_mm" in moved:
         changes["smoothing"] = moved["levelset.smoothing_mm"] * 1e-3
     return dataclasses.replace(cfg, **changes) if changes else cfg
-
-
-def _r(x: float) -> float:
-    """A value converted back to the user's unit, without the round-off of the conversion."""
-    return float(f"{x:.12g}")
 
 
 def _check_design_voltages(opt: dict[str, Any], fail) -> None:
@@ -124,12 +121,35 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
             _fail(key, given.get(key, value), allowed)
         raise ConfigError(f"config key '{key}' = {_show(value)} (default): {allowed}")
 
+    cfg = levels.apply(cfg, given, fail)
+    if cfg.optimization.get("levels") and given:
+        # the levels set the mesh and the grid: the defaults that depend on them follow
+        given = {**given, "mesh.n": cfg.mesh_n, "levelset.grid": cfg.grid_n}
     _check_ranges(cfg, fail)
     _check_geometry(cfg, fail)
     cfg = _follow(cfg, given)
-    for rule in (_check_optimization, _check_mesh, _check_features):
+    for rule in (
+        design_checks.zones,
+        _check_optimization,
+        _check_mesh,
+        design_checks.features,
+        time_objective.check,
+    ):
         rule(cfg, fail)
-    return _check_solver(cfg, fail)
+    cfg = _check_solver(cfg, fail)
+    _check_levels(cfg, fail)
+    return cfg
+
+
+def _check_levels(cfg: Config, fail) -> None:
+    """Every coarser level of ``optimization.levels`` a valid configuration (e.g. the
+    initial holes at least one of its grid spacings wide), before anything is computed."""
+    sizes = cfg.optimization.get("levels", [])
+    for i, n in enumerate(sizes[:-1]):
+        try:
+            check(levels.level_config(cfg, i))
+        except ConfigError as err:
+            fail(levels.KEY, sizes, f"level {n} (grid {levels.grid_of(n)}): {err}")
 
 
 def _check_ranges(cfg: Config, fail) -> None:
@@ -210,34 +230,6 @@ def _check_optimization(cfg: Config, fail) -> None:
     _check_design_voltages({**_defaults("optimization"), **cfg.optimization}, fail)
 
 
-def _check_features(cfg: Config, fail) -> None:
-    """A minimum feature that fits the membrane, terminals only with the wiring on."""
-    x0, y0, x1, y1 = cfg.membrane.bounds
-    if 2.0 * cfg.feature_radius >= min(x1 - x0, y1 - y0):
-        lx, ly = cfg.stretches if cfg.feature_configuration == "prestretched" else (1.0, 1.0)
-        size = min((x1 - x0) * lx, (y1 - y0) * ly) * 1e3
-        fail(
-            "design.min_feature_mm",
-            _r(cfg.min_feature * 1e3),
-            f"must be smaller than the membrane ({size:g} mm across, {cfg.feature_configuration})",
-        )
-    if 2.0 * cfg.feature_continuation * cfg.feature_radius >= min(x1 - x0, y1 - y0):
-        fail(
-            "design.feature_continuation",
-            cfg.feature_continuation,
-            f"times design.min_feature_mm = {_r(cfg.min_feature * 1e3)} must be smaller than "
-            "the membrane (its first phase would open the electrode away)",
-        )
-    if cfg.feature_continuation > 1.0 and cfg.min_feature == 0.0:
-        fail(
-            "design.feature_continuation",
-            cfg.feature_continuation,
-            "needs design.min_feature_mm > 0 (it multiplies it)",
-        )
-    if cfg.terminals and not cfg.wiring:
-        fail("design.terminals", list(cfg.terminals), "is only used with design.wiring = true")
-
-
 def _check_mesh(cfg: Config, fail) -> None:
     """Meshes DOLFINx 0.5 cannot build, the name, the backend."""
     if cfg.cell_type == "quadrilateral" and not cfg.structured and cfg.mesh_n < 6:
@@ -300,9 +292,10 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
     if not isinstance(raw, dict):
         raise ConfigError(f"config must be a TOML table, not {_show(raw)}")
     sec = _sections(raw)
-    top, mem, mat, load, mesh, ls, des, opt, sol, brk, ten = (sec[k] for k in _SECTIONS)
+    top, mem, mat, load, mesh, ls, des, opt, sol, brk, ten, tim = (sec[k] for k in _SECTIONS)
     given_membrane = raw.get("membrane", {})
     membrane = membrane_table.parse(mem, given_membrane, base)
+    design_zones = membrane_table.parse_zones(des, membrane)
     side = membrane_table.extent(membrane)
     targets, intuitive, area_fraction, voltage, multi = _electrodes(raw, sec, side / 2)
     if not isinstance(sol["petsc"], dict):
@@ -316,6 +309,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         thickness=mem["thickness_mm"] * 1e-3,
         prestretch=membrane.prestretch[0],
         membrane=membrane,
+        zones=design_zones,
         material=model,
         constants=constants,
         permittivity=mat["permittivity"],
@@ -348,6 +342,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         wiring=des["wiring"],
         terminals=membrane_table.terminals(des["terminals"], membrane),
         branches=branches,
+        time=time_objective.parse(tim, raw.get("time", {}), base, len(targets)),
         **multi,
     )
     single_targets = None if "electrodes" in raw else raw.get("targets")  # electrodes.parse
@@ -367,6 +362,7 @@ _SECTIONS = (
     "solver",
     "breakdown",
     "tension",
+    "time",
 )
 
 

@@ -13,7 +13,9 @@ Both objectives have the interface the loop calls:
 ``VoltageObjective``: one electrode over its design voltages (``voltages.VoltageSet``:
 one voltage, or a robust objective, the stability voltage, the breakdown or tension
 margin). ``LoadCaseObjective``: several electrodes over their load cases
-(``loadcases.LoadCaseSet``).
+(``loadcases.LoadCaseSet``). ``timeobjective.TimeResponseObjective``: one electrode's
+response at a time or over a window of a voltage history (``[time]``);
+``timeloadcases.TimeLoadCaseObjective``: several electrodes' over their load cases.
 """
 
 from __future__ import annotations
@@ -29,12 +31,21 @@ from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.constraints import MarginConstraint
 from dea_fenicsx.optim.features import FeatureFilter
 from dea_fenicsx.optim.loadcases import LoadCaseSet
+from dea_fenicsx.optim.timeloadcases import TimeLoadCaseObjective
+from dea_fenicsx.optim.timeobjective import TimeResponseObjective
 from dea_fenicsx.optim.voltages import VoltageSet
 from dea_fenicsx.state import SolveInfo, SolverDivergedError
 
 
-def objective_for(problem: Problem, adjoint: Adjoint) -> VoltageObjective | LoadCaseObjective:
-    """The objective of ``problem``'s config: its load cases with ``[[electrodes]]``."""
+def objective_for(
+    problem: Problem, adjoint: Adjoint
+) -> VoltageObjective | LoadCaseObjective | TimeResponseObjective | TimeLoadCaseObjective:
+    """The objective of ``problem``'s config: its load cases with ``[[electrodes]]``, its
+    time response with ``[time]``."""
+    if problem.cfg.time is not None:
+        if problem.cfg.electrodes:
+            return TimeLoadCaseObjective(problem)
+        return TimeResponseObjective(problem)
     if problem.cfg.electrodes:
         return LoadCaseObjective(problem, adjoint)
     return VoltageObjective(problem, adjoint)
@@ -107,7 +118,9 @@ class LoadCaseObjective:
     def reference(self) -> tuple[float, dict]:
         """The intuitive designs' objective (m) and their record."""
         t0 = time.perf_counter()
-        intuitive = np.stack(intuitive_electrodes(self.cfg, self.problem.grid))
+        intuitive = np.stack(
+            intuitive_electrodes(self.cfg, self.problem.grid, stretch=self.problem.gap_stretch())
+        )
         try:
             info, J, _ = self.solve(list(intuitive), gradient=False)
         except SolverDivergedError as err:
@@ -130,6 +143,9 @@ class LoadCaseObjective:
         cases = self.cases if cases is None else cases
         J = sum(c.weight * Jk for c, Jk in zip(cfg.load_cases, cases.objectives, strict=True))
         area = domain_area(cfg, grid)  # the membrane's, relative to which f is
+        # what a reference gap is at least once prestretched: the solved prestretch's
+        # smallest stretch where a part is free, else the frame's smaller one
+        stretch = self.problem.gap_stretch() or min(cfg.stretches)
         return {
             "case": cfg.name,
             "design": design,
@@ -139,7 +155,7 @@ class LoadCaseObjective:
                 e.name: levelset.exact_area(p, grid) / area
                 for e, p in zip(cfg.electrodes, phis, strict=True)
             },
-            "min_gap_mm": levelset.min_gap(list(phis)) * cfg.prestretch * 1e3,
+            "min_gap_mm": levelset.min_gap(list(phis)) * stretch * 1e3,
             "features": {
                 e.name: FeatureFilter(cfg, grid).record(p)
                 for e, p in zip(cfg.electrodes, phis, strict=True)

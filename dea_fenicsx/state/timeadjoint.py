@@ -2,17 +2,20 @@
 
 The forward steps ``n = 1..N`` solve ``R(w_n, q_n) = 0`` (equilibrium at fixed internal
 variables) and ``G(w_n, q_n, q_n-1) = 0`` (the pointwise backward-Euler law, weighted by
-the quadrature weights so that ``mu . G`` is an integral). For ``J = sum_i T_i . u_N(p_i)``
-(the targets' directional displacements at ``t_N``) the Lagrangian's stationarity gives,
-from ``n = N`` down to 1, with ``mu_N+1 = 0``:
+the quadrature weights so that ``mu . G`` is an integral). For
+``J = sum_n c_n sum_i T_i . u_n(p_i)`` (a weighted sum over the times of the targets'
+directional displacements; ``c_n = delta_nN``: at ``t_N``) the Lagrangian's stationarity
+gives, from ``n = N`` down to 1, with ``mu_N+1 = 0``:
 
-    K_n^T lambda_n = delta_nN dJ/dw - (dG_n/dw)^T mu_n,
+    K_n^T lambda_n = c_n dJ/dw - (dG_n/dw)^T mu_n,
     mu_n = (dG_n/dq)^-T (mu_n+1 - W^-1 (dR_n/dq)^T lambda_n)   (point by point),
 
 solved together by the same fixed point as the forward step, and
 ``dJ/dd = -sum_n lambda_n^T dR_n/dd``; the sign convention of ``lambda`` is the one of the
 hyperelastic adjoint (``K^T a = dJ/dw``). The prestretched, relaxed start does not depend
-on the design (no field at t = 0 there).
+on the design; the state at ``t = 0`` does only under a voltage at 0 (its instantaneous
+response at the relaxed internal variables, which no later step sees): then ``n = 0`` adds
+``K_0^T lambda_0 = c_0 dJ/dw``.
 """
 
 from __future__ import annotations
@@ -37,9 +40,10 @@ class Snapshots:
 
     def __call__(self, t: float) -> None:
         st, v = self.state, self.state.fields.viscous
+        scales = [float(s.value) for s in st.fields.electrode_scales]  # several electrodes
         self.steps.append(
             (t, st.w.x.array.copy(), [q.x.array.copy() for q in v.q], float(v.dt.value),
-             st.voltage)
+             st.voltage, scales)
         )  # fmt: skip
 
 
@@ -88,40 +92,73 @@ class TimeAdjoint:
     def _restore(self, snapshots: Snapshots, n: int) -> None:
         """Put step ``n``'s state, internal variables (new and old), step and field back."""
         st, v = self.state, self.viscous
-        _, w, qs, dt, voltage = snapshots.steps[n]
-        _, _, qs_old, _, _ = snapshots.steps[n - 1]
+        _, w, qs, dt, voltage, scales = snapshots.steps[n]
+        qs_old = snapshots.steps[max(n - 1, 0)][2]
         st.w.x.array[:] = w
         for q, q_old, a, b in zip(v.q, v.q_old, qs, qs_old, strict=True):
             q.x.array[:] = a
             q_old.x.array[:] = b
         v.dt.value = dt
+        for scale, value in zip(st.fields.electrode_scales, scales, strict=True):
+            scale.value = value
         st.fields.set_field(voltage)
+
+    def _factorise(self) -> None:
+        """The tangent at the restored step's state, factorised at the next solve: the
+        fixed point of a step solves with it again and again (its state does not change)."""
+        st = self.state
+        st.refresh_tangent()
+        st.snes.getKSP().setOperators(st.A)
 
     def _adjoint_solve(self, b: PETSc.Vec) -> None:
         st = self.state
-        st.refresh_tangent()
         ksp = st.snes.getKSP()
-        ksp.setOperators(st.A)
         a = st.adjoint.vector
         ksp.solve(b, a)  # the tangent is symmetric (a Hessian at fixed internal variables)
         a.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
 
-    def gradient(self, snapshots: Snapshots, tol: float = 1e-12, max_it: int = 500) -> np.ndarray:
-        """``dJ/dd`` on the owned dofs of the (first) design field, ``J`` the sum of the
-        targets' directional displacements at the last time of ``snapshots``."""
+    def gradient(self, snapshots: Snapshots, weights: np.ndarray | None = None) -> np.ndarray:
+        """``dJ/dd`` on the owned dofs of the (first) design field (see ``gradients``)."""
+        return self.gradients(snapshots, weights)[0]
+
+    def gradients(
+        self,
+        snapshots: Snapshots,
+        weights: np.ndarray | None = None,
+        tol: float = 1e-12,
+        max_it: int = 500,
+    ) -> list[np.ndarray]:
+        """``dJ/dd_e`` on the owned dofs of each electrode's design field.
+
+        Args:
+            snapshots: The forward march.
+            weights: ``c_n`` per snapshot (0 first): ``J = sum_n c_n sum_i T_i . u_n(p_i)``,
+                or a row per snapshot of one ``c_ni`` per target (``sum_n sum_i c_ni T_i .
+                u_n(p_i)``, the linearisation of any J of the displacements); None: the last
+                time alone.
+            tol: Relative tolerance of each step's fixed point.
+            max_it: Fixed-point iterations allowed per step.
+        """
         st, v = self.state, self.viscous
-        grad = np.zeros_like(self.sensitivity.array)
+        count = len(snapshots.steps)
+        if weights is None:
+            weights = np.eye(count)[-1]
+        weights = np.asarray(weights, dtype=float)
+        if len(weights) != count:
+            raise ValueError(f"{len(weights)} weights for {count} snapshots")
+        grads = [np.zeros_like(self.sensitivity.array) for _ in st.designs]
         mu_next = [np.zeros_like(self._weights) for _ in v.q]
-        for n in range(len(snapshots.steps) - 1, 0, -1):
+        for n in range(count - 1, 0, -1):
             self._restore(snapshots, n)
             st.fields.sync_indicator()
+            self._factorise()
             Gq = [g.eval(v._cells).reshape(-1, 4, 4) for g in self._Gq]
             mus = [m.copy() for m in mu_next]
             for _ in range(max_it):
                 for mu, values in zip(self.mu, mus, strict=True):
                     v._set(mu, values)
                     mu.x.scatter_forward()
-                self._rhs(last=n == len(snapshots.steps) - 1)
+                self._rhs(weights[n])
                 self._adjoint_solve(self.rhs)
                 change = 0.0
                 for k, form in enumerate(self._Rq):
@@ -135,16 +172,29 @@ class TimeAdjoint:
                 if st.comm.allreduce(change, op=MPI.MAX) < tol:
                     break
             mu_next = mus
-            grad += self._sensitivity()
-        return grad
+            for e, g in enumerate(grads):
+                g += self._sensitivity(e)
+        if np.any(weights[0] != 0.0) and snapshots.steps[0][4] != 0.0:
+            self._restore(snapshots, 0)
+            st.fields.sync_indicator()
+            self._factorise()
+            for mu in self.mu:
+                mu.x.array[:] = 0.0
+            self._rhs(weights[0])
+            self._adjoint_solve(self.rhs)
+            for e, g in enumerate(grads):
+                g += self._sensitivity(e)
+        return grads
 
-    def _rhs(self, last: bool) -> None:
-        """``delta_nN dJ/dw - (dG/dw)^T mu`` into ``self.rhs`` (zero on Dirichlet rows)."""
+    def _rhs(self, weight) -> None:
+        """``c_n dJ/dw - (dG/dw)^T mu`` into ``self.rhs`` (zero on Dirichlet rows);
+        ``weight``: ``c_n``, one number or one per target."""
         st = self.state
+        c = np.broadcast_to(np.asarray(weight, dtype=float).reshape(-1, 1), (len(st.directions), 1))
         with self.rhs.localForm() as local:
             local.set(0.0)
-            if last:
-                st.targets.add_gradient(local.getArray(), st.directions)
+            if np.any(c != 0.0):
+                st.targets.add_gradient(local.getArray(), c * st.directions)
         self.rhs.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         gw = self.rhs.copy()
         gw.set(0.0)
@@ -154,10 +204,10 @@ class TimeAdjoint:
         self.rhs.axpy(-1.0, gw)
         dolfinx.fem.petsc.set_bc(self.rhs, st.bcs, scale=0.0)
 
-    def _sensitivity(self) -> np.ndarray:
-        """``-lambda^T dR/dd`` (owned dofs) for the adjoint in ``state.adjoint``."""
+    def _sensitivity(self, electrode: int) -> np.ndarray:
+        """``-lambda^T dR/dd_e`` (owned dofs) for the adjoint in ``state.adjoint``."""
         with self.sensitivity.localForm() as local:
             local.set(0.0)
-            self.state.sensitivity_assemblers[0].vector(local.array)
+            self.state.sensitivity_assemblers[electrode].vector(local.array)
         self.sensitivity.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         return -self.sensitivity.array.copy()
