@@ -49,9 +49,9 @@ from importlib import resources  # noqa: E402
 import _common  # noqa: E402  (imports dea_fenicsx first: VTK/DOLFINx load order)
 import numpy as np  # noqa: E402
 
-from dea_fenicsx import config, optimize  # noqa: E402
+from dea_fenicsx import config, levelset, optimize  # noqa: E402
 from dea_fenicsx.config.history import VoltageHistory  # noqa: E402
-from dea_fenicsx.optim.analysis import Problem  # noqa: E402
+from dea_fenicsx.optim.analysis import Problem, design_grid  # noqa: E402
 from dea_fenicsx.optim.timeobjective import conforming_march  # noqa: E402
 from dea_fenicsx.optim.verify import conforming_solve  # noqa: E402
 from dea_fenicsx.state.timestep import march  # noqa: E402
@@ -59,6 +59,7 @@ from dea_fenicsx.state.timestep import march  # noqa: E402
 p = _common.parser("Case I designed for the displacement at 0.5 s, at 10 s and at equilibrium")
 p.add_argument("--kv", type=float, default=4.0, help="voltage of the step (kV)")
 p.add_argument("--mesh", type=int, default=24, help="elements per side (a march per iteration)")
+p.add_argument("--replot", action="store_true", help="the designs of an earlier run in --out")
 args = _common.parse(p, "viscoelastic_design")
 say = _common.say
 small = args.small
@@ -91,7 +92,11 @@ def case(time: tuple[float, float] | None) -> config.Config:
 
 # %%
 designs = {}
+grid = design_grid(case(None))
 for name, time in [*TIMES.items(), ("equilibrium", None)]:
+    if args.replot:  # the designs of an earlier run in --out
+        designs[name] = levelset.load_npz(args.out / name / "levelset.npz")[1]
+        continue
     result = optimize(case(time), out=args.out / name, max_iter=max_iter)
     rec = result.record
     designs[name] = result.phi
@@ -100,7 +105,6 @@ for name, time in [*TIMES.items(), ("equilibrium", None)]:
         f"{rec['objective_sharp_mm']:.4f} mm against the intuitive "
         f"{rec['intuitive']['objective_sharp_mm']:.4f} mm ({rec['improvement_percent']:+.2f} %)"
     )
-grid = result.grid
 
 # %% [markdown]
 # ## Each design at its own time and at the others'
@@ -162,16 +166,23 @@ for d, phi in [*designs.items(), ("intuitive", intuitive)]:
 
 if _common.COMM.rank == 0:
     plt = _common.pyplot()
-    fig, ax = plt.subplots(figsize=(7.5, 4.5), layout="constrained")
+    fig, (ax, gain) = plt.subplots(2, 1, figsize=(7.5, 7), sharex=True, layout="constrained")
+    t_int, u_int = curves["intuitive"]
     for (d, (t, u)), color in zip(curves.items(), ["C0", "C1", "C2", "k"], strict=True):
         ax.plot(t, u, color=color, label=d)
         ax.axhline(equilibria[d], color=color, ls=":", lw=1)
-    for t_obj, _ in TIMES.values():
-        ax.axvline(t_obj, color="0.6", ls="--", lw=0.8)
+        if d != "intuitive":
+            gain.plot(t, 100 * (u / u_int - 1), color=color, label=f"designed for {d}")
+    gain.axhline(0.0, color="k", lw=1, label="intuitive")
+    for a in (ax, gain):
+        for t_obj, _ in TIMES.values():
+            a.axvline(t_obj, color="0.6", ls="--", lw=0.8)
     ax.set_xscale("log")
-    ax.set_xlabel("time after the step (s)")
+    gain.set_xlabel("time after the step (s)")
     ax.set_ylabel("displacement of the centre along +x (mm)")
+    gain.set_ylabel("against the intuitive design (%)")
     ax.set_title(f"Case I, VHB 4910 (Wang et al. 2016), {args.kv:g} kV step: designs for a time")
     ax.legend(loc="upper left")
+    gain.legend(loc="upper left")
     fig.savefig(args.out / "curves.png", dpi=110)
 say(f"files in {args.out}")
