@@ -172,7 +172,8 @@ if _common.COMM.rank == 0:
         ax.plot(t, u, color=color, label=d)
         ax.axhline(equilibria[d], color=color, ls=":", lw=1)
         if d != "intuitive":
-            gain.plot(t, 100 * (u / u_int - 1), color=color, label=f"designed for {d}")
+            # from the first step: at t = 0 nothing has moved yet
+            gain.plot(t[1:], 100 * (u[1:] / u_int[1:] - 1), color=color, label=f"designed for {d}")
     gain.axhline(0.0, color="k", lw=1, label="intuitive")
     for a in (ax, gain):
         for t_obj, _ in TIMES.values():
