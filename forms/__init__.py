@@ -5,6 +5,7 @@ One Gibbs free energy density per material; the nominal stress comes from ``ufl.
 """
 
 from dea_fenicsx.forms.energy import (
+    body_load_energy,
     electrical_gibbs,
     gibbs_energy,
     heaviside,
@@ -35,6 +36,7 @@ from dea_fenicsx.forms.viscoelastic import (
 )
 
 __all__ = [
+    "body_load_energy",
     "MATERIALS",
     "PRESETS",
     "VISCOUS_MODELS",

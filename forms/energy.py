@@ -1,4 +1,5 @@
-"""Electrical Gibbs free energy (paper eq. 9-10) and the total energy density."""
+"""Electrical Gibbs free energy (paper eq. 9-10), the total energy density and the
+potential of the loads on glued bodies."""
 
 import ufl
 
@@ -81,3 +82,26 @@ def material_tangent(F, material, constants, permittivity, E, chi):
     Fv = ufl.variable(F)
     W = total_energy_density(Fv, material, constants, permittivity, E, chi)
     return ufl.diff(ufl.diff(W, Fv), Fv)
+
+
+def body_load_energy(u, u_rest, spring, force):
+    """Potential of the springs and dead forces on glued bodies, per unit reference area
+    (J/m^2): ``1/2 (u - u_rest) . S (u - u_rest) - f . u``.
+
+    The membrane's Gibbs energy ``int_D H W dA`` is already integrated over the thickness
+    (J), so a force in N on the membrane enters as it is: spread over a body of area A as
+    the density ``f = F / A`` (N/m^2), ``int_body f . u dA = F . u_mean``. Likewise
+    ``S = k P / A`` (N/m^3; ``P`` the projector on the spring's direction, or the identity)
+    gives ``1/2 k`` times the body's mean of ``(P (u - u_rest))^2``: the spring on the
+    mean displacement for a rigid body, and for a deformable one plus ``1/2 k`` times the
+    body's variance of ``P u`` (ignorable for a glued plate, and needed to keep the form
+    local: the square of a mean is not an integral).
+
+    Args:
+        u: In-plane displacement (m).
+        u_rest: The displacement where the springs are at rest (m).
+        spring: The 2 x 2 spring density ``S`` (cellwise).
+        force: The force density ``f`` (cellwise 2-vector).
+    """
+    du = u - u_rest
+    return 0.5 * ufl.dot(du, spring * du) - ufl.dot(force, u)

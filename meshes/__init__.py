@@ -1,5 +1,6 @@
 """Mesh builders of the membrane (gmsh on rank 0, distributed by DOLFINx): the framed square
-(``membrane``) and any membrane description with its named boundary parts (``outline``)."""
+(``membrane``) and any membrane description with its named boundary parts and glued bodies
+(``outline``)."""
 
 from .io import read_mesh, write_mesh
 from .membrane import (
@@ -13,14 +14,24 @@ from .membrane import (
     conforming_membrane,
     square_membrane,
 )
-from .outline import OutlineMeshParams, clamped_facets, outline_membrane
+from .outline import (
+    FIRST_BODY_TAG,
+    OutlineMeshParams,
+    add_bodies,
+    body_group,
+    clamped_facets,
+    outline_membrane,
+)
 
 __all__ = [
     "ELECTRODE",
+    "FIRST_BODY_TAG",
     "FRAME",
     "INTERFACE",
     "MEMBRANE",
     "PASSIVE",
+    "add_bodies",
+    "body_group",
     "MembraneMeshParams",
     "MeshData",
     "OutlineMeshParams",

@@ -5,7 +5,10 @@
 gmsh OCC otherwise (on rank 0, distributed by DOLFINx). Physical groups, looked up by name:
 ``"membrane"`` (2, 1) and one facet group per boundary part of the description, named as
 the part (``"top"``, ``"edge2"``, ``"outer"``, ``"hole0"``), tags 10, 11, ... in the order
-of ``Membrane.parts``. :func:`clamped_facets` gathers the facets of the clamped parts.
+of ``Membrane.parts``. Bodies glued to the membrane (``bodies``: rings strictly inside it)
+are meshed as their own cell groups ``"body0"``, ``"body1"``, ... (tags 2, 3, ...; gmsh
+only), the membrane's group ``"membrane"`` then the rest; :func:`add_bodies` builds them
+for any gmsh builder. :func:`clamped_facets` gathers the facets of the clamped parts.
 """
 
 from __future__ import annotations
@@ -33,6 +36,13 @@ from .membrane import (
 
 #: Tag of the first boundary part's facet group (then one more per part).
 FIRST_PART_TAG = 10
+#: Tag of the first body's cell group (then one more per body; the membrane's is 1).
+FIRST_BODY_TAG = 2
+
+
+def body_group(k: int) -> str:
+    """The physical name of body ``k``'s cells."""
+    return f"body{k}"
 
 
 @dataclass(frozen=True)
@@ -41,6 +51,7 @@ class OutlineMeshParams:
 
     ``embedded``: closed curves (``geometry.Ring``) inside the membrane that the mesh's
     edges follow (gmsh only), e.g. the edge of a disk electrode of a sharp comparison.
+    ``bodies``: rings strictly inside the membrane meshed as their own cell groups.
     """
 
     membrane: Membrane
@@ -50,6 +61,7 @@ class OutlineMeshParams:
     diagonal: str = "right"
     degree: int = 1
     embedded: tuple[Ring, ...] = ()
+    bodies: tuple[Ring, ...] = ()
 
     def __post_init__(self):
         if not self.size > 0:
@@ -61,11 +73,16 @@ class OutlineMeshParams:
                 f"{self.membrane.shape} with {len(self.membrane.holes)} holes"
             )
         object.__setattr__(self, "embedded", tuple(self.embedded))
-        if self.embedded and self.structured:
-            raise ValueError("embedded curves need a gmsh mesh (structured=False)")
+        object.__setattr__(self, "bodies", tuple(self.bodies))
+        if (self.embedded or self.bodies) and self.structured:
+            raise ValueError("embedded curves and bodies need a gmsh mesh (structured=False)")
         region = self.membrane.outline.polygon
         for hole in self.membrane.holes:
             region = region.difference(hole.polygon)
+        for k, body in enumerate(self.bodies):
+            if not region.contains(body.polygon) or body.polygon.touches(region.boundary):
+                raise ValueError(f"body {k} must lie strictly inside the membrane, off holes")
+            region = region.difference(body.polygon)
         for k, ring in enumerate(self.embedded):
             curve = ring.polygon.exterior
             if not region.contains(curve):
@@ -75,7 +92,7 @@ class OutlineMeshParams:
     def fits_structured(self) -> bool:
         """Whether the membrane is an axis-parallel rectangle without holes."""
         m = self.membrane
-        return m.shape in ("square", "rectangle") and not m.holes
+        return m.shape in ("square", "rectangle") and not m.holes and not self.bodies
 
 
 def outline_membrane(comm: MPI.Comm, params: OutlineMeshParams) -> MeshData:
@@ -92,16 +109,19 @@ def outline_membrane(comm: MPI.Comm, params: OutlineMeshParams) -> MeshData:
             curves, _ = _ring_curves(occ, hole, split=False)
             loops.append(occ.addCurveLoop(curves))
             part_curves.append(curves)
-        surface = occ.addPlaneSurface(loops)
+        body_loops, body_surfaces = add_bodies(occ, params.bodies)
+        surface = occ.addPlaneSurface(loops + body_loops)
         inner = [c for ring in params.embedded for c in _ring_curves(occ, ring, False)[0]]
         occ.synchronize()
         if inner:
             gmsh.model.mesh.embed(1, inner, 2, surface)
-        scale = _mesh_options(gmsh, params, [surface])
+        scale = _mesh_options(gmsh, params, [surface, *body_surfaces])
         _size_fields(gmsh, params, [], [], [], scale)
         _generate(gmsh, params)
         names: dict = {}
         _add_group(gmsh, 2, [surface], 1, MEMBRANE, names)
+        for k, body in enumerate(body_surfaces):
+            _add_group(gmsh, 2, [body], FIRST_BODY_TAG + k, body_group(k), names)
         for i, (part, curves) in enumerate(zip(m.parts, part_curves, strict=True)):
             _add_group(gmsh, 1, curves, FIRST_PART_TAG + i, part.name, names)
         return names
@@ -109,6 +129,17 @@ def outline_membrane(comm: MPI.Comm, params: OutlineMeshParams) -> MeshData:
     data = _run_gmsh(comm, build, params)
     data.info["shape"] = m.shape
     return data
+
+
+def add_bodies(occ, bodies) -> tuple[list[int], list[int]]:
+    """The bodies' OCC curve loops (holes of the membrane's surface) and their own plane
+    surfaces on the same curves, so that the mesh conforms to every body's outline."""
+    loops, surfaces = [], []
+    for ring in bodies:
+        curves, _ = _ring_curves(occ, ring, split=False)
+        loops.append(occ.addCurveLoop(curves))
+        surfaces.append(occ.addPlaneSurface([occ.addCurveLoop(curves)]))
+    return loops, surfaces
 
 
 def _ring_curves(occ, ring: Ring, split: bool) -> tuple[list[int], list[list[int]]]:

@@ -73,8 +73,15 @@ def config_from_dict(raw: dict) -> Config:
     d = {k: v for k, v in raw.items() if k in names}
     try:
         d["targets"] = tuple(
-            Target(point=tuple(t["point"]), direction=tuple(t["direction"])) for t in d["targets"]
+            Target(
+                point=tuple(t["point"]),
+                direction=tuple(t["direction"]),
+                body=t.get("body", ""),
+                rotation=t.get("rotation", False),
+            )
+            for t in d["targets"]
         )
+        d["bodies"] = tuple(geometry.body_from_dict(b) for b in d.get("bodies", ()))
         d["intuitive"] = _intuitive(d["intuitive"])
         d["electrodes"] = tuple(
             Electrode(e["name"], e["voltage"], e["area_fraction"], _intuitive(e["intuitive"]))

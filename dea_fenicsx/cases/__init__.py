@@ -7,14 +7,22 @@ import numpy as np
 from dea_fenicsx.config import Config
 
 
+def excluded_regions(cfg: Config) -> tuple:
+    """The regions of the membrane the electrode must stay out of (``geometry.Ring``s):
+    the glued bodies."""
+    return tuple(b.ring for b in cfg.bodies)
+
+
 def membrane_grid(cfg: Config):
     """The level-set grid: ``levelset.grid`` nodes across the square of side ``cfg.side``
     about the centre of the membrane's bounding box; for a membrane other than today's
-    square, with the membrane's signed distance as its ``region`` (the electrode is
-    confined to the membrane: never outside it or in a hole)."""
+    square, or with regions excluded from the electrode (``excluded_regions``), with the
+    signed distance of the free membrane as its ``region`` (the electrode is confined to
+    it: never outside the membrane, in a hole or in an excluded region)."""
     from dea_fenicsx import levelset
 
-    if cfg.is_default_membrane:
+    excluded = excluded_regions(cfg)
+    if cfg.is_default_membrane and not excluded:
         return levelset.Grid.square(cfg.half, cfg.grid_n)
     m = cfg.membrane
     x0, y0, x1, y1 = m.bounds
@@ -22,14 +30,19 @@ def membrane_grid(cfg: Config):
     box = levelset.Grid.over(cx - half, cx + half, cy - half, cy + half, cfg.grid_n, cfg.grid_n)
     points = np.c_[box.X.ravel(), box.Y.ravel()]
     sign = np.where(m.contains(points), 1.0, -1.0)
-    region = (sign * m.distance_to_boundary(points)).reshape(box.shape)
-    return levelset.Grid(box.x, box.y, region)
+    region = sign * m.distance_to_boundary(points)
+    for ring in excluded:
+        # the intersection with each region's outside: min of the signed distances
+        outside = np.where(ring.contains(points), -1.0, 1.0) * ring.distance(points)
+        region = np.minimum(region, outside)
+    return levelset.Grid(box.x, box.y, region.reshape(box.shape))
 
 
 def domain_area(cfg: Config, grid) -> float:
-    """The area (m^2) area fractions are relative to: the square's ``side^2``, or the
-    membrane's area on the grid (the marching-squares area of its ``region``, so that the
-    whole membrane electroded is a fraction of 1)."""
+    """The area (m^2) area fractions are relative to: the square's ``side^2``, or the free
+    membrane's area on the grid (the marching-squares area of its ``region``: without
+    holes and excluded regions, so that the whole free membrane electroded is a fraction
+    of 1)."""
     from dea_fenicsx import levelset
 
     if grid.region is None:

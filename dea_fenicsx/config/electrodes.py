@@ -59,8 +59,10 @@ _PER_ELECTRODE = {
 
 
 def parse_targets(raw_targets: Any, key: str, half: float) -> list[Target]:
-    """``[[targets]]``-style tables (``key``: how the array is named in messages)."""
-    schema = SCHEMA["targets"]
+    """``[[targets]]``-style tables (``key``: how the array is named in messages): a point
+    (``point_mm``, ``direction``), a body's mean displacement (``body``, ``direction``) or
+    its mean rotation (``body``, ``rotation = true``). A body target's point is the body's
+    centroid, filled in with the bodies (``validation``)."""
     if not isinstance(raw_targets, list) or not raw_targets:
         _fail(
             key,
@@ -69,28 +71,51 @@ def parse_targets(raw_targets: Any, key: str, half: float) -> list[Target]:
         )
     if len(raw_targets) > 1000:
         _fail(key, raw_targets, f"must hold at most 1000 targets, not {len(raw_targets)}")
-    targets = []
-    for i, t in enumerate(raw_targets):
-        where = f"{key}[{i}]"
-        if not isinstance(t, dict):
-            _fail(where, t, "must be a table with point_mm and direction")
-        for name, value in t.items():
-            if name not in schema:
-                _unknown(f"{where}.{name}", value, f"in [[{key}]]", schema)
-        for name, (_, _, _, help) in schema.items():
-            if name not in t:
-                raise ConfigError(f"config key '{where}.{name}' is required (missing): {help}")
-        p = _vector(f"{where}.point_mm", t["point_mm"])
-        d = _unit(_vector(f"{where}.direction", t["direction"], nonzero=True))
-        if half is not None and max(abs(p[0]), abs(p[1])) * 1e-3 >= half:
-            _fail(
-                f"{where}.point_mm",
-                t["point_mm"],
-                f"must lie inside the membrane (-{half * 1e3:g}, {half * 1e3:g})^2 mm, "
-                "not on the frame",
-            )
-        targets.append(Target(point=(p[0] * 1e-3, p[1] * 1e-3), direction=d))
-    return targets
+    return [_target(t, f"{key}[{i}]", key, half) for i, t in enumerate(raw_targets)]
+
+
+def _target(t: Any, where: str, key: str, half: float) -> Target:
+    """One target table (see ``parse_targets``)."""
+    schema = SCHEMA["targets"]
+    if not isinstance(t, dict):
+        _fail(where, t, "must be a table with point_mm and direction")
+    for name, value in t.items():
+        if name not in schema:
+            _unknown(f"{where}.{name}", value, f"in [[{key}]]", schema)
+    body = _check_value(f"{where}.body", t.get("body", ""), str, None, schema["body"][3])
+    rotation = _check_value(
+        f"{where}.rotation", t.get("rotation", False), bool, None, schema["rotation"][3]
+    )
+    if body:
+        if "point_mm" in t:
+            _fail(f"{where}.point_mm", t["point_mm"], "must be absent in a body's target")
+        if rotation:
+            if "direction" in t:
+                _fail(
+                    f"{where}.direction",
+                    t["direction"],
+                    "must be absent in a rotation target (anticlockwise rotation counts)",
+                )
+            return Target(point=(0.0, 0.0), direction=(1.0, 0.0), body=body, rotation=True)
+    elif rotation:
+        _fail(f"{where}.rotation", True, "needs body: a rotation is a body's")
+    required = ("direction",) if body else ("point_mm", "direction")
+    for name in required:
+        if name not in t:
+            help = schema[name][3]
+            raise ConfigError(f"config key '{where}.{name}' is required (missing): {help}")
+    d = _unit(_vector(f"{where}.direction", t["direction"], nonzero=True))
+    if body:
+        return Target(point=(0.0, 0.0), direction=d, body=body)
+    p = _vector(f"{where}.point_mm", t["point_mm"])
+    if half is not None and max(abs(p[0]), abs(p[1])) * 1e-3 >= half:
+        _fail(
+            f"{where}.point_mm",
+            t["point_mm"],
+            f"must lie inside the membrane (-{half * 1e3:g}, {half * 1e3:g})^2 mm, "
+            "not on the frame",
+        )
+    return Target(point=(p[0] * 1e-3, p[1] * 1e-3), direction=d)
 
 
 def _table(entry: Any, where: str, section: str) -> dict[str, Any]:

@@ -69,6 +69,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "targets": {
         "point_mm": (list, None, None, "target point (mm), inside the membrane"),
         "direction": (list, None, None, "target direction (non-zero 2-vector)"),
+        "body": (str, "", None, "a body's name: its mean displacement (instead of point_mm)"),
+        "rotation": (bool, False, None, "with body: its mean rotation (degrees, anticlockwise)"),
     },
     "mesh": {
         "n": (int, 40, _range(4, 4096), "elements per side"),
@@ -115,6 +117,28 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "load_cases.targets": {
         "point_mm": (list, None, None, "target point (mm), inside the membrane"),
         "direction": (list, None, None, "target direction (non-zero 2-vector)"),
+        "body": (str, "", None, "a body's name: its mean displacement (instead of point_mm)"),
+        "rotation": (bool, False, None, "with body: its mean rotation (degrees, anticlockwise)"),
+    },
+    "bodies": {
+        "name": (str, None, None, "body name (targets name it)"),
+        "center_mm": (list, [], None, "centre of a circular body (mm), with radius_mm"),
+        "radius_mm": (float, 5.0, _range(0.0, 5e3, lo_open=True), "radius of a circular body"),
+        "outline_mm": (list, [], None, "polygon outline of the body [[x, y], ...] (mm)"),
+        "shear_modulus_kPa": (
+            float,
+            0.0,
+            _range(0.0, 1e10),
+            "the body's shear modulus (kPa; bulk scaled alike); 0: 1000 x the membrane's",
+        ),
+        "spring_N_per_mm": (
+            float,
+            0.0,
+            _range(0.0, 1e9, lo_open=True),
+            "linear spring on the body's mean displacement (N/mm); absent: none",
+        ),
+        "direction": (list, [], None, "the spring's direction (2-vector); absent: isotropic"),
+        "force_N": (list, [0.0, 0.0], None, "dead force on the body's mean displacement (N)"),
     },
     "optimization": {
         "area_fraction": (float, 0.45, _range(0.0, 1.0, True, True), "area fraction f"),

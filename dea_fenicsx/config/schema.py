@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dea_fenicsx.config.keys import SCHEMA, Stretch
-from dea_fenicsx.geometry import Membrane, square
+from dea_fenicsx.geometry import Body, Membrane, square
 
 BUILTIN_CASES = ("case1", "case2", "case3", "positioner", "circle")
 
@@ -24,10 +24,18 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Target:
-    """A target point (m, reference configuration) and its unit target direction."""
+    """A target point (m, reference configuration) and its unit target direction.
+
+    With ``body`` (a body's name) the target is that body's mean displacement along
+    ``direction`` (``point``: the body's centroid, where pictures draw it) or, with
+    ``rotation``, its mean anticlockwise rotation (``direction`` (1, 0): the rotation is
+    the first component of the target's displacement, ``state.targets``).
+    """
 
     point: tuple[float, float]
     direction: tuple[float, float]
+    body: str = ""
+    rotation: bool = False
 
 
 @dataclass(frozen=True)
@@ -116,6 +124,8 @@ class Config:
     # clamped on its whole outline with the equibiaxial ``prestretch`` (today's membrane),
     # filled in by ``__post_init__``
     membrane: Membrane | None = None
+    # the bodies glued to the membrane (``geometry.Body``, ``[[bodies]]``)
+    bodies: tuple[Body, ...] = ()
 
     def __post_init__(self) -> None:
         if self.membrane is None:
@@ -134,7 +144,18 @@ class Config:
         data = dataclasses.asdict(self)
         if self.is_default_membrane:
             del data["membrane"]
+        # without bodies the layout of before them (no key, point targets as they were)
+        if not self.bodies:
+            del data["bodies"]
+        for t in data["targets"]:
+            if not t["body"]:
+                del t["body"], t["rotation"]
         return data
+
+    @property
+    def is_default_square(self) -> bool:
+        """Today's square with nothing glued to it: its own mesh and grid builders."""
+        return self.is_default_membrane and not self.bodies
 
     @property
     def stretches(self) -> tuple[float, float]:

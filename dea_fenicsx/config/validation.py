@@ -11,6 +11,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from dea_fenicsx.config import bodies as bodies_table
 from dea_fenicsx.config import electrodes, petsc_files, relations
 from dea_fenicsx.config import membrane as membrane_table
 from dea_fenicsx.config.petsc import check_petsc_options, split_strategies
@@ -185,6 +186,7 @@ def _check_geometry(cfg: Config, fail) -> None:
     keys, thickness and side among them, are ``config.relations``)."""
     half = cfg.side / 2
     _check_targets(cfg, fail)
+    bodies_table.check_targets(cfg.targets, cfg.bodies, fail)
     if not cfg.is_default_membrane:
         _check_intuitive_in_membrane(cfg, fail)
         return
@@ -282,6 +284,10 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
     # a config file may be someone else's: the files it names stay in the run folder
     petsc_files.check_config(sol["petsc"])
     model, constants, branches = parse_material(mat, raw.get("material", {}), _constants(mat))
+    bodies = bodies_table.parse(raw.get("bodies"), membrane, constants["mu"])
+    targets = bodies_table.resolve_targets(targets, bodies)
+    if bodies and branches:
+        _fail("bodies", raw["bodies"], "are not supported with a viscoelastic material yet")
     cfg = Config(
         name=top["name"],
         side=side,
@@ -314,6 +320,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         tension=tension_si(ten),
         min_gap=des["min_gap_mm"] * 1e-3,
         branches=branches,
+        bodies=bodies,
         **multi,
     )
     single_targets = None if "electrodes" in raw else raw.get("targets")  # electrodes.parse

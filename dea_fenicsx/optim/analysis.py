@@ -56,7 +56,7 @@ class Problem:
     @classmethod
     def build(cls, cfg: Config, comm: MPI.Comm = MPI.COMM_WORLD) -> Problem:
         """Mesh, spaces, forms and solver for a configuration."""
-        if cfg.is_default_membrane:
+        if cfg.is_default_square:
             data = square_membrane(comm, mesh_params(cfg))
         else:
             data = outline_mesh(cfg, comm)

@@ -26,8 +26,14 @@ def _conforming_params(cfg: Config, refinement: float):
     several targets once), refined to ``refinement`` h along the electrode boundaries.
 
     Raises:
-        ConfigError: for a membrane other than today's square (not meshed conformingly yet).
+        ConfigError: for a membrane other than today's square, or with bodies (not meshed
+            conformingly yet).
     """
+    if cfg.bodies:
+        raise ConfigError(
+            "the conforming-mesh check (sharp electrode) of a membrane with glued bodies "
+            "([[bodies]]) is not supported yet (issue 30): run with --no-verify"
+        )
     if not cfg.is_default_membrane:
         raise ConfigError(
             f"the conforming-mesh check (sharp electrode) of {cfg.membrane.shape} membranes is "

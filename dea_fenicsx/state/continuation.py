@@ -103,6 +103,7 @@ class LoadPath:
         while t < 1.0:
             trial = min(t + dt, 1.0)
             stretch = (1 + (lx - 1) * trial, 1 + (ly - 1) * trial)
+            self.fields.set_load_factor(trial)
             if clamped or reached is None:
                 self._homogeneous_guess(*stretch)
             else:
@@ -122,6 +123,7 @@ class LoadPath:
             dt /= 2
             if reached is not None:
                 self._restore()
+        self.fields.set_load_factor(1.0)
         self._store()
         self.w_pre = self.w.x.array.copy()
         self._on_prestretch(self.w.x.array)

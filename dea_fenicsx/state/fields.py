@@ -17,6 +17,7 @@ from petsc4py import PETSc
 from dea_fenicsx import forms
 from dea_fenicsx.config import Config
 from dea_fenicsx.linalg.tangent import vector_assembler
+from dea_fenicsx.state.bodies import StateBodies
 from dea_fenicsx.state.indicator import CellIndicator
 from dea_fenicsx.state.options import JIT_OPTIONS
 from dea_fenicsx.state.viscous import InternalVariables
@@ -28,7 +29,14 @@ class StateFields:
     sensitivities, the electrode areas), compiled once.
     """
 
-    def __init__(self, cfg: Config, mesh: dolfinx.mesh.Mesh, electrode: str, fast: bool) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        mesh: dolfinx.mesh.Mesh,
+        electrode: str,
+        fast: bool,
+        body_cells: list | None = None,
+    ) -> None:
         """Build the spaces, the design indicator and the forms.
 
         Args:
@@ -37,6 +45,7 @@ class StateFields:
             electrode: ``"levelset"``: the indicator is the smoothed Heaviside of a scalar
                 Lagrange field ``design``; ``"cells"``: a sharp cell-wise indicator in DG0.
             fast: Whether the C cell loops assemble (the fast backend).
+            body_cells: With ``cfg.bodies``, the local cells of each body.
         """
         self.cfg = cfg
         self.electrode = electrode
@@ -50,6 +59,19 @@ class StateFields:
         self.L, L_to_W = self.W.sub(1).collapse()
         self.L_to_W = np.asarray(L_to_W, dtype=np.int32)
         self.w = fem.Function(self.W, name="state")
+        # glued bodies: their material factor and loads (None without bodies: the forms
+        # of before them, bit for bit)
+        self.bodies: StateBodies | None = None
+        self.constants = cfg.constants
+        # the factor of ``solver.lag_rtol``: a relative change of the state moves the
+        # residual of a body k times stiffer k times more (with bodies 1000 x stiffer, chord
+        # steps at lag_rtol = 1e-2 diverged at a prestretch of 1.01; Newton took 4 steps)
+        self.lag_scale = 1.0
+        if cfg.bodies:
+            self.bodies = StateBodies(cfg, self.V, self.V_to_W, body_cells)
+            self.constants = self.bodies.constants(cfg.constants)
+            ratio = max(b.shear_modulus for b in cfg.bodies) / cfg.constants["mu"]
+            self.lag_scale = 1.0 / max(1.0, ratio)
         self._designs(cfg, mesh, electrode)
         self.E = fem.Constant(mesh, PETSc.ScalarType(0.0))
         u, lam3 = ufl.split(self.w)
@@ -109,16 +131,19 @@ class StateFields:
     def _energy(self, chi, dx) -> ufl.Form:
         cfg = self.cfg
         if self.viscous is None:
-            return forms.gibbs_energy(
+            energy = forms.gibbs_energy(
                 self.F,
                 cfg.material,
-                cfg.constants,
+                self.constants,
                 cfg.permittivity,
                 self.E,
                 chi,
                 cfg.thickness,
                 dx,
             )
+            if self.bodies is not None:
+                energy += self.bodies.energy(ufl.split(self.w)[0], dx)
+            return energy
         # at fixed internal variables: the state of one time step given its C_v
         W = forms.viscoelastic_energy_density(
             self.F, cfg.material, cfg.constants, cfg.permittivity, self.E, chi,
@@ -185,6 +210,11 @@ class StateFields:
         for scale, v in zip(self.electrode_scales, voltages, strict=True):
             scale.value = float(v) / top if top > 0 else 0.0
         return top
+
+    def set_load_factor(self, factor: float) -> None:
+        """The fraction of the bodies' dead forces applied (they grow with the prestretch)."""
+        if self.bodies is not None:
+            self.bodies.load_factor.value = factor
 
     def set_field(self, voltage: float) -> None:
         """The field ``E = V / H`` of the forms at ``voltage`` (V)."""

@@ -1,5 +1,5 @@
-"""The functionals of a membrane state: the target points' displacements (the objective),
-the Gibbs free energy and the electrode areas."""
+"""The functionals of a membrane state: the targets' displacements (the objective: points,
+bodies' mean displacements and rotations), the Gibbs free energy and the electrode areas."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from dea_fenicsx.config import Config
+from dea_fenicsx.state.bodies import TargetFunctional
 from dea_fenicsx.state.fields import StateFields
 from dea_fenicsx.state.points import PointFunctional
 
@@ -20,15 +21,32 @@ class StateFunctionals:
         """Locate the target points (``cfg.targets``) in the mesh."""
         self.fields = fields
         self.comm = fields.W.mesh.comm
-        self.targets = PointFunctional(
-            fields.V, np.array([t.point for t in cfg.targets]), fields.V_to_W
-        )
+        if fields.bodies is None:
+            self.targets = PointFunctional(
+                fields.V, np.array([t.point for t in cfg.targets]), fields.V_to_W
+            )
+        else:
+            points = [t.point for t in cfg.targets if not t.body]
+            located = PointFunctional(fields.V, np.array(points), fields.V_to_W) if points else None
+            self.targets = TargetFunctional(cfg, located, fields.bodies)
         self.directions = np.array([t.direction for t in cfg.targets])
         self.u_pre_targets: np.ndarray | None = None
+        self.w_pre: np.ndarray | None = None
 
     def set_reference(self, values: np.ndarray) -> None:
-        """The prestretched state's local values: the reference of the displacements."""
+        """The prestretched state's local values: the reference of the displacements (and
+        where the bodies' springs are at rest)."""
         self.u_pre_targets = self.targets.values(values)
+        self.w_pre = values.copy()
+        if self.fields.bodies is not None:
+            self.fields.bodies.attach_springs(values)
+
+    def springs(self) -> list[dict]:
+        """Each spring's force (N) and the work done against it (J) since the prestretched
+        state (``StateBodies.spring_report``; empty without springs)."""
+        if self.fields.bodies is None or self.w_pre is None:
+            return []
+        return self.fields.bodies.spring_report(self.fields.w.x.array, self.w_pre)
 
     def target_displacements(self) -> np.ndarray:
         """Voltage-induced displacements ``u(p_i) - u_pre(p_i)`` (m), shape (M, 2)."""

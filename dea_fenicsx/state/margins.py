@@ -65,7 +65,9 @@ def principal_nominal_stresses(state: MembraneState, eps2: float = 0.0):
     F = state.F
     F2 = forms.in_plane(F)
     l_max, l_min = (ufl.sqrt(c) for c in eig2(F2.T * F2))
-    P = forms.nominal_stress(F, cfg.material, cfg.constants, cfg.permittivity, state.E, state.chi)
+    P = forms.nominal_stress(
+        F, cfg.material, state.fields.constants, cfg.permittivity, state.E, state.chi
+    )
     J = ufl.det(F)
     s_max, s_min = eig2(forms.in_plane(P * F.T) / J, eps2)
     s1, s2 = J * s_max / l_max, J * s_min / l_min

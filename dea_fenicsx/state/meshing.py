@@ -1,10 +1,10 @@
 """The mesh of a configuration's membrane other than today's square, and its clamped facets.
 
-Today's square (``Config.is_default_membrane``) keeps its own builder
+Today's square without bodies (``Config.is_default_square``) keeps its own builder
 (``meshes.square_membrane``, in ``optim.analysis``); every other description is meshed by
 ``meshes.outline_membrane``: structured where it fits (an axis-parallel rectangle without
 holes, with ``mesh.structured``), gmsh otherwise, ``mesh.n`` elements across the larger
-side of the membrane's bounding box.
+side of the membrane's bounding box, the glued bodies as their own cell groups (gmsh).
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ def element_size(cfg: Config) -> float:
 def outline_params(cfg: Config) -> OutlineMeshParams:
     """The outline mesh's parameters of a configuration (see the module)."""
     draft = OutlineMeshParams(cfg.membrane, element_size(cfg), cfg.cell_type)
-    structured = cfg.structured and draft.fits_structured
+    # bodies are meshed as their own cell groups: gmsh follows their outlines
+    structured = cfg.structured and draft.fits_structured and not cfg.bodies
     return OutlineMeshParams(
         cfg.membrane,
         draft.size,
@@ -37,6 +38,7 @@ def outline_params(cfg: Config) -> OutlineMeshParams:
         diagonal=cfg.diagonal,
         # a curved boundary follows the circle at P2 (structured meshes are affine)
         degree=1 if structured else cfg.degree,
+        bodies=tuple(b.ring for b in cfg.bodies),
     )
 
 

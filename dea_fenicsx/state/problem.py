@@ -18,6 +18,7 @@ from dolfinx import fem
 
 from dea_fenicsx.config import Config
 from dea_fenicsx.linalg.backend import resolve as resolve_backend
+from dea_fenicsx.meshes import body_group
 from dea_fenicsx.state.continuation import LoadPath
 from dea_fenicsx.state.errors import SolveInfo
 from dea_fenicsx.state.fields import StateFields
@@ -76,7 +77,8 @@ class MembraneState:
         self.comm = self.mesh.comm
         # "fast" (the C helpers) or "petsc" (DOLFINx and PETSc only): ``dea_fenicsx.linalg.backend``
         self.backend = resolve_backend(cfg.backend, self.comm)
-        self.fields = StateFields(cfg, self.mesh, electrode, self.backend == "fast")
+        body_cells = [mesh_data.cells(body_group(k)) for k in range(len(cfg.bodies))]
+        self.fields = StateFields(cfg, self.mesh, electrode, self.backend == "fast", body_cells)
         self.u_frame = fem.Function(self.fields.V)
         self.bcs = self._supports(support, mesh_data)
         self.solver = StateSolver(cfg, self.fields, self.bcs, self.backend)
@@ -167,7 +169,7 @@ PARTS = {
     "path": "voltage w_pre set_state solve_prestretch",
     "functionals": (
         "targets directions u_pre_targets target_displacements directional_displacements "
-        "objective energy area"
+        "objective energy area springs"
     ),
 }
 

@@ -95,7 +95,7 @@ class StateSolver:
             x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
             x.copy(self.w.vector)
             self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        lag = self.option("lag_rtol") if snes is not None else 0.0
+        lag = self.option("lag_rtol") * self.fields.lag_scale if snes is not None else 0.0
         if lag > 0 and self.tangent_distance() <= lag:
             # chord step: A and its factorisation stay those of the nearby state
             self.lagged_jacobians += 1

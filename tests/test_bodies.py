@@ -1,0 +1,210 @@
+"""Glued bodies: the [[bodies]] tables and their refusals, the level set confined out of a
+body, a dead force in newtons against an independent linear plane-stress solution, and
+a spring against the stiffness a dead force measures."""
+
+import dolfinx.fem.petsc
+import numpy as np
+import pytest
+import ufl
+from dolfinx import fem
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from dea_fenicsx import config
+from dea_fenicsx.app.report import config_from_dict, config_to_dict
+from dea_fenicsx.cases import domain_area
+from dea_fenicsx.config import ConfigError
+from dea_fenicsx.meshes import body_group
+from dea_fenicsx.optim.analysis import Problem
+
+
+def _raw(**changes) -> dict:
+    raw = {
+        "name": "plate-test",
+        "bodies": [{"name": "plate", "center_mm": [0.0, 0.0], "radius_mm": 5.0}],
+        "targets": [{"body": "plate", "direction": [1.0, 0.0]}],
+        "mesh": {"n": 16},
+        "levelset": {"grid": 41},
+    }
+    raw.update(changes)
+    return raw
+
+
+def test_bodies_parse_in_si_and_round_trip_config_json():
+    raw = _raw(
+        bodies=[
+            {
+                "name": "plate",
+                "center_mm": [1.0, 2.0],
+                "radius_mm": 5.0,
+                "spring_N_per_mm": 0.2,
+                "direction": [0.0, 2.0],
+                "force_N": [0.1, 0.0],
+            },
+            {"name": "tab", "outline_mm": [[10, 10], [15, 10], [15, 14]], "shear_modulus_kPa": 90},
+        ],
+        targets=[
+            {"body": "plate", "direction": [1.0, 0.0]},
+            {"body": "tab", "rotation": True},
+            {"point_mm": [-10.0, 0.0], "direction": [0.0, 1.0]},
+        ],
+    )
+    cfg = config.from_dict(raw)
+    plate, tab = cfg.bodies
+    assert plate.spring == pytest.approx(200.0) and plate.direction == (0.0, 1.0)
+    assert plate.shear_modulus == pytest.approx(1000 * 45e3)  # 1000 x the membrane's
+    assert tab.shear_modulus == pytest.approx(90e3) and tab.spring == 0.0
+    assert cfg.targets[0].point == pytest.approx((1e-3, 2e-3))  # the body's centroid
+    assert cfg.targets[1].rotation and cfg.targets[1].point == pytest.approx((40 / 3e3, 34 / 3e3))
+    assert config_from_dict(config_to_dict(cfg)) == cfg
+    # without bodies config.json keeps its layout of before them
+    plain = config_to_dict(config.load("case1"))
+    assert "bodies" not in plain and set(plain["targets"][0]) == {"point", "direction"}
+
+
+@pytest.mark.parametrize(
+    ("changes", "key"),
+    [
+        (
+            {"bodies": [{"name": "plate", "center_mm": [18.0, 0.0], "radius_mm": 5.0}]},
+            "bodies[0].center_mm",
+        ),
+        (
+            {
+                "membrane": {"holes": [{"center_mm": [0.0, 0.0], "radius_mm": 8.0}]},
+                "targets": [{"point_mm": [12.0, 0.0], "direction": [1.0, 0.0]}],
+            },
+            "bodies[0].center_mm",
+        ),
+        ({"targets": [{"point_mm": [1.0, 1.0], "direction": [1.0, 0.0]}]}, "targets[0].point_mm"),
+        ({"targets": [{"body": "plat", "direction": [1.0, 0.0]}]}, "targets[0].body"),
+        (
+            {
+                "bodies": [
+                    {"name": "plate", "center_mm": [0, 0], "radius_mm": 5, "spring_N_per_mm": 0.0}
+                ]
+            },
+            "bodies[0].spring_N_per_mm",
+        ),
+        (
+            {
+                "bodies": [
+                    {"name": "plate", "center_mm": [0, 0], "radius_mm": 5, "spring_N_per_mm": -1.0}
+                ]
+            },
+            "bodies[0].spring_N_per_mm",
+        ),
+        (
+            {"targets": [{"body": "plate", "rotation": True, "direction": [1, 0]}]},
+            "targets[0].direction",
+        ),
+    ],
+    ids=[
+        "outside",
+        "over-hole",
+        "point-in-body",
+        "unknown-body",
+        "zero-spring",
+        "negative-spring",
+        "rotation-direction",
+    ],
+)
+def test_bad_bodies_are_refused_naming_the_key(changes, key):
+    with pytest.raises(ConfigError, match=key.replace("[", r"\[").replace("]", r"\]")):
+        config.from_dict(_raw(**changes))
+
+
+def test_the_level_set_grid_excludes_the_body_and_its_area():
+    cfg = config.from_dict(_raw())
+    from dea_fenicsx.cases import membrane_grid
+
+    grid = membrane_grid(cfg)
+    r = np.hypot(grid.X, grid.Y)
+    inner = np.maximum(np.abs(grid.X), np.abs(grid.Y)) < 0.0195
+    assert np.all(grid.region[r < 4.9e-3] < 0) and np.all(grid.region[(r > 5.1e-3) & inner] > 0)
+    # the free area, relative to which area fractions count: the square less the plate
+    free = 0.04**2 - np.pi * 0.005**2
+    assert domain_area(cfg, grid) == pytest.approx(free, rel=2e-3)
+
+
+def _linear_reference(problem: Problem, force: np.ndarray) -> np.ndarray:
+    """The body's mean displacement (m) under a dead force (N) by linear plane-stress
+    elasticity, written here from E and nu: int H sigma(u) : eps(v) = F / A int_body v."""
+    cfg, data = problem.cfg, problem.mesh_data
+    mesh = data.mesh
+    mu, kappa = cfg.constants["mu"], cfg.constants["kappa"]
+    E, nu = 9 * kappa * mu / (3 * kappa + mu), (3 * kappa - 2 * mu) / (2 * (3 * kappa + mu))
+    ratio = cfg.bodies[0].shear_modulus / mu
+    V = fem.VectorFunctionSpace(mesh, ("Lagrange", 1))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    dx = data.dx
+    body = data.tag(body_group(0))
+    area = mesh.comm.allreduce(fem.assemble_scalar(fem.form(1.0 * dx(body))), op=MPI.SUM)
+
+    def sigma(w, scale):
+        eps = ufl.sym(ufl.grad(w))
+        return scale * E / (1 - nu**2) * ((1 - nu) * eps + nu * ufl.tr(eps) * ufl.Identity(2))
+
+    H = cfg.thickness
+    a = H * ufl.inner(sigma(u, 1.0), ufl.grad(v)) * dx(data.tag("membrane"))
+    a += H * ufl.inner(sigma(u, ratio), ufl.grad(v)) * dx(body)
+    L = ufl.dot(fem.Constant(mesh, PETSc.ScalarType(tuple(force / area))), v) * dx(body)
+    fdim = mesh.topology.dim - 1
+    mesh.topology.create_connectivity(fdim, fdim + 1)
+    facets = dolfinx.mesh.exterior_facet_indices(mesh.topology)
+    bc = fem.dirichletbc(np.zeros(2), fem.locate_dofs_topological(V, fdim, facets), V)
+    uh = dolfinx.fem.petsc.LinearProblem(
+        a, L, [bc], petsc_options={"ksp_type": "preonly", "pc_type": "lu"}
+    ).solve()
+    mean = [fem.assemble_scalar(fem.form(uh[i] / area * dx(body))) for i in range(2)]
+    return np.array(mesh.comm.allreduce(np.array(mean), op=MPI.SUM))
+
+
+def _prestretched_mean(problem: Problem) -> np.ndarray:
+    st = problem.state
+    st.solve_prestretch()
+    return st.fields.bodies.means(st.w_pre)[0, :2]
+
+
+def test_a_dead_force_in_newtons_against_linear_plane_stress():
+    """No prestretch, a small oblique force (strains ~1e-4): the nonlinear membrane's plate
+    moves as the independent linear solution on the same mesh, so a force in N is the force
+    on the membrane of thickness H (the 2D energy integrates H W)."""
+    force = np.array([2e-3, -1e-3])
+    raw = _raw(membrane={"prestretch": 1.0, "thickness_mm": 0.5})
+    raw["bodies"][0].update(force_N=force.tolist(), shear_modulus_kPa=450.0)
+    problem = Problem.build(config.from_dict(raw))
+    moved = _prestretched_mean(problem)
+    reference = _linear_reference(problem, force)
+    assert np.abs(reference).max() > 1e-6  # microns: a small-strain load
+    assert moved == pytest.approx(reference, rel=1e-4)  # measured: 5e-6
+
+
+def test_a_spring_against_the_stiffness_a_dead_force_measures():
+    """The prestretched membrane's stiffness at the centred plate, K = F / delta from a small
+    dead force; at 1 kV (a small electrical load) the isotropic spring k = K halves the
+    plate's stroke, as a rigid body in the linear range does: delta_k = delta_0 K / (K + k)."""
+    base = _raw(targets=[{"body": "plate", "direction": [1.0, 0.0]}], loading={"voltage_kV": 1.0})
+    probe = _raw()
+    probe["bodies"][0]["force_N"] = [1e-3, 0.0]
+    free = Problem.build(config.from_dict(base))
+    rest = _prestretched_mean(free)[0]
+    pulled = _prestretched_mean(Problem.build(config.from_dict(probe)))[0]
+    K = 1e-3 / (pulled - rest)
+    phi = free.grid.X * 0 - (free.grid.X + 1e-3)  # the electrode on the left, off the plate
+    free.solve(phi)
+    stroke = free.state.directional_displacements()[0]
+    sprung = _raw(targets=base["targets"], loading={"voltage_kV": 1.0})
+    sprung["bodies"][0]["spring_N_per_mm"] = K * 1e-3
+    held = Problem.build(config.from_dict(sprung))
+    held.solve(phi)
+    assert stroke > 1e-5
+    assert held.state.directional_displacements()[0] == pytest.approx(
+        stroke / 2, rel=2e-3
+    )  # measured: 5e-4
+    (spring,) = held.state.springs()
+    d = spring["displacement_mm"][0] * 1e-3
+    assert spring["spring_force_N"][0] == pytest.approx(-K * d, rel=1e-6)
+    assert spring["spring_work_J"] == pytest.approx(
+        0.5 * K * d**2 + 0.5 * K * (spring["displacement_mm"][1] * 1e-3) ** 2, rel=1e-6
+    )

@@ -1,0 +1,65 @@
+"""Taylor tests of the grid gradient dJ/dphi with a glued body: a stiff plate off the
+centre carrying a spring along an oblique direction and a dead force, an objective mixing
+the plate's mean displacement, its mean rotation and a point target (serial and under
+mpirun -n 2)."""
+
+import numpy as np
+import pytest
+from conftest import taylor_rates
+
+from dea_fenicsx import config
+from dea_fenicsx.optim import initial_design
+from dea_fenicsx.optim.adjoint import Adjoint
+from dea_fenicsx.optim.analysis import Problem
+
+TIGHT = {"snes_rtol": 1e-13, "snes_atol": 1e-11, "snes_stol": 0.0, "snes_max_it": 50}
+
+
+def _plate() -> config.Config:
+    raw = {
+        "name": "plate-taylor",
+        "membrane": {"prestretch": 2.0},
+        "bodies": [
+            {
+                "name": "plate",
+                "center_mm": [2.0, -1.0],
+                "radius_mm": 5.0,
+                "spring_N_per_mm": 0.05,
+                "direction": [1.0, 0.5],
+                "force_N": [0.02, -0.01],
+            }
+        ],
+        "targets": [
+            {"body": "plate", "direction": [1.0, 0.3]},
+            {"body": "plate", "rotation": True},
+            {"point_mm": [10.0, 5.0], "direction": [0.0, 1.0]},
+        ],
+        "mesh": {"n": 12},
+        "levelset": {"grid": 41, "smoothing_mm": 1.5},
+        "solver": {"petsc": TIGHT},
+    }
+    return config.from_dict(raw)
+
+
+@pytest.mark.mpi
+def test_taylor_objective_gradient_with_a_body_spring_force_and_rotation():
+    problem = Problem.build(_plate())
+    grid = problem.grid
+    assert grid.region is not None  # the electrode is confined out of the plate
+    phi = initial_design(problem.cfg, grid) - 1e-3 * (grid.X + 0.3 * grid.Y) / 0.02
+
+    def J(p):
+        problem.solve(p)
+        return problem.state.objective()
+
+    J(phi)
+    rows = problem.state.directional_displacements()
+    # every kind of target moves: the plate along its direction, its rotation, the point
+    assert np.all(np.abs(rows) > 1e-7), rows
+    g = Adjoint(problem.state).grid_gradient(problem.transfer)
+    assert np.abs(g).max() > 0
+    rng = np.random.default_rng(1)
+    dphi = 1e-3 * (1 + grid.X / 0.04 + 0.5 * grid.Y / 0.04 + 0.3 * rng.uniform(-1, 1, grid.shape))
+    rate0, rate1 = taylor_rates(J, g, phi, dphi, [0.04, 0.02, 0.01, 0.005])
+    assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
+    assert np.all(rate1 > 1.9), rate1
