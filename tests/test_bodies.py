@@ -166,6 +166,7 @@ def _prestretched_mean(problem: Problem) -> np.ndarray:
     return st.fields.bodies.means(st.w_pre)[0, :2]
 
 
+@pytest.mark.mpi
 def test_a_dead_force_in_newtons_against_linear_plane_stress():
     """No prestretch, a small oblique force (strains ~1e-4): the nonlinear membrane's plate
     moves as the independent linear solution on the same mesh, so a force in N is the force
@@ -180,6 +181,7 @@ def test_a_dead_force_in_newtons_against_linear_plane_stress():
     assert moved == pytest.approx(reference, rel=1e-4)  # measured: 5e-6
 
 
+@pytest.mark.mpi
 def test_a_spring_against_the_stiffness_a_dead_force_measures():
     """The prestretched membrane's stiffness at the centred plate, K = F / delta from a small
     dead force; at 1 kV (a small electrical load) the isotropic spring k = K halves the
@@ -208,3 +210,18 @@ def test_a_spring_against_the_stiffness_a_dead_force_measures():
     assert spring["spring_work_J"] == pytest.approx(
         0.5 * K * d**2 + 0.5 * K * (spring["displacement_mm"][1] * 1e-3) ** 2, rel=1e-6
     )
+
+
+@pytest.mark.mpi
+def test_a_body_is_never_electroded():
+    """The whole grid electroded: the plate's cells carry no electrode (the indicator is
+    cut there), so the mesh's electrode area is the free membrane's."""
+    problem = Problem.build(config.from_dict(_raw()))
+    problem.set_levelset(np.full(problem.grid.shape, 0.01))
+    area = problem.state.area()
+    data = problem.mesh_data
+    plate = data.mesh.comm.allreduce(
+        fem.assemble_scalar(fem.form(1.0 * data.dx(data.tag(body_group(0))))), op=MPI.SUM
+    )
+    assert plate > 7e-5
+    assert area == pytest.approx(0.04**2 - plate, rel=1e-12)

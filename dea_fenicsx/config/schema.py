@@ -15,7 +15,7 @@ from typing import Any
 from dea_fenicsx.config.keys import SCHEMA, Stretch
 from dea_fenicsx.geometry import Body, Membrane, square
 
-BUILTIN_CASES = ("case1", "case2", "case3", "positioner", "circle")
+BUILTIN_CASES = ("case1", "case2", "case3", "positioner", "circle", "plate")
 
 
 class ConfigError(ValueError):

@@ -15,7 +15,7 @@ from mpi4py import MPI
 
 from dea_fenicsx import levelset
 from dea_fenicsx.cases import area_fraction, intuitive_levelset, membrane_grid
-from dea_fenicsx.config import Config
+from dea_fenicsx.config import Config, Target
 from dea_fenicsx.meshes import MembraneMeshParams, MeshData, square_membrane
 from dea_fenicsx.optim.transfer import GridTransfer
 from dea_fenicsx.state import MembraneState, SolveInfo, SolverDivergedError, margins, stability
@@ -88,19 +88,14 @@ class Problem:
         """The ``solve`` JSON record (mm, kV) of the current state."""
         st = self.state
         directional = st.directional_displacements()
-        targets = [
-            {
-                "point_mm": [round(float(c) * 1e3, 12) for c in t.point],
-                "direction": [float(c) for c in t.direction],
-                "displacement_mm": float(d) * 1e3,
-            }
-            for t, d in zip(self.cfg.targets, directional, strict=True)
-        ]
+        targets = [target_record(t, d) for t, d in zip(self.cfg.targets, directional, strict=True)]
+        bodies = {"springs": st.springs()} if self.cfg.bodies else {}
         return {
             "case": self.cfg.name,
             "design": design,
             "voltage_kV": st.voltage / 1e3,
             "targets": targets,
+            **bodies,
             "objective_mm": float(np.sum(directional)) * 1e3,
             "mean_displacement_mm": float(np.mean(directional)) * 1e3,
             "area_fraction": area_fraction(self.cfg, self.grid, phi),
@@ -110,6 +105,22 @@ class Problem:
             "cells": st.ncells(),
             "wall_s": wall_s,
         }
+
+
+def target_record(t: Target, d: float) -> dict:
+    """A target's entry of a JSON record: its point (a body's: the centroid), direction
+    and ``displacement_mm``, its term in the objective (m -> mm; a rotation target's is its
+    rotation in degrees, also ``rotation_deg``), with ``body`` for a body's target."""
+    out = {
+        "point_mm": [round(float(c) * 1e3, 12) for c in t.point],
+        "direction": [float(c) for c in t.direction],
+        "displacement_mm": float(d) * 1e3,
+    }
+    if t.body:
+        out["body"] = t.body
+    if t.rotation:
+        out["rotation_deg"] = out["displacement_mm"]
+    return out
 
 
 def analyse(

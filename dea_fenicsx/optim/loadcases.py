@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from dea_fenicsx.optim.adjoint import Adjoint
-from dea_fenicsx.optim.analysis import Problem
+from dea_fenicsx.optim.analysis import Problem, target_record
 from dea_fenicsx.state import SolveInfo
 
 
@@ -43,6 +43,7 @@ class LoadCaseSet:
         self._voltages = [0.0] * len(self.cases)
         self.objectives: list[float] = []  # J_k (m) of the last design solved
         self.displacements: list[np.ndarray] = []  # each case's directional displacements
+        self.springs: list[list[dict]] = []  # each case's springs (``state.springs``)
 
     def solve_case(self, k: int) -> SolveInfo:
         """Solve load case ``k`` for the design on the mesh (warm from its last state)."""
@@ -80,7 +81,7 @@ class LoadCaseSet:
         grads = [np.zeros(problem.grid.shape) for _ in phis]
         its = steps = halvings = 0
         wall = 0.0
-        self.objectives, self.displacements = [], []
+        self.objectives, self.displacements, self.springs = [], [], []
         for k, case in enumerate(self.cases):
             info = self.solve_case(k)
             its, steps, halvings = (
@@ -91,6 +92,7 @@ class LoadCaseSet:
             wall += info.wall_s
             directional = self.case_displacements(k)
             self.displacements.append(directional)
+            self.springs.append(problem.state.springs())
             Jk = -float(np.sum(directional))
             self.objectives.append(Jk)
             J += case.weight * Jk
@@ -108,13 +110,10 @@ class LoadCaseSet:
         out = []
         for k, case in enumerate(self.cases):
             targets = [
-                {
-                    "point_mm": [round(float(c) * 1e3, 12) for c in cfg.targets[i].point],
-                    "direction": [float(c) for c in cfg.targets[i].direction],
-                    "displacement_mm": float(d) * 1e3,
-                }
+                target_record(cfg.targets[i], d)
                 for i, d in zip(case.targets, self.displacements[k], strict=True)
             ]
+            bodies = {"springs": self.springs[k]} if cfg.bodies else {}
             out.append(
                 {
                     "name": case.name,
@@ -124,6 +123,7 @@ class LoadCaseSet:
                     "weight": case.weight,
                     "objective_mm": -self.objectives[k] * 1e3,
                     "targets": targets,
+                    **bodies,
                 }
             )
         return out

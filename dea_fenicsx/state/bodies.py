@@ -55,15 +55,19 @@ class StateBodies:
         self.areas = [self._assemble_area(area_form, c) for c in self._cells]
         self.stiffness = fem.Function(D0, name="stiffness")
         self.stiffness.x.array[:] = 1.0
+        # 0 on the bodies' cells: the electrode indicator's factor (never electroded)
+        self.paintable = fem.Function(D0, name="paintable")
+        self.paintable.x.array[:] = 1.0
         self.spring = fem.Function(fem.TensorFunctionSpace(mesh, ("DG", 0), shape=(2, 2)))
         self.force = fem.Function(fem.VectorFunctionSpace(mesh, ("DG", 0)))
         mu = cfg.constants["mu"]
         for b, cells, area in zip(cfg.bodies, self._cells, self.areas, strict=True):
             self.stiffness.x.array[cells] = b.shear_modulus / mu
+            self.paintable.x.array[cells] = 0.0
             P = np.eye(2) if b.direction is None else np.outer(b.direction, b.direction)
             self.spring.x.array.reshape(-1, 4)[cells] = (b.spring / area * P).ravel()
             self.force.x.array.reshape(-1, 2)[cells] = np.asarray(b.force) / area
-        for f in (self.stiffness, self.spring, self.force):
+        for f in (self.stiffness, self.paintable, self.spring, self.force):
             f.x.scatter_forward()
         self.u_rest = fem.Function(V, name="u_rest")
         self.spring_on = fem.Constant(mesh, PETSc.ScalarType(0.0))

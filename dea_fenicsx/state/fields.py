@@ -116,6 +116,9 @@ class StateFields:
         else:
             raise ValueError(f"electrode must be 'levelset' or 'cells', not {electrode!r}")
         self.design = self.designs[0]
+        if self.bodies is not None:
+            # the bodies are never electroded, whatever the design field there
+            indicators = [self.bodies.paintable * c for c in indicators]
         self.indicators = indicators
         self.electrode_scales: list[fem.Constant] = []
         if count == 1:
