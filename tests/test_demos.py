@@ -48,6 +48,7 @@ EXPECTED = {
         "workspace.png",
         "workspace.json",
     ],
+    "plate": ["run/result.json", "run/pattern.png", "run/deformed.png", "plate.json"],
     "area_fraction_study": [
         "area_fraction.csv",
         "area_fraction.png",
