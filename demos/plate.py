@@ -20,7 +20,7 @@
 # integrated over the thickness $H$, so a spring in N/mm (or a force in N) acts on the
 # model as on the real membrane.
 #
-# $k$ = 0.1637 N/mm halves the intuitive design's free stroke (computed once, see
+# $k$ = 0.1633 N/mm halves the intuitive design's free stroke (computed once, see
 # `cases/plate.toml`), so the intuitive electrodes deliver half their free stroke and the
 # optimiser has to find electrodes that push harder against the load. The result reports
 # each spring's force and the work done against it, $\frac{1}{2}k|\Delta\bar u_B|^2$.

@@ -225,3 +225,26 @@ def test_a_body_is_never_electroded():
     )
     assert plate > 7e-5
     assert area == pytest.approx(0.04**2 - plate, rel=1e-12)
+
+
+def test_a_polygon_body_is_meshed_as_its_own_group_and_the_gap_is_not_widened():
+    raw = _raw(
+        bodies=[{"name": "tab", "outline_mm": [[4, -3], [10, -3], [10, 3], [6, 5]]}],
+        targets=[{"body": "tab", "rotation": True}],
+    )
+    cfg = config.from_dict(raw)
+    data = Problem.build(cfg).mesh_data
+    area = data.mesh.comm.allreduce(
+        fem.assemble_scalar(fem.form(1.0 * data.dx(data.tag(body_group(0))))), op=MPI.SUM
+    )
+    assert area == pytest.approx(cfg.bodies[0].area, rel=1e-12)  # straight edges: exact
+    # the membrane along a body's edge barely stretches along it: the reference gap is the
+    # prestretched one (the square's frame opens it by its prestretch 3)
+    assert cfg.reference_gap == pytest.approx(1e-3)
+    assert config.load("positioner").reference_gap == pytest.approx(1e-3 / 3)
+
+
+def test_a_smaller_membrane_that_leaves_a_body_outside_is_refused():
+    cfg = config.from_dict(_raw(bodies=[{"name": "plate", "center_mm": [12, 0], "radius_mm": 5}]))
+    with pytest.raises(ConfigError, match=r"bodies\[0\]"):
+        config.replace(cfg, side=0.03, prestretch=3.0)

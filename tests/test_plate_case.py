@@ -23,7 +23,7 @@ def test_the_plate_case_is_the_positioner_with_a_sprung_plate():
     cfg = config.load("plate")
     (plate,) = cfg.bodies
     assert plate.ring.radius == 0.005 and plate.ring.center == (0.0, 0.0)
-    assert plate.spring == pytest.approx(163.7) and plate.direction is None
+    assert plate.spring == pytest.approx(163.3) and plate.direction is None
     assert plate.shear_modulus == pytest.approx(1000 * cfg.constants["mu"])
     assert [t.body for t in cfg.targets] == ["plate", "plate"]
     assert [c.name for c in cfg.load_cases] == ["x", "y"]
@@ -55,8 +55,8 @@ def test_optimize_plate_reports_the_springs(tmp_path):
         (target,) = case["targets"]
         assert target["body"] == "plate"
         d = np.array(spring["displacement_mm"]) * 1e-3
-        assert spring["spring_work_J"] == pytest.approx(0.5 * 163.7 * d @ d, rel=1e-6)
-        assert spring["spring_force_N"] == pytest.approx(list(-163.7 * d), rel=1e-6)
+        assert spring["spring_work_J"] == pytest.approx(0.5 * 163.3 * d @ d, rel=1e-6)
+        assert spring["spring_force_N"] == pytest.approx(list(-163.3 * d), rel=1e-6)
     assert report.read_config(out).bodies == config.load("plate").bodies
 
 

@@ -133,6 +133,15 @@ def resolve_targets(targets: list[Target], bodies: tuple[geometry.Body, ...]) ->
     return out
 
 
+def check_placed(cfg, fail) -> None:
+    """The bodies still inside the membrane (a configuration read back, or a membrane
+    changed by ``replace``)."""
+    try:
+        geometry.check_bodies(cfg.membrane, cfg.bodies)
+    except geometry.GeometryError as err:
+        fail(err.part, cfg.bodies[int(err.part.split("[")[1].split("]")[0])].name, str(err))
+
+
 def check_targets(targets, bodies, fail) -> None:
     """No point target in or on a body (its displacement is the body's); every body
     target names a body (a configuration read back or changed by ``replace``)."""

@@ -186,6 +186,7 @@ def _check_geometry(cfg: Config, fail) -> None:
     keys, thickness and side among them, are ``config.relations``)."""
     half = cfg.side / 2
     _check_targets(cfg, fail)
+    bodies_table.check_placed(cfg, fail)
     bodies_table.check_targets(cfg.targets, cfg.bodies, fail)
     if not cfg.is_default_membrane:
         _check_intuitive_in_membrane(cfg, fail)
