@@ -3,6 +3,9 @@ centre carrying a spring along an oblique direction and a dead force, an objecti
 the plate's mean displacement, its mean rotation and a point target (serial and under
 mpirun -n 2)."""
 
+import tomllib
+from importlib import resources
+
 import numpy as np
 import pytest
 from conftest import taylor_rates
@@ -61,5 +64,37 @@ def test_taylor_objective_gradient_with_a_body_spring_force_and_rotation():
     rng = np.random.default_rng(1)
     dphi = 1e-3 * (1 + grid.X / 0.04 + 0.5 * grid.Y / 0.04 + 0.3 * rng.uniform(-1, 1, grid.shape))
     rate0, rate1 = taylor_rates(J, g, phi, dphi, [0.04, 0.02, 0.01, 0.005])
+    assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
+    assert np.all(rate1 > 1.9), rate1
+
+
+@pytest.mark.mpi
+def test_taylor_load_cases_mixing_body_rotation_and_point_targets():
+    """The plate case with its y load case aiming at the plate, its rotation and a point:
+    the gradient of the weighted sum of the load cases, both electrodes perturbed."""
+    from dea_fenicsx.cases import intuitive_electrodes
+    from dea_fenicsx.optim.loadcases import LoadCaseSet
+
+    raw = tomllib.loads(resources.files("dea_fenicsx.cases").joinpath("plate.toml").read_text())
+    raw["load_cases"][1]["weight"] = 0.7
+    raw["load_cases"][1]["targets"] += [
+        {"body": "plate", "rotation": True},
+        {"point_mm": [12.0, 6.0], "direction": [1.0, 1.0]},
+    ]
+    raw.update(mesh={"n": 12}, levelset={"grid": 41, "smoothing_mm": 1.5})
+    raw["solver"] = {"petsc": TIGHT}
+    problem = Problem.build(config.from_dict(raw))
+    cases = LoadCaseSet(problem, Adjoint(problem.state))
+    grid = problem.grid
+    phi = np.array(intuitive_electrodes(problem.cfg, grid))
+
+    def J(p):
+        return cases.solve(list(p), gradient=False)[1]
+
+    _, _, grads = cases.solve(list(phi), gradient=True)
+    assert np.all(np.abs(cases.displacements[1]) > 1e-7), cases.displacements
+    rng = np.random.default_rng(2)
+    dphi = 1e-3 * (1 + grid.X / 0.04 + 0.3 * rng.uniform(-1, 1, (2, *grid.shape)))
+    rate0, rate1 = taylor_rates(J, np.array(grads), phi, dphi, [0.04, 0.02, 0.01, 0.005])
     assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
     assert np.all(rate1 > 1.9), rate1
