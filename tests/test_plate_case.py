@@ -71,3 +71,12 @@ def test_a_body_outside_the_membrane_exits_2(tmp_path, capsys):
     path.write_text(text)
     assert main(["solve", str(path), "--json"]) == 2
     assert "bodies[0].center_mm" in capsys.readouterr().err
+
+
+def test_solve_plate_names_the_body_and_its_spring(capsys):
+    from dea_fenicsx.app.cli import main
+
+    assert main(["solve", "plate", "--mesh", "12"]) == 0
+    out = capsys.readouterr().out
+    assert "load case x: A 6 kV, B 0 kV): body plate along [1.0, 0.0]:" in out
+    assert out.count("spring on body plate: force") == 2

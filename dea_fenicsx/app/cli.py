@@ -101,7 +101,8 @@ def cmd_solve(args) -> int:
     comm = MPI.COMM_WORLD
     cfg = petsc_files.placed(_config(args), args.out)  # the config's PETSc files there
     memory.check(cfg, "solve", args.force, comm)
-    from dea_fenicsx.optim.analysis import analyse  # after the check: it loads gmsh and DOLFINx
+    # after the check: it loads gmsh and DOLFINx
+    from dea_fenicsx.optim.analysis import analyse, describe_springs, describe_target
 
     if args.history is not None:
         return _solve_history(args, cfg, comm)
@@ -131,11 +132,9 @@ def cmd_solve(args) -> int:
     if comm.rank == 0:
         if json_output(args, record):
             for t in record["targets"]:
-                print(
-                    f"{cfg.name} ({name}, {record['voltage_kV']:g} kV): target "
-                    f"{t['point_mm']} mm along {[round(c, 4) for c in t['direction']]}: "
-                    f"{t['displacement_mm']:.4f} mm"
-                )
+                print(f"{cfg.name} ({name}, {record['voltage_kV']:g} kV): {describe_target(t)}")
+            for line in describe_springs(record):
+                print(line)
             print(
                 f"objective (sum of directional displacements): {record['objective_mm']:.4f} mm;"
                 f" area fraction {record['area_fraction']:.3f}; {record['dofs']} dofs, "

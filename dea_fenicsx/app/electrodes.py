@@ -33,7 +33,7 @@ from dea_fenicsx.app import electrode_pictures, mask, runlock
 from dea_fenicsx.app.options import json_output
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config
-from dea_fenicsx.optim.analysis import Problem
+from dea_fenicsx.optim.analysis import Problem, describe_springs, describe_target
 from dea_fenicsx.optim.loadcases import LoadCaseSet
 from dea_fenicsx.optim.optimizer import Optimizer
 
@@ -129,12 +129,11 @@ def cmd_solve(args, cfg: Config, comm) -> int:
         if json_output(args, record):
             for case in record["load_cases"]:
                 volts = ", ".join(f"{k} {v:g} kV" for k, v in case["voltages_kV"].items())
+                head = f"{cfg.name} ({name}, load case {case['name']}: {volts})"
                 for t in case["targets"]:
-                    print(
-                        f"{cfg.name} ({name}, load case {case['name']}: {volts}): target "
-                        f"{t['point_mm']} mm along {[round(c, 4) for c in t['direction']]}: "
-                        f"{t['displacement_mm']:.4f} mm"
-                    )
+                    print(f"{head}: {describe_target(t)}")
+                for line in describe_springs(case):
+                    print(f"  {line}")
             fracs = ", ".join(f"{k} {v:.3f}" for k, v in record["area_fractions"].items())
             print(
                 f"objective (weighted sum over load cases): {record['objective_mm']:.4f} mm; "

@@ -123,6 +123,24 @@ def target_record(t: Target, d: float) -> dict:
     return out
 
 
+def describe_target(entry: dict) -> str:
+    """A target's entry of a record (``target_record``) in words, for the command line."""
+    if "rotation_deg" in entry:
+        return f"body {entry['body']} rotation: {entry['rotation_deg']:.4f} deg"
+    where = f"body {entry['body']}" if "body" in entry else f"target {entry['point_mm']} mm"
+    direction = [round(c, 4) for c in entry["direction"]]
+    return f"{where} along {direction}: {entry['displacement_mm']:.4f} mm"
+
+
+def describe_springs(record: dict) -> list[str]:
+    """The springs of a record (``state.springs``) in words, one line each."""
+    return [
+        f"spring on body {s['body']}: force {s['spring_force_magnitude_N']:.4g} N, work against "
+        f"it {s['spring_work_J'] * 1e3:.4g} mJ"
+        for s in record.get("springs", ())
+    ]
+
+
 def analyse(
     cfg: Config,
     phi: np.ndarray | None = None,
