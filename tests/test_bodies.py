@@ -248,3 +248,21 @@ def test_a_smaller_membrane_that_leaves_a_body_outside_is_refused():
     cfg = config.from_dict(_raw(bodies=[{"name": "plate", "center_mm": [12, 0], "radius_mm": 5}]))
     with pytest.raises(ConfigError, match=r"bodies\[0\]"):
         config.replace(cfg, side=0.03, prestretch=3.0)
+
+
+def test_masks_carry_the_bodies_on_their_own_layer(tmp_path):
+    import ezdxf
+
+    from dea_fenicsx.app import mask
+    from dea_fenicsx.cases import membrane_grid
+
+    cfg = config.from_dict(_raw())
+    grid = membrane_grid(cfg)
+    m = mask.electrode_mask(grid, -(grid.X + 2e-3), cfg, configuration="reference")
+    (plate,) = m.bodies_mm
+    assert mask.ring_area(plate) == pytest.approx(np.pi * 25.0, rel=1e-3)  # a 256-gon, mm^2
+    path = mask.write_dxf(m, tmp_path / "mask.dxf")
+    bodies = [e for e in ezdxf.readfile(path).modelspace() if e.dxf.layer == "BODIES"]
+    assert len(bodies) == 1 and bodies[0].closed
+    # the electrode's area read back is unchanged by the layer
+    assert mask.read_dxf_area(path) == pytest.approx(m.area_mm2, rel=1e-9)

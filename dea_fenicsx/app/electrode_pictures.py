@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from dea_fenicsx.app.mask import ELECTRODE_COLOURS, Mask
-from dea_fenicsx.app.render import MEMBRANE_COLOUR, _figure, _targets_on, gather_p1
+from dea_fenicsx.app.render import MEMBRANE_COLOUR, _figure, _targets_on, draw_bodies, gather_p1
 
 
 def colour(i: int) -> str:
@@ -28,6 +28,7 @@ def _draw_masks(ax, masks: dict[str, Mask]) -> None:
     first = next(iter(masks.values()))
     a = first.frame_half_mm
     ax.add_patch(Rectangle((-a, -a), 2 * a, 2 * a, fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
+    draw_bodies(ax, first)
     handles = []
     for i, (name, m) in enumerate(masks.items()):
         if m.rings:

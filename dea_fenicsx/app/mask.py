@@ -8,7 +8,8 @@ feature size removes electrode slivers and islands, and gaps and holes, narrower
 (morphological opening then closing of the signed distance function).
 
 DXF layers: ``ELECTRODE`` (outer boundaries), ``HOLES`` (holes), ``FRAME`` (the membrane's
-edge, i.e. the inner edge of the frame) and ``TARGETS`` (small crosses at the target points).
+edge, i.e. the inner edge of the frame), ``TARGETS`` (small crosses at the target points)
+and, with glued bodies, ``BODIES`` (their outlines, mapped like the electrode).
 """
 
 from __future__ import annotations
@@ -107,6 +108,8 @@ class Mask:
     min_feature_mm: float = 0.0
     # the membrane's outline, then its holes, closed, in the same configuration (mm)
     membrane_mm: list[np.ndarray] = field(default_factory=list)
+    # the glued bodies' outlines, closed, counter-clockwise, in the same configuration (mm)
+    bodies_mm: list[np.ndarray] = field(default_factory=list)
 
     @property
     def membrane_area_mm2(self) -> float:
@@ -201,8 +204,9 @@ def electrode_mask(
     min_area = np.pi * (0.5 * min_feature_mm) ** 2
     polys = levelset.polygons(phi, grid)
     membrane = [membrane_ring(r) for r in (cfg.membrane.outline, *cfg.membrane.holes)]
+    bodies = [membrane_ring(b.ring) for b in cfg.bodies]
     # one call of the (possibly collective) mapping for all points
-    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane
+    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane + bodies
     sizes = [len(r) for r in rings]
     pts = np.vstack(rings) if rings else np.zeros((0, 2))
     mapped = mapping(pts) * 1e3 if len(pts) else pts
@@ -213,6 +217,10 @@ def electrode_mask(
         targets_mm=np.array([t.point for t in cfg.targets]) * scale * 1e3,
         min_feature_mm=min_feature_mm,
     )
+    if bodies:
+        mapped_bodies = mapped_rings[len(mapped_rings) - len(bodies) :]
+        mapped_rings = mapped_rings[: len(mapped_rings) - len(bodies)]
+        out.bodies_mm = [b if ring_area(b) > 0 else b[::-1] for b in mapped_bodies]
     outline, *holes = mapped_rings[len(mapped_rings) - len(membrane) :]
     # counter-clockwise outline, clockwise holes: a nonzero fill leaves the holes out
     out.membrane_mm = [outline if ring_area(outline) > 0 else outline[::-1]] + [
@@ -275,13 +283,16 @@ def write_svg(mask: Mask, path: Path) -> Path:
 
 
 def _write_dxf(path: Path, layers, frame: Mask) -> Path:
-    """DXF (R2010, millimetres): ``layers`` of ``(name, colour, closed rings)``, then the
-    layers ``FRAME`` (the membrane's edge) and ``TARGETS`` (crosses) of ``frame``."""
+    """DXF (R2010, millimetres): ``layers`` of ``(name, colour, closed rings)``, the
+    layer ``BODIES`` (with bodies), then ``FRAME`` (the membrane's edge) and ``TARGETS``
+    (crosses) of ``frame``."""
     import ezdxf
 
     doc = ezdxf.new("R2010", setup=False)
     doc.units = ezdxf.units.MM
     doc.header["$MEASUREMENT"] = 1
+    bodies = [("BODIES", 2, frame.bodies_mm)] if frame.bodies_mm else []
+    layers = [*layers, *bodies]
     for name, colour in [*((n, c) for n, c, _ in layers), ("FRAME", 8), ("TARGETS", 3)]:
         doc.layers.add(name, color=colour)
     msp = doc.modelspace()

@@ -323,6 +323,14 @@ def fields_png(view: MembraneView, path: Path, title: str = "") -> Path:
     return path
 
 
+def draw_bodies(ax, mask) -> None:
+    """The glued bodies of a ``mask.Mask`` (mm), grey and hatched: never electroded."""
+    from matplotlib.patches import Polygon
+
+    for ring in mask.bodies_mm:
+        ax.add_patch(Polygon(ring[:-1], closed=True, fc="0.6", ec="0.2", lw=0.8, hatch="//"))
+
+
 def _draw_mask(ax, mask, targets: bool = True) -> None:
     """Electrode of a ``mask.Mask`` (mm) filled on the membrane square."""
     from matplotlib.patches import PathPatch, Rectangle
@@ -340,6 +348,7 @@ def _draw_mask(ax, mask, targets: bool = True) -> None:
         ax.add_patch(PathPatch(MPath(verts, codes), fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
     else:
         ax.add_patch(Rectangle((-a, -a), 2 * a, 2 * a, fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
+    draw_bodies(ax, mask)
     rings = mask.rings
     if rings:
         verts = np.vstack(rings)
