@@ -1,6 +1,7 @@
 """The built-in case ``plate`` (the positioner driving a glued plate against a spring):
 valid, a few optimiser iterations at small settings improve both load cases (two ranks as
-one), ``optimize plate`` writes the springs into result.json, and a bad body exits 2."""
+one), ``optimize plate`` writes the springs into result.json and holds the gap in its mask,
+and a bad body exits 2."""
 
 from __future__ import annotations
 
@@ -43,11 +44,11 @@ def test_a_few_iterations_improve_both_load_cases():
 
 
 def test_optimize_plate_reports_the_springs(tmp_path):
-    from dea_fenicsx.app import report
+    from dea_fenicsx.app import mask, report
     from dea_fenicsx.app.cli import main
 
     out = tmp_path / "run"
-    args = ["--mesh", "12", "--grid", "41", "--max-iter", "3", "--no-report", "--no-verify"]
+    args = ["--mesh", "12", "--grid", "41", "--max-iter", "3", "--no-verify"]
     assert main(["optimize", "plate", *args, "--out", str(out), "-q"]) == 0
     result = json.loads((out / "result.json").read_text())
     for case in result["load_cases"]:
@@ -58,6 +59,11 @@ def test_optimize_plate_reports_the_springs(tmp_path):
         assert spring["spring_work_J"] == pytest.approx(0.5 * 163.3 * d @ d, rel=1e-6)
         assert spring["spring_force_N"] == pytest.approx(list(-163.3 * d), rel=1e-6)
     assert report.read_config(out).bodies == config.load("plate").bodies
+    # the gap held beside the plate too, where the membrane barely stretches along its edge
+    # (with the frame's bound the default settings gave 0.81 mm there; these coarse ones hold
+    # it either way: the grid's margin is wider)
+    assert result["min_gap_mm"] >= 1.0
+    assert mask.dxf_min_gap(out / "mask.dxf") >= 1.0
 
 
 def test_a_body_outside_the_membrane_exits_2(tmp_path, capsys):

@@ -169,17 +169,21 @@ class Config:
         return self.side / 2
 
     @property
-    def reference_gap(self) -> float:
-        """``min_gap`` in the reference configuration of the design grid (m): the framed
-        membrane's prestretch is the homogeneous ``x = diag(lambda_x, lambda_y) X``, whose
-        smaller stretch bounds how much a reference gap opens. A glued body barely
-        stretches, and the membrane along its edge stretches as little along the edge (the
-        plate case's mask gap was 0.81 mm of 1 mm there with the frame's bound): with
-        bodies the bound is 1."""
+    def gap_stretch(self) -> float:
+        """The smallest stretch a gap between electrodes can have on the prestretched
+        membrane: the framed membrane's prestretch is the homogeneous ``x = diag(lambda_x,
+        lambda_y) X``, whose smaller stretch bounds how much a reference gap opens. A glued
+        body barely stretches, and the membrane along its edge stretches as little along
+        the edge (the plate case's mask gap was 0.81 mm of 1 mm there with the frame's
+        bound): with bodies the bound is 1."""
         lowest = min(self.stretches)
-        if self.bodies:
-            lowest = min(lowest, 1.0)
-        return self.min_gap / lowest
+        return min(lowest, 1.0) if self.bodies else lowest
+
+    @property
+    def reference_gap(self) -> float:
+        """``min_gap`` in the reference configuration of the design grid (m), opened by at
+        least ``gap_stretch`` on the prestretched membrane."""
+        return self.min_gap / self.gap_stretch
 
 
 #: The [solver] keys that are the state solver's strategies (``Config.strategies``).

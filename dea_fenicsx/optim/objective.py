@@ -138,7 +138,8 @@ class LoadCaseObjective:
                 e.name: levelset.exact_area(p, grid) / area
                 for e, p in zip(cfg.electrodes, phis, strict=True)
             },
-            "min_gap_mm": levelset.min_gap(list(phis)) * cfg.prestretch * 1e3,
+            # the gap's lower bound on the prestretched membrane
+            "min_gap_mm": levelset.min_gap(list(phis)) * cfg.gap_stretch * 1e3,
             "snes_iterations": int(info.snes_iterations),
             "wall_s": wall_s,
         }
