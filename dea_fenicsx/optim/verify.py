@@ -32,7 +32,8 @@ def _conforming_params(cfg: Config, refinement: float):
     if cfg.bodies:
         raise ConfigError(
             "the conforming-mesh check (sharp electrode) of a membrane with glued bodies "
-            "([[bodies]]) is not supported yet (issue 30): run with --no-verify"
+            "([[bodies]]) is not supported yet (issue 30): optimize with --no-verify, sweep with "
+            "--smoothed"
         )
     if not cfg.is_default_membrane:
         raise ConfigError(
