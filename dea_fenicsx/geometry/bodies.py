@@ -49,11 +49,6 @@ class Body:
         c = self.ring.polygon.centroid
         return (float(c.x), float(c.y))
 
-    @property
-    def has_loads(self) -> bool:
-        """Whether a spring or a dead force acts on the body."""
-        return self.spring > 0.0 or any(f != 0.0 for f in self.force)
-
 
 def membrane_region(membrane: Membrane) -> shapely.Polygon:
     """The membrane's region (outline minus holes) as a shapely polygon."""

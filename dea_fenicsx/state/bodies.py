@@ -173,10 +173,12 @@ class TargetFunctional:
     ``PointFunctional``: ``values``, ``add_gradient``."""
 
     def __init__(self, cfg: Config, points, bodies: StateBodies) -> None:
-        """Args:
-        cfg: Validated configuration (``cfg.targets``, ``cfg.bodies``).
-        points: ``PointFunctional`` of the point targets, in their order (None: none).
-        bodies: The state's bodies.
+        """Sort the targets into points and bodies' rows.
+
+        Args:
+            cfg: Validated configuration (``cfg.targets``, ``cfg.bodies``).
+            points: ``PointFunctional`` of the point targets, in their order (None: none).
+            bodies: The state's bodies.
         """
         names = [b.name for b in cfg.bodies]
         self.points = points
