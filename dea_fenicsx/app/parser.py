@@ -78,12 +78,28 @@ def _solve_parser(sub) -> None:
     s.add_argument(
         "--history",
         metavar="SPEC",
+        action="append",
         help="a viscoelastic material in time under a voltage history: step:KV, "
-        "ramp:KV:RISE_S, sine:KV:FREQ_HZ or a CSV of (t in s, kV); writes each target's "
-        "displacement against time (history.csv, history.png in --out)",
+        "ramp:KV:RISE_S, sine:KV:FREQ_HZ or a CSV of (t in s, kV); with [[electrodes]] "
+        "NAME=SPEC, once per electrode driven; writes each target's displacement against "
+        "time (history.csv, history.png in --out)",
     )
     s.add_argument("--until", type=float, default=10.0, metavar="S", help="end time (s, 10)")
     s.add_argument("--dt", type=float, default=0.1, metavar="S", help="time step (s, 0.1)")
+    s.add_argument(
+        "--hold",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --history: the prestretch held this long before t = 0 (s; default: fully "
+        "relaxed)",
+    )
+    s.add_argument(
+        "--fields-at",
+        metavar="T,...",
+        help="with --history and --out: the fields at these times (s, the nearest step) in "
+        "fields.xdmf, a time series",
+    )
     solver_options(s)
     _comfort(s)
 
@@ -173,6 +189,14 @@ def _bench_parser(sub) -> None:
     )
     b.add_argument("--case", default="case1", help="case1, case2, case3 or a TOML config file")
     b.add_argument(
+        "--time-steps",
+        type=int,
+        nargs="+",
+        metavar="N",
+        help="instead: a viscoelastic Case I's march (4 kV step, to 1 s) in N steps and its "
+        "adjoint, against Case I's iteration at --mesh",
+    )
+    b.add_argument(
         "--startup",
         action="store_true",
         help="also time 'dea-fenicsx solve CASE' in a fresh process (serial)",
@@ -184,6 +208,12 @@ def _bench_parser(sub) -> None:
         "'right' is two triangles per square)",
     )
     petsc_arguments(b)
+    _quality_arguments(b)
+    b.add_argument("--json", metavar="FILE", help="also write the JSON to FILE")
+
+
+def _quality_arguments(b: argparse.ArgumentParser) -> None:
+    """``bench --quality`` and its settings."""
     b.add_argument(
         "--quality",
         action="store_true",
@@ -212,7 +242,6 @@ def _bench_parser(sub) -> None:
         default=["equal", "at-most"],
         help="--quality: area-constraint modes (default both)",
     )
-    b.add_argument("--json", metavar="FILE", help="also write the JSON to FILE")
 
 
 def _comfort(parser: argparse.ArgumentParser) -> None:
