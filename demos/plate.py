@@ -50,8 +50,9 @@ say = _common.say
 # %% [markdown]
 # ## The optimisation
 #
-# The same command as `dea-fenicsx optimize plate` (the sharp check is refused with glued
-# bodies for now, so the comparison is the optimiser's smoothed electrodes).
+# The same command as `dea-fenicsx optimize plate`, with its sharp check: both designs
+# solved again with sharp electrodes on a gmsh mesh conforming to their edges, the plate
+# its own cell group there (its material, spring and target as on the optimiser's mesh).
 
 # %%
 cfg = load_config("plate", overrides=small)
@@ -70,7 +71,7 @@ def progress(row, state, phis):
         )
 
 
-result = optimize(cfg, out=args.out / "run", max_iter=max_iter, callback=progress, verify=False)
+result = optimize(cfg, out=args.out / "run", max_iter=max_iter, callback=progress)
 rec = result.record
 say(f"{rec['iterations']} iterations ({rec['reason']})")
 
@@ -78,10 +79,11 @@ say(f"{rec['iterations']} iterations ({rec['reason']})")
 # ## Stroke and work against the spring, per load case
 #
 # The plate's stroke along each load case's direction, the spring's force on the plate and
-# the work the actuator did against it, intuitive against optimised.
+# the work the actuator did against it, intuitive against optimised (smoothed electrodes,
+# the sharp stroke beside).
 
 # %%
-say(f"{'case':>5} {'design':>10} {'stroke mm':>10} {'force N':>9} {'work mJ':>9}")
+say(f"{'case':>5} {'design':>10} {'stroke mm':>10} {'sharp mm':>9} {'force N':>9} {'work mJ':>9}")
 rows = []
 for ref, case in zip(rec["intuitive"]["load_cases"], rec["load_cases"], strict=True):
     for label, entry in (("intuitive", ref), ("optimized", case)):
@@ -90,18 +92,23 @@ for ref, case in zip(rec["intuitive"]["load_cases"], rec["load_cases"], strict=T
             "load_case": case["name"],
             "design": label,
             "stroke_mm": entry["objective_mm"],
+            "stroke_sharp_mm": entry.get("objective_sharp_mm"),
             "spring_force_N": spring["spring_force_magnitude_N"],
             "spring_work_J": spring["spring_work_J"],
         }
         rows.append(row)
         say(
             f"{row['load_case']:>5} {label:>10} {row['stroke_mm']:10.4f} "
+            f"{row['stroke_sharp_mm'] or float('nan'):9.4f} "
             f"{row['spring_force_N']:9.4f} {row['spring_work_J'] * 1e3:9.4f}"
         )
 gain = rec["improvement_smoothed_percent"]
+sharp = rec.get("improvement_percent")
 say(f"sum of the strokes: {rec['intuitive']['objective_mm']:.4f} -> {rec['objective_mm']:.4f} mm")
-say(f"gain (smoothed electrodes): {gain:+.1f} %")
-_common.write_json(args.out / "plate.json", {"rows": rows, "gain_percent": gain})
+say(f"gain: {gain:+.1f} % smoothed, {sharp if sharp is None else f'{sharp:+.1f} %'} sharp")
+_common.write_json(
+    args.out / "plate.json", {"rows": rows, "gain_percent": gain, "gain_sharp_percent": sharp}
+)
 
 # %% [markdown]
 # The pictures: `run/pattern.png` (both designs, prestretched: the plate is the unpainted

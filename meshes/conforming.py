@@ -13,16 +13,20 @@ electrode or passive by the majority of its cell midpoints.
   ``"passive"`` (2, 2), ``"interface"`` (1, 4) and one facet group per boundary part of the
   description named as the part (``"top"``, ``"outer"``, ``"hole0"``; tags 10, 11, ... in
   the order of ``Membrane.parts``), so that the clamped parts are looked up by name and
-  free parts stay free.
+  free parts stay free. Glued bodies (``bodies``: rings strictly inside the membrane) are
+  their own cell groups ``"body0"``, ``"body1"``, ... (2, 100 + k), as on the optimisation
+  mesh (``outline.add_bodies``), and never electrode: the electrodes' polygons are cut by
+  them.
 * :func:`conforming_membrane`: the square of ``MembraneMeshParams`` and an ``inside``
   labelling callable, with the whole outline as the group ``"frame"`` (1, 3).
 
 A curved boundary (a circular outline or hole) is met by the polygons only at their
 vertices: a contour that runs along it (an electrode confined to the membrane) is a chain
 of chords slightly inside the arc, and clipping would leave slivers between chord and
-arc. Vertices within a tenth of the boundary's element size of a curved boundary are
-therefore pushed just past it (by twice the largest chord's sagitta), and the OCC
-intersection puts the exact arc back; straight boundaries are left as they are.
+arc. Vertices within a tenth of the boundary's element size of a curved boundary (or a
+circular body's edge) are therefore pushed just past it (by twice the largest chord's
+sagitta), and the OCC intersection puts the exact arc back; straight boundaries are left
+as they are.
 """
 
 from __future__ import annotations
@@ -56,11 +60,13 @@ from .membrane import (
     _size_fields,
     check_elements,
 )
-from .outline import FIRST_PART_TAG, _ring_curves
+from .outline import FIRST_PART_TAG, _ring_curves, add_bodies, body_group
 from .pinning import OCC_TOLERANCE, pin_targets, pin_tolerance
 
 #: Tag of the first electrode's group with several electrodes (then one more per electrode).
 FIRST_ELECTRODE_TAG = 11
+#: Tag of the first body's cell group (then one more per body), past the electrodes' tags.
+FIRST_BODY_TAG = 100
 
 
 def _rings(rings, what: str) -> tuple[tuple[tuple[float, float], ...], ...]:
@@ -81,7 +87,8 @@ class ConformingMeshParams:
     ``targets`` become mesh vertices, refined by ``target_refinement`` within
     ``target_radius``; the mesh is refined to ``size * boundary_refinement`` within
     ``boundary_width`` of the electrode boundaries. ``degree`` 2 curves the cells along a
-    circular boundary.
+    circular boundary. ``bodies``: rings (``geometry.Ring``) strictly inside the membrane,
+    off its holes and the targets, meshed as their own cell groups.
     """
 
     membrane: Membrane
@@ -95,6 +102,7 @@ class ConformingMeshParams:
     boundary_width: float = 0.002
     cell_type: str = "triangle"
     degree: int = 1
+    bodies: tuple[Ring, ...] = ()
 
     def __post_init__(self):
         if not self.size > 0:
@@ -114,6 +122,15 @@ class ConformingMeshParams:
         if len(targets) and not np.all(self.membrane.contains(targets)):
             raise ValueError(f"targets must lie inside the membrane, got {targets.tolist()}")
         object.__setattr__(self, "targets", tuple((float(x), float(y)) for x, y in targets))
+        object.__setattr__(self, "bodies", tuple(self.bodies))
+        region = self.membrane.outline.polygon
+        for hole in self.membrane.holes:
+            region = region.difference(hole.polygon)
+        for k, body in enumerate(self.bodies):
+            if not region.contains(body.polygon) or body.polygon.touches(region.boundary):
+                raise ValueError(f"body {k} must lie strictly inside the membrane, off holes")
+            if len(targets) and np.any(body.contains(targets)):
+                raise ValueError(f"body {k} must hold no target point")
 
 
 def conforming_mesh(comm: MPI.Comm, params: ConformingMeshParams) -> MeshData:
@@ -126,7 +143,7 @@ def conforming_mesh(comm: MPI.Comm, params: ConformingMeshParams) -> MeshData:
     per_electrode = [
         _meshable(e, params, hb, scale, box, _targets_size(params, hb)) for e in params.electrodes
     ]
-    per_electrode = [[_reach_curved(p, m, hb) for p in e] for e in per_electrode]
+    per_electrode = [[_reach_curved(p, m, hb, params.bodies) for p in e] for e in per_electrode]
     polygons = [p for e in per_electrode for p in e]
     labels = _even_odd_labels([[shapely.Polygon(p) for p in e] for e in per_electrode])
 
@@ -135,10 +152,12 @@ def conforming_mesh(comm: MPI.Comm, params: ConformingMeshParams) -> MeshData:
         return found if params.names else found > 0
 
     def build(gmsh) -> dict:
-        surfaces, label, interface, boundary = _conforming_model(
-            gmsh, params, lambda occ: _membrane_surface(occ, m), polygons, inside
+        surfaces, label, interface, boundary, bodies = _conforming_model(
+            gmsh, params, lambda occ: _membrane_surface(occ, m), polygons, inside, params.bodies
         )
         names = _electrode_groups(gmsh, surfaces, label, interface, params.names)
+        for k, body in enumerate(bodies):
+            _add_group(gmsh, 2, body, FIRST_BODY_TAG + k, body_group(k), names)
         curves = _part_curves(gmsh, m, boundary)
         for i, part in enumerate(m.parts):
             _add_group(gmsh, 1, curves[part.name], FIRST_PART_TAG + i, part.name, names)
@@ -183,8 +202,14 @@ def conforming_membrane(
 
     def build(gmsh) -> dict:
         helpers = (params.boundary, 1e-9 * params.length)
-        surfaces, label, interface, frame = _conforming_model(
-            gmsh, params, lambda occ: _membrane_surface(occ, membrane), polygons, inside, helpers
+        surfaces, label, interface, frame, _ = _conforming_model(
+            gmsh,
+            params,
+            lambda occ: _membrane_surface(occ, membrane),
+            polygons,
+            inside,
+            (),
+            helpers,
         )
         names = _electrode_groups(gmsh, surfaces, label, interface, tuple(electrodes))
         _add_group(gmsh, 1, frame, 3, FRAME, names)
@@ -211,11 +236,12 @@ def _meshable(rings, params, hb: float, scale: float, box, size: float) -> list[
     return [q for q in pinned if has_area(q, 0.25 * hb)]
 
 
-def _reach_curved(poly: np.ndarray, membrane: Membrane, hb: float) -> np.ndarray:
-    """``poly`` with its vertices near a circular outline or hole pushed just past it (see
-    the module), so that the OCC intersection follows the exact arc."""
+def _reach_curved(poly: np.ndarray, membrane: Membrane, hb: float, bodies=()) -> np.ndarray:
+    """``poly`` with its vertices near a circular outline, hole or body pushed just past it
+    (see the module), so that the OCC intersection (a body's cut) follows the exact arc."""
     out = poly.copy()
-    rings = [(membrane.outline, 1.0)] + [(h, -1.0) for h in membrane.holes]
+    # a body cuts the electrode as a hole does: pushed into it
+    rings = [(membrane.outline, 1.0)] + [(h, -1.0) for h in (*membrane.holes, *bodies)]
     for ring, outward in rings:
         if not ring.is_circle:
             continue
@@ -262,24 +288,33 @@ def _membrane_surface(occ, membrane: Membrane) -> int:
     return occ.addPlaneSurface(loops)
 
 
-def _conforming_model(gmsh, params, add_membrane: Callable, polygons, inside, helpers=((), 0)):
+def _conforming_model(
+    gmsh, params, add_membrane: Callable, polygons, inside, bodies=(), helpers=((), 0)
+):
     """Mesh the membrane (``add_membrane(occ) -> surface``) fragmented by the ``polygons``
-    (each clipped to a fresh membrane surface) and the target points; ``helpers``: polylines
-    only refined along, and the distance below which their points are one.
+    (each clipped to a fresh membrane surface, the ``bodies`` (rings) cut out), the bodies'
+    surfaces and the target points; ``helpers``: polylines only refined along, and the
+    distance below which their points are one.
 
     Returns:
-        The surfaces, their labels, the interface curves and the boundary curves.
+        The surfaces off the bodies, their labels, the interface curves, the boundary
+        curves and each body's surfaces.
     """
     occ = gmsh.model.occ
     base = add_membrane(occ)
+    _, body_surfaces = add_bodies(occ, bodies)
+    cutters = [(2, b) for b in body_surfaces]
     pieces = []
     for poly in polygons:
         pts = [occ.addPoint(x, y, 0.0) for x, y in poly]
         lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
         surf = occ.addPlaneSurface([occ.addCurveLoop(lines)])
         out, _ = occ.intersect([(2, surf)], [(2, add_membrane(occ))])
+        out = [dt for dt in out if dt[0] == 2]
+        if cutters and out:  # never electrode on a body; each piece alone (even-odd)
+            out = [dt for piece in out for dt in occ.cut([piece], cutters, removeTool=False)[0]]
         pieces += [dt for dt in out if dt[0] == 2]
-    target_tags = _fragment_targets(occ, [(2, base)], pieces, params.targets)
+    target_tags = _fragment_targets(occ, [(2, base)], pieces + cutters, params.targets)
     occ.synchronize()
     surfaces = [t for _, t in gmsh.model.getEntities(2)]
     boundary = _boundary_curves(gmsh)
@@ -292,8 +327,14 @@ def _conforming_model(gmsh, params, add_membrane: Callable, polygons, inside, he
     _size_fields(gmsh, params, target_tags, refine, lengths, scale)
     _generate(gmsh, params)
     _drop_helpers(gmsh, extra)
+    per_body = []
+    if bodies:  # each body's surfaces, by the majority of their cell midpoints
+        found = _even_odd_labels([[b.polygon] for b in bodies])
+        in_body, _ = _label_surfaces(gmsh, surfaces, [], found)
+        per_body = [[s for s in surfaces if in_body[s] == k + 1] for k in range(len(bodies))]
+        surfaces = [s for s in surfaces if not in_body[s]]
     label, interface = _label_surfaces(gmsh, surfaces, contour_curves, inside)
-    return surfaces, label, interface, boundary
+    return surfaces, label, interface, boundary, per_body
 
 
 def _label_surfaces(gmsh, surfaces: list, curves: list, inside: Callable) -> tuple[dict, list]:
@@ -311,7 +352,8 @@ def _label_surfaces(gmsh, surfaces: list, curves: list, inside: Callable) -> tup
     interface = []
     for c in curves:
         up, _ = gmsh.model.getAdjacencies(1, c)
-        if len({label[int(s)] for s in up}) == 2:
+        # a body's edge is no interface (its surfaces are not labelled)
+        if len({label[int(s)] for s in up if int(s) in label}) == 2:
             interface.append(c)
     return label, interface
 

@@ -1,6 +1,7 @@
 """Glued bodies: the [[bodies]] tables and their refusals, the level set confined out of a
-body, a dead force in newtons against an independent linear plane-stress solution, and
-a spring against the stiffness a dead force measures."""
+body, a dead force in newtons against an independent linear plane-stress solution (on the
+optimisation mesh and on the sharp check's conforming mesh), and a spring against the
+stiffness a dead force measures."""
 
 import dolfinx.fem.petsc
 import numpy as np
@@ -127,10 +128,11 @@ def test_the_level_set_grid_excludes_the_body_and_its_area():
     assert domain_area(cfg, grid) == pytest.approx(free, rel=2e-3)
 
 
-def _linear_reference(problem: Problem, force: np.ndarray) -> np.ndarray:
+def _linear_reference(cfg, data, force: np.ndarray) -> np.ndarray:
     """The body's mean displacement (m) under a dead force (N) by linear plane-stress
-    elasticity, written here from E and nu: int H sigma(u) : eps(v) = F / A int_body v."""
-    cfg, data = problem.cfg, problem.mesh_data
+    elasticity on the mesh of ``data`` (the membrane's cells: the group ``membrane``, or
+    ``electrode`` and ``passive`` of a conforming mesh), written here from E and nu:
+    int H sigma(u) : eps(v) = F / A int_body v."""
     mesh = data.mesh
     mu, kappa = cfg.constants["mu"], cfg.constants["kappa"]
     E, nu = 9 * kappa * mu / (3 * kappa + mu), (3 * kappa - 2 * mu) / (2 * (3 * kappa + mu))
@@ -146,8 +148,10 @@ def _linear_reference(problem: Problem, force: np.ndarray) -> np.ndarray:
         return scale * E / (1 - nu**2) * ((1 - nu) * eps + nu * ufl.tr(eps) * ufl.Identity(2))
 
     H = cfg.thickness
-    a = H * ufl.inner(sigma(u, 1.0), ufl.grad(v)) * dx(data.tag("membrane"))
-    a += H * ufl.inner(sigma(u, ratio), ufl.grad(v)) * dx(body)
+    a = H * ufl.inner(sigma(u, ratio), ufl.grad(v)) * dx(body)
+    for group in ("membrane", "electrode", "passive"):
+        if group in data.names:
+            a += H * ufl.inner(sigma(u, 1.0), ufl.grad(v)) * dx(data.tag(group))
     L = ufl.dot(fem.Constant(mesh, PETSc.ScalarType(tuple(force / area))), v) * dx(body)
     fdim = mesh.topology.dim - 1
     mesh.topology.create_connectivity(fdim, fdim + 1)
@@ -176,7 +180,7 @@ def test_a_dead_force_in_newtons_against_linear_plane_stress():
     raw["bodies"][0].update(force_N=force.tolist(), shear_modulus_kPa=450.0)
     problem = Problem.build(config.from_dict(raw))
     moved = _prestretched_mean(problem)
-    reference = _linear_reference(problem, force)
+    reference = _linear_reference(problem.cfg, problem.mesh_data, force)
     assert np.abs(reference).max() > 1e-6  # microns: a small-strain load
     assert moved == pytest.approx(reference, rel=1e-4)  # measured: 5e-6
 
@@ -266,3 +270,25 @@ def test_masks_carry_the_bodies_on_their_own_layer(tmp_path):
     assert len(bodies) == 1 and bodies[0].closed
     # the electrode's area read back is unchanged by the layer
     assert mask.read_dxf_area(path) == pytest.approx(m.area_mm2, rel=1e-9)
+
+
+@pytest.mark.mpi
+def test_a_dead_force_on_the_conforming_mesh_against_linear_plane_stress():
+    """The sharp check's mesh (a half-plane electrode conforming, the plate its own group):
+    the plate is there with its material and its dead force, and moves as the independent
+    linear solution on that mesh; the electrode's cells stay off the plate."""
+    from dea_fenicsx.optim.verify import conforming_state
+
+    force = np.array([2e-3, -1e-3])
+    raw = _raw(membrane={"prestretch": 1.0, "thickness_mm": 0.5})
+    raw["bodies"][0].update(force_N=force.tolist(), shear_modulus_kPa=450.0)
+    cfg = config.from_dict(raw)
+    grid = Problem.build(cfg).grid
+    state = conforming_state(cfg, grid, -(grid.X + 1e-3))  # the electrode left of x = -1 mm
+    data = state.mesh_data
+    assert np.intersect1d(data.cells("electrode"), data.cells(body_group(0))).size == 0
+    state.solve_prestretch()
+    moved = state.fields.bodies.means(state.w_pre)[0, :2]
+    reference = _linear_reference(cfg, data, force)
+    assert np.abs(reference).max() > 1e-6
+    assert moved == pytest.approx(reference, rel=1e-5)  # measured: 8e-7, serial and 2 ranks

@@ -43,6 +43,37 @@ def test_a_few_iterations_improve_both_load_cases():
     np.testing.assert_allclose(histories[0], histories[1], rtol=1e-8)
 
 
+@pytest.mark.mpi
+def test_the_intuitive_design_sharp_on_the_conforming_mesh():
+    """The sharp check with the plate: its own cell group (stiff, sprung, off the
+    electrodes) on a mesh conforming to both electrodes, the electrodes' area fractions of
+    the free membrane; each load case's sharp stroke
+    within a few per cent of the smoothed one (measured 3.0 % and 2.8 % at these coarse
+    settings), the springs' force and work of the sharp solve, two ranks as one."""
+    from dea_fenicsx.meshes import body_group
+    from dea_fenicsx.optim.verify import conforming_electrodes, conforming_solve_electrodes
+
+    cfg = _small()
+    optimizer = Optimizer(Problem.build(cfg))
+    phis = list(optimizer.intuitive())
+    optimizer.objective.solve(phis, gradient=False)
+    smoothed = [-J * 1e3 for J in optimizer.objective.cases.objectives]
+    sharp = conforming_solve_electrodes(cfg, optimizer.grid, phis)
+    alone = conforming_solve_electrodes(cfg, optimizer.grid, phis, comm=MPI.COMM_SELF)
+    assert sharp["objective_mm"] == pytest.approx(alone["objective_mm"], rel=1e-8)
+    # fractions of the free membrane (the square less the plate), as the optimiser's 0.3
+    for fraction in sharp["electrode_area_fractions"].values():
+        assert fraction == pytest.approx(0.3, rel=3e-3)  # measured: 0.29975
+    for case, value in zip(sharp["load_cases"], smoothed, strict=True):
+        assert case["objective_mm"] == pytest.approx(value, rel=0.05)
+        (spring,) = case["springs"]
+        d = np.array(spring["displacement_mm"]) * 1e-3
+        assert spring["spring_force_N"] == pytest.approx(list(-163.3 * d), rel=1e-6)
+    data = conforming_electrodes(cfg, optimizer.grid, phis).mesh_data
+    for name in ("electrode_A", "electrode_B"):
+        assert np.intersect1d(data.cells(name), data.cells(body_group(0))).size == 0
+
+
 def test_optimize_plate_reports_the_springs(tmp_path):
     from dea_fenicsx.app import mask, report
     from dea_fenicsx.app.cli import main

@@ -15,7 +15,7 @@ import numpy as np
 from mpi4py import MPI
 
 from dea_fenicsx import levelset
-from dea_fenicsx.config import Config, ConfigError
+from dea_fenicsx.config import Config
 from dea_fenicsx.meshes import ConformingMeshParams, MeshData, conforming_mesh
 from dea_fenicsx.state import MembraneState
 from dea_fenicsx.state.meshing import element_size
@@ -27,31 +27,31 @@ def conforming_params(
     """The gmsh parameters of a conforming mesh of ``cfg.membrane``: the electrodes' rings
     (one list per electrode, even-odd), the targets embedded (a point shared by several
     targets once), refined to ``refinement`` h along the electrode boundaries within 2 h.
-    The cells are curved (``mesh.degree``) only where a boundary is a circle.
-
-    Raises:
-        ConfigError: with bodies (not meshed conformingly yet).
-    """
-    if cfg.bodies:
-        raise ConfigError(
-            "the conforming-mesh check (sharp electrode) of a membrane with glued bodies "
-            "([[bodies]]) is not supported yet (issue 30): optimize with --no-verify, sweep with "
-            "--smoothed"
-        )
+    The cells are curved (``mesh.degree``) only where a boundary is a circle. The glued
+    bodies are their own cell groups (their material, loads and targets as on the
+    optimisation mesh, never electrode); only point targets are embedded."""
     m = cfg.membrane
-    curved = m.outline.is_circle or any(h.is_circle for h in m.holes)
+    rings = (m.outline, *m.holes, *(b.ring for b in cfg.bodies))
+    curved = any(r.is_circle for r in rings)
     size = element_size(cfg)
     return ConformingMeshParams(
         m,
         size,
         electrodes=electrodes,
         names=names,
-        targets=tuple(dict.fromkeys(t.point for t in cfg.targets)),
+        targets=tuple(dict.fromkeys(t.point for t in cfg.targets if not t.body)),
         boundary_refinement=refinement,
         boundary_width=2 * size,
         cell_type=cfg.cell_type,
         degree=cfg.degree if curved else 1,
+        bodies=tuple(b.ring for b in cfg.bodies),
     )
+
+
+def _free_area(cfg: Config) -> float:
+    """The area (m^2) the sharp electrodes' fractions are of: the membrane's less its bodies'
+    (never electrode), as the optimiser's area fractions are."""
+    return cfg.membrane.area - sum(b.area for b in cfg.bodies)
 
 
 def _sharp_state(cfg: Config, data: MeshData, names: list[str]) -> MembraneState:
@@ -100,7 +100,7 @@ def conforming_solve(
     return {
         "targets_mm": [float(d) for d in directional],
         "objective_mm": float(np.sum(directional)),
-        "electrode_area_fraction": state.area() / cfg.membrane.area,
+        "electrode_area_fraction": state.area() / _free_area(cfg),
         "cells": state.ncells(),
         "dofs": state.ndofs(),
         "snes_iterations": info.snes_iterations,
@@ -130,7 +130,8 @@ def conforming_solve_electrodes(cfg: Config, grid: levelset.Grid, phis, **option
     per load case.
 
     Returns:
-        ``load_cases`` (name, ``targets_mm``, ``objective_mm`` each), the weighted
+        ``load_cases`` (name, ``targets_mm``, ``objective_mm`` each, ``springs`` with
+        bodies as ``state.springs``), the weighted
         ``objective_mm``, ``electrode_area_fractions`` (of the mesh), ``cells``, ``dofs``,
         ``wall_s``.
     """
@@ -143,15 +144,17 @@ def conforming_solve_electrodes(cfg: Config, grid: levelset.Grid, phis, **option
         info = state.solve(state.set_electrode_voltages(case.voltages), warm=False)
         its += info.snes_iterations
         d = np.sum(state.target_displacements() * directions, axis=1)[list(case.targets)] * 1e3
-        cases.append(
-            {"name": case.name, "targets_mm": [float(v) for v in d], "objective_mm": float(d.sum())}
-        )
+        record = {"name": case.name, "targets_mm": [float(v) for v in d]}
+        record["objective_mm"] = float(d.sum())
+        if cfg.bodies:  # each spring's force and work, as the smoothed record has them
+            record["springs"] = state.springs()
+        cases.append(record)
         total += case.weight * float(d.sum())
     return {
         "load_cases": cases,
         "objective_mm": total,
         "electrode_area_fractions": {
-            n: state.area(i) / cfg.membrane.area for i, n in enumerate(names)
+            n: state.area(i) / _free_area(cfg) for i, n in enumerate(names)
         },
         "cells": state.ncells(),
         "dofs": state.ndofs(),
