@@ -115,14 +115,58 @@ def test_bad_bodies_are_refused_naming_the_key(changes, key):
         config.from_dict(_raw(**changes))
 
 
+def _refusal(changes) -> str:
+    with pytest.raises(ConfigError) as err:
+        config.from_dict(_raw(**changes))
+    return str(err.value)
+
+
+def test_zones_against_bodies_and_the_free_area():
+    """A keep-in zone on a body is refused; the largest area fraction is of the free
+    membrane (the square less the plate) less the plate and the keep-out zones grown by
+    the smoothing, as the grid holds them."""
+    text = _refusal({"design": {"keep_in": [{"center_mm": [6.0, 0.0], "radius_mm": 2.0}]}})
+    assert "design.keep_in" in text and "overlaps or touches body 'plate'" in text, text
+    eps = config.from_dict(_raw()).smoothing * 1e3
+    free = 40.0**2 - np.pi * 5.0**2
+    # a 38 x 11 mm band, grown by eps with round corners
+    band = {"outline_mm": [[-19, -19], [19, -19], [19, -8], [-19, -8]]}
+    allowed = free - np.pi * (2 * 5.0 * eps + eps**2) - (418 + 2 * eps * 49 + np.pi * eps**2)
+    text = _refusal({"design": {"keep_out": [band]}, "optimization": {"area_fraction": 0.7}})
+    assert "optimization.area_fraction" in text and "bodies and keep-out zones" in text, text
+    bound = float(text.split("must be below ")[1].split(":")[0])
+    assert bound == pytest.approx(allowed / free, rel=1e-3), text  # shapely's polygons
+
+
+def test_the_mask_of_a_membrane_with_bodies_is_not_scored(tmp_path):
+    """The read-back mask's mesh has no body groups: the run keeps the contour's sharp
+    check (``Designs.scores_masks``) and scoring a mask is refused, naming the bodies."""
+    from types import SimpleNamespace
+
+    from dea_fenicsx.app import maskcheck
+
+    cfg = config.from_dict(_raw())
+    problem = SimpleNamespace(cfg=cfg, state=SimpleNamespace(comm=MPI.COMM_WORLD))
+    with pytest.raises(ConfigError, match="membrane with glued bodies is not scored"):
+        maskcheck.score_design(problem, tmp_path, np.zeros((41, 41)), "mask")
+    assert not cfg.is_default_square and config.load("case1").is_default_square
+
+
 def test_the_level_set_grid_excludes_the_body_and_its_area():
     cfg = config.from_dict(_raw())
     from dea_fenicsx.cases import membrane_grid
 
     grid = membrane_grid(cfg)
     r = np.hypot(grid.X, grid.Y)
-    inner = np.maximum(np.abs(grid.X), np.abs(grid.Y)) < 0.0195
-    assert np.all(grid.region[r < 4.9e-3] < 0) and np.all(grid.region[(r > 5.1e-3) & inner] > 0)
+    # the body is a keep-out zone of the grid (``Grid.excluded``), the square its region:
+    # an electrode everywhere is held levelset.smoothing_mm clear of it, and only there
+    assert grid.region is None and len(grid.excluded) == 1
+    eps = cfg.smoothing
+    held = grid.hold(np.full(grid.shape, 1.0))
+    assert np.all(held[r <= 5e-3] <= -eps + 1e-12)
+    assert np.all(held[r > 5e-3 + eps + 1e-4] > 0)
+    far = r > 5e-3 + eps + 1.0
+    assert np.array_equal(held[far], np.ones(np.count_nonzero(far)))
     # the free area, relative to which area fractions count: the square less the plate
     free = 0.04**2 - np.pi * 0.005**2
     assert domain_area(cfg, grid) == pytest.approx(free, rel=2e-3)
@@ -218,17 +262,25 @@ def test_a_spring_against_the_stiffness_a_dead_force_measures():
 
 @pytest.mark.mpi
 def test_a_body_is_never_electroded():
-    """The whole grid electroded: the plate's cells carry no electrode (the indicator is
-    cut there), so the mesh's electrode area is the free membrane's."""
+    """The whole mesh electroded: the plate's cells carry no electrode (the indicator is
+    cut there), so the mesh's electrode area is the free membrane's; the whole grid
+    electroded, the level set is held levelset.smoothing_mm clear of the plate (a
+    keep-out zone of the grid), a ring of about ``2 pi R eps`` less."""
     problem = Problem.build(config.from_dict(_raw()))
-    problem.set_levelset(np.full(problem.grid.shape, 0.01))
-    area = problem.state.area()
     data = problem.mesh_data
     plate = data.mesh.comm.allreduce(
         fem.assemble_scalar(fem.form(1.0 * data.dx(data.tag(body_group(0))))), op=MPI.SUM
     )
     assert plate > 7e-5
-    assert area == pytest.approx(0.04**2 - plate, rel=1e-12)
+    problem.state.design.x.array[:] = 1.0  # past the grid's hold: the state's own cut
+    problem.state.design.x.scatter_forward()
+    assert problem.state.area() == pytest.approx(0.04**2 - plate, rel=1e-12)
+    problem.set_levelset(np.full(problem.grid.shape, 0.01))
+    ring = 0.04**2 - plate - problem.state.area()
+    eps = problem.cfg.smoothing
+    # the smoothed Heaviside is odd about 1/2: 1 - H(s - eps) integrates to eps across
+    # the ring; the P1 field of 1 mm cells resolves the 0.5 mm ring only roughly
+    assert ring == pytest.approx(2 * np.pi * 5e-3 * eps, rel=0.25)  # measured: +11 %
 
 
 def test_a_polygon_body_is_meshed_as_its_own_group_and_the_gap_is_not_widened():

@@ -44,11 +44,19 @@ def _plate() -> config.Config:
     return config.from_dict(raw)
 
 
+def _free(grid, phi: np.ndarray) -> np.ndarray:
+    """Nodes where the plate's bound (``Grid.excluded``: the plate a keep-out zone) does not
+    hold ``phi`` and the perturbations (below 0.1 mm) leave it so: the objective of the held
+    level set is not differentiable where the bound holds it (its derivative is 0 on one
+    side), and the optimiser's steps there are the bound's (``Trial.contact``)."""
+    return phi < np.minimum.reduce(grid.excluded) - 1e-4
+
+
 @pytest.mark.mpi
 def test_taylor_objective_gradient_with_a_body_spring_force_and_rotation():
     problem = Problem.build(_plate())
     grid = problem.grid
-    assert grid.region is not None  # the electrode is confined out of the plate
+    assert grid.excluded  # the electrode is held off the plate (a keep-out zone)
     phi = initial_design(problem.cfg, grid) - 1e-3 * (grid.X + 0.3 * grid.Y) / 0.02
 
     def J(p):
@@ -63,6 +71,7 @@ def test_taylor_objective_gradient_with_a_body_spring_force_and_rotation():
     assert np.abs(g).max() > 0
     rng = np.random.default_rng(1)
     dphi = 1e-3 * (1 + grid.X / 0.04 + 0.5 * grid.Y / 0.04 + 0.3 * rng.uniform(-1, 1, grid.shape))
+    dphi = dphi * _free(grid, phi)
     rate0, rate1 = taylor_rates(J, g, phi, dphi, [0.04, 0.02, 0.01, 0.005])
     assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
     assert np.all(rate1 > 1.9), rate1
@@ -95,6 +104,7 @@ def test_taylor_load_cases_mixing_body_rotation_and_point_targets():
     assert np.all(np.abs(cases.displacements[1]) > 1e-7), cases.displacements
     rng = np.random.default_rng(2)
     dphi = 1e-3 * (1 + grid.X / 0.04 + 0.3 * rng.uniform(-1, 1, (2, *grid.shape)))
+    dphi = dphi * np.array([_free(grid, p) for p in phi])
     rate0, rate1 = taylor_rates(J, np.array(grads), phi, dphi, [0.04, 0.02, 0.01, 0.005])
     assert np.all(rate0 > 0.8) and np.all(rate0 < 1.2), rate0
     assert np.all(rate1 > 1.9), rate1

@@ -48,6 +48,7 @@ EXPECTED = {
         "workspace.png",
         "workspace.json",
     ],
+    "circle_convergence": ["convergence.csv", "convergence.png", "summary.json"],
     "plate": ["run/result.json", "run/pattern.png", "run/deformed.png", "plate.json"],
     "viscoelastic_timestep": ["convergence.csv", "convergence.png", "summary.json"],
     "viscoelastic_design": [

@@ -47,7 +47,14 @@ def _config(args):
             changes[field] = value * scale
     if getattr(args, "area_constraint", None) is not None:
         opt["area_constraint"] = args.area_constraint
+    if getattr(args, "levels", None) is not None:
+        overrides["optimization.levels"] = args.levels
     cfg = config.load(args.case, overrides=overrides or None)
+    if cfg.optimization["levels"] and "mesh_n" in changes:
+        raise config.ConfigError(
+            f"config key 'optimization.levels' = {cfg.optimization['levels']}: sets the mesh "
+            f"of every level: do not also give --mesh {args.mesh}"
+        )
     if opt:
         changes["optimization"] = {**cfg.optimization, **opt}
     step = getattr(args, "critical_step", None)
@@ -107,6 +114,22 @@ def _solve_history(args, cfg, comm) -> int:
     return 0
 
 
+def _solve_sharp(args, cfg, comm) -> int:
+    """``solve --sharp`` / ``solve --mask``: the sharp value (``app.sharpsolve``)."""
+    from dea_fenicsx.app import sharpsolve
+
+    sharpsolve.check_arguments(args, cfg)
+    if args.mask is not None:
+        record = sharpsolve.mask_record(cfg, args.mask, comm)
+    else:
+        phi, name = _design(args, cfg)
+        with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
+            record = sharpsolve.sharp_record(cfg, phi, name, args.out, comm)
+    if comm.rank == 0 and json_output(args, record):
+        print("\n".join(sharpsolve.describe(record)))
+    return 0
+
+
 def cmd_solve(args) -> int:
     """``solve``: one design, one voltage."""
     from dea_fenicsx.config import petsc_files
@@ -117,6 +140,8 @@ def cmd_solve(args) -> int:
     # after the check: it loads gmsh and DOLFINx
     from dea_fenicsx.optim.analysis import analyse, describe_springs, describe_target
 
+    if args.sharp or args.mask is not None:
+        return _solve_sharp(args, cfg, comm)
     if args.history is not None:
         return _solve_history(args, cfg, comm)
     if cfg.electrodes:

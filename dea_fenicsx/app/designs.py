@@ -45,23 +45,44 @@ def mm_text(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.4f} mm"
 
 
+def write_config(cfg, out: Path, comm: MPI.Comm) -> None:
+    """``config.json`` of ``cfg`` in the run folder ``out`` (rank 0)."""
+    from dea_fenicsx.app.report import CONFIG_FILE, config_to_dict
+
+    if comm.rank == 0:
+        checkpoint.write_json(out / CONFIG_FILE, config_to_dict(cfg))
+
+
 class OneElectrode:
     """A run of the single electrode of ``cfg.intuitive`` and ``cfg.area_fraction``."""
 
     design_file = "levelset.npz"
+    #: The mask files a run scores, by design (``score``).
+    mask_stems = {
+        "optimized": "mask",
+        "intuitive": "mask_intuitive",
+        "intuitive (same area)": "mask_intuitive_same_area",
+    }
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
         self.cfg = problem.cfg
         self.grid = problem.grid
         self.comm: MPI.Comm = problem.state.comm
+        # the square's masks are read back and solved (``score``); another membrane's
+        # mask, or one with glued bodies (the read-back mesh has no body groups), has no
+        # such solve yet: its contour is solved
+        self.scores_masks = self.cfg.is_default_square
 
     def optimizer(self) -> Optimizer:
         """A fresh optimiser (one per start)."""
         return Optimizer(self.problem)
 
     def start(self, out: Path) -> None:
-        """What the run folder holds before the optimisation: nothing more."""
+        """``config.json`` before the optimisation (rank 0): without it a run made with
+        ``--no-report`` was read back by ``report`` and ``sweep`` as the built-in case of
+        its name (another config if a TOML file's name is a case's)."""
+        write_config(self.cfg, out, self.comm)
 
     def intuitive(self) -> np.ndarray:
         """The case's intuitive design."""
@@ -81,6 +102,13 @@ class OneElectrode:
     def conforming(self, phi: np.ndarray) -> dict:
         """The sharp electrode's solve on a conforming mesh (``verify``)."""
         return conforming_solve(self.cfg, self.grid, phi, comm=self.comm)
+
+    def score(self, out: Path, phi: np.ndarray, design: str) -> dict:
+        """The sharp solve of the design's mask, written to ``out`` (``mask_stems``), read
+        back and meshed conformingly, with its ``mask_check`` (``maskcheck.score_design``)."""
+        from dea_fenicsx.app import maskcheck
+
+        return maskcheck.score_design(self.problem, out, phi, self.mask_stems[design])
 
     def write_design(self, out: Path, result: OptimizationResult) -> None:
         """``history.csv``, ``levelset.npz`` and ``snapshots.npz`` of a result (rank 0)."""
@@ -152,6 +180,7 @@ class SeveralElectrodes:
     the interface of ``OneElectrode``."""
 
     design_file = electrodes.LEVELSETS
+    scores_masks = False  # the level-set contours are solved (``conforming``)
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -166,10 +195,7 @@ class SeveralElectrodes:
 
     def start(self, out: Path) -> None:
         """``config.json`` before the optimisation (rank 0)."""
-        from dea_fenicsx.app.report import CONFIG_FILE, config_to_dict
-
-        if self.comm.rank == 0:
-            checkpoint.write_json(out / CONFIG_FILE, config_to_dict(self.cfg))
+        write_config(self.cfg, out, self.comm)
 
     def intuitive(self) -> np.ndarray:
         """The electrodes' intuitive designs, stacked."""
@@ -331,3 +357,9 @@ def conforming_or_error(kind: RunKind, phi: np.ndarray, design: str) -> dict:
     """``kind.conforming`` of a design, or ``{"error": ...}`` with a warning when it fails
     (``sharpcheck``: a failed check never loses the finished run)."""
     return sharpcheck.checked(lambda: kind.conforming(phi), design, kind.comm)
+
+
+def scored_or_error(kind: RunKind, out: Path, phi: np.ndarray, design: str) -> dict:
+    """``kind.score`` of a design (its mask solved), or ``{"error": ...}`` with a warning
+    when it fails (``sharpcheck``)."""
+    return sharpcheck.checked(lambda: kind.score(out, phi, design), design, kind.comm)

@@ -26,6 +26,7 @@ import numpy as np
 import shapely
 
 from dea_fenicsx import levelset
+from dea_fenicsx.app import polylines
 from dea_fenicsx.config import Config
 
 log = logging.getLogger(__name__)
@@ -116,6 +117,8 @@ class Mask:
     bodies_mm: list[np.ndarray] = field(default_factory=list)
     # today's square: the frame drawn as the square of frame_half_mm (else membrane_mm)
     square_frame: bool = True
+    # the keep-out and keep-in zones: (kind, closed ring (mm)) in the same configuration
+    zones_mm: list[tuple[str, np.ndarray]] = field(default_factory=list)
 
     @property
     def membrane_area_mm2(self) -> float:
@@ -212,6 +215,7 @@ def electrode_mask(
     configuration: str = "prestretched",
     min_feature_mm: float = 0.0,
     mapping: Mapping | None = None,
+    clean: bool = True,
 ) -> Mask:
     """The electrode ``{phi > 0}`` as closed polylines (mm) in ``configuration``.
 
@@ -225,7 +229,12 @@ def electrode_mask(
             than a disk of that diameter are dropped. 0 keeps the design as is.
         mapping: Reference (m) -> prestretched (m) point map; default ``lambda_p X``. A
             collective mapping (``prestretch_map``) must be used on all ranks.
+        clean: No grid-scale zig-zag (``polylines.clean_mask``); False: the contour's vertices.
     """
+    if clean:  # the polylines drawn, then cleaned at the grid spacing of the configuration
+        stretch = min(cfg.stretches) if configuration == "prestretched" else 1.0
+        drawn = electrode_mask(grid, phi, cfg, configuration, min_feature_mm, mapping, False)
+        return polylines.clean_mask(drawn, min(grid.dx, grid.dy) * 1e3 * stretch)
     if configuration not in CONFIGURATIONS:
         raise ValueError(f"configuration must be one of {CONFIGURATIONS}, not {configuration!r}")
     if min_feature_mm < 0:
@@ -237,7 +246,8 @@ def electrode_mask(
         mapping = homogeneous_map(1.0)
     elif mapping is None:  # the frame's diag(lambda_x, lambda_y) X
         mapping = homogeneous_map(scale) if square_frame else cfg.membrane.frame_map
-    radius_ref = 0.5 * min_feature_mm * 1e-3 / scale
+    # a feature of the mask's configuration is at least this wide in the reference one
+    radius_ref = 0.5 * min_feature_mm * 1e-3 / (min(cfg.stretches) if pre else 1.0)
     if radius_ref > 0:
         phi = open_close(phi, grid, radius_ref)
     min_area = np.pi * (0.5 * min_feature_mm) ** 2
@@ -246,10 +256,11 @@ def electrode_mask(
     spacing = 0.0 if square_frame else min(grid.dx, grid.dy)
     membrane = [membrane_ring(r, spacing) for r in (cfg.membrane.outline, *cfg.membrane.holes)]
     bodies = [membrane_ring(b.ring, spacing) for b in cfg.bodies]
+    zones = [membrane_ring(z.ring, min(grid.dx, grid.dy)) for z in cfg.zones]
     # one call of the (possibly collective) mapping for all points
     targets = np.array([t.point for t in cfg.targets]).reshape(-1, 2)
     # an outline membrane's targets move with it (its free edges, the solved state)
-    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane + bodies
+    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane + bodies + zones
     rings += [] if square_frame else [targets]
     sizes = [len(r) for r in rings]
     pts = np.vstack(rings) if rings else np.zeros((0, 2))
@@ -257,6 +268,7 @@ def electrode_mask(
     mapped_rings = np.split(mapped, np.cumsum(sizes)[:-1]) if rings else []
     if not square_frame:
         targets_mm = mapped_rings.pop()
+    zones_mm = _pop_last(mapped_rings, len(zones))
     out = Mask(
         configuration=configuration,
         frame_half_mm=cfg.half * scale * 1e3,
@@ -264,21 +276,32 @@ def electrode_mask(
         min_feature_mm=min_feature_mm,
         square_frame=square_frame,
     )
-    if bodies:
-        mapped_bodies = mapped_rings[len(mapped_rings) - len(bodies) :]
-        mapped_rings = mapped_rings[: len(mapped_rings) - len(bodies)]
-        out.bodies_mm = [b if ring_area(b) > 0 else b[::-1] for b in mapped_bodies]
-    outline, *holes = mapped_rings[len(mapped_rings) - len(membrane) :]
-    if not square_frame:  # the view's half width: the mapped membrane's extent
+    mapped_bodies = _pop_last(mapped_rings, len(bodies))
+    out.bodies_mm = [b if ring_area(b) > 0 else b[::-1] for b in mapped_bodies]
+    _set_membrane(out, mapped_rings[len(mapped_rings) - len(membrane) :])
+    out.zones_mm = [(z.kind, r) for z, r in zip(cfg.zones, zones_mm, strict=True)]
+    _add_electrode(out, polys, mapped_rings, min_area)
+    if not square_frame:
+        clip_to_membrane(out)
+    return out
+
+
+def _set_membrane(out: Mask, rings: list[np.ndarray]) -> None:
+    """The mask's membrane from its mapped outline and holes (``rings``, in that order)."""
+    outline, *holes = rings
+    if not out.square_frame:  # the view's half width: the mapped membrane's extent
         out.frame_half_mm = float(np.max(np.abs(np.vstack([outline, *holes]))))
     # counter-clockwise outline, clockwise holes: a nonzero fill leaves the holes out
     out.membrane_mm = [outline if ring_area(outline) > 0 else outline[::-1]] + [
         h if ring_area(h) < 0 else h[::-1] for h in holes
     ]
-    _add_electrode(out, polys, mapped_rings, min_area)
-    if not square_frame:
-        clip_to_membrane(out)
-    return out
+
+
+def _pop_last(rings: list[np.ndarray], k: int) -> list[np.ndarray]:
+    """The last ``k`` of ``rings``, removed from it (none for ``k = 0``)."""
+    last = rings[len(rings) - k :] if k else []
+    del rings[len(rings) - k :]
+    return last
 
 
 def _add_electrode(out: Mask, polys, mapped_rings: list[np.ndarray], min_area: float) -> None:

@@ -149,7 +149,7 @@ def membrane_view(
         targets=targets * 1e3,
         targets_pre=targets_pre * 1e3,
         directions=np.array(state.directions, dtype=float),
-        half_mm=state.cfg.half * max(state.cfg.stretches) * 1e3,
+        half_mm=state.cfg.membrane.framed_half * 1e3,
         cell_data=cvals,
     )
 
@@ -332,13 +332,14 @@ def draw_bodies(ax, mask) -> None:
 
 
 def draw_membrane(ax, mask) -> None:
-    """The membrane of a ``mask.Mask`` (mm): its own outline with its holes left out, or
-    the frame's square, and its glued bodies."""
+    """The membrane of a ``mask.Mask`` (mm): its own outline with its holes left out (the
+    square of ``frame_half_mm`` without them), its glued bodies, and its keep-out (red)
+    and keep-in (blue) zones dashed."""
     from matplotlib.patches import PathPatch, Rectangle
     from matplotlib.path import Path as MPath
 
     a = mask.frame_half_mm
-    if mask.membrane_mm:  # the membrane's own outline and holes
+    if mask.membrane_mm:
         verts = np.vstack(mask.membrane_mm)
         codes = np.concatenate(
             [
@@ -350,10 +351,13 @@ def draw_membrane(ax, mask) -> None:
     else:
         ax.add_patch(Rectangle((-a, -a), 2 * a, 2 * a, fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
     draw_bodies(ax, mask)
+    for kind, ring in mask.zones_mm:
+        colour = "tab:red" if kind == "keep_out" else "tab:blue"
+        ax.plot(*ring.T, ls="--", lw=1.0, color=colour, zorder=3)
 
 
 def _draw_mask(ax, mask, targets: bool = True) -> None:
-    """Electrode of a ``mask.Mask`` (mm) filled on the membrane."""
+    """Electrode of a ``mask.Mask`` (mm) filled on the membrane (``draw_membrane``)."""
     from matplotlib.patches import PathPatch
     from matplotlib.path import Path as MPath
 
@@ -398,12 +402,12 @@ def _pattern_ax(ax, grid, phi, half_mm: float, label: str = "") -> None:
     membrane ``region``, the electrode cut to it on the membrane's own outline and holes
     (the grid's extent shown)."""
     X, Y = grid.X * 1e3, grid.Y * 1e3
+    phi = grid.confine(phi)  # held off keep-out zones and bodies on the square too
     if grid.region is None:
         ax.set_facecolor(MEMBRANE_COLOUR)
         ax.set_xlim(-half_mm, half_mm)
         ax.set_ylim(-half_mm, half_mm)
     else:
-        phi = grid.confine(phi)
         top = max(float(grid.region.max()), 1e-12) * 2
         ax.contourf(X, Y, grid.region, levels=[0.0, top], colors=[MEMBRANE_COLOUR])
         ax.contour(X, Y, grid.region, levels=[0.0], colors="0.3", linewidths=0.8)

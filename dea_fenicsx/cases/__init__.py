@@ -7,47 +7,73 @@ import numpy as np
 from dea_fenicsx.config import Config
 
 
-def excluded_regions(cfg: Config) -> tuple:
-    """The regions of the membrane the electrode must stay out of (``geometry.Ring``s):
-    the glued bodies."""
-    return tuple(b.ring for b in cfg.bodies)
+def excluded_zones(cfg: Config) -> tuple:
+    """The zones of the membrane no electrode may enter (``geometry.zones.Zone``s of kind
+    ``keep_out``): the configured keep-out zones and the glued bodies (never electroded),
+    held alike on the level-set grid (``membrane_grid``)."""
+    from dea_fenicsx.geometry import zones
+
+    bodies = tuple(zones.Zone("keep_out", b.ring) for b in cfg.bodies)
+    return tuple(z for z in cfg.zones if z.kind == "keep_out") + bodies
 
 
 def membrane_grid(cfg: Config):
     """The level-set grid: ``levelset.grid`` nodes across the square of side ``cfg.side``
     about the centre of the membrane's bounding box; for a membrane other than today's
-    square, or with regions excluded from the electrode (``excluded_regions``), with the
-    signed distance of the free membrane as its ``region`` (the electrode is confined to
-    it: never outside the membrane, in a hole or in an excluded region)."""
+    square, with the membrane's signed distance as its ``region`` (the electrode is
+    confined to the membrane: never outside it or in a hole); the keep-out zones and the
+    glued bodies as its ``excluded`` bounds and the keep-in zones as its ``forced`` ones
+    (``Grid.hold``): one mechanism keeps the electrode off both, in the optimisation, the
+    final design, its masks and its pictures."""
     from dea_fenicsx import levelset
+    from dea_fenicsx.geometry import zones
 
-    excluded = excluded_regions(cfg)
-    if cfg.is_default_membrane and not excluded:
-        return levelset.Grid.square(cfg.half, cfg.grid_n)
-    m = cfg.membrane
-    x0, y0, x1, y1 = m.bounds
-    cx, cy, half = 0.5 * (x0 + x1), 0.5 * (y0 + y1), cfg.half
-    box = levelset.Grid.over(cx - half, cx + half, cy - half, cy + half, cfg.grid_n, cfg.grid_n)
+    if cfg.is_default_membrane:
+        box, region = levelset.Grid.square(cfg.half, cfg.grid_n), None
+    else:
+        m = cfg.membrane
+        x0, y0, x1, y1 = m.bounds
+        cx, cy, half = 0.5 * (x0 + x1), 0.5 * (y0 + y1), cfg.half
+        box = levelset.Grid.over(cx - half, cx + half, cy - half, cy + half, cfg.grid_n, cfg.grid_n)
     points = np.c_[box.X.ravel(), box.Y.ravel()]
-    sign = np.where(m.contains(points), 1.0, -1.0)
-    region = sign * m.distance_to_boundary(points)
-    for ring in excluded:
-        # the intersection with each region's outside: min of the signed distances
-        outside = np.where(ring.contains(points), -1.0, 1.0) * ring.distance(points)
-        region = np.minimum(region, outside)
-    return levelset.Grid(box.x, box.y, region.reshape(box.shape))
+    if not cfg.is_default_membrane:
+        sign = np.where(m.contains(points), 1.0, -1.0)
+        region = (sign * m.distance_to_boundary(points)).reshape(box.shape)
+    held = excluded_zones(cfg) + tuple(z for z in cfg.zones if z.kind == "keep_in")
+    if region is None and not held:
+        return box
+    # the zones and bodies hold the level set with the Heaviside half width as margin: the
+    # smoothed electrode the state sees is exactly 0 in a keep-out zone or on a body and 1
+    # in a keep-in zone, so smoothed and sharp areas leave them out alike
+    names = tuple(e.name for e in cfg.electrodes)
+    excluded, forced, owners = zones.bounds(held, points, cfg.smoothing, names)
+    return levelset.Grid(
+        box.x,
+        box.y,
+        region,
+        excluded=tuple(b.reshape(box.shape) for b in excluded),
+        forced=tuple(b.reshape(box.shape) for b in forced),
+        forced_for=tuple(owners),
+    )
 
 
 def domain_area(cfg: Config, grid) -> float:
     """The area (m^2) area fractions are relative to: the square's ``side^2``, or the free
-    membrane's area on the grid (the marching-squares area of its ``region``: without
-    holes and excluded regions, so that the whole free membrane electroded is a fraction
-    of 1)."""
+    membrane's area on the grid (the marching-squares area of its ``region`` less the
+    glued bodies, never electroded, so that the whole free membrane electroded is a
+    fraction of 1; keep-out zones do not change what a fraction counts)."""
     from dea_fenicsx import levelset
 
-    if grid.region is None:
+    if grid.region is None and not cfg.bodies:
         return cfg.side**2
-    return levelset.exact_area(grid.region, grid)
+    bare = levelset.Grid(grid.x, grid.y, grid.region)
+    free = np.full(grid.shape, 2 * cfg.side) if grid.region is None else grid.region
+    points = np.c_[grid.X.ravel(), grid.Y.ravel()]
+    for b in cfg.bodies:
+        # the intersection with each body's outside: min of the signed distances
+        outside = np.where(b.ring.contains(points), -1.0, 1.0) * b.ring.distance(points)
+        free = np.minimum(free, outside.reshape(grid.shape))
+    return levelset.exact_area(free, bare)
 
 
 def area_fraction(cfg: Config, grid, phi: np.ndarray) -> float:
@@ -64,8 +90,11 @@ def _design_levelset(d, cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray
         return -((X - px) * nx + (Y - py) * ny)
     if d.kind == "outside-disk":
         return np.hypot(X - px, Y - py) - d.radius
-    # full electrode: distance to the frame, positive inside D
-    return cfg.half - np.maximum(np.abs(X), np.abs(Y))
+    # full electrode: distance to the square of side ``cfg.side`` about the bounding box's
+    # centre (the grid's), positive inside: the whole membrane, off-centre ones too
+    x0, y0, x1, y1 = cfg.membrane.bounds
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    return cfg.half - np.maximum(np.abs(X - cx), np.abs(Y - cy))
 
 
 def intuitive_levelset(cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -90,18 +119,27 @@ def intuitive_levelset(cfg: Config, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
 GAP_MARGIN = 1 / 3
 
 
-def design_gap(cfg: Config, grid) -> float:
+def design_gap(cfg: Config, grid, stretch: float | None = None) -> float:
     """The gap (m, reference configuration) kept between electrodes' level sets on
     ``grid``: ``design.min_gap_mm`` (prestretched) mapped back, plus ``GAP_MARGIN`` grid
-    spacings, so that the exported mask holds ``min_gap_mm``."""
-    return cfg.reference_gap + GAP_MARGIN * min(grid.dx, grid.dy)
+    spacings, so that the exported mask holds ``min_gap_mm``.
+
+    ``stretch``: the smallest principal stretch of the solved prestretched state (a
+    membrane with free parts, ``state.margins.smallest_prestretch``); None: the frame's
+    (``Config.reference_gap``).
+    """
+    reference = cfg.reference_gap if stretch is None else cfg.min_gap / stretch
+    return reference + GAP_MARGIN * min(grid.dx, grid.dy)
 
 
-def intuitive_electrodes(cfg: Config, grid, rtol: float = 1e-6) -> list[np.ndarray]:
+def intuitive_electrodes(
+    cfg: Config, grid, rtol: float = 1e-6, stretch: float | None = None
+) -> list[np.ndarray]:
     """The intuitive designs of several electrodes (``cfg.electrodes``) on the grid.
 
     Each electrode's own intuitive design, the conflicts of every pair split evenly with the
-    gap between them (``levelset.separate``, ``design_gap``), each design then moved along
+    gap between them (``levelset.separate``, ``design_gap`` of ``stretch``), each design
+    then moved along
     its family (a half-plane along its normal, a disk's radius) until its sharp area is its
     ``f`` again (a few Gauss-Seidel sweeps of bisections, to ``rtol`` relative area error).
 
@@ -114,10 +152,13 @@ def intuitive_electrodes(cfg: Config, grid, rtol: float = 1e-6) -> list[np.ndarr
     # the family: the electrode grows with t (a half-plane's offset, minus a disk's radius)
     offsets = [0.0] * len(base)
     span = float(np.hypot(cfg.side, cfg.side))
-    gap = design_gap(cfg, grid)
+    gap = design_gap(cfg, grid, stretch)
 
     def designs(ts):
-        return levelset.separate([b + t for b, t in zip(base, ts, strict=True)], gap)
+        out = levelset.separate([b + t for b, t in zip(base, ts, strict=True)], gap)
+        # held by the zones: each covers its own keep-in zones and keeps the gap from the
+        # others' (the pairs stay apart: an electrode grows only into its own zones)
+        return [grid.hold(p, e, gap) for e, p in enumerate(out)]
 
     for _ in range(8):
         moved = False

@@ -93,11 +93,36 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "point_mm": (list, [0.0, 0.0], None, "half-plane point (mm)"),
         "normal": (list, [1.0, 0.0], None, "half-plane normal; electrode behind it"),
         "radius_mm": (float, 10.0, _range(0.0, 1e4, lo_open=True), "disk radius (mm)"),
+        "min_feature_mm": (
+            float,
+            0.0,
+            _range(0.0, 100.0),
+            "smallest electrode width and gap of the mask, prestretched configuration (mm); "
+            "0: not checked",
+        ),
+        "min_area_mm2": (
+            float,
+            0.0,
+            _range(0.0, 1e4),
+            "smallest electrode island and hole of the mask, prestretched (mm^2); 0: not checked",
+        ),
         "min_gap_mm": (
             float,
             1.0,
             _range(0.0, 100.0),
             "insulating gap between electrodes, prestretched configuration (mm)",
+        ),
+        "keep_out": (
+            list,
+            [],
+            None,
+            "zones never electroded: tables with center_mm and radius_mm, or outline_mm",
+        ),
+        "keep_in": (
+            list,
+            [],
+            None,
+            "zones always electroded: tables with center_mm and radius_mm, or outline_mm",
         ),
     },
     "electrodes": {
@@ -236,6 +261,13 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             0.0,
             _range(0.0, _MAX_KV),
             "accepted designs keep a converged equilibrium up to this voltage (kV); 0: off",
+        ),
+        "levels": (
+            list,
+            [],
+            None,
+            "coarse to fine: increasing mesh sizes n (>= 5), the grid 2 n + 1 at each; the "
+            "design carried from each level to the next; empty: mesh.n and levelset.grid",
         ),
         "max_rejections": (int, 12, _range(0, 1000), "rejected steps in a row before stopping"),
         "reject_tol": (

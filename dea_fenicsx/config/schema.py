@@ -15,7 +15,7 @@ from typing import Any
 from dea_fenicsx.config.keys import SCHEMA, Stretch
 from dea_fenicsx.geometry import Body, Membrane, square
 
-BUILTIN_CASES = ("case1", "case2", "case3", "positioner", "circle", "plate")
+BUILTIN_CASES = ("case1", "case2", "case3", "positioner", "circle", "pure-shear", "plate")
 
 
 class ConfigError(ValueError):
@@ -116,6 +116,8 @@ class Config:
     electrodes: tuple[Electrode, ...] = ()
     load_cases: tuple[LoadCase, ...] = ()
     min_gap: float = 1e-3  # m, between electrodes in the prestretched configuration
+    min_feature: float = 0.0  # m, the mask's smallest width and gap (prestretched); 0: none
+    min_area: float = 0.0  # m^2, the mask's smallest island and hole (prestretched); 0: none
     # the non-equilibrium branches of a viscoelastic material (``forms.Branch``); empty:
     # hyperelastic
     branches: tuple = ()
@@ -128,6 +130,8 @@ class Config:
     membrane: Membrane | None = None
     # the bodies glued to the membrane (``geometry.Body``, ``[[bodies]]``)
     bodies: tuple[Body, ...] = ()
+    # the electrode's keep-out and keep-in zones (``geometry.zones.Zone``); empty: none
+    zones: tuple = ()
 
     def __post_init__(self) -> None:
         if self.membrane is None:
@@ -141,8 +145,8 @@ class Config:
 
     def as_dict(self) -> dict:
         """The fields as plain data (``config.json``, checkpoint fingerprints); today's
-        square is left out (its ``side`` and ``prestretch`` describe it), so that run
-        folders and checkpoints of the square keep their layout."""
+        square is left out (its ``side`` and ``prestretch`` describe it), and so are empty
+        ``zones``, so that run folders and checkpoints of the square keep their layout."""
         data = dataclasses.asdict(self)
         if self.is_default_membrane:
             del data["membrane"]
@@ -152,6 +156,8 @@ class Config:
         for t in data["targets"]:
             if not t["body"]:
                 del t["body"], t["rotation"]
+        if not self.zones:  # the layout of a run without zones unchanged
+            del data["zones"]
         return data
 
     @property

@@ -12,9 +12,10 @@ from pathlib import Path
 from typing import Any
 
 from dea_fenicsx.config import bodies as bodies_table
-from dea_fenicsx.config import electrodes, petsc_files, relations
+from dea_fenicsx.config import electrodes, levels, petsc_files, relations
 from dea_fenicsx.config import membrane as membrane_table
 from dea_fenicsx.config import timeobjective as time_objective
+from dea_fenicsx.config import zonerules as zone_rules
 from dea_fenicsx.config.petsc import check_petsc_options, split_strategies
 from dea_fenicsx.config.schema import (
     _NAME_RE,
@@ -126,12 +127,29 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
             _fail(key, given.get(key, value), allowed)
         raise ConfigError(f"config key '{key}' = {_show(value)} (default): {allowed}")
 
+    cfg = levels.apply(cfg, given, fail)
+    if cfg.optimization.get("levels") and given:
+        # the levels set the mesh and the grid: the defaults that depend on them follow
+        given = {**given, "mesh.n": cfg.mesh_n, "levelset.grid": cfg.grid_n}
     _check_ranges(cfg, fail)
     _check_geometry(cfg, fail)
     cfg = _follow(cfg, given)
-    for rule in (_check_optimization, _check_mesh, time_objective.check):
+    for rule in (zone_rules.check, _check_optimization, _check_mesh, time_objective.check):
         rule(cfg, fail)
-    return _check_solver(cfg, fail)
+    cfg = _check_solver(cfg, fail)
+    _check_levels(cfg, fail)
+    return cfg
+
+
+def _check_levels(cfg: Config, fail) -> None:
+    """Every coarser level of ``optimization.levels`` a valid configuration (e.g. the
+    initial holes at least one of its grid spacings wide), before anything is computed."""
+    sizes = cfg.optimization.get("levels", [])
+    for i, n in enumerate(sizes[:-1]):
+        try:
+            check(levels.level_config(cfg, i))
+        except ConfigError as err:
+            fail(levels.KEY, sizes, f"level {n} (grid {levels.grid_of(n)}): {err}")
 
 
 def _check_ranges(cfg: Config, fail) -> None:
@@ -279,6 +297,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
     top, mem, mat, load, mesh, ls, des, opt, sol, brk, ten, tim = (sec[k] for k in _SECTIONS)
     given_membrane = raw.get("membrane", {})
     membrane = membrane_table.parse(mem, given_membrane, base)
+    design_zones = membrane_table.parse_zones(des, membrane)
     side = membrane_table.extent(membrane)
     targets, intuitive, area_fraction, voltage, multi = _electrodes(raw, sec, side / 2)
     if not isinstance(sol["petsc"], dict):
@@ -296,6 +315,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         thickness=mem["thickness_mm"] * 1e-3,
         prestretch=membrane.prestretch[0],
         membrane=membrane,
+        zones=design_zones,
         material=model,
         constants=constants,
         permittivity=mat["permittivity"],
@@ -321,6 +341,8 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         breakdown=breakdown_si(brk),
         tension=tension_si(ten),
         min_gap=des["min_gap_mm"] * 1e-3,
+        min_feature=des["min_feature_mm"] * 1e-3,
+        min_area=des["min_area_mm2"] * 1e-6,
         branches=branches,
         bodies=bodies,
         time=time_objective.parse(tim, raw.get("time", {}), base, len(targets)),

@@ -17,7 +17,7 @@ from mpi4py import MPI
 
 from dea_fenicsx import levelset
 from dea_fenicsx.base import checkpoint
-from dea_fenicsx.cases import intuitive_same_area
+from dea_fenicsx.cases import area_fraction, intuitive_same_area
 from dea_fenicsx.config import Config
 
 HISTORY_FIELDS = (
@@ -82,6 +82,8 @@ class OptimizationResult:
     best_iteration: int = -1  # iteration of the best design meeting the area constraint
     best_phi: np.ndarray | None = None
     best_objective_mm: float = -np.inf
+    # coarse to fine (``levels``): per level its mesh, grid, iterations, reason and wall time
+    levels: list[dict] = field(default_factory=list)
 
     def keep_if_best(self, row: dict, phi: np.ndarray, cfg: Config) -> None:
         """Remember ``phi`` if it meets the area constraint and beats the best so far."""
@@ -106,7 +108,9 @@ def initial_design(cfg: Config, grid: levelset.Grid) -> np.ndarray:
     on the stable side, e.g. for ``stable_up_to_kV``).
 
     With ``hole_radius_mm = 0`` the radius is chosen so that the initial area fraction is
-    f (capped below touching), which leaves the optimiser to rearrange, not to resize.
+    f (capped below touching), which leaves the optimiser to rearrange, not to resize: on
+    the square in closed form, on another membrane or one with glued bodies (whose outline
+    or bodies cut the pattern) by bisection on its sharp area fraction.
     """
     opt = cfg.optimization
     if opt["initial"] == "intuitive":
@@ -114,36 +118,69 @@ def initial_design(cfg: Config, grid: levelset.Grid) -> np.ndarray:
     nx, ny = opt["holes_x"], opt["holes_y"]
     count = nx * ny
     disks = opt["initial"] == "circles"
+    x0, x1, y0, y1 = grid.extent
+    cx = x0 + (np.arange(nx) + 0.5) * (x1 - x0) / nx
+    cy = y0 + (np.arange(ny) + 0.5) * (y1 - y0) / ny
+    centers = np.array([(x, y) for y in cy for x in cx])
+
+    def pattern(radius: float) -> np.ndarray:
+        if not disks:
+            return levelset.holes(grid, nx, ny, radius)
+        return levelset.circles(grid, centers, radius)
+
     radius = opt["hole_radius_mm"] * 1e-3
     if radius == 0.0:
         covered = cfg.area_fraction if disks else 1 - cfg.area_fraction
-        radius = np.sqrt(covered * cfg.side**2 / (count * np.pi))
-        radius = min(radius, 0.45 * cfg.side / max(nx, ny))
-    if not disks:
-        return levelset.holes(grid, nx, ny, radius)
-    cx = -cfg.half + (np.arange(nx) + 0.5) * cfg.side / nx
-    cy = -cfg.half + (np.arange(ny) + 0.5) * cfg.side / ny
-    centers = np.array([(x, y) for y in cy for x in cx])
-    return levelset.circles(grid, centers, radius)
+        cap = 0.45 * cfg.side / max(nx, ny)
+        radius = min(np.sqrt(covered * cfg.side**2 / (count * np.pi)), cap)
+        if grid.region is not None or cfg.bodies:  # the outline or the bodies cut it
+            radius = _radius_of_fraction(cfg, grid, pattern, cap, disks)
+    return pattern(radius)
 
 
-def history_header() -> str:
-    """The first line of ``history.csv``."""
-    return ",".join(HISTORY_FIELDS) + "\n"
+def _radius_of_fraction(cfg: Config, grid: levelset.Grid, pattern, cap: float, disks: bool):
+    """The radius in ``(0, cap]`` whose ``pattern`` has the sharp area fraction f (the
+    cap where f cannot be reached), by bisection: the area grows with the disks' radius
+    and falls with the holes'."""
+    lo, hi = 0.0, cap
+    if (area_fraction(cfg, grid, pattern(cap)) < cfg.area_fraction) == disks:
+        return cap
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if (area_fraction(cfg, grid, pattern(mid)) < cfg.area_fraction) == disks:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _fields(level: bool) -> tuple[str, ...]:
+    """The columns of ``history.csv``: ``HISTORY_FIELDS``, and ``level`` (the mesh size of
+    each row's level) in a coarse-to-fine run."""
+    return (*HISTORY_FIELDS, "level") if level else HISTORY_FIELDS
+
+
+def history_header(level: bool = False) -> str:
+    """The first line of ``history.csv`` (``level``: with the level column)."""
+    return ",".join(_fields(level)) + "\n"
 
 
 def history_line(row: dict) -> str:
-    """One row of ``history.csv`` (the columns of ``HISTORY_FIELDS``)."""
+    """One row of ``history.csv`` (the columns of ``HISTORY_FIELDS``, and ``level`` if the
+    row has one)."""
+    fields = _fields("level" in row)
     buf = io.StringIO()
-    csv.DictWriter(buf, fieldnames=HISTORY_FIELDS, lineterminator="\n").writerow(
-        {k: row[k] for k in HISTORY_FIELDS}
+    csv.DictWriter(buf, fieldnames=fields, lineterminator="\n").writerow(
+        {k: row[k] for k in fields}
     )
     return buf.getvalue()
 
 
 def history_csv(history: list[dict]) -> str:
-    """The history as CSV text (the columns of ``HISTORY_FIELDS``)."""
-    return history_header() + "".join(history_line(r) for r in history)
+    """The history as CSV text (the columns of ``HISTORY_FIELDS``, and ``level`` in a
+    coarse-to-fine run)."""
+    level = bool(history) and "level" in history[0]
+    return history_header(level) + "".join(history_line(r) for r in history)
 
 
 class LiveHistory:

@@ -117,7 +117,9 @@ class LoadCaseObjective:
     def reference(self) -> tuple[float, dict]:
         """The intuitive designs' objective (m) and their record."""
         t0 = time.perf_counter()
-        intuitive = np.stack(intuitive_electrodes(self.cfg, self.problem.grid))
+        intuitive = np.stack(
+            intuitive_electrodes(self.cfg, self.problem.grid, stretch=self.problem.gap_stretch())
+        )
         try:
             info, J, _ = self.solve(list(intuitive), gradient=False)
         except SolverDivergedError as err:
@@ -140,6 +142,10 @@ class LoadCaseObjective:
         cases = self.cases if cases is None else cases
         J = sum(c.weight * Jk for c, Jk in zip(cfg.load_cases, cases.objectives, strict=True))
         area = domain_area(cfg, grid)  # the membrane's, relative to which f is
+        # what a reference gap is at least once prestretched: the solved prestretch's
+        # smallest stretch where a part is free, else the frame's (``Config.gap_stretch``:
+        # its smaller one, 1 with glued bodies)
+        stretch = self.problem.gap_stretch() or cfg.gap_stretch
         return {
             "case": cfg.name,
             "design": design,
@@ -149,8 +155,7 @@ class LoadCaseObjective:
                 e.name: levelset.exact_area(p, grid) / area
                 for e, p in zip(cfg.electrodes, phis, strict=True)
             },
-            # the gap's lower bound on the prestretched membrane
-            "min_gap_mm": levelset.min_gap(list(phis)) * cfg.gap_stretch * 1e3,
+            "min_gap_mm": levelset.min_gap(list(phis)) * stretch * 1e3,
             "snes_iterations": int(info.snes_iterations),
             "wall_s": wall_s,
         }

@@ -69,7 +69,6 @@ import numpy as np
 
 from dea_fenicsx import levelset
 from dea_fenicsx.base import checkpoint
-from dea_fenicsx.config import Config
 from dea_fenicsx.optim.acceptance import Acceptance
 from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem
@@ -84,7 +83,7 @@ from dea_fenicsx.optim.history import (
     area_ok,
     resume_checkpoint,
 )
-from dea_fenicsx.optim.loopstate import Iterate, LoopState
+from dea_fenicsx.optim.loopstate import Carry, Iterate, LoopState
 from dea_fenicsx.optim.objective import objective_for
 from dea_fenicsx.optim.phases import PhaseSchedule
 from dea_fenicsx.optim.step import ProjectedStep
@@ -134,7 +133,8 @@ class Optimizer:
         self.cfg, self.grid = problem.cfg, problem.grid
         self.adjoint = Adjoint(problem.state)
         self.objective = objective_for(problem, self.adjoint)
-        self.designs = Designs(self.cfg, self.grid)
+        stretch = problem.gap_stretch() if self.cfg.electrodes else None
+        self.designs = Designs(self.cfg, self.grid, stretch)
         self.projection = ProjectedStep(self.cfg, self.grid)
         self.trials = TrialStep(self.projection, self.designs)
         self.acceptance = Acceptance(self.projection)
@@ -143,6 +143,7 @@ class Optimizer:
             self.cfg, self.grid, self.projection, self.stop, problem.state.eps
         )
         self._writer = checkpoint.BackgroundWriter(keep=True)
+        self.loop: LoopState | None = None  # the last run's loop state (``levels`` carries it)
         self._clock = 0.0  # start of the current iteration (wall time)
 
     def intuitive(self) -> np.ndarray:
@@ -158,6 +159,7 @@ class Optimizer:
         callback: Callback | None = None,
         snapshot_every: int = 5,
         should_stop: Callable[[], bool] | None = None,
+        carry: Carry | None = None,
     ) -> OptimizationResult:
         """Optimise from ``phi0`` and return the history.
 
@@ -172,6 +174,9 @@ class Optimizer:
             snapshot_every: Keep the design every k iterations (animation).
             should_stop: Asked before each iteration (collectively); True ends the run
                 with reason "interrupted" and its checkpoint, from which a resume carries on.
+            carry: The area multipliers, step (m) and density scale a new run starts with
+                (default: ``lagrange_init``, ``step_mm`` and the first iteration's): a
+                coarser level's (``levels``).
 
         The result's ``phi`` has the shape of ``phi0``; with several electrodes each history
         row also has ``area_<name>`` per electrode and ``objective_<load case>_mm`` per
@@ -182,7 +187,7 @@ class Optimizer:
         rank0 = out is not None and self.problem.state.comm.rank == 0
         path = Path(out) / CHECKPOINT if out is not None else None
         try:
-            loop = self._start(phi0, path if resume else None)
+            loop = self.loop = self._start(phi0, path if resume else None, carry)
             if loop.result.reason in FINAL_REASONS:
                 return loop.result  # a finished run: nothing to continue
             if loop.jref is None:
@@ -204,10 +209,15 @@ class Optimizer:
             # solved at the configured smoothing, as ``solve``, ``sweep`` and ``report`` do
             self.phases.smooth(self.cfg.smoothing)
 
-    def _start(self, phi0: np.ndarray | None, path: Path | None) -> LoopState:
-        """The loop state of a new run from ``phi0``, or read from the checkpoint ``path``
-        (if given and there, else its previous generation: ``resume_checkpoint``); a
-        finished run's result is complete."""
+    def _start(
+        self,
+        phi0: np.ndarray | None,
+        path: Path | None,
+        carry: Carry | None = None,
+    ) -> LoopState:
+        """The loop state of a new run from ``phi0`` (with the multipliers and step of
+        ``carry``), or read from the checkpoint ``path`` (if given and there, else its
+        previous generation: ``resume_checkpoint``); a finished run's result is complete."""
         opt, designs = self.cfg.optimization, self.designs
         result = OptimizationResult(phi=None, grid=self.grid)
         phi = designs.initial(phi0)
@@ -216,14 +226,17 @@ class Optimizer:
             shape = designs.outside(phi).shape
             data = resume_checkpoint(path, self.cfg, shape, self.problem.state.comm)
         if data is None:
-            self.projection.scale = None
+            self.projection.scale = None if carry is None else carry.scale
             self.phases.apply(0, 0)
             result.phi = designs.outside(phi)
+            lam, step = np.full(designs.n, float(opt["lagrange_init"])), opt["step_mm"] * 1e-3
+            if carry is not None:
+                lam, step = np.array(carry.lam, dtype=float), min(carry.step, step)
             return LoopState(
                 phi=phi,
-                lam=np.full(designs.n, float(opt["lagrange_init"])),
+                lam=lam,
                 xi=opt["penalty_init"] * (not self.projection.projected),
-                step=opt["step_mm"] * 1e-3,
+                step=step,
                 targets=np.array(designs.fractions, dtype=float),
                 result=result,
             )
@@ -469,8 +482,3 @@ class Optimizer:
 def _finite(arrays: list[np.ndarray]) -> bool:
     """Whether every value of ``arrays`` is finite."""
     return all(bool(np.all(np.isfinite(a))) for a in arrays)
-
-
-def optimize(cfg: Config, **kwargs) -> OptimizationResult:
-    """Build the problem for ``cfg`` and run the optimiser (see ``Optimizer.run``)."""
-    return Optimizer(Problem.build(cfg)).run(**kwargs)

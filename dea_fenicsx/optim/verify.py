@@ -161,3 +161,32 @@ def conforming_solve_electrodes(cfg: Config, grid: levelset.Grid, phis, **option
         "snes_iterations": its,
         "wall_s": time.perf_counter() - t0,
     }
+
+
+def polygons_solve(
+    cfg: Config, polygons, refinement: float = 0.5, comm: MPI.Comm = MPI.COMM_WORLD
+) -> dict:
+    """``conforming_solve`` of an electrode given as polygons (a shapely (Multi)Polygon in
+    the reference configuration, m; e.g. a mask read back): their rings are the mesh's
+    electrode boundaries (even-odd: holes too). The same polygons on every rank (the mesh is
+    built from rank 0's).
+
+    Returns:
+        ``conforming_solve``'s record.
+    """
+    t0 = time.perf_counter()
+    parts = list(getattr(polygons, "geoms", [polygons]))
+    rings = [np.asarray(r.coords) for p in parts for r in (p.exterior, *p.interiors)]
+    params = conforming_params(cfg, [rings], refinement)  # one electrode, even-odd rings
+    state = _sharp_state(cfg, conforming_mesh(comm, params), [])
+    info = state.solve(warm=False)
+    directional = state.directional_displacements() * 1e3
+    return {
+        "targets_mm": [float(d) for d in directional],
+        "objective_mm": float(np.sum(directional)),
+        "electrode_area_fraction": state.area() / cfg.membrane.area,
+        "cells": state.ncells(),
+        "dofs": state.ndofs(),
+        "snes_iterations": info.snes_iterations,
+        "wall_s": time.perf_counter() - t0,
+    }
