@@ -1,6 +1,6 @@
 """Mesh builders of the membrane (gmsh on rank 0, distributed by DOLFINx): the framed square
-(``membrane``), any membrane description with its named boundary parts (``outline``), and
-meshes conforming to electrode boundaries on either (``conforming``)."""
+(``membrane``), any membrane description with its named boundary parts and glued bodies
+(``outline``), and meshes conforming to electrode boundaries on either (``conforming``)."""
 
 from .conforming import ConformingMeshParams, conforming_membrane, conforming_mesh
 from .io import read_mesh, write_mesh
@@ -14,14 +14,24 @@ from .membrane import (
     MeshData,
     square_membrane,
 )
-from .outline import OutlineMeshParams, clamped_facets, outline_membrane
+from .outline import (
+    FIRST_BODY_TAG,
+    OutlineMeshParams,
+    add_bodies,
+    body_group,
+    clamped_facets,
+    outline_membrane,
+)
 
 __all__ = [
     "ELECTRODE",
+    "FIRST_BODY_TAG",
     "FRAME",
     "INTERFACE",
     "MEMBRANE",
     "PASSIVE",
+    "add_bodies",
+    "body_group",
     "ConformingMeshParams",
     "MembraneMeshParams",
     "MeshData",

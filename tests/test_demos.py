@@ -49,6 +49,7 @@ EXPECTED = {
         "workspace.json",
     ],
     "circle_convergence": ["convergence.csv", "convergence.png", "summary.json"],
+    "plate": ["run/result.json", "run/pattern.png", "run/deformed.png", "plate.json"],
     "viscoelastic_timestep": ["convergence.csv", "convergence.png", "summary.json"],
     "viscoelastic_design": [
         "curves.png",

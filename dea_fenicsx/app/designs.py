@@ -71,8 +71,9 @@ class OneElectrode:
         self.grid = problem.grid
         self.comm: MPI.Comm = problem.state.comm
         # the square's masks are read back and solved (``score``); another membrane's
-        # mask has no map back to the reference configuration yet: its contour is solved
-        self.scores_masks = self.cfg.is_default_membrane
+        # mask, or one with glued bodies (the read-back mesh has no body groups), has no
+        # such solve yet: its contour is solved
+        self.scores_masks = self.cfg.is_default_square
 
     def optimizer(self, continuation: float | None = None) -> Optimizer:
         """A fresh optimiser (one per start); ``continuation``: its own

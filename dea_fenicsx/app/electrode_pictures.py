@@ -27,7 +27,8 @@ def _draw_masks(ax, masks: dict[str, Mask]) -> None:
 
     first = next(iter(masks.values()))
     a = first.frame_half_mm
-    draw_membrane(ax, first)  # its outline, holes and zones (every mask has the same)
+    # its outline, holes, bodies and zones (every mask has the same), as pattern.png draws
+    draw_membrane(ax, first)
     handles = []
     for i, (name, m) in enumerate(masks.items()):
         if m.rings:

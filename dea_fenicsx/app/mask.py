@@ -8,10 +8,11 @@ feature size removes electrode slivers and islands, and gaps and holes, narrower
 (morphological opening then closing of the signed distance function).
 
 DXF layers: ``ELECTRODE`` (outer boundaries), ``HOLES`` (holes), ``FRAME`` (the membrane's
-outline, i.e. the inner edge of the frame), ``FRAME_HOLES`` (the membrane's holes, if any) and
-``TARGETS`` (small crosses at the target points). A membrane other than today's square has
-its outline and holes mapped like the electrode (with free edges the solved prestretched
-state places them) and the electrode clipped to the mapped membrane.
+outline, i.e. the inner edge of the frame), ``FRAME_HOLES`` (the membrane's holes, if any),
+``TARGETS`` (small crosses at the target points) and, with glued bodies, ``BODIES`` (their
+outlines, mapped like the electrode). A membrane other than today's square has its outline
+and holes mapped like the electrode (with free edges the solved prestretched state places
+them) and the electrode clipped to the mapped membrane.
 """
 
 from __future__ import annotations
@@ -112,6 +113,8 @@ class Mask:
     min_feature_mm: float = 0.0
     # the membrane's outline, then its holes, closed, in the same configuration (mm)
     membrane_mm: list[np.ndarray] = field(default_factory=list)
+    # the glued bodies' outlines, closed, counter-clockwise, in the same configuration (mm)
+    bodies_mm: list[np.ndarray] = field(default_factory=list)
     # today's square: the frame drawn as the square of frame_half_mm (else membrane_mm)
     square_frame: bool = True
     # the keep-out and keep-in zones: (kind, closed ring (mm)) in the same configuration
@@ -252,11 +255,12 @@ def electrode_mask(
     # an outline membrane's edges every grid spacing, so that they follow the map
     spacing = 0.0 if square_frame else min(grid.dx, grid.dy)
     membrane = [membrane_ring(r, spacing) for r in (cfg.membrane.outline, *cfg.membrane.holes)]
+    bodies = [membrane_ring(b.ring, spacing) for b in cfg.bodies]
+    zones = [membrane_ring(z.ring, min(grid.dx, grid.dy)) for z in cfg.zones]
     # one call of the (possibly collective) mapping for all points
     targets = np.array([t.point for t in cfg.targets]).reshape(-1, 2)
     # an outline membrane's targets move with it (its free edges, the solved state)
-    zones = [membrane_ring(z.ring, min(grid.dx, grid.dy)) for z in cfg.zones]
-    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane + zones
+    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane + bodies + zones
     rings += [] if square_frame else [targets]
     sizes = [len(r) for r in rings]
     pts = np.vstack(rings) if rings else np.zeros((0, 2))
@@ -264,8 +268,7 @@ def electrode_mask(
     mapped_rings = np.split(mapped, np.cumsum(sizes)[:-1]) if rings else []
     if not square_frame:
         targets_mm = mapped_rings.pop()
-    zones_mm = mapped_rings[len(mapped_rings) - len(zones) :]
-    mapped_rings = mapped_rings[: len(mapped_rings) - len(zones)]
+    zones_mm = _pop_last(mapped_rings, len(zones))
     out = Mask(
         configuration=configuration,
         frame_half_mm=cfg.half * scale * 1e3,
@@ -273,18 +276,32 @@ def electrode_mask(
         min_feature_mm=min_feature_mm,
         square_frame=square_frame,
     )
-    outline, *holes = mapped_rings[len(mapped_rings) - len(membrane) :]
-    if not square_frame:  # the view's half width: the mapped membrane's extent
-        out.frame_half_mm = float(np.max(np.abs(np.vstack([outline, *holes]))))
-    # counter-clockwise outline, clockwise holes: a nonzero fill leaves the holes out
-    out.membrane_mm = [outline if ring_area(outline) > 0 else outline[::-1]] + [
-        h if ring_area(h) < 0 else h[::-1] for h in holes
-    ]
+    mapped_bodies = _pop_last(mapped_rings, len(bodies))
+    out.bodies_mm = [b if ring_area(b) > 0 else b[::-1] for b in mapped_bodies]
+    _set_membrane(out, mapped_rings[len(mapped_rings) - len(membrane) :])
     out.zones_mm = [(z.kind, r) for z, r in zip(cfg.zones, zones_mm, strict=True)]
     _add_electrode(out, polys, mapped_rings, min_area)
     if not square_frame:
         clip_to_membrane(out)
     return out
+
+
+def _set_membrane(out: Mask, rings: list[np.ndarray]) -> None:
+    """The mask's membrane from its mapped outline and holes (``rings``, in that order)."""
+    outline, *holes = rings
+    if not out.square_frame:  # the view's half width: the mapped membrane's extent
+        out.frame_half_mm = float(np.max(np.abs(np.vstack([outline, *holes]))))
+    # counter-clockwise outline, clockwise holes: a nonzero fill leaves the holes out
+    out.membrane_mm = [outline if ring_area(outline) > 0 else outline[::-1]] + [
+        h if ring_area(h) < 0 else h[::-1] for h in holes
+    ]
+
+
+def _pop_last(rings: list[np.ndarray], k: int) -> list[np.ndarray]:
+    """The last ``k`` of ``rings``, removed from it (none for ``k = 0``)."""
+    last = rings[len(rings) - k :] if k else []
+    del rings[len(rings) - k :]
+    return last
 
 
 def _add_electrode(out: Mask, polys, mapped_rings: list[np.ndarray], min_area: float) -> None:
@@ -363,14 +380,16 @@ def write_svg(mask: Mask, path: Path) -> Path:
 
 
 def _write_dxf(path: Path, layers, frame: Mask) -> Path:
-    """DXF (R2010, millimetres): ``layers`` of ``(name, colour, closed rings)``, then the
-    layers ``FRAME`` (the membrane's outline), ``FRAME_HOLES`` (its holes, if any) and
-    ``TARGETS`` (crosses) of ``frame``."""
+    """DXF (R2010, millimetres): ``layers`` of ``(name, colour, closed rings)``, the
+    layer ``BODIES`` (with bodies), then ``FRAME`` (the membrane's outline), ``FRAME_HOLES``
+    (its holes, if any) and ``TARGETS`` (crosses) of ``frame``."""
     import ezdxf
 
     doc = ezdxf.new("R2010", setup=False)
     doc.units = ezdxf.units.MM
     doc.header["$MEASUREMENT"] = 1
+    bodies = [("BODIES", 2, frame.bodies_mm)] if frame.bodies_mm else []
+    layers = [*layers, *bodies]
     a = frame.frame_half_mm
     if frame.square_frame:
         edges = [("FRAME", 8, [np.array([(-a, -a), (a, -a), (a, a), (-a, a), (-a, -a)])])]

@@ -289,11 +289,11 @@ def score_design(problem, out: Path, phi: np.ndarray, stem: str) -> dict:
     from dea_fenicsx.config import ConfigError
 
     cfg, comm = problem.cfg, problem.state.comm
-    if not cfg.is_default_membrane:
-        raise ConfigError(
-            f"the mask of a {cfg.membrane.shape} membrane is not written yet (issue 30): "
-            "no sharp value"
-        )
+    if not cfg.is_default_square:
+        what = "membrane with glued bodies" if cfg.is_default_membrane else "membrane"
+        if not cfg.is_default_membrane:
+            what = f"{cfg.membrane.shape} {what}"
+        raise ConfigError(f"the mask of a {what} is not scored yet (issue 30): no sharp value")
     drawn = mask.electrode_mask(
         problem.grid, phi, cfg, "prestretched", mapping=mask.prestretch_map(problem.state)
     )

@@ -323,10 +323,18 @@ def fields_png(view: MembraneView, path: Path, title: str = "") -> Path:
     return path
 
 
+def draw_bodies(ax, mask) -> None:
+    """The glued bodies of a ``mask.Mask`` (mm), grey and hatched: never electroded."""
+    from matplotlib.patches import Polygon
+
+    for ring in mask.bodies_mm:
+        ax.add_patch(Polygon(ring[:-1], closed=True, fc="0.6", ec="0.2", lw=0.8, hatch="//"))
+
+
 def draw_membrane(ax, mask) -> None:
-    """The membrane of a ``mask.Mask`` (mm): its own outline and holes (the square of
-    ``frame_half_mm`` without them), and its keep-out (red) and keep-in (blue) zones
-    dashed."""
+    """The membrane of a ``mask.Mask`` (mm): its own outline with its holes left out (the
+    square of ``frame_half_mm`` without them), its glued bodies, and its keep-out (red)
+    and keep-in (blue) zones dashed."""
     from matplotlib.patches import PathPatch, Rectangle
     from matplotlib.path import Path as MPath
 
@@ -342,6 +350,7 @@ def draw_membrane(ax, mask) -> None:
         ax.add_patch(PathPatch(MPath(verts, codes), fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
     else:
         ax.add_patch(Rectangle((-a, -a), 2 * a, 2 * a, fc=MEMBRANE_COLOUR, ec="0.3", lw=1.0))
+    draw_bodies(ax, mask)
     for kind, ring in mask.zones_mm:
         colour = "tab:red" if kind == "keep_out" else "tab:blue"
         ax.plot(*ring.T, ls="--", lw=1.0, color=colour, zorder=3)
@@ -393,12 +402,12 @@ def _pattern_ax(ax, grid, phi, half_mm: float, label: str = "") -> None:
     membrane ``region``, the electrode cut to it on the membrane's own outline and holes
     (the grid's extent shown)."""
     X, Y = grid.X * 1e3, grid.Y * 1e3
+    phi = grid.confine(phi)  # held off keep-out zones and bodies on the square too
     if grid.region is None:
         ax.set_facecolor(MEMBRANE_COLOUR)
         ax.set_xlim(-half_mm, half_mm)
         ax.set_ylim(-half_mm, half_mm)
     else:
-        phi = grid.confine(phi)
         top = max(float(grid.region.max()), 1e-12) * 2
         ax.contourf(X, Y, grid.region, levels=[0.0, top], colors=[MEMBRANE_COLOUR])
         ax.contour(X, Y, grid.region, levels=[0.0], colors="0.3", linewidths=0.8)

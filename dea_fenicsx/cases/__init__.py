@@ -7,12 +7,24 @@ import numpy as np
 from dea_fenicsx.config import Config
 
 
+def excluded_zones(cfg: Config) -> tuple:
+    """The zones of the membrane no electrode may enter (``geometry.zones.Zone``s of kind
+    ``keep_out``): the configured keep-out zones and the glued bodies (never electroded),
+    held alike on the level-set grid (``membrane_grid``)."""
+    from dea_fenicsx.geometry import zones
+
+    bodies = tuple(zones.Zone("keep_out", b.ring) for b in cfg.bodies)
+    return tuple(z for z in cfg.zones if z.kind == "keep_out") + bodies
+
+
 def membrane_grid(cfg: Config):
     """The level-set grid: ``levelset.grid`` nodes across the square of side ``cfg.side``
     about the centre of the membrane's bounding box; for a membrane other than today's
     square, with the membrane's signed distance as its ``region`` (the electrode is
-    confined to the membrane: never outside it or in a hole); the keep-out and keep-in
-    zones as its ``excluded`` and ``forced`` bounds (``Grid.hold``)."""
+    confined to the membrane: never outside it or in a hole); the keep-out zones and the
+    glued bodies as its ``excluded`` bounds and the keep-in zones as its ``forced`` ones
+    (``Grid.hold``): one mechanism keeps the electrode off both, in the optimisation, the
+    final design, its masks and its pictures."""
     from dea_fenicsx import levelset
     from dea_fenicsx.geometry import zones
 
@@ -27,12 +39,14 @@ def membrane_grid(cfg: Config):
     if not cfg.is_default_membrane:
         sign = np.where(m.contains(points), 1.0, -1.0)
         region = (sign * m.distance_to_boundary(points)).reshape(box.shape)
-    if region is None and not cfg.zones:
+    held = excluded_zones(cfg) + tuple(z for z in cfg.zones if z.kind == "keep_in")
+    if region is None and not held:
         return box
-    # the zones hold the level set with the Heaviside half width as margin: the smoothed
-    # electrode the state sees is exactly 0 in a keep-out zone and 1 in a keep-in zone
+    # the zones and bodies hold the level set with the Heaviside half width as margin: the
+    # smoothed electrode the state sees is exactly 0 in a keep-out zone or on a body and 1
+    # in a keep-in zone, so smoothed and sharp areas leave them out alike
     names = tuple(e.name for e in cfg.electrodes)
-    excluded, forced, owners = zones.bounds(cfg.zones, points, cfg.smoothing, names)
+    excluded, forced, owners = zones.bounds(held, points, cfg.smoothing, names)
     return levelset.Grid(
         box.x,
         box.y,
@@ -44,15 +58,22 @@ def membrane_grid(cfg: Config):
 
 
 def domain_area(cfg: Config, grid) -> float:
-    """The area (m^2) area fractions are relative to: the square's ``side^2``, or the
-    membrane's area on the grid (the marching-squares area of its ``region``, so that the
-    whole membrane electroded is a fraction of 1)."""
+    """The area (m^2) area fractions are relative to: the square's ``side^2``, or the free
+    membrane's area on the grid (the marching-squares area of its ``region`` less the
+    glued bodies, never electroded, so that the whole free membrane electroded is a
+    fraction of 1; keep-out zones do not change what a fraction counts)."""
     from dea_fenicsx import levelset
 
-    if grid.region is None:
+    if grid.region is None and not cfg.bodies:
         return cfg.side**2
-    # the membrane itself: the zones' bounds (``Grid.hold``) do not change what f counts
-    return levelset.exact_area(grid.region, levelset.Grid(grid.x, grid.y, grid.region))
+    bare = levelset.Grid(grid.x, grid.y, grid.region)
+    free = np.full(grid.shape, 2 * cfg.side) if grid.region is None else grid.region
+    points = np.c_[grid.X.ravel(), grid.Y.ravel()]
+    for b in cfg.bodies:
+        # the intersection with each body's outside: min of the signed distances
+        outside = np.where(b.ring.contains(points), -1.0, 1.0) * b.ring.distance(points)
+        free = np.minimum(free, outside.reshape(grid.shape))
+    return levelset.exact_area(free, bare)
 
 
 def terminal_distance(cfg: Config, grid) -> np.ndarray:

@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dea_fenicsx.config.keys import SCHEMA, Stretch
-from dea_fenicsx.geometry import Membrane, square
+from dea_fenicsx.geometry import Body, Membrane, square
 
-BUILTIN_CASES = ("case1", "case2", "case3", "positioner", "circle", "pure-shear")
+BUILTIN_CASES = ("case1", "case2", "case3", "positioner", "circle", "pure-shear", "plate")
 
 
 class ConfigError(ValueError):
@@ -24,10 +24,18 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Target:
-    """A target point (m, reference configuration) and its unit target direction."""
+    """A target point (m, reference configuration) and its unit target direction.
+
+    With ``body`` (a body's name) the target is that body's mean displacement along
+    ``direction`` (``point``: the body's centroid, where pictures draw it) or, with
+    ``rotation``, its mean anticlockwise rotation (``direction`` (1, 0): the rotation is
+    the first component of the target's displacement, ``state.targets``).
+    """
 
     point: tuple[float, float]
     direction: tuple[float, float]
+    body: str = ""
+    rotation: bool = False
 
 
 @dataclass(frozen=True)
@@ -128,6 +136,8 @@ class Config:
     # clamped on its whole outline with the equibiaxial ``prestretch`` (today's membrane),
     # filled in by ``__post_init__``
     membrane: Membrane | None = None
+    # the bodies glued to the membrane (``geometry.Body``, ``[[bodies]]``)
+    bodies: tuple[Body, ...] = ()
     # the electrode's keep-out and keep-in zones (``geometry.zones.Zone``); empty: none
     zones: tuple = ()
 
@@ -148,9 +158,20 @@ class Config:
         data = dataclasses.asdict(self)
         if self.is_default_membrane:
             del data["membrane"]
+        # without bodies the layout of before them (no key, point targets as they were)
+        if not self.bodies:
+            del data["bodies"]
+        for t in data["targets"]:
+            if not t["body"]:
+                del t["body"], t["rotation"]
         if not self.zones:  # the layout of a run without zones unchanged
             del data["zones"]
         return data
+
+    @property
+    def is_default_square(self) -> bool:
+        """Today's square with nothing glued to it: its own mesh and grid builders."""
+        return self.is_default_membrane and not self.bodies
 
     @property
     def stretches(self) -> tuple[float, float]:
@@ -164,11 +185,21 @@ class Config:
         return self.side / 2
 
     @property
+    def gap_stretch(self) -> float:
+        """The smallest stretch a gap between electrodes can have on the prestretched
+        membrane: the framed membrane's prestretch is the homogeneous ``x = diag(lambda_x,
+        lambda_y) X``, whose smaller stretch bounds how much a reference gap opens. A glued
+        body barely stretches, and the membrane along its edge stretches as little along
+        the edge (the plate case's mask gap was 0.81 mm of 1 mm there with the frame's
+        bound): with bodies the bound is 1."""
+        lowest = min(self.stretches)
+        return min(lowest, 1.0) if self.bodies else lowest
+
+    @property
     def reference_gap(self) -> float:
-        """``min_gap`` in the reference configuration of the design grid (m): the framed
-        membrane's prestretch is the homogeneous ``x = diag(lambda_x, lambda_y) X``, whose
-        smaller stretch bounds how much a reference gap opens."""
-        return self.min_gap / min(self.stretches)
+        """``min_gap`` in the reference configuration of the design grid (m), opened by at
+        least ``gap_stretch`` on the prestretched membrane."""
+        return self.min_gap / self.gap_stretch
 
     @property
     def feature_radius(self) -> float:

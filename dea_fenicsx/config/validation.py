@@ -11,9 +11,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from dea_fenicsx.config import bodies as bodies_table
 from dea_fenicsx.config import design_checks, electrodes, levels, petsc_files, relations
 from dea_fenicsx.config import membrane as membrane_table
 from dea_fenicsx.config import timeobjective as time_objective
+from dea_fenicsx.config import zonerules as zone_rules
 from dea_fenicsx.config.petsc import check_petsc_options, split_strategies
 from dea_fenicsx.config.schema import (
     _NAME_RE,
@@ -129,7 +131,7 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
     _check_geometry(cfg, fail)
     cfg = _follow(cfg, given)
     for rule in (
-        design_checks.zones,
+        zone_rules.check,
         _check_optimization,
         _check_mesh,
         design_checks.features,
@@ -205,6 +207,8 @@ def _check_geometry(cfg: Config, fail) -> None:
     keys, thickness and side among them, are ``config.relations``)."""
     half = cfg.side / 2
     _check_targets(cfg, fail)
+    bodies_table.check_placed(cfg, fail)
+    bodies_table.check_targets(cfg.targets, cfg.bodies, fail)
     if not cfg.is_default_membrane:
         _check_intuitive_in_membrane(cfg, fail)
         return
@@ -303,6 +307,10 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
     # a config file may be someone else's: the files it names stay in the run folder
     petsc_files.check_config(sol["petsc"])
     model, constants, branches = parse_material(mat, raw.get("material", {}), _constants(mat))
+    bodies = bodies_table.parse(raw.get("bodies"), membrane, constants["mu"])
+    targets = bodies_table.resolve_targets(targets, bodies)
+    if bodies and branches:
+        _fail("bodies", raw["bodies"], "are not supported with a viscoelastic material yet")
     cfg = Config(
         name=top["name"],
         side=side,
@@ -342,6 +350,7 @@ def from_dict(raw: dict[str, Any], base: Path | None = None) -> Config:
         wiring=des["wiring"],
         terminals=membrane_table.terminals(des["terminals"], membrane),
         branches=branches,
+        bodies=bodies,
         time=time_objective.parse(tim, raw.get("time", {}), base, len(targets)),
         **multi,
     )

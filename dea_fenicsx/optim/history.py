@@ -109,8 +109,8 @@ def initial_design(cfg: Config, grid: levelset.Grid) -> np.ndarray:
 
     With ``hole_radius_mm = 0`` the radius is chosen so that the initial area fraction is
     f (capped below touching), which leaves the optimiser to rearrange, not to resize: on
-    the square in closed form, on another membrane (whose outline cuts the pattern) by
-    bisection on its sharp area fraction.
+    the square in closed form, on another membrane or one with glued bodies (whose outline
+    or bodies cut the pattern) by bisection on its sharp area fraction.
     """
     opt = cfg.optimization
     if opt["initial"] == "intuitive":
@@ -133,7 +133,7 @@ def initial_design(cfg: Config, grid: levelset.Grid) -> np.ndarray:
         covered = cfg.area_fraction if disks else 1 - cfg.area_fraction
         cap = 0.45 * cfg.side / max(nx, ny)
         radius = min(np.sqrt(covered * cfg.side**2 / (count * np.pi)), cap)
-        if grid.region is not None:
+        if grid.region is not None or cfg.bodies:  # the outline or the bodies cut it
             radius = _radius_of_fraction(cfg, grid, pattern, cap, disks)
     return pattern(radius)
 

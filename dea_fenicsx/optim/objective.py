@@ -144,8 +144,9 @@ class LoadCaseObjective:
         J = sum(c.weight * Jk for c, Jk in zip(cfg.load_cases, cases.objectives, strict=True))
         area = domain_area(cfg, grid)  # the membrane's, relative to which f is
         # what a reference gap is at least once prestretched: the solved prestretch's
-        # smallest stretch where a part is free, else the frame's smaller one
-        stretch = self.problem.gap_stretch() or min(cfg.stretches)
+        # smallest stretch where a part is free, else the frame's (``Config.gap_stretch``:
+        # its smaller one, 1 with glued bodies)
+        stretch = self.problem.gap_stretch() or cfg.gap_stretch
         return {
             "case": cfg.name,
             "design": design,
