@@ -234,3 +234,24 @@ def test_damaged_levelsets_of_several_electrodes(tmp_path):
         read_levelsets(path, cfg, grid)
     with pytest.raises(levelset.LevelSetFileError, match="does not exist"):
         read_levelsets(tmp_path / "none.npz", cfg, grid)
+
+
+@pytest.mark.parametrize(
+    ("case", "overrides"),
+    [
+        ("case1", {}),
+        ("case1", {"design.wiring": True, "design.terminals": [{"side": "top"}]}),
+        ("case1", {"design.wiring": True, "design.terminals": [{"box_mm": [-20, -20, 20, -19]}]}),
+        ("plate", {}),
+        ("pure-shear", {}),
+        ("circle", {}),
+    ],
+)
+def test_a_run_folders_config_json_gives_back_the_configuration(case, overrides):
+    """config.json (report, sweep, resume read it) round-trips every configuration: bodies,
+    zones, terminals and outlines included."""
+    from dea_fenicsx import config
+    from dea_fenicsx.app.report import config_from_dict, config_to_dict
+
+    cfg = config.load(case, overrides=overrides)
+    assert config_from_dict(json.loads(json.dumps(config_to_dict(cfg)))) == cfg

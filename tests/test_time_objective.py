@@ -202,8 +202,10 @@ def test_optimize_for_a_time_improves_and_records_marches(tmp_path):
     assert one["time_objective"]["objective"] == "at"
     assert one["times_s"][-1] == pytest.approx(0.3)
     assert one["objective_mm"] > one["intuitive"]["objective_mm"]
-    # the sharp electrode on the conforming mesh is marched too (8 x 8 cells: 13 % apart)
+    # the sharp electrode on the conforming mesh is marched too (8 x 8 cells: 13 % apart),
+    # the contour's (a mask's score would be an equilibrium)
     assert one["objective_sharp_mm"] == pytest.approx(one["objective_mm"], rel=0.2)
+    assert one["objective_sharp_mm"] == one["conforming"]["objective_mm"]
     assert one["objective_sharp_mm"] > one["intuitive"]["objective_sharp_mm"]
     assert two["objective_mm"] == pytest.approx(one["objective_mm"], rel=1e-6)
     # the run folder's config.json gives back the time objective (report, resume)

@@ -290,6 +290,9 @@ class TimeDesign(OneElectrode):
     def __init__(self, problem: Problem) -> None:
         super().__init__(problem)
         self.response = TimeResponseObjective(problem)
+        # the sharp value is the contour's march (``conforming``): a mask's score solves
+        # the equilibrium, not the march
+        self.scores_masks = False
 
     def cold_record(self, phi: np.ndarray, design: str) -> dict:
         """The record of the march of ``phi``: its time objective and response."""

@@ -94,6 +94,10 @@ def config_from_dict(raw: dict) -> Config:
         d["zones"] = tuple(zones.from_dict(z) for z in d.get("zones", ()))
         # JSON keeps a viscoelastic material's branches as lists
         d["branches"] = tuple(Branch(*b) for b in d.get("branches", ()))
+        # JSON keeps the terminals as a list of tables, a box as a list
+        d["terminals"] = tuple(
+            {k: tuple(v) if k == "box" else v for k, v in t.items()} for t in d.get("terminals", ())
+        )
         if d.get("time") is not None:
             d["time"] = TimeObjective.from_dict(d["time"])
         d["load_cases"] = tuple(
