@@ -396,6 +396,9 @@ def _kill_at(proc: subprocess.Popen, out: Path, moment: tuple[str, int, float]) 
     due = time.monotonic() + delay if kind == "start-up" else None
     if kind == "iteration" and first is not None:
         seen = None  # the checkpoint the process resumes from may already be that far
+        # past the planned moment (a loaded machine let an earlier kill land late): one
+        # iteration further at least, so that the kills still move along the run
+        iterations = max(iterations, len(checkpoint.read_npz(ckpt)["history"]) + 1)
     while proc.poll() is None:
         now = time.monotonic()
         current = stamp()
