@@ -382,7 +382,9 @@ def _schedule(rng: random.Random) -> list[tuple[str, int, float]]:
 
 
 def _kill_at(proc: subprocess.Popen, out: Path, moment: tuple[str, int, float]) -> bool:
-    """SIGKILL ``proc`` at ``moment`` (``_schedule``); False if it finished before."""
+    """SIGKILL ``proc`` at ``moment`` (``_schedule``); False if it finished before. A
+    start-up kill comes ``delay`` after the start or at the process's first checkpoint,
+    whichever is first (a fast start-up is over well before 2 s)."""
     kind, iterations, delay = moment
     ckpt = out / CHECKPOINT
 
@@ -402,6 +404,8 @@ def _kill_at(proc: subprocess.Popen, out: Path, moment: tuple[str, int, float]) 
     while proc.poll() is None:
         now = time.monotonic()
         current = stamp()
+        if kind == "start-up" and current != first:
+            due = now  # its first checkpoint: the start-up is over, kill before it goes on
         if due is None and current not in (None, seen):
             seen = current
             data = checkpoint.read_npz(ckpt)
