@@ -448,11 +448,7 @@ def main(args) -> int:
         diagonal=args.diagonal,
         solver=solver,
     )
-    if comm.rank == 0:
-        text = json.dumps(record, indent=2)
-        print(text)
-        if args.json:
-            Path(args.json).write_text(text + "\n")
+    emit(record, args.json, comm)
     return 0
 
 
@@ -492,3 +488,12 @@ def _quality(args, comm: MPI.Comm, petsc: dict | None = None, solver: dict | Non
         if args.json:
             Path(args.json).write_text(text + "\n")
     return 0
+
+
+def emit(record: dict, path: str | None, comm: MPI.Comm) -> None:
+    """Print a benchmark's JSON record and, with ``path``, write it there (rank 0)."""
+    if comm.rank == 0:
+        text = json.dumps(record, indent=2)
+        print(text)
+        if path:
+            Path(path).write_text(text + "\n")

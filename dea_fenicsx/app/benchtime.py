@@ -98,17 +98,12 @@ def run(n: int, steps: list[int], repeats: int = 3, comm: MPI.Comm = MPI.COMM_WO
 
 def main(args) -> int:
     """``bench --time-steps``: print (and with ``--json``, write) the record of ``run``."""
-    import json
-
     from dea_fenicsx.config import ConfigError
 
     comm = MPI.COMM_WORLD
     if any(k < 1 for k in args.time_steps):
         raise ConfigError(f"--time-steps {args.time_steps}: each must be a positive integer")
-    record = run(args.mesh[0], list(args.time_steps), comm=comm)
-    if comm.rank == 0:
-        text = json.dumps(record, indent=2)
-        print(text)
-        if args.json:
-            Path(args.json).write_text(text + "\n")
+    from dea_fenicsx.app.bench import emit
+
+    emit(run(args.mesh[0], list(args.time_steps), comm=comm), args.json, comm)
     return 0

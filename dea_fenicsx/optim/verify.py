@@ -67,6 +67,22 @@ def _sharp_state(cfg: Config, data: MeshData, names: list[str]) -> MembraneState
     return state
 
 
+def _cold_record(cfg: Config, state: MembraneState, t0: float) -> dict:
+    """A cold solve of a sharp-electrode ``state`` and its record (mm; the area fraction of
+    the free membrane), timed from ``t0``."""
+    info = state.solve(warm=False)
+    directional = state.directional_displacements() * 1e3
+    return {
+        "targets_mm": [float(d) for d in directional],
+        "objective_mm": float(np.sum(directional)),
+        "electrode_area_fraction": state.area() / _free_area(cfg),
+        "cells": state.ncells(),
+        "dofs": state.ndofs(),
+        "snes_iterations": info.snes_iterations,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
 def conforming_state(
     cfg: Config,
     grid: levelset.Grid,
@@ -95,17 +111,7 @@ def conforming_solve(
     """
     t0 = time.perf_counter()
     state = conforming_state(cfg, grid, phi, refinement, comm)
-    info = state.solve(warm=False)
-    directional = state.directional_displacements() * 1e3
-    return {
-        "targets_mm": [float(d) for d in directional],
-        "objective_mm": float(np.sum(directional)),
-        "electrode_area_fraction": state.area() / _free_area(cfg),
-        "cells": state.ncells(),
-        "dofs": state.ndofs(),
-        "snes_iterations": info.snes_iterations,
-        "wall_s": time.perf_counter() - t0,
-    }
+    return _cold_record(cfg, state, t0)
 
 
 def conforming_electrodes(
@@ -179,14 +185,4 @@ def polygons_solve(
     rings = [np.asarray(r.coords) for p in parts for r in (p.exterior, *p.interiors)]
     params = conforming_params(cfg, [rings], refinement)  # one electrode, even-odd rings
     state = _sharp_state(cfg, conforming_mesh(comm, params), [])
-    info = state.solve(warm=False)
-    directional = state.directional_displacements() * 1e3
-    return {
-        "targets_mm": [float(d) for d in directional],
-        "objective_mm": float(np.sum(directional)),
-        "electrode_area_fraction": state.area() / cfg.membrane.area,
-        "cells": state.ncells(),
-        "dofs": state.ndofs(),
-        "snes_iterations": info.snes_iterations,
-        "wall_s": time.perf_counter() - t0,
-    }
+    return _cold_record(cfg, state, t0)
