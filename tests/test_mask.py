@@ -177,3 +177,25 @@ def test_the_prestretched_mask_of_free_edges_is_the_solved_state():
     # the corners are clamped: where the frame puts them (lambda_y = 3 times 10 mm)
     corner = outline[np.argmin(np.hypot(outline[:, 0] - half * 1e3, outline[:, 1] - 30.0))]
     np.testing.assert_allclose(corner, [half * 1e3, 30.0], atol=1e-6)
+
+
+def test_vertices_on_the_frame_lie_on_it_exactly(tmp_path):
+    """The electrode's vertices on the frame are snapped onto it: a prestretch map that
+    lands them 1e-14 mm inside (the solved map's round-off) left a sliver of gap along the
+    frame, and a contour meeting the frame at 37 degrees read back as a wedge, a neck at
+    every radius (Case I's 1 mm mask: 2e-4 mm)."""
+    from dea_fenicsx.app import maskcheck
+
+    grid = levelset.Grid.square(CFG.half, 81)
+    angle = np.radians(37.0)
+    # the top-left corner cut off by a line through (-8, 20) mm at 37 degrees to the frame
+    phi = levelset.half_plane(grid, (-0.008, 0.02), (np.sin(angle), -np.cos(angle)))
+    inward = lambda X: 3.0 * X - 1e-17 * np.sign(X)  # noqa: E731  (1e-14 mm inside)
+    m = mask.electrode_mask(grid, phi, CFG, "prestretched", mapping=inward)
+    verts = np.vstack(m.outers)
+    near = np.abs(np.abs(verts) - 60.0) < 1e-6
+    assert near.sum() >= 4 and np.all(np.abs(verts[near]) == 60.0)
+    back = maskcheck.read(mask.write_dxf(m, tmp_path / "m.dxf"), 20.0, CFG.prestretch)
+    out = maskcheck.check(back, maskcheck.terminals(CFG, "prestretched"), 1.0, 10.0)
+    assert out["feature_width_mm"] == {"value": None, "pass": True}
+    assert out["pass"], out

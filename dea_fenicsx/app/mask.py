@@ -289,7 +289,11 @@ def electrode_mask(
 def _set_membrane(out: Mask, rings: list[np.ndarray]) -> None:
     """The mask's membrane from its mapped outline and holes (``rings``, in that order)."""
     outline, *holes = rings
-    if not out.square_frame:  # the view's half width: the mapped membrane's extent
+    if out.square_frame:  # the square the DXF's FRAME draws, not its corners mapped with
+        # round-off: the electrode's vertices on the frame are snapped onto this edge
+        a = out.frame_half_mm
+        outline = np.array([(-a, -a), (a, -a), (a, a), (-a, a), (-a, -a)])
+    else:  # the view's half width: the mapped membrane's extent
         out.frame_half_mm = float(np.max(np.abs(np.vstack([outline, *holes]))))
     # counter-clockwise outline, clockwise holes: a nonzero fill leaves the holes out
     out.membrane_mm = [outline if ring_area(outline) > 0 else outline[::-1]] + [

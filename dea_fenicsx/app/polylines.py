@@ -13,9 +13,13 @@ part off the membrane's edge) is
    two steps nearly cancel: no shrinkage, unlike plain Laplacian smoothing),
 3. simplified (Douglas-Peucker) to within ``SIMPLIFY * h`` of the smoothed curve.
 
-Vertices on the membrane's edge (the frame) stay where they are, so an electrode that runs
-up to the frame still touches it exactly (collinear ones are dropped); a run whose
-smoothed ring would cross itself keeps its simplified unsmoothed vertices.
+Vertices on the membrane's edge (the frame) are put onto it exactly (``snap``) and stay
+there, so an electrode that runs up to the frame touches it exactly (collinear ones are
+dropped); a run whose smoothed ring would cross itself keeps its simplified unsmoothed
+vertices. The snap matters: the mapped contour's vertices on the frame lie off it by
+round-off (1e-14 mm), and one that lies inside leaves a sliver of gap between the
+electrode and the frame, so that the contact of a contour with the frame at an acute angle
+reads back as a wedge of electrode, a neck at every radius (Case I at 1 mm: 2e-4 mm).
 """
 
 from __future__ import annotations
@@ -66,6 +70,18 @@ def on_edge(points: np.ndarray, edge, tol: float) -> np.ndarray:
     return shapely.distance(shapely.points(points), edge) <= tol
 
 
+def snap(ring: np.ndarray, edge, tol: float) -> np.ndarray:
+    """``ring`` (k, 2) with its vertices within ``tol`` of ``edge`` moved onto it (the
+    nearest point of ``edge``; exact on an axis-parallel edge, as the frame's square)."""
+    near = on_edge(ring, edge, tol)
+    if not near.any():
+        return ring
+    out = ring.copy()
+    where = shapely.line_locate_point(edge, shapely.points(ring[near]))
+    out[near] = shapely.get_coordinates(shapely.line_interpolate_point(edge, where))
+    return out
+
+
 def _runs(ring: np.ndarray, pinned: np.ndarray) -> list[tuple[int, int]]:
     """Index ranges ``[i, j]`` (j may pass the ring's end, wrapping) of the free runs: from
     a pinned vertex over free ones to the next pinned vertex."""
@@ -89,6 +105,7 @@ def clean_ring(ring: np.ndarray, h: float, edge) -> np.ndarray:
     if len(ring) < 4:
         return ring
     tol = 1e-6 * h  # the contour's vertices on the edge lie on it to round-off
+    ring = snap(ring, edge, tol)
     pinned = on_edge(ring, edge, tol)
     n = len(ring) - 1
     if not pinned[:n].any():
