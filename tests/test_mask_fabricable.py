@@ -174,6 +174,24 @@ def test_a_hand_made_neck_under_the_minimum_fails(tmp_path, neck_mm, fails):
         assert any("narrower than 1.0 mm" in f for f in faults)
 
 
+@pytest.mark.parametrize(("inside_mm", "fails"), [(7e-15, True), (0.0, False)])
+def test_a_contact_vertex_inside_the_frame_by_round_off_fails(tmp_path, inside_mm, fails):
+    """Case I's 1 mm mask before the snap: where the contour meets the frame at 37 degrees
+    the vertex lay 7e-15 mm inside it, and the electrode's edge along the frame with it."""
+    top = 60.0 - inside_mm
+    corner = (-24.885, top)  # the contour leaves the frame here, at 37 degrees to it
+    tip = (corner[0] - 40.0 * np.cos(np.radians(37)), top - 40.0 * np.sin(np.radians(37)))
+    electrode = [(-60.0, -60.0), (-40.0, -60.0), tip, corner, (-60.0, 60.0)]
+    doc = ezdxf.new("R2010")
+    msp = doc.modelspace()
+    msp.add_lwpolyline(electrode, close=True, dxfattribs={"layer": "ELECTRODE"})
+    frame = [(-60.0, -60.0), (60.0, -60.0), (60.0, 60.0), (-60.0, 60.0)]
+    msp.add_lwpolyline(frame, close=True, dxfattribs={"layer": "FRAME"})
+    doc.saveas(tmp_path / "m.dxf")
+    faults = fabrication_faults(tmp_path / "m.dxf", 1.0, 10.0)
+    assert bool(faults) is fails, faults
+
+
 def test_an_unwired_island_and_a_small_hole_fail(tmp_path):
     path = tmp_path / "m.dxf"
     doc = ezdxf.new("R2010")
