@@ -460,6 +460,38 @@ def test_default_petsc_options_follow_the_condense_switch():
     assert default_petsc_options(comm, old)["pc_type"] == "lu"
 
 
+@pytest.mark.fast_path
+def test_cholmod_factorises_small_tangents_simplicially_to_the_same_state():
+    """Below ``SIMPLICIAL_BELOW`` condensed unknowns one rank's CHOLMOD factorises
+    simplicially (faster there), above it CHOLMOD chooses, and a config's choice wins; both
+    factorisations give the same state to round-off."""
+    from petsc4py import PETSc
+
+    from dea_fenicsx.optim.analysis import Problem
+    from dea_fenicsx.state import SIMPLICIAL_BELOW, default_petsc_options
+
+    comm = MPI.COMM_WORLD
+    cfg = config.load("case1")
+    small = default_petsc_options(comm, cfg, unknowns=SIMPLICIAL_BELOW - 1)
+    assert small["mat_cholmod_factor"] == "simplicial"
+    assert "mat_cholmod_factor" not in default_petsc_options(comm, cfg, unknowns=SIMPLICIAL_BELOW)
+    assert "mat_cholmod_factor" not in default_petsc_options(comm, cfg)
+    objectives = {}
+    # a config's mat_cholmod_factor that PETSc did not read would be refused (OptionsAudit)
+    for factor in (None, "supernodal"):
+        petsc = {} if factor is None else {"mat_cholmod_factor": factor}
+        changed = config.replace(cfg, mesh_n=16, petsc_options=petsc)
+        problem = Problem.build(changed)
+        solver = problem.state.solver
+        assert solver.petsc_defaults["mat_cholmod_factor"] == "simplicial"  # 16 x 16: small
+        problem.solve(problem.intuitive())
+        inner = solver.condensed.ksp.getPC()
+        assert inner.getFactorSolverType() == "cholmod"
+        assert not PETSc.Options().hasName(cfg.petsc_prefix + "mat_cholmod_factor")
+        objectives[factor] = problem.state.objective()
+    assert objectives["supernodal"] == pytest.approx(objectives[None], rel=1e-10)
+
+
 def test_the_state_is_composed_of_one_part_per_concern():
     """No mixin: the state's solver, load path, fields and functionals are parts of their
     own classes, and the names the optimiser uses on the state read and write the part's."""

@@ -268,6 +268,8 @@ def bench_mesh(
         build_s=comm.allreduce(build_s, op=MPI.MAX),
         run_s=comm.allreduce(run_s, op=MPI.MAX),
         stop_reason=result.reason,
+        # the defaults that depend on the mesh (CHOLMOD's factorisation) with the config's
+        petsc_options={**problem.state.solver.petsc_defaults, **cfg.petsc_options},
     )
     rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     record["peak_rss_mib"] = comm.allreduce(rss_mib, op=MPI.SUM)
@@ -280,7 +282,7 @@ RECORD_KEYS = (
     "iterations_per_s split_median_s split_median_cpu_s state_solves snes_iterations_mean "
     "tangent_factorisations_mean chord_steps_mean adjoint_krylov_iterations_mean "
     "adjoint_factorisations_mean multiplier_searches_mean advections_mean objective_mm "
-    "stop_reason peak_rss_mib"
+    "stop_reason petsc_options peak_rss_mib"
 ).split()
 
 

@@ -25,6 +25,7 @@ from dea_fenicsx.state.options import (
     JIT_OPTIONS,
     PARALLEL_SOLVER,
     SERIAL_SOLVER,
+    SIMPLICIAL_BELOW,
     default_petsc_options,
 )
 from dea_fenicsx.state.points import PointFunctional
@@ -36,6 +37,7 @@ __all__ = [
     "JIT_OPTIONS",
     "PARALLEL_SOLVER",
     "SERIAL_SOLVER",
+    "SIMPLICIAL_BELOW",
     "SNES_REASONS",
     "MembraneState",
     "PointFunctional",

@@ -48,6 +48,20 @@ SERIAL_SOLVER = {
     # the METIS ordering halves the numeric factorisations on fine meshes
     "mat_cholmod_nmethods": 3,
 }
+# CHOLMOD's numeric factorisation on one rank: simplicial (column by column) below this many
+# condensed unknowns, supernodal (dense BLAS blocks) above. CHOLMOD's own switch (supernodal
+# from 40 flops per nonzero of L) takes supernodal already at 40 x 40, where simplicial
+# factorises 2 x and back-substitutes 1.8 x faster; the two are level at 120-140 and
+# supernodal wins at 160 x 160 (103 042 unknowns) by 1.3 x (docs/performance.md).
+SIMPLICIAL_BELOW = 90_000
+# LL', as the supernodal factorisation is: CHOLMOD's simplicial default is LDL', which takes
+# an indefinite tangent without complaint, where LL' refuses it (``CondensedPC._factorise``
+# then factorises it by MUMPS LU)
+SIMPLICIAL_LL = {
+    "mat_cholmod_factor": "simplicial",
+    "mat_cholmod_final_asis": "false",
+    "mat_cholmod_final_ll": "true",
+}
 PARALLEL_SOLVER = {"pc_type": "python", "pc_python_type": schur.PYTHON_TYPE}
 # More than two ranks: the subdomain Schur solver's interface is every row coupled to a
 # higher rank, and its dense Schur complement grows with the number of ranks; MUMPS's
@@ -75,13 +89,17 @@ FIELDSPLIT_SOLVER = {
 }
 
 
-def default_petsc_options(comm: MPI.Comm, cfg: Config, backend: str | None = None) -> dict:
+def default_petsc_options(
+    comm: MPI.Comm, cfg: Config, backend: str | None = None, unknowns: int | None = None
+) -> dict:
     """The solver defaults for a run: ``DEFAULT_PETSC_OPTIONS``, with ``SERIAL_SOLVER`` (one
     rank), ``PARALLEL_SOLVER`` (two) or ``DISTRIBUTED_SOLVER`` (more) for the condensed
     solve on the fast backend,
     ``FIELDSPLIT_SOLVER`` on the petsc backend, unless the config or the command line
     chooses the linear solver. ``backend``: ``"fast"`` or ``"petsc"`` (default: resolved
-    from ``cfg.backend``, collectively)."""
+    from ``cfg.backend``, collectively). ``unknowns``: the condensed system's size (the
+    displacement dofs): below ``SIMPLICIAL_BELOW`` CHOLMOD factorises simplicially, else
+    (and without it) CHOLMOD chooses."""
     backend = resolve_backend(cfg.backend, comm) if backend is None else backend
     defaults = dict(DEFAULT_PETSC_OPTIONS)
     opts = PETSc.Options()
@@ -96,6 +114,8 @@ def default_petsc_options(comm: MPI.Comm, cfg: Config, backend: str | None = Non
         serial = comm.size == 1 and PETSc.Sys.hasExternalPackage("suitesparse")
         if serial:
             defaults.update(SERIAL_SOLVER)
+            if unknowns is not None and unknowns < SIMPLICIAL_BELOW:
+                defaults.update(SIMPLICIAL_LL)
         else:
             defaults.update(PARALLEL_SOLVER if comm.size == 2 else DISTRIBUTED_SOLVER)
     return defaults

@@ -146,7 +146,9 @@ class StateSolver:
         user_atol = opts.hasName(prefix + "snes_atol") or "snes_atol" in self.cfg.petsc_options
         # a config's file option with no run folder to put it in (``app`` places them)
         petsc_files.unresolved(self.cfg.petsc_options)
-        defaults = default_petsc_options(self.comm, self.cfg, self.backend)
+        unknowns = self._lambda3_dofs()[1].getSize()  # the condensed system's
+        defaults = default_petsc_options(self.comm, self.cfg, self.backend, unknowns)
+        self.petsc_defaults = defaults
         # which of the config's options PETSc reads (``snes_solve`` reports the others)
         self._audit = OptionsAudit(prefix, self.cfg.petsc_options, defaults)
         try:
