@@ -138,20 +138,6 @@ def test_zones_against_bodies_and_the_free_area():
     assert bound == pytest.approx(allowed / free, rel=1e-3), text  # shapely's polygons
 
 
-def test_the_mask_of_a_membrane_with_bodies_is_not_scored(tmp_path):
-    """The read-back mask's mesh has no body groups: the run keeps the contour's sharp
-    check (``Designs.scores_masks``) and scoring a mask is refused, naming the bodies."""
-    from types import SimpleNamespace
-
-    from dea_fenicsx.app import maskcheck
-
-    cfg = config.from_dict(_raw())
-    problem = SimpleNamespace(cfg=cfg, state=SimpleNamespace(comm=MPI.COMM_WORLD))
-    with pytest.raises(ConfigError, match="membrane with glued bodies is not scored"):
-        maskcheck.score_design(problem, tmp_path, np.zeros((41, 41)), "mask")
-    assert not cfg.is_default_square and config.load("case1").is_default_square
-
-
 def test_the_level_set_grid_excludes_the_body_and_its_area():
     cfg = config.from_dict(_raw())
     from dea_fenicsx.cases import membrane_grid

@@ -82,11 +82,15 @@ def test_optimize_on_the_circle_writes_sharp_values_and_masks(tmp_path):
     assert sharp[0] > sharp[1] > sharp[2] > 0
     assert result["improvement_percent"] == pytest.approx(100 * (sharp[0] / sharp[1] - 1))
     assert result["improvement_smoothed_percent"] > 0
-    # the sharp electrode's area on the conforming mesh is the design's (grid) area
-    assert result["conforming"]["electrode_area_fraction"] == pytest.approx(
+    # the level set's sharp electrode on the conforming mesh has the design's (grid) area
+    assert result["conforming_levelset"]["electrode_area_fraction"] == pytest.approx(
         result["area_fraction"], rel=5e-3
     )
     disk_mm2 = 9 * np.pi * 20.0**2
-    assert read_dxf_area(f"{out}/mask.dxf") == pytest.approx(
-        result["area_fraction"] * disk_mm2, rel=5e-3
-    )
+    mask_fraction = read_dxf_area(f"{out}/mask.dxf") / disk_mm2
+    assert mask_fraction == pytest.approx(result["area_fraction"], rel=5e-3)
+    # the mask's (the headline's) mesh has the mask's area to 1 %: measured 0.65 % on this
+    # 4-iteration design, whose 17 islands include specks far smaller than its 3.3 mm
+    # cells (labelled by their cells' midpoints) and whose edge along the disk is chords
+    assert result["conforming"]["mask"] == "mask.dxf"
+    assert result["conforming"]["electrode_area_fraction"] == pytest.approx(mask_fraction, rel=1e-2)

@@ -73,7 +73,7 @@ def test_a_mask_dxf_reads_back_with_its_configuration(tmp_path):
     for configuration, scale in (("prestretched", cfg.prestretch), ("reference", 1.0)):
         m = mask.electrode_mask(grid, phi, cfg, configuration)
         path = mask.write_dxf(m, tmp_path / f"{configuration}.dxf")
-        back = maskcheck.read(path, cfg.half * 1e3, cfg.prestretch)
+        back = maskcheck.read(path, cfg)
         assert back.configuration == configuration
         assert back.electrode.area == pytest.approx(0.5 * (40 * scale) ** 2, rel=1e-9)
         out = maskcheck.check(back, maskcheck.terminals(cfg, configuration), 1.0, 1.0)

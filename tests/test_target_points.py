@@ -225,8 +225,10 @@ def test_failed_sharp_check_keeps_the_run(tmp_path, monkeypatch, capsys):
 def test_failed_sharp_check_keeps_the_run_of_several_electrodes(tmp_path, monkeypatch, capsys):
     from dea_fenicsx.app import designs
     from dea_fenicsx.app.cli import main
+    from dea_fenicsx.optim import verify
 
     monkeypatch.setattr(designs, "conforming_solve_electrodes", _fail)
+    monkeypatch.setattr(verify, "polygons_solve_electrodes", _fail)  # the masks' solves
     out = _shared(tmp_path) / "run"
     args = ["--max-iter", "2", "--mesh", "12", "--grid", "41", "--no-report", "-q"]
     assert main(["optimize", "positioner", "--out", str(out), *args]) == 0

@@ -70,10 +70,9 @@ class OneElectrode:
         self.cfg = problem.cfg
         self.grid = problem.grid
         self.comm: MPI.Comm = problem.state.comm
-        # the square's masks are read back and solved (``score``); another membrane's
-        # mask, or one with glued bodies (the read-back mesh has no body groups), has no
-        # such solve yet: its contour is solved
-        self.scores_masks = self.cfg.is_default_square
+        # every membrane's masks are read back and solved (``score``): the headline is
+        # the fabricated electrode's
+        self.scores_masks = True
 
     def optimizer(self, continuation: float | None = None) -> Optimizer:
         """A fresh optimiser (one per start); ``continuation``: its own
@@ -185,7 +184,10 @@ class SeveralElectrodes:
     the interface of ``OneElectrode``."""
 
     design_file = electrodes.LEVELSETS
-    scores_masks = False  # the level-set contours are solved (``conforming``)
+    scores_masks = True  # the masks are read back and solved (``score``)
+    #: The mask files a run scores, by design (``score``; ``pictures`` writes ``mask.dxf``
+    #: again, the same drawing).
+    mask_stems = {"optimized": "mask", "intuitive": "mask_intuitive"}
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -219,6 +221,14 @@ class SeveralElectrodes:
     def conforming(self, phis: np.ndarray) -> dict:
         """The sharp electrodes' solve on a conforming mesh, every load case."""
         return conforming_solve_electrodes(self.cfg, self.grid, phis, comm=self.comm)
+
+    def score(self, out: Path, phis: np.ndarray, design: str) -> dict:
+        """The sharp solve of the electrodes' mask, written to ``out`` (``mask_stems``),
+        read back and meshed conformingly, every load case, with each electrode's
+        ``mask_check`` (``maskcheck.score_design``)."""
+        from dea_fenicsx.app import maskcheck
+
+        return maskcheck.score_design(self.problem, out, phis, self.mask_stems[design])
 
     def write_design(self, out: Path, result: OptimizationResult) -> None:
         """``levelsets.npz`` and ``history.csv`` (with each electrode's and load case's
@@ -324,6 +334,8 @@ class TimeDesign(OneElectrode):
 class TimeElectrodes(SeveralElectrodes):
     """A run of several electrodes designed for their load cases' time responses: every
     record, sharp or smoothed, is of the marches through the histories."""
+
+    scores_masks = False  # the contours' marches (``conforming``), as ``TimeDesign``
 
     def cold_record(self, phis: np.ndarray, design: str) -> dict:
         """The record of every load case's march of ``phis``."""

@@ -64,38 +64,85 @@ def rings_polygon(rings) -> shapely.MultiPolygon:
     return shapely.MultiPolygon([p for p in parts if not p.is_empty])
 
 
-def read(path: Path, reference_half_mm: float, stretch: float) -> MaskPolygons:
-    """The electrode and membrane of a mask DXF (one electrode: layers ``ELECTRODE``,
-    ``HOLES``, ``FRAME``); its configuration from the frame's half side against the
-    reference ``reference_half_mm`` and the prestretch ``stretch``.
+#: Layers of a mask DXF read back: the electrode's, the membrane's edge and its holes.
+ELECTRODE_LAYERS = ("ELECTRODE", "HOLES")
+#: A frame is of a configuration when its bounding box is that configuration's to this
+#: fraction of the membrane's size: the clamped parts are placed by the frame exactly (a
+#: free edge necks inwards, inside the box of the clamped ones).
+FRAME_TOL = 1e-4
+
+
+def _layers(path: Path) -> dict[str, list[np.ndarray]]:
+    """The closed polylines (mm, closed: last point = first) of a DXF, by layer."""
+    import ezdxf
+
+    out: dict[str, list[np.ndarray]] = {}
+    for e in ezdxf.readfile(str(path)).modelspace().query("LWPOLYLINE"):
+        if e.closed:
+            pts = np.array([(p[0], p[1]) for p in e.get_points("xy")])
+            out.setdefault(e.dxf.layer, []).append(np.vstack([pts, pts[:1]]))
+    return out
+
+
+def _membrane(path: Path, layers: dict, cfg) -> tuple[shapely.Polygon, str]:
+    """The membrane of a mask (``FRAME`` less ``FRAME_HOLES``, mm) and its configuration:
+    the one whose placement of the membrane's outline (the reference, or the frame's
+    ``diag(lambda_x, lambda_y) X``) has the frame's bounding box (``FRAME_TOL``)."""
+    if not layers.get("FRAME"):
+        raise ValueError(f"{path}: no closed polyline on layer FRAME (the membrane's edge)")
+    frame = layers["FRAME"][0]
+    outline = np.asarray(cfg.membrane.outline.polygon.exterior.coords) * 1e3
+    placed = {"reference": outline, "prestretched": cfg.membrane.frame_map(outline)}
+    box = np.r_[frame.min(axis=0), frame.max(axis=0)]
+    size = float(np.ptp(placed["prestretched"], axis=0).max())
+    found = [
+        c
+        for c, ring in placed.items()
+        if np.max(np.abs(np.r_[ring.min(axis=0), ring.max(axis=0)] - box)) <= FRAME_TOL * size
+    ]
+    if not found:
+        extent = " x ".join(f"{v:.6g}" for v in np.ptp(frame, axis=0))
+        sizes = {c: " x ".join(f"{v:.6g}" for v in np.ptp(r, axis=0)) for c, r in placed.items()}
+        raise ValueError(
+            f"{path}: the frame's extent {extent} mm is neither the reference "
+            f"{sizes['reference']} mm nor the prestretched {sizes['prestretched']} mm "
+            "of this configuration's membrane"
+        )
+    return shapely.Polygon(frame, layers.get("FRAME_HOLES", [])), found[-1]
+
+
+def read(path: Path, cfg) -> MaskPolygons:
+    """The electrode and membrane of a mask DXF of ``cfg``'s membrane (one electrode:
+    layers ``ELECTRODE``, ``HOLES``, ``FRAME``, ``FRAME_HOLES``; glued bodies are the
+    configuration's, their ``BODIES`` layer is not read); its configuration from the
+    frame (``_membrane``).
 
     Raises:
         ValueError: no closed FRAME polyline, or a frame of neither configuration's size.
     """
-    import ezdxf
+    layers = _layers(path)
+    membrane, configuration = _membrane(path, layers, cfg)
+    rings = [r for layer in ELECTRODE_LAYERS for r in layers.get(layer, [])]
+    return MaskPolygons(rings_polygon(rings), membrane, configuration)
 
-    rings, frame = [], None
-    for e in ezdxf.readfile(str(path)).modelspace().query("LWPOLYLINE"):
-        if not e.closed or e.dxf.layer not in ("ELECTRODE", "HOLES", "FRAME"):
-            continue
-        pts = np.array([(p[0], p[1]) for p in e.get_points("xy")])
-        ring = np.vstack([pts, pts[:1]])
-        if e.dxf.layer == "FRAME":
-            frame = ring
-        else:
-            rings.append(ring)
-    if frame is None:
-        raise ValueError(f"{path}: no closed polyline on layer FRAME (the membrane's edge)")
-    half = 0.5 * float(np.ptp(frame[:, 0]))
-    sizes = {"reference": reference_half_mm, "prestretched": stretch * reference_half_mm}
-    found = [c for c, a in sizes.items() if abs(half - a) <= 1e-6 * a]
-    if not found:
-        raise ValueError(
-            f"{path}: the frame's half side {half:.6g} mm is neither the reference "
-            f"{sizes['reference']:.6g} mm nor the prestretched {sizes['prestretched']:.6g} mm "
-            "of this configuration"
-        )
-    return MaskPolygons(rings_polygon(rings), shapely.Polygon(frame), found[-1])
+
+def read_electrodes(path: Path, cfg) -> tuple[dict[str, MaskPolygons], str]:
+    """Each electrode of ``cfg.electrodes`` in a mask DXF of several (layers
+    ``ELECTRODE_<name>``, ``HOLES_<name>``, the membrane's as ``read``), by name, and the
+    configuration.
+
+    Raises:
+        ValueError: as ``read``, or an electrode of the configuration missing.
+    """
+    layers = _layers(path)
+    membrane, configuration = _membrane(path, layers, cfg)
+    out = {}
+    for e in cfg.electrodes:
+        rings = [r for kind in ELECTRODE_LAYERS for r in layers.get(f"{kind}_{e.name}", [])]
+        if f"ELECTRODE_{e.name}" not in layers:
+            raise ValueError(f"{path}: no closed polyline on layer ELECTRODE_{e.name}")
+        out[e.name] = MaskPolygons(rings_polygon(rings), membrane, configuration)
+    return out, configuration
 
 
 def _outside(membrane: shapely.Polygon, r: float) -> shapely.Geometry:
@@ -110,6 +157,8 @@ def narrow_pieces(region, membrane: shapely.Polygon, r: float) -> list[float]:
     if region.is_empty or r <= 0:
         return []
     opened = region.union(_outside(membrane, r)).buffer(-r).buffer(r)
+    if not opened.is_valid:  # GEOS's buffer can self-intersect (a pure-shear mask at 4 mm)
+        opened = shapely.make_valid(opened)
     lost = region.difference(opened)
     # the polygonal disks (16 segments a quarter) leave slivers of the band in the frame's
     # corners, within 2 r (1 - cos(pi / 64)) of its edge: not a part the opening kept
@@ -238,25 +287,103 @@ def terminals(cfg, configuration: str) -> shapely.Geometry:
     return shapely.MultiLineString(lines)
 
 
-def to_reference(mask: MaskPolygons, cfg) -> shapely.Geometry:
-    """The mask's electrode in the reference configuration (m).
+#: Mapping a prestretched mask back (``invert``): the residual (m) every point reaches,
+#: the Newton iterations allowed and the finite-difference step (m) of the Jacobian.
+INVERT_TOL = 1e-11
+INVERT_ITERATIONS = 30
+INVERT_STEP = 1e-8
 
-    A prestretched mask is mapped back by the frame's ``diag(lambda_x, lambda_y)^-1``: the
-    masks are drawn with the solved prestretch ``x = X + u_pre(X)`` (``mask.prestretch_map``),
-    which on the rigidly framed square is that homogeneous stretch (exact in the finite
-    elements too: degree 1 holds linear fields), so the map back is exact to the solver's
-    tolerance.
+
+def homogeneous(cfg) -> bool:
+    """Whether the solved prestretch is the frame's ``diag(lambda_x, lambda_y) X``: every
+    boundary part clamped and nothing glued (the homogeneous stretch then meets every
+    boundary condition and equilibrium, and degree 1 holds it exactly)."""
+    return all(p.clamped for p in cfg.membrane.parts) and not cfg.bodies
+
+
+def invert(mapping, x: np.ndarray, stretches) -> np.ndarray:
+    """The reference points ``X`` (m) with ``mapping(X) = x``: Newton's method from the
+    frame's ``x / lambda``, the Jacobian by forward differences (``INVERT_STEP``; a step
+    across a cell edge only slows the convergence). Collective like ``mapping``: every
+    rank gets the same values, so all take the same branch.
+
+    Raises:
+        ValueError: a point not mapped back to ``INVERT_TOL`` in ``INVERT_ITERATIONS``.
+    """
+    x = np.asarray(x, dtype=float).reshape(-1, 2)
+    X = x / np.asarray(stretches, dtype=float)
+    n, h = len(x), INVERT_STEP
+    worst = np.inf
+    for _ in range(INVERT_ITERATIONS):
+        # the three evaluations in one (collective) call
+        f = mapping(np.vstack([X, X + [h, 0.0], X + [0.0, h]]))
+        r = f[:n] - x
+        worst = float(np.max(np.abs(r), initial=0.0))
+        if worst <= INVERT_TOL:
+            return X
+        jx, jy = (f[n : 2 * n] - f[:n]) / h, (f[2 * n :] - f[:n]) / h  # dx/dX, dx/dY
+        det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]
+        X = (
+            X
+            - np.c_[
+                jy[:, 1] * r[:, 0] - jy[:, 0] * r[:, 1], jx[:, 0] * r[:, 1] - jx[:, 1] * r[:, 0]
+            ]
+            / det[:, None]
+        )
+    raise ValueError(
+        f"the mask's points not mapped back to the reference configuration: residual "
+        f"{worst:.3g} m after {INVERT_ITERATIONS} Newton iterations"
+    )
+
+
+def to_reference(electrode, configuration: str, cfg, mapping=None) -> shapely.Geometry:
+    """A mask's electrode (mm, ``configuration``) in the reference configuration (m).
+
+    A prestretched mask is drawn with the solved prestretch ``x = X + u_pre(X)``
+    (``mask.prestretch_map``) and mapped back by its inverse: the frame's
+    ``diag(lambda_x, lambda_y)^-1`` where that is the solved prestretch (``homogeneous``:
+    exact to the solver's tolerance), else ``invert`` of ``mapping`` (the collective
+    map the mask was drawn with: free edges neck, a glued body barely stretches).
+
+    Raises:
+        ValueError: a prestretched mask of a membrane that is not ``homogeneous`` without
+            ``mapping``, or ``invert``'s.
     """
     from shapely import affinity
 
-    sx, sy = cfg.stretches if mask.configuration == "prestretched" else (1.0, 1.0)
-    return affinity.scale(mask.electrode, 1e-3 / sx, 1e-3 / sy, origin=(0.0, 0.0))
+    if configuration == "reference" or homogeneous(cfg):
+        sx, sy = cfg.stretches if configuration == "prestretched" else (1.0, 1.0)
+        return affinity.scale(electrode, 1e-3 / sx, 1e-3 / sy, origin=(0.0, 0.0))
+    if mapping is None:
+        raise ValueError("a prestretched mask of this membrane needs its solved prestretch")
+    return shapely.transform(electrode, lambda pts: invert(mapping, pts * 1e-3, cfg.stretches))
 
 
-def score_file(cfg, path: Path, comm) -> dict:
-    """Read a mask DXF, check it (``check`` against ``design.min_feature_mm`` and
-    ``design.min_area_mm2``), mesh its polygons conformingly and solve (collective; every
-    rank reads the file).
+def solved_map(cfg, comm):
+    """The solved prestretch ``x = X + u_pre(X)`` (m, collective) of ``cfg``'s membrane on
+    the optimisation mesh, as ``optimize`` draws its masks; None where it is the frame's
+    (``homogeneous``: no solve needed)."""
+    from dea_fenicsx.app import mask
+    from dea_fenicsx.optim.analysis import Problem
+
+    return None if homogeneous(cfg) else mask.prestretch_map(Problem.build(cfg, comm).state)
+
+
+def _check(cfg, read_back: MaskPolygons) -> dict:
+    """``check`` of a mask read back against the limits the loop holds
+    (``design.feature_configuration``), in the mask's own configuration."""
+    min_feature, min_area = cfg.feature_limits(read_back.configuration)
+    return check(
+        read_back, terminals(cfg, read_back.configuration), min_feature * 1e3, min_area * 1e6
+    )
+
+
+def score_file(cfg, path: Path, comm, mapping=None) -> dict:
+    """Read a mask DXF of one electrode, check it (``check`` against
+    ``design.min_feature_mm`` and ``design.min_area_mm2``), map it back to the reference
+    configuration (``to_reference``; ``mapping``: the solved prestretch it was drawn with,
+    else ``solved_map``), mesh its polygons conformingly inside the membrane (its holes
+    and bodies) and solve (collective; every rank reads the file).
 
     Returns:
         ``optim.verify.polygons_solve``'s record plus ``mask`` (the file's name),
@@ -267,38 +394,56 @@ def score_file(cfg, path: Path, comm) -> dict:
     """
     from dea_fenicsx.optim.verify import polygons_solve
 
-    read_back = read(path, cfg.half * 1e3, cfg.prestretch)
-    # the limits the loop holds (``design.feature_configuration``), in the mask's own
-    min_feature, min_area = cfg.feature_limits(read_back.configuration)
-    mask_check = check(
-        read_back, terminals(cfg, read_back.configuration), min_feature * 1e3, min_area * 1e6
-    )
-    out = polygons_solve(cfg, to_reference(read_back, cfg), comm=comm)
+    read_back = read(path, cfg)
+    mask_check = _check(cfg, read_back)
+    if mapping is None and read_back.configuration == "prestretched":
+        mapping = solved_map(cfg, comm)
+    electrode = to_reference(read_back.electrode, read_back.configuration, cfg, mapping)
+    out = polygons_solve(cfg, electrode, comm=comm)
     return {**out, "mask": Path(path).name, "mask_check": mask_check}
 
 
-def score_design(problem, out: Path, phi: np.ndarray, stem: str) -> dict:
-    """The sharp value of a design as it is fabricated: its mask (prestretched, as
-    ``report`` draws it) written to ``out/<stem>.dxf`` by rank 0, read back and solved
-    (``score_file``). Collective.
+def score_electrodes_file(cfg, path: Path, comm, mapping=None) -> dict:
+    """``score_file`` of a mask DXF of several electrodes (``read_electrodes``): each
+    electrode checked and mapped back, all meshed conformingly together and solved in every
+    load case (``optim.verify.polygons_solve_electrodes``). Collective.
 
-    Raises:
-        ConfigError: a membrane other than the square (no masks, no conforming mesh yet).
+    Returns:
+        ``polygons_solve_electrodes``'s record plus ``mask``, ``configuration`` and
+        ``mask_check`` (each electrode's ``check``, by name).
     """
+    from dea_fenicsx.optim.verify import polygons_solve_electrodes
+
+    read_back, configuration = read_electrodes(path, cfg)
+    if mapping is None and configuration == "prestretched":
+        mapping = solved_map(cfg, comm)
+    polygons = {
+        name: to_reference(m.electrode, configuration, cfg, mapping)
+        for name, m in read_back.items()
+    }
+    out = polygons_solve_electrodes(cfg, polygons, comm=comm)
+    checks = {name: _check(cfg, m) for name, m in read_back.items()}
+    return {**out, "mask": Path(path).name, "configuration": configuration, "mask_check": checks}
+
+
+def score_design(problem, out: Path, phi: np.ndarray, stem: str) -> dict:
+    """The sharp value of a design as it is fabricated: its mask (prestretched, drawn with
+    the solved prestretch as ``report`` draws it) written to ``out/<stem>.dxf`` by rank 0,
+    read back, mapped back with the same prestretch and solved (``score_file``); several
+    electrodes (a stack of level sets) alike (``score_electrodes_file``). Collective."""
     from dea_fenicsx.app import mask
-    from dea_fenicsx.config import ConfigError
 
     cfg, comm = problem.cfg, problem.state.comm
-    if not cfg.is_default_square:
-        what = "membrane with glued bodies" if cfg.is_default_membrane else "membrane"
-        if not cfg.is_default_membrane:
-            what = f"{cfg.membrane.shape} {what}"
-        raise ConfigError(f"the mask of a {what} is not scored yet (issue 30): no sharp value")
-    drawn = mask.electrode_mask(
-        problem.grid, phi, cfg, "prestretched", mapping=mask.prestretch_map(problem.state)
-    )
+    mapping = mask.prestretch_map(problem.state)
     path = Path(out) / f"{stem}.dxf"
+    if cfg.electrodes:
+        drawn = mask.electrode_masks(problem.grid, phi, cfg, mapping=mapping)
+        if comm.rank == 0:
+            mask.write_electrodes_dxf(drawn, path)
+        comm.barrier()
+        return score_electrodes_file(cfg, path, comm, mapping)
+    drawn = mask.electrode_mask(problem.grid, phi, cfg, "prestretched", mapping=mapping)
     if comm.rank == 0:
         mask.write_dxf(drawn, path)
     comm.barrier()
-    return score_file(cfg, path, comm)
+    return score_file(cfg, path, comm, mapping)

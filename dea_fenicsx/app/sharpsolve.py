@@ -5,7 +5,10 @@
 conformingly and solved (``maskcheck.score_design``), beside the smoothed record and the
 level set's own contour on a conforming mesh. ``--mask FILE`` does the last three steps
 for a mask DXF (one electrode: layers ``ELECTRODE``, ``HOLES``, ``FRAME``), e.g. the
-``mask.dxf`` of a run or one edited by hand. Both add the mask's ``mask_check``.
+``mask.dxf`` of a run or one edited by hand, of any membrane (a prestretched mask mapped
+back by the solved prestretch it was drawn with), of one electrode or several (layers
+``ELECTRODE_<name>``, ``HOLES_<name>``: every load case solved). Both add the mask's
+``mask_check``.
 """
 
 from __future__ import annotations
@@ -24,8 +27,10 @@ from dea_fenicsx.config import Config, ConfigError
 def check_arguments(args, cfg: Config) -> None:
     """The combinations ``--sharp`` and ``--mask`` refuse (exit 2, naming the flags)."""
     flag = "--mask" if args.mask is not None else "--sharp"
-    if cfg.electrodes:
-        raise ConfigError(f"{flag}: one electrode only (the config has [[electrodes]])")
+    if cfg.electrodes and args.mask is None:
+        raise ConfigError("--sharp: one electrode only (the config has [[electrodes]])")
+    if cfg.electrodes and args.voltage is not None:
+        raise ConfigError("--mask: with [[electrodes]] the load cases give the voltages")
     if args.history is not None or args.critical:
         raise ConfigError(f"{flag}: not with --history or --critical")
     if args.mask is not None and (args.sharp or args.design != "intuitive"):
@@ -67,49 +72,64 @@ def sharp_record(
 
 
 def mask_record(cfg: Config, path: Path, comm: MPI.Comm) -> dict:
-    """The sharp solve of a mask DXF (``maskcheck.score_file``) as a record: ``case``,
-    ``design`` (the file), ``voltage_kV``, ``objective_sharp_mm``, ``targets_mm``,
-    ``conforming`` and ``mask_check``. Collective.
+    """The sharp solve of a mask DXF (``maskcheck.score_file``; of several electrodes
+    ``score_electrodes_file``) as a record: ``case``, ``design`` (the file),
+    ``voltage_kV`` (one electrode) or ``load_cases`` (each one's name, ``targets_mm`` and
+    ``objective_mm``), ``objective_sharp_mm``, ``targets_mm`` (one electrode),
+    ``conforming`` and ``mask_check`` (several electrodes: each one's, by name).
+    Collective.
 
     Raises:
         ConfigError: the file is no mask DXF of this configuration (naming ``--mask``).
     """
     import ezdxf
 
+    score = maskcheck.score_electrodes_file if cfg.electrodes else maskcheck.score_file
     try:
-        scored = maskcheck.score_file(cfg, path, comm)
+        scored = score(cfg, path, comm)
     except (ValueError, ezdxf.DXFError) as err:
         raise ConfigError(f"--mask {path}: {err}") from None
+    record = {"case": cfg.name, "design": str(path)}
+    if cfg.electrodes:
+        record["load_cases"] = scored["load_cases"]
+    else:
+        record.update(voltage_kV=cfg.voltage / 1e3, targets_mm=scored["targets_mm"])
     return {
-        "case": cfg.name,
-        "design": str(path),
-        "voltage_kV": cfg.voltage / 1e3,
+        **record,
         "objective_sharp_mm": scored["objective_mm"],
-        "targets_mm": scored["targets_mm"],
         "mask_check": scored.pop("mask_check"),
         "conforming": scored,
     }
 
 
 def describe(record: dict) -> list[str]:
-    """The printed lines of a sharp record: the value, the mask check's verdict."""
+    """The printed lines of a sharp record: the value (each load case's with several
+    electrodes), the mask check's verdict (each electrode's)."""
+    where = f"{record['voltage_kV']:g} kV" if "voltage_kV" in record else "load cases"
     lines = [
-        f"{record['case']} ({record['design']}, {record['voltage_kV']:g} kV): sharp electrode "
+        f"{record['case']} ({record['design']}, {where}): sharp electrode "
         f"of the mask on a conforming mesh: objective {record['objective_sharp_mm']:.4f} mm "
         f"({record['conforming']['cells']} cells)"
+    ]
+    lines += [
+        f"  load case {case['name']}: {case['objective_mm']:.4f} mm"
+        for case in record.get("load_cases", [])
     ]
     if "objective_levelset_sharp_mm" in record:
         lines.append(
             f"level-set contour on a conforming mesh {record['objective_levelset_sharp_mm']:.4f}"
             f" mm, smoothed electrode {record['objective_mm']:.4f} mm"
         )
-    check = record["mask_check"]
-    failed = [k for k, v in check.items() if isinstance(v, dict) and not v["pass"]]
-    unwired = check["unwired_islands"]
-    lines.append(
-        f"mask check ({check['configuration']}, min feature {check['min_feature_mm']:g} mm, "
-        f"min area {check['min_area_mm2']:g} mm^2): "
-        + ("passed" if not failed else "failed: " + ", ".join(failed))
-        + f"; {check['islands']} islands ({unwired['count']} unwired), {check['holes']} holes"
-    )
+    checks = record["mask_check"]
+    if "configuration" in checks:  # one electrode's
+        checks = {"": checks}
+    for name, check in checks.items():
+        failed = [k for k, v in check.items() if isinstance(v, dict) and not v["pass"]]
+        unwired = check["unwired_islands"]
+        lines.append(
+            f"mask check{f' of {name}' if name else ''} ({check['configuration']}, min feature "
+            f"{check['min_feature_mm']:g} mm, min area {check['min_area_mm2']:g} mm^2): "
+            + ("passed" if not failed else "failed: " + ", ".join(failed))
+            + f"; {check['islands']} islands ({unwired['count']} unwired), {check['holes']} holes"
+        )
     return lines

@@ -83,6 +83,30 @@ def _cold_record(cfg: Config, state: MembraneState, t0: float) -> dict:
     }
 
 
+def rings_state(
+    cfg: Config,
+    electrodes,
+    names=(),
+    refinement: float = 0.5,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> MembraneState:
+    """The state of sharp electrodes given as closed rings (m, reference configuration;
+    one list per electrode, even-odd: a level set's contours or a mask's outlines and
+    holes) on a gmsh mesh of ``cfg.membrane`` conforming to them (its outline, holes and
+    glued bodies), boundary-refined; the cells of each electrode (``electrode``, or
+    ``electrode_<name>`` with ``names``) sharp, not yet solved. The one builder of every
+    sharp check: a design's contours and a mask's polygons, any membrane."""
+    params = conforming_params(cfg, electrodes, refinement, names)
+    return _sharp_state(cfg, conforming_mesh(comm, params), list(names))
+
+
+def polygon_rings(polygons) -> list[np.ndarray]:
+    """The closed rings (k, 2) of a shapely (Multi)Polygon: each part's exterior and
+    interiors, whose even-odd fill is the region."""
+    parts = list(getattr(polygons, "geoms", [polygons]))
+    return [np.asarray(r.coords) for p in parts for r in (p.exterior, *p.interiors)]
+
+
 def conforming_state(
     cfg: Config,
     grid: levelset.Grid,
@@ -92,8 +116,7 @@ def conforming_state(
 ) -> MembraneState:
     """The state of a design with a sharp electrode on a conforming, boundary-refined mesh
     (the ``electrode`` cells), not yet solved."""
-    params = conforming_params(cfg, [levelset.contours(phi, grid)], refinement)
-    return _sharp_state(cfg, conforming_mesh(comm, params), [])
+    return rings_state(cfg, [levelset.contours(phi, grid)], (), refinement, comm)
 
 
 def conforming_solve(
@@ -126,8 +149,7 @@ def conforming_electrodes(
     (``electrode_<name>`` groups), not yet solved."""
     names = [e.name for e in cfg.electrodes]
     rings = [levelset.contours(p, grid) for p in phis]
-    params = conforming_params(cfg, rings, refinement, names)
-    return _sharp_state(cfg, conforming_mesh(comm, params), names)
+    return rings_state(cfg, rings, names, refinement, comm)
 
 
 def conforming_solve_electrodes(cfg: Config, grid: levelset.Grid, phis, **options) -> dict:
@@ -142,7 +164,12 @@ def conforming_solve_electrodes(cfg: Config, grid: levelset.Grid, phis, **option
         ``wall_s``.
     """
     t0 = time.perf_counter()
-    state = conforming_electrodes(cfg, grid, phis, **options)
+    return _load_cases_record(cfg, conforming_electrodes(cfg, grid, phis, **options), t0)
+
+
+def _load_cases_record(cfg: Config, state: MembraneState, t0: float) -> dict:
+    """A cold solve per load case of a state of several sharp electrodes and their record
+    (``conforming_solve_electrodes``), timed from ``t0``."""
     names = [e.name for e in cfg.electrodes]
     directions = np.array([t.direction for t in cfg.targets])
     cases, total, its = [], 0.0, 0
@@ -169,6 +196,22 @@ def conforming_solve_electrodes(cfg: Config, grid: levelset.Grid, phis, **option
     }
 
 
+def polygons_solve_electrodes(
+    cfg: Config, polygons: dict, refinement: float = 0.5, comm: MPI.Comm = MPI.COMM_WORLD
+) -> dict:
+    """``conforming_solve_electrodes`` of electrodes given as polygons (``polygons``: a
+    shapely (Multi)Polygon per electrode of ``cfg.electrodes``, by name, reference
+    configuration, m; e.g. a mask read back), the same on every rank.
+
+    Returns:
+        ``conforming_solve_electrodes``'s record.
+    """
+    t0 = time.perf_counter()
+    names = [e.name for e in cfg.electrodes]
+    rings = [polygon_rings(polygons[n]) for n in names]
+    return _load_cases_record(cfg, rings_state(cfg, rings, names, refinement, comm), t0)
+
+
 def polygons_solve(
     cfg: Config, polygons, refinement: float = 0.5, comm: MPI.Comm = MPI.COMM_WORLD
 ) -> dict:
@@ -181,8 +224,5 @@ def polygons_solve(
         ``conforming_solve``'s record.
     """
     t0 = time.perf_counter()
-    parts = list(getattr(polygons, "geoms", [polygons]))
-    rings = [np.asarray(r.coords) for p in parts for r in (p.exterior, *p.interiors)]
-    params = conforming_params(cfg, [rings], refinement)  # one electrode, even-odd rings
-    state = _sharp_state(cfg, conforming_mesh(comm, params), [])
+    state = rings_state(cfg, [polygon_rings(polygons)], (), refinement, comm)
     return _cold_record(cfg, state, t0)
