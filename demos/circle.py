@@ -16,8 +16,10 @@
 # $X < 0$ ($f = 0.5$); the same-area intuitive design is its half-plane moved to $f$.
 #
 # The finished designs are solved again with a sharp electrode on a gmsh mesh of the disk
-# that conforms to the electrode's edge (its zero contour clipped to the disk, refined
-# along it, $P$ a vertex): the headline improvement is that sharp one. The conforming
+# that conforms to the electrode's edge: each design's mask (`mask.dxf`, prestretched) is
+# read back, mapped back to the reference disk and meshed conforming to its polygons
+# (clipped to the disk, refined along them, $P$ a vertex); the headline improvement is
+# that sharp one, the level set's own contour solved the same way beside it. The conforming
 # path is checked on its own in `tests/test_conforming_outline.py`: a concentric disk
 # electrode of radius $A$ against the radial ODE of the axisymmetric membrane,
 #
@@ -85,8 +87,10 @@ if _common.COMM.rank == 0:  # rank 0 wrote it
 # %% [markdown]
 # ## What we measured
 #
-# With the defaults (`mpirun -n 2`, mesh 40, grid 81): 124 iterations (converged). Sharp
-# electrodes on the conforming mesh: intuitive 2.807 mm, same-area intuitive 2.455 mm,
+# With the defaults (`mpirun -n 2`, mesh 40, grid 81), an earlier build: 124 iterations
+# (converged). Sharp electrodes (the level sets' contours, before the masks were scored;
+# the masks of today's 130-iteration run are within 0.01 % of them, README) on the
+# conforming mesh: intuitive 2.807 mm, same-area intuitive 2.455 mm,
 # optimised 5.786 mm (+106.2 %, +135.7 % against the same area); smoothed 2.790 / 2.439 /
 # 5.608 mm (+101.0 %). The optimised electrode fills the disk's left part up to the target
 # and the clamped edge: its sharp value lies 3.2 % above the smoothed one (the 0.5 mm

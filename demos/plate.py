@@ -50,9 +50,11 @@ say = _common.say
 # %% [markdown]
 # ## The optimisation
 #
-# The same command as `dea-fenicsx optimize plate`, with its sharp check: both designs
-# solved again with sharp electrodes on a gmsh mesh conforming to their edges, the plate
-# its own cell group there (its material, spring and target as on the optimiser's mesh).
+# The same command as `dea-fenicsx optimize plate`, with its sharp check: both designs'
+# masks (`mask.dxf`, `mask_intuitive.dxf`, prestretched) read back, mapped back by the
+# solved prestretch they were drawn with (the plate barely stretches) and solved with
+# sharp electrodes on a gmsh mesh conforming to their polygons, the plate its own cell
+# group there (its material, spring and target as on the optimiser's mesh).
 
 # %%
 cfg = load_config("plate", overrides=small)

@@ -29,8 +29,8 @@ COMMS = (MPI.COMM_WORLD,) + ((MPI.COMM_SELF,) if MPI.COMM_WORLD.size > 1 else ()
 #: vertices. Two such meshes differ by the discretisation error, which bounds the
 #: difference: at these coarse settings the pure-shear strip's intuitive contour moves by
 #: 0.18 % from mesh 40 to 80 (0.9493 -> 0.9510 mm; its target sits 0.1 mm inside the free
-#: edge). Measured mask against contour here: 2.1e-3 (pure shear), 4e-4 (circle), below
-#: 1e-4 (plate); at the cases' defaults 4.4e-4 (pure shear, intuitive), on the optimised
+#: edge). Measured mask against contour here: 2.1e-3 (pure shear), 4e-4 (circle), 8e-4 and
+#: 5e-5 (plate, x and y); at the defaults 4.4e-4 (pure shear, intuitive), on the optimised
 #: designs 9e-5 (circle), 3.5e-4 (pure shear), 1.1e-4 (plate). A map back of the strip by
 #: the frame's stretch instead of the solved prestretch moves its electrode by up to 4.7 mm
 #: (the free edge's necking) and scores 23 % low.
