@@ -141,3 +141,29 @@ def test_solve_mask_of_a_run_gives_its_sharp_value(tmp_path):
     rec = json.loads(record.read_text())
     assert rec["objective_sharp_mm"] == pytest.approx(r["objective_sharp_mm"], rel=1e-9)
     assert rec["mask_check"] == r["mask_check"]
+
+
+def test_solve_mask_of_several_electrodes_gives_the_runs_sharp_value(tmp_path):
+    """The plate case's run scores its two electrodes' mask in every load case; ``solve
+    --mask`` of it gives each load case's value; ``--voltage`` with it exits 2."""
+    from dea_fenicsx.app.cli import main
+
+    small = tmp_path / "plate.toml"
+    text = (Path(config.__file__).parent.parent / "cases" / "plate.toml").read_text()
+    small.write_text(text + "\n[mesh]\nn = 12\n\n[levelset]\ngrid = 41\nsmoothing_mm = 1.5\n")
+    out = tmp_path / "run"
+    args = ["optimize", str(small), "--max-iter", "2", "--no-report", "-q", "--out", str(out)]
+    assert main(args) == 0
+    r = json.loads((out / "result.json").read_text())
+    assert r["conforming"]["mask"] == "mask.dxf" and set(r["mask_check"]) == {"A", "B"}
+    assert r["intuitive"]["conforming"]["mask"] == "mask_intuitive.dxf"
+    assert r["objective_sharp_mm"] == pytest.approx(r["objective_levelset_sharp_mm"], rel=REL)
+    record = tmp_path / "mask.json"
+    dxf = str(out / "mask.dxf")
+    assert main(["solve", str(small), "--mask", dxf, "--json", str(record)]) == 0
+    rec = json.loads(record.read_text())
+    assert rec["objective_sharp_mm"] == pytest.approx(r["objective_sharp_mm"], rel=1e-9)
+    for a, b in zip(rec["load_cases"], r["conforming"]["load_cases"], strict=True):
+        assert a["objective_mm"] == pytest.approx(b["objective_mm"], rel=1e-9)
+    assert rec["mask_check"] == r["mask_check"]
+    assert main(["solve", str(small), "--mask", dxf, "--voltage", "5"]) == 2
