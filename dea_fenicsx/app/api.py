@@ -86,6 +86,8 @@ def solve(
     if sharp or mask is not None:
         from dea_fenicsx.app import sharpsolve
 
+        if voltage_kV is not None and cfg.electrodes:
+            raise ValueError("voltage_kV: with [[electrodes]] the load cases give the voltages")
         if voltage_kV is not None:
             cfg = config.replace(cfg, voltage=voltage_kV * 1e3)
         if mask is not None:

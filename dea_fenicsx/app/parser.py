@@ -68,8 +68,9 @@ def _solve_parser(sub) -> None:
         "--mask",
         type=Path,
         metavar="DXF",
-        help="solve a mask DXF (ELECTRODE, HOLES and FRAME layers, e.g. a run's mask.dxf) "
-        "on a mesh conforming to its polygons: objective_sharp_mm and mask_check",
+        help="solve a mask DXF (ELECTRODE, HOLES and FRAME layers, or ELECTRODE_<name> and "
+        "HOLES_<name> per electrode; e.g. a run's mask.dxf) on a mesh of the membrane "
+        "conforming to its polygons: objective_sharp_mm and mask_check",
     )
     s.add_argument("--voltage", type=float, metavar="KV", help="voltage (kV)")
     s.add_argument("--mesh", type=int, metavar="N", help="elements per side")

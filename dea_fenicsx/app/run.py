@@ -491,10 +491,11 @@ def _verify(
     conf: dict | None,
 ) -> None:
     """The sharp electrodes of the optimised design and of the comparisons on conforming
-    meshes, and the improvements of the sharp objectives. One electrode: each design's
-    mask as written (``mask.dxf``, ...) is read back and solved, with its ``mask_check``;
-    the optimised level set's own contour stays beside it as ``conforming_levelset``.
-    Several electrodes: their level-set contours (``conf`` if a start solved them)."""
+    meshes, and the improvements of the sharp objectives. Where ``kind.scores_masks``
+    (any membrane, one electrode or several): each design's mask as written
+    (``mask.dxf``, ...) is read back and solved, with its ``mask_check``; the optimised
+    level sets' own contours stay beside it as ``conforming_levelset``. Time designs: the
+    contours' marches (``conf`` if a start solved them)."""
     if kind.scores_masks:
         contour = conforming_or_error(kind, result.phi, "optimized")
         record["conforming_levelset"] = contour
