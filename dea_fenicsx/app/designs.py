@@ -58,6 +58,8 @@ class OneElectrode:
     """A run of the single electrode of ``cfg.intuitive`` and ``cfg.area_fraction``."""
 
     design_file = "levelset.npz"
+    #: What the printed sharp values are of (``summary``).
+    sharp_label = "sharp electrode (the mask read back)"
     #: The mask files a run scores, by design (``score``).
     mask_stems = {
         "optimized": "mask",
@@ -161,7 +163,7 @@ class OneElectrode:
         if record["improvement_basis"] == "sharp" and record.get("objective_sharp_mm") is not None:
             sharp_int = record["intuitive"]["objective_sharp_mm"]
             return (
-                f"{cfg.name}: sharp electrode: intuitive {mm_text(sharp_int)}, same-area "
+                f"{cfg.name}: {self.sharp_label}: intuitive {mm_text(sharp_int)}, same-area "
                 f"intuitive {mm_text(same.get('objective_sharp_mm'))}, optimized "
                 f"{mm_text(record['objective_sharp_mm'])} "
                 f"({percent_text(record['improvement_percent'])}, "
@@ -303,6 +305,7 @@ class TimeDesign(OneElectrode):
         # the sharp value is the contour's march (``conforming``): a mask's score solves
         # the equilibrium, not the march
         self.scores_masks = False
+        self.sharp_label = "sharp electrode (the level set's contour, marched; not the mask)"
 
     def cold_record(self, phi: np.ndarray, design: str) -> dict:
         """The record of the march of ``phi``: its time objective and response."""
