@@ -1,10 +1,14 @@
 """The mask as it is cut: a ``mask.dxf`` read back, its polygons, and what a fabricator
 checks on them (``result.json["mask_check"]``).
 
-Reading: the closed polylines of the layers ``ELECTRODE`` and ``HOLES`` are combined by
-the even-odd rule (an island inside a hole is electrode again), the ``FRAME`` polyline is
-the membrane's edge and tells the mask's configuration (its half side is ``side / 2`` in
-the reference configuration, ``lambda_p side / 2`` prestretched).
+Reading: the closed polylines of the layers ``ELECTRODE`` and ``HOLES`` (or
+``ELECTRODE_<name>`` and ``HOLES_<name>`` per electrode) are combined by the even-odd rule
+(an island inside a hole is electrode again), the ``FRAME`` polyline (less
+``FRAME_HOLES``) is the membrane's edge and tells the mask's configuration (its bounding
+box is the reference outline's, or the frame's ``diag(lambda_x, lambda_y)`` placement of
+it prestretched). Scoring maps the electrode back to the reference configuration
+(``to_reference``: by the inverse of the solved prestretch it was drawn with) and solves
+it on a mesh of the configuration's membrane conforming to its polygons.
 
 Widths (millimetres, in the mask's configuration). A set has no feature narrower than
 ``2 r`` when its morphological opening by a disk of radius ``r`` (shapely: ``buffer(-r)``
