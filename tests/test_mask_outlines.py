@@ -31,7 +31,7 @@ COMMS = (MPI.COMM_WORLD,) + ((MPI.COMM_SELF,) if MPI.COMM_WORLD.size > 1 else ()
 #: 0.18 % from mesh 40 to 80 (0.9493 -> 0.9510 mm; its target sits 0.1 mm inside the free
 #: edge). Measured mask against contour here: 2.1e-3 (pure shear), 4e-4 (circle), 8e-4 and
 #: 5e-5 (plate, x and y); at the defaults 4.4e-4 (pure shear, intuitive), on the optimised
-#: designs 9e-5 (circle), 3.5e-4 (pure shear), 1.1e-4 (plate). A map back of the strip by
+#: designs 9e-5 (circle), 3.5e-4 (pure shear), 9e-5 (plate). A map back of the strip by
 #: the frame's stretch instead of the solved prestretch moves its electrode by up to 4.7 mm
 #: (the free edge's necking) and scores 23 % low.
 REL = 3e-3
