@@ -58,6 +58,8 @@ class OneElectrode:
     """A run of the single electrode of ``cfg.intuitive`` and ``cfg.area_fraction``."""
 
     design_file = "levelset.npz"
+    #: What the printed sharp values are of (``summary``).
+    sharp_label = "sharp electrode (the mask read back)"
     #: The mask files a run scores, by design (``score``).
     mask_stems = {
         "optimized": "mask",
@@ -70,10 +72,9 @@ class OneElectrode:
         self.cfg = problem.cfg
         self.grid = problem.grid
         self.comm: MPI.Comm = problem.state.comm
-        # the square's masks are read back and solved (``score``); another membrane's
-        # mask, or one with glued bodies (the read-back mesh has no body groups), has no
-        # such solve yet: its contour is solved
-        self.scores_masks = self.cfg.is_default_square
+        # every membrane's masks are read back and solved (``score``): the headline is
+        # the fabricated electrode's
+        self.scores_masks = True
 
     def optimizer(self, continuation: float | None = None) -> Optimizer:
         """A fresh optimiser (one per start); ``continuation``: its own
@@ -162,7 +163,7 @@ class OneElectrode:
         if record["improvement_basis"] == "sharp" and record.get("objective_sharp_mm") is not None:
             sharp_int = record["intuitive"]["objective_sharp_mm"]
             return (
-                f"{cfg.name}: sharp electrode: intuitive {mm_text(sharp_int)}, same-area "
+                f"{cfg.name}: {self.sharp_label}: intuitive {mm_text(sharp_int)}, same-area "
                 f"intuitive {mm_text(same.get('objective_sharp_mm'))}, optimized "
                 f"{mm_text(record['objective_sharp_mm'])} "
                 f"({percent_text(record['improvement_percent'])}, "
@@ -185,7 +186,10 @@ class SeveralElectrodes:
     the interface of ``OneElectrode``."""
 
     design_file = electrodes.LEVELSETS
-    scores_masks = False  # the level-set contours are solved (``conforming``)
+    scores_masks = True  # the masks are read back and solved (``score``)
+    #: The mask files a run scores, by design (``score``; ``pictures`` writes ``mask.dxf``
+    #: again, the same drawing).
+    mask_stems = {"optimized": "mask", "intuitive": "mask_intuitive"}
 
     def __init__(self, problem: Problem) -> None:
         self.problem = problem
@@ -219,6 +223,14 @@ class SeveralElectrodes:
     def conforming(self, phis: np.ndarray) -> dict:
         """The sharp electrodes' solve on a conforming mesh, every load case."""
         return conforming_solve_electrodes(self.cfg, self.grid, phis, comm=self.comm)
+
+    def score(self, out: Path, phis: np.ndarray, design: str) -> dict:
+        """The sharp solve of the electrodes' mask, written to ``out`` (``mask_stems``),
+        read back and meshed conformingly, every load case, with each electrode's
+        ``mask_check`` (``maskcheck.score_design``)."""
+        from dea_fenicsx.app import maskcheck
+
+        return maskcheck.score_design(self.problem, out, phis, self.mask_stems[design])
 
     def write_design(self, out: Path, result: OptimizationResult) -> None:
         """``levelsets.npz`` and ``history.csv`` (with each electrode's and load case's
@@ -293,6 +305,7 @@ class TimeDesign(OneElectrode):
         # the sharp value is the contour's march (``conforming``): a mask's score solves
         # the equilibrium, not the march
         self.scores_masks = False
+        self.sharp_label = "sharp electrode (the level set's contour, marched; not the mask)"
 
     def cold_record(self, phi: np.ndarray, design: str) -> dict:
         """The record of the march of ``phi``: its time objective and response."""
@@ -324,6 +337,8 @@ class TimeDesign(OneElectrode):
 class TimeElectrodes(SeveralElectrodes):
     """A run of several electrodes designed for their load cases' time responses: every
     record, sharp or smoothed, is of the marches through the histories."""
+
+    scores_masks = False  # the contours' marches (``conforming``), as ``TimeDesign``
 
     def cold_record(self, phis: np.ndarray, design: str) -> dict:
         """The record of every load case's march of ``phis``."""
