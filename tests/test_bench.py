@@ -4,6 +4,7 @@ import json
 import math
 
 import pytest
+from mpi4py import MPI
 
 from dea_fenicsx.app import bench
 from dea_fenicsx.app.cli import main
@@ -43,6 +44,11 @@ def _check_mesh(m, n, iterations, moved=True):
     assert m["adjoint_krylov_iterations_mean"] + m["adjoint_factorisations_mean"] >= 1
     assert math.isfinite(m["objective_mm"])
     assert m["peak_rss_mib"] > 0
+    # each rank's own medians: the slowest rank's parts are the split's
+    ranks = m["split_median_s_by_rank"]
+    assert len(ranks) == MPI.COMM_WORLD.size and all(set(r) == PARTS | {"wall"} for r in ranks)
+    for p in PARTS:
+        assert max(r[p] for r in ranks) <= m["split_median_s"][p] * (1 + 1e-12) + 1e-12
 
 
 @pytest.mark.mpi

@@ -279,10 +279,10 @@ def bench_mesh(
 #: The keys of a mesh's benchmark record, in their order in the JSON.
 RECORD_KEYS = (
     "n cells dofs grid build_s run_s iterations median_s min_s mean_s median_cpu_s "
-    "iterations_per_s split_median_s split_median_cpu_s state_solves snes_iterations_mean "
-    "tangent_factorisations_mean chord_steps_mean adjoint_krylov_iterations_mean "
-    "adjoint_factorisations_mean multiplier_searches_mean advections_mean objective_mm "
-    "stop_reason petsc_options peak_rss_mib"
+    "iterations_per_s split_median_s split_median_cpu_s split_median_s_by_rank state_solves "
+    "snes_iterations_mean tangent_factorisations_mean chord_steps_mean "
+    "adjoint_krylov_iterations_mean adjoint_factorisations_mean multiplier_searches_mean "
+    "advections_mean objective_mm stop_reason petsc_options peak_rss_mib"
 ).split()
 
 
@@ -297,6 +297,10 @@ def _medians(comm: MPI.Comm, clock: _Clock, warmup: int) -> dict:
     cpus = np.array([r["cpu"] for r in timed])
     parts = _split([r["acc"] for r in timed], walls)
     parts_cpu = _split([r["acc_cpu"] for r in timed], cpus)
+    # each rank's own medians, before the slowest rank's are taken: a part that does not
+    # shrink with the ranks (a serial or repeated one) shows as equal on every rank
+    own = {p: float(np.median(parts[p])) if k else nan for p in PARTS}
+    by_rank = comm.allgather({"wall": float(np.median(walls)) if k else nan, **own})
     # every iteration counts with its slowest rank
     walls = _max_over_ranks(comm, walls)
     cpus = _max_over_ranks(comm, cpus)
@@ -319,6 +323,7 @@ def _medians(comm: MPI.Comm, clock: _Clock, warmup: int) -> dict:
         "iterations_per_s": 1.0 / med if k and med > 0 else nan,
         "split_median_s": {p: float(np.median(parts[p])) if k else nan for p in PARTS},
         "split_median_cpu_s": {p: float(np.median(parts_cpu[p])) if k else nan for p in PARTS},
+        "split_median_s_by_rank": by_rank,
         "state_solves": solves,
         "snes_iterations_mean": snes / solves if solves else nan,
         # Newton steps with a tangent assembled and factorised afresh; the other SNES
