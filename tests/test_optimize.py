@@ -277,6 +277,39 @@ def test_a_stall_ends_a_phase_once_settled_or_the_step_cap_is_spent():
     assert opt.stall_ends_phase(9, rising)
 
 
+def test_a_settled_cycle_of_designs_is_recognised_and_halves_the_step_cap():
+    cfg = _cfg(stop_window=50, stall_restarts=3, step_mm=0.5, rel_tol=1e-3)
+    stop = StopRule(cfg, levelset.Grid.square(cfg.half, cfg.grid_n))
+
+    def rows(J):
+        return [{"objective_mm": j, "area_fraction": 0.45} for j in J]
+
+    i = np.arange(60)
+    # Case I "equal"'s 2-cycle: 6.55 / 6.63 mm, its best state creeping 0.1 % in 60
+    two = 6.59 + 0.04 * (-1.0) ** i + 1e-4 * i
+    assert stop.cycling(rows(two))
+    assert not stop.cycling(rows(two[:49]))  # shorter than the stop window
+    assert not stop.cycling(rows(two), since=20)  # 40 since the last halving
+    # a 5-cycle (two falls in five) as Case I "at-most"'s, settled
+    five = np.resize([6.853, 6.891, 6.877, 6.879, 6.887], 60)
+    assert stop.cycling(rows(five))
+    # the same 2-cycle while its best still gains 1 % over the window: left alone
+    assert not stop.cycling(rows(two + 2e-4 * 6.6 * i))
+    # falls within rel_tol are noise, not a cycle; steady progress is none either
+    assert not stop.cycling(rows(6.6 + 5e-4 * 6.6 * (-1.0) ** i))
+    assert not stop.cycling(rows(6.0 + 0.01 * i))
+    # the window counts from the start of the phase
+    stop.phase_start = 30
+    assert not stop.cycling(rows(two))
+    # each settled cycle halves the cap, on top of the stalls beyond the restarts
+    assert stop.step_cap(0, cycles=1) == pytest.approx(0.25e-3)
+    assert stop.step_cap(5, cycles=2) == pytest.approx(0.5e-3 / 16)
+    ladder = Ladder(stalls=2, cycles=1, cycle_start=67)
+    assert Ladder.restore(ladder.counts()) == ladder
+    ladder.accepted()
+    assert ladder == Ladder(stalls=2, cycles=1, cycle_start=67)
+
+
 def test_a_stall_after_rejections_restarts_then_tries_unregularised_then_ends():
     cfg = _cfg(stop_window=10, stall_restarts=3, step_mm=0.5, step_tol=0.01)
     stop = StopRule(cfg, levelset.Grid.square(cfg.half, cfg.grid_n))

@@ -51,7 +51,11 @@ between would repeat the same trials: one more ladder then follows the shape gra
 without its H1 regularisation (near a stationary point the regularised direction can
 point uphill for the exact gradient), and a stall of that one ends the phase. Each
 further stall halves the step cap, so that restarts that dip J, or an area that still
-drifts, die out; a cap below the stall threshold ends the run too.
+drifts, die out; a cap below the stall threshold ends the run too. A settled cycle of
+accepted designs (J rising and falling by more than ``rel_tol`` while its best gains less
+than ``2 rel_tol`` over ``stop_window`` iterations, ``StopRule.cycling``) halves the step
+cap for the rest of the phase: the non-monotone test lets each fall through against
+another state of the cycle, and a step regrown to the cap repeats it.
 Every accepted iteration writes the loop state (``loopstate.LoopState``) as a checkpoint
 atomically; ``resume`` continues from it. The parts of the loop and its state are described
 in the package docstring (``dea_fenicsx.optim``).
@@ -364,10 +368,10 @@ class Optimizer:
                 if not self.phases.next(loop, k):
                     loop.result.reason = "step below tolerance"
                     return True
-                ladder.stalls = 0
+                ladder.stalls = ladder.cycles = 0
             ladder.stalls += 1
         ladder.rejections, ladder.restarted = 0, True
-        loop.step = self.stop.step_cap(ladder.stalls)
+        loop.step = self.stop.step_cap(ladder.stalls, ladder.cycles)
         self._trial(loop, k, reinit=False)
         return False
 
@@ -423,12 +427,16 @@ class Optimizer:
             loop.constraint = step if step is not None else loop.constraint
         loop.recent = self.acceptance.remember(loop.recent, J, loop.phi)
         growth = opt["step_growth"] if p.projected else 1.25
-        loop.step = min(loop.step * growth, self.stop.step_cap(ladder.stalls))
+        history = loop.result.history
+        if p.projected and self.stop.cycling(history, ladder.cycle_start):
+            # a settled cycle of designs at the step cap: halve it for the rest of the phase
+            ladder.cycles, ladder.cycle_start = ladder.cycles + 1, len(history)
+        loop.step = min(loop.step * growth, self.stop.step_cap(ladder.stalls, ladder.cycles))
         if self.stop.converged(loop.result.history):
             if not self.phases.next(loop, k + 1):
                 loop.result.reason = "converged"
                 return True
-            ladder.stalls, loop.step = 0, opt["step_mm"] * 1e-3
+            ladder.stalls, ladder.cycles, loop.step = 0, 0, opt["step_mm"] * 1e-3
         self._trial(loop, k + 1)
         if not p.projected:
             loop.xi = min(loop.xi * opt["penalty_growth"], opt["penalty_max"])
@@ -437,9 +445,9 @@ class Optimizer:
                 if not self.phases.next(loop, k + 1):
                     loop.result.reason = "step below tolerance"
                     return True
-                ladder.stalls = 0
+                ladder.stalls = ladder.cycles = 0
             ladder.stalls += 1
-            loop.step = self.stop.step_cap(ladder.stalls)
+            loop.step = self.stop.step_cap(ladder.stalls, ladder.cycles)
             self._trial(loop, k + 1)
         return False
 

@@ -11,6 +11,12 @@ from dea_fenicsx import levelset
 from dea_fenicsx.config import Config
 from dea_fenicsx.optim.history import area_ok
 
+# a settled cycle of designs (``StopRule.cycling``): at least this many falls of J per this
+# many accepted iterations (a 2-cycle falls every other one, Case I's 5-cycle 2 in 5),
+# with the best J of the window's last ``CYCLE_WINDOW`` no better than its first's
+CYCLE_WINDOW = 20
+CYCLE_FALLS = 5
+
 
 @dataclass
 class Ladder:
@@ -22,6 +28,8 @@ class Ladder:
     stalls: int = 0
     restarted: bool = False
     unregularised: bool = False
+    cycles: int = 0
+    cycle_start: int = 0
 
     @classmethod
     def restore(cls, data) -> Ladder:
@@ -31,6 +39,8 @@ class Ladder:
             int(data.get("stalls", 0)),
             bool(data.get("restarted", 0)),
             bool(data.get("unregularised", 0)),
+            int(data.get("cycles", 0)),
+            int(data.get("cycle_start", 0)),
         )
 
     def counts(self) -> dict[str, int]:
@@ -57,13 +67,14 @@ class StopRule:
         """A phase begins at iteration ``start``."""
         self.phase_start, self.refinement = start, refinement
 
-    def step_cap(self, stalls: int) -> float:
+    def step_cap(self, stalls: int, cycles: int = 0) -> float:
         """The largest step (m): ``step_mm``, halved by every stall beyond ``stall_restarts``
         (since the last new best design), so that a design that keeps stalling without
         settling (restarts that each dip J and recover, an area that still drifts for small
-        gains) moves less and less."""
+        gains) moves less and less, and by each settled cycle of the phase (``cycles``,
+        ``cycling``)."""
         opt = self.cfg.optimization
-        return opt["step_mm"] * 1e-3 * 0.5 ** max(0, stalls - opt["stall_restarts"])
+        return opt["step_mm"] * 1e-3 * 0.5 ** (max(0, stalls - opt["stall_restarts"]) + cycles)
 
     def stall_ends_phase(self, stalls: int, history: list[dict]) -> bool:
         """Whether a stalled step ends the current phase: the design has settled
@@ -85,6 +96,31 @@ class StopRule:
         if ladder.restarted and not ends and not ladder.unregularised and regularized:
             return "unregularised"
         return "end" if ladder.restarted or ends else "restart"
+
+    def cycling(self, history: list[dict], since: int = 0) -> bool:
+        """Whether the designs of the phase are in a settled cycle: over the last
+        ``stop_window`` accepted iterations (from iteration ``since`` on) J fell by more
+        than ``rel_tol`` at least ``CYCLE_FALLS`` times per ``CYCLE_WINDOW`` (each fall a
+        rise of the merit the non-monotone test let through against another state of the
+        cycle), and the best J of the window's last ``CYCLE_WINDOW`` gained less than
+        ``2 rel_tol`` on the best of its first.
+
+        The step grows to its cap after every accepted step, so a cycle at the cap holds
+        (Case I "equal" flipped between 6.55 and 6.63 mm from iteration 6 to 125, Case II
+        "at-most" between two states 0.8 % apart for 160 iterations) while its best state
+        creeps, and keeps the stop rule off; the optimiser halves the cap then
+        (``step_cap``). A cycle that still gains is left alone: its large steps explore
+        (breaking Case I's after 20 iterations settled 0.5 % lower, docs/decisions.md)."""
+        opt = self.cfg.optimization
+        window = opt["stop_window"]
+        rows = history[max(self.phase_start, since, len(history) - window) :]
+        if len(rows) < max(window, CYCLE_WINDOW):
+            return False
+        J = np.array([r["objective_mm"] for r in rows])
+        falls = np.diff(J) < -opt["rel_tol"] * np.abs(J[:-1])
+        count = np.count_nonzero(falls) * CYCLE_WINDOW / len(falls)
+        gain = J[-CYCLE_WINDOW:].max() - J[:CYCLE_WINDOW].max()
+        return bool(count >= CYCLE_FALLS and gain < 2 * opt["rel_tol"] * abs(J[-1]))
 
     def settled(self, history: list[dict]) -> bool:
         """Over the last ``stop_window`` iterations of the phase the area stayed within 1 %
