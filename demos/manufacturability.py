@@ -18,7 +18,8 @@
 # than the cutter and the brush allow, no specks or pinholes, every island wired at the
 # frame. This demo optimises Cases I-III with `design.min_feature_mm` = 0 (unconstrained),
 # 0.5, 1 and 2 mm (prestretched, where the mask is drawn) and `design.min_area_mm2` =
-# the area of a disk of that diameter, and scores every design by its mask: the
+# the area of a disk of that diameter, the wiring off in every row (on by default; the
+# table is the cost of the feature size alone), and scores every design by its mask: the
 # `mask.dxf` that `optimize` writes, read back, meshed conforming to its polygons and
 # solved (`result.json["objective_sharp_mm"]`), with the mask's check
 # (`result.json["mask_check"]`: smallest width and gap, islands, holes, unwired islands).
@@ -83,10 +84,13 @@ def _run(case: str, size: float) -> dict:
     folder = args.out / f"{Path(case).stem}-{size:g}mm"
     if args.replot:
         return json.loads((folder / "result.json").read_text())
+    # the wiring off in every row (the default is on): the table is the cost of the
+    # feature size alone, against the design with nothing held
     keys = {
         **overrides,
         "design.min_feature_mm": size,
         "design.min_area_mm2": math.pi * (0.5 * size) ** 2,
+        "design.wiring": False,
     }
     cfg = config.load(case, overrides=keys)
     return optimize_case(cfg, folder, max_iter=args.max_iter, quiet=True, pictures=False)

@@ -135,12 +135,16 @@ def test_the_minimum_feature_and_area_are_mapped_to_the_reference_configuration(
     assert ref.feature_limits("prestretched") == pytest.approx((3e-3, 90e-6))
 
 
-def test_the_defaults_hold_nothing():
+def test_the_defaults_hold_1_mm_10_mm2_and_the_wiring_and_all_three_can_be_set_off():
     from dea_fenicsx.optim.features import FeatureFilter
 
     cfg = config.load("case1")
-    assert (cfg.min_feature, cfg.min_area, cfg.wiring) == (0.0, 0.0, False)
-    assert not FeatureFilter(cfg, cases.membrane_grid(cfg)).active
+    assert (cfg.min_feature, cfg.min_area) == pytest.approx((1e-3, 10e-6)) and cfg.wiring
+    assert cfg.feature_configuration == "prestretched"
+    assert FeatureFilter(cfg, cases.membrane_grid(cfg)).active
+    off = {"design.min_feature_mm": 0.0, "design.min_area_mm2": 0.0, "design.wiring": False}
+    free = config.load("case1", overrides=off)
+    assert not FeatureFilter(free, cases.membrane_grid(free)).active
 
 
 @pytest.mark.parametrize(

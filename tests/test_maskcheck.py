@@ -84,5 +84,6 @@ def test_a_mask_dxf_reads_back_with_its_configuration(tmp_path):
 def test_negative_limits_are_refused_naming_the_key(key):
     with pytest.raises(config.ConfigError, match=key.replace(".", r"\.")):
         config.load("case1", overrides={key: -1.0})
-    cfg = config.load("case1", overrides={key: 2.0})
+    other = "design.min_area_mm2" if "feature" in key else "design.min_feature_mm"
+    cfg = config.load("case1", overrides={key: 2.0, other: 0.0})  # the other one off
     assert (cfg.min_feature, cfg.min_area) == ((2e-3, 0.0) if "feature" in key else (0.0, 2e-6))

@@ -138,9 +138,10 @@ def test_start_designs_pass_the_checks():
     from dea_fenicsx.optim.analysis import Problem
 
     problem = Problem.build(cfg)
-    designs = run.start_designs(cfg, problem, 6)
+    # no minimum feature (set off): no coarse-first start
+    free = config.replace(cfg, min_feature=0.0)
+    designs = run.start_designs(free, problem, 6)
     labels = [d[0] for d in designs]
-    # no minimum feature (the default): no coarse-first start
     assert labels == [
         "holes 8 x 8",
         "intuitive (same area)",
@@ -153,9 +154,9 @@ def test_start_designs_pass_the_checks():
     for _, phi, _ in designs[1:]:
         frac = levelset.exact_area(phi, problem.grid) / cfg.side**2
         assert frac == pytest.approx(0.45, abs=0.05)  # holes of ~1 grid spacing: coarse
-    # with one, start 2 is the holes lattice with the coarse first phase
-    held = config.replace(cfg, min_feature=1e-3)
-    coarse = run.start_designs(held, problem, 4)
+    # with one (the default 1 mm), start 2 is the holes lattice with the coarse first phase
+    assert cfg.min_feature == pytest.approx(1e-3)
+    coarse = run.start_designs(cfg, problem, 4)
     assert [d[0] for d in coarse] == [*labels[:2], "holes 8 x 8, coarse first (x 8)", labels[2]]
     assert [d[2] for d in coarse] == [1.0, 1.0, run.COARSE_START, 1.0]
     assert coarse[2][1] is None  # the configured lattice

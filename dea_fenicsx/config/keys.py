@@ -95,7 +95,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "radius_mm": (float, 10.0, _range(0.0, 1e4, lo_open=True), "disk radius (mm)"),
         "min_feature_mm": (
             float,
-            0.0,
+            1.0,
             _range(0.0, 1e4),
             "smallest width of an electrode part and of a gap or hole (mm, in "
             "feature_configuration): held during the optimisation and checked on the mask; "
@@ -103,7 +103,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         ),
         "min_area_mm2": (
             float,
-            0.0,
+            10.0,
             _range(0.0, 1e8),
             "smallest island and hole of the design and its mask (mm^2, in "
             "feature_configuration); 0: off",
@@ -129,7 +129,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         ),
         "wiring": (
             bool,
-            False,
+            True,
             None,
             "every electrode island touches a terminal; the others are dropped in the loop",
         ),

@@ -120,11 +120,11 @@ class Config:
     # ``feature_configuration``, held in the loop and checked on the mask (0: off), every
     # island wired at ``terminals`` (tables {"side": name} or {"box": (xmin, ymin, xmax,
     # ymax)} in m; empty: the clamped frame) when ``wiring``
-    min_feature: float = 0.0
-    min_area: float = 0.0
+    min_feature: float = 1e-3
+    min_area: float = 10e-6
     feature_configuration: str = "prestretched"
     feature_continuation: float = 1.0  # the first phase's min_feature factor (1: none)
-    wiring: bool = False
+    wiring: bool = True
     terminals: tuple = ()
     # the non-equilibrium branches of a viscoelastic material (``forms.Branch``); empty:
     # hyperelastic
