@@ -273,6 +273,39 @@ def test_the_circles_edge_wires_and_the_record_counts_unwired_islands_with_the_w
     assert rec["unwired_area_mm2"] == pytest.approx(9 * np.pi * 9, rel=2e-2)
 
 
+def test_an_island_holding_its_electrodes_keep_in_zone_is_kept_and_still_counted_unwired():
+    """The positioner with a pad per electrode off the frame: the clean-up keeps the
+    island over an electrode's own pad (the pad's bound would put it back), drops the same
+    island for the other electrode, and the record counts it unwired."""
+    from dea_fenicsx.optim.features import FeatureFilter
+
+    pads = [
+        {"center_mm": [12.0, 12.0], "radius_mm": 2.0, "electrode": "A"},
+        {"center_mm": [-14.0, 12.0], "radius_mm": 2.0, "electrode": "B"},
+    ]
+    small = {"mesh.n": 8, "levelset.grid": 81}
+    cfg = config.load("positioner", overrides={**small, "design.keep_in": pads})
+    grid = cases.membrane_grid(cfg)
+    ff = FeatureFilter(cfg, grid)
+    disk = levelset.reinitialize(4 * MM - np.hypot(grid.X - 12 * MM, grid.Y - 12 * MM), grid)
+    frame = levelset.reinitialize(-8 * MM - grid.X, grid)  # a strip on the left edge
+    phi = np.maximum(disk, frame)
+    assert features.islands(phi, grid).count == 2
+    area = levelset.exact_area(phi, grid)
+    kept = ff.apply(phi, area, 1e-12, electrode=0)  # A: its pad's island stays
+    assert kept is phi
+    dropped = ff.apply(phi, area, 1e-12, electrode=1)  # B: not its pad, unwired
+    assert features.islands(dropped, grid).count == 1
+    pad_a = np.hypot(grid.X - 12 * MM, grid.Y - 12 * MM) < 1.5 * MM
+    assert np.all(ff.terminal_for(0)[pad_a] == 0.0)
+    assert np.all(ff.terminal_for(1)[pad_a] == ff.terminal[pad_a])
+    assert np.all(ff.terminal[pad_a] > 5 * MM)  # the pad is off the frame
+    assert ff.record(phi)["unwired_islands"] == 1
+    plain = config.load("positioner", overrides=small)  # no zones: the terminals alone
+    free = FeatureFilter(plain, cases.membrane_grid(plain))
+    assert free.terminal_for(0) is free.terminal
+
+
 def test_clean_removes_a_sliver_and_keeps_the_rest():
     disk = 6 * MM - np.hypot(GRID.X, GRID.Y)
     # a sliver 0.15 mm wide (0.6 spacings: its nodes 0.3 spacings inside) out to 14 mm

@@ -39,15 +39,31 @@ class FeatureFilter:
         """Whether anything is held (all of it off: the designs are left alone)."""
         return self.radius > 0.0 or self.min_area > 0.0 or self.terminal is not None
 
-    def apply(self, phi: np.ndarray, area: float, tol: float, signed: bool = False) -> np.ndarray:
-        """``phi`` cleaned; where that changed it, its sharp area (m^2) brought back to
-        ``area`` within ``tol`` (a constant shift of the signed distance). A design the
-        clean-up leaves alone is returned as it is (no shift: shifting at every iteration
-        made designs zigzag, see ``TrialStep._reinitialized``). ``signed``: ``phi`` has
-        just been reinitialised (the opening skips its own first reinitialisation)."""
-        out = features.clean(
-            phi, self.grid, self.radius, self.min_area, self.terminal, signed=signed
-        )
+    def terminal_for(self, electrode: int) -> np.ndarray | None:
+        """The wiring's terminal distance for ``electrode`` in the loop: the terminals', and
+        0 on the electrode's own keep-in zones (``Grid.forced``), so that an island holding
+        one is kept. The zone's bound puts it back anyway: dropping it made the trial's area
+        jump by the zone's (the positioner with pads off the frame, 5 % above its f). The
+        mask's check still counts such an island unwired (``record``)."""
+        if self.terminal is None:
+            return None
+        grid = self.grid
+        own = [b for b, k in zip(grid.forced, grid.forced_for, strict=True) if k in (-1, electrode)]
+        if not own:
+            return self.terminal
+        return np.where(np.any([b > 0.0 for b in own], axis=0), 0.0, self.terminal)
+
+    def apply(
+        self, phi: np.ndarray, area: float, tol: float, signed: bool = False, electrode: int = 0
+    ) -> np.ndarray:
+        """``phi`` of ``electrode`` cleaned; where that changed it, its sharp area (m^2)
+        brought back to ``area`` within ``tol`` (a constant shift of the signed distance). A
+        design the clean-up leaves alone is returned as it is (no shift: shifting at every
+        iteration made designs zigzag, see ``TrialStep._reinitialized``). ``signed``:
+        ``phi`` has just been reinitialised (the opening skips its own first
+        reinitialisation)."""
+        terminal = self.terminal_for(electrode)
+        out = features.clean(phi, self.grid, self.radius, self.min_area, terminal, signed=signed)
         for _ in range(3):
             if out is phi or abs(levelset.exact_area(out, self.grid) - area) <= tol:
                 break
@@ -57,7 +73,7 @@ class FeatureFilter:
             # must not depend on round-off (a resumed run, solved cold, reproduces it)
             out = levelset.shift_to_area(out, self.grid, area, 1e-6 * tol, reach=8.0)
             # the shift may take a hole or an island below the minimum area again
-            again = features.clean(out, self.grid, 0.0, self.min_area, self.terminal)
+            again = features.clean(out, self.grid, 0.0, self.min_area, terminal)
             if again is out:
                 break
             out = again

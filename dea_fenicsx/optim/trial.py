@@ -191,7 +191,7 @@ class TrialStep:
             # projection restores the area anyway (Case I "at-most" took 426 iterations
             # to converge with the area restored to 1e-3 of the tolerance at every
             # change), and a settled design's last phase holds its area to 1e-3
-            cleaned = self.features.apply(phi, held, 0.1 * tol * f * p.domain_area, signed)
+            cleaned = self.features.apply(phi, held, 0.1 * tol * f * p.domain_area, signed, e)
             # the zones held again: the clean-up may drop a keep-in zone's island
             out.append(self.grid.hold(cleaned, e, self.designs.gap))
         return self._separated(out, order)
