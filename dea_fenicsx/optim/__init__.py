@@ -41,7 +41,8 @@ The parts the loop composes (each a small object with the interface named here):
 - ``acceptance`` (``acceptance.Acceptance``): ``accept`` and ``remember`` (the
   non-monotone references);
 - ``stop`` (``stopping.StopRule``): ``converged``, ``stall_ends_phase``, ``after_stall``,
-  ``step_cap``; ``stopping.Ladder`` counts the rejections and stalls of a step ladder;
+  ``step_cap``, ``cycling`` (a settled cycle of designs, which halves the cap);
+  ``stopping.Ladder`` counts the rejections, stalls and cycles of a step ladder;
 - ``phases`` (``phases.PhaseSchedule``): the list of ``(at_most, smoothing)`` phases,
   ``next`` and ``enter``, which set the step's constraint and smoothing, the stop rule's
   phase start and the state's Heaviside;
