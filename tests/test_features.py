@@ -135,12 +135,16 @@ def test_the_minimum_feature_and_area_are_mapped_to_the_reference_configuration(
     assert ref.feature_limits("prestretched") == pytest.approx((3e-3, 90e-6))
 
 
-def test_the_defaults_hold_nothing():
+def test_the_defaults_hold_1_mm_10_mm2_and_the_wiring_and_all_three_can_be_set_off():
     from dea_fenicsx.optim.features import FeatureFilter
 
     cfg = config.load("case1")
-    assert (cfg.min_feature, cfg.min_area, cfg.wiring) == (0.0, 0.0, False)
-    assert not FeatureFilter(cfg, cases.membrane_grid(cfg)).active
+    assert (cfg.min_feature, cfg.min_area) == pytest.approx((1e-3, 10e-6)) and cfg.wiring
+    assert cfg.feature_configuration == "prestretched"
+    assert FeatureFilter(cfg, cases.membrane_grid(cfg)).active
+    off = {"design.min_feature_mm": 0.0, "design.min_area_mm2": 0.0, "design.wiring": False}
+    free = config.load("case1", overrides=off)
+    assert not FeatureFilter(free, cases.membrane_grid(free)).active
 
 
 @pytest.mark.parametrize(
@@ -267,6 +271,39 @@ def test_the_circles_edge_wires_and_the_record_counts_unwired_islands_with_the_w
     assert not rec["wiring_enforced"] and rec["unwired_islands"] == 1
     # the inner disk, in the prestretched configuration (x 9)
     assert rec["unwired_area_mm2"] == pytest.approx(9 * np.pi * 9, rel=2e-2)
+
+
+def test_an_island_holding_its_electrodes_keep_in_zone_is_kept_and_still_counted_unwired():
+    """The positioner with a pad per electrode off the frame: the clean-up keeps the
+    island over an electrode's own pad (the pad's bound would put it back), drops the same
+    island for the other electrode, and the record counts it unwired."""
+    from dea_fenicsx.optim.features import FeatureFilter
+
+    pads = [
+        {"center_mm": [12.0, 12.0], "radius_mm": 2.0, "electrode": "A"},
+        {"center_mm": [-14.0, 12.0], "radius_mm": 2.0, "electrode": "B"},
+    ]
+    small = {"mesh.n": 8, "levelset.grid": 81}
+    cfg = config.load("positioner", overrides={**small, "design.keep_in": pads})
+    grid = cases.membrane_grid(cfg)
+    ff = FeatureFilter(cfg, grid)
+    disk = levelset.reinitialize(4 * MM - np.hypot(grid.X - 12 * MM, grid.Y - 12 * MM), grid)
+    frame = levelset.reinitialize(-8 * MM - grid.X, grid)  # a strip on the left edge
+    phi = np.maximum(disk, frame)
+    assert features.islands(phi, grid).count == 2
+    area = levelset.exact_area(phi, grid)
+    kept = ff.apply(phi, area, 1e-12, electrode=0)  # A: its pad's island stays
+    assert kept is phi
+    dropped = ff.apply(phi, area, 1e-12, electrode=1)  # B: not its pad, unwired
+    assert features.islands(dropped, grid).count == 1
+    pad_a = np.hypot(grid.X - 12 * MM, grid.Y - 12 * MM) < 1.5 * MM
+    assert np.all(ff.terminal_for(0)[pad_a] == 0.0)
+    assert np.all(ff.terminal_for(1)[pad_a] == ff.terminal[pad_a])
+    assert np.all(ff.terminal[pad_a] > 5 * MM)  # the pad is off the frame
+    assert ff.record(phi)["unwired_islands"] == 1
+    plain = config.load("positioner", overrides=small)  # no zones: the terminals alone
+    free = FeatureFilter(plain, cases.membrane_grid(plain))
+    assert free.terminal_for(0) is free.terminal
 
 
 def test_clean_removes_a_sliver_and_keeps_the_rest():
