@@ -128,7 +128,11 @@ def test_solve_mask_of_a_run_gives_its_sharp_value(tmp_path):
 
     small = tmp_path / "small.toml"
     text = (Path(config.__file__).parent.parent / "cases" / "pure-shear.toml").read_text()
-    small.write_text(text.replace("n = 120", "n = 40").replace("grid = 241", "grid = 81"))
+    # the round trip of the mask, not the fabrication limits (on by default: the clean-up of
+    # a 2-iteration design on this coarse grid moves the mask 0.4 % from the contour)
+    nothing_held = "[design]\nmin_feature_mm = 0.0\nmin_area_mm2 = 0.0\nwiring = false\n"
+    text = text.replace("n = 120", "n = 40").replace("grid = 241", "grid = 81")
+    small.write_text(text.replace("[design]\n", nothing_held))
     out = tmp_path / "run"
     args = ["optimize", str(small), "--max-iter", "2", "--no-report", "-q", "--out", str(out)]
     assert main(args) == 0
