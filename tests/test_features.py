@@ -101,10 +101,43 @@ def test_islands_touching_the_frame_or_a_terminal_are_wired():
     after = features.islands(cleaned, GRID)
     assert after.count == 1 and after.labels[GRID.ny // 2, 0] == 1
     assert after.areas[0] == pytest.approx(isl.areas[order[0]], rel=1e-3)
-    # a terminal on the right side only: none wired, and nothing is erased
+    # a terminal on the right side only: none wired; the largest island (the inner one,
+    # by a grid cell's round-off) is joined to it by a strip, the other dropped
     right = np.abs(GRID.X - GRID.x[-1])
     assert not features.wired(phi, isl, right).any()
-    assert features.islands(features.clean(phi, GRID, terminal=right), GRID).count == 2
+    joined = features.clean(phi, GRID, terminal=right)
+    after = features.islands(joined, GRID)
+    assert after.count == 1 and features.wired(joined, after, right).all()
+    assert after.labels[GRID.ny // 2, GRID.nx // 2] == 1 and after.labels[GRID.ny // 2, 8] == 0
+
+
+def test_an_unwired_design_is_joined_to_its_nearest_terminal_around_a_keep_out_zone():
+    # an island left of a keep-out wall (x in [4, 6] mm, y above -12 mm), the terminal
+    # the right side: the strip runs below the wall, the shortest path through the
+    # membrane, and is at least the minimum feature wide (open/close leaves it)
+    wall = np.minimum(1 * MM - np.abs(GRID.X - 5 * MM), GRID.Y + 12 * MM)
+    grid = levelset.Grid(GRID.x, GRID.y, excluded=(-wall - 0.5 * MM,))
+    phi = grid.confine(_square(4 * MM, cx=-8 * MM))
+    right = np.abs(GRID.X - GRID.x[-1])
+    r = 0.5 * MM
+    cleaned = features.clean(phi, grid, radius=r, terminal=right)
+    isl = features.islands(cleaned, grid)
+    assert isl.count == 1 and features.wired(cleaned, isl, right).all()
+    on = cleaned > 0
+    assert not np.any(on & (wall > -0.5 * MM))  # clear of the wall by the zone's margin
+    assert np.any(on[:, np.argmin(np.abs(GRID.x - 5 * MM))])  # it passes the wall, below
+    # the strip: 2 (r + h) wide along the shortest path, from the square's corner
+    # (-4, -4) mm around the wall's foot (5 - 1.5, -13.5) mm, then to the frame
+    h = grid.h
+    down = np.hypot(8.5 * MM - 1.5 * MM, 9.5 * MM) + 3 * MM + 15 * MM
+    strip = levelset.exact_area(cleaned, grid) - levelset.exact_area(phi, grid)
+    assert strip == pytest.approx(2 * (r + h) * down, rel=0.15)
+    assert features.narrow_area(cleaned, grid, r) < 0.02 * strip
+    # a terminal no path reaches (a wall across the membrane): reported, not erased
+    closed = levelset.Grid(GRID.x, GRID.y, excluded=(np.abs(GRID.X - 5 * MM) - 1 * MM,))
+    held = features.clean(closed.confine(phi), closed, radius=r, terminal=right)
+    assert features.islands(held, closed).count == 1
+    assert not features.wired(held, features.islands(held, closed), right).any()
 
 
 def test_clean_removes_small_islands_and_fills_small_holes():

@@ -134,8 +134,10 @@ def test_a_few_iterations_improve_the_pure_shear_strip_and_hold_its_area():
         )
     h = histories[0]
     # the holes start covers 0.24 of the strip (the largest holes that do not touch leave
-    # more than f = 0.15), the area is f from the second iteration, J doubles from there
-    assert len(h) == 6 and h[-1, 0] > h[0, 0] and h[-1, 0] > 1.8 * h[1, 0] > 0
+    # more than f = 0.15), the area is f from the second iteration; its first step cuts
+    # the electrode off both clamps (8 islands, J 0.535 mm, when an unwired design was
+    # kept), joined to a clamp now it is one wired island at 0.816 mm and J grows from there
+    assert len(h) == 6 and h[-1, 0] > h[1, 0] > 2 * h[0, 0] > 0
     assert area_ok(h[-1, 1], problem.cfg)
     np.testing.assert_allclose(histories[0], histories[1], rtol=1e-8)
 
@@ -153,3 +155,31 @@ def test_optimize_runs_on_the_pure_shear_case(tmp_path):
     assert result["intuitive"]["objective_mm"] > 0 and result["objective_mm"] > 0
     assert result["area_fraction"] == pytest.approx(0.15, abs=0.15 * 0.005)
     assert report.read_config(out).membrane == config.load("pure-shear").membrane
+
+
+@pytest.mark.mpi
+def test_an_unwired_start_on_the_strip_is_wired_in_every_accepted_design():
+    """The wiring when no island is wired (issue 31): a start touching neither clamp, as
+    the optimised strip's electrode ends (a disk at mid-height by the free edge), is joined
+    to its nearest clamp in the first trial, and every accepted design stays wired; two
+    ranks as one."""
+    from dea_fenicsx import levelset
+    from dea_fenicsx.optim import Optimizer
+    from dea_fenicsx.optim.features import FeatureFilter
+
+    histories = []
+    for comm in (MPI.COMM_WORLD, MPI.COMM_SELF):
+        problem = Problem.build(_small(), comm)
+        grid, filt = problem.grid, FeatureFilter(problem.cfg, problem.grid)
+        disk = levelset.reinitialize(7.5e-3 - np.hypot(grid.X - 50e-3, grid.Y), grid)
+        assert filt.record(disk)["unwired_islands"] == 1
+        seen = []
+        result = Optimizer(problem).run(
+            phi0=disk, max_iter=3, callback=lambda row, phi, s=seen, f=filt: s.append(f.record(phi))
+        )
+        assert len(seen) >= 3
+        for rec in seen[1:]:  # the first is the start, before any clean-up
+            assert rec["islands"] == 1 and rec["unwired_islands"] == 0
+            assert rec["narrow_area_mm2"] < 1.0  # the strip at least the minimum feature wide
+        histories.append([h["objective_mm"] for h in result.history])
+    np.testing.assert_allclose(histories[0], histories[1], rtol=1e-8)

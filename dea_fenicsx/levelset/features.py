@@ -16,7 +16,9 @@ The API other layers use:
   than ``2 r`` removed), :func:`narrow_area` (the area open/close changes: 0 when the
   design has no feature narrower than ``2 r``);
 * :func:`islands`, :func:`holes` (:class:`Components`: labels and areas),
-  :func:`wired` (which islands reach a terminal, given the nodes' distance to it);
+  :func:`wired` (which islands reach a terminal, given the nodes' distance to it),
+  :func:`wire_strip` (a strip from an island to its nearest terminal through the
+  membrane);
 * :func:`clean` and :func:`measure` (the record a run reports).
 """
 
@@ -205,6 +207,76 @@ def wired(phi: np.ndarray, comps: Components, terminal: np.ndarray) -> np.ndarra
     return out
 
 
+def _strip_half(radius: float, grid: Grid) -> float:
+    """Half the width (m) of a wiring strip: the opening's ``radius`` and between 0.75
+    and 1.75 spacings more (so that open/close keeps it and the area shift that follows
+    leaves it wider than the minimum feature), and a quarter spacing off the nodes: a
+    strip along a row or column of nodes with its edges through nodes (``phi = 0`` to
+    round-off) made the islands' labels, and the runs on one and two ranks, differ."""
+    return (np.ceil(radius / grid.h + 0.5) + 0.25) * grid.h
+
+
+def wire_strip(
+    island: np.ndarray, grid: Grid, terminal: np.ndarray, half_width: float
+) -> np.ndarray | None:
+    """The signed distance (m) of a strip ``2 half_width`` wide from ``island`` (boolean
+    nodes) to its nearest terminal along the shortest path through the membrane.
+
+    The path is Dijkstra's on the nodes' 8-neighbour graph (edges their lengths), from
+    every node of the island to the node nearest a terminal (``terminal`` within a
+    spacing), counting that node's own distance to the terminal; only nodes of the
+    membrane (``Grid.region`` >= 0) at least ``half_width`` clear of every excluded zone
+    (keep-out zones, glued bodies) carry it, so that the strip is neither cut by a zone
+    nor led through a hole of the membrane. The polyline of the path is simplified by
+    half a spacing (the 8-neighbour staircase would wiggle the strip's edges).
+
+    Returns:
+        The strip's signed distance (positive inside), or None when no path exists.
+    """
+    import shapely
+    from scipy import sparse
+    from scipy.sparse import csgraph
+
+    ok = np.ones(grid.shape, dtype=bool)
+    if grid.region is not None:
+        ok &= grid.region >= -1e-6 * grid.h  # the membrane, its edge nodes with it
+    for b in grid.excluded:
+        ok &= b >= half_width
+    ok |= island
+    ny, nx = grid.shape
+    index = np.arange(ny * nx).reshape(grid.shape)
+    rows, cols, lengths = [], [], []
+    for sy, sx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = index[: ny - sy, max(0, -sx) : nx - max(0, sx)]
+        b = index[sy:, max(0, sx) : nx + min(0, sx)]
+        on = ok.ravel()[a] & ok.ravel()[b]
+        rows.append(a[on])
+        cols.append(b[on])
+        lengths.append(np.full(int(on.sum()), np.hypot(sx * grid.dx, sy * grid.dy)))
+    graph = sparse.coo_matrix(
+        (np.concatenate(lengths), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(ny * nx, ny * nx),
+    ).tocsr()
+    sources = index[island]
+    dist, pred, _ = csgraph.dijkstra(
+        graph, directed=False, indices=sources, min_only=True, return_predecessors=True
+    )
+    near = ok & (terminal <= grid.h) & np.isfinite(dist.reshape(grid.shape))
+    if not near.any():
+        return None
+    total = np.where(near, dist.reshape(grid.shape) + terminal, np.inf).ravel()
+    node = int(np.argmin(total))
+    path = [node]
+    while pred[node] >= 0:
+        node = int(pred[node])
+        path.append(node)
+    xy = np.c_[grid.X.ravel()[path], grid.Y.ravel()[path]]
+    line = shapely.LineString(xy if len(xy) > 1 else np.r_[xy, xy])
+    line = line.simplify(0.5 * grid.h)
+    points = shapely.points(np.c_[grid.X.ravel(), grid.Y.ravel()])
+    return (half_width - shapely.distance(points, line)).reshape(grid.shape)
+
+
 def _push(phi: np.ndarray, where: np.ndarray, sign: float, h: float) -> np.ndarray:
     """``phi`` with the nodes ``where`` moved to the side ``sign`` (their magnitudes kept,
     at least ``1e-3 h``, so that the next reinitialisation puts the contour near them)."""
@@ -221,9 +293,12 @@ def clean(
 ) -> np.ndarray:
     """A design that can be fabricated: opened and closed by ``radius`` (m), islands and
     holes smaller than ``min_area`` (m^2) removed and filled, and with ``terminal`` (the
-    nodes' distance to the terminals, m) every island that reaches none dropped;
+    nodes' distance to the terminals, m) every island that reaches none dropped; when
+    none reaches one, the largest is first joined to its nearest terminal by a strip
+    (``wire_strip``, at least the minimum feature wide) and the others dropped;
     ``signed``: ``phi`` is a signed distance already. An opening that would leave no
-    electrode at all is not applied (the design is reported, not erased).
+    electrode at all is not applied, nor the wiring of an island no path leads from (the
+    design is reported, not erased).
 
     Returns:
         A signed distance (m) where anything changed, else ``phi`` itself; the area is
@@ -250,8 +325,21 @@ def clean(
         drop = isl.areas < min_area
         if terminal is not None:
             unwired = ~wired(phi, isl, terminal)
-            # unwired islands go once a wired one is left: a design with none wired is
-            # reported, not erased
+            if not np.any(~drop & ~unwired) and np.any(~drop):
+                # none wired: the largest island is joined to its nearest terminal, and
+                # the rest go with the other unwired islands (a design that cannot be
+                # driven is no design; docs/decisions.md)
+                keep = int(np.argmax(np.where(drop, -np.inf, isl.areas)))
+                strip = wire_strip(
+                    isl.labels == keep + 1, grid, terminal, _strip_half(radius, grid)
+                )
+                if strip is not None:
+                    phi, changed = np.maximum(phi, grid.confine(strip)), True
+                    isl = islands(phi, grid)
+                    drop = isl.areas < min_area
+                    unwired = ~wired(phi, isl, terminal)
+            # unwired islands go once a wired one is left: a design with none wired (no
+            # path to a terminal) is reported, not erased
             if np.any(~drop & ~unwired):
                 drop |= unwired
         if drop.all() and drop.size:

@@ -5,7 +5,8 @@ features in the mask's configuration (``result.json["features"]``).
 How (docs/decisions.md): after the step and the reinitialisation, every trial design is
 opened and closed by half the minimum feature (in the reference configuration of the
 grid), its islands and holes smaller than the minimum area removed and filled, its
-islands that touch no terminal dropped (``levelset.features.clean``), and the area the
+islands that touch no terminal dropped (with none wired, the largest first joined to its
+nearest terminal by a strip: ``levelset.features.clean``), and the area the
 step's projection held restored by a constant shift. The trial is then evaluated as it
 is, so the acceptance test, the history and the best design all see the cleaned design:
 no feature below the minimum ever enters the records.
