@@ -179,6 +179,49 @@ def test_the_prestretched_mask_of_free_edges_is_the_solved_state():
     np.testing.assert_allclose(corner, [half * 1e3, 30.0], atol=1e-6)
 
 
+@pytest.mark.mpi
+def test_the_solved_prestretch_puts_the_clamped_edges_where_the_clamp_does(tmp_path):
+    """The plate's electrode A failed its mask check by a 1.2e-4 mm neck: its contact
+    vertex on the left clamped edge, 0.11 mm below the top-left corner, lay 7e-15 mm
+    inside the frame (the solved prestretch evaluated there errs by round-off, 1.4e-17 m
+    at 1 point in 3). The map places every point of a clamped part by the clamp's own
+    ``diag(lambda_x, lambda_y) X`` now, exactly: on the plate (glued body, every edge
+    clamped) and on the pure-shear strip (clamped top and bottom, free sides), whose mask
+    drawn with it has its frame and the electrode's contacts on the clamp to the bit and
+    passes its check; two ranks as one."""
+    from mpi4py import MPI
+
+    from dea_fenicsx.app import maskcheck
+    from dea_fenicsx.optim.analysis import Problem
+
+    comm = MPI.COMM_WORLD
+    s = np.linspace(0.0, 1.0, 501)
+    for case, n in (("plate", 16), ("pure-shear", 30)):
+        cfg = config.load(case, overrides={"mesh.n": n, "levelset.grid": 121})
+        problem = Problem.build(cfg, comm)
+        pre_map = mask.prestretch_map(problem.state)
+        x0, y0, x1, y1 = cfg.membrane.bounds
+        top = np.c_[x0 + (x1 - x0) * s, y1 + 0 * s]
+        bottom = np.c_[x0 + (x1 - x0) * s, y0 + 0 * s]
+        X = np.vstack([top, bottom] + ([np.c_[x0 + 0 * s, y0 + (y1 - y0) * s]] if n == 16 else []))
+        assert np.array_equal(pre_map(X), X * np.asarray(cfg.stretches)), case
+    # the strip's electrode meeting the top clamp at 37 degrees, off the free edge
+    grid, a = problem.grid, np.radians(37.0)
+    phi = levelset.half_plane(grid, (0.03, 0.01), (-np.sin(a), np.cos(a)))
+    phi = np.minimum(np.minimum(phi, grid.Y + 0.005), 0.055 - grid.X)
+    m = mask.electrode_mask(grid, phi, cfg, "prestretched", mapping=pre_map)
+    verts, frame = np.vstack(m.outers), m.membrane_mm[0]
+    for pts in (verts, frame):
+        on = np.abs(np.abs(pts[:, 1]) - 30.0) < 1e-6
+        assert on.sum() >= 2 and np.all(np.abs(pts[on, 1]) == 30.0)
+    path = mask.write_dxf(m, tmp_path / f"rank{comm.rank}.dxf")
+    out = maskcheck.check(
+        maskcheck.read(path, cfg), maskcheck.terminals(cfg, "prestretched"), 1.0, 10.0
+    )
+    assert out["gap_mm"]["value"] is None and out["unwired_islands"]["count"] == 0
+    assert out["pass"], out
+
+
 def test_vertices_on_the_frame_lie_on_it_exactly(tmp_path):
     """The electrode's vertices on the frame are snapped onto it: a prestretch map that
     lands them 1e-14 mm inside (the solved map's round-off) left a sliver of gap along the
@@ -195,7 +238,7 @@ def test_vertices_on_the_frame_lie_on_it_exactly(tmp_path):
     verts = np.vstack(m.outers)
     near = np.abs(np.abs(verts) - 60.0) < 1e-6
     assert near.sum() >= 4 and np.all(np.abs(verts[near]) == 60.0)
-    back = maskcheck.read(mask.write_dxf(m, tmp_path / "m.dxf"), 20.0, CFG.prestretch)
+    back = maskcheck.read(mask.write_dxf(m, tmp_path / "m.dxf"), CFG)
     out = maskcheck.check(back, maskcheck.terminals(CFG, "prestretched"), 1.0, 10.0)
     assert out["feature_width_mm"] == {"value": None, "pass": True}
     assert out["pass"], out

@@ -178,30 +178,48 @@ def homogeneous_map(prestretch: float) -> Mapping:
     return lambda X: prestretch * np.asarray(X)
 
 
+#: A reference point lies on a clamped part of the membrane's edge when it is this close
+#: to it (a fraction of the membrane's size): the contour's and the outline's vertices
+#: there lie on it to round-off.
+ON_CLAMP = 1e-9
+
+
 def prestretch_map(state) -> Mapping:
     """``x = X + u_pre(X)`` with the solved prestretched displacement of ``state``.
 
     Collective: the returned function must be called on all ranks with the same points.
-    Points found in no cell (round-off at the edge, or just off a curved edge) use the
-    frame's ``diag(lambda_x, lambda_y) X`` when every boundary part is clamped, else the
-    solved displacement of their closest cell (a free edge is not where the frame is).
+    Points on a clamped part of the edge (``ON_CLAMP``) are placed by the frame's
+    ``diag(lambda_x, lambda_y) X``, the clamp's own boundary condition, exactly: the
+    solved field's evaluation there errs by round-off (1e-14 mm), which put the mask's
+    frame beside the electrode's contact vertices on it and drew a sliver of gap along the
+    frame, a neck of electrode to the check (the plate's electrode A: 1.2e-4 mm). Points
+    found in no cell (round-off at the edge, or just off a curved edge) use the frame's
+    map too when every boundary part is clamped, else the solved displacement of their
+    closest cell (a free edge is not where the frame is).
     """
     from dolfinx import fem
 
     from dea_fenicsx.app.post import point_values
+    from dea_fenicsx.geometry import terminal_curves
 
     if state.w_pre is None:
         state.solve_prestretch()
     u_pre = fem.Function(state.V)
     u_pre.x.array[:] = state.w_pre[state.V_to_W]
     frame = np.asarray(state.cfg.stretches)
-    free = not all(p.clamped for p in state.cfg.membrane.parts)
+    membrane = state.cfg.membrane
+    free = not all(p.clamped for p in membrane.parts)
+    clamps = terminal_curves(membrane)
+    x0, y0, x1, y1 = membrane.bounds
+    tol = ON_CLAMP * max(x1 - x0, y1 - y0)
 
     def mapping(X: np.ndarray) -> np.ndarray:
         X = np.asarray(X, dtype=float)
         u = point_values(u_pre, X, nearest=free)[:, :2]
         x = X + u
         bad = ~np.all(np.isfinite(x), axis=1)
+        if not clamps.is_empty and len(X):
+            bad |= shapely.distance(shapely.points(X.reshape(-1, 2)), clamps) <= tol
         x[bad] = X[bad] * frame  # the frame's diag(lambda_x, lambda_y) X
         return x
 
