@@ -24,6 +24,7 @@ The API other layers use:
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,8 @@ import numpy as np
 from dea_fenicsx.levelset.geometry import cut_cell_areas, exact_area
 from dea_fenicsx.levelset.grid import Grid
 from dea_fenicsx.levelset.reinit import reinitialize
+
+log = logging.getLogger(__name__)
 
 
 def _band(grid: Grid, radius: float) -> float:
@@ -208,12 +211,12 @@ def wired(phi: np.ndarray, comps: Components, terminal: np.ndarray) -> np.ndarra
 
 
 def _strip_half(radius: float, grid: Grid) -> float:
-    """Half the width (m) of a wiring strip: the opening's ``radius`` and between 0.75
-    and 1.75 spacings more (so that open/close keeps it and the area shift that follows
+    """Half the width (m) of a wiring strip: the opening's ``radius`` and between 0.25
+    and 1.25 spacings more (so that open/close keeps it and the area shift that follows
     leaves it wider than the minimum feature), and a quarter spacing off the nodes: a
     strip along a row or column of nodes with its edges through nodes (``phi = 0`` to
     round-off) made the islands' labels, and the runs on one and two ranks, differ."""
-    return (np.ceil(radius / grid.h + 0.5) + 0.25) * grid.h
+    return (np.ceil(radius / grid.h + 0.5) - 0.25) * grid.h
 
 
 def wire_strip(
@@ -271,6 +274,10 @@ def wire_strip(
         node = int(pred[node])
         path.append(node)
     xy = np.c_[grid.X.ravel()[path], grid.Y.ravel()[path]]
+    log.debug(
+        "wiring: an island joined to its nearest terminal by a strip %.3g mm long",
+        1e3 * total[path[0]],
+    )
     line = shapely.LineString(xy if len(xy) > 1 else np.r_[xy, xy])
     line = line.simplify(0.5 * grid.h)
     points = shapely.points(np.c_[grid.X.ravel(), grid.Y.ravel()])
