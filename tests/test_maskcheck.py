@@ -87,3 +87,34 @@ def test_negative_limits_are_refused_naming_the_key(key):
     other = "design.min_area_mm2" if "feature" in key else "design.min_feature_mm"
     cfg = config.load("case1", overrides={key: 2.0, other: 0.0})  # the other one off
     assert (cfg.min_feature, cfg.min_area) == ((2e-3, 0.0) if "feature" in key else (0.0, 2e-6))
+
+
+def test_a_contact_vertex_1e9_mm_inside_the_frame_is_read_onto_it(tmp_path):
+    """A hand-made DXF (Case I's prestretched 120 mm frame) whose electrode cuts the
+    top-left corner off at 37 degrees to the top edge, its contact vertex there 1e-9 mm
+    inside the frame: read back, the vertex lies on the frame (``TOUCH_MM``), so the
+    sliver of gap along the frame is gone and no neck is read; a vertex 0.01 mm inside
+    (beyond ``TOUCH_MM``) is left where it is drawn."""
+    import ezdxf
+
+    cfg = config.load("case1")
+    a = 60.0
+    run = 40.0 * np.tan(np.radians(37.0))  # the cut from (-20, 60) down the left edge
+    for offset, on_frame in ((1e-9, True), (1e-2, False)):
+        doc = ezdxf.new()
+        msp = doc.modelspace()
+        frame = [(-a, -a), (a, -a), (a, a), (-a, a)]
+        msp.add_lwpolyline(frame, close=True, dxfattribs={"layer": "FRAME"})
+        # along the top edge to the frame's corner, down the left edge, back to (-20, 60)
+        electrode = [(-20.0, a - offset), (-a, a), (-a, a - run)]
+        msp.add_lwpolyline(electrode, close=True, dxfattribs={"layer": "ELECTRODE"})
+        path = tmp_path / f"hand{offset:g}.dxf"
+        doc.saveas(path)
+        back = maskcheck.read(path, cfg)
+        assert back.configuration == "prestretched"
+        ys = shapely.get_coordinates(back.electrode)[:, 1]
+        assert (np.count_nonzero(ys == a) >= 2) is on_frame
+        if on_frame:
+            out = maskcheck.check(back, maskcheck.terminals(cfg, "prestretched"), 1.0, 10.0)
+            assert out["feature_width_mm"]["pass"] and out["gap_mm"]["value"] is None
+            assert out["unwired_islands"]["count"] == 0 and out["pass"], out

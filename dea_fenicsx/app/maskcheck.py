@@ -6,9 +6,11 @@ Reading: the closed polylines of the layers ``ELECTRODE`` and ``HOLES`` (or
 (an island inside a hole is electrode again), the ``FRAME`` polyline (less
 ``FRAME_HOLES``) is the membrane's edge and tells the mask's configuration (its bounding
 box is the reference outline's, or the frame's ``diag(lambda_x, lambda_y)`` placement of
-it prestretched). Scoring maps the electrode back to the reference configuration
-(``to_reference``: by the inverse of the solved prestretch it was drawn with) and solves
-it on a mesh of the configuration's membrane conforming to its polygons.
+it prestretched); the electrode's vertices within ``TOUCH_MM`` of that edge are put onto
+it (``snapped``: round-off slivers along the frame are no necks). Scoring maps the
+electrode back to the reference configuration (``to_reference``: by the inverse of the
+solved prestretch it was drawn with) and solves it on a mesh of the configuration's
+membrane conforming to its polygons.
 
 Widths (millimetres, in the mask's configuration). A set has no feature narrower than
 ``2 r`` when its morphological opening by a disk of radius ``r`` (shapely: ``buffer(-r)``
@@ -43,7 +45,8 @@ from dea_fenicsx.geometry import terminal_curves
 
 REACH = 1.0
 #: An island touches a terminal when it comes this close to it (mm): the mask's vertices
-#: on the frame lie on it to round-off.
+#: on the frame lie on it to round-off. Reading a mask puts the electrode's vertices this
+#: close to the membrane's edge onto it (``snapped``).
 TOUCH_MM = 1e-3
 #: The width search: the first radius (mm) and the bisection steps (to 2^-20 of the
 #: doubling's last step).
@@ -115,6 +118,22 @@ def _membrane(path: Path, layers: dict, cfg) -> tuple[shapely.Polygon, str]:
     return shapely.Polygon(frame, layers.get("FRAME_HOLES", [])), found[-1]
 
 
+def snapped(rings: list[np.ndarray], membrane: shapely.Polygon) -> list[np.ndarray]:
+    """The electrode's ``rings`` (mm) with their vertices within ``TOUCH_MM`` of the
+    membrane's edge (the frame and its holes) moved onto it (``polylines.snap``).
+
+    A DXF drawn elsewhere puts its contacts on the frame only to its own round-off; a
+    vertex 1e-9 mm inside leaves a sliver of gap along the frame between it and the next
+    contact, and the electrode between the sliver and its contour then reads as a wedge
+    at the contact angle, a neck at every radius (the width search bisects to its floor,
+    ~79 s). A fabricator reads a contact within a micrometre as a contact (the wiring's
+    ``TOUCH_MM`` already does)."""
+    from dea_fenicsx.app import polylines
+
+    edge = membrane.boundary
+    return [polylines.snap(r, edge, TOUCH_MM) for r in rings]
+
+
 def read(path: Path, cfg) -> MaskPolygons:
     """The electrode and membrane of a mask DXF of ``cfg``'s membrane (one electrode:
     layers ``ELECTRODE``, ``HOLES``, ``FRAME``, ``FRAME_HOLES``; glued bodies are the
@@ -127,7 +146,7 @@ def read(path: Path, cfg) -> MaskPolygons:
     layers = _layers(path)
     membrane, configuration = _membrane(path, layers, cfg)
     rings = [r for layer in ELECTRODE_LAYERS for r in layers.get(layer, [])]
-    return MaskPolygons(rings_polygon(rings), membrane, configuration)
+    return MaskPolygons(rings_polygon(snapped(rings, membrane)), membrane, configuration)
 
 
 def read_electrodes(path: Path, cfg) -> tuple[dict[str, MaskPolygons], str]:
@@ -145,7 +164,7 @@ def read_electrodes(path: Path, cfg) -> tuple[dict[str, MaskPolygons], str]:
         rings = [r for kind in ELECTRODE_LAYERS for r in layers.get(f"{kind}_{e.name}", [])]
         if f"ELECTRODE_{e.name}" not in layers:
             raise ValueError(f"{path}: no closed polyline on layer ELECTRODE_{e.name}")
-        out[e.name] = MaskPolygons(rings_polygon(rings), membrane, configuration)
+        out[e.name] = MaskPolygons(rings_polygon(snapped(rings, membrane)), membrane, configuration)
     return out, configuration
 
 
