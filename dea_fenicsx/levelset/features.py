@@ -211,12 +211,15 @@ def wired(phi: np.ndarray, comps: Components, terminal: np.ndarray) -> np.ndarra
 
 
 def _strip_half(radius: float, grid: Grid) -> float:
-    """Half the width (m) of a wiring strip: the opening's ``radius`` and between 0.25
-    and 1.25 spacings more (so that open/close keeps it and the area shift that follows
-    leaves it wider than the minimum feature), and a quarter spacing off the nodes: a
-    strip along a row or column of nodes with its edges through nodes (``phi = 0`` to
-    round-off) made the islands' labels, and the runs on one and two ranks, differ."""
-    return (np.ceil(radius / grid.h + 0.5) - 0.25) * grid.h
+    """Half the width (m) of a wiring strip: the opening's ``radius``, at least a spacing
+    (``wired`` reads a node a spacing from the terminal as touching it where ``phi`` is
+    at least that: a narrower strip to a clamp of an outline membrane, where the
+    membrane's edge cuts ``phi`` to 0, would not count), and between 0.25 and 1.25
+    spacings more (so that open/close keeps it and the area shift that follows leaves it
+    wider than the minimum feature); a quarter spacing off the nodes: a strip along a row
+    or column of nodes with its edges through nodes (``phi = 0`` to round-off) made the
+    islands' labels, and the runs on one and two ranks, differ."""
+    return (np.ceil(max(radius, grid.h) / grid.h + 0.5) - 0.25) * grid.h
 
 
 def wire_strip(
@@ -234,7 +237,8 @@ def wire_strip(
     half a spacing (the 8-neighbour staircase would wiggle the strip's edges).
 
     Returns:
-        The strip's signed distance (positive inside), or None when no path exists.
+        The strip's signed distance (m, positive inside; ``-inf`` outside the box three
+        spacings around it), or None when no path exists.
     """
     import shapely
     from scipy import sparse
@@ -280,8 +284,14 @@ def wire_strip(
     )
     line = shapely.LineString(xy if len(xy) > 1 else np.r_[xy, xy])
     line = line.simplify(0.5 * grid.h)
-    points = shapely.points(np.c_[grid.X.ravel(), grid.Y.ravel()])
-    return (half_width - shapely.distance(points, line)).reshape(grid.shape)
+    # the distance only near the strip (making the points of the whole grid took 70 ms
+    # on the pure-shear strip's 241 x 241): beyond, -inf leaves phi as it is (where the strip
+    # is below -3 h, so is every node next to the contour of a signed distance)
+    x0, y0, x1, y1 = line.buffer(half_width + 3.0 * grid.h).bounds
+    near = (grid.X >= x0) & (grid.X <= x1) & (grid.Y >= y0) & (grid.Y <= y1)
+    out = np.full(grid.shape, -np.inf)
+    out[near] = half_width - shapely.distance(shapely.points(grid.X[near], grid.Y[near]), line)
+    return out
 
 
 def _push(phi: np.ndarray, where: np.ndarray, sign: float, h: float) -> np.ndarray:
