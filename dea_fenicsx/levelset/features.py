@@ -265,19 +265,26 @@ def wire_strip(
         shape=(ny * nx, ny * nx),
     ).tocsr()
     sources = index[island]
-    dist, pred, _ = csgraph.dijkstra(
+    dist, pred, start = csgraph.dijkstra(
         graph, directed=False, indices=sources, min_only=True, return_predecessors=True
     )
     near = ok & (terminal <= grid.h) & np.isfinite(dist.reshape(grid.shape))
     if not near.any():
         return None
     total = np.where(near, dist.reshape(grid.shape) + terminal, np.inf).ravel()
-    node = int(np.argmin(total))
+    # of the paths within a quarter spacing of the shortest (along a flat edge every
+    # node of it starts one), the one that leaves the island nearest its centroid: the
+    # first in the nodes' order moved with every step of the edge, and a strip
+    # reattached a column over each iteration left the edge in grid-scale teeth
+    tied = np.flatnonzero(total <= total.min() + 0.25 * grid.h)
+    X, Y = grid.X.ravel(), grid.Y.ravel()
+    cx, cy = X[sources].mean(), Y[sources].mean()
+    node = int(tied[np.argmin(np.hypot(X[start[tied]] - cx, Y[start[tied]] - cy))])
     path = [node]
     while pred[node] >= 0:
         node = int(pred[node])
         path.append(node)
-    xy = np.c_[grid.X.ravel()[path], grid.Y.ravel()[path]]
+    xy = np.c_[X[path], Y[path]]
     log.debug(
         "wiring: an island joined to its nearest terminal by a strip %.3g mm long",
         1e3 * total[path[0]],
