@@ -301,6 +301,31 @@ def wire_strip(
     return out
 
 
+def _join(
+    phi: np.ndarray,
+    grid: Grid,
+    isl: Components,
+    drop: np.ndarray,
+    terminal: np.ndarray,
+    radius: float,
+) -> np.ndarray | None:
+    """``phi`` with the largest island not in ``drop`` joined to its nearest terminal
+    (``wire_strip``) and the notches the strip's junctions leave narrower than
+    ``2 radius`` closed (only the nodes the closing fills, as ``clean``'s open/close);
+    None when no path leads from it. A design that cannot be driven is no design: the
+    other islands then go with the unwired ones (docs/decisions.md)."""
+    keep = int(np.argmax(np.where(drop, -np.inf, isl.areas)))
+    strip = wire_strip(isl.labels == keep + 1, grid, terminal, _strip_half(radius, grid))
+    if strip is None:
+        return None
+    out = np.maximum(phi, grid.confine(strip))
+    if radius > 0.0:
+        closed = closing(out, grid, radius)
+        filled = (closed > 0) & (out <= 0) & (np.abs(out) > 0.05 * grid.h)
+        out = np.where(filled, closed, out)
+    return out
+
+
 def _push(phi: np.ndarray, where: np.ndarray, sign: float, h: float) -> np.ndarray:
     """``phi`` with the nodes ``where`` moved to the side ``sign`` (their magnitudes kept,
     at least ``1e-3 h``, so that the next reinitialisation puts the contour near them)."""
@@ -350,15 +375,9 @@ def clean(
         if terminal is not None:
             unwired = ~wired(phi, isl, terminal)
             if not np.any(~drop & ~unwired) and np.any(~drop):
-                # none wired: the largest island is joined to its nearest terminal, and
-                # the rest go with the other unwired islands (a design that cannot be
-                # driven is no design; docs/decisions.md)
-                keep = int(np.argmax(np.where(drop, -np.inf, isl.areas)))
-                strip = wire_strip(
-                    isl.labels == keep + 1, grid, terminal, _strip_half(radius, grid)
-                )
-                if strip is not None:
-                    phi, changed = np.maximum(phi, grid.confine(strip)), True
+                joined = _join(phi, grid, isl, drop, terminal, radius)
+                if joined is not None:
+                    phi, changed = joined, True
                     isl = islands(phi, grid)
                     drop = isl.areas < min_area
                     unwired = ~wired(phi, isl, terminal)
