@@ -16,12 +16,15 @@ The API other layers use:
   than ``2 r`` removed), :func:`narrow_area` (the area open/close changes: 0 when the
   design has no feature narrower than ``2 r``);
 * :func:`islands`, :func:`holes` (:class:`Components`: labels and areas),
-  :func:`wired` (which islands reach a terminal, given the nodes' distance to it);
+  :func:`wired` (which islands reach a terminal, given the nodes' distance to it),
+  :func:`wire_strip` (a strip from an island to its nearest terminal through the
+  membrane);
 * :func:`clean` and :func:`measure` (the record a run reports).
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +32,8 @@ import numpy as np
 from dea_fenicsx.levelset.geometry import cut_cell_areas, exact_area
 from dea_fenicsx.levelset.grid import Grid
 from dea_fenicsx.levelset.reinit import reinitialize
+
+log = logging.getLogger(__name__)
 
 
 def _band(grid: Grid, radius: float) -> float:
@@ -205,6 +210,122 @@ def wired(phi: np.ndarray, comps: Components, terminal: np.ndarray) -> np.ndarra
     return out
 
 
+def _strip_half(radius: float, grid: Grid) -> float:
+    """Half the width (m) of a wiring strip: the opening's ``radius``, at least a spacing
+    (``wired`` reads a node a spacing from the terminal as touching it where ``phi`` is
+    at least that: a narrower strip to a clamp of an outline membrane, where the
+    membrane's edge cuts ``phi`` to 0, would not count), and between 0.25 and 1.25
+    spacings more (so that open/close keeps it and the area shift that follows leaves it
+    wider than the minimum feature); a quarter spacing off the nodes: a strip along a row
+    or column of nodes with its edges through nodes (``phi = 0`` to round-off) made the
+    islands' labels, and the runs on one and two ranks, differ."""
+    return (np.ceil(max(radius, grid.h) / grid.h + 0.5) - 0.25) * grid.h
+
+
+def wire_strip(
+    island: np.ndarray, grid: Grid, terminal: np.ndarray, half_width: float
+) -> np.ndarray | None:
+    """The signed distance (m) of a strip ``2 half_width`` wide from ``island`` (boolean
+    nodes) to its nearest terminal along the shortest path through the membrane.
+
+    The path is Dijkstra's on the nodes' 8-neighbour graph (edges their lengths), from
+    every node of the island to the node nearest a terminal (``terminal`` within a
+    spacing), counting that node's own distance to the terminal; only nodes of the
+    membrane (``Grid.region`` >= 0) at least ``half_width`` clear of every excluded zone
+    (keep-out zones, glued bodies) carry it, so that the strip is neither cut by a zone
+    nor led through a hole of the membrane. The polyline of the path is simplified by
+    half a spacing (the 8-neighbour staircase would wiggle the strip's edges).
+
+    Returns:
+        The strip's signed distance (m, positive inside; ``-inf`` outside the box three
+        spacings around it), or None when no path exists.
+    """
+    import shapely
+    from scipy import sparse
+    from scipy.sparse import csgraph
+
+    ok = np.ones(grid.shape, dtype=bool)
+    if grid.region is not None:
+        ok &= grid.region >= -1e-6 * grid.h  # the membrane, its edge nodes with it
+    for b in grid.excluded:
+        ok &= b >= half_width
+    ok |= island
+    ny, nx = grid.shape
+    index = np.arange(ny * nx).reshape(grid.shape)
+    rows, cols, lengths = [], [], []
+    for sy, sx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = index[: ny - sy, max(0, -sx) : nx - max(0, sx)]
+        b = index[sy:, max(0, sx) : nx + min(0, sx)]
+        on = ok.ravel()[a] & ok.ravel()[b]
+        rows.append(a[on])
+        cols.append(b[on])
+        lengths.append(np.full(int(on.sum()), np.hypot(sx * grid.dx, sy * grid.dy)))
+    graph = sparse.coo_matrix(
+        (np.concatenate(lengths), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(ny * nx, ny * nx),
+    ).tocsr()
+    sources = index[island]
+    dist, pred, start = csgraph.dijkstra(
+        graph, directed=False, indices=sources, min_only=True, return_predecessors=True
+    )
+    near = ok & (terminal <= grid.h) & np.isfinite(dist.reshape(grid.shape))
+    if not near.any():
+        return None
+    total = np.where(near, dist.reshape(grid.shape) + terminal, np.inf).ravel()
+    # of the paths within a quarter spacing of the shortest (along a flat edge every
+    # node of it starts one), the one that leaves the island nearest its centroid: the
+    # first in the nodes' order moved with every step of the edge, and a strip
+    # reattached a column over each iteration left the edge in grid-scale teeth
+    tied = np.flatnonzero(total <= total.min() + 0.25 * grid.h)
+    X, Y = grid.X.ravel(), grid.Y.ravel()
+    cx, cy = X[sources].mean(), Y[sources].mean()
+    node = int(tied[np.argmin(np.hypot(X[start[tied]] - cx, Y[start[tied]] - cy))])
+    path = [node]
+    while pred[node] >= 0:
+        node = int(pred[node])
+        path.append(node)
+    xy = np.c_[X[path], Y[path]]
+    log.debug(
+        "wiring: an island joined to its nearest terminal by a strip %.3g mm long",
+        1e3 * total[path[0]],
+    )
+    line = shapely.LineString(xy if len(xy) > 1 else np.r_[xy, xy])
+    line = line.simplify(0.5 * grid.h)
+    # the distance only near the strip (making the points of the whole grid took 70 ms
+    # on the pure-shear strip's 241 x 241): beyond, -inf leaves phi as it is (where the strip
+    # is below -3 h, so is every node next to the contour of a signed distance)
+    x0, y0, x1, y1 = line.buffer(half_width + 3.0 * grid.h).bounds
+    near = (grid.X >= x0) & (grid.X <= x1) & (grid.Y >= y0) & (grid.Y <= y1)
+    out = np.full(grid.shape, -np.inf)
+    out[near] = half_width - shapely.distance(shapely.points(grid.X[near], grid.Y[near]), line)
+    return out
+
+
+def _join(
+    phi: np.ndarray,
+    grid: Grid,
+    isl: Components,
+    drop: np.ndarray,
+    terminal: np.ndarray,
+    radius: float,
+) -> np.ndarray | None:
+    """``phi`` with the largest island not in ``drop`` joined to its nearest terminal
+    (``wire_strip``) and the notches the strip's junctions leave narrower than
+    ``2 radius`` closed (only the nodes the closing fills, as ``clean``'s open/close);
+    None when no path leads from it. A design that cannot be driven is no design: the
+    other islands then go with the unwired ones (docs/decisions.md)."""
+    keep = int(np.argmax(np.where(drop, -np.inf, isl.areas)))
+    strip = wire_strip(isl.labels == keep + 1, grid, terminal, _strip_half(radius, grid))
+    if strip is None:
+        return None
+    out = np.maximum(phi, grid.confine(strip))
+    if radius > 0.0:
+        closed = closing(out, grid, radius)
+        filled = (closed > 0) & (out <= 0) & (np.abs(out) > 0.05 * grid.h)
+        out = np.where(filled, closed, out)
+    return out
+
+
 def _push(phi: np.ndarray, where: np.ndarray, sign: float, h: float) -> np.ndarray:
     """``phi`` with the nodes ``where`` moved to the side ``sign`` (their magnitudes kept,
     at least ``1e-3 h``, so that the next reinitialisation puts the contour near them)."""
@@ -221,9 +342,12 @@ def clean(
 ) -> np.ndarray:
     """A design that can be fabricated: opened and closed by ``radius`` (m), islands and
     holes smaller than ``min_area`` (m^2) removed and filled, and with ``terminal`` (the
-    nodes' distance to the terminals, m) every island that reaches none dropped;
+    nodes' distance to the terminals, m) every island that reaches none dropped; when
+    none reaches one, the largest is first joined to its nearest terminal by a strip
+    (``wire_strip``, at least the minimum feature wide) and the others dropped;
     ``signed``: ``phi`` is a signed distance already. An opening that would leave no
-    electrode at all is not applied (the design is reported, not erased).
+    electrode at all is not applied, nor the wiring of an island no path leads from (the
+    design is reported, not erased).
 
     Returns:
         A signed distance (m) where anything changed, else ``phi`` itself; the area is
@@ -250,8 +374,15 @@ def clean(
         drop = isl.areas < min_area
         if terminal is not None:
             unwired = ~wired(phi, isl, terminal)
-            # unwired islands go once a wired one is left: a design with none wired is
-            # reported, not erased
+            if not np.any(~drop & ~unwired) and np.any(~drop):
+                joined = _join(phi, grid, isl, drop, terminal, radius)
+                if joined is not None:
+                    phi, changed = joined, True
+                    isl = islands(phi, grid)
+                    drop = isl.areas < min_area
+                    unwired = ~wired(phi, isl, terminal)
+            # unwired islands go once a wired one is left: a design with none wired (no
+            # path to a terminal) is reported, not erased
             if np.any(~drop & ~unwired):
                 drop |= unwired
         if drop.all() and drop.size:
