@@ -105,7 +105,11 @@ def clean_ring(ring: np.ndarray, h: float, edge) -> np.ndarray:
     if len(ring) < 4:
         return ring
     tol = 1e-6 * h  # the contour's vertices on the edge lie on it to round-off
-    ring = snap(ring, edge, tol)
+    snapped = snap(ring, edge, tol)
+    # on a curved edge (a hole's many short chords) two vertices within round-off of it on
+    # either side of a chord's end can swap places when snapped: the ring is kept then
+    if shapely.LinearRing(snapped).is_simple:
+        ring = snapped
     pinned = on_edge(ring, edge, tol)
     n = len(ring) - 1
     if not pinned[:n].any():
