@@ -10,7 +10,9 @@ import pytest
 from dea_fenicsx import config, levelset
 from dea_fenicsx.app import mask
 
-CFG = config.load("case1")
+# the drawing as it is: no fabrication limits (the designs carry parts under them on
+# purpose); the repair of a drawing under them is tests/test_mask_repair.py's
+CFG = config.load("case1", overrides={"design.min_feature_mm": 0, "design.min_area_mm2": 0})
 
 
 def _design(grid):
@@ -195,7 +197,7 @@ def test_vertices_on_the_frame_lie_on_it_exactly(tmp_path):
     verts = np.vstack(m.outers)
     near = np.abs(np.abs(verts) - 60.0) < 1e-6
     assert near.sum() >= 4 and np.all(np.abs(verts[near]) == 60.0)
-    back = maskcheck.read(mask.write_dxf(m, tmp_path / "m.dxf"), 20.0, CFG.prestretch)
+    back = maskcheck.read(mask.write_dxf(m, tmp_path / "m.dxf"), CFG)
     out = maskcheck.check(back, maskcheck.terminals(CFG, "prestretched"), 1.0, 10.0)
     assert out["feature_width_mm"] == {"value": None, "pass": True}
     assert out["pass"], out
