@@ -20,6 +20,11 @@ vertices. The snap matters: the mapped contour's vertices on the frame lie off i
 round-off (1e-14 mm), and one that lies inside leaves a sliver of gap between the
 electrode and the frame, so that the contact of a contour with the frame at an acute angle
 reads back as a wedge of electrode, a neck at every radius (Case I at 1 mm: 2e-4 mm).
+
+A cleaned mask that still has a part or gap under the minimum feature, or an island or
+hole under the minimum area (``narrow_pieces``: the mask check's test, which lives here
+so that the drawing can make it), is repaired (``repair``); one that passes is left as
+it is.
 """
 
 from __future__ import annotations
