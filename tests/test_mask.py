@@ -10,7 +10,9 @@ import pytest
 from dea_fenicsx import config, levelset
 from dea_fenicsx.app import mask
 
-CFG = config.load("case1")
+# the drawing as it is: no fabrication limits (the designs carry parts under them on
+# purpose); the repair of a drawing under them is tests/test_mask_repair.py's
+CFG = config.load("case1", overrides={"design.min_feature_mm": 0, "design.min_area_mm2": 0})
 
 
 def _design(grid):

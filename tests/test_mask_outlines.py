@@ -144,6 +144,7 @@ def test_solve_mask_of_a_run_gives_its_sharp_value(tmp_path):
     assert main(["solve", str(small), "--mask", str(out / "mask.dxf"), "--json", str(record)]) == 0
     rec = json.loads(record.read_text())
     assert rec["objective_sharp_mm"] == pytest.approx(r["objective_sharp_mm"], rel=1e-9)
+    assert r["mask_check"].pop("repaired_mm2") is None  # nothing held: drawn as it is
     assert rec["mask_check"] == r["mask_check"]
 
 
@@ -169,5 +170,7 @@ def test_solve_mask_of_several_electrodes_gives_the_runs_sharp_value(tmp_path):
     assert rec["objective_sharp_mm"] == pytest.approx(r["objective_sharp_mm"], rel=1e-9)
     for a, b in zip(rec["load_cases"], r["conforming"]["load_cases"], strict=True):
         assert a["objective_mm"] == pytest.approx(b["objective_mm"], rel=1e-9)
+    for check in r["mask_check"].values():  # only the run knows its drawing's repair
+        check.pop("repaired_mm2")
     assert rec["mask_check"] == r["mask_check"]
     assert main(["solve", str(small), "--mask", dxf, "--voltage", "5"]) == 2

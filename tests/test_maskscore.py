@@ -58,7 +58,11 @@ def test_solve_mask_gives_the_runs_sharp_value(run, tmp_path):
     )
     rec = json.loads(out.read_text())
     assert rec["objective_sharp_mm"] == pytest.approx(r["objective_sharp_mm"], rel=1e-9)
+    # the file read back is checked the same; only the run knows whether its drawing was
+    # repaired before it was written
+    drawn = r["mask_check"].pop("repaired_mm2")
     assert rec["mask_check"] == r["mask_check"]
+    assert drawn is None or drawn > 0
     # --sharp of the run's level set draws, writes and solves the same mask
     out2, folder = tmp_path / "sharp.json", tmp_path / "sharp"
     design = ["--design", str(run / "levelset.npz"), "--out", str(folder)]
@@ -116,7 +120,9 @@ def test_bad_masks_exit_2_naming_the_flag(run, tmp_path, capsys):
 # Clean polylines: Case I's design (optimize case1 at the default settings, main 0841330:
 # 199 iterations, 6.652 mm smoothed) and a design with a grid-scale zig-zag
 # ---------------------------------------------------------------------------------------
-CASE1 = config.load("case1")
+# the cleaning of the drawing alone (this level set predates the limits: its specks would
+# be repaired away, polylines.repair)
+CASE1 = config.load("case1", overrides={"design.min_feature_mm": 0, "design.min_area_mm2": 0})
 
 
 def _free_curvature(m: mask.Mask) -> np.ndarray:

@@ -119,6 +119,8 @@ class Mask:
     square_frame: bool = True
     # the keep-out and keep-in zones: (kind, closed ring (mm)) in the same configuration
     zones_mm: list[tuple[str, np.ndarray]] = field(default_factory=list)
+    # the area (mm^2) ``polylines.repair`` changed (removed plus added); None: as drawn
+    repaired_mm2: float | None = None
 
     @property
     def membrane_area_mm2(self) -> float:
@@ -247,12 +249,16 @@ def electrode_mask(
             than a disk of that diameter are dropped. 0 keeps the design as is.
         mapping: Reference (m) -> prestretched (m) point map; default ``lambda_p X``. A
             collective mapping (``prestretch_map``) must be used on all ranks.
-        clean: No grid-scale zig-zag (``polylines.clean_mask``); False: the contour's vertices.
+        clean: No grid-scale zig-zag (``polylines.clean_mask``), and, where the drawing has
+            a part, gap, island or hole under the loop's limits (``Config.feature_limits``),
+            repaired (``polylines.repair``); False: the contour's vertices.
     """
     if clean:  # the polylines drawn, then cleaned at the grid spacing of the configuration
         stretch = min(cfg.stretches) if configuration == "prestretched" else 1.0
         drawn = electrode_mask(grid, phi, cfg, configuration, min_feature_mm, mapping, False)
-        return polylines.clean_mask(drawn, min(grid.dx, grid.dy) * 1e3 * stretch)
+        cleaned = polylines.clean_mask(drawn, min(grid.dx, grid.dy) * 1e3 * stretch)
+        min_feature, min_area = cfg.feature_limits(configuration)
+        return polylines.repair(cleaned, min_feature * 1e3, min_area * 1e6)
     if configuration not in CONFIGURATIONS:
         raise ValueError(f"configuration must be one of {CONFIGURATIONS}, not {configuration!r}")
     if min_feature_mm < 0:

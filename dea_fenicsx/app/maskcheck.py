@@ -41,9 +41,9 @@ from pathlib import Path
 import numpy as np
 import shapely
 
+from dea_fenicsx.app.polylines import narrow_pieces
 from dea_fenicsx.geometry import terminal_curves
 
-REACH = 1.0
 #: An island touches a terminal when it comes this close to it (mm): the mask's vertices
 #: on the frame lie on it to round-off. Reading a mask puts the electrode's vertices this
 #: close to the membrane's edge onto it (``snapped``).
@@ -166,39 +166,6 @@ def read_electrodes(path: Path, cfg) -> tuple[dict[str, MaskPolygons], str]:
             raise ValueError(f"{path}: no closed polyline on layer ELECTRODE_{e.name}")
         out[e.name] = MaskPolygons(rings_polygon(snapped(rings, membrane)), membrane, configuration)
     return out, configuration
-
-
-def _outside(membrane: shapely.Polygon, r: float) -> shapely.Geometry:
-    """A band around the membrane, wider than an opening by ``r`` reaches."""
-    return membrane.buffer(2 * r + 1.0, join_style="mitre").difference(membrane)
-
-
-def narrow_pieces(region, membrane: shapely.Polygon, r: float) -> list[float]:
-    """Areas of the pieces of ``region`` that an opening by ``r`` removes beyond corner
-    rounding (module docstring): empty when no feature of ``region`` is narrower than
-    ``2 r``."""
-    if region.is_empty or r <= 0:
-        return []
-    opened = region.union(_outside(membrane, r)).buffer(-r).buffer(r)
-    if not opened.is_valid:  # GEOS's buffer can self-intersect (a pure-shear mask at 4 mm)
-        opened = shapely.make_valid(opened)
-    lost = region.difference(opened)
-    # the polygonal disks (16 segments a quarter) leave slivers of the band in the frame's
-    # corners, within 2 r (1 - cos(pi / 64)) of its edge: not a part the opening kept
-    inner = membrane.buffer(-2 * r * (1 - np.cos(np.pi / 64)), join_style="mitre")
-    kept = opened.intersection(inner)
-    tiny = 1e-12 * membrane.area  # round-off slivers
-    out = []
-    for piece in getattr(lost, "geoms", [lost]):
-        if piece.is_empty or piece.area <= tiny:
-            continue
-        if kept.area <= tiny:
-            out.append(piece.area)
-            continue
-        points = shapely.get_coordinates(shapely.segmentize(piece.boundary, r / 8))
-        if float(np.max(shapely.distance(shapely.points(points), kept))) > REACH * r:
-            out.append(piece.area)
-    return out
 
 
 def smallest_width(region, membrane: shapely.Polygon) -> float | None:
@@ -453,7 +420,9 @@ def score_design(problem, out: Path, phi: np.ndarray, stem: str) -> dict:
     """The sharp value of a design as it is fabricated: its mask (prestretched, drawn with
     the solved prestretch as ``report`` draws it) written to ``out/<stem>.dxf`` by rank 0,
     read back, mapped back with the same prestretch and solved (``score_file``); several
-    electrodes (a stack of level sets) alike (``score_electrodes_file``). Collective."""
+    electrodes (a stack of level sets) alike (``score_electrodes_file``). ``mask_check``
+    also holds ``repaired_mm2``: the area the drawing's repair changed (``mask.repair``),
+    None when the drawn mask passed as it was. Collective."""
     from dea_fenicsx.app import mask
 
     cfg, comm = problem.cfg, problem.state.comm
@@ -464,9 +433,14 @@ def score_design(problem, out: Path, phi: np.ndarray, stem: str) -> dict:
         if comm.rank == 0:
             mask.write_electrodes_dxf(drawn, path)
         comm.barrier()
-        return score_electrodes_file(cfg, path, comm, mapping)
+        scored = score_electrodes_file(cfg, path, comm, mapping)
+        for name, m in drawn.items():  # the area the drawing's repair changed, if any
+            scored["mask_check"][name]["repaired_mm2"] = m.repaired_mm2
+        return scored
     drawn = mask.electrode_mask(problem.grid, phi, cfg, "prestretched", mapping=mapping)
     if comm.rank == 0:
         mask.write_dxf(drawn, path)
     comm.barrier()
-    return score_file(cfg, path, comm, mapping)
+    scored = score_file(cfg, path, comm, mapping)
+    scored["mask_check"]["repaired_mm2"] = drawn.repaired_mm2
+    return scored

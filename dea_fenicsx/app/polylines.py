@@ -20,17 +20,32 @@ vertices. The snap matters: the mapped contour's vertices on the frame lie off i
 round-off (1e-14 mm), and one that lies inside leaves a sliver of gap between the
 electrode and the frame, so that the contact of a contour with the frame at an acute angle
 reads back as a wedge of electrode, a neck at every radius (Case I at 1 mm: 2e-4 mm).
+
+A cleaned mask that still has a part or gap under the minimum feature, or an island or
+hole under the minimum area (``narrow_pieces``: the mask check's test, which lives here
+so that the drawing can make it), is repaired (``repair``); one that passes is left as
+it is.
 """
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import shapely
+
+log = logging.getLogger(__name__)
 
 TAUBIN_PASSES = 16
 TAUBIN = (0.5, -0.53)
 #: The simplification tolerance in grid spacings (mask configuration).
 SIMPLIFY = 0.02
+#: A piece an opening by ``r`` removes is a narrow feature when it reaches further than
+#: ``REACH r`` from what the opening keeps (``app.maskcheck``'s module docstring).
+REACH = 1.0
+#: A change of ``open_close`` thinner than this fraction of the radius is the polygonal
+#: disks' approximation of a curve, left out.
+THIN = 0.02
 
 
 def _resample(run: np.ndarray, step: float, closed: bool) -> np.ndarray:
@@ -156,3 +171,140 @@ def turning_curvature(ring: np.ndarray) -> np.ndarray:
     turn = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
     shorter = np.minimum(np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1))
     return 2 * np.tan(0.5 * np.abs(turn)) / shorter
+
+
+def outside_band(membrane: shapely.Polygon, r: float) -> shapely.Geometry:
+    """A band around the membrane, wider than an opening by ``r`` reaches."""
+    return membrane.buffer(2 * r + 1.0, join_style="mitre").difference(membrane)
+
+
+def narrow_pieces(region, membrane: shapely.Polygon, r: float) -> list[float]:
+    """Areas of the pieces of ``region`` that an opening by ``r`` removes beyond corner
+    rounding (``app.maskcheck``'s module docstring; the outside of ``membrane`` counted
+    in): empty when no feature of ``region`` is narrower than ``2 r``."""
+    if region.is_empty or r <= 0:
+        return []
+    opened = region.union(outside_band(membrane, r)).buffer(-r).buffer(r)
+    if not opened.is_valid:  # GEOS's buffer can self-intersect (a pure-shear mask at 4 mm)
+        opened = shapely.make_valid(opened)
+    lost = region.difference(opened)
+    # the polygonal disks (16 segments a quarter) leave slivers of the band in the frame's
+    # corners, within 2 r (1 - cos(pi / 64)) of its edge: not a part the opening kept
+    inner = membrane.buffer(-2 * r * (1 - np.cos(np.pi / 64)), join_style="mitre")
+    kept = opened.intersection(inner)
+    tiny = 1e-12 * membrane.area  # round-off slivers
+    out = []
+    for piece in getattr(lost, "geoms", [lost]):
+        if piece.is_empty or piece.area <= tiny:
+            continue
+        if kept.area <= tiny:
+            out.append(piece.area)
+            continue
+        points = shapely.get_coordinates(shapely.segmentize(piece.boundary, r / 8))
+        if float(np.max(shapely.distance(shapely.points(points), kept))) > REACH * r:
+            out.append(piece.area)
+    return out
+
+
+def _opened(region, membrane: shapely.Polygon, r: float):
+    """The opening of ``region`` by a round disk of radius ``r``, the outside of the
+    membrane counted in (a part bounded by the frame keeps its contact), in the membrane."""
+    grown = region.union(outside_band(membrane, r))
+    return shapely.make_valid(grown.buffer(-r).buffer(r)).intersection(membrane)
+
+
+def polygons(region) -> list[shapely.Polygon]:
+    """The polygons of a shapely geometry (a polygon, a collection of them or others)."""
+    return [g for g in getattr(region, "geoms", [region]) if g.geom_type == "Polygon"]
+
+
+def open_close(electrode, membrane: shapely.Polygon, r: float):
+    """The electrode (a shapely region inside ``membrane``) without parts or gaps narrower
+    than ``2 r``: opened, then closed (the opening of the gaps), by round disks of radius
+    ``r``, the outside of the membrane counted as electrode, then as gap, as
+    ``narrow_pieces`` counts it. A neck, a piece the opening removes between two parts it
+    keeps, is first widened by ``r`` on each side: cut, it would leave a part the loop's
+    design wires through it unwired."""
+    first = _opened(electrode, membrane, r)
+    kept = polygons(first)
+    tol = 1e-6 * r
+    necks = [
+        q.buffer(r)
+        for q in polygons(electrode.difference(first))
+        if sum(q.distance(k) <= tol for k in kept) >= 2
+    ]
+    if necks:
+        electrode = electrode.union(shapely.union_all(necks)).intersection(membrane)
+    opened = _opened(electrode, membrane, r)
+    fixed = membrane.difference(_opened(membrane.difference(opened), membrane, r))
+    # the polygonal disks draw a curve of a radius above r up to r (1 - cos(pi / 64)) off
+    # its place: a change thinner than THIN r is that, not a feature, and keeps the drawing
+    # (and its contacts with the frame) where it was, unless it touches a feature's change
+    # (left out there, it would leave a crack or a spike between the two)
+    pieces = polygons(electrode.symmetric_difference(fixed))
+    thick = [q.buffer(-THIN * r).is_empty is False for q in pieces]
+    features = shapely.union_all([q for q, t in zip(pieces, thick, strict=True) if t])
+    changed = [q for q, t in zip(pieces, thick, strict=True) if t or q.distance(features) <= tol]
+    out = electrode.symmetric_difference(shapely.union_all(changed)) if changed else electrode
+    # the seams' intersection points: vertices a round-off apart, a kink of no length
+    return shapely.remove_repeated_points(out, THIN * r)
+
+
+def repair(mask, min_feature_mm: float, min_area_mm2: float):
+    """A ``mask.Mask`` with no part or gap narrower than ``min_feature_mm`` and no island or hole
+    below ``min_area_mm2`` (its configuration's mm), where its drawing has one; else the
+    mask itself, unchanged.
+
+    The loop holds the limits on its grid, but below a grid spacing (1 mm prestretched is
+    a third of a millimetre in the reference configuration of a prestretch of 3) the
+    contour's interpolation and the smoothing can draw a neck or a strip the grid does
+    not hold. Such a mask (``narrow_pieces``, the test ``app.maskcheck`` makes,
+    or an area below the limit) is opened and closed by the radius
+    (``open_close``: a neck the loop's grid connects is widened, not cut), and
+    its islands and holes below ``min_area_mm2`` dropped; ``repaired_mm2`` records the
+    area changed.
+    """
+    from dataclasses import replace
+    from functools import reduce
+
+    from shapely.geometry.polygon import orient
+
+    r = 0.5 * min_feature_mm
+    outline, *frame_holes = mask.membrane_mm
+    membrane = shapely.Polygon(outline, frame_holes)
+    rings = [shapely.make_valid(shapely.Polygon(ring)) for ring in mask.rings if len(ring) >= 4]
+    electrode = reduce(shapely.symmetric_difference, rings, shapely.Polygon())  # even-odd
+
+    def small(region) -> bool:
+        areas = [p.area for p in polygons(region)]
+        areas += [shapely.Polygon(h).area for p in polygons(region) for h in p.interiors]
+        return min(areas, default=np.inf) < min_area_mm2
+
+    gaps = membrane.difference(electrode)
+    narrow = narrow_pieces(electrode, membrane, r) or narrow_pieces(gaps, membrane, r)
+    if not narrow and not small(electrode):
+        return mask
+    fixed = open_close(electrode, membrane, r) if r > 0 else electrode
+    kept = [  # the islands, and their holes, of at least the area
+        orient(
+            shapely.Polygon(
+                p.exterior, [h for h in p.interiors if shapely.Polygon(h).area >= min_area_mm2]
+            )
+        )
+        for p in polygons(fixed)
+        if p.area >= min_area_mm2
+    ]
+    edge = shapely.MultiLineString([shapely.LineString(ring) for ring in mask.membrane_mm])
+    out = replace(
+        mask,
+        outers=[snap(np.asarray(p.exterior.coords), edge, 1e-9 * r) for p in kept],
+        holes=[snap(np.asarray(h.coords), edge, 1e-9 * r) for p in kept for h in p.interiors],
+        repaired_mm2=float(electrode.symmetric_difference(shapely.MultiPolygon(kept)).area),
+    )
+    log.info(
+        "mask repaired: %.3g mm^2 changed (limits %g mm, %g mm^2)",
+        out.repaired_mm2,
+        min_feature_mm,
+        min_area_mm2,
+    )
+    return out
