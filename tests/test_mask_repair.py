@@ -86,3 +86,21 @@ def test_a_passing_mask_is_drawn_bit_for_bit():
     assert m.repaired_mm2 is None
     assert len(m.rings) == len(cleaned.rings)
     assert all(np.array_equal(a, b) for a, b in zip(m.rings, cleaned.rings, strict=True))
+
+
+def test_a_repair_that_changes_nothing_keeps_the_drawing():
+    """A crack of 5 um between the two halves of the membrane is a gap the check finds at
+    any radius, and one the repair leaves (thinner than ``THIN r``, the polygonal disks'
+    error): the very mask comes back, as a passing one does, so that a piece at the
+    check's limit, found on one rank and not on two by round-off, draws the same mask."""
+    left = shapely.box(-60, -60, -20.0025, 60)
+    right = shapely.box(-19.9975, -60, 60, 60)
+    drawn = mask.Mask(
+        configuration="prestretched",
+        outers=[np.asarray(p.exterior.coords) for p in (left, right)],
+        frame_half_mm=60.0,
+        membrane_mm=[FRAME],
+    )
+    gaps = shapely.Polygon(FRAME).difference(left.union(right))
+    assert polylines.narrow_pieces(gaps, shapely.Polygon(FRAME), 0.5)
+    assert polylines.repair(drawn, 1.0, 10.0) is drawn

@@ -294,12 +294,17 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
         for p in polygons(fixed)
         if p.area >= min_area_mm2
     ]
+    changed = float(electrode.symmetric_difference(shapely.MultiPolygon(kept)).area)
+    # a piece at the check's limit (REACH) is found or not by round-off (one rank or two:
+    # 4e-16 mm^2 of area): one the repair leaves as it is keeps the drawing as it is
+    if changed <= 1e-12 * membrane.area:
+        return mask
     edge = shapely.MultiLineString([shapely.LineString(ring) for ring in mask.membrane_mm])
     out = replace(
         mask,
         outers=[snap(np.asarray(p.exterior.coords), edge, 1e-9 * r) for p in kept],
         holes=[snap(np.asarray(h.coords), edge, 1e-9 * r) for p in kept for h in p.interiors],
-        repaired_mm2=float(electrode.symmetric_difference(shapely.MultiPolygon(kept)).area),
+        repaired_mm2=changed,
     )
     log.info(
         "mask repaired: %.3g mm^2 changed (limits %g mm, %g mm^2)",
