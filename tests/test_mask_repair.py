@@ -9,7 +9,10 @@ frame, a disk of radius 8 mm joined to it by a 0.6 mm neck 5.2 mm long, and a 0.
 cut (the disk would be unwired): ``2 x 0.5 x 5.2 = 5.2`` mm^2 added, and the fillets at its
 ends and less where it meets the disk; the spur is removed, ``0.6 x 4 = 2.4`` mm^2 (less
 its end in the disk), and so are the strip's two free corners off the frame,
-``2 (1 - pi / 4) r^2 = 0.107`` mm^2.
+``2 (1 - pi / 4) r^2 = 0.107`` mm^2. The polylines within ``2 r`` of the changes are then
+cleaned at the radius (the seams), which rounds those corners and the fillets a little
+further: up to 0.2 mm^2 more removed, and no corner sharper than the radius is left
+(``curvature_radius_mm``).
 """
 
 from __future__ import annotations
@@ -63,6 +66,7 @@ def test_a_drawn_part_of_0_6_mm_fails_and_passes_repaired(tmp_path, spur):
     repaired = polylines.repair(drawn, 1.0, 10.0)
     after = _check(repaired, tmp_path)
     assert after["pass"], after
+    assert after["curvature_radius_mm"]["pass"], after["curvature_radius_mm"]
     assert after["islands"] == 1 and after["unwired_islands"]["count"] == 0
     assert fabrication_faults(tmp_path / "m.dxf", 1.0, 10.0) == []
     # the area changed (module docstring)
@@ -70,7 +74,8 @@ def test_a_drawn_part_of_0_6_mm_fails_and_passes_repaired(tmp_path, spur):
     corners = 2 * (1 - np.pi / 4) * 0.5**2
     spur_mm2 = 0.6 * 4.0 if spur else 0.0
     assert e1.difference(e0).area == pytest.approx(5.2, abs=0.1)
-    assert e0.difference(e1).area == pytest.approx(corners + spur_mm2, abs=0.05)
+    removed = e0.difference(e1).area
+    assert corners + spur_mm2 - 0.05 <= removed <= corners + spur_mm2 + 0.2
     assert repaired.repaired_mm2 == pytest.approx(e0.symmetric_difference(e1).area, rel=1e-9)
 
 

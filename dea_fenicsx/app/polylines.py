@@ -114,9 +114,10 @@ def _clean_run(run: np.ndarray, h: float, closed: bool) -> np.ndarray:
     return _simplify(smooth, SIMPLIFY * h)
 
 
-def clean_ring(ring: np.ndarray, h: float, edge) -> np.ndarray:
+def clean_ring(ring: np.ndarray, h: float, edge, only=None) -> np.ndarray:
     """A closed ring (k, 2) cleaned (module docstring); ``h`` the grid spacing and
-    ``edge`` the membrane's boundary (shapely), in the ring's units and configuration."""
+    ``edge`` the membrane's boundary (shapely), in the ring's units and configuration;
+    ``only`` (a shapely geometry): the vertices outside it are kept as they are too."""
     if len(ring) < 4:
         return ring
     tol = 1e-6 * h  # the contour's vertices on the edge lie on it to round-off
@@ -125,14 +126,21 @@ def clean_ring(ring: np.ndarray, h: float, edge) -> np.ndarray:
     # either side of a chord's end can swap places when snapped: the ring is kept then
     if shapely.LinearRing(snapped).is_simple:
         ring = snapped
-    pinned = on_edge(ring, edge, tol)
+
+    def pin(points: np.ndarray) -> np.ndarray:
+        pinned = on_edge(points, edge, tol)
+        if only is not None:
+            pinned |= ~shapely.intersects_xy(only, points[:, 0], points[:, 1])
+        return pinned
+
+    pinned = pin(ring)
     n = len(ring) - 1
     if not pinned[:n].any():
         out = _clean_run(ring, h, closed=True)
     else:
         start = int(np.flatnonzero(pinned[:n])[0])
         rolled = np.vstack([ring[start:n], ring[:start], ring[start : start + 1]])
-        pinned = on_edge(rolled, edge, tol)
+        pinned = pin(rolled)
         pieces = [rolled[:1]]
         last = 0
         for a, b in _runs(rolled, pinned):
@@ -147,16 +155,17 @@ def clean_ring(ring: np.ndarray, h: float, edge) -> np.ndarray:
     return _simplify(out, 1e-6 * h)
 
 
-def clean_mask(mask, h: float):
+def clean_mask(mask, h: float, only=None):
     """A copy of a ``mask.Mask`` with its electrode's rings cleaned (``clean_ring``; ``h``
-    the grid spacing in its configuration, mm), the membrane's edge pinned."""
+    the grid spacing in its configuration, mm), the membrane's edge pinned, and with
+    ``only`` the vertices outside that geometry."""
     from dataclasses import replace
 
     edge = shapely.MultiLineString([shapely.LineString(r) for r in mask.membrane_mm])
     return replace(
         mask,
-        outers=[clean_ring(r, h, edge) for r in mask.outers],
-        holes=[clean_ring(r, h, edge) for r in mask.holes],
+        outers=[clean_ring(r, h, edge, only) for r in mask.outers],
+        holes=[clean_ring(r, h, edge, only) for r in mask.holes],
     )
 
 
@@ -250,6 +259,14 @@ def open_close(electrode, membrane: shapely.Polygon, r: float):
     return shapely.remove_repeated_points(out, THIN * r)
 
 
+def _even_odd(rings: list[np.ndarray]):
+    """The region of closed rings (mm) by the even-odd rule (an island in a hole is in)."""
+    from functools import reduce
+
+    polys = [shapely.make_valid(shapely.Polygon(ring)) for ring in rings if len(ring) >= 4]
+    return reduce(shapely.symmetric_difference, polys, shapely.Polygon())
+
+
 def repair(mask, min_feature_mm: float, min_area_mm2: float):
     """A ``mask.Mask`` with no part or gap narrower than ``min_feature_mm`` and no island or hole
     below ``min_area_mm2`` (its configuration's mm), where its drawing has one; else the
@@ -261,19 +278,19 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
     not hold. Such a mask (``narrow_pieces``, the test ``app.maskcheck`` makes,
     or an area below the limit) is opened and closed by the radius
     (``open_close``: a neck the loop's grid connects is widened, not cut), and
-    its islands and holes below ``min_area_mm2`` dropped; ``repaired_mm2`` records the
-    area changed.
+    its islands and holes below ``min_area_mm2`` dropped; the result is cleaned
+    (``clean_mask``) at the radius as the drawing is at the grid spacing, for the seams
+    where a repaired piece meets the drawing, unless the cleaning narrows a part again.
+    ``repaired_mm2`` records the area changed.
     """
     from dataclasses import replace
-    from functools import reduce
 
     from shapely.geometry.polygon import orient
 
     r = 0.5 * min_feature_mm
     outline, *frame_holes = mask.membrane_mm
     membrane = shapely.Polygon(outline, frame_holes)
-    rings = [shapely.make_valid(shapely.Polygon(ring)) for ring in mask.rings if len(ring) >= 4]
-    electrode = reduce(shapely.symmetric_difference, rings, shapely.Polygon())  # even-odd
+    electrode = _even_odd(mask.rings)
 
     def small(region) -> bool:
         areas = [p.area for p in polygons(region)]
@@ -304,8 +321,20 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
         mask,
         outers=[snap(np.asarray(p.exterior.coords), edge, 1e-9 * r) for p in kept],
         holes=[snap(np.asarray(h.coords), edge, 1e-9 * r) for p in kept for h in p.interiors],
-        repaired_mm2=changed,
     )
+    if r > 0:
+        # the seams where a repaired piece meets the drawing are kinks over a hundredth of a
+        # millimetre (a curvature radius of 0.04 mm on generated3): the polylines near the
+        # changes cleaned at the repair's own scale, as the drawing was at the grid's,
+        # unless that narrows a part again
+        seams = electrode.symmetric_difference(shapely.MultiPolygon(kept)).buffer(2 * r)
+        smooth = clean_mask(out, r, only=seams)
+        region = _even_odd(smooth.rings)
+        gaps = membrane.difference(region)
+        if not (narrow_pieces(region, membrane, r) or narrow_pieces(gaps, membrane, r)):
+            out = smooth
+    changed = float(electrode.symmetric_difference(_even_odd(out.rings)).area)
+    out = replace(out, repaired_mm2=changed)
     log.info(
         "mask repaired: %.3g mm^2 changed (limits %g mm, %g mm^2)",
         out.repaired_mm2,
