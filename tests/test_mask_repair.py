@@ -109,3 +109,42 @@ def test_a_repair_that_changes_nothing_keeps_the_drawing():
     gaps = shapely.Polygon(FRAME).difference(left.union(right))
     assert polylines.narrow_pieces(gaps, shapely.Polygon(FRAME), 0.5)
     assert polylines.repair(drawn, 1.0, 10.0) is drawn
+
+
+def test_a_sharp_bend_is_rounded_to_the_radius(tmp_path):
+    """A strip 1.2 mm wide from the left frame that bends around an inner radius of 0.25
+    mm (its arc drawn every 0.025 mm, as a wiring strip's path on the grid turns 30
+    degrees in 0.2 mm) up to the top frame: it passes the check, but its polylines curve
+    at 0.25 mm, under half the minimum feature. ``repair`` rounds the bend (``round_corners``) to
+    0.5 mm and more, within a square millimetre, and the mask still passes."""
+    c = (-50.0, 12.45)
+    annulus = (
+        shapely.Point(c)
+        .buffer(1.45, quad_segs=64)
+        .difference(shapely.Point(c).buffer(0.25, quad_segs=16))
+    )
+    quarter = annulus.intersection(shapely.box(-50.0, 0.0, -40.0, 12.45))
+    electrode = shapely.union_all(
+        [
+            shapely.box(-60.0, 11.0, -50.0, 12.2),
+            quarter,
+            shapely.box(-49.75, 12.45, -48.55, 60.0),
+        ]
+    ).simplify(1e-9)
+    drawn = mask.Mask(
+        configuration="prestretched",
+        outers=[np.asarray(electrode.exterior.coords)],
+        frame_half_mm=60.0,
+        membrane_mm=[FRAME],
+    )
+    before = _check(drawn, tmp_path)
+    assert before["pass"], before
+    assert before["curvature_radius_mm"]["value"] == pytest.approx(0.25, rel=0.01)
+    rounded = polylines.repair(drawn, 1.0, 10.0)
+    after = _check(rounded, tmp_path)
+    assert after["pass"], after
+    assert after["curvature_radius_mm"]["value"] >= 0.5
+    e0, e1 = (maskcheck.rings_polygon(m.rings) for m in (drawn, rounded))
+    assert 0.0 < rounded.repaired_mm2 == pytest.approx(e0.symmetric_difference(e1).area)
+    assert rounded.repaired_mm2 < 1.0
+    assert polylines.round_corners(rounded, 0.5) is rounded  # nothing sharp is left

@@ -41,13 +41,9 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from dea_fenicsx.app.polylines import narrow_pieces
+from dea_fenicsx.app.polylines import TOUCH_MM, narrow_pieces
 from dea_fenicsx.geometry import terminal_curves
 
-#: An island touches a terminal when it comes this close to it (mm): the mask's vertices
-#: on the frame lie on it to round-off. Reading a mask puts the electrode's vertices this
-#: close to the membrane's edge onto it (``snapped``).
-TOUCH_MM = 1e-3
 #: The width search: the first radius (mm) and the bisection steps (to 2^-20 of the
 #: doubling's last step).
 START_MM = 1e-3

@@ -43,6 +43,14 @@ SIMPLIFY = 0.02
 #: A piece an opening by ``r`` removes is a narrow feature when it reaches further than
 #: ``REACH r`` from what the opening keeps (``app.maskcheck``'s module docstring).
 REACH = 1.0
+#: An island touches a terminal when it comes this close to it (mm): the mask's vertices
+#: on the frame lie on it to round-off. Reading a mask puts the electrode's vertices this
+#: close to the membrane's edge onto it (``app.maskcheck.snapped``); the curvature of
+#: vertices this close is the frame's corner, not the drawing's (``round_corners`` and the
+#: mask check leave them out).
+TOUCH_MM = 1e-3
+#: The cleanings of ``round_corners``, each at a coarser spacing.
+ROUND_PASSES = 4
 #: A change of ``open_close`` thinner than this fraction of the radius is the polygonal
 #: disks' approximation of a curve, left out.
 THIN = 0.02
@@ -267,6 +275,52 @@ def _even_odd(rings: list[np.ndarray]):
     return reduce(shapely.symmetric_difference, polys, shapely.Polygon())
 
 
+def _sharp_corners(mask, radius: float, edge) -> np.ndarray:
+    """The vertices (k, 2) of ``mask``'s rings that curve at less than ``radius`` (mm;
+    ``turning_curvature``), off the membrane's ``edge``."""
+    sharp = [
+        ring[:-1][(turning_curvature(ring) * radius > 1.0) & ~on_edge(ring[:-1], edge, TOUCH_MM)]
+        for ring in mask.rings
+        if len(ring) >= 4
+    ]
+    return np.vstack([np.zeros((0, 2)), *sharp])
+
+
+def round_corners(mask, radius: float):
+    """A ``mask.Mask`` whose polylines curve at ``radius`` (mm) at the least off the
+    membrane's edge, as far as ``ROUND_PASSES`` cleanings take them, where its drawing has
+    a sharper corner (``turning_curvature``, the mask check's measure): the polylines
+    within two spacings of such corners cleaned (``clean_mask``) at a spacing of
+    ``radius``, then 1.5, 2 and 2.5 times that, while corners are left and no part or gap
+    becomes narrower than ``2 radius``; ``repaired_mm2`` records the area changed. Else
+    the mask itself. The grid's cleaning leaves a wiring strip's corners (a path on the
+    grid) at 0.30 mm on the pure-shear strip: 30-35 degrees of turn per 0.2 mm segment."""
+    from dataclasses import replace
+
+    if radius <= 0:
+        return mask
+    outline, *frame_holes = mask.membrane_mm
+    membrane = shapely.Polygon(outline, frame_holes)
+    out = mask
+    for k in range(ROUND_PASSES):
+        corners = _sharp_corners(out, radius, membrane.boundary)
+        if not len(corners):
+            break
+        h = radius * (1.0 + 0.5 * k)
+        smooth = clean_mask(out, h, only=shapely.multipoints(corners).buffer(2 * h))
+        region = _even_odd(smooth.rings)
+        gaps = membrane.difference(region)
+        if narrow_pieces(region, membrane, radius) or narrow_pieces(gaps, membrane, radius):
+            break
+        out = smooth
+    if out is mask:
+        return mask
+    changed = float(_even_odd(mask.rings).symmetric_difference(_even_odd(out.rings)).area)
+    changed += mask.repaired_mm2 or 0.0
+    log.info("mask corners rounded to %g mm: %.3g mm^2 changed", radius, changed)
+    return replace(out, repaired_mm2=changed)
+
+
 def repair(mask, min_feature_mm: float, min_area_mm2: float):
     """A ``mask.Mask`` with no part or gap narrower than ``min_feature_mm`` and no island or hole
     below ``min_area_mm2`` (its configuration's mm), where its drawing has one; else the
@@ -300,7 +354,7 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
     gaps = membrane.difference(electrode)
     narrow = narrow_pieces(electrode, membrane, r) or narrow_pieces(gaps, membrane, r)
     if not narrow and not small(electrode):
-        return mask
+        return round_corners(mask, r)
     fixed = open_close(electrode, membrane, r) if r > 0 else electrode
     kept = [  # the islands, and their holes, of at least the area
         orient(
