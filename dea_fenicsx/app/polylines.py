@@ -23,8 +23,9 @@ reads back as a wedge of electrode, a neck at every radius (Case I at 1 mm: 2e-4
 
 A cleaned mask that still has a part or gap under the minimum feature, or an island or
 hole under the minimum area (``narrow_pieces``: the mask check's test, which lives here
-so that the drawing can make it), is repaired (``repair``); one that passes is left as
-it is.
+so that the drawing can make it), is repaired (``repair``), and one with a corner that
+curves at less than half the minimum feature has its polylines there cleaned at that
+radius (``round_corners``); one that passes both is left as it is.
 """
 
 from __future__ import annotations
@@ -275,6 +276,13 @@ def _even_odd(rings: list[np.ndarray]):
     return reduce(shapely.symmetric_difference, polys, shapely.Polygon())
 
 
+def _narrows(region, membrane: shapely.Polygon, r: float) -> bool:
+    """Whether ``region`` (in ``membrane``) or its gaps have a feature narrower than ``2 r``
+    (``narrow_pieces``)."""
+    gaps = membrane.difference(region)
+    return bool(narrow_pieces(region, membrane, r) or narrow_pieces(gaps, membrane, r))
+
+
 def _sharp_corners(mask, radius: float, edge) -> np.ndarray:
     """The vertices (k, 2) of ``mask``'s rings that curve at less than ``radius`` (mm;
     ``turning_curvature``), off the membrane's ``edge``."""
@@ -308,9 +316,7 @@ def round_corners(mask, radius: float):
             break
         h = radius * (1.0 + 0.5 * k)
         smooth = clean_mask(out, h, only=shapely.multipoints(corners).buffer(2 * h))
-        region = _even_odd(smooth.rings)
-        gaps = membrane.difference(region)
-        if narrow_pieces(region, membrane, radius) or narrow_pieces(gaps, membrane, radius):
+        if _narrows(_even_odd(smooth.rings), membrane, radius):
             break
         out = smooth
     if out is mask:
@@ -324,7 +330,8 @@ def round_corners(mask, radius: float):
 def repair(mask, min_feature_mm: float, min_area_mm2: float):
     """A ``mask.Mask`` with no part or gap narrower than ``min_feature_mm`` and no island or hole
     below ``min_area_mm2`` (its configuration's mm), where its drawing has one; else the
-    mask itself, unchanged.
+    mask with its corners sharper than half the feature rounded (``round_corners``), or
+    the mask itself.
 
     The loop holds the limits on its grid, but below a grid spacing (1 mm prestretched is
     a third of a millimetre in the reference configuration of a prestretch of 3) the
@@ -351,9 +358,7 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
         areas += [shapely.Polygon(h).area for p in polygons(region) for h in p.interiors]
         return min(areas, default=np.inf) < min_area_mm2
 
-    gaps = membrane.difference(electrode)
-    narrow = narrow_pieces(electrode, membrane, r) or narrow_pieces(gaps, membrane, r)
-    if not narrow and not small(electrode):
+    if not _narrows(electrode, membrane, r) and not small(electrode):
         return round_corners(mask, r)
     fixed = open_close(electrode, membrane, r) if r > 0 else electrode
     kept = [  # the islands, and their holes, of at least the area
@@ -369,7 +374,7 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
     # a piece at the check's limit (REACH) is found or not by round-off (one rank or two:
     # 4e-16 mm^2 of area): one the repair leaves as it is keeps the drawing as it is
     if changed <= 1e-12 * membrane.area:
-        return mask
+        return round_corners(mask, r)
     edge = shapely.MultiLineString([shapely.LineString(ring) for ring in mask.membrane_mm])
     out = replace(
         mask,
@@ -383,9 +388,7 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
         # unless that narrows a part again
         seams = electrode.symmetric_difference(shapely.MultiPolygon(kept)).buffer(2 * r)
         smooth = clean_mask(out, r, only=seams)
-        region = _even_odd(smooth.rings)
-        gaps = membrane.difference(region)
-        if not (narrow_pieces(region, membrane, r) or narrow_pieces(gaps, membrane, r)):
+        if not _narrows(_even_odd(smooth.rings), membrane, r):
             out = smooth
     changed = float(electrode.symmetric_difference(_even_odd(out.rings)).area)
     out = replace(out, repaired_mm2=changed)
