@@ -60,9 +60,9 @@ with runlock.hold(sys.argv[1]):
 """
 
 
-def _popen(args, **kw) -> subprocess.Popen:
+def _popen(args, cli: str = CLI, **kw) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-c", CLI, *map(str, args)],
+        [sys.executable, "-c", cli, *map(str, args)],
         cwd=ROOT,
         env=ENV,
         stdout=subprocess.PIPE,
@@ -99,11 +99,16 @@ def _run_folder(path: Path, cfg: config.Config) -> Path:
 
 
 def test_two_runs_race_for_one_folder(tmp_path):
-    """Two real optimisations into one folder: one runs, the other exits 2 naming it."""
+    """Two real optimisations into one folder: one runs, the other exits 2 naming it.
+
+    Started together, the two reach the lock within their start-ups' difference; the
+    winner's six iterations are stretched to half a second each (``SLOW_CLI``), so that it
+    still holds the lock then on a loaded machine (unstretched, the small case's four
+    iterations took less than a loaded start-up, and both ran one after the other)."""
     out = tmp_path / "run"
-    args = ["optimize", SMALL_CASE1, "--quiet", "--max-iter", "4", "--no-verify", "--out", out]
-    a = _popen([*args, "--area-fraction", "0.4"])
-    b = _popen([*args, "--area-fraction", "0.5"])
+    args = ["optimize", SMALL_CASE1, "--quiet", "--max-iter", "6", "--no-verify", "--out", out]
+    a = _popen([*args, "--area-fraction", "0.4"], cli=SLOW_CLI)
+    b = _popen([*args, "--area-fraction", "0.5"], cli=SLOW_CLI)
     (_, ea), (_, eb) = a.communicate(timeout=300), b.communicate(timeout=300)
     codes = sorted([a.returncode, b.returncode])
     assert codes == [0, 2], f"{a.returncode}: {ea}\n{b.returncode}: {eb}"
