@@ -13,6 +13,14 @@ Layers (each package's ``__init__`` says what it may import): ``app`` -> ``optim
 ``meshes``.
 """
 
+import os
+
+# PT-Scotch, DOLFINx's mesh partitioner, partitions with several threads by default, and
+# then not the same way twice: two `mpirun -n 2` runs of one config gave each rank other
+# cells (528, 531, 534 of the small Case I's dofs on rank 0) and parted by 1e-15 from the
+# first iteration. With one thread it partitions the same way every run.
+os.environ.setdefault("SCOTCH_PTHREAD_NUMBER", "1")
+
 # VTK's PyPI wheels are built with the pre-C++11 libstdc++ string ABI. If DOLFINx's libraries
 # load first, their std::regex instantiations interpose VTK's and pyvista aborts in
 # std::bad_alloc when it formats text; loading VTK's core first keeps its own.
