@@ -106,6 +106,14 @@ def snap(ring: np.ndarray, edge, tol: float) -> np.ndarray:
     return out
 
 
+def snap_simple(ring: np.ndarray, edge, tol: float) -> np.ndarray:
+    """``snap`` of a closed ring, unless the snapped ring crosses itself: on a curved edge
+    (a hole's many short chords) two vertices within round-off of it on either side of a
+    chord's end can swap places when snapped, and the ring is kept as it was then."""
+    snapped = snap(ring, edge, tol)
+    return snapped if shapely.LinearRing(snapped).is_simple else ring
+
+
 def _runs(ring: np.ndarray, pinned: np.ndarray) -> list[tuple[int, int]]:
     """Index ranges ``[i, j]`` (j may pass the ring's end, wrapping) of the free runs: from
     a pinned vertex over free ones to the next pinned vertex."""
@@ -130,11 +138,7 @@ def clean_ring(ring: np.ndarray, h: float, edge, only=None) -> np.ndarray:
     if len(ring) < 4:
         return ring
     tol = 1e-6 * h  # the contour's vertices on the edge lie on it to round-off
-    snapped = snap(ring, edge, tol)
-    # on a curved edge (a hole's many short chords) two vertices within round-off of it on
-    # either side of a chord's end can swap places when snapped: the ring is kept then
-    if shapely.LinearRing(snapped).is_simple:
-        ring = snapped
+    ring = snap_simple(ring, edge, tol)
 
     def pin(points: np.ndarray) -> np.ndarray:
         pinned = on_edge(points, edge, tol)
@@ -376,10 +380,11 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
     if changed <= 1e-12 * membrane.area:
         return round_corners(mask, r)
     edge = shapely.MultiLineString([shapely.LineString(ring) for ring in mask.membrane_mm])
+    on_frame = lambda ring: snap_simple(np.asarray(ring.coords), edge, 1e-9 * r)  # noqa: E731
     out = replace(
         mask,
-        outers=[snap(np.asarray(p.exterior.coords), edge, 1e-9 * r) for p in kept],
-        holes=[snap(np.asarray(h.coords), edge, 1e-9 * r) for p in kept for h in p.interiors],
+        outers=[on_frame(p.exterior) for p in kept],
+        holes=[on_frame(q) for p in kept for q in p.interiors],
     )
     if r > 0:
         # the seams where a repaired piece meets the drawing are kinks over a hundredth of a
