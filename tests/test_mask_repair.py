@@ -148,3 +148,16 @@ def test_a_sharp_bend_is_rounded_to_the_radius(tmp_path):
     assert 0.0 < rounded.repaired_mm2 == pytest.approx(e0.symmetric_difference(e1).area)
     assert rounded.repaired_mm2 < 1.0
     assert polylines.round_corners(rounded, 0.5) is rounded  # nothing sharp is left
+
+
+def test_a_sliver_of_round_off_vertices_is_dropped_not_refused():
+    """The repair merges the seams' vertices a round-off apart (``THIN r``); a speck whose
+    vertices all lie that close (the pure-shear demo on two ranks) is dropped, where
+    GEOS's ``remove_repeated_points`` refuses the whole geometry."""
+    square = shapely.box(0.0, 0.0, 10.0, 10.0)
+    sliver = shapely.Polygon([(20.0, 0.0), (20.005, 0.0), (20.006, 0.002)])
+    both = shapely.MultiPolygon([square, sliver])
+    with pytest.raises(shapely.errors.GEOSException):
+        shapely.remove_repeated_points(both, 0.01)
+    out = polylines._without_repeats(both, 0.01)
+    assert out.equals(square)

@@ -269,7 +269,36 @@ def open_close(electrode, membrane: shapely.Polygon, r: float):
     changed = [q for q, t in zip(pieces, thick, strict=True) if t or q.distance(features) <= tol]
     out = electrode.symmetric_difference(shapely.union_all(changed)) if changed else electrode
     # the seams' intersection points: vertices a round-off apart, a kink of no length
-    return shapely.remove_repeated_points(out, THIN * r)
+    try:
+        return shapely.remove_repeated_points(out, THIN * r)
+    except shapely.errors.GEOSException:  # a ring of them, a sliver, collapses (GEOS refuses)
+        return _without_repeats(out, THIN * r)
+
+
+def _ring_without_repeats(ring, tol: float) -> np.ndarray | None:
+    """A ring's vertices without those within ``tol`` of the one kept before them; None
+    if fewer than three are left (a sliver of round-off: GEOS refuses such a ring)."""
+    pts = np.asarray(ring.coords)[:-1]
+    keep = [0]
+    for i in range(1, len(pts)):
+        if np.hypot(*(pts[i] - pts[keep[-1]])) >= tol:
+            keep.append(i)
+    if len(keep) > 1 and np.hypot(*(pts[keep[-1]] - pts[0])) < tol:
+        keep.pop()
+    return None if len(keep) < 3 else np.vstack([pts[keep], pts[:1]])
+
+
+def _without_repeats(region, tol: float):
+    """``region``'s polygons with their vertices a round-off apart merged
+    (``_ring_without_repeats``), the rings that collapse to a sliver dropped."""
+    out = []
+    for p in polygons(region):
+        shell = _ring_without_repeats(p.exterior, tol)
+        if shell is None:
+            continue
+        holes = [h for h in (_ring_without_repeats(q, tol) for q in p.interiors) if h is not None]
+        out.append(shapely.make_valid(shapely.Polygon(shell, holes)))
+    return shapely.union_all(out) if out else shapely.Polygon()
 
 
 def _even_odd(rings: list[np.ndarray]):
