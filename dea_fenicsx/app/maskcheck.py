@@ -35,13 +35,12 @@ the same of the complement in the membrane
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import reduce
 from pathlib import Path
 
 import numpy as np
 import shapely
 
-from dea_fenicsx.app.polylines import TOUCH_MM, narrow_pieces
+from dea_fenicsx.app.polylines import TOUCH_MM, narrow_pieces, rings_polygon
 from dea_fenicsx.geometry import terminal_curves
 
 #: The width search: the first radius (mm) and the bisection steps (to 2^-20 of the
@@ -57,14 +56,6 @@ class MaskPolygons:
     electrode: shapely.MultiPolygon
     membrane: shapely.Polygon
     configuration: str
-
-
-def rings_polygon(rings) -> shapely.MultiPolygon:
-    """The region of closed rings (k, 2) by the even-odd rule (as SVG's fill draws it)."""
-    polys = [shapely.make_valid(shapely.Polygon(r)) for r in rings if len(r) >= 4]
-    region = reduce(shapely.symmetric_difference, polys, shapely.Polygon())
-    parts = [g for g in getattr(region, "geoms", [region]) if isinstance(g, shapely.Polygon)]
-    return shapely.MultiPolygon([p for p in parts if not p.is_empty])
 
 
 #: Layers of a mask DXF read back: the electrode's, the membrane's edge and its holes.

@@ -31,6 +31,7 @@ radius (``round_corners``); one that passes both is left as it is.
 from __future__ import annotations
 
 import logging
+from functools import reduce
 
 import numpy as np
 import shapely
@@ -301,12 +302,12 @@ def _without_repeats(region, tol: float):
     return shapely.union_all(out) if out else shapely.Polygon()
 
 
-def _even_odd(rings: list[np.ndarray]):
-    """The region of closed rings (mm) by the even-odd rule (an island in a hole is in)."""
-    from functools import reduce
-
-    polys = [shapely.make_valid(shapely.Polygon(ring)) for ring in rings if len(ring) >= 4]
-    return reduce(shapely.symmetric_difference, polys, shapely.Polygon())
+def rings_polygon(rings) -> shapely.MultiPolygon:
+    """The region of closed rings (k, 2) by the even-odd rule (as SVG's fill draws it: an
+    island in a hole is in)."""
+    polys = [shapely.make_valid(shapely.Polygon(r)) for r in rings if len(r) >= 4]
+    region = reduce(shapely.symmetric_difference, polys, shapely.Polygon())
+    return shapely.MultiPolygon([p for p in polygons(region) if not p.is_empty])
 
 
 def _narrows(region, membrane: shapely.Polygon, r: float) -> bool:
@@ -349,12 +350,12 @@ def round_corners(mask, radius: float):
             break
         h = radius * (1.0 + 0.5 * k)
         smooth = clean_mask(out, h, only=shapely.multipoints(corners).buffer(2 * h))
-        if _narrows(_even_odd(smooth.rings), membrane, radius):
+        if _narrows(rings_polygon(smooth.rings), membrane, radius):
             break
         out = smooth
     if out is mask:
         return mask
-    changed = float(_even_odd(mask.rings).symmetric_difference(_even_odd(out.rings)).area)
+    changed = float(rings_polygon(mask.rings).symmetric_difference(rings_polygon(out.rings)).area)
     changed += mask.repaired_mm2 or 0.0
     log.info("mask corners rounded to %g mm: %.3g mm^2 changed", radius, changed)
     return replace(out, repaired_mm2=changed)
@@ -384,7 +385,7 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
     r = 0.5 * min_feature_mm
     outline, *frame_holes = mask.membrane_mm
     membrane = shapely.Polygon(outline, frame_holes)
-    electrode = _even_odd(mask.rings)
+    electrode = rings_polygon(mask.rings)
 
     def small(region) -> bool:
         areas = [p.area for p in polygons(region)]
@@ -422,9 +423,9 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
         # unless that narrows a part again
         seams = electrode.symmetric_difference(shapely.MultiPolygon(kept)).buffer(2 * r)
         smooth = clean_mask(out, r, only=seams)
-        if not _narrows(_even_odd(smooth.rings), membrane, r):
+        if not _narrows(rings_polygon(smooth.rings), membrane, r):
             out = smooth
-    changed = float(electrode.symmetric_difference(_even_odd(out.rings)).area)
+    changed = float(electrode.symmetric_difference(rings_polygon(out.rings)).area)
     out = replace(out, repaired_mm2=changed)
     log.info(
         "mask repaired: %.3g mm^2 changed (limits %g mm, %g mm^2)",
