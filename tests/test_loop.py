@@ -12,6 +12,7 @@ from dea_fenicsx import config
 from dea_fenicsx.optim import CHECKPOINT, LoopState, OptimizationResult, Optimizer, optimizer
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.history import read_checkpoint
+from dea_fenicsx.optim.loopstate import fingerprint_json
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ROOT / "tests" / "data" / "small_positioner.toml"
@@ -37,7 +38,7 @@ def test_the_checkpoint_is_the_loop_state_written_and_read_whole(tmp_path, case)
     loop = LoopState.restore(data, OptimizationResult(None, opt.grid), opt.designs.inside)
     assert loop.iteration == 4 and loop.prev is not None and len(loop.recent) == 4
     assert len(loop.phi) == len(loop.lam) == len(loop.targets) == (2 if cfg.electrodes else 1)
-    again = loop.arrays(cfg, opt.designs.outside)
+    again = loop.arrays(fingerprint_json(cfg), opt.designs.outside)
     assert sorted(again) == sorted(data)
     for key, value in data.items():
         np.testing.assert_array_equal(again[key], value, err_msg=key)

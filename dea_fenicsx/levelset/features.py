@@ -24,8 +24,9 @@ The API other layers use:
 
 from __future__ import annotations
 
+import functools
 import logging
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 
@@ -99,18 +100,23 @@ def narrow_area(phi: np.ndarray, grid: Grid, radius: float) -> float:
     return grow + shrink
 
 
-@dataclass(frozen=True)
 class Components:
     """The connected components of one side of a level set: ``labels`` (ny, nx), 0 off the
-    side, ``1 .. count`` on it, and ``areas`` (m^2) indexed ``label - 1``."""
+    side, ``1 .. count`` on it, and ``areas`` (m^2) indexed ``label - 1``.
 
-    labels: np.ndarray
-    areas: np.ndarray
+    The areas are measured when first read: a clean-up that finds one island wired, or no
+    hole, never needs them (a marching squares less, a tenth of the clean-up).
+    """
 
-    @property
-    def count(self) -> int:
-        """Number of components."""
-        return int(self.areas.size)
+    def __init__(self, labels: np.ndarray, count: int, measure: Callable[[], np.ndarray]):
+        self.labels = labels
+        self.count = count
+        self._measure = measure
+
+    @functools.cached_property
+    def areas(self) -> np.ndarray:
+        """The components' areas (m^2), indexed ``label - 1``."""
+        return self._measure() if self.count else np.zeros(0)
 
 
 def _label(side: np.ndarray, joined: np.ndarray) -> np.ndarray:
@@ -174,7 +180,7 @@ def islands(phi: np.ndarray, grid: Grid) -> Components:
     phi = grid.confine(grid.check(phi))
     labels = _label(phi > 0, _centre_positive(phi))
     count = int(labels.max())
-    return Components(labels, _areas(phi, grid, labels, count))
+    return Components(labels, count, lambda: _areas(phi, grid, labels, count))
 
 
 def holes(phi: np.ndarray, grid: Grid) -> Components:
@@ -193,7 +199,7 @@ def holes(phi: np.ndarray, grid: Grid) -> Components:
     relabel = np.zeros(int(labels.max()) + 1, dtype=labels.dtype)
     relabel[kept] = np.arange(1, kept.size + 1)
     labels = relabel[labels]
-    return Components(labels, _areas(-phi, grid, labels, kept.size))
+    return Components(labels, kept.size, lambda: _areas(-phi, grid, labels, kept.size))
 
 
 def wired(phi: np.ndarray, comps: Components, terminal: np.ndarray) -> np.ndarray:
@@ -369,8 +375,11 @@ def clean(
         small = np.flatnonzero(hs.areas < min_area) + 1
         if small.size:
             phi, changed = _push(phi, np.isin(hs.labels, small), 1.0, grid.h), True
-    if min_area > 0.0 or terminal is not None:
-        isl = islands(phi, grid)
+    isl = islands(phi, grid) if min_area > 0.0 or terminal is not None else None
+    # one island, wired (or no wiring): never dropped, the whole electrode (nor its area read)
+    if isl is not None and not (
+        isl.count == 1 and (terminal is None or wired(phi, isl, terminal)[0])
+    ):
         drop = isl.areas < min_area
         if terminal is not None:
             unwired = ~wired(phi, isl, terminal)

@@ -32,6 +32,13 @@ from dea_fenicsx.optim.history import (
 from dea_fenicsx.optim.stopping import Ladder
 
 
+def fingerprint_json(cfg: Config) -> str:
+    """The configuration a checkpoint records (``history.config_fingerprint``), as the
+    JSON text written; the loop computes it once (0.9 ms, at every iteration, was 3 % of
+    the 40 x 40 iteration)."""
+    return json.dumps(config_fingerprint(cfg), sort_keys=True)
+
+
 class Carry(NamedTuple):
     """What a new run takes over from another's last accepted iterate (a coarser level's,
     ``levels``): the area multipliers, the step (m) and the density scale ``j_0`` the
@@ -86,8 +93,9 @@ class LoopState:
         """The iteration about to run (accepted iterations so far)."""
         return len(self.result.history)
 
-    def arrays(self, cfg: Config, outside) -> dict[str, np.ndarray]:
-        """The checkpoint's arrays (``history.read_checkpoint`` checks them); ``outside``
+    def arrays(self, fingerprint: str, outside) -> dict[str, np.ndarray]:
+        """The checkpoint's arrays (``history.read_checkpoint`` checks them);
+        ``fingerprint`` is the run's configuration (``fingerprint_json``), ``outside``
         maps a list of level sets to the shape written (``Designs.outside``)."""
         result = self.result
         phi = outside(self.phi)
@@ -119,7 +127,7 @@ class LoopState:
                 result.best_objective_mm if result.best_iteration >= 0 else 0.0
             ),
             "best_phi": result.best_phi if result.best_phi is not None else np.zeros_like(phi),
-            "config": np.array(json.dumps(config_fingerprint(cfg), sort_keys=True)),
+            "config": np.array(fingerprint),
         }
         if self.constraint is not None:
             arrays.update(

@@ -87,7 +87,7 @@ from dea_fenicsx.optim.history import (
     area_ok,
     resume_checkpoint,
 )
-from dea_fenicsx.optim.loopstate import Carry, Iterate, LoopState
+from dea_fenicsx.optim.loopstate import Carry, Iterate, LoopState, fingerprint_json
 from dea_fenicsx.optim.objective import objective_for
 from dea_fenicsx.optim.phases import PhaseSchedule
 from dea_fenicsx.optim.step import ProjectedStep
@@ -147,6 +147,7 @@ class Optimizer:
             self.cfg, self.grid, self.projection, self.stop, problem.state.eps, self.trials.features
         )
         self._writer = checkpoint.BackgroundWriter(keep=True)
+        self._fingerprint = fingerprint_json(self.cfg)  # the checkpoints' "config"
         self.loop: LoopState | None = None  # the last run's loop state (``levels`` carries it)
         self._clock = 0.0  # start of the current iteration (wall time)
 
@@ -482,7 +483,7 @@ class Optimizer:
         if path is None:
             return
         loop.scale = self.projection.scale
-        self._writer.write_npz(path, **loop.arrays(self.cfg, self.designs.outside))
+        self._writer.write_npz(path, **loop.arrays(self._fingerprint, self.designs.outside))
         if not background:
             self._writer.wait()
 
