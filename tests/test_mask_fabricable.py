@@ -27,6 +27,8 @@ hand-made 0.5 mm neck 2.57 mm^2 against 0.32.
 from __future__ import annotations
 
 import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import ezdxf
@@ -119,21 +121,28 @@ def fabrication_faults(path: Path, min_feature_mm: float, min_area_mm2: float) -
     return faults
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory) -> dict[tuple[str, str], Path]:
-    """The six optimisations, to the stop rule, default mesh and grid; their run folders."""
-    root = tmp_path_factory.mktemp("fabricable")
+def _optimise(case: str, mode: str, folder: Path) -> None:
+    """One of the six runs (in a worker process of ``runs``)."""
     keys = {
         "design.min_feature_mm": MIN_FEATURE_MM,
         "design.min_area_mm2": MIN_AREA_MM2,
         "design.wiring": True,
+        "optimization.area_constraint": mode,
     }
-    out = {}
-    for case, mode in RUNS:
-        cfg = config.load(case, overrides={**keys, "optimization.area_constraint": mode})
-        folder = root / f"{case}-{mode}"
-        optimize_case(cfg, folder, quiet=True, pictures=False)
-        out[case, mode] = folder
+    optimize_case(config.load(case, overrides=keys), folder, quiet=True, pictures=False)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[tuple[str, str], Path]:
+    """The six optimisations, to the stop rule, default mesh and grid; their run folders.
+    Two at a time, one on each core (serial runs, each in a fresh process: the suite's
+    longest set-up, 59 s one after the other)."""
+    root = tmp_path_factory.mktemp("fabricable")
+    out = {(case, mode): root / f"{case}-{mode}" for case, mode in RUNS}
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=2, mp_context=spawn) as pool:
+        for done in [pool.submit(_optimise, *key, folder) for key, folder in out.items()]:
+            done.result()  # a failed run raises here
     return out
 
 
