@@ -177,19 +177,19 @@ def smallest_width(region, membrane: shapely.Polygon) -> float | None:
 
 def curvature_radius(electrode, membrane: shapely.Polygon) -> float | None:
     """The smallest radius of curvature (mm) of the electrode's polylines off the
-    membrane's edge (``polylines.turning_curvature``: the turning angle at a vertex over
-    the mean length of its two segments; the vertices on the frame, where a contour meets
-    it at an angle, left out); None without such vertices."""
+    membrane's edge (``polylines.free_curvature``: the vertices on the frame, where a
+    contour meets it at an angle, left out); None without such vertices."""
     from dea_fenicsx.app import polylines
 
     edge = membrane.boundary
-    kappa = []
-    for poly in electrode.geoms:
-        for ring in (poly.exterior, *poly.interiors):
-            pts = np.asarray(ring.coords)
-            free = ~polylines.on_edge(pts[:-1], edge, TOUCH_MM)
-            kappa.append(polylines.turning_curvature(pts)[free])
-    largest = max((float(k.max()) for k in kappa if k.size), default=0.0)
+    largest = max(
+        (
+            float(polylines.free_curvature(np.asarray(ring.coords), edge).max())
+            for poly in electrode.geoms
+            for ring in (poly.exterior, *poly.interiors)
+        ),
+        default=0.0,
+    )
     return 1.0 / largest if largest > 0 else None
 
 

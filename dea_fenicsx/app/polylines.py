@@ -196,6 +196,15 @@ def turning_curvature(ring: np.ndarray) -> np.ndarray:
     return 2 * np.tan(0.5 * np.abs(turn)) / shorter
 
 
+def free_curvature(ring: np.ndarray, edge) -> np.ndarray:
+    """``turning_curvature`` of a closed ring (k, 2) at each vertex, 0 at the vertices on
+    the membrane's ``edge`` (where a contour meets the frame at an angle: no corner of the
+    drawing). The mask check's measure and ``round_corners``' test."""
+    kappa = turning_curvature(ring)
+    kappa[on_edge(ring[:-1], edge, TOUCH_MM)] = 0.0
+    return kappa
+
+
 def outside_band(membrane: shapely.Polygon, r: float) -> shapely.Geometry:
     """A band around the membrane, wider than an opening by ``r`` reaches."""
     return membrane.buffer(2 * r + 1.0, join_style="mitre").difference(membrane)
@@ -319,12 +328,9 @@ def _narrows(region, membrane: shapely.Polygon, r: float) -> bool:
 
 def _sharp_corners(mask, radius: float, edge) -> np.ndarray:
     """The vertices (k, 2) of ``mask``'s rings that curve at less than ``radius`` (mm;
-    ``turning_curvature``), off the membrane's ``edge``."""
-    sharp = [
-        ring[:-1][(turning_curvature(ring) * radius > 1.0) & ~on_edge(ring[:-1], edge, TOUCH_MM)]
-        for ring in mask.rings
-        if len(ring) >= 4
-    ]
+    ``free_curvature``), off the membrane's ``edge``."""
+    rings = [ring for ring in mask.rings if len(ring) >= 4]
+    sharp = [ring[:-1][free_curvature(ring, edge) * radius > 1.0] for ring in rings]
     return np.vstack([np.zeros((0, 2)), *sharp])
 
 
