@@ -136,7 +136,7 @@ def _optimise(case: str, mode: str, folder: Path) -> None:
 def runs(tmp_path_factory) -> dict[tuple[str, str], Path]:
     """The six optimisations, to the stop rule, default mesh and grid; their run folders.
     Two at a time, one on each core (serial runs, each in a fresh process: the suite's
-    longest set-up, 59 s one after the other)."""
+    longest set-up when run one after the other)."""
     root = tmp_path_factory.mktemp("fabricable")
     out = {(case, mode): root / f"{case}-{mode}" for case, mode in RUNS}
     spawn = multiprocessing.get_context("spawn")

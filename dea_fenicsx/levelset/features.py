@@ -105,7 +105,7 @@ class Components:
     side, ``1 .. count`` on it, and ``areas`` (m^2) indexed ``label - 1``.
 
     The areas are measured when first read: a clean-up that finds one island wired, or no
-    hole, never needs them (a marching squares less, a tenth of the clean-up).
+    hole, never needs them (a marching squares less).
     """
 
     def __init__(self, labels: np.ndarray, count: int, measure: Callable[[], np.ndarray]):

@@ -34,8 +34,8 @@ from dea_fenicsx.optim.stopping import Ladder
 
 def fingerprint_json(cfg: Config) -> str:
     """The configuration a checkpoint records (``history.config_fingerprint``), as the
-    JSON text written; the loop computes it once (0.9 ms, at every iteration, was 3 % of
-    the 40 x 40 iteration)."""
+    JSON text written; the loop computes it once per run, not at every checkpoint
+    (docs/performance.md)."""
     return json.dumps(config_fingerprint(cfg), sort_keys=True)
 
 
