@@ -140,6 +140,35 @@ def test_an_unwired_design_is_joined_to_its_nearest_terminal_around_a_keep_out_z
     assert not features.wired(held, features.islands(held, closed), right).any()
 
 
+def test_a_part_cut_off_at_a_neck_is_rejoined_not_dropped():
+    # a band wired to the left frame and a disk 2 mm to its right (a neck a step pinched,
+    # the gap wider than the closing fills): the clean-up drops the unwired disk and
+    # records its area; with ``rejoin`` a strip across the 2 mm joins it back, at least
+    # the minimum feature wide
+    band = 3 * MM - (GRID.X - GRID.x[0])
+    disk = 4 * MM - np.hypot(GRID.X - (GRID.x[0] + 9 * MM), GRID.Y)
+    phi = levelset.reinitialize(np.maximum(band, disk), GRID)
+    left = GRID.X - GRID.x[0]
+    isl = features.islands(phi, GRID)
+    assert isl.count == 2 and features.wired(phi, isl, left).tolist() == [True, False]
+    r, min_area = 0.5 * MM, 1 * MM**2
+    record: dict = {}
+    dropped = features.clean(phi, GRID, r, min_area, left, record=record)
+    assert features.islands(dropped, GRID).count == 1
+    assert record["unwired_dropped"] == pytest.approx(np.pi * 16 * MM**2, rel=2e-3)
+    record = {}
+    joined = features.clean(phi, GRID, r, min_area, left, rejoin=True, record=record)
+    after = features.islands(joined, GRID)
+    assert after.count == 1 and features.wired(joined, after, left).all()
+    assert record.get("unwired_dropped", 0.0) == 0.0  # nothing dropped
+    strip = levelset.exact_area(joined, GRID) - levelset.exact_area(phi, GRID)
+    # the wiring strip's width (more than 2 r) over the 2 mm gap, and a little more where
+    # it meets the disk's curve and the closing fills the notches
+    width = 2 * features._strip_half(r, GRID)
+    assert width > 2 * r and width * 2 * MM < strip < width * 4 * MM
+    assert features.narrow_area(joined, GRID, r) < 0.02 * strip
+
+
 def test_clean_removes_small_islands_and_fills_small_holes():
     big = _square(10 * MM)
     speck = 0.5 * MM - np.hypot(GRID.X - 15 * MM, GRID.Y - 15 * MM)  # 0.79 mm^2
@@ -267,6 +296,32 @@ def test_every_accepted_design_is_clean_and_two_ranks_agree():
     assert histories[0][-1] > histories[0][0]
     # the initial design moves nothing (J ~ 1e-8 mm): an absolute tolerance there
     np.testing.assert_allclose(histories[0], histories[1], rtol=1e-8, atol=1e-10)
+
+
+def test_a_step_that_cuts_a_part_off_is_retried_with_the_part_joined_back():
+    """generated5 (``bench --quality``): from iteration 15 its steps pinch a 26-32 mm^2
+    part off at a neck; dropped as unwired, it failed the acceptance at any step size and
+    the run stalled at iteration 24 ("step below tolerance"). The retry at the same step
+    with the part joined back is accepted, and the run goes on."""
+    from dea_fenicsx.optim import Optimizer
+    from dea_fenicsx.optim.analysis import Problem
+    from dea_fenicsx.optim.features import FeatureFilter
+    from dea_fenicsx.optim.quality import generated_case
+
+    problem = Problem.build(generated_case(5))
+    opt = Optimizer(problem)
+    filt = FeatureFilter(problem.cfg, problem.grid)
+    rejoined, records = [], []
+
+    def seen(row, phi):
+        rejoined.append(opt.loop.rejoin)  # this accepted trial was a rejoining retry
+        records.append(filt.record(phi))
+
+    result = opt.run(max_iter=40, callback=seen)
+    assert result.reason == "maximum iterations" and len(result.history) == 40
+    assert any(rejoined)
+    assert all(rec["unwired_islands"] == 0 for rec in records[1:])
+    assert result.history[-1]["objective_mm"] > result.history[24]["objective_mm"]
 
 
 def test_the_length_scale_continuation_runs_a_coarse_phase_first():

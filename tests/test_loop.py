@@ -44,6 +44,10 @@ def test_the_checkpoint_is_the_loop_state_written_and_read_whole(tmp_path, case)
         np.testing.assert_array_equal(again[key], value, err_msg=key)
     # the history's own columns of several electrodes come back with it
     assert loop.result.history == run.history
+    # a checkpoint of before the rejoining retries resumes with none pending
+    older = {k: v for k, v in data.items() if k not in ("dropped", "rejoin")}
+    again = LoopState.restore(older, OptimizationResult(None, opt.grid), opt.designs.inside)
+    assert (again.dropped, again.rejoin) == (0.0, False)
 
 
 def test_smoothing_continuation_works_with_several_electrodes(tmp_path):

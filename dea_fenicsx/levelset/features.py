@@ -332,6 +332,40 @@ def _join(
     return out
 
 
+def _rejoin(
+    phi: np.ndarray,
+    grid: Grid,
+    isl: Components,
+    join: np.ndarray,
+    wired_islands: np.ndarray,
+    terminal: np.ndarray,
+    radius: float,
+) -> np.ndarray | None:
+    """``phi`` with the islands ``join`` (boolean, indexed ``label - 1``) each joined by a
+    strip (``wire_strip``) to the nearest of the ``wired_islands`` or a terminal, the
+    notches closed as ``_join`` does; None when no path leads from any. The wired islands
+    are terminals here: their nodes at distance 0, the others at their distance to the
+    nearest such node."""
+    from scipy import ndimage
+
+    wired_part = np.isin(isl.labels, np.flatnonzero(wired_islands) + 1)
+    to_wired = ndimage.distance_transform_edt(~wired_part, sampling=(grid.dy, grid.dx))
+    target = np.minimum(terminal, to_wired)
+    half = _strip_half(radius, grid)
+    out, joined = phi, False
+    for label in np.flatnonzero(join)[np.argsort(-isl.areas[join])] + 1:
+        strip = wire_strip(isl.labels == label, grid, target, half)
+        if strip is not None:
+            out, joined = np.maximum(out, grid.confine(strip)), True
+    if not joined:
+        return None
+    if radius > 0.0:
+        closed = closing(out, grid, radius)
+        filled = (closed > 0) & (out <= 0) & (np.abs(out) > 0.05 * grid.h)
+        out = np.where(filled, closed, out)
+    return out
+
+
 def _push(phi: np.ndarray, where: np.ndarray, sign: float, h: float) -> np.ndarray:
     """``phi`` with the nodes ``where`` moved to the side ``sign`` (their magnitudes kept,
     at least ``1e-3 h``, so that the next reinitialisation puts the contour near them)."""
@@ -345,6 +379,8 @@ def clean(
     min_area: float = 0.0,
     terminal: np.ndarray | None = None,
     signed: bool = False,
+    rejoin: bool = False,
+    record: dict | None = None,
 ) -> np.ndarray:
     """A design that can be fabricated: opened and closed by ``radius`` (m), islands and
     holes smaller than ``min_area`` (m^2) removed and filled, and with ``terminal`` (the
@@ -353,7 +389,11 @@ def clean(
     (``wire_strip``, at least the minimum feature wide) and the others dropped;
     ``signed``: ``phi`` is a signed distance already. An opening that would leave no
     electrode at all is not applied, nor the wiring of an island no path leads from (the
-    design is reported, not erased).
+    design is reported, not erased). ``rejoin``: an unwired island (not below
+    ``min_area``) next to a wired one is joined to it, or to a terminal, by a strip
+    (``_rejoin``) instead of dropped: a step that pinched a part off at a neck gets the neck
+    back at the minimum width. ``record`` (a dict) receives ``unwired_dropped``, the area
+    (m^2) of the unwired islands dropped.
 
     Returns:
         A signed distance (m) where anything changed, else ``phi`` itself; the area is
@@ -390,9 +430,18 @@ def clean(
                     isl = islands(phi, grid)
                     drop = isl.areas < min_area
                     unwired = ~wired(phi, isl, terminal)
+            if rejoin and np.any(~drop & ~unwired) and np.any(~drop & unwired):
+                rejoined = _rejoin(phi, grid, isl, ~drop & unwired, ~unwired, terminal, radius)
+                if rejoined is not None:
+                    phi, changed = rejoined, True
+                    isl = islands(phi, grid)
+                    drop = isl.areas < min_area
+                    unwired = ~wired(phi, isl, terminal)
             # unwired islands go once a wired one is left: a design with none wired (no
             # path to a terminal) is reported, not erased
             if np.any(~drop & ~unwired):
+                if record is not None:
+                    record["unwired_dropped"] = float(isl.areas[unwired & ~drop].sum())
                 drop |= unwired
         if drop.all() and drop.size:
             drop[np.argmax(isl.areas)] = False  # never the whole electrode

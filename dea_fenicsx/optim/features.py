@@ -34,6 +34,7 @@ class FeatureFilter:
         # the terminals' distance: reported always, enforced with the wiring on
         self.distance = terminal_distance(cfg, grid)
         self.terminal = self.distance if cfg.wiring else None
+        self.dropped = 0.0  # the unwired area (m^2) the last ``apply`` dropped
 
     @property
     def active(self) -> bool:
@@ -55,16 +56,28 @@ class FeatureFilter:
         return np.where(np.any([b > 0.0 for b in own], axis=0), 0.0, self.terminal)
 
     def apply(
-        self, phi: np.ndarray, area: float, tol: float, signed: bool = False, electrode: int = 0
+        self,
+        phi: np.ndarray,
+        area: float,
+        tol: float,
+        signed: bool = False,
+        electrode: int = 0,
+        rejoin: bool = False,
     ) -> np.ndarray:
         """``phi`` of ``electrode`` cleaned; where that changed it, its sharp area (m^2)
         brought back to ``area`` within ``tol`` (a constant shift of the signed distance). A
         design the clean-up leaves alone is returned as it is (no shift: shifting at every
         iteration made designs zigzag, see ``TrialStep._reinitialized``). ``signed``:
         ``phi`` has just been reinitialised (the opening skips its own first
-        reinitialisation)."""
+        reinitialisation); ``rejoin``: unwired islands next to a wired one are joined to
+        it, not dropped (``levelset.features.clean``). ``dropped`` is then the area (m^2)
+        of the unwired islands this clean-up dropped."""
         terminal = self.terminal_for(electrode)
-        out = features.clean(phi, self.grid, self.radius, self.min_area, terminal, signed=signed)
+        record: dict = {}
+        out = features.clean(
+            phi, self.grid, self.radius, self.min_area, terminal, signed, rejoin, record
+        )
+        self.dropped = record.get("unwired_dropped", 0.0)
         for _ in range(3):
             if out is phi or abs(levelset.exact_area(out, self.grid) - area) <= tol:
                 break

@@ -227,7 +227,7 @@ ELECTRODE_KEYS = ("lam", "targets", "prev_lam")
 SCALAR_KEYS = (
     *(k for k in LOOP_KEYS if k not in ("phi", *ELECTRODE_KEYS)),
     *("rejected", "best_iteration", "best_objective_mm"),
-    *("prev_J", "prev_c", "prev_xi", "scale", "constraint_slack"),
+    *("prev_J", "prev_c", "prev_xi", "scale", "constraint_slack", "dropped", "rejoin"),
 )
 #: Text entries; every other entry holds numbers.
 TEXT_KEYS = ("reason", "config", "extra_names")

@@ -87,6 +87,10 @@ class LoopState:
     # linearised margin the next steps keep (``constraints.MarginConstraint``)
     feasible: bool = False
     constraint: StepConstraint | None = None
+    # the unwired area (m^2) the clean-up dropped from ``phi``, and whether the retries of
+    # this iteration join such parts back instead (``optimizer._rejected``)
+    dropped: float = 0.0
+    rejoin: bool = False
 
     @property
     def iteration(self) -> int:
@@ -110,6 +114,8 @@ class LoopState:
             **{k: np.int64(v) for k, v in self.ladder.counts().items()},
             "phase": np.int64(self.phase),
             "feasible": np.int64(self.feasible),
+            "dropped": np.float64(self.dropped),
+            "rejoin": np.int64(self.rejoin),
             "phase_start": np.int64(self.phase_start if self.phase else -1),
             "targets": np.asarray(self.targets, dtype=float),
             "history": hist.reshape(-1, len(HISTORY_FIELDS)),
@@ -171,6 +177,9 @@ class LoopState:
             phase=int(data["phase"]) if int(data["phase_start"]) >= 0 else 0,
             phase_start=max(int(data["phase_start"]), 0),
             feasible=bool(data["feasible"]),
+            # a checkpoint of before the rejoining retries: none pending
+            dropped=float(data.get("dropped", 0.0)),
+            rejoin=bool(data.get("rejoin", False)),
         )
         if "constraint_gradient" in data:
             loop.constraint = StepConstraint(

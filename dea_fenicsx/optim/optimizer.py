@@ -286,7 +286,7 @@ class Optimizer:
         """A phase with another smoothing begins at the accepted design itself, holding
         its areas, and its best design is the best by its own objective."""
         prev, result = loop.prev, loop.result
-        loop.phi, loop.lam, loop.motion = prev.phi, prev.lam, 0.0
+        loop.phi, loop.lam, loop.motion, loop.dropped = prev.phi, prev.lam, 0.0, 0.0
         loop.targets = np.array([self.projection.area_fraction(p) for p in prev.phi])
         result.best_iteration, result.best_phi, result.best_objective_mm = -1, None, -np.inf
 
@@ -341,7 +341,13 @@ class Optimizer:
             raise failure
         loop.ladder.rejections += 1
         loop.result.rejected += 1
-        loop.step *= 0.5
+        if loop.dropped > 0.0 and not loop.rejoin:
+            # the clean-up dropped a part the step cut off at a neck and left unwired: at
+            # any step the neck would go again (a stall, docs/quality.md), so the same
+            # step is tried with the part joined back at the minimum width
+            loop.rejoin = True
+        else:
+            loop.step *= 0.5
         self._trial(loop, k, reinit=False)
         if self._stalled(loop) and self._restart(loop, k):
             return True
@@ -438,6 +444,7 @@ class Optimizer:
                 loop.result.reason = "converged"
                 return True
             ladder.stalls, ladder.cycles, loop.step = 0, 0, opt["step_mm"] * 1e-3
+        loop.rejoin = False  # the next iteration's parts go as the clean-up says
         self._trial(loop, k + 1)
         if not p.projected:
             loop.xi = min(loop.xi * opt["penalty_growth"], opt["penalty_max"])
@@ -455,8 +462,9 @@ class Optimizer:
     def _trial(self, loop: LoopState, k: int, reinit: bool = True) -> None:
         """The next design of ``loop`` for iteration ``k`` from its accepted iterate."""
         loop.phi, loop.lam, loop.motion = self.trials.trial(
-            loop.prev, loop.step, k, loop.targets, loop.constraint, reinit
+            loop.prev, loop.step, k, loop.targets, loop.constraint, reinit, loop.rejoin
         )
+        loop.dropped = self.trials.dropped
 
     def _stalled(self, loop: LoopState) -> bool:
         """Whether the step to ``loop.phi`` has stalled: a boundary motion below

@@ -44,6 +44,7 @@ class TrialStep:
         self.cfg = projection.cfg
         self.grid = projection.grid
         self.features = FeatureFilter(self.cfg, self.grid)
+        self.dropped = 0.0  # the unwired area (m^2) the last trial's clean-up dropped
 
     def contact(self, phis: list[np.ndarray], e: int) -> np.ndarray:
         """Nodes where electrode ``e`` is within a tenth of a grid spacing of its bound
@@ -81,10 +82,13 @@ class TrialStep:
         targets: np.ndarray,
         constraint: constraints.StepConstraint | None = None,
         reinit: bool = True,
+        rejoin: bool = False,
     ) -> tuple[list[np.ndarray], np.ndarray, float]:
         """The design to evaluate at iteration ``k`` from the accepted iterate ``it``, each
         electrode holding its area fraction of ``targets``; ``constraint``: a state
-        constraint's linearisation (one electrode).
+        constraint's linearisation (one electrode); ``rejoin``: the clean-up joins a part
+        the step cut off back to the wired electrode instead of dropping it. ``dropped``
+        is then the unwired area (m^2) the clean-up dropped, all electrodes together.
 
         Returns:
             The level sets (reinitialised every ``reinit_every`` iterations, unless
@@ -101,8 +105,9 @@ class TrialStep:
         signed = k % self.cfg.optimization["reinit_every"] == 0 and reinit
         if signed:
             phis = self._reinitialized(phis, order)
+        self.dropped = 0.0
         if self.features.active:
-            phis = self._cleaned(phis, order, signed)
+            phis = self._cleaned(phis, order, signed, rejoin)
         return phis, lams, motion
 
     def _project(
@@ -179,10 +184,13 @@ class TrialStep:
             out[e] = levelset.exclude(out[e], others, self.designs.gap)
         return out
 
-    def _cleaned(self, phis: list[np.ndarray], order: list[int], signed: bool) -> list[np.ndarray]:
+    def _cleaned(
+        self, phis: list[np.ndarray], order: list[int], signed: bool, rejoin: bool
+    ) -> list[np.ndarray]:
         """Every electrode cleaned (``features.FeatureFilter``: the minimum feature and
         area, the wiring), holding the area its step held, then kept apart again;
-        ``signed``: the level sets have just been reinitialised."""
+        ``signed``: the level sets have just been reinitialised; ``rejoin`` as in
+        ``trial``."""
         p, tol = self.projection, self.cfg.optimization["area_tol"]
         out = []
         for e, (phi, f) in enumerate(zip(phis, self.designs.fractions, strict=True)):
@@ -191,7 +199,10 @@ class TrialStep:
             # projection restores the area anyway (Case I "at-most" took 426 iterations
             # to converge with the area restored to 1e-3 of the tolerance at every
             # change), and a settled design's last phase holds its area to 1e-3
-            cleaned = self.features.apply(phi, held, 0.1 * tol * f * p.domain_area, signed, e)
+            cleaned = self.features.apply(
+                phi, held, 0.1 * tol * f * p.domain_area, signed, e, rejoin
+            )
+            self.dropped += self.features.dropped
             # the zones held again: the clean-up may drop a keep-in zone's island
             out.append(self.grid.hold(cleaned, e, self.designs.gap))
         return self._separated(out, order)
