@@ -298,30 +298,35 @@ def test_every_accepted_design_is_clean_and_two_ranks_agree():
     np.testing.assert_allclose(histories[0], histories[1], rtol=1e-8, atol=1e-10)
 
 
+@pytest.mark.mpi
 def test_a_step_that_cuts_a_part_off_is_retried_with_the_part_joined_back():
     """generated5 (``bench --quality``): from iteration 15 its steps pinch a 26-32 mm^2
     part off at a neck; dropped as unwired, it failed the acceptance at any step size and
     the run stalled at iteration 24 ("step below tolerance"). The retry at the same step
-    with the part joined back is accepted, and the run goes on."""
+    with the part joined back is accepted, and the run goes on; two ranks as one."""
     from dea_fenicsx.optim import Optimizer
     from dea_fenicsx.optim.analysis import Problem
     from dea_fenicsx.optim.features import FeatureFilter
     from dea_fenicsx.optim.quality import generated_case
 
-    problem = Problem.build(generated_case(5))
-    opt = Optimizer(problem)
-    filt = FeatureFilter(problem.cfg, problem.grid)
-    rejoined, records = [], []
+    histories = []
+    for comm in (MPI.COMM_WORLD, MPI.COMM_SELF):
+        problem = Problem.build(generated_case(5), comm)
+        opt = Optimizer(problem)
+        filt = FeatureFilter(problem.cfg, problem.grid)
+        rejoined, records = [], []
 
-    def seen(row, phi):
-        rejoined.append(opt.loop.rejoin)  # this accepted trial was a rejoining retry
-        records.append(filt.record(phi))
+        def seen(row, phi, opt=opt, filt=filt, rejoined=rejoined, records=records):
+            rejoined.append(opt.loop.rejoin)  # this accepted trial was a rejoining retry
+            records.append(filt.record(phi))
 
-    result = opt.run(max_iter=40, callback=seen)
-    assert result.reason == "maximum iterations" and len(result.history) == 40
-    assert any(rejoined)
-    assert all(rec["unwired_islands"] == 0 for rec in records[1:])
-    assert result.history[-1]["objective_mm"] > result.history[24]["objective_mm"]
+        result = opt.run(max_iter=40, callback=seen)
+        assert result.reason == "maximum iterations" and len(result.history) == 40
+        assert any(rejoined)
+        assert all(rec["unwired_islands"] == 0 for rec in records[1:])
+        assert result.history[-1]["objective_mm"] > result.history[24]["objective_mm"]
+        histories.append([h["objective_mm"] for h in result.history])
+    np.testing.assert_allclose(histories[0], histories[1], rtol=1e-8)
 
 
 def test_the_length_scale_continuation_runs_a_coarse_phase_first():
