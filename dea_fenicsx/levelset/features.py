@@ -389,11 +389,11 @@ def clean(
     (``wire_strip``, at least the minimum feature wide) and the others dropped;
     ``signed``: ``phi`` is a signed distance already. An opening that would leave no
     electrode at all is not applied, nor the wiring of an island no path leads from (the
-    design is reported, not erased). ``rejoin``: an unwired island (not below
-    ``min_area``) next to a wired one is joined to it, or to a terminal, by a strip
-    (``_rejoin``) instead of dropped: a step that pinched a part off at a neck gets the neck
-    back at the minimum width. ``record`` (a dict) receives ``unwired_dropped``, the area
-    (m^2) of the unwired islands dropped.
+    design is reported, not erased). ``rejoin``: each unwired island (not below
+    ``min_area``), while a wired one is left, is joined to the nearest wired island or
+    terminal by a strip (``_rejoin``) instead of dropped: a part a step pinched off at a
+    neck gets the neck back at the strip's width. ``record`` (a dict) receives
+    ``unwired_dropped``, the area (m^2) of the unwired islands dropped.
 
     Returns:
         A signed distance (m) where anything changed, else ``phi`` itself; the area is

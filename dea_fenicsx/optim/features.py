@@ -69,9 +69,9 @@ class FeatureFilter:
         design the clean-up leaves alone is returned as it is (no shift: shifting at every
         iteration made designs zigzag, see ``TrialStep._reinitialized``). ``signed``:
         ``phi`` has just been reinitialised (the opening skips its own first
-        reinitialisation); ``rejoin``: unwired islands next to a wired one are joined to
-        it, not dropped (``levelset.features.clean``). ``dropped`` is then the area (m^2)
-        of the unwired islands this clean-up dropped."""
+        reinitialisation); ``rejoin``: unwired islands are joined to the nearest wired
+        island or terminal, not dropped (``levelset.features.clean``). ``dropped`` is then
+        the area (m^2) of the unwired islands this clean-up dropped."""
         terminal = self.terminal_for(electrode)
         record: dict = {}
         out = features.clean(
