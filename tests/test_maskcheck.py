@@ -118,3 +118,22 @@ def test_a_contact_vertex_1e9_mm_inside_the_frame_is_read_onto_it(tmp_path):
             out = maskcheck.check(back, maskcheck.terminals(cfg, "prestretched"), 1.0, 10.0)
             assert out["feature_width_mm"]["pass"] and out["gap_mm"]["value"] is None
             assert out["unwired_islands"]["count"] == 0 and out["pass"], out
+
+
+def test_the_reach_test_samples_a_long_piece_coarsely_first_with_the_same_answer():
+    """``polylines._reaches`` on ``SAMPLE`` points first: a 60 mm sliver 5 mm from what
+    the opening keeps reaches (settled by the coarse points, which at ``r / 8`` would be
+    9.6 million), a corner's tip next to it does not, as on every ``r / 8`` point."""
+    from dea_fenicsx.app import polylines
+
+    r = 1e-4
+    kept = shapely.box(0.0, 0.0, 10.0, 10.0)
+    sliver = shapely.box(-60.0, 15.0, 0.0, 15.001)
+    assert polylines._reaches(sliver.boundary, kept, r)
+    tip = shapely.Polygon([(10.0, 10.0), (10.0 + 0.5 * r, 10.0), (10.0, 10.0 + 0.5 * r)])
+    fine = shapely.points(shapely.get_coordinates(shapely.segmentize(tip.boundary, r / 8)))
+    expected = float(np.max(shapely.distance(fine, kept))) > polylines.REACH * r
+    assert polylines._reaches(tip.boundary, kept, r) is expected is False
+    # a piece long enough for the coarse pass whose far end alone reaches: found there
+    far = shapely.box(10.0, 0.0, 10.0 + 3 * r, 50.0)
+    assert polylines._reaches(far.boundary, kept, r)

@@ -45,6 +45,8 @@ SIMPLIFY = 0.02
 #: A piece an opening by ``r`` removes is a narrow feature when it reaches further than
 #: ``REACH r`` from what the opening keeps (``app.maskcheck``'s module docstring).
 REACH = 1.0
+#: The points of a piece's boundary the reach test tries first (``_reaches``).
+SAMPLE = 4096
 #: An island touches a terminal when it comes this close to it (mm): the mask's vertices
 #: on the frame lie on it to round-off. Reading a mask puts the electrode's vertices this
 #: close to the membrane's edge onto it (``app.maskcheck.snapped``); the curvature of
@@ -232,10 +234,24 @@ def narrow_pieces(region, membrane: shapely.Polygon, r: float) -> list[float]:
         if kept.area <= tiny:
             out.append(piece.area)
             continue
-        points = shapely.get_coordinates(shapely.segmentize(piece.boundary, r / 8))
-        if float(np.max(shapely.distance(shapely.points(points), kept))) > REACH * r:
+        if _reaches(piece.boundary, kept, r):
             out.append(piece.area)
     return out
+
+
+def _reaches(boundary, kept, r: float) -> bool:
+    """Whether a point of ``boundary`` lies farther than ``REACH r`` from ``kept``, on
+    points ``r / 8`` apart; first on ``SAMPLE`` points along it (a long piece a small
+    radius cuts off has millions at ``r / 8``: minutes of distances), which settle it when
+    one of them reaches that far."""
+    reach, fine = REACH * r, r / 8
+    coarse = boundary.length / SAMPLE
+    if coarse > fine:
+        points = shapely.points(shapely.get_coordinates(shapely.segmentize(boundary, coarse)))
+        if float(np.max(shapely.distance(points, kept))) > reach:
+            return True
+    points = shapely.points(shapely.get_coordinates(shapely.segmentize(boundary, fine)))
+    return float(np.max(shapely.distance(points, kept))) > reach
 
 
 def _opened(region, membrane: shapely.Polygon, r: float):
