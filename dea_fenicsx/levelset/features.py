@@ -324,12 +324,17 @@ def _join(
     strip = wire_strip(isl.labels == keep + 1, grid, terminal, _strip_half(radius, grid))
     if strip is None:
         return None
-    out = np.maximum(phi, grid.confine(strip))
-    if radius > 0.0:
-        closed = closing(out, grid, radius)
-        filled = (closed > 0) & (out <= 0) & (np.abs(out) > 0.05 * grid.h)
-        out = np.where(filled, closed, out)
-    return out
+    return _notches_closed(np.maximum(phi, grid.confine(strip)), grid, radius)
+
+
+def _notches_closed(phi: np.ndarray, grid: Grid, radius: float) -> np.ndarray:
+    """``phi`` with the notches narrower than ``2 radius`` that a strip's junctions leave
+    closed: only the nodes the closing fills take its values, as ``clean``'s open/close."""
+    if radius <= 0.0:
+        return phi
+    closed = closing(phi, grid, radius)
+    filled = (closed > 0) & (phi <= 0) & (np.abs(phi) > 0.05 * grid.h)
+    return np.where(filled, closed, phi)
 
 
 def _rejoin(
@@ -343,7 +348,7 @@ def _rejoin(
 ) -> np.ndarray | None:
     """``phi`` with the islands ``join`` (boolean, indexed ``label - 1``) each joined by a
     strip (``wire_strip``) to the nearest of the ``wired_islands`` or a terminal, the
-    notches closed as ``_join`` does; None when no path leads from any. The wired islands
+    notches closed (``_notches_closed``); None when no path leads from any. The wired islands
     are terminals here: their nodes at distance 0, the others at their distance to the
     nearest such node."""
     from scipy import ndimage
@@ -357,13 +362,7 @@ def _rejoin(
         strip = wire_strip(isl.labels == label, grid, target, half)
         if strip is not None:
             out, joined = np.maximum(out, grid.confine(strip)), True
-    if not joined:
-        return None
-    if radius > 0.0:
-        closed = closing(out, grid, radius)
-        filled = (closed > 0) & (out <= 0) & (np.abs(out) > 0.05 * grid.h)
-        out = np.where(filled, closed, out)
-    return out
+    return _notches_closed(out, grid, radius) if joined else None
 
 
 def _push(phi: np.ndarray, where: np.ndarray, sign: float, h: float) -> np.ndarray:
