@@ -120,3 +120,22 @@ def test_prestretch_map_under_an_anisotropic_frame():
     # inside: the solved (homogeneous) state; off the mesh: the frame's map, not lambda_x X
     x = mapping(np.array([[0.01, -0.005], [0.03, 0.025]]))
     np.testing.assert_allclose(x, [[0.035, -0.0125], [0.105, 0.0625]], rtol=1e-12)
+
+
+@pytest.mark.mpi
+def test_clamped_frame_prestretch_is_one_step_free_edges_the_configured_steps():
+    """Every part clamped: each prestretch step starts from the homogeneous state, so one
+    step is solved (the closed-form state, above); with free edges the configured steps."""
+    cfg = config.replace(_cfg([3.5, 2.5]), prestretch_steps=4)
+    st = _state(cfg, full=False)
+    info = st.solve_prestretch()
+    assert info.steps == 1
+    X = st.V.tabulate_dof_coordinates()[:, :2]
+    u = st.w.x.array[st.V_to_W].reshape(-1, 2)
+    np.testing.assert_allclose(u, X * [2.5, 1.5], rtol=0, atol=1e-12)
+    overrides = {"mesh.n": 10, "loading.prestretch_steps": 4, "levelset.grid": 41}
+    overrides.update({"optimization.holes_x": 4, "optimization.holes_y": 4})
+    free = config.load("pure-shear", overrides=overrides)
+    from dea_fenicsx.optim.analysis import Problem
+
+    assert Problem.build(free).state.solve_prestretch().steps == 4

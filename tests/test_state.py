@@ -282,6 +282,78 @@ def test_accelerated_chord_solve_matches_newton(anderson):
     assert info_acc.snes_iterations >= 2  # the Newton step plus chord steps
 
 
+def test_chord_first_rule():
+    """Chord steps first only where the predictor's rate reaches the tolerance in
+    ``CHORD_FIRST_STEPS`` steps: not after a large design change, nor without a predictor."""
+    from dea_fenicsx.state.anderson import CHORD_FIRST_STEPS, chord_first
+
+    atol = 1e-7
+    assert chord_first(1e-4, 1e-6, atol)  # 1e-6 * 1e-2^3 = 1e-12
+    assert not chord_first(1.0, 0.1, atol)  # a large change: 0.1 * 0.1^3 = 1e-4
+    assert not chord_first(np.inf, 1e-9, atol)  # no predictor step
+    assert not chord_first(1e-6, 2e-6, atol)  # the predictor made it worse
+    rate = (atol / 1e-5) ** (1 / CHORD_FIRST_STEPS)  # 1e-5 * rate^steps = atol
+    assert chord_first(1e-5 / (0.99 * rate), 1e-5, atol)
+    assert not chord_first(1e-5 / (1.01 * rate), 1e-5, atol)
+
+
+@pytest.mark.mpi
+def test_small_design_change_solved_on_the_predictors_factorisation():
+    """A design change small enough for the predictor's rate (``chord_first``) is solved by
+    chord steps on the factorisation already there, without a Newton step, to the state of
+    the Newton solve (same residual tolerance); a larger one still takes its Newton step."""
+    from dea_fenicsx.optim.analysis import Problem
+
+    def solve(memory, shift):
+        cfg = config.load("case1")
+        strategies = {**cfg.strategies, "warm_anderson": memory}
+        problem = Problem.build(config.replace(cfg, mesh_n=16, strategies=strategies))
+        st = problem.state
+        phi = problem.intuitive()
+        wave = 1 + 0.5 * np.sin(300 * problem.grid.Y)  # the edge moved unevenly along it
+        problem.solve(phi)
+        # a first small change: the factorisation is then that of a converged state's
+        # neighbour, as in an optimisation (the ramp's last one is a step away)
+        problem.solve(phi + 1e-6 * wave)
+        problem.set_levelset(phi + shift * wave)
+        before = st.jacobian_assemblies
+        st.solve()
+        return st.objective(), st.jacobian_assemblies - before
+
+    j_small, fact_small = solve(5, 2e-6)  # 1 um further
+    j_newton, _ = solve(0, 2e-6)
+    assert fact_small == 0
+    assert j_small == pytest.approx(j_newton, rel=1e-8)
+    _, fact_large = solve(5, 3e-4)
+    assert fact_large >= 1
+
+
+@pytest.mark.mpi
+def test_cold_ramp_by_warm_steps_matches_newton_ramp():
+    """A cold solve's voltage ramp by warm steps (predictor, Newton step, accelerated chord
+    steps; the last to the SNES's own atol) reaches the Newton ramp's state with half its
+    factorisations or fewer."""
+    from dea_fenicsx.optim.analysis import Problem
+
+    results = {}
+    for memory in (5, 0):
+        cfg = config.load("case1")
+        strategies = {**cfg.strategies, "warm_anderson": memory}
+        problem = Problem.build(config.replace(cfg, mesh_n=16, strategies=strategies))
+        st = problem.state
+        phi = problem.intuitive()
+        problem.solve(phi, warm=False)  # the prestretch solved once
+        before = st.jacobian_assemblies
+        problem.solve(phi, warm=False)
+        results[memory] = (st.objective(), st.jacobian_assemblies - before)
+        r = st.b.copy()
+        st.solver.assemble_residual(None, st.w.vector, r)
+        assert r.norm() <= st.snes.getTolerances()[1]
+    (j_warm, fact_warm), (j_newton, fact_newton) = results[5], results[0]
+    assert j_warm == pytest.approx(j_newton, rel=1e-8)
+    assert 2 * fact_warm <= fact_newton
+
+
 def test_options_database_restored_when_solver_creation_fails(monkeypatch):
     """A solver that PETSc refuses to create leaves no option behind for the next state."""
     from petsc4py import PETSc

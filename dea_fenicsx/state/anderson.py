@@ -11,6 +11,10 @@ from dolfinx import fem
 from mpi4py import MPI
 from petsc4py import PETSc
 
+# chord steps at the predictor's rate that must reach the tolerance for the warm solve to
+# begin with them instead of a Newton step (a factorisation costs 10-20 chord steps)
+CHORD_FIRST_STEPS = 3
+
 
 class ChordSolver(Protocol):
     """What the iteration uses of a state's solver (``StateSolver``)."""
@@ -30,36 +34,61 @@ class ChordSolver(Protocol):
     def assemble_jacobian(self, snes, x: PETSc.Vec, A: PETSc.Mat, P: PETSc.Mat) -> None: ...
 
 
-def anderson_steps(solver: ChordSolver, memory: int) -> tuple[bool, int, str]:
+def chord_first(before: float, after: float, atol: float) -> bool:
+    """Whether chord steps on the predictor's factorisation should come before a Newton
+    step: the predictor took ``|R|`` from ``before`` to ``after``, and
+    ``CHORD_FIRST_STEPS`` chord steps contracting at that rate reach ``atol``."""
+    if not (np.isfinite(before) and after < before):
+        return False
+    return after * (after / before) ** CHORD_FIRST_STEPS <= atol
+
+
+def anderson_steps(
+    solver: ChordSolver,
+    memory: int,
+    predicted: float = np.inf,
+    atol: float | None = None,
+    rtol: float = 0.0,
+) -> tuple[bool, int, str]:
     """The iteration of ``StateSolver.anderson_solve`` on ``solver.x``, from the current
     ``w``: a Newton step, then chord steps accelerated by Anderson mixing of the last
-    ``memory`` differences.
+    ``memory`` differences; ``predicted``: ``|R|`` before the predictor step that led to
+    ``w`` (inf: none), for ``chord_first``; ``atol`` and ``rtol``: the tolerance on
+    ``|R|``, the larger of ``atol`` (default: the warm SNES's) and ``rtol`` times the first
+    ``|R|``.
 
     Returns:
         ``(converged, steps, reason)`` like ``StateSolver.snes_solve``.
     """
-    _, atol, _, max_it = solver.warm_snes.getTolerances()
+    _, warm_atol, _, max_it = solver.warm_snes.getTolerances()
+    atol = warm_atol if atol is None else atol
     ksp = solver.snes.getKSP()
     x, r, step = solver.x, solver.b, solver.dw
     solver.w.vector.copy(x)
     dolfinx.fem.petsc.set_bc(x, solver.bcs)
     solver.assemble_residual(None, x, r)
     norm = r.norm()
+    atol = max(atol, rtol * norm)
     its = 0
     history: list[tuple[PETSc.Vec, PETSc.Vec]] = []  # (dX, dF) pairs, newest last
     gram = np.zeros((0, 0))  # dF_i . dF_j of the history
     x_old = f_old = None  # the last chord step's iterate and step
     norms: list[float] = []  # |R| since the last factorisation
+    lagging = chord_first(predicted, norm, atol)  # on the predictor's factorisation
     while not norm <= atol:  # also entered by a NaN residual (past the limit point)
         if not np.isfinite(norm):
             return False, its, "DIVERGED_FNORM_NAN"
         if its >= max_it:
             return False, its, "DIVERGED_MAX_IT"
         norms.append(norm)
-        newton = len(norms) == 1 or (len(norms) > 5 and norm > 0.1 * norms[-6])
-        if newton:
-            # a Newton step: first, or when the chord steps lost the factorisation (less
-            # than 10 x in 5 steps, as after a large design change)
+        # the predictor's factorisation no longer contracts fast: the design change was
+        # larger than its first step told
+        stale = lagging and len(norms) > 1 and norm > 0.1 * norms[-2]
+        first = len(norms) == 1 and not lagging
+        if first or stale or (len(norms) > 5 and norm > 0.1 * norms[-6]):
+            lagging = False
+            # a Newton step: first (unless lagging), or when the chord steps lost the
+            # factorisation (less than 10 x in 5 steps, as after a large design change)
             f_old = None
             solver.assemble_jacobian(None, x, solver.A, solver.A)
             ksp.setOperators(solver.A)

@@ -89,7 +89,8 @@ class LoadPath:
         halved on failure up to ``max_halvings`` times.
 
         With every part clamped each step starts from the homogeneous state (the solution
-        without a field); with free parts from the last converged state, stretched. The
+        without a field), so the ramp is one step (halved on failure); with free parts
+        each starts from the last converged state, stretched. The
         converged state is stored as the reference of voltage-induced displacements.
         """
         t0 = time.perf_counter()
@@ -98,7 +99,9 @@ class LoadPath:
         lx, ly = self.cfg.stretches
         clamped = all(p.clamped for p in self.cfg.membrane.parts)
         its = steps = halvings = 0
-        t, dt = 0.0, 1.0 / self.cfg.prestretch_steps
+        # every part clamped: each step starts from the homogeneous state, whatever the one
+        # before reached, so the steps before the last are not solved
+        t, dt = 0.0, 1.0 if clamped else 1.0 / self.cfg.prestretch_steps
         reached: tuple[float, float] | None = None  # stretches of the last converged state
         while t < 1.0:
             trial = min(t + dt, 1.0)
@@ -223,6 +226,32 @@ class LoadPath:
             its += n
         return ok, its
 
+    def _ramp_step(self, trial: float, last: bool) -> tuple[bool, int, str]:
+        """A continuation step to ``trial`` (V) from the stored state, as a warm solve:
+        after the first step (whose factorisation may be another state's) the predictor,
+        then the Newton step and accelerated chord steps (``warm_anderson``), to the SNES's
+        own ``atol`` or ``rtol`` at the ``last`` step (a cold solve's tolerance), to the warm
+        one before it; Newton (``snes_solve``) from the stored state where they fail, or throughout
+        with ``warm_anderson = 0``. The same states as a Newton ramp to the tolerance, with
+        a factorisation or two per step instead of two or three."""
+        solver = self.solver
+        self.fields.set_field(trial)
+        anderson = solver.option("warm_anderson")
+        its = 0
+        if anderson > 0:
+            if self.voltage > 0 and solver.option("predictor"):
+                solver.predict()
+            rtol, atol, _, _ = solver.snes.getTolerances()
+            if last:
+                ok, its, reason = solver.anderson_solve(anderson, atol, rtol)
+            else:
+                ok, its, reason = solver.anderson_solve(anderson)
+            if ok:
+                return ok, its, reason
+            self._restore()
+        ok, n, reason = solver.snes_solve()
+        return ok, its + n, reason
+
     def _ramp(self, target: float, its: int) -> tuple[int, int, int]:
         """The voltage continuation from the prestretched state to ``target``: its steps,
         halvings and the nonlinear iterations (``its`` and theirs)."""
@@ -234,8 +263,7 @@ class LoadPath:
         steps = halvings = 0
         while self.voltage < target:
             trial = min(self.voltage + dv, target)
-            self.fields.set_field(trial)
-            ok, n, reason = self.solver.snes_solve()
+            ok, n, reason = self._ramp_step(trial, trial == target)
             its += n
             steps += 1
             if ok:

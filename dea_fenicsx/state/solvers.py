@@ -58,6 +58,8 @@ class StateSolver:
         self.jacobian_assemblies = 0
         self.lagged_jacobians = 0
         self.total_snes_iterations = 0
+        # |R| before the last predictor step (inf: none since the last warm solve)
+        self.predicted_norm = np.inf
         self.snes = self._create_snes()
 
     def _bcs_hold(self, x: PETSc.Vec) -> bool:
@@ -329,11 +331,13 @@ class StateSolver:
         design change, computed without assembling ``dR/dd``. Returns whether a step was
         taken (the result is finite).
         """
+        self.predicted_norm = np.inf
         if self._jac_design is None:
             return False
         self.w.vector.copy(self.x)
         dolfinx.fem.petsc.set_bc(self.x, self.bcs)
         self.assemble_residual(None, self.x, self.b)
+        self.predicted_norm = self.b.norm()
         self.snes.getKSP().solve(self.b, self.dw)
         self.x.axpy(-1.0, self.dw)
         if not np.isfinite(self.x.norm()):
@@ -374,7 +378,9 @@ class StateSolver:
             raise
         self._audit.finish(self.comm)
 
-    def anderson_solve(self, memory: int) -> tuple[bool, int, str]:
+    def anderson_solve(
+        self, memory: int, atol: float | None = None, rtol: float = 0.0
+    ) -> tuple[bool, int, str]:
         """Warm solve from the current ``w``: a Newton step, then accelerated chord steps.
 
         The Newton step factorises the tangent at ``w``; the chord steps
@@ -385,14 +391,18 @@ class StateSolver:
         same step; the Gram matrix is kept, each step adds its new row in one reduction). A
         step that finds the residual less than 10 x below that of 5 steps before (the
         factorisation too far from the tangent, as after a large design change) is a Newton
-        step again, with the history cleared. Stops at the warm SNES's ``atol`` on ``|R|``,
-        fails after its ``max_it`` steps or on a non-finite residual (the caller then runs
-        Newton).
+        step again, with the history cleared. After a predictor (``predict``) that took the
+        residual down fast enough (``anderson.chord_first``: a small design change) the
+        steps begin as chord steps on the predictor's factorisation, until one reduces the
+        residual less than 10 x (then a Newton step). Stops at ``atol`` on ``|R|`` (default:
+        the warm SNES's) or ``rtol`` times the first ``|R|``, fails after its ``max_it``
+        steps or on a non-finite residual (the caller then runs Newton).
 
         Returns:
             ``(converged, steps, reason)`` like ``snes_solve``.
         """
-        ok, its, reason = anderson_steps(self, memory)
+        ok, its, reason = anderson_steps(self, memory, self.predicted_norm, atol, rtol)
+        self.predicted_norm = np.inf  # one solve per prediction
         self.total_snes_iterations += its
         if ok:
             self.x.copy(self.w.vector)
