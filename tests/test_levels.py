@@ -129,6 +129,27 @@ def test_small_levels_converge_and_record_each_rows_level(uninterrupted):
     assert (out / "checkpoint.npz").is_file()
 
 
+def test_the_finer_level_takes_the_objective_scale_without_the_intuitive_solve(monkeypatch):
+    """The finest level is scaled by the coarse level's intuitive objective (0.1-1 % apart)
+    and solves no intuitive design of its own."""
+    from dea_fenicsx.optim import objective
+
+    solved = []
+    reference = objective.VoltageObjective.reference
+
+    def counted(self):
+        solved.append(self.problem.cfg.mesh_n)
+        return reference(self)
+
+    monkeypatch.setattr(objective.VoltageObjective, "reference", counted)
+    built = []
+    result = _run(_cfg(max_iter=3), built=built)
+    coarse, fine = built
+    assert solved == [10]
+    assert fine.loop.jref == coarse.loop.jref > 0
+    assert result.intuitive is None and len(result.history) == 6
+
+
 def test_a_carried_design_is_a_signed_distance_on_the_finer_grid():
     coarse, fine = levelset.Grid.square(0.02, 21), levelset.Grid.square(0.02, 41)
     # a disk of radius 8 mm, not a signed distance (squared): reinitialised on the fine grid

@@ -102,14 +102,17 @@ def run(
 
 
 def _carry(opt: Optimizer) -> Carry | None:
-    """The area multipliers of the last accepted iterate of ``opt``'s run, its step and
-    its density scale (None before an accepted iterate). The multipliers are in units of
-    the scale: a finer level that took them with a scale of its own (the 95th percentile
-    of the density at a settled design, small) would move the boundary by noise."""
+    """The area multipliers of the last accepted iterate of ``opt``'s run, its step, its
+    density scale and its objective's scale (None before an accepted iterate). The
+    multipliers are in units of the scale: a finer level that took them with a scale of
+    its own (the 95th percentile of the density at a settled design, small) would move the
+    boundary by noise. The objective's scale (the intuitive design's ``|J|``, 0.1 % apart
+    between Case I's 40 x 40 and 160 x 160) spares a finer level the intuitive design's
+    solve, the most expensive one of its start."""
     loop = opt.loop
     if loop is None or loop.prev is None:
         return None
-    return Carry(loop.prev.lam, loop.step, opt.projection.scale)
+    return Carry(loop.prev.lam, loop.step, opt.projection.scale, loop.jref)
 
 
 class _Records:

@@ -41,12 +41,14 @@ def fingerprint_json(cfg: Config) -> str:
 
 class Carry(NamedTuple):
     """What a new run takes over from another's last accepted iterate (a coarser level's,
-    ``levels``): the area multipliers, the step (m) and the density scale ``j_0`` the
-    multipliers are in units of."""
+    ``levels``): the area multipliers, the step (m), the density scale ``j_0`` the
+    multipliers are in units of and the objective's scale ``jref`` (the intuitive design's
+    ``|J|``; None: the new run solves it)."""
 
     lam: np.ndarray
     step: float
     scale: float | None
+    jref: float | None = None
 
 
 @dataclass

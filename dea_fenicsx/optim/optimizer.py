@@ -179,14 +179,14 @@ class Optimizer:
             snapshot_every: Keep the design every k iterations (animation).
             should_stop: Asked before each iteration (collectively); True ends the run
                 with reason "interrupted" and its checkpoint, from which a resume carries on.
-            carry: The area multipliers, step (m) and density scale a new run starts with
-                (default: ``lagrange_init``, ``step_mm`` and the first iteration's): a
-                coarser level's (``levels``).
+            carry: The area multipliers, step (m), density scale and objective scale a new
+                run starts with (default: ``lagrange_init``, ``step_mm``, the first
+                iteration's and the intuitive design's): a coarser level's (``levels``).
 
         The result's ``phi`` has the shape of ``phi0``; with several electrodes each history
         row also has ``area_<name>`` per electrode and ``objective_<load case>_mm`` per
         load case (kept in the checkpoint), and ``intuitive`` is the intuitive designs'
-        record.
+        record (None where ``carry`` brought the objective's scale: no solve of them).
         """
         max_iter = self.cfg.optimization["max_iter"] if max_iter is None else max_iter
         rank0 = out is not None and self.problem.state.comm.rank == 0
@@ -244,6 +244,7 @@ class Optimizer:
                 step=step,
                 targets=np.array(designs.fractions, dtype=float),
                 result=result,
+                jref=None if carry is None else carry.jref,
             )
         loop = LoopState.restore(data, result, designs.inside)
         self.phases.apply(loop.phase, loop.phase_start)
