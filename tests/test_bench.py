@@ -37,8 +37,9 @@ def _check_mesh(m, n, iterations, moved=True):
     # a warm solve factorises the new design's tangent at most once per SNES step (none when
     # the predictor already converges: a step that barely moved the design)
     assert 0 <= m["tangent_factorisations_mean"] <= m["snes_iterations_mean"] + 1
-    # the chord steps: the warm solves' other steps, never more than all of them
-    assert 0 <= m["chord_steps_mean"] < m["snes_iterations_mean"]
+    # the chord steps: the warm solves' other steps, never more than all of them (all of
+    # them where a small design change is solved on the predictor's factorisation)
+    assert 0 <= m["chord_steps_mean"] <= m["snes_iterations_mean"]
     # every adjoint takes GMRES iterations with the state's factorisation or a factorisation
     assert 0 <= m["adjoint_factorisations_mean"] <= 1
     assert m["adjoint_krylov_iterations_mean"] + m["adjoint_factorisations_mean"] >= 1
