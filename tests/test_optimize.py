@@ -380,7 +380,10 @@ def test_final_phase_sharpens_the_smoothing_holds_the_area_and_resumes(tmp_path)
     assert len(part.history) == start + 2
     again = Optimizer(Problem.build(cfg)).run(out=tmp_path, resume=True)
     assert len(again.history) == len(h)
-    # the resumed state is solved cold: the same history to the solver's tolerance
+    # the resumed state is solved cold (to the SNES's 1e-9 N), the uninterrupted one warm
+    # (to warm_atol, 1e-7 N, often in chord steps alone): the same history to that
+    # tolerance: J to ~2e-8 mm, the multiplier (a ratio of densities, through 0) to ~5e-9,
+    # 2.5e-7 of its scale; each quantity to 1e-6 of its largest value
     for key in ("objective_mm", "area_fraction", "lagrange_multiplier", "move_mm"):
         a, b = (np.array([r[key] for r in rows]) for rows in (again.history, h))
-        assert np.allclose(a, b, rtol=1e-7, atol=1e-9), key
+        assert np.abs(a - b).max() <= 1e-6 * np.abs(b).max(), key

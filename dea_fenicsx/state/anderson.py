@@ -70,9 +70,7 @@ def anderson_steps(
     norm = r.norm()
     atol = max(atol, rtol * norm)
     its = 0
-    history: list[tuple[PETSc.Vec, PETSc.Vec]] = []  # (dX, dF) pairs, newest last
-    gram = np.zeros((0, 0))  # dF_i . dF_j of the history
-    x_old = f_old = None  # the last chord step's iterate and step
+    mixing = _Mixing(solver.comm, memory)
     norms: list[float] = []  # |R| since the last factorisation
     lagging = chord_first(predicted, norm, atol)  # on the predictor's factorisation
     while not norm <= atol:  # also entered by a NaN residual (past the limit point)
@@ -89,49 +87,71 @@ def anderson_steps(
             lagging = False
             # a Newton step: first (unless lagging), or when the chord steps lost the
             # factorisation (less than 10 x in 5 steps, as after a large design change)
-            f_old = None
+            mixing.restart()
             solver.assemble_jacobian(None, x, solver.A, solver.A)
             ksp.setOperators(solver.A)
             norms = [norm]
-        if f_old is None:  # a Newton step
-            history.clear()
-            gram = np.zeros((0, 0))
         ksp.solve(r, step)
         if ksp.getConvergedReason() < 0:
             return False, its, "DIVERGED_LINEAR_SOLVE"
         f = step.copy()
         f.scale(-1.0)
-        if f_old is None:
-            x_old, f_old = x.copy(), f
-            x.axpy(1.0, f)
-        else:
-            dX, dF = x_old, f_old  # their storage becomes the differences
-            dX.aypx(-1.0, x)  # x_k - x_{k-1}
-            dF.aypx(-1.0, f)  # f_k - f_{k-1}
-            history.append((dX, dF))
-            if len(history) > memory:
-                history.pop(0)
-                gram = gram[1:, 1:]
-            x_old, f_old = x.copy(), f
-            # the new difference's products with the kept ones and f's with each: local
-            # products and one reduction (the older Gram entries are kept)
-            new_df = dF.getArray(readonly=True)
-            f_local = f.getArray(readonly=True)
-            local = [new_df @ b.getArray(readonly=True) for _, b in history]
-            local += [b.getArray(readonly=True) @ f_local for _, b in history]
-            dots = solver.comm.allreduce(np.array(local), op=MPI.SUM)
-            k = len(history)
-            grown = np.empty((k, k))
-            grown[:-1, :-1] = gram
-            grown[-1, :] = grown[:, -1] = dots[:k]
-            gram, rhs = grown, dots[k:]
-            gamma = np.linalg.lstsq(gram, rhs, rcond=1e-12)[0]
-            x.axpy(1.0, f)
-            for g, (dx_j, df_j) in zip(gamma, history, strict=True):
-                x.axpy(-g, dx_j)
-                x.axpy(-g, df_j)
+        mixing.update(x, f)
         its += 1
         solver.assemble_residual(None, x, r)
         norm = r.norm()
         logging.getLogger(__name__).debug("accelerated chord step %d: |R| = %.3e N", its, norm)
     return True, its, "CONVERGED_FNORM_ABS"
+
+
+class _Mixing:
+    """Anderson mixing of the chord steps since the last Newton step: the last ``memory``
+    differences of iterates and steps, and the Gram matrix of the steps' differences."""
+
+    def __init__(self, comm: MPI.Comm, memory: int) -> None:
+        self.comm = comm
+        self.memory = memory
+        self.history: list[tuple[PETSc.Vec, PETSc.Vec]] = []  # (dX, dF) pairs, newest last
+        self.gram = np.zeros((0, 0))  # dF_i . dF_j of the history
+        self.x_old: PETSc.Vec | None = None  # the last step's iterate
+        self.f_old: PETSc.Vec | None = None  # and the step
+
+    def restart(self) -> None:
+        """The next step is a Newton step: a new factorisation, no history."""
+        self.f_old = None
+
+    def update(self, x: PETSc.Vec, f: PETSc.Vec) -> None:
+        """Move ``x`` by the step ``f`` (its new iterate), mixed with the history unless
+        ``f`` is a Newton step."""
+        if self.f_old is None:
+            self.history.clear()
+            self.gram = np.zeros((0, 0))
+            self.x_old, self.f_old = x.copy(), f
+            x.axpy(1.0, f)
+            return
+        dX, dF = self.x_old, self.f_old  # their storage becomes the differences
+        dX.aypx(-1.0, x)  # x_k - x_{k-1}
+        dF.aypx(-1.0, f)  # f_k - f_{k-1}
+        history = self.history
+        history.append((dX, dF))
+        if len(history) > self.memory:
+            history.pop(0)
+            self.gram = self.gram[1:, 1:]
+        self.x_old, self.f_old = x.copy(), f
+        # the new difference's products with the kept ones and f's with each: local
+        # products and one reduction (the older Gram entries are kept)
+        new_df = dF.getArray(readonly=True)
+        f_local = f.getArray(readonly=True)
+        local = [new_df @ b.getArray(readonly=True) for _, b in history]
+        local += [b.getArray(readonly=True) @ f_local for _, b in history]
+        dots = self.comm.allreduce(np.array(local), op=MPI.SUM)
+        k = len(history)
+        grown = np.empty((k, k))
+        grown[:-1, :-1] = self.gram
+        grown[-1, :] = grown[:, -1] = dots[:k]
+        self.gram, rhs = grown, dots[k:]
+        gamma = np.linalg.lstsq(self.gram, rhs, rcond=1e-12)[0]
+        x.axpy(1.0, f)
+        for g, (dx_j, df_j) in zip(gamma, history, strict=True):
+            x.axpy(-g, dx_j)
+            x.axpy(-g, df_j)
