@@ -108,16 +108,28 @@ def test_svg_is_millimetres_and_even_odd(grid, tmp_path):
 
 @pytest.mark.mpi
 def test_prestretch_map_is_the_solved_prestretch():
-    """x = X + u_pre(X) from the solved state equals lambda_p X (homogeneous frame)."""
+    """x = X + u_pre(X) from the solved state equals lambda_p X (homogeneous frame), which
+    the map of a framed membrane is, exactly and without a solve."""
+    from dolfinx import fem
+
+    from dea_fenicsx.app.post import point_values
     from dea_fenicsx.optim.analysis import Problem
 
     cfg = config.replace(CFG, mesh_n=8)
     problem = Problem.build(cfg)
     mapping = mask.prestretch_map(problem.state)
+    assert problem.state.w_pre is None
     rng = np.random.default_rng(0)
     X = rng.uniform(-0.02, 0.02, size=(50, 2))
     X[:4] = [[-0.02, -0.02], [0.02, 0.0], [0.0, 0.02], [0.013, -0.02]]  # on the frame too
-    np.testing.assert_allclose(mapping(X), cfg.prestretch * X, atol=1e-12)
+    np.testing.assert_array_equal(mapping(X), cfg.prestretch * X)
+    state = problem.state
+    state.solve_prestretch()
+    u_pre = fem.Function(state.V)
+    u_pre.x.array[:] = state.w_pre[state.V_to_W]
+    inside = X[4:]
+    solved = inside + point_values(u_pre, inside)[:, :2]
+    np.testing.assert_allclose(solved, cfg.prestretch * inside, rtol=0, atol=1e-12)
 
 
 def test_bad_options():

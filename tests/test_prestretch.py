@@ -112,14 +112,23 @@ def test_gent_lock_reads_both_stretches():
 
 @pytest.mark.mpi
 def test_prestretch_map_under_an_anisotropic_frame():
+    from dolfinx import fem
+
     from dea_fenicsx.app import mask
+    from dea_fenicsx.app.post import point_values
 
     st = _state(_cfg([3.5, 2.5]), full=True)
-    st.solve_prestretch()
     mapping = mask.prestretch_map(st)
-    # inside: the solved (homogeneous) state; off the mesh: the frame's map, not lambda_x X
+    # the frame's map, not lambda_x X, inside and off the mesh
     x = mapping(np.array([[0.01, -0.005], [0.03, 0.025]]))
     np.testing.assert_allclose(x, [[0.035, -0.0125], [0.105, 0.0625]], rtol=1e-12)
+    # which the solved state is
+    st.solve_prestretch()
+    u_pre = fem.Function(st.V)
+    u_pre.x.array[:] = st.w_pre[st.V_to_W]
+    X = np.array([[0.01, -0.005], [-0.013, 0.017]])
+    solved = X + point_values(u_pre, X)[:, :2]
+    np.testing.assert_allclose(solved, X * [3.5, 2.5], rtol=0, atol=1e-12)
 
 
 @pytest.mark.mpi

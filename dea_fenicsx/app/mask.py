@@ -186,10 +186,22 @@ def homogeneous_map(prestretch: float) -> Mapping:
 ON_CLAMP = 1e-9
 
 
+def homogeneous(cfg: Config) -> bool:
+    """Whether the solved prestretch is the frame's ``diag(lambda_x, lambda_y) X``: every
+    boundary part clamped and nothing glued (the homogeneous stretch then meets every
+    boundary condition and equilibrium, and degree 1 holds it exactly)."""
+    return all(p.clamped for p in cfg.membrane.parts) and not cfg.bodies
+
+
 def prestretch_map(state) -> Mapping:
     """``x = X + u_pre(X)`` with the solved prestretched displacement of ``state``.
 
-    Collective: the returned function must be called on all ranks with the same points.
+    Where that is the frame's map (``homogeneous``), the frame's ``diag(lambda_x,
+    lambda_y) X`` itself, without a solve: the solved field is it to the solver's
+    tolerance, with a round-off that differs from one rank count to the next, and the
+    drawing's repair (``polylines.repair``) takes some of its decisions at round-off (a
+    3-iteration Case I design at 10 x 10: 1e-3 mm^2 of mask apart, one rank or two).
+    Else collective: the returned function must be called on all ranks with the same points.
     Points on a clamped part of the edge (``ON_CLAMP``) are placed by the frame's
     ``diag(lambda_x, lambda_y) X``, the clamp's own boundary condition, exactly: the
     solved field's evaluation there errs by round-off (1e-14 mm), which put the mask's
@@ -204,11 +216,13 @@ def prestretch_map(state) -> Mapping:
     from dea_fenicsx.app.post import point_values
     from dea_fenicsx.geometry import terminal_curves
 
+    frame = np.asarray(state.cfg.stretches)
+    if homogeneous(state.cfg):
+        return lambda X: np.asarray(X, dtype=float) * frame
     if state.w_pre is None:
         state.solve_prestretch()
     u_pre = fem.Function(state.V)
     u_pre.x.array[:] = state.w_pre[state.V_to_W]
-    frame = np.asarray(state.cfg.stretches)
     membrane = state.cfg.membrane
     free = not all(p.clamped for p in membrane.parts)
     clamps = terminal_curves(membrane)

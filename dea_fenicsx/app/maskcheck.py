@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import shapely
 
+from dea_fenicsx.app.mask import homogeneous
 from dea_fenicsx.app.polylines import TOUCH_MM, narrow_pieces, rings_polygon
 from dea_fenicsx.geometry import terminal_curves
 
@@ -269,13 +270,6 @@ def terminals(cfg, configuration: str) -> shapely.Geometry:
 INVERT_TOL = 1e-11
 INVERT_ITERATIONS = 30
 INVERT_STEP = 1e-8
-
-
-def homogeneous(cfg) -> bool:
-    """Whether the solved prestretch is the frame's ``diag(lambda_x, lambda_y) X``: every
-    boundary part clamped and nothing glued (the homogeneous stretch then meets every
-    boundary condition and equilibrium, and degree 1 holds it exactly)."""
-    return all(p.clamped for p in cfg.membrane.parts) and not cfg.bodies
 
 
 def invert(mapping, x: np.ndarray, stretches) -> np.ndarray:
