@@ -18,16 +18,25 @@ from dea_fenicsx.state import MembraneState
 TARGETS = [{"point_mm": [10.0, 0.0], "direction": [1.0, 0.0]}]
 
 
-def _cfg(prestretch, **membrane) -> config.Config:
-    raw = {
+_PETSC = {"petsc": {"snes_rtol": 1e-12, "snes_atol": 1e-12}}
+
+
+def _raw(prestretch, **membrane) -> dict:
+    return {
         "name": "t",
         "membrane": {"prestretch": prestretch, **membrane},
         "loading": {"voltage_steps": 4},
         "targets": TARGETS + [{"point_mm": [3.0, -7.0], "direction": [0.6, 0.8]}],
         "mesh": {"n": 6},
-        "solver": {"petsc": {"snes_rtol": 1e-12, "snes_atol": 1e-12}},
+        "solver": _PETSC,
     }
-    return config.from_dict(raw)
+
+
+_RAW_ANISOTROPIC = _raw([3.5, 2.5])
+
+
+def _cfg(prestretch, **membrane) -> config.Config:
+    return config.from_dict(_raw(prestretch, **membrane))
 
 
 def _state(cfg, full: bool) -> MembraneState:
@@ -148,3 +157,20 @@ def test_clamped_frame_prestretch_is_one_step_free_edges_the_configured_steps():
     from dea_fenicsx.optim.analysis import Problem
 
     assert Problem.build(free).state.solve_prestretch().steps == 4
+
+
+@pytest.mark.mpi
+def test_clamped_frame_prestretch_factorises_once():
+    """Every part clamped: after the Newton step from the homogeneous guess only lambda3 is
+    off, and chord steps on that factorisation converge it (``PRESTRETCH_LAG``), to the
+    state of Newton steps; ``lag_rtol = 0`` (always Newton) factorises at every step."""
+    states = {}
+    for lag in (0.0, 1e-2):
+        cfg = config.from_dict({**_RAW_ANISOTROPIC, "solver": {"lag_rtol": lag, **_PETSC}})
+        st = _state(cfg, full=True)
+        info = st.solve_prestretch()
+        states[lag] = (info, st.solver.jacobian_assemblies, st.w.x.array.copy())
+    (newton, n_newton, w_newton), (chord, n_chord, w_chord) = states[0.0], states[1e-2]
+    assert newton.snes_iterations == chord.snes_iterations == 2
+    assert (n_newton, n_chord) == (2, 1)
+    np.testing.assert_allclose(w_chord, w_newton, rtol=0, atol=1e-12)

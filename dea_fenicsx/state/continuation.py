@@ -17,6 +17,10 @@ from dea_fenicsx.state.solvers import StateSolver
 
 log = logging.getLogger(__name__)
 
+#: A clamped frame's prestretch: Newton steps within this relative distance of the last
+#: factorised tangent are chord steps (``solver.lag_rtol`` elsewhere).
+PRESTRETCH_LAG = 0.5
+
 
 class LoadPath:
     """The voltage reached, the prestretched reference state and the last converged state,
@@ -111,7 +115,12 @@ class LoadPath:
                 self._homogeneous_guess(*stretch)
             else:
                 self._stretched_guess(reached, stretch)
-            ok, n, reason = self.solver.snes_solve()
+            # every part clamped, nothing glued: the homogeneous state is the solution but
+            # for lambda3 (its guess the incompressible one), which chord steps on the first
+            # factorisation converge (Case I: 7.6e-6 N after the Newton step at a distance
+            # of 0.09, 1.3e-12 N after one chord step); after a failure, halved Newton steps
+            chord = clamped and not self.cfg.bodies and halvings == 0
+            ok, n, reason = self.solver.snes_solve(lag_rtol=PRESTRETCH_LAG if chord else None)
             its += n
             steps += 1
             if ok:

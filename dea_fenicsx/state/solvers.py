@@ -346,16 +346,25 @@ class StateSolver:
         self.w.vector.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         return True
 
-    def snes_solve(self, snes: PETSc.SNES | None = None) -> tuple[bool, int, str]:
+    def snes_solve(
+        self, snes: PETSc.SNES | None = None, lag_rtol: float | None = None
+    ) -> tuple[bool, int, str]:
         """One SNES solve (default: ``self.snes``) from the current ``w`` (with the BC values
-        imposed)."""
+        imposed); ``lag_rtol``: the chord steps' distance for this solve in place of the
+        ``lag_rtol`` strategy's (unless that is 0: always Newton steps)."""
         snes = self.snes if snes is None else snes
         self.w.vector.copy(self.x)
         dolfinx.fem.petsc.set_bc(self.x, self.bcs)
-        if self._audit.done:
-            snes.solve(None, self.x)
-        else:
-            self._first_solve(snes)
+        saved = self._switches["lag_rtol"]
+        if lag_rtol is not None and saved > 0:
+            self._switches["lag_rtol"] = lag_rtol
+        try:
+            if self._audit.done:
+                snes.solve(None, self.x)
+            else:
+                self._first_solve(snes)
+        finally:
+            self._switches["lag_rtol"] = saved
         reason = snes.getConvergedReason()
         its = snes.getIterationNumber()
         ok = reason > 0 and bool(np.isfinite(self.x.norm()))
