@@ -32,9 +32,6 @@ def _raw(prestretch, **membrane) -> dict:
     }
 
 
-_RAW_ANISOTROPIC = _raw([3.5, 2.5])
-
-
 def _cfg(prestretch, **membrane) -> config.Config:
     return config.from_dict(_raw(prestretch, **membrane))
 
@@ -166,7 +163,7 @@ def test_clamped_frame_prestretch_factorises_once():
     state of Newton steps; ``lag_rtol = 0`` (always Newton) factorises at every step."""
     states = {}
     for lag in (0.0, 1e-2):
-        cfg = config.from_dict({**_RAW_ANISOTROPIC, "solver": {"lag_rtol": lag, **_PETSC}})
+        cfg = config.from_dict({**_raw([3.5, 2.5]), "solver": {"lag_rtol": lag, **_PETSC}})
         st = _state(cfg, full=True)
         info = st.solve_prestretch()
         states[lag] = (info, st.solver.jacobian_assemblies, st.w.x.array.copy())
