@@ -118,7 +118,7 @@ def test_the_map_back_inverts_the_solved_prestretch():
     back = maskcheck.invert(forward, x, problem.cfg.stretches)
     np.testing.assert_allclose(back, X, rtol=0, atol=1e-10)
     assert x[-4, 0] < 0.06 - 1e-3  # the middle of the free edge necks by millimetres
-    assert not maskcheck.homogeneous(problem.cfg) and maskcheck.homogeneous(_small("circle"))
+    assert not problem.cfg.homogeneous_prestretch and _small("circle").homogeneous_prestretch
 
 
 def test_solve_mask_of_a_run_gives_its_sharp_value(tmp_path):

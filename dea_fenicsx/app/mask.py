@@ -186,19 +186,12 @@ def homogeneous_map(prestretch: float) -> Mapping:
 ON_CLAMP = 1e-9
 
 
-def homogeneous(cfg: Config) -> bool:
-    """Whether the solved prestretch is the frame's ``diag(lambda_x, lambda_y) X``: every
-    boundary part clamped and nothing glued (the homogeneous stretch then meets every
-    boundary condition and equilibrium, and degree 1 holds it exactly)."""
-    return all(p.clamped for p in cfg.membrane.parts) and not cfg.bodies
-
-
 def prestretch_map(state) -> Mapping:
     """``x = X + u_pre(X)`` with the solved prestretched displacement of ``state``.
 
-    Where that is the frame's map (``homogeneous``), the frame's ``diag(lambda_x,
-    lambda_y) X`` itself, without a solve: the solved field is it to the solver's
-    tolerance, with a round-off that differs from one rank count to the next, and the
+    Where that is the frame's map (``Config.homogeneous_prestretch``), the frame's
+    ``diag(lambda_x, lambda_y) X`` itself, without a solve: the solved field is it to the
+    solver's tolerance, with a round-off that differs from one rank count to the next, and the
     drawing's repair (``polylines.repair``) takes some of its decisions at round-off (a
     3-iteration Case I design at 10 x 10: 1e-3 mm^2 of mask apart, one rank or two).
     Else collective: the returned function must be called on all ranks with the same points.
@@ -217,7 +210,7 @@ def prestretch_map(state) -> Mapping:
     from dea_fenicsx.geometry import terminal_curves
 
     frame = np.asarray(state.cfg.stretches)
-    if homogeneous(state.cfg):
+    if state.cfg.homogeneous_prestretch:
         return lambda X: np.asarray(X, dtype=float) * frame
     if state.w_pre is None:
         state.solve_prestretch()

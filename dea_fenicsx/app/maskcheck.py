@@ -40,7 +40,6 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from dea_fenicsx.app.mask import homogeneous
 from dea_fenicsx.app.polylines import TOUCH_MM, narrow_pieces, rings_polygon
 from dea_fenicsx.geometry import terminal_curves
 
@@ -312,17 +311,18 @@ def to_reference(electrode, configuration: str, cfg, mapping=None) -> shapely.Ge
 
     A prestretched mask is drawn with the solved prestretch ``x = X + u_pre(X)``
     (``mask.prestretch_map``) and mapped back by its inverse: the frame's
-    ``diag(lambda_x, lambda_y)^-1`` where that is the solved prestretch (``homogeneous``:
-    exact to the solver's tolerance), else ``invert`` of ``mapping`` (the collective
-    map the mask was drawn with: free edges neck, a glued body barely stretches).
+    ``diag(lambda_x, lambda_y)^-1`` where that is the solved prestretch
+    (``Config.homogeneous_prestretch``: exact to the solver's tolerance), else ``invert``
+    of ``mapping`` (the collective map the mask was drawn with: free edges neck, a glued
+    body barely stretches).
 
     Raises:
-        ValueError: a prestretched mask of a membrane that is not ``homogeneous`` without
-            ``mapping``, or ``invert``'s.
+        ValueError: a prestretched mask of a membrane without ``mapping`` whose prestretch
+            is not the frame's (``Config.homogeneous_prestretch``), or ``invert``'s.
     """
     from shapely import affinity
 
-    if configuration == "reference" or homogeneous(cfg):
+    if configuration == "reference" or cfg.homogeneous_prestretch:
         sx, sy = cfg.stretches if configuration == "prestretched" else (1.0, 1.0)
         return affinity.scale(electrode, 1e-3 / sx, 1e-3 / sy, origin=(0.0, 0.0))
     if mapping is None:
@@ -333,11 +333,13 @@ def to_reference(electrode, configuration: str, cfg, mapping=None) -> shapely.Ge
 def solved_map(cfg, comm):
     """The solved prestretch ``x = X + u_pre(X)`` (m, collective) of ``cfg``'s membrane on
     the optimisation mesh, as ``optimize`` draws its masks; None where it is the frame's
-    (``homogeneous``: no solve needed)."""
+    (``Config.homogeneous_prestretch``: no solve needed)."""
     from dea_fenicsx.app import mask
     from dea_fenicsx.optim.analysis import Problem
 
-    return None if homogeneous(cfg) else mask.prestretch_map(Problem.build(cfg, comm).state)
+    return (
+        None if cfg.homogeneous_prestretch else mask.prestretch_map(Problem.build(cfg, comm).state)
+    )
 
 
 def _check(cfg, read_back: MaskPolygons) -> dict:

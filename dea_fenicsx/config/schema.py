@@ -151,6 +151,13 @@ class Config:
         its whole outline, equibiaxial): its run folders and checkpoints keep their layout."""
         return self.membrane == square(self.side, prestretch=self.prestretch)
 
+    @property
+    def homogeneous_prestretch(self) -> bool:
+        """Whether the solved prestretch is the frame's ``diag(lambda_x, lambda_y) X``: every
+        boundary part clamped and nothing glued (the homogeneous stretch then meets every
+        boundary condition and equilibrium, and degree 1 holds it exactly)."""
+        return all(p.clamped for p in self.membrane.parts) and not self.bodies
+
     def as_dict(self) -> dict:
         """The fields as plain data (``config.json``, checkpoint fingerprints); today's
         square is left out (its ``side`` and ``prestretch`` describe it), and so are empty

@@ -119,7 +119,7 @@ class LoadPath:
             # for lambda3 (its guess the incompressible one), which chord steps on the first
             # factorisation converge (Case I: 7.6e-6 N after the Newton step at a distance
             # of 0.09, 1.3e-12 N after one chord step); after a failure, halved Newton steps
-            chord = clamped and not self.cfg.bodies and halvings == 0
+            chord = self.cfg.homogeneous_prestretch and halvings == 0
             ok, n, reason = self.solver.snes_solve(lag_rtol=PRESTRETCH_LAG if chord else None)
             its += n
             steps += 1
