@@ -147,6 +147,8 @@ def test_the_finer_level_takes_the_objective_scale_without_the_intuitive_solve(m
     coarse, fine = built
     assert solved == [10]
     assert fine.loop.jref == coarse.loop.jref > 0
+    # the finer level confirms the carried design by the shorter stop rule
+    assert fine.stop.carried and not coarse.stop.carried
     assert result.intuitive is None and len(result.history) == 6
 
 
@@ -180,6 +182,7 @@ def test_a_resume_from_the_coarse_level_ends_at_the_uninterrupted_run(uninterrup
     resumed = _run(cfg, out=tmp_path, resume=True, built=built)
     # the finest level took the coarse level's multiplier in the units of its density scale
     assert built[1].projection.scale == built[0].projection.scale > 0
+    assert built[1].stop.carried and not built[0].stop.carried
     assert resumed.levels == [
         {**s, "wall_s": r["wall_s"]} for s, r in zip(result.levels, resumed.levels, strict=True)
     ]

@@ -181,7 +181,8 @@ class Optimizer:
                 with reason "interrupted" and its checkpoint, from which a resume carries on.
             carry: The area multipliers, step (m), density scale and objective scale a new
                 run starts with (default: ``lagrange_init``, ``step_mm``, the first
-                iteration's and the intuitive design's): a coarser level's (``levels``).
+                iteration's and the intuitive design's): a coarser level's (``levels``),
+                whose design the run confirms by a shorter stop rule (``StopRule.carried``).
 
         The result's ``phi`` has the shape of ``phi0``; with several electrodes each history
         row also has ``area_<name>`` per electrode and ``objective_<load case>_mm`` per
@@ -230,6 +231,7 @@ class Optimizer:
         if path is not None:
             shape = designs.outside(phi).shape
             data = resume_checkpoint(path, self.cfg, shape, self.problem.state.comm)
+        self.stop.carried = carry is not None
         if data is None:
             self.projection.scale = None if carry is None else carry.scale
             self.phases.apply(0, 0)

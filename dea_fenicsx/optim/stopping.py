@@ -16,6 +16,8 @@ from dea_fenicsx.optim.history import area_ok
 # with the best J of the window's last ``CYCLE_WINDOW`` no better than its first's
 CYCLE_WINDOW = 20
 CYCLE_FALLS = 5
+#: The stop window of a run that starts from a carried design (``StopRule.carried``).
+CARRIED_WINDOW = 10
 
 
 @dataclass
@@ -55,13 +57,28 @@ class Ladder:
 class StopRule:
     """The stop tests of an optimisation on ``grid``; ``phase_start`` is the first
     iteration of the current phase (``Optimizer.phases``), ``refinement`` whether that
-    phase continues a converged design with a narrower smoothing."""
+    phase continues a converged design with a narrower smoothing.
+
+    ``carried``: the run starts from a coarser level's converged design
+    (``optimization.levels``), which it only has to confirm at its resolution: its window is
+    at most ``CARRIED_WINDOW`` iterations and it has no ``min_iter``. Along the finest
+    level of Case I (``--levels 40 80 160``) the sharp objective of the designs moves by
+    0.2-0.5 % between iterations 5 apart, more than the 0.12 % the smoothed J gains over
+    its 31 iterations with the configured window of 50 (docs/performance.md)."""
 
     def __init__(self, cfg: Config, grid: levelset.Grid) -> None:
         self.cfg = cfg
         self.grid = grid
         self.phase_start = 0
         self.refinement = False
+        self.carried = False
+
+    @property
+    def window(self) -> int:
+        """The stop window (iterations): ``stop_window``, at most ``CARRIED_WINDOW`` when
+        ``carried``."""
+        window = self.cfg.optimization["stop_window"]
+        return min(window, CARRIED_WINDOW) if self.carried else window
 
     def enter(self, start: int, refinement: bool) -> None:
         """A phase begins at iteration ``start``."""
@@ -80,9 +97,17 @@ class StopRule:
         """Whether a stalled step ends the current phase: the design has settled
         (``settled``; a restart from the full step then cost ~7 rejected state solves and
         did not change the Case I designs), or the restarts are used up and the step cap
-        has fallen below the stall threshold (``step_tol`` grid spacings)."""
+        has fallen below the stall threshold (``step_tol`` grid spacings).
+
+        In the first phase of a ``carried`` run the rows so far suffice when there are
+        fewer than the window: its start had settled at the level below, and a restart
+        from the full step (4 grid spacings at 160 x 160 for the default 0.5 mm) explores
+        at the coarser level's scale. At Case I's finest level the restarts and the
+        unregularised ladders after its first stall took 24 s of 52, in 60 rejected trials
+        that moved the design by 0.002-0.008 mm."""
         threshold = self.cfg.optimization["step_tol"] * min(self.grid.dx, self.grid.dy)
-        return self.settled(history) or self.step_cap(stalls) < threshold
+        confirmed = self.carried and self.phase_start == 0
+        return self.settled(history, confirmed) or self.step_cap(stalls) < threshold
 
     def after_stall(self, ladder: Ladder, history: list[dict], regularized: bool) -> str:
         """What a stall of the retries after a rejection leads to: ``"restart"`` from the
@@ -112,7 +137,7 @@ class StopRule:
         (``step_cap``). A cycle that still gains is left alone: its large steps explore
         (breaking Case I's after 20 iterations settled 0.5 % lower, docs/decisions.md)."""
         opt = self.cfg.optimization
-        window = opt["stop_window"]
+        window = self.window
         rows = history[max(self.phase_start, since, len(history) - window) :]
         if len(rows) < max(window, CYCLE_WINDOW):
             return False
@@ -122,14 +147,18 @@ class StopRule:
         gain = J[-CYCLE_WINDOW:].max() - J[:CYCLE_WINDOW].max()
         return bool(count >= CYCLE_FALLS and gain < 2 * opt["rel_tol"] * abs(J[-1]))
 
-    def settled(self, history: list[dict]) -> bool:
-        """Over the last ``stop_window`` iterations of the phase the area stayed within 1 %
-        and J within ``2 rel_tol`` of their last values, and the area meets the constraint.
-        A stall while the design still drifts (e.g. an "at-most" area still shrinking for
-        small gains) restarts the step."""
+    def settled(self, history: list[dict], so_far: bool = False) -> bool:
+        """Over the last ``window`` iterations of the phase (``so_far``: or all of them
+        when fewer, at least one) the area stayed within 1 % and J within ``2 rel_tol`` of
+        their last values, and the area meets the constraint. A stall while the design
+        still drifts (e.g. an "at-most" area still shrinking for small gains) restarts the
+        step."""
         opt = self.cfg.optimization
-        window = opt["stop_window"]
-        if len(history) < window + self.phase_start:
+        window = self.window
+        rows = len(history) - self.phase_start
+        if so_far:
+            window = min(window, rows)
+        if rows < max(window, 1):
             return False
         J = np.array([r["objective_mm"] for r in history[-window:]])
         area = np.array([r["area_fraction"] for r in history[-window:]])
@@ -147,8 +176,9 @@ class StopRule:
         opt = self.cfg.optimization
         if self.refinement:
             return self.settled(history)
-        window = opt["stop_window"]
-        if len(history) < max(opt["min_iter"], window + self.phase_start):
+        window = self.window
+        min_iter = 0 if self.carried else opt["min_iter"]
+        if len(history) < max(min_iter, window + self.phase_start):
             return False
         J = np.array([r["objective_mm"] for r in history[-window:]])
         area = np.array([r["area_fraction"] for r in history[-window:]])
