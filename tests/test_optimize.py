@@ -14,7 +14,7 @@ from dea_fenicsx.optim import (
     step,
 )
 from dea_fenicsx.optim.analysis import Problem
-from dea_fenicsx.optim.stopping import CARRIED_WINDOW, Ladder, StopRule
+from dea_fenicsx.optim.stopping import Ladder, StopRule
 
 
 def _cfg(case="case1", **opt):
@@ -277,11 +277,11 @@ def test_a_stall_ends_a_phase_once_settled_or_the_step_cap_is_spent():
     assert opt.stall_ends_phase(9, rising)
 
 
-def test_a_carried_start_is_confirmed_by_a_short_window_and_its_first_stall():
-    """A run from a coarser level's design (``carried``): a window of at most
-    ``CARRIED_WINDOW``, no ``min_iter``, and in its first phase a stall ends it once the rows
-    so far have settled; uncarried or in a later phase, the configured rule."""
-    cfg = _cfg(min_iter=30, stop_window=50, rel_tol=1e-3, stall_restarts=3, step_tol=0.01)
+def test_a_carried_start_has_no_min_iter_and_is_confirmed_by_its_first_stall():
+    """A run from a coarser level's design (``carried``): no ``min_iter``, and in its first
+    phase a stall ends it once the rows so far have settled; uncarried or in a later
+    phase, the configured rule."""
+    cfg = _cfg(min_iter=30, stop_window=10, rel_tol=1e-3, stall_restarts=3, step_tol=0.01)
     stop = StopRule(cfg, levelset.Grid.square(cfg.half, cfg.grid_n))
 
     def rows(J, f=0.4501):
@@ -289,25 +289,23 @@ def test_a_carried_start_is_confirmed_by_a_short_window_and_its_first_stall():
 
     flat = rows(5.0 + 1e-4 * np.arange(12))  # 0.02 % over 12 rows
     rising = rows(5.0 * (1 + 3e-3 * np.arange(12)))  # 3 %
-    assert stop.window == 50
-    assert not stop.converged(flat)
-    assert not stop.stall_ends_phase(0, flat[:3])
+    assert not stop.converged(flat)  # before min_iter
+    assert not stop.stall_ends_phase(0, flat[:3])  # fewer rows than the window: restarts
     stop.carried = True
-    assert stop.window == CARRIED_WINDOW == 10
-    assert stop.converged(flat)  # 10 rows, no min_iter
+    assert stop.converged(flat)  # the window, no min_iter
     assert not stop.converged(flat[:9])
     assert not stop.converged(rising)
-    # a stall after three rows: settled so far, the carried design is confirmed
+    # a stall after three rows or one: settled so far, the carried design is confirmed
     assert stop.stall_ends_phase(0, flat[:3])
     assert stop.stall_ends_phase(0, flat[:1])
     assert not stop.stall_ends_phase(0, rising[:3])  # 0.6 % > 2 rel_tol: restarts
     assert not stop.stall_ends_phase(0, rows(5.0 + 1e-4 * np.arange(3), f=0.46))  # off f
     assert not stop.stall_ends_phase(0, [])
-    # the settled test of the stop rule itself keeps its window (a refinement phase)
+    # the settled test of a refinement's stop rule keeps its window
     assert not stop.settled(flat[:3])
     stop.enter(2, refinement=True)
-    assert not stop.converged(flat[:5])  # later phases: the whole window
-    assert not stop.stall_ends_phase(0, flat[:5])
+    assert not stop.converged(flat[:5])
+    assert not stop.stall_ends_phase(0, flat[:5])  # a later phase: the whole window
     assert stop.stall_ends_phase(0, flat)  # 10 rows since iteration 2
 
 

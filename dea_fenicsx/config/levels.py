@@ -84,8 +84,8 @@ def level_config(cfg: Config, index: int) -> Config:
     The finest level is ``cfg`` itself (the configured stop rule). A coarser one, ``k``
     levels below the finest, stops earlier: ``rel_tol`` times ``2^k`` and ``stop_window``
     divided by ``2^k`` (at least ``MIN_WINDOW``, at most the configured), ``min_iter``
-    only at the first level (the later ones start from a settled design, and the
-    optimiser caps their windows further: ``optim.stopping.StopRule.carried``); it holds the
+    only at the first level (the later ones start from a settled design, as the finest
+    does: ``optim.stopping.StopRule.carried``); it holds the
     area at f at the configured smoothing (no "at-most" or sharper phase: those are the
     finest level's), at least half its grid spacing. Not checked here (``validation``
     calls this): give the result to ``validation.replace``.

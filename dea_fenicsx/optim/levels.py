@@ -9,9 +9,10 @@ of and the step (capped by
 ``step_mm``) of the last accepted iterate. The finest level is the configured problem with
 its own phases, so its result is what the run returns: its design, reason, best iterate;
 the history of every level before it comes first, numbered on, with the mesh size of each
-row's level in a ``level`` column. Every level after the first confirms the design it
-starts from (``StopRule.carried``): a stop window of at most ``CARRIED_WINDOW`` iterations,
-no ``min_iter``, and a stall in its first phase ends it once its rows have settled.
+row's level in a ``level`` column. A level after the first improves or confirms the
+design it starts from (``StopRule.carried``): no ``min_iter``, and a stall in its first
+phase ends it once its rows so far have settled (the restarts from the full step explore
+at the coarser level's scale).
 
 Checkpoints: a coarser level keeps its own in ``out/levels/<n>/`` (with its live
 ``history.csv``), the finest the run's ``out/checkpoint.npz``. A resume runs the levels

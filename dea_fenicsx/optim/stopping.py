@@ -16,8 +16,6 @@ from dea_fenicsx.optim.history import area_ok
 # with the best J of the window's last ``CYCLE_WINDOW`` no better than its first's
 CYCLE_WINDOW = 20
 CYCLE_FALLS = 5
-#: The stop window of a run that starts from a carried design (``StopRule.carried``).
-CARRIED_WINDOW = 10
 
 
 @dataclass
@@ -60,11 +58,9 @@ class StopRule:
     phase continues a converged design with a narrower smoothing.
 
     ``carried``: the run starts from a coarser level's converged design
-    (``optimization.levels``), which it only has to confirm at its resolution: its window is
-    at most ``CARRIED_WINDOW`` iterations and it has no ``min_iter``. Along the finest
-    level of Case I (``--levels 40 80 160``) the sharp objective of the designs moves by
-    0.2-0.5 % between iterations 5 apart, more than the 0.12 % the smoothed J gains over
-    its 31 iterations with the configured window of 50 (docs/performance.md)."""
+    (``optimization.levels``), which it has to improve or confirm at its resolution: no
+    ``min_iter``, and a stall in its first phase ends it once the rows so far have settled
+    (``stall_ends_phase``)."""
 
     def __init__(self, cfg: Config, grid: levelset.Grid) -> None:
         self.cfg = cfg
@@ -72,13 +68,6 @@ class StopRule:
         self.phase_start = 0
         self.refinement = False
         self.carried = False
-
-    @property
-    def window(self) -> int:
-        """The stop window (iterations): ``stop_window``, at most ``CARRIED_WINDOW`` when
-        ``carried``."""
-        window = self.cfg.optimization["stop_window"]
-        return min(window, CARRIED_WINDOW) if self.carried else window
 
     def enter(self, start: int, refinement: bool) -> None:
         """A phase begins at iteration ``start``."""
@@ -137,7 +126,7 @@ class StopRule:
         (``step_cap``). A cycle that still gains is left alone: its large steps explore
         (breaking Case I's after 20 iterations settled 0.5 % lower, docs/decisions.md)."""
         opt = self.cfg.optimization
-        window = self.window
+        window = opt["stop_window"]
         rows = history[max(self.phase_start, since, len(history) - window) :]
         if len(rows) < max(window, CYCLE_WINDOW):
             return False
@@ -148,13 +137,13 @@ class StopRule:
         return bool(count >= CYCLE_FALLS and gain < 2 * opt["rel_tol"] * abs(J[-1]))
 
     def settled(self, history: list[dict], so_far: bool = False) -> bool:
-        """Over the last ``window`` iterations of the phase (``so_far``: or all of them
-        when fewer, at least one) the area stayed within 1 % and J within ``2 rel_tol`` of
+        """Over the last ``stop_window`` iterations of the phase (``so_far``: or all of
+        them when fewer, at least one) the area stayed within 1 % and J within ``2 rel_tol`` of
         their last values, and the area meets the constraint. A stall while the design
         still drifts (e.g. an "at-most" area still shrinking for small gains) restarts the
         step."""
         opt = self.cfg.optimization
-        window = self.window
+        window = opt["stop_window"]
         rows = len(history) - self.phase_start
         if so_far:
             window = min(window, rows)
@@ -176,7 +165,7 @@ class StopRule:
         opt = self.cfg.optimization
         if self.refinement:
             return self.settled(history)
-        window = self.window
+        window = opt["stop_window"]
         min_iter = 0 if self.carried else opt["min_iter"]
         if len(history) < max(min_iter, window + self.phase_start):
             return False
