@@ -2,7 +2,12 @@
 (``membrane``), any membrane description with its named boundary parts and glued bodies
 (``outline``), and meshes conforming to electrode boundaries on either (``conforming``)."""
 
-from .conforming import ConformingMeshParams, conforming_membrane, conforming_mesh
+from .conforming import (
+    ConformingMeshParams,
+    conforming_membrane,
+    conforming_mesh,
+    conforming_meshes,
+)
 from .io import read_mesh, write_mesh
 from .membrane import (
     ELECTRODE,
@@ -39,6 +44,7 @@ __all__ = [
     "clamped_facets",
     "conforming_membrane",
     "conforming_mesh",
+    "conforming_meshes",
     "outline_membrane",
     "read_mesh",
     "square_membrane",

@@ -17,6 +17,7 @@ electrode or passive by the majority of its cell midpoints.
   their own cell groups ``"body0"``, ``"body1"``, ... (2, 100 + k), as on the optimisation
   mesh (``outline.add_bodies``), and never electrode: the electrodes' polygons are cut by
   them.
+* :func:`conforming_meshes`: several of them, each made by gmsh on its own rank.
 * :func:`conforming_membrane`: the square of ``MembraneMeshParams`` and an ``inside``
   labelling callable, with the whole outline as the group ``"frame"`` (1, 3).
 
@@ -59,6 +60,7 @@ from .membrane import (
     _run_gmsh,
     _size_fields,
     check_elements,
+    run_gmsh_all,
 )
 from .outline import FIRST_PART_TAG, _ring_curves, add_bodies, body_group
 from .pinning import OCC_TOLERANCE, pin_targets, pin_tolerance
@@ -136,6 +138,44 @@ class ConformingMeshParams:
 def conforming_mesh(comm: MPI.Comm, params: ConformingMeshParams) -> MeshData:
     """Mesh of ``params.membrane`` whose edges follow the electrodes' boundaries (see the
     module for the groups)."""
+    data = conforming_meshes(comm, [params])[0]
+    if isinstance(data, Exception):
+        raise data
+    return data
+
+
+def conforming_meshes(
+    comm: MPI.Comm, params: Sequence[ConformingMeshParams]
+) -> list[MeshData | Exception]:
+    """``conforming_mesh`` of each of ``params``, the i-th made by gmsh on rank ``i %
+    comm.size`` (``run_gmsh_all``): the meshes of a run's sharp checks side by side.
+
+    Returns:
+        Per entry its ``MeshData``, or the exception that refused it (its rings, or its
+        gmsh build: the same on every rank), so that one refused mesh leaves the others.
+    """
+    prepared: list = []
+    for p in params:
+        try:
+            prepared.append(_conforming_build(p))
+        except Exception as exc:  # noqa: BLE001 (returned: the caller raises it)
+            prepared.append(exc)
+    jobs = [(job[0], p) for job, p in zip(prepared, params, strict=True) if isinstance(job, tuple)]
+    made = iter(run_gmsh_all(comm, jobs))
+    out = []
+    for job, p in zip(prepared, params, strict=True):
+        if isinstance(job, Exception):
+            out.append(job)
+            continue
+        data = next(made)
+        if not isinstance(data, Exception):
+            data.info.update(polygons=[len(q) for q in job[1]], shape=p.membrane.shape)
+        out.append(data)
+    return out
+
+
+def _conforming_build(params: ConformingMeshParams) -> tuple[Callable, list[np.ndarray]]:
+    """The gmsh build of ``conforming_mesh`` and the electrodes' rings it meshes."""
     m = params.membrane
     hb = params.size * min(1.0, params.boundary_refinement)
     box = m.bounds if m.shape in ("square", "rectangle") and not m.holes else ()
@@ -163,9 +203,7 @@ def conforming_mesh(comm: MPI.Comm, params: ConformingMeshParams) -> MeshData:
             _add_group(gmsh, 1, curves[part.name], FIRST_PART_TAG + i, part.name, names)
         return names
 
-    data = _run_gmsh(comm, build, params)
-    data.info.update(polygons=[len(p) for p in polygons], shape=m.shape)
-    return data
+    return build, polygons
 
 
 def conforming_membrane(

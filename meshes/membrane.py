@@ -1,8 +1,9 @@
 """Meshes of the square, framed membrane D = [-L/2, L/2]^2 (SI units, metres).
 
 Builders have the signature ``(comm, params, ...) -> MeshData``. The gmsh work happens on
-rank 0 only; the mesh is distributed with :func:`dolfinx.io.gmshio.model_to_mesh`. Physical
-groups are named; the name -> (dim, tag) map is broadcast from rank 0 and stored in
+rank 0 only (several meshes at once, ``run_gmsh_all``: each on its own rank); the mesh is
+distributed with :func:`dolfinx.io.gmshio.model_to_mesh`. Physical groups are named; the
+name -> (dim, tag) map is broadcast from the rank that built the model and stored in
 :attr:`MeshData.names`, so callers look tags up by name (never by number).
 
 Physical groups:
@@ -183,44 +184,88 @@ def _run_gmsh(comm: MPI.Comm, build: Callable, params: MembraneMeshParams) -> Me
 
     Errors on rank 0 are broadcast, so every rank raises instead of deadlocking.
     """
-    t0 = time.perf_counter()
-    names, error, model, gmsh = None, None, None, None
-    if comm.rank == 0:
+    data = run_gmsh_all(comm, [(build, params)])[0]
+    if isinstance(data, Exception):
+        raise data
+    return data
+
+
+def run_gmsh_all(
+    comm: MPI.Comm, jobs: Sequence[tuple[Callable, MembraneMeshParams]]
+) -> list[MeshData | RuntimeError]:
+    """Run each ``build(gmsh) -> names`` of ``jobs`` (a gmsh model each) on rank ``i %
+    comm.size``, the ranks' models side by side, then distribute each model to ``comm``
+    from its rank: n meshes take the gmsh time of n / size of them.
+
+    Returns:
+        Per job its ``MeshData``, or the ``RuntimeError`` of its build (broadcast from its
+        rank, so every rank holds the same entry and no rank deadlocks).
+    """
+    mine = range(comm.rank, len(jobs), comm.size)
+    gmsh = None
+    if len(mine):
         import gmsh
 
         gmsh.initialize(readConfigFiles=False)
-        try:
-            gmsh.option.setNumber("General.Terminal", 0)
-            # errors are collected by the logger and raised in Python (_generate): an
-            # exception thrown inside gmsh's OpenMP meshing loop would abort the process
-            gmsh.option.setNumber("General.AbortOnError", 0)
-            gmsh.logger.start()
-            gmsh.model.add("dea_membrane")
-            names = build(gmsh)
-            model = gmsh.model
-        except Exception as exc:  # noqa: BLE001 (re-raised on every rank below)
-            error = f"{type(exc).__name__}: {exc}"
     try:
-        names, error = comm.bcast((names, error), root=0)
-        if error is not None:
-            raise RuntimeError(f"gmsh mesh generation failed on rank 0: {error}")
-        t1 = time.perf_counter()
-        mesh, cell_tags, facet_tags = dolfinx.io.gmshio.model_to_mesh(model, comm, 0, gdim=2)
+        built = {i: _build_model(gmsh, i, *jobs[i]) for i in mine}
+        return [
+            _distribute(comm, gmsh, i, i % comm.size, built.get(i), params)
+            for i, (_, params) in enumerate(jobs)
+        ]
     finally:
         if gmsh is not None:
-            # the logger outlives finalize(): its errors would fail every later mesh
-            gmsh.logger.stop()
             gmsh.finalize()
-    t2 = time.perf_counter()
+
+
+def _model_name(i: int) -> str:
+    return f"dea_membrane_{i}"
+
+
+def _build_model(gmsh, i: int, build: Callable, params: MembraneMeshParams) -> tuple:
+    """``build`` of the model ``i`` in its own gmsh model: ``(names, error, seconds)``."""
+    t0 = time.perf_counter()
+    names, error = None, None
+    gmsh.option.setNumber("General.Terminal", 0)
+    # errors are collected by the logger and raised in Python (_generate): an exception
+    # thrown inside gmsh's OpenMP meshing loop would abort the process. A logger per model,
+    # so that a model reads only its own errors
+    gmsh.option.setNumber("General.AbortOnError", 0)
+    gmsh.logger.start()
+    try:
+        gmsh.model.add(_model_name(i))
+        names = build(gmsh)
+    except Exception as exc:  # noqa: BLE001 (re-raised on every rank by _distribute)
+        error = f"{type(exc).__name__}: {exc}"
+    finally:
+        # the logger outlives finalize(): its errors would fail every later mesh
+        gmsh.logger.stop()
+    return names, error, time.perf_counter() - t0
+
+
+def _distribute(
+    comm: MPI.Comm, gmsh, i: int, root: int, built: tuple | None, params: MembraneMeshParams
+) -> MeshData | RuntimeError:
+    """The model ``i`` built on ``root`` (``_build_model``) as a mesh of ``comm``."""
+    names, error, gmsh_s = comm.bcast(built, root=root)
+    if error is not None:
+        return RuntimeError(f"gmsh mesh generation failed on rank {root}: {error}")
+    model = None
+    if comm.rank == root:
+        gmsh.model.setCurrent(_model_name(i))
+        model = gmsh.model
+    t1 = time.perf_counter()
+    mesh, cell_tags, facet_tags = dolfinx.io.gmshio.model_to_mesh(model, comm, root, gdim=2)
+    distribute_s = time.perf_counter() - t1
     mesh.name = "mesh"
     cell_tags.name = "cell_tags"
     facet_tags.name = "facet_tags"
     data = MeshData(mesh, cell_tags, facet_tags, dict(names))
     data.info.update(
         builder="gmsh",
-        gmsh_s=comm.bcast(t1 - t0, root=0),
-        distribute_s=t2 - t1,
-        wall_s=t2 - t0,
+        gmsh_s=gmsh_s,
+        distribute_s=distribute_s,
+        wall_s=gmsh_s + distribute_s,
         size=params.size,
     )
     return data
@@ -239,6 +284,10 @@ def _mesh_options(gmsh, params: MembraneMeshParams, surfaces: Sequence[int]) -> 
         gmsh.option.setNumber("Mesh.SubdivisionAlgorithm", 1)
         for s in surfaces:
             gmsh.model.mesh.setRecombine(2, s)
+    else:
+        # the options are gmsh's, not the model's: a quadrilateral model meshed before this
+        # one in the same session (``run_gmsh_all``) left its subdivision on
+        gmsh.option.setNumber("Mesh.SubdivisionAlgorithm", 0)
     gmsh.option.setNumber("Mesh.Algorithm", 6)
     gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
     gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dea_fenicsx import config, levelset
-from dea_fenicsx.app import designs, run
+from dea_fenicsx.app import run
 from dea_fenicsx.app.cli import _config, _parser
 from dea_fenicsx.app.run import optimize_case
 from dea_fenicsx.cases import intuitive_same_area
@@ -94,11 +94,10 @@ def test_no_verify_is_smoothed(tmp_path):
 
 
 def test_failed_conforming_solve_is_a_note(tmp_path, monkeypatch):
-    def fail(*args, **kwargs):
-        raise RuntimeError("gmsh refused")
+    def refused(comm, params):  # gmsh refuses every mesh of the run's sharp checks
+        return [RuntimeError("gmsh refused") for _ in params]
 
-    monkeypatch.setattr(designs, "conforming_solve", fail)
-    monkeypatch.setattr(verify, "polygons_solve", fail)  # the masks' solves
+    monkeypatch.setattr(verify, "conforming_meshes", refused)
     rec = optimize_case(_cfg(), tmp_path, max_iter=2, quiet=True, pictures=False)
     assert rec["improvement_basis"] == "sharp" and rec["improvement_percent"] is None
     assert rec["objective_sharp_mm"] is None and "gmsh refused" in rec["conforming"]["error"]

@@ -194,12 +194,11 @@ def _fail(*args, **kwargs):
 
 @pytest.mark.mpi
 def test_failed_sharp_check_keeps_the_run(tmp_path, monkeypatch, capsys):
-    from dea_fenicsx.app import designs
     from dea_fenicsx.app.cli import main
     from dea_fenicsx.optim import verify
 
-    monkeypatch.setattr(designs, "conforming_solve", _fail)
-    monkeypatch.setattr(verify, "polygons_solve", _fail)  # the masks' solves
+    # every sharp check's solve, after its mesh (the contour's and the masks')
+    monkeypatch.setattr(verify, "_cold_record", _fail)
     out = _shared(tmp_path) / "run"
     args = ["--max-iter", "2", "--mesh", "12", "--grid", "41", "--no-report", "-q"]
     assert main(["optimize", "case1", "--out", str(out), *args]) == 0
@@ -223,12 +222,10 @@ def test_failed_sharp_check_keeps_the_run(tmp_path, monkeypatch, capsys):
 
 @pytest.mark.mpi
 def test_failed_sharp_check_keeps_the_run_of_several_electrodes(tmp_path, monkeypatch, capsys):
-    from dea_fenicsx.app import designs
     from dea_fenicsx.app.cli import main
     from dea_fenicsx.optim import verify
 
-    monkeypatch.setattr(designs, "conforming_solve_electrodes", _fail)
-    monkeypatch.setattr(verify, "polygons_solve_electrodes", _fail)  # the masks' solves
+    monkeypatch.setattr(verify, "_load_cases_record", _fail)  # every check's, after its mesh
     out = _shared(tmp_path) / "run"
     args = ["--max-iter", "2", "--mesh", "12", "--grid", "41", "--no-report", "-q"]
     assert main(["optimize", "positioner", "--out", str(out), *args]) == 0

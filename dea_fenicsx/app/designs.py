@@ -24,9 +24,15 @@ from dea_fenicsx.cases import intuitive_same_area
 from dea_fenicsx.config import Config, replace
 from dea_fenicsx.optim import OptimizationResult, Optimizer, history_csv
 from dea_fenicsx.optim.analysis import Problem, design_grid
-from dea_fenicsx.optim.timeloadcases import conforming_march_electrodes
-from dea_fenicsx.optim.timeobjective import TimeResponseObjective, conforming_march
-from dea_fenicsx.optim.verify import conforming_solve, conforming_solve_electrodes
+from dea_fenicsx.optim.timeloadcases import conforming_march_electrodes_steps
+from dea_fenicsx.optim.timeobjective import TimeResponseObjective, conforming_march_steps
+from dea_fenicsx.optim.verify import (
+    SharpSteps,
+    conforming_solve_electrodes_steps,
+    conforming_solve_steps,
+    solve_all,
+    solve_steps,
+)
 
 
 def improvement(new: float | None, ref: float | None) -> float | None:
@@ -105,16 +111,17 @@ class OneElectrode:
         info = self.problem.solve(phi, warm=False)
         return self.problem.record(phi, design, info, time.perf_counter() - t1)
 
-    def conforming(self, phi: np.ndarray) -> dict:
-        """The sharp electrode's solve on a conforming mesh (``verify``)."""
-        return conforming_solve(self.cfg, self.grid, phi, comm=self.comm)
+    def conforming(self, phi: np.ndarray) -> SharpSteps:
+        """The sharp electrode's solve on a conforming mesh (``verify``), as steps."""
+        return conforming_solve_steps(self.cfg, self.grid, phi)
 
-    def score(self, out: Path, phi: np.ndarray, design: str) -> dict:
+    def score(self, out: Path, phi: np.ndarray, design: str) -> SharpSteps:
         """The sharp solve of the design's mask, written to ``out`` (``mask_stems``), read
-        back and meshed conformingly, with its ``mask_check`` (``maskcheck.score_design``)."""
+        back and meshed conformingly, with its ``mask_check``
+        (``maskcheck.score_design_steps``), as steps."""
         from dea_fenicsx.app import maskcheck
 
-        return maskcheck.score_design(self.problem, out, phi, self.mask_stems[design])
+        return maskcheck.score_design_steps(self.problem, out, phi, self.mask_stems[design])
 
     def write_design(self, out: Path, result: OptimizationResult) -> None:
         """``history.csv``, ``levelset.npz`` and ``snapshots.npz`` of a result (rank 0)."""
@@ -220,17 +227,17 @@ class SeveralElectrodes:
         """The record of every load case of ``phis`` from cold solves."""
         return electrodes.cold_record(self._optimizer, phis, design)
 
-    def conforming(self, phis: np.ndarray) -> dict:
-        """The sharp electrodes' solve on a conforming mesh, every load case."""
-        return conforming_solve_electrodes(self.cfg, self.grid, phis, comm=self.comm)
+    def conforming(self, phis: np.ndarray) -> SharpSteps:
+        """The sharp electrodes' solve on a conforming mesh, every load case, as steps."""
+        return conforming_solve_electrodes_steps(self.cfg, self.grid, phis)
 
-    def score(self, out: Path, phis: np.ndarray, design: str) -> dict:
+    def score(self, out: Path, phis: np.ndarray, design: str) -> SharpSteps:
         """The sharp solve of the electrodes' mask, written to ``out`` (``mask_stems``),
         read back and meshed conformingly, every load case, with each electrode's
-        ``mask_check`` (``maskcheck.score_design``)."""
+        ``mask_check`` (``maskcheck.score_design_steps``), as steps."""
         from dea_fenicsx.app import maskcheck
 
-        return maskcheck.score_design(self.problem, out, phis, self.mask_stems[design])
+        return maskcheck.score_design_steps(self.problem, out, phis, self.mask_stems[design])
 
     def write_design(self, out: Path, result: OptimizationResult) -> None:
         """``levelsets.npz`` and ``history.csv`` (with each electrode's and load case's
@@ -312,9 +319,9 @@ class TimeDesign(OneElectrode):
         info, J = self.response.march(phi)
         return self.response.record(phi, design, info, J)
 
-    def conforming(self, phi: np.ndarray) -> dict:
-        """The sharp electrode's march on a conforming mesh."""
-        return conforming_march(self.cfg, self.grid, phi, comm=self.comm)
+    def conforming(self, phi: np.ndarray) -> SharpSteps:
+        """The sharp electrode's march on a conforming mesh, as steps."""
+        return conforming_march_steps(self.cfg, self.grid, phi)
 
     def pictures(self, out: Path, phi: np.ndarray, intuitive_phi: np.ndarray) -> dict:
         """The electrode pattern, masks, history and animation (the equilibrium's deformed
@@ -346,9 +353,9 @@ class TimeElectrodes(SeveralElectrodes):
         info, J = objective.march(phis)
         return objective.record(phis, design, info, J)
 
-    def conforming(self, phis: np.ndarray) -> dict:
-        """The sharp electrodes' marches on a conforming mesh, every load case."""
-        return conforming_march_electrodes(self.cfg, self.grid, phis, comm=self.comm)
+    def conforming(self, phis: np.ndarray) -> SharpSteps:
+        """The sharp electrodes' marches on a conforming mesh, every load case, as steps."""
+        return conforming_march_electrodes_steps(self.cfg, self.grid, phis)
 
     def pictures(self, out: Path, phis: np.ndarray, intuitive_phis: np.ndarray) -> dict:
         """``pattern.png`` and the masks (no equilibrium ``deformed.png``), and
@@ -381,10 +388,25 @@ def kind_of(cfg: Config) -> type[RunKind]:
 def conforming_or_error(kind: RunKind, phi: np.ndarray, design: str) -> dict:
     """``kind.conforming`` of a design, or ``{"error": ...}`` with a warning when it fails
     (``sharpcheck``: a failed check never loses the finished run)."""
-    return sharpcheck.checked(lambda: kind.conforming(phi), design, kind.comm)
+    return sharpcheck.checked(
+        lambda: solve_steps(kind.comm, kind.conforming(phi)), design, kind.comm
+    )
 
 
 def scored_or_error(kind: RunKind, out: Path, phi: np.ndarray, design: str) -> dict:
     """``kind.score`` of a design (its mask solved), or ``{"error": ...}`` with a warning
     when it fails (``sharpcheck``)."""
-    return sharpcheck.checked(lambda: kind.score(out, phi, design), design, kind.comm)
+    return sharpcheck.checked(
+        lambda: solve_steps(kind.comm, kind.score(out, phi, design)), design, kind.comm
+    )
+
+
+def sharp_or_errors(kind: RunKind, checks: list[tuple[str, SharpSteps]]) -> list[dict]:
+    """The records of several sharp checks (``(design, steps)``: ``kind.conforming``,
+    ``kind.score``), their meshes made side by side (``verify.solve_all``), each one's
+    ``{"error": ...}`` with a warning when it fails (``sharpcheck.failed``)."""
+    done = solve_all(kind.comm, [steps for _, steps in checks])
+    return [
+        sharpcheck.failed(rec, design, kind.comm) if isinstance(rec, Exception) else rec
+        for (design, _), rec in zip(checks, done, strict=True)
+    ]

@@ -36,12 +36,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
 
 from dea_fenicsx.app.polylines import TOUCH_MM, narrow_pieces, rings_polygon
 from dea_fenicsx.geometry import terminal_curves
+
+if TYPE_CHECKING:
+    from dea_fenicsx.optim.verify import SharpSteps
 
 #: The width search: the first radius (mm) and the bisection steps (to 2^-20 of the
 #: doubling's last step).
@@ -352,11 +356,19 @@ def _check(cfg, read_back: MaskPolygons) -> dict:
 
 
 def score_file(cfg, path: Path, comm, mapping=None) -> dict:
+    """``score_file_steps`` run (``optim.verify.solve_steps``)."""
+    from dea_fenicsx.optim.verify import solve_steps
+
+    return solve_steps(comm, score_file_steps(cfg, path, comm, mapping))
+
+
+def score_file_steps(cfg, path: Path, comm, mapping=None) -> SharpSteps:
     """Read a mask DXF of one electrode, check it (``check`` against
     ``design.min_feature_mm`` and ``design.min_area_mm2``), map it back to the reference
     configuration (``to_reference``; ``mapping``: the solved prestretch it was drawn with,
     else ``solved_map``), mesh its polygons conformingly inside the membrane (its holes
-    and bodies) and solve (collective; every rank reads the file).
+    and bodies) and solve (collective; every rank reads the file). Sharp-check steps
+    (``optim.verify.SharpSteps``).
 
     Returns:
         ``optim.verify.polygons_solve``'s record plus ``mask`` (the file's name),
@@ -365,19 +377,26 @@ def score_file(cfg, path: Path, comm, mapping=None) -> dict:
     Raises:
         ValueError: the file is no mask of this configuration (``read``).
     """
-    from dea_fenicsx.optim.verify import polygons_solve
+    from dea_fenicsx.optim.verify import polygons_solve_steps
 
     read_back = read(path, cfg)
     mask_check = _check(cfg, read_back)
     if mapping is None and read_back.configuration == "prestretched":
         mapping = solved_map(cfg, comm)
     electrode = to_reference(read_back.electrode, read_back.configuration, cfg, mapping)
-    out = polygons_solve(cfg, electrode, comm=comm)
+    out = yield from polygons_solve_steps(cfg, electrode)
     return {**out, "mask": Path(path).name, "mask_check": mask_check}
 
 
 def score_electrodes_file(cfg, path: Path, comm, mapping=None) -> dict:
-    """``score_file`` of a mask DXF of several electrodes (``read_electrodes``): each
+    """``score_electrodes_file_steps`` run (``optim.verify.solve_steps``)."""
+    from dea_fenicsx.optim.verify import solve_steps
+
+    return solve_steps(comm, score_electrodes_file_steps(cfg, path, comm, mapping))
+
+
+def score_electrodes_file_steps(cfg, path: Path, comm, mapping=None) -> SharpSteps:
+    """``score_file_steps`` of a mask DXF of several electrodes (``read_electrodes``): each
     electrode checked and mapped back, all meshed conformingly together and solved in every
     load case (``optim.verify.polygons_solve_electrodes``). Collective.
 
@@ -385,7 +404,7 @@ def score_electrodes_file(cfg, path: Path, comm, mapping=None) -> dict:
         ``polygons_solve_electrodes``'s record plus ``mask``, ``configuration`` and
         ``mask_check`` (each electrode's ``check``, by name).
     """
-    from dea_fenicsx.optim.verify import polygons_solve_electrodes
+    from dea_fenicsx.optim.verify import polygons_solve_electrodes_steps
 
     read_back, configuration = read_electrodes(path, cfg)
     if mapping is None and configuration == "prestretched":
@@ -394,18 +413,27 @@ def score_electrodes_file(cfg, path: Path, comm, mapping=None) -> dict:
         name: to_reference(m.electrode, configuration, cfg, mapping)
         for name, m in read_back.items()
     }
-    out = polygons_solve_electrodes(cfg, polygons, comm=comm)
     checks = {name: _check(cfg, m) for name, m in read_back.items()}
+    out = yield from polygons_solve_electrodes_steps(cfg, polygons)
     return {**out, "mask": Path(path).name, "configuration": configuration, "mask_check": checks}
 
 
 def score_design(problem, out: Path, phi: np.ndarray, stem: str) -> dict:
+    """``score_design_steps`` run (``optim.verify.solve_steps``)."""
+    from dea_fenicsx.optim.verify import solve_steps
+
+    return solve_steps(problem.state.comm, score_design_steps(problem, out, phi, stem))
+
+
+def score_design_steps(problem, out: Path, phi: np.ndarray, stem: str) -> SharpSteps:
     """The sharp value of a design as it is fabricated: its mask (prestretched, drawn with
     the solved prestretch as ``report`` draws it) written to ``out/<stem>.dxf`` by rank 0,
-    read back, mapped back with the same prestretch and solved (``score_file``); several
-    electrodes (a stack of level sets) alike (``score_electrodes_file``). ``mask_check``
-    also holds ``repaired_mm2``: the area the drawing's repair changed (``mask.repair``),
-    None when the drawn mask passed as it was. Collective."""
+    read back, mapped back with the same prestretch and solved (``score_file_steps``);
+    several electrodes (a stack of level sets) alike (``score_electrodes_file_steps``).
+    ``mask_check`` also holds ``repaired_mm2``: the area the drawing's repair changed
+    (``mask.repair``), None when the drawn mask passed as it was. Collective; sharp-check
+    steps (``optim.verify.SharpSteps``): the mask is drawn, written and read back before
+    the mesh is asked for."""
     from dea_fenicsx.app import mask
 
     cfg, comm = problem.cfg, problem.state.comm
@@ -416,7 +444,7 @@ def score_design(problem, out: Path, phi: np.ndarray, stem: str) -> dict:
         if comm.rank == 0:
             mask.write_electrodes_dxf(drawn, path)
         comm.barrier()
-        scored = score_electrodes_file(cfg, path, comm, mapping)
+        scored = yield from score_electrodes_file_steps(cfg, path, comm, mapping)
         for name, m in drawn.items():  # the area the drawing's repair changed, if any
             scored["mask_check"][name]["repaired_mm2"] = m.repaired_mm2
         return scored
@@ -424,6 +452,6 @@ def score_design(problem, out: Path, phi: np.ndarray, stem: str) -> dict:
     if comm.rank == 0:
         mask.write_dxf(drawn, path)
     comm.barrier()
-    scored = score_file(cfg, path, comm, mapping)
+    scored = yield from score_file_steps(cfg, path, comm, mapping)
     scored["mask_check"]["repaired_mm2"] = drawn.repaired_mm2
     return scored

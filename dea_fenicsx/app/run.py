@@ -29,6 +29,7 @@ from dea_fenicsx.app.designs import (
     kind_of,
     mm_text,
     scored_or_error,
+    sharp_or_errors,
 )
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.cases import intuitive_same_area
@@ -496,22 +497,33 @@ def _verify(
     (``mask.dxf``, ...) is read back and solved, with its ``mask_check``; the optimised
     level sets' own contours stay beside it as ``conforming_levelset``. Time designs: the
     contours' marches (``conf`` if a start solved them)."""
+    checks = []
     if kind.scores_masks:
-        contour = conforming_or_error(kind, result.phi, "optimized")
+        checks += [("optimized", kind.conforming(result.phi))]
+        checks += [("optimized", kind.score(out, result.phi, "optimized"))]
+    elif conf is None:
+        checks += [("optimized", kind.conforming(result.phi))]
+    for name, _, phi in designs:
+        steps = kind.score(out, phi, name) if kind.scores_masks else kind.conforming(phi)
+        checks.append((name, steps))
+    # the meshes side by side, each on its own rank: a run's four checks take the gmsh
+    # time of two on two ranks
+    sharp = iter(sharp_or_errors(kind, checks))
+    if kind.scores_masks:
+        contour = next(sharp)
         record["conforming_levelset"] = contour
         record["objective_levelset_sharp_mm"] = contour.get("objective_mm")
-        conf = _scored(kind, out, result.phi, "optimized", record)
+        conf = _mask_check_moved(next(sharp), record)
     elif conf is None:
-        conf = conforming_or_error(kind, result.phi, "optimized")
+        conf = next(sharp)
     if "objective_mm" in conf:
         conf["difference_percent"] = improvement(conf["objective_mm"], record["objective_mm"])
     record["conforming"] = conf
     record["objective_sharp_mm"] = conf.get("objective_mm")
-    for name, rec, phi in designs:
-        if kind.scores_masks:
-            rec["conforming"] = _scored(kind, out, phi, name, rec)
-        else:
-            rec["conforming"] = conforming_or_error(kind, phi, name)
+    for _, rec, _ in designs:
+        rec["conforming"] = (
+            _mask_check_moved(next(sharp), rec) if kind.scores_masks else next(sharp)
+        )
         rec["objective_sharp_mm"] = rec["conforming"].get("objective_mm")
     s_opt, s_int = record["objective_sharp_mm"], designs[0][1]["objective_sharp_mm"]
     record.update(improvement_percent=improvement(s_opt, s_int), improvement_basis="sharp")
@@ -530,10 +542,9 @@ def _verify(
         )
 
 
-def _scored(kind: RunKind, out: Path, phi: np.ndarray, name: str, rec: dict) -> dict:
-    """The solve of a design's mask (``scored_or_error``); its ``mask_check`` moves to
+def _mask_check_moved(scored: dict, rec: dict) -> dict:
+    """The solve of a design's mask (``kind.score``) with its ``mask_check`` moved to
     ``rec``."""
-    scored = scored_or_error(kind, out, phi, name)
     if "mask_check" in scored:
         rec["mask_check"] = scored.pop("mask_check")
     return scored

@@ -18,13 +18,20 @@ from mpi4py import MPI
 def checked(solve: Callable[[], dict], design: str, comm: MPI.Comm) -> dict:
     """``solve()`` (a conforming solve), or ``{"error": ...}`` with a warning when it raises.
 
-    The errors of a conforming solve are collective (gmsh's are broadcast from rank 0, the
-    point search and the solver reduce theirs), so every rank takes the same branch.
+    The errors of a conforming solve are collective (gmsh's are broadcast from the rank that
+    meshed, the point search and the solver reduce theirs), so every rank takes the same
+    branch.
     """
     try:
         return solve()
     except Exception as err:  # noqa: BLE001 (the finished optimisation must be kept)
-        error = f"conforming-mesh check failed: {type(err).__name__}: {err}"
+        return failed(err, design, comm)
+
+
+def failed(err: Exception, design: str, comm: MPI.Comm) -> dict:
+    """The record ``{"error": ...}`` of a sharp check that raised ``err``, with its warning
+    (rank 0)."""
+    error = f"conforming-mesh check failed: {type(err).__name__}: {err}"
     if comm.rank == 0:
         logging.getLogger(__name__).warning(
             "warning: the sharp check of the %s design failed (%s); result.json keeps the "

@@ -18,13 +18,12 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from mpi4py import MPI
 
 from dea_fenicsx import levelset
 from dea_fenicsx.cases import domain_area, intuitive_electrodes
 from dea_fenicsx.config import Config
 from dea_fenicsx.optim.analysis import Problem
-from dea_fenicsx.optim.verify import conforming_electrodes
+from dea_fenicsx.optim.verify import SharpSteps, conforming_electrodes_steps, wall_s
 from dea_fenicsx.state import SolveInfo
 from dea_fenicsx.state.timeadjoint import Snapshots, TimeAdjoint
 from dea_fenicsx.state.timestep import march
@@ -168,13 +167,11 @@ def _case_record(cfg: Config, k: int, response, Jk: float) -> dict:
     }
 
 
-def conforming_march_electrodes(
-    cfg: Config, grid: levelset.Grid, phis, comm: MPI.Comm = MPI.COMM_WORLD
-) -> dict:
+def conforming_march_electrodes_steps(cfg: Config, grid: levelset.Grid, phis) -> SharpSteps:
     """The time objective of sharp electrodes on one conforming mesh, every load case
-    marched (``verify.conforming_electrodes``)."""
+    marched (``verify.conforming_electrodes_steps``)."""
+    state = yield from conforming_electrodes_steps(cfg, grid, phis)
     t0 = time.perf_counter()
-    state = conforming_electrodes(cfg, grid, phis, comm=comm)
     cases = march_cases(state, cfg)
     weights = [c.weight for c in cfg.load_cases]
     names = [e.name for e in cfg.electrodes]
@@ -190,5 +187,5 @@ def conforming_march_electrodes(
         "cells": state.ncells(),
         "dofs": state.ndofs(),
         "snes_iterations": sum(int(sum(c[0].snes_iterations)) for c in cases),
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall_s(state, t0),
     }

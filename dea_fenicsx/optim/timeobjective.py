@@ -24,7 +24,7 @@ from mpi4py import MPI
 from dea_fenicsx import levelset
 from dea_fenicsx.config import Config
 from dea_fenicsx.optim.analysis import Problem
-from dea_fenicsx.optim.verify import conforming_state
+from dea_fenicsx.optim.verify import SharpSteps, conforming_state_steps, solve_steps, wall_s
 from dea_fenicsx.state import SolveInfo
 from dea_fenicsx.state.timeadjoint import Snapshots, TimeAdjoint
 from dea_fenicsx.state.timestep import TimeResponse, march
@@ -103,19 +103,17 @@ class TimeResponseObjective:
         return {}
 
 
-def conforming_march(
-    cfg: Config, grid: levelset.Grid, phi: np.ndarray, comm: MPI.Comm = MPI.COMM_WORLD
-) -> dict:
+def conforming_march_steps(cfg: Config, grid: levelset.Grid, phi: np.ndarray) -> SharpSteps:
     """The time objective of a design with a sharp electrode on a conforming mesh
-    (``verify.conforming_state``), marched through the history.
+    (``verify.conforming_state_steps``), marched through the history.
 
     Returns:
         ``objective_mm`` (the time objective), ``targets_mm`` (at the end of the march),
         ``electrode_area_fraction`` (of the mesh), ``cells``, ``dofs``, ``snes_iterations``,
         ``wall_s``.
     """
+    state = yield from conforming_state_steps(cfg, grid, phi)
     t0 = time.perf_counter()
-    state = conforming_state(cfg, grid, phi, comm=comm)
     response = march(state, cfg.time.history, cfg.time.times(), hold=cfg.time.hold)
     disp = np.array(response.displacements)
     return {
@@ -125,5 +123,12 @@ def conforming_march(
         "cells": state.ncells(),
         "dofs": state.ndofs(),
         "snes_iterations": int(sum(response.snes_iterations)),
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall_s(state, t0),
     }
+
+
+def conforming_march(
+    cfg: Config, grid: levelset.Grid, phi: np.ndarray, comm: MPI.Comm = MPI.COMM_WORLD
+) -> dict:
+    """``conforming_march_steps`` run (``verify.solve_steps``)."""
+    return solve_steps(comm, conforming_march_steps(cfg, grid, phi))

@@ -5,20 +5,75 @@ contour of the level set (cut to the membrane) becomes mesh edges (refined along
 the electrode is the sharp cell indicator of the ``electrode`` surfaces. Any membrane:
 ``meshes.conforming_mesh`` meshes the outline and holes with a facet group per boundary
 part, so the state holds the clamped parts and leaves the free ones free.
+
+Each sharp check is also written as steps (``SharpSteps``, the ``*_steps`` generators): it
+yields the parameters of the one mesh it needs, is sent that mesh and returns its result.
+``solve_steps`` runs one; ``solve_all`` makes the meshes of several side by side, each on
+its own rank (``meshes.conforming_meshes``), then solves them in turn: a run's four sharp
+checks take the gmsh time of two on two ranks.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Generator, Sequence
+from typing import Any
 
 import numpy as np
 from mpi4py import MPI
 
 from dea_fenicsx import levelset
 from dea_fenicsx.config import Config
-from dea_fenicsx.meshes import ConformingMeshParams, MeshData, conforming_mesh
+from dea_fenicsx.meshes import ConformingMeshParams, MeshData, conforming_mesh, conforming_meshes
 from dea_fenicsx.state import MembraneState
 from dea_fenicsx.state.meshing import element_size
+
+SharpSteps = Generator[ConformingMeshParams, MeshData, Any]
+
+
+def solve_steps(comm: MPI.Comm, steps: SharpSteps) -> Any:
+    """The result of one sharp check's ``steps``, its mesh made by ``conforming_mesh``."""
+    params = next(steps)
+    try:
+        steps.send(conforming_mesh(comm, params))
+    except StopIteration as done:
+        return done.value
+    raise RuntimeError("a sharp check's steps ask for one mesh")
+
+
+def solve_all(comm: MPI.Comm, checks: Sequence[SharpSteps]) -> list:
+    """The results of several sharp checks (``SharpSteps``): each one's preparation in turn
+    (a mask written and read back, ...), their meshes made side by side
+    (``conforming_meshes``: the i-th on rank ``i % size``), then each solved in turn.
+    Collective, every rank with the same checks in the same order.
+
+    Returns:
+        Per check its result, or the exception that stopped it (the same on every rank:
+        the preparations and solves are collective, gmsh's errors broadcast), so that one
+        failed check leaves the others.
+    """
+    started, params = [], []
+    for steps in checks:
+        try:
+            params.append(next(steps))
+            started.append(steps)
+        except Exception as exc:  # noqa: BLE001 (returned in the check's place)
+            started.append(exc)
+    meshes = iter(conforming_meshes(comm, params))
+    out = []
+    for steps in started:
+        data = steps if isinstance(steps, Exception) else next(meshes)
+        if isinstance(data, Exception):
+            out.append(data)
+            continue
+        try:
+            steps.send(data)
+            out.append(RuntimeError("a sharp check's steps ask for one mesh"))
+        except StopIteration as done:
+            out.append(done.value)
+        except Exception as exc:  # noqa: BLE001 (returned in the check's place)
+            out.append(exc)
+    return out
 
 
 def conforming_params(
@@ -67,9 +122,16 @@ def _sharp_state(cfg: Config, data: MeshData, names: list[str]) -> MembraneState
     return state
 
 
-def _cold_record(cfg: Config, state: MembraneState, t0: float) -> dict:
+def wall_s(state: MembraneState, t0: float) -> float:
+    """The wall time (s) of a sharp check: its mesh's (``MeshData.info``) and its solves'
+    since ``t0`` (not the other checks' meshes made beside it)."""
+    return state.mesh_data.info.get("wall_s", 0.0) + time.perf_counter() - t0
+
+
+def _cold_record(cfg: Config, state: MembraneState) -> dict:
     """A cold solve of a sharp-electrode ``state`` and its record (mm; the area fraction of
-    the free membrane), timed from ``t0``."""
+    the free membrane)."""
+    t0 = time.perf_counter()
     info = state.solve(warm=False)
     directional = state.directional_displacements() * 1e3
     return {
@@ -79,25 +141,19 @@ def _cold_record(cfg: Config, state: MembraneState, t0: float) -> dict:
         "cells": state.ncells(),
         "dofs": state.ndofs(),
         "snes_iterations": info.snes_iterations,
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall_s(state, t0),
     }
 
 
-def rings_state(
-    cfg: Config,
-    electrodes,
-    names=(),
-    refinement: float = 0.5,
-    comm: MPI.Comm = MPI.COMM_WORLD,
-) -> MembraneState:
+def rings_state_steps(cfg: Config, electrodes, names=(), refinement: float = 0.5) -> SharpSteps:
     """The state of sharp electrodes given as closed rings (m, reference configuration;
     one list per electrode, even-odd: a level set's contours or a mask's outlines and
     holes) on a gmsh mesh of ``cfg.membrane`` conforming to them (its outline, holes and
     glued bodies), boundary-refined; the cells of each electrode (``electrode``, or
     ``electrode_<name>`` with ``names``) sharp, not yet solved. The one builder of every
     sharp check: a design's contours and a mask's polygons, any membrane."""
-    params = conforming_params(cfg, electrodes, refinement, names)
-    return _sharp_state(cfg, conforming_mesh(comm, params), list(names))
+    data = yield conforming_params(cfg, electrodes, refinement, names)
+    return _sharp_state(cfg, data, list(names))
 
 
 def polygon_rings(polygons) -> list[np.ndarray]:
@@ -107,6 +163,14 @@ def polygon_rings(polygons) -> list[np.ndarray]:
     return [np.asarray(r.coords) for p in parts for r in (p.exterior, *p.interiors)]
 
 
+def conforming_state_steps(
+    cfg: Config, grid: levelset.Grid, phi: np.ndarray, refinement: float = 0.5
+) -> SharpSteps:
+    """The state of a design with a sharp electrode on a conforming, boundary-refined mesh
+    (the ``electrode`` cells), not yet solved."""
+    return (yield from rings_state_steps(cfg, [levelset.contours(phi, grid)], (), refinement))
+
+
 def conforming_state(
     cfg: Config,
     grid: levelset.Grid,
@@ -114,9 +178,20 @@ def conforming_state(
     refinement: float = 0.5,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> MembraneState:
-    """The state of a design with a sharp electrode on a conforming, boundary-refined mesh
-    (the ``electrode`` cells), not yet solved."""
-    return rings_state(cfg, [levelset.contours(phi, grid)], (), refinement, comm)
+    """``conforming_state_steps`` run (``solve_steps``)."""
+    return solve_steps(comm, conforming_state_steps(cfg, grid, phi, refinement))
+
+
+def conforming_solve_steps(
+    cfg: Config, grid: levelset.Grid, phi: np.ndarray, refinement: float = 0.5
+) -> SharpSteps:
+    """Solve a design with a sharp electrode on a conforming, boundary-refined mesh.
+
+    Returns:
+        ``targets`` (directional voltage-induced displacements, mm), ``objective_mm``,
+        ``electrode_area_fraction`` (of the mesh), ``cells``, ``dofs``, ``wall_s``.
+    """
+    return _cold_record(cfg, (yield from conforming_state_steps(cfg, grid, phi, refinement)))
 
 
 def conforming_solve(
@@ -126,15 +201,19 @@ def conforming_solve(
     refinement: float = 0.5,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> dict:
-    """Solve a design with a sharp electrode on a conforming, boundary-refined mesh.
+    """``conforming_solve_steps`` run (``solve_steps``)."""
+    return solve_steps(comm, conforming_solve_steps(cfg, grid, phi, refinement))
 
-    Returns:
-        ``targets`` (directional voltage-induced displacements, mm), ``objective_mm``,
-        ``electrode_area_fraction`` (of the mesh), ``cells``, ``dofs``, ``wall_s``.
-    """
-    t0 = time.perf_counter()
-    state = conforming_state(cfg, grid, phi, refinement, comm)
-    return _cold_record(cfg, state, t0)
+
+def conforming_electrodes_steps(
+    cfg: Config, grid: levelset.Grid, phis, refinement: float = 0.5
+) -> SharpSteps:
+    """The state of a design of several electrodes (``cfg.electrodes``) on one gmsh mesh
+    conforming to every electrode's boundary, a sharp cell indicator per electrode
+    (``electrode_<name>`` groups), not yet solved."""
+    names = [e.name for e in cfg.electrodes]
+    rings = [levelset.contours(p, grid) for p in phis]
+    return (yield from rings_state_steps(cfg, rings, names, refinement))
 
 
 def conforming_electrodes(
@@ -144,18 +223,15 @@ def conforming_electrodes(
     refinement: float = 0.5,
     comm: MPI.Comm = MPI.COMM_WORLD,
 ) -> MembraneState:
-    """The state of a design of several electrodes (``cfg.electrodes``) on one gmsh mesh
-    conforming to every electrode's boundary, a sharp cell indicator per electrode
-    (``electrode_<name>`` groups), not yet solved."""
-    names = [e.name for e in cfg.electrodes]
-    rings = [levelset.contours(p, grid) for p in phis]
-    return rings_state(cfg, rings, names, refinement, comm)
+    """``conforming_electrodes_steps`` run (``solve_steps``)."""
+    return solve_steps(comm, conforming_electrodes_steps(cfg, grid, phis, refinement))
 
 
-def conforming_solve_electrodes(cfg: Config, grid: levelset.Grid, phis, **options) -> dict:
+def conforming_solve_electrodes_steps(
+    cfg: Config, grid: levelset.Grid, phis, refinement: float = 0.5
+) -> SharpSteps:
     """``conforming_solve`` of a design of several electrodes: the state of
-    ``conforming_electrodes`` (``options``: its ``refinement`` and ``comm``), a cold solve
-    per load case.
+    ``conforming_electrodes``, a cold solve per load case.
 
     Returns:
         ``load_cases`` (name, ``targets_mm``, ``objective_mm`` each, ``springs`` with
@@ -163,13 +239,25 @@ def conforming_solve_electrodes(cfg: Config, grid: levelset.Grid, phis, **option
         ``objective_mm``, ``electrode_area_fractions`` (of the mesh), ``cells``, ``dofs``,
         ``wall_s``.
     """
-    t0 = time.perf_counter()
-    return _load_cases_record(cfg, conforming_electrodes(cfg, grid, phis, **options), t0)
+    state = yield from conforming_electrodes_steps(cfg, grid, phis, refinement)
+    return _load_cases_record(cfg, state)
 
 
-def _load_cases_record(cfg: Config, state: MembraneState, t0: float) -> dict:
+def conforming_solve_electrodes(
+    cfg: Config,
+    grid: levelset.Grid,
+    phis,
+    refinement: float = 0.5,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+) -> dict:
+    """``conforming_solve_electrodes_steps`` run (``solve_steps``)."""
+    return solve_steps(comm, conforming_solve_electrodes_steps(cfg, grid, phis, refinement))
+
+
+def _load_cases_record(cfg: Config, state: MembraneState) -> dict:
     """A cold solve per load case of a state of several sharp electrodes and their record
-    (``conforming_solve_electrodes``), timed from ``t0``."""
+    (``conforming_solve_electrodes``)."""
+    t0 = time.perf_counter()
     names = [e.name for e in cfg.electrodes]
     directions = np.array([t.direction for t in cfg.targets])
     cases, total, its = [], 0.0, 0
@@ -192,13 +280,13 @@ def _load_cases_record(cfg: Config, state: MembraneState, t0: float) -> dict:
         "cells": state.ncells(),
         "dofs": state.ndofs(),
         "snes_iterations": its,
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall_s(state, t0),
     }
 
 
-def polygons_solve_electrodes(
-    cfg: Config, polygons: dict, refinement: float = 0.5, comm: MPI.Comm = MPI.COMM_WORLD
-) -> dict:
+def polygons_solve_electrodes_steps(
+    cfg: Config, polygons: dict, refinement: float = 0.5
+) -> SharpSteps:
     """``conforming_solve_electrodes`` of electrodes given as polygons (``polygons``: a
     shapely (Multi)Polygon per electrode of ``cfg.electrodes``, by name, reference
     configuration, m; e.g. a mask read back), the same on every rank.
@@ -206,23 +294,33 @@ def polygons_solve_electrodes(
     Returns:
         ``conforming_solve_electrodes``'s record.
     """
-    t0 = time.perf_counter()
     names = [e.name for e in cfg.electrodes]
     rings = [polygon_rings(polygons[n]) for n in names]
-    return _load_cases_record(cfg, rings_state(cfg, rings, names, refinement, comm), t0)
+    return _load_cases_record(cfg, (yield from rings_state_steps(cfg, rings, names, refinement)))
+
+
+def polygons_solve_electrodes(
+    cfg: Config, polygons: dict, refinement: float = 0.5, comm: MPI.Comm = MPI.COMM_WORLD
+) -> dict:
+    """``polygons_solve_electrodes_steps`` run (``solve_steps``)."""
+    return solve_steps(comm, polygons_solve_electrodes_steps(cfg, polygons, refinement))
+
+
+def polygons_solve_steps(cfg: Config, polygons, refinement: float = 0.5) -> SharpSteps:
+    """``conforming_solve`` of an electrode given as polygons (a shapely (Multi)Polygon in
+    the reference configuration, m; e.g. a mask read back): their rings are the mesh's
+    electrode boundaries (even-odd: holes too). The same polygons on every rank (the mesh is
+    built from its rank's).
+
+    Returns:
+        ``conforming_solve``'s record.
+    """
+    rings = [polygon_rings(polygons)]
+    return _cold_record(cfg, (yield from rings_state_steps(cfg, rings, (), refinement)))
 
 
 def polygons_solve(
     cfg: Config, polygons, refinement: float = 0.5, comm: MPI.Comm = MPI.COMM_WORLD
 ) -> dict:
-    """``conforming_solve`` of an electrode given as polygons (a shapely (Multi)Polygon in
-    the reference configuration, m; e.g. a mask read back): their rings are the mesh's
-    electrode boundaries (even-odd: holes too). The same polygons on every rank (the mesh is
-    built from rank 0's).
-
-    Returns:
-        ``conforming_solve``'s record.
-    """
-    t0 = time.perf_counter()
-    state = rings_state(cfg, [polygon_rings(polygons)], (), refinement, comm)
-    return _cold_record(cfg, state, t0)
+    """``polygons_solve_steps`` run (``solve_steps``)."""
+    return solve_steps(comm, polygons_solve_steps(cfg, polygons, refinement))
