@@ -130,3 +130,22 @@ def test_solve_all_gives_each_check_its_record_or_its_error():
         np.pi * 0.006**2 / 0.04**2,
         rel=3e-2,  # the contour: chords of a 1.7 mm grid
     )
+
+
+@pytest.mark.mpi
+def test_a_triangle_model_after_a_quadrilateral_one_in_the_same_session():
+    """gmsh's options are its session's: the quadrilateral models' subdivision must not
+    reach the triangle models built after them on the same rank (models 0 and 2 on rank 0,
+    1 and 3 on rank 1 under two ranks; all four in one session serially)."""
+    membrane = geometry.square(0.04)
+    electrodes = [[_square(0.008)]]
+    params = [
+        ConformingMeshParams(membrane, 3e-3, electrodes=electrodes, cell_type=cell_type)
+        for cell_type in ("quadrilateral", "quadrilateral", "triangle", "triangle")
+    ]
+    made = conforming_meshes(COMM, params)
+    for data, p in zip(made, params, strict=True):
+        assert data.mesh.topology.cell_name() == p.cell_type
+        alone = conforming_mesh(COMM, p)
+        assert _cells(data) == _cells(alone)
+        assert np.array_equal(_vertices(data), _vertices(alone))
