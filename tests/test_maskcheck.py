@@ -121,19 +121,44 @@ def test_a_contact_vertex_1e9_mm_inside_the_frame_is_read_onto_it(tmp_path):
 
 
 def test_the_reach_test_samples_a_long_piece_coarsely_first_with_the_same_answer():
-    """``polylines._reaches`` on ``SAMPLE`` points first: a 60 mm sliver 5 mm from what
+    """``polylines._reaching`` on ``SAMPLE`` points first: a 60 mm sliver 5 mm from what
     the opening keeps reaches (settled by the coarse points, which at ``r / 8`` would be
-    9.6 million), a corner's tip next to it does not, as on every ``r / 8`` point."""
+    9.6 million), a corner's tip next to it does not, as on every ``r / 8`` point; a piece
+    long enough for the coarse pass whose far end alone reaches is found there."""
     from dea_fenicsx.app import polylines
 
     r = 1e-4
     kept = shapely.box(0.0, 0.0, 10.0, 10.0)
     sliver = shapely.box(-60.0, 15.0, 0.0, 15.001)
-    assert polylines._reaches(sliver.boundary, kept, r)
     tip = shapely.Polygon([(10.0, 10.0), (10.0 + 0.5 * r, 10.0), (10.0, 10.0 + 0.5 * r)])
+    far = shapely.box(10.0, 0.0, 10.0 + 3 * r, 50.0)
     fine = shapely.points(shapely.get_coordinates(shapely.segmentize(tip.boundary, r / 8)))
     expected = float(np.max(shapely.distance(fine, kept))) > polylines.REACH * r
-    assert polylines._reaches(tip.boundary, kept, r) is expected is False
-    # a piece long enough for the coarse pass whose far end alone reaches: found there
-    far = shapely.box(10.0, 0.0, 10.0 + 3 * r, 50.0)
-    assert polylines._reaches(far.boundary, kept, r)
+    got = polylines._reaching(shapely.boundary([sliver, tip, far]), kept, r)
+    assert got.tolist() == [True, expected, True] and expected is False
+
+
+def test_the_reach_test_of_many_pieces_is_each_pieces_distances():
+    """``polylines._reaching`` of many pieces at once (prepared ``dwithin``, the points of
+    every piece in one call) against the definition piece by piece: the largest plain
+    ``shapely.distance`` from the piece's points ``r / 8`` apart to what the opening keeps
+    (a star of 1 000 vertices), beyond ``REACH r``."""
+    from dea_fenicsx.app import polylines
+
+    r = 0.5
+    t = np.linspace(0.0, 2 * np.pi, 1000, endpoint=False)
+    radius = 10.0 + 2.0 * np.sin(7 * t)
+    kept = shapely.Polygon(np.column_stack([radius * np.cos(t), radius * np.sin(t)]))
+    rng = np.random.default_rng(7)
+    centres = rng.uniform(-14.0, 14.0, (60, 2))
+    sizes = rng.uniform(0.05, 1.5, (60, 2))
+    pieces = shapely.box(*(centres - sizes).T, *(centres + sizes).T).tolist()
+    pieces.append(shapely.box(-13.0, -0.02, 13.0, 0.02))  # across it, both ends out
+    boundaries = shapely.boundary(pieces)
+    got = polylines._reaching(boundaries, kept, r)
+    plain = []
+    for b in boundaries:
+        points = shapely.points(shapely.get_coordinates(shapely.segmentize(b, r / 8)))
+        plain.append(float(np.max(shapely.distance(points, kept))) > polylines.REACH * r)
+    assert got.tolist() == plain
+    assert 10 < sum(plain) < len(plain)  # both answers among them

@@ -45,7 +45,7 @@ SIMPLIFY = 0.02
 #: A piece an opening by ``r`` removes is a narrow feature when it reaches further than
 #: ``REACH r`` from what the opening keeps (``app.maskcheck``'s module docstring).
 REACH = 1.0
-#: The points of a piece's boundary the reach test tries first (``_reaches``).
+#: The points of a piece's boundary the reach test tries first (``_reaching``).
 SAMPLE = 4096
 #: An island touches a terminal when it comes this close to it (mm): the mask's vertices
 #: on the frame lie on it to round-off. Reading a mask puts the electrode's vertices this
@@ -226,32 +226,38 @@ def narrow_pieces(region, membrane: shapely.Polygon, r: float) -> list[float]:
     # corners, within 2 r (1 - cos(pi / 64)) of its edge: not a part the opening kept
     inner = membrane.buffer(-2 * r * (1 - np.cos(np.pi / 64)), join_style="mitre")
     kept = opened.intersection(inner)
+    pieces = shapely.get_parts(lost)
+    areas = shapely.area(pieces)
     tiny = 1e-12 * membrane.area  # round-off slivers
-    out = []
-    for piece in getattr(lost, "geoms", [lost]):
-        if piece.is_empty or piece.area <= tiny:
-            continue
-        if kept.area <= tiny:
-            out.append(piece.area)
-            continue
-        if _reaches(piece.boundary, kept, r):
-            out.append(piece.area)
+    pieces, areas = pieces[areas > tiny], areas[areas > tiny]
+    if kept.area <= tiny:
+        return areas.tolist()
+    return areas[_reaching(shapely.boundary(pieces), kept, r)].tolist()
+
+
+def _reaching(boundaries: np.ndarray, kept, r: float) -> np.ndarray:
+    """Per boundary of ``boundaries``, whether one of its points lies farther than ``REACH
+    r`` from ``kept``, on points ``r / 8`` apart; first on ``SAMPLE`` points along it (a long
+    piece a small radius cuts off has millions at ``r / 8``: minutes of distances), which
+    settle it when one of them reaches that far."""
+    reach, fine = REACH * r, r / 8
+    # kept as the prepared first argument of dwithin (a facet index): each point's query
+    # is logarithmic in kept's vertices, not linear (13 s of a circle's mask check)
+    shapely.prepare(kept)
+    coarse = shapely.length(boundaries) / SAMPLE
+    out = np.zeros(len(boundaries), dtype=bool)
+    long = coarse > fine
+    out[long] = _beyond(boundaries[long], coarse[long], kept, reach)
+    out[~out] = _beyond(boundaries[~out], fine, kept, reach)
     return out
 
 
-def _reaches(boundary, kept, r: float) -> bool:
-    """Whether a point of ``boundary`` lies farther than ``REACH r`` from ``kept``, on
-    points ``r / 8`` apart; first on ``SAMPLE`` points along it (a long piece a small
-    radius cuts off has millions at ``r / 8``: minutes of distances), which settle it when
-    one of them reaches that far."""
-    reach, fine = REACH * r, r / 8
-    coarse = boundary.length / SAMPLE
-    if coarse > fine:
-        points = shapely.points(shapely.get_coordinates(shapely.segmentize(boundary, coarse)))
-        if float(np.max(shapely.distance(points, kept))) > reach:
-            return True
-    points = shapely.points(shapely.get_coordinates(shapely.segmentize(boundary, fine)))
-    return float(np.max(shapely.distance(points, kept))) > reach
+def _beyond(lines: np.ndarray, spacing, kept, reach: float) -> np.ndarray:
+    """Per line of ``lines``, whether one of its points ``spacing`` apart (its vertices and
+    those ``shapely.segmentize`` adds) lies farther than ``reach`` from ``kept``."""
+    points, line = shapely.get_coordinates(shapely.segmentize(lines, spacing), return_index=True)
+    far = ~shapely.dwithin(kept, shapely.points(points), reach)
+    return np.bincount(line[far], minlength=len(lines)) > 0
 
 
 def _opened(region, membrane: shapely.Polygon, r: float):
