@@ -39,6 +39,12 @@ PREV = "checkpoint.prev.npz"
 TIGHT_TOML = SMALL_CASE1.read_text() + "\n[solver]\nwarm_atol = 1e-10\n"
 # the design and the history after a resume against the uninterrupted run (issue 28)
 RTOL = 1e-8
+# the sharp objectives of the design after a resume against the uninterrupted run's: each
+# is a new gmsh mesh of the contours or the mask, and the mesh is not continuous in its
+# input (masks within 6e-10 mm of each other, the design's round-off after a resume's cold
+# first solve, were meshed with the same cells but 41 vertices apart: sharp objectives
+# 7e-7 apart), so they agree to the meshes' reproducibility, not the design's
+SHARP_RTOL = 1e-5
 # the history columns that a resume reproduces: all but the wall time and the Newton
 # iterations (a resumed run's first solve is cold, the uninterrupted one's warm)
 COMPARED = [k for k in HISTORY_FIELDS if k not in ("step_s", "snes_iterations")]
@@ -504,6 +510,7 @@ def test_kill_9_at_ten_moments_then_resume_ends_at_the_uninterrupted_design(tigh
     _same_run(ref, out)
     expected, got = (json.loads((d / "result.json").read_text()) for d in (ref, out))
     assert (got["iterations"], got["reason"]) == (expected["iterations"], expected["reason"])
-    for key in ("objective_mm", "objective_sharp_mm"):
-        assert got[key] == pytest.approx(expected[key], rel=RTOL), key
+    assert got["objective_mm"] == pytest.approx(expected["objective_mm"], rel=RTOL)
+    for key in ("objective_sharp_mm", "objective_levelset_sharp_mm"):
+        assert got[key] == pytest.approx(expected[key], rel=SHARP_RTOL), key
     assert not list(out.glob(".*.tmp")), "a partially written file was left behind"
