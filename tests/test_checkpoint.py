@@ -41,10 +41,11 @@ TIGHT_TOML = SMALL_CASE1.read_text() + "\n[solver]\nwarm_atol = 1e-10\n"
 RTOL = 1e-8
 # the sharp objectives of the design after a resume against the uninterrupted run's: each
 # is a new gmsh mesh of the contours or the mask, and the mesh is not continuous in its
-# input (masks within 6e-10 mm of each other, the design's round-off after a resume's cold
-# first solve, were meshed with the same cells but 41 vertices apart: sharp objectives
-# 7e-7 apart), so they agree to the meshes' reproducibility, not the design's
-SHARP_RTOL = 1e-5
+# input, so they agree to the meshes' alternatives, not to the design's round-off. The
+# uninterrupted run's design perturbed by relative 1e-9 to 1e-6 (380 draws) gave the same
+# value to 1e-8 but for a few alternative meshes: the mask's 2.5e-6 away, the contour's
+# 9.6e-6 and 1.4e-5 away (5 % of the draws; a CI resume met the 1.4e-5 one)
+SHARP_RTOL = 1e-4
 # the history columns that a resume reproduces: all but the wall time and the Newton
 # iterations (a resumed run's first solve is cold, the uninterrupted one's warm)
 COMPARED = [k for k in HISTORY_FIELDS if k not in ("step_s", "snes_iterations")]
