@@ -50,12 +50,11 @@ $(VENV)/.installed: pyproject.toml Makefile
 run: setup
 	$(MPIRUN) $(BIN)/dea-fenicsx optimize case1 --out runs/case1
 
-# The whole suite: serial (one pytest worker a core; a test module on one worker, so that
-# its fixtures are built once, but each demo on its own: tests/conftest.py), the MPI-marked
-# tests under mpirun -n 2, then the state tests with the C helpers disabled (the petsc
-# backend, solver.backend = "auto"'s fallback).
+# The whole suite: serial (one pytest worker a core, each test file on one worker, so a
+# module's fixtures are built once), the MPI-marked tests under mpirun -n 2, then the state
+# tests with the C helpers disabled (the petsc backend, solver.backend = "auto"'s fallback).
 test: setup
-	$(BIN)/python -m pytest -q -n auto --dist loadgroup
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 	$(MPIRUN) $(BIN)/python -m pytest -q -m mpi -p no:cacheprovider
 	DEA_FENICSX_NO_C=1 $(BIN)/python -m pytest -q -p no:cacheprovider tests/test_state.py \
 	  tests/test_backend.py

@@ -13,16 +13,10 @@ settings.load_profile("fixed")
 
 
 def pytest_collection_modifyitems(config, items):
-    """A test module is one group of ``pytest -n --dist loadgroup`` (``make test``), on one
-    worker, so that its module fixtures are built once, unless its tests name groups of
-    their own (the demos'). With the C helpers disabled (``DEA_FENICSX_NO_C=1``: ``make
-    test`` runs the state tests so, on the petsc backend), the tests of the fast path
-    itself are skipped."""
+    """With the C helpers disabled (``DEA_FENICSX_NO_C=1``: ``make test`` runs the state
+    tests so, on the petsc backend), the tests of the fast path itself are skipped."""
     from dea_fenicsx.linalg import clib
 
-    for item in items:
-        if item.get_closest_marker("xdist_group") is None:
-            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
     if not clib.disabled():
         return
     skip = pytest.mark.skip(reason=f"tests the fast backend, disabled by {clib.DISABLE_ENV}")

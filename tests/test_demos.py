@@ -25,16 +25,6 @@ DEMOS = sorted(p for p in (ROOT / "demos").glob("*.py") if not p.name.startswith
 NPROCS = (1, 2)
 TIMEOUT = 600
 
-
-def _one_worker(stem: str) -> pytest.MarkDecorator:
-    """The tests that read one demo's runs share a worker of ``pytest -n --dist loadgroup``
-    (``make test``), the one whose ``run_demo`` made them; each demo is a group of its own,
-    so that the demos spread over the workers."""
-    return pytest.mark.xdist_group(f"demo-{stem}")
-
-
-DEMO_PARAMS = [pytest.param(p, id=p.stem, marks=_one_worker(p.stem)) for p in DEMOS]
-
 # files that a demo's --small run must leave in its output folder
 EXPECTED = {
     "mesh_convergence": ["convergence.csv", "convergence.png", "summary.json"],
@@ -119,7 +109,7 @@ def test_demos_found():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("nproc", NPROCS, ids=lambda n: f"np{n}")
-@pytest.mark.parametrize("demo", DEMO_PARAMS)
+@pytest.mark.parametrize("demo", DEMOS, ids=lambda p: p.stem)
 def test_demo_runs_small(run_demo, demo, nproc):
     proc, out, started = run_demo(demo.stem, nproc)
     assert proc.returncode == 0, f"{demo.name} -n {nproc} failed:\n{_tail(proc)}"
@@ -150,7 +140,6 @@ def _table(path: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
-@_one_worker("mesh_convergence")
 @pytest.mark.slow
 @pytest.mark.parametrize("nproc", NPROCS, ids=lambda n: f"np{n}")
 def test_mesh_convergence_rates(run_demo, nproc):
@@ -171,7 +160,6 @@ def test_mesh_convergence_rates(run_demo, nproc):
     assert 3.0 < summary["reference_mm"] < 10.0  # a few mm towards +x
 
 
-@_one_worker("mesh_convergence")
 @pytest.mark.slow
 def test_mesh_convergence_serial_equals_mpirun(run_demo):
     serial = _table(run_demo("mesh_convergence", 1)[1] / "convergence.csv")
@@ -182,7 +170,6 @@ def test_mesh_convergence_serial_equals_mpirun(run_demo):
         assert jb == pytest.approx(ja, rel=1e-6), (a["degree"], a["n"])
 
 
-@_one_worker("area_fraction_study")
 @pytest.mark.slow
 @pytest.mark.parametrize("nproc", NPROCS, ids=lambda n: f"np{n}")
 def test_area_fraction_study_table(run_demo, nproc):
