@@ -42,9 +42,9 @@ RTOL = 1e-8
 # the sharp objectives of the design after a resume against the uninterrupted run's: each
 # is a new gmsh mesh of the contours or the mask, and the mesh is not continuous in its
 # input, so they agree to the meshes' alternatives, not to the design's round-off. The
-# uninterrupted run's design perturbed by relative 1e-9 to 1e-6 (380 draws) gave the same
-# value to 1e-8 but for a few alternative meshes: the mask's 2.5e-6 away, the contour's
-# 9.6e-6 and 1.4e-5 away (5 % of the draws; a CI resume met the 1.4e-5 one)
+# uninterrupted run's design perturbed by relative 1e-9 to 1e-6 (392 draws) gave the same
+# value to 1e-7 but for a few alternative meshes: the mask's 2.5e-6 away (3 % of the
+# draws), the contour's 9.6e-6 and 1.4e-5 away (4 %; a CI resume met the 1.4e-5 one)
 SHARP_RTOL = 1e-4
 # the history columns that a resume reproduces: all but the wall time and the Newton
 # iterations (a resumed run's first solve is cold, the uninterrupted one's warm)
