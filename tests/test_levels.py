@@ -1,7 +1,8 @@
 """Coarse to fine (``optimization.levels``, issue 32): small levels [10, 20] converge, the
 history says each row's level, the design ends on the finest grid, a resume from a
 checkpoint of the coarse level ends at the uninterrupted run, two ranks give the serial
-history, and bad values exit 2 naming the key."""
+history, and bad values exit 2 naming the key; the same for several electrodes (the
+positioner), each carried with its own multiplier and the gap between them."""
 
 from __future__ import annotations
 
@@ -242,14 +243,124 @@ def test_bad_levels_exit_2_naming_the_key(argv, message, tmp_path, capsys):
     assert not (out / "history.csv").exists()
 
 
-def test_levels_in_a_file_with_mesh_n_exit_2(tmp_path, capsys):
+def test_levels_in_a_file_with_another_mesh_n_exit_2(tmp_path, capsys):
     toml = tmp_path / "mixed.toml"
-    toml.write_text(SMALL + "[mesh]\nn = 20\n")
+    toml.write_text(SMALL + "[mesh]\nn = 30\n")
     assert main(["optimize", str(toml), "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err
     assert "optimization.levels" in err and "leave mesh.n unset" in err, err
+    # the finest level's own mesh and grid may be written beside the levels
+    same = tmp_path / "same.toml"
+    same.write_text(SMALL.replace("[levelset]\n", "[levelset]\ngrid = 41\n") + "[mesh]\nn = 20\n")
+    cfg = config.load(same)
+    assert (cfg.mesh_n, cfg.grid_n) == (20, 41)
 
 
-def test_levels_with_several_electrodes_are_refused_naming_the_key():
-    with pytest.raises(config.ConfigError, match=r"optimization\.levels.*\[\[electrodes\]\]"):
-        config.load("positioner", overrides={"optimization.levels": [20, 40]})
+def test_levels_on_the_command_line_set_a_files_mesh_and_grid():
+    """The pure-shear strip's file sets mesh.n and levelset.grid: the command line's levels
+    replace them, as an overridden mesh.n replaces the file's."""
+    cfg = config.load("pure-shear", overrides={"optimization.levels": [30, 60]})
+    assert (cfg.mesh_n, cfg.grid_n) == (60, 121)
+    with pytest.raises(config.ConfigError, match=r"optimization\.levels.*levelset\.grid"):
+        config.load("pure-shear", overrides={"optimization.levels": [30, 60], "mesh.n": 60})
+
+
+# the positioner's two electrodes, small: coarse to fine with a gap of 1 mm between them
+ELECTRODES = {
+    "optimization.levels": [10, 20],
+    "optimization.max_iter": 150,
+    "optimization.rel_tol": 0.005,
+    "optimization.stop_window": 10,
+    "optimization.min_iter": 0,
+    "levelset.smoothing_mm": 1.0,
+    "solver.warm_atol": 1e-10,
+}
+ELECTRODE_COLUMNS = [*COMPARED, "area_A", "area_B", "objective_x_mm", "objective_y_mm"]
+
+
+def _electrodes_table(history: list[dict]) -> np.ndarray:
+    return np.array([[row[k] for k in ELECTRODE_COLUMNS] for row in history], dtype=float)
+
+
+@pytest.fixture(scope="module")
+def two_electrodes(tmp_path_factory):
+    out = tmp_path_factory.mktemp("levels_electrodes")
+    built: list[Optimizer] = []
+    cfg = config.load("positioner", overrides=ELECTRODES)
+    return _run(cfg, built=built, out=out), built, out
+
+
+def test_several_electrodes_converge_level_by_level(two_electrodes):
+    result, (coarse, fine), out = two_electrodes
+    assert result.converged, result.reason
+    h = result.history
+    n10 = result.levels[0]["iterations"]
+    assert [r["level"] for r in h] == [10] * n10 + [20] * (len(h) - n10) and 0 < n10 < len(h)
+    assert result.phi.shape == (2, 41, 41)
+    assert all(s.shape == (2, 41, 41) for s in result.snapshots)
+    # the finest level starts from the coarse designs (each electrode's area held) with
+    # the coarse level's multipliers, one per electrode, in its density scale
+    first, last = h[n10], h[n10 - 1]
+    for name in ("A", "B"):
+        assert abs(first[f"area_{name}"] - 0.3) <= 2 * 0.005 * 0.3
+    assert first["objective_mm"] > 0.95 * last["objective_mm"]
+    assert first["lagrange_multiplier"] == last["lagrange_multiplier"]
+    assert fine.projection.scale == coarse.projection.scale > 0
+    assert fine.stop.carried and not coarse.stop.carried
+    # the finer level improves on the coarse design, in both load cases
+    assert result.best_objective_mm > last["objective_mm"]
+    best = h[result.best_iteration]
+    assert best["level"] == 20
+    assert (out / "levels" / "10" / "checkpoint.npz").is_file()
+
+
+def test_several_carried_electrodes_keep_the_finer_gap():
+    """Two disks 1 mm apart on the coarse grid (exactly the gap there) carried to the fine
+    grid: each a signed distance of its disk, and the fine level's gap between them."""
+    coarse, fine = levelset.Grid.square(0.02, 21), levelset.Grid.square(0.02, 41)
+    gap = 1e-3
+    left = 0.004 - np.hypot(coarse.X + 0.0045, coarse.Y)
+    right = 0.004 - np.hypot(coarse.X - 0.0045, coarse.Y)
+    stacked = np.stack([left, right])
+    carried = levels.carried(OptimizationResult(phi=stacked, grid=coarse), fine, gap)
+    assert carried.shape == (2, 41, 41)
+    assert levelset.min_gap(list(carried)) >= gap - 1e-12
+    for phi, cx in zip(carried, (-0.0045, 0.0045), strict=True):
+        exact = 0.004 - np.hypot(fine.X - cx, fine.Y)
+        near = np.abs(exact) < 0.002
+        assert np.max(np.abs(phi[near] - exact[near])) < 0.2 * fine.dx
+    # one electrode: the array itself, not a stack
+    one = levels.carried(OptimizationResult(phi=left, grid=coarse), fine, gap)
+    assert one.shape == (41, 41)
+
+
+def test_several_electrodes_resume_from_the_coarse_level(two_electrodes, tmp_path):
+    result, _, _ = two_electrodes
+    calls = []
+
+    def stop() -> bool:  # after 6 iterations of the coarse level
+        calls.append(1)
+        return len(calls) > 6
+
+    cfg = config.load("positioner", overrides=ELECTRODES)
+    part = _run(cfg, out=tmp_path, should_stop=stop)
+    assert part.reason == "interrupted" and part.phi.shape == (2, 41, 41)
+    resumed = _run(cfg, out=tmp_path, resume=True)
+    np.testing.assert_allclose(
+        _electrodes_table(resumed.history), _electrodes_table(result.history), rtol=1e-8, atol=1e-10
+    )
+    np.testing.assert_allclose(resumed.phi, result.phi, rtol=1e-8, atol=1e-12)
+
+
+@pytest.mark.mpi
+def test_two_ranks_give_the_serial_levels_history_of_several_electrodes():
+    if MPI.COMM_WORLD.size == 1:
+        pytest.skip("compares two ranks with one: run under mpirun -n 2")
+    cfg = config.load("positioner", overrides={**ELECTRODES, "optimization.max_iter": 8})
+    serial = _run(cfg, MPI.COMM_SELF)
+    parallel = _run(cfg, MPI.COMM_WORLD)
+    assert [s["iterations"] for s in parallel.levels] == [s["iterations"] for s in serial.levels]
+    np.testing.assert_allclose(
+        _electrodes_table(parallel.history), _electrodes_table(serial.history), rtol=1e-6, atol=1e-9
+    )
+    np.testing.assert_allclose(parallel.phi, serial.phi, rtol=1e-6, atol=1e-9)

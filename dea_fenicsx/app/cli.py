@@ -50,11 +50,14 @@ def _config(args):
     if getattr(args, "levels", None) is not None:
         overrides["optimization.levels"] = args.levels
     cfg = config.load(args.case, overrides=overrides or None)
-    if cfg.optimization["levels"] and "mesh_n" in changes:
-        raise config.ConfigError(
-            f"config key 'optimization.levels' = {cfg.optimization['levels']}: sets the mesh "
-            f"of every level: do not also give --mesh {args.mesh}"
-        )
+    for flag, given in (("--mesh", "mesh_n" in changes), ("--grid", "levelset.grid" in overrides)):
+        if cfg.optimization["levels"] and given:
+            value = getattr(args, flag.lstrip("-"))
+            raise config.ConfigError(
+                f"config key 'optimization.levels' = {cfg.optimization['levels']}: sets the "
+                f"mesh and grid (mesh.n, levelset.grid) of every level: do not also give "
+                f"{flag} {value}"
+            )
     if opt:
         changes["optimization"] = {**cfg.optimization, **opt}
     step = getattr(args, "critical_step", None)

@@ -40,7 +40,6 @@ _SINGLE_ONLY = {
     "optimization.method": ("projected", "the augmented-Lagrangian method"),
     "optimization.area_constraint": ("equal", "an 'at-most' area constraint"),
     "optimization.starts": (1, "several starts"),
-    "optimization.levels": ([], "coarse to fine levels"),
     "breakdown.constraint": (False, "the breakdown constraint"),
     "tension.constraint": (False, "the tension constraint"),
     # several electrodes start from their intuitive designs

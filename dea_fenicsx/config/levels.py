@@ -64,9 +64,15 @@ def apply(cfg: Config, given: dict[str, Any], fail: Fail) -> Config:
     if cfg.optimization.get("starts", 1) > 1:
         fail(KEY, levels, "cannot be combined with optimization.starts > 1")
     n = levels[-1]
-    for key in ("mesh.n", "levelset.grid"):
-        if key in given:
-            fail(KEY, levels, f"sets the mesh and grid of every level: leave {key} unset")
+    for key, finest in (("mesh.n", n), ("levelset.grid", grid_of(n))):
+        # a file may say what the finest level sets (the pure-shear strip's mesh.n)
+        if key in given and given[key] != finest:
+            fail(
+                KEY,
+                levels,
+                f"sets the mesh and grid of every level (the finest {n} / {grid_of(n)}): "
+                f"leave {key} unset",
+            )
     if not given and (cfg.mesh_n, cfg.grid_n) != (n, grid_of(n)):
         # a replace (the command line's --mesh or --grid) of a configuration with levels
         fail(

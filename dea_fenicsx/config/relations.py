@@ -230,6 +230,8 @@ def values(cfg: Config) -> dict[str, Any]:
         "design.radius_mm": r(cfg.intuitive.radius * 1e3),
         **{f"optimization.{k}": v[1] for k, v in SCHEMA["optimization"].items()},
         **{f"optimization.{k}": v for k, v in cfg.optimization.items()},
+        # several electrodes start from their intuitive designs, never the holes
+        **({"optimization.initial": "intuitive"} if cfg.electrodes else {}),
         "optimization.area_fraction": cfg.area_fraction,
     }
 

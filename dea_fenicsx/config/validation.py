@@ -496,7 +496,13 @@ def load(case_or_path: str | Path, overrides: dict[str, Any] | None = None) -> C
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: malformed TOML: {err}") from err
-    for key, value in (overrides or {}).items():
+    overrides = overrides or {}
+    if levels.KEY in overrides and not {"mesh.n", "levelset.grid"} & set(overrides):
+        # levels given over a file set its mesh and grid, as an overridden mesh.n would
+        for section, key in (("mesh", "n"), ("levelset", "grid")):
+            if isinstance(raw.get(section), dict):
+                raw[section].pop(key, None)
+    for key, value in overrides.items():
         *sections, name = str(key).split(".")
         table = raw
         for section in sections:

@@ -46,12 +46,29 @@ def folder(out: Path, n: int) -> Path:
     return Path(out) / LEVELS_DIR / str(n)
 
 
-def carried(result: OptimizationResult, grid: levelset.Grid) -> np.ndarray:
-    """A level's result design on the next level's ``grid``: resampled bilinearly and
-    reinitialised (a signed distance on the finer grid, as the step expects), cut to the
-    membrane."""
-    phi = levelset.resample(result.grid, result.phi, grid)
-    return grid.confine(levelset.reinitialize(phi, grid))
+def carried(result: OptimizationResult, grid: levelset.Grid, gap: float = 0.0) -> np.ndarray:
+    """A level's result design on the next level's ``grid``: each electrode resampled
+    bilinearly and reinitialised (a signed distance on the finer grid, as the step
+    expects), cut to the membrane; several electrodes (stacked) kept ``gap`` (m, the finer
+    level's ``Designs.gap``) apart again, which the resampling moved by round-off."""
+    phis = [
+        grid.confine(levelset.reinitialize(levelset.resample(result.grid, phi, grid), grid))
+        for phi in _electrodes(result.phi)
+    ]
+    if np.ndim(result.phi) == 2:
+        return phis[0]
+    return np.stack(levelset.separate(phis, gap))
+
+
+def _electrodes(phi: np.ndarray) -> list[np.ndarray]:
+    """The level sets of a design: one ``(ny, nx)`` array, or several stacked."""
+    return [phi] if np.ndim(phi) == 2 else list(phi)
+
+
+def _resampled(grid_from: levelset.Grid, phi: np.ndarray, grid_to: levelset.Grid) -> np.ndarray:
+    """A design (one level set or several stacked) resampled onto ``grid_to``."""
+    out = [levelset.resample(grid_from, p, grid_to) for p in _electrodes(phi)]
+    return out[0] if np.ndim(phi) == 2 else np.stack(out)
 
 
 def run(
@@ -96,7 +113,8 @@ def run(
         where = None if out is None else folder(out, n)
         result = records.run(opt, n, previous, carry, where, callback, args)
         if result.reason == "interrupted":
-            result.phi, result.grid = carried(result, final.grid), final.grid
+            result.phi = carried(result, final.grid, final.designs.gap)
+            result.grid = final.grid
             result.best_iteration, result.best_phi = -1, None
             return records.combined(result, final.grid)
         carry, previous = _carry(opt), result
@@ -141,7 +159,7 @@ class _Records:
         """Run level ``n`` (``opt``) from the ``previous`` level's design (None: the
         configured initial design) with its multipliers and step ``carry``, its checkpoint
         in ``out``; its records added."""
-        phi0 = None if previous is None else carried(previous, opt.grid)
+        phi0 = None if previous is None else carried(previous, opt.grid, opt.designs.gap)
         t0 = time.perf_counter()
         numbered = _numbered(callback, len(self.history), n)
         result = opt.run(phi0=phi0, out=out, callback=numbered, carry=carry, **args)
@@ -167,7 +185,7 @@ class _Records:
         """The last level's ``result`` with the records of every level (its best
         iteration numbered on, the snapshots on the ``finest`` grid)."""
         result.history = self.history
-        result.snapshots = [levelset.resample(g, s, finest) for g, s in self.snapshots]
+        result.snapshots = [_resampled(g, s, finest) for g, s in self.snapshots]
         result.rejected, result.levels = self.rejected, self.summary
         if result.best_iteration >= 0:
             result.best_iteration += self.offset
