@@ -232,7 +232,6 @@ def test_the_command_writes_the_level_column_and_the_levels(tmp_path, capsys):
         (["--levels", "3", "10"], "[5, 2048]"),
         (["--levels", "10", "20", "--mesh", "20"], "--mesh"),
         (["--levels", "10", "20", "--grid", "41"], "levelset.grid"),
-        (["--levels", "10", "20", "--starts", "2"], "starts"),
     ],
 )
 def test_bad_levels_exit_2_naming_the_key(argv, message, tmp_path, capsys):
@@ -241,6 +240,31 @@ def test_bad_levels_exit_2_naming_the_key(argv, message, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "optimization.levels" in err and message in err, err
     assert not (out / "history.csv").exists()
+
+
+def test_every_start_of_a_multi_start_run_goes_coarse_to_fine(tmp_path, capsys):
+    """``--starts 2 --levels 10 20``: each start runs both levels from its own initial
+    design (the holes lattice, the same-area intuitive design), its level checkpoints in
+    its own folder; the best sharp start is the run's."""
+    toml = tmp_path / "small.toml"
+    toml.write_text(SMALL.replace("levels = [10, 20]\n", ""))
+    out = tmp_path / "run"
+    args = ["optimize", str(toml), "--out", str(out), "--max-iter", "3", "--levels", "10", "20"]
+    assert main([*args, "--starts", "2", "--quiet", "--no-report"]) == 0
+    record = json.loads((out / "result.json").read_text())
+    starts = record["starts"]
+    assert [s["initial"] for s in starts] == ["holes 4 x 4", "intuitive (same area)"]
+    assert all(s["iterations"] == 6 for s in starts)
+    sharp = [s["objective_sharp_mm"] for s in starts]
+    assert record["best_start"] == int(np.argmax(sharp))
+    assert record["objective_sharp_mm"] == max(sharp)
+    assert [(s["n"], s["iterations"]) for s in record["levels"]] == [(10, 3), (20, 3)]
+    for i in range(2):
+        assert (out / "starts" / str(i) / "levels" / "10" / "checkpoint.npz").is_file()
+        assert (out / "starts" / str(i) / "checkpoint.npz").is_file()
+    # the two starts began from different designs: their first rows differ
+    first = [(out / "starts" / str(i) / HISTORY_CSV).read_text().splitlines()[1] for i in range(2)]
+    assert first[0] != first[1]
 
 
 def test_levels_in_a_file_with_another_mesh_n_exit_2(tmp_path, capsys):

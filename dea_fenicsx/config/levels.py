@@ -61,8 +61,6 @@ def apply(cfg: Config, given: dict[str, Any], fail: Fail) -> Config:
         )
     if any(b <= a for a, b in zip(levels, levels[1:], strict=False)):
         fail(KEY, levels, "must be strictly increasing (coarse to fine)")
-    if cfg.optimization.get("starts", 1) > 1:
-        fail(KEY, levels, "cannot be combined with optimization.starts > 1")
     n = levels[-1]
     for key, finest in (("mesh.n", n), ("levelset.grid", grid_of(n))):
         # a file may say what the finest level sets (the pure-shear strip's mesh.n)
