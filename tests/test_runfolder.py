@@ -502,18 +502,27 @@ def test_memory_estimate_matches_a_measured_run():
     assert memory.estimate(cfg, "solve", 1).rank0_bytes == pytest.approx(peak, rel=0.25)
 
 
-def test_too_large_a_mesh_is_refused_at_once():
+def _timed_solve(*args: str) -> tuple[float, subprocess.CompletedProcess]:
     t0 = time.perf_counter()
     res = subprocess.run(
-        [sys.executable, "-m", "dea_fenicsx", "solve", "case1", "--mesh", "4096"],
+        [sys.executable, "-m", "dea_fenicsx", "solve", "case1", *args],
         capture_output=True,
         text=True,
         env=ENV,
         cwd=ROOT,
-        timeout=60,
+        timeout=120,
     )
-    wall = time.perf_counter() - t0
-    assert res.returncode == 2 and wall < 5, (wall, res.stderr)
+    return time.perf_counter() - t0, res
+
+
+def test_too_large_a_mesh_is_refused_at_once():
+    """Refused before anything is built: in about the time a bad value takes to be refused
+    (the same start-up; a fixed 5 s bound failed once under a loaded parallel suite, 5.1 s).
+    Building the 67 million cells would take minutes."""
+    invalid, bad = _timed_solve("--mesh", "0")
+    assert bad.returncode == 2 and "--mesh 0" in bad.stderr, bad.stderr
+    wall, res = _timed_solve("--mesh", "4096")
+    assert res.returncode == 2 and wall < invalid + 3.0, (wall, invalid, res.stderr)
     err = res.stderr
     assert "67108864 cells, 134234114 dofs" in err and "needs an estimated 322" in err
     assert "GB are available" in err and "--force" in err and err.count("\n") == 1
