@@ -17,7 +17,6 @@ from pathlib import Path
 import dolfinx
 import dolfinx.cpp
 import dolfinx.io
-import dolfinx.io.gmshio
 import dolfinx.mesh
 import numpy as np
 from mpi4py import MPI
@@ -230,7 +229,9 @@ def _read_meshio(path: Path, comm: MPI.Comm) -> MeshData:
         facets = np.zeros((0, nfacet), np.int64)
         facet_values = np.zeros(0, np.int32)
         x = np.zeros((0, gdim))
-    domain = dolfinx.io.gmshio.ufl_mesh(gmsh_id, gdim)
+    from dolfinx.io import gmshio  # here, not at the top: it imports gmsh (0.6 s)
+
+    domain = gmshio.ufl_mesh(gmsh_id, gdim)
     cell_type = dolfinx.cpp.mesh.to_type(str(domain.ufl_cell()))
     cells = cells[:, dolfinx.cpp.io.perm_vtk(cell_type, nnodes)]
     facets = facets[:, dolfinx.cpp.io.perm_vtk(dolfinx.mesh.CellType.interval, nfacet)]

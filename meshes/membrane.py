@@ -22,7 +22,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import dolfinx
-import dolfinx.io.gmshio
 import dolfinx.mesh
 import numpy as np
 import ufl
@@ -255,7 +254,10 @@ def _distribute(
         gmsh.model.setCurrent(_model_name(i))
         model = gmsh.model
     t1 = time.perf_counter()
-    mesh, cell_tags, facet_tags = dolfinx.io.gmshio.model_to_mesh(model, comm, root, gdim=2)
+    # imported here: gmshio imports gmsh (0.6 s of a start-up), which a square never needs
+    from dolfinx.io import gmshio
+
+    mesh, cell_tags, facet_tags = gmshio.model_to_mesh(model, comm, root, gdim=2)
     distribute_s = time.perf_counter() - t1
     mesh.name = "mesh"
     cell_tags.name = "cell_tags"
