@@ -26,7 +26,8 @@ from mpi4py import MPI
 
 from dea_fenicsx import config, levelset
 from dea_fenicsx.app.cli import main
-from dea_fenicsx.app.report import membrane_extent, read_history
+from dea_fenicsx.app.evolution import read_history
+from dea_fenicsx.app.report import membrane_extent
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.optim import CHECKPOINT, HISTORY_FIELDS
 from dea_fenicsx.optim.analysis import design_grid

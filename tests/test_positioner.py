@@ -53,6 +53,25 @@ def test_mask_has_a_layer_per_electrode_and_holds_the_gap(run):
         assert (out / name).stat().st_size > 0, name
 
 
+def test_history_and_evolution_show_both_electrodes(run):
+    """history.png and evolution.gif of a several-electrode run: the snapshots stacked,
+    every 5 iterations; each electrode drawn in its own colour (mask.svg's)."""
+    import imageio.v3 as iio
+
+    out, r = run
+    snaps = np.load(out / "snapshots.npz")["phi"]
+    grid_shape = np.load(out / "levelsets.npz")["phi"].shape[1:]
+    assert snaps.shape == ((r["iterations"] - 1) // 5 + 1, 2, *grid_shape)
+    gif = iio.imread(out / "evolution.gif")
+    assert gif.shape[0] >= 2
+    for name in ("history.png", "evolution.gif"):
+        image = iio.imread(out / name)[..., :3] if name.endswith("png") else gif[-1]
+        for colour in mask.ELECTRODE_COLOURS[:2]:
+            rgb = np.array([int(colour[k : k + 2], 16) for k in (1, 3, 5)])
+            share = np.mean(np.all(np.abs(image.astype(int) - rgb) <= 8, axis=-1))
+            assert share > 0.01, (name, colour, share)
+
+
 def test_ring_gap_measures_the_distance_of_two_outlines():
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]], dtype=float)
     assert mask.ring_gap([square], [square + [2.5, 0.5]]) == pytest.approx(1.5)
@@ -115,6 +134,17 @@ def test_report_redraws_a_several_electrode_run(run):
     assert main(["report", str(out), "-q"]) == 0
     assert (out / "pattern.png").stat().st_size > 0
     assert mask.dxf_min_gap(out / "mask.dxf") >= 1.0
+
+
+def test_report_only_draws_the_parts_asked_for_and_says_there_are_no_fields(run, capfd):
+    out, _ = run
+    (out / "history.png").unlink()
+    before = {n: (out / n).stat().st_mtime_ns for n in ("pattern.png", "mask.dxf", "deformed.png")}
+    assert main(["report", str(out), "--only", "history", "fields"]) == 0
+    err = capfd.readouterr().err
+    assert "several electrodes: no fields.png" in err and "history.png" in err
+    assert (out / "history.png").stat().st_size > 0 and not (out / "fields.png").exists()
+    assert before == {n: (out / n).stat().st_mtime_ns for n in before}
 
 
 def test_several_electrodes_without_an_acceptable_step_end_after_one_restart():

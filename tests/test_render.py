@@ -7,7 +7,7 @@ import pytest
 import ufl
 
 from dea_fenicsx import config
-from dea_fenicsx.app import post, render
+from dea_fenicsx.app import evolution, post, render
 from dea_fenicsx.optim.analysis import Problem
 
 CFG = config.replace(config.load("case1"), mesh_n=8)
@@ -130,7 +130,7 @@ def test_the_default_install_writes_the_evolution_mp4(tmp_path):
     x, y = np.meshgrid(grid.x, grid.y)
     frames = [(f"it {i}", np.hypot(x, y) - r) for i, r in enumerate((0.004, 0.007, 0.010))]
     gif, mp4 = tmp_path / "evolution.gif", tmp_path / "evolution.mp4"
-    written = render.animation(frames, grid, 20.0, gif, mp4, size=64)
+    written = evolution.animation(frames, grid, 20.0, gif, mp4, size=64)
     assert written == [gif, mp4]
     video = iio.imread(mp4, index=None, plugin="FFMPEG")
     still = iio.imread(gif, index=None)
@@ -149,7 +149,7 @@ def test_pattern_thumbnails_draw_an_outline_membrane_and_its_confined_electrode(
     from dea_fenicsx.cases import membrane_grid
 
     grid = membrane_grid(config.load("circle", overrides={"levelset.grid": 41}))
-    image = render._frame(grid, np.full(grid.shape, 0.01), 20.0, "", 200).astype(float) / 255
+    image = evolution._frame(grid, np.full(grid.shape, 0.01), 20.0, "", 200).astype(float) / 255
     electrode = np.array(to_rgb(render.ELECTRODE_COLOUR))
     # the square axes: 176 px high from 4 px above the bottom, centred across (12-188 px)
     centre = image[200 - 4 - 88, 100]

@@ -240,12 +240,13 @@ class SeveralElectrodes:
         return maskcheck.score_design_steps(self.problem, out, phis, self.mask_stems[design])
 
     def write_design(self, out: Path, result: OptimizationResult) -> None:
-        """``levelsets.npz`` and ``history.csv`` (with each electrode's and load case's
-        columns) of a result (rank 0)."""
+        """``levelsets.npz``, ``history.csv`` (with each electrode's and load case's
+        columns) and ``snapshots.npz`` (stacked designs) of a result (rank 0)."""
         if self.comm.rank == 0:
             names = [e.name for e in self.cfg.electrodes]
             electrodes.write_levelsets(out / self.design_file, result.grid, result.phi, names)
             checkpoint.write_text(out / "history.csv", electrodes.history_text(result.history))
+            checkpoint.write_npz(out / "snapshots.npz", phi=np.array(result.snapshots))
 
     def targets(self) -> dict:
         """The record's targets of the design: each electrode's area fraction, the gap."""
@@ -274,7 +275,8 @@ class SeveralElectrodes:
     def pictures(self, out: Path, phis: np.ndarray, intuitive_phis: np.ndarray) -> dict:
         """``pattern.png``, ``deformed.png`` and the masks; the smallest gap between the
         electrodes in the DXF read back."""
-        return {"mask_min_gap_mm": electrodes.produce(self._optimizer, out, phis, intuitive_phis)}
+        gap, _ = electrodes.produce(self._optimizer, out, phis, intuitive_phis)
+        return {"mask_min_gap_mm": gap}
 
     def summary(self, record: dict) -> str:
         """The printed lines of a run: the total, then each load case."""
@@ -363,7 +365,8 @@ class TimeElectrodes(SeveralElectrodes):
         optimised and the intuitive designs."""
         from dea_fenicsx.app.timeresponse import write_case_responses
 
-        gap = electrodes.produce(self._optimizer, out, phis, intuitive_phis, deformed=False)
+        still = tuple(p for p in electrodes.PARTS if p != "deformed")
+        gap, _ = electrodes.produce(self._optimizer, out, phis, intuitive_phis, still)
         objective = self._optimizer.objective
         curves = {}
         for name, p in (("optimized", phis), ("intuitive", intuitive_phis)):

@@ -12,6 +12,9 @@ The run folder holds what a single-electrode run holds, per electrode where it m
                            (conforming mesh), for the optimised and the intuitive design
 ``pattern.png``            intuitive and optimised patterns, prestretched, one colour each
 ``deformed.png``           the actuated membrane of every load case
+``history.png``            the objective (total and per load case), each electrode's area
+                           and the first electrode's multiplier, with a strip of patterns
+``evolution.gif``, ``.mp4``  the patterns every 5 iterations (``snapshots.npz``: stacked)
 ``mask.svg``, ``mask.dxf``  one SVG group and one DXF layer per electrode; the gap between
                            electrodes read back from the DXF is in ``result.json``
 =========================  ================================================================
@@ -22,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import logging
 import time
 from pathlib import Path
 
@@ -29,7 +33,7 @@ import numpy as np
 from mpi4py import MPI
 
 from dea_fenicsx import levelset
-from dea_fenicsx.app import electrode_pictures, mask, runlock
+from dea_fenicsx.app import electrode_pictures, evolution, mask, runlock
 from dea_fenicsx.app.options import json_output
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config
@@ -37,7 +41,11 @@ from dea_fenicsx.optim.analysis import Problem, describe_springs, describe_targe
 from dea_fenicsx.optim.loadcases import LoadCaseSet
 from dea_fenicsx.optim.optimizer import Optimizer
 
+log = logging.getLogger(__name__)
+
 LEVELSETS = "levelsets.npz"
+#: What ``produce`` draws of a design (``report --only``): no field maps.
+PARTS = ("pattern", "deformed", "history", "animation", "mask")
 
 
 def write_levelsets(path: Path, grid: levelset.Grid, phis, names) -> None:
@@ -143,10 +151,18 @@ def cmd_solve(args, cfg: Config, comm) -> int:
     return 0
 
 
-def produce(opt: Optimizer, out: Path, phis, intuitive_phis, deformed: bool = True) -> float | None:
-    """``pattern.png``, ``deformed.png`` (the load cases' equilibria; not without
-    ``deformed``) and the masks; returns the smallest gap (mm) between electrodes in the
-    DXF read back. Collective; rank 0 writes."""
+def produce(
+    opt: Optimizer, out: Path, phis, intuitive_phis, parts: tuple[str, ...] = PARTS
+) -> tuple[float | None, dict[str, list[str]]]:
+    """The ``parts`` (of ``PARTS``): ``pattern.png``, ``deformed.png`` (the load cases'
+    equilibria), ``history.png`` and ``evolution.gif``/``.mp4`` (from the folder's
+    ``history.csv`` and ``snapshots.npz``, ``app.evolution``) and the masks. Collective;
+    rank 0 writes.
+
+    Returns:
+        The smallest gap (mm) between electrodes in the DXF read back (None without the
+        masks), and part -> files written.
+    """
     cfg, grid, comm = opt.cfg, opt.grid, opt.problem.state.comm
     pre_map = mask.prestretch_map(opt.problem.state)
     masks = mask.electrode_masks(grid, phis, cfg, mapping=pre_map)
@@ -155,27 +171,34 @@ def produce(opt: Optimizer, out: Path, phis, intuitive_phis, deformed: bool = Tr
     opt.problem.set_levelsets(list(phis))
     points = [t.point for t in cfg.targets]
     panels = []
-    for k, case in enumerate(cfg.load_cases if deformed else ()):
+    for k, case in enumerate(cfg.load_cases if "deformed" in parts else ()):
         cases.solve_case(k)
         panels.append(electrode_pictures.gather_actuated(opt.problem.state, case, points))
-    gap = None
+    gap, files, times = None, {}, {}
     if comm.rank == 0:
-        lp = cfg.prestretch * 1e3
-        targets = np.array(points) * lp
-        directions = np.array([t.direction for t in cfg.targets])
-        electrode_pictures.pattern_png(
-            [("intuitive", masks_int), ("optimized", masks)],
-            targets,
-            directions,
-            out / "pattern.png",
-            f"{cfg.name}: electrode patterns (prestretched configuration)",
-        )
-        names = [e.name for e in cfg.electrodes]
-        if deformed:
+        if "pattern" in parts:
+            lp = cfg.prestretch * 1e3
+            electrode_pictures.pattern_png(
+                [("intuitive", masks_int), ("optimized", masks)],
+                np.array(points) * lp,
+                np.array([t.direction for t in cfg.targets]),
+                out / "pattern.png",
+                f"{cfg.name}: electrode patterns (prestretched configuration)",
+            )
+            files["pattern"] = ["pattern.png"]
+        if "deformed" in parts:
+            names = [e.name for e in cfg.electrodes]
             electrode_pictures.deformed_png(
                 panels, names, out / "deformed.png", f"{cfg.name}: optimized design"
             )
-        mask.write_electrodes_svg(masks, out / "mask.svg")
-        mask.write_electrodes_dxf(masks, out / "mask.dxf")
-        gap = mask.dxf_min_gap(out / "mask.dxf")
-    return comm.bcast(gap, root=0)
+            files["deformed"] = ["deformed.png"]
+        evolution.history_and_animation(cfg, (grid, phis), out, out, parts, (files, times))
+        if "mask" in parts:
+            mask.write_electrodes_svg(masks, out / "mask.svg")
+            mask.write_electrodes_dxf(masks, out / "mask.dxf")
+            gap = mask.dxf_min_gap(out / "mask.dxf")
+            files["mask"] = ["mask.svg", "mask.dxf"]
+        for part, t in times.items():
+            log.debug("report: %s in %.2f s", part, t)
+        log.info("wrote to %s/: %s", out, " ".join(n for fs in files.values() for n in fs))
+    return comm.bcast((gap, files), root=0)

@@ -2,8 +2,9 @@
 
 Collective functions (``gather_p1``, ``membrane_view``, ``deformed_membrane_png``) must be
 called on every rank; they gather the distributed fields on rank 0. The drawing functions
-(``comparison_png``, ``fields_png``, ``pattern_png``, ``history_png``, ``animation``)
-work on gathered, plain numpy data and are called on rank 0 only.
+(``comparison_png``, ``fields_png``, ``pattern_png``) work on gathered, plain numpy data
+and are called on rank 0 only; the run's course (``history.png``, the animation) is
+``app.evolution``'s.
 
 Lengths are drawn in millimetres; the deformed pictures show the actuated membrane
 ``x = X + u`` (prestretch included), whose frame is the prestretched square.
@@ -11,7 +12,6 @@ Lengths are drawn in millimetres; the deformed pictures show the actuated membra
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,8 +21,6 @@ from dolfinx import plot
 
 from dea_fenicsx.app.post import FIELD_MAPS, nodal, prestretched_split
 from dea_fenicsx.state import MembraneState
-
-log = logging.getLogger(__name__)
 
 ELECTRODE_COLOUR = "#c8a028"
 MEMBRANE_COLOUR = "#e8eef4"
@@ -395,171 +393,3 @@ def pattern_png(masks: list, directions: np.ndarray, path: Path, title: str = ""
     path = Path(path)
     fig.savefig(path)
     return path
-
-
-def _pattern_ax(ax, grid, phi, half_mm: float, label: str = "") -> None:
-    """A small picture of ``{phi > 0}`` (reference configuration, mm); on a grid with a
-    membrane ``region``, the electrode cut to it on the membrane's own outline and holes
-    (the grid's extent shown)."""
-    X, Y = grid.X * 1e3, grid.Y * 1e3
-    phi = grid.confine(phi)  # held off keep-out zones and bodies on the square too
-    if grid.region is None:
-        ax.set_facecolor(MEMBRANE_COLOUR)
-        ax.set_xlim(-half_mm, half_mm)
-        ax.set_ylim(-half_mm, half_mm)
-    else:
-        top = max(float(grid.region.max()), 1e-12) * 2
-        ax.contourf(X, Y, grid.region, levels=[0.0, top], colors=[MEMBRANE_COLOUR])
-        ax.contour(X, Y, grid.region, levels=[0.0], colors="0.3", linewidths=0.8)
-        ax.set_xlim(X[0, 0], X[0, -1])
-        ax.set_ylim(Y[0, 0], Y[-1, 0])
-    if np.any(phi > 0):
-        top = max(float(phi.max()), 1e-12) * 2
-        ax.contourf(X, Y, phi, levels=[0.0, top], colors=[ELECTRODE_COLOUR])
-        ax.contour(X, Y, phi, levels=[0.0], colors="k", linewidths=0.5)
-    ax.set_aspect("equal")
-    ax.set_xticks([])
-    ax.set_yticks([])
-    if label:
-        ax.set_title(label, fontsize=8)
-
-
-def history_png(
-    history: dict[str, np.ndarray],
-    snapshots: list[tuple[int, np.ndarray]],
-    grid,
-    half_mm: float,
-    path: Path,
-    area_target: float | None = None,
-    title: str = "",
-) -> Path:
-    """Objective, area fraction and Lagrange multiplier against iteration, with a strip of
-    the pattern at a few iterations (paper Fig. 4-7 d). Rank 0.
-
-    Args:
-        history: Columns of ``history.csv`` (``iteration``, ``objective_mm``,
-            ``area_fraction``, ``lagrange_multiplier``; ``smoothing_mm``, if there, marks
-            where the smoothing changes).
-        snapshots: ``(iteration, phi)`` pairs to show in the strip (at most 6 are used).
-    """
-    it = history["iteration"]
-    # where the smoothing changes: the refinement phase (``smoothing_continuation``); its J
-    # is that of a sharper electrode, a step up by construction
-    eps = history.get("smoothing_mm")
-    changes = [] if eps is None else np.flatnonzero(np.diff(eps) != 0) + 1
-    nstrip = min(len(snapshots), 6)
-    pick = np.unique(np.linspace(0, len(snapshots) - 1, nstrip).round().astype(int))
-    shown = [snapshots[i] for i in pick] if nstrip else []
-    fig = _figure(9.0, 7.2 if nstrip else 6.0)
-    nrows = 4 if nstrip else 3
-    gs = fig.add_gridspec(nrows, max(nstrip, 1), height_ratios=[1, 1, 1, 1.05][:nrows])
-    rows = [
-        ("objective_mm", "objective J (mm)", "C0"),
-        ("area_fraction", "area fraction", "C1"),
-        ("lagrange_multiplier", "Lagrange multiplier", "C2"),
-    ]
-    first = None
-    for r, (key, label, colour) in enumerate(rows):
-        ax = fig.add_subplot(gs[r, :], sharex=first)
-        first = first or ax
-        if r == 2:
-            ax.set_xlabel("iteration")
-        ax.plot(it, history[key], color=colour, lw=1.5)
-        for i in changes:
-            ax.axvline(it[i], color="C3", lw=0.9, ls="--")
-            if r == 0:
-                ax.annotate(
-                    f"smoothing {eps[i]:g} mm",
-                    (it[i], 0.04),
-                    xycoords=("data", "axes fraction"),
-                    xytext=(-3, 0),
-                    textcoords="offset points",
-                    ha="right",
-                    fontsize=8,
-                    color="C3",
-                )
-        if key == "area_fraction" and area_target is not None:
-            ax.axhline(area_target, color="k", ls="--", lw=0.8, label=f"target {area_target:g}")
-            ax.legend(fontsize=8, loc="best")
-        ax.set_ylabel(label, fontsize=9)
-        ax.grid(alpha=0.3)
-        if r < 2:
-            ax.tick_params(labelbottom=False)
-        for k, _ in shown:
-            ax.axvline(k, color="0.6", lw=0.6, ls=":")
-    if nstrip:
-        for c, (k, phi) in enumerate(shown):
-            ax = fig.add_subplot(gs[3, c])
-            _pattern_ax(ax, grid, phi, half_mm, f"iteration {k}")
-    if title:
-        fig.suptitle(title, fontsize=12)
-    path = Path(path)
-    fig.savefig(path)
-    return path
-
-
-def _frame(grid, phi, half_mm: float, label: str, size: int, targets=None) -> np.ndarray:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(size / 100, size / 100), dpi=100)
-    ax = fig.add_axes([0.02, 0.02, 0.96, 0.88])
-    _pattern_ax(ax, grid, phi, half_mm)
-    if targets is not None:
-        _targets_on(ax, targets[0], targets[1], 0.2 * half_mm)
-    fig.text(0.5, 0.95, label, ha="center", va="center", fontsize=10)
-    canvas = FigureCanvasAgg(fig)
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
-
-
-def animation(
-    frames: list[tuple[str, np.ndarray]],
-    grid,
-    half_mm: float,
-    gif: Path,
-    mp4: Path | None = None,
-    fps: float = 8.0,
-    size: int = 400,
-    max_frames: int = 150,
-    targets: tuple[np.ndarray, np.ndarray] | None = None,
-) -> list[Path]:
-    """Evolution animation of the pattern (paper videos S1-S3): a GIF, and an MP4 when
-    imageio has a video writer (imageio-ffmpeg or PyAV); rank 0.
-
-    Args:
-        frames: ``(label, phi)`` per frame; subsampled to at most ``max_frames``, keeping
-            the first and last.
-        size: Frame width and height in pixels (a multiple of 16 suits video codecs).
-        targets: ``(points (M, 2) mm, directions (M, 2))`` to mark on every frame.
-
-    Returns:
-        The files written.
-    """
-    import imageio.v3 as iio
-
-    if len(frames) > max_frames:
-        keep = np.unique(np.linspace(0, len(frames) - 1, max_frames).round().astype(int))
-        frames = [frames[i] for i in keep]
-    images = np.stack([_frame(grid, phi, half_mm, lab, size, targets) for lab, phi in frames])
-    # hold the final design for a second
-    hold = max(1, int(fps))
-    images = np.concatenate([images, np.repeat(images[-1:], hold, axis=0)])
-    gif = Path(gif)
-    iio.imwrite(gif, images, extension=".gif", duration=int(1000 / fps), loop=0)
-    written = [gif]
-    if mp4 is not None:
-        import importlib.util
-
-        plugin = next((p for p in ("imageio_ffmpeg", "av") if importlib.util.find_spec(p)), None)
-        if plugin is None:
-            log.info("%s skipped: no video writer (pip install imageio-ffmpeg)", Path(mp4).name)
-            return written
-        try:
-            kwargs = {"plugin": "pyav", "codec": "libx264"} if plugin == "av" else {}
-            iio.imwrite(Path(mp4), images, extension=".mp4", fps=fps, **kwargs)
-            written.append(Path(mp4))
-        except Exception as err:  # noqa: BLE001 - a broken video backend must not stop a run
-            Path(mp4).unlink(missing_ok=True)
-            log.warning("%s skipped: %s", Path(mp4).name, err)
-    return written

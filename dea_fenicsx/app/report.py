@@ -19,7 +19,6 @@ folder (rank 0; the solves and field computations are collective):
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import logging
@@ -31,7 +30,7 @@ import numpy as np
 from mpi4py import MPI
 
 from dea_fenicsx import geometry, levelset
-from dea_fenicsx.app import mask, memory, post, render, runlock
+from dea_fenicsx.app import evolution, mask, memory, post, render, runlock
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config, ConfigError, IntuitiveDesign, Target, petsc_files
 from dea_fenicsx.config.schema import Electrode, LoadCase
@@ -168,49 +167,6 @@ def on_grid(grid_from: levelset.Grid, phi: np.ndarray, grid_to: levelset.Grid) -
     return levelset.resample(grid_from, phi, grid_to)
 
 
-def read_history(run_dir: Path) -> dict[str, np.ndarray] | None:
-    """Columns of ``history.csv`` (None if missing or empty); while a run appends to it,
-    a last line without its newline is not a row yet."""
-    path = Path(run_dir) / "history.csv"
-    if not path.is_file():
-        return None
-    with open(path, newline="") as f:
-        lines = f.readlines()
-    if lines and not lines[-1].endswith("\n"):
-        lines.pop()
-    rows = list(csv.DictReader(lines))
-    if not rows:
-        return None
-    try:
-        return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
-    except (TypeError, ValueError) as err:
-        # only the pictures of the history read it: they are left out, the rest goes on
-        log.warning("%s is damaged (%s): no history picture", path, err)
-        return None
-
-
-def read_snapshots(
-    run_dir: Path, grid: levelset.Grid, final: np.ndarray, history: dict | None, every: int = 5
-) -> list[tuple[int, np.ndarray]]:
-    """``(iteration, phi)`` of ``snapshots.npz`` (every ``every`` iterations from 0) plus
-    the final design at the last iteration."""
-    path = Path(run_dir) / "snapshots.npz"
-    out: list[tuple[int, np.ndarray]] = []
-    if path.is_file():
-        try:
-            phis = checkpoint.read_npz(path).get("phi", np.zeros((0,)))
-        except checkpoint.ReadError as err:
-            # the animation's frames only: it shows the final design alone
-            log.warning("%s; the animation shows the final design only", err)
-            phis = np.zeros((0,))
-        if phis.ndim == 3 and phis.shape[1:] == grid.shape:
-            out = [(every * i, p) for i, p in enumerate(phis)]
-    last = int(history["iteration"][-1]) if history is not None else (out[-1][0] if out else 0)
-    if not out or out[-1][0] != last or not np.array_equal(out[-1][1], final):
-        out.append((last, final))
-    return out
-
-
 # --------------------------------------------------------------------------------------
 # Producing the pictures
 # --------------------------------------------------------------------------------------
@@ -281,7 +237,8 @@ def produce(
     if "deformed" in parts or "fields" in parts:
         _deformed_and_fields(problem, phi, out, parts, log_to)
     if rank0 and ("history" in parts or "animation" in parts):
-        _history_and_animation(cfg, (grid, phi), run_dir, out, parts, log_to)
+        run_design = _run_design(cfg, (grid, phi), run_dir)
+        evolution.history_and_animation(cfg, run_design, run_dir, out, parts, log_to)
     comm.barrier()
     files = comm.bcast(files, root=0)
     for part, t in times.items():
@@ -366,61 +323,16 @@ def _deformed_and_fields(
         times["fields.png"] = time.perf_counter() - t0
 
 
-def _history_and_animation(
-    cfg: Config, design: tuple, run_dir: Path, out: Path, parts: tuple, log_to: tuple
-) -> None:
-    """``history.png`` and ``evolution.gif``/``.mp4`` (rank 0); ``design``: the grid and
-    level set drawn when the run folder has none."""
-    files, times = log_to
+def _run_design(cfg: Config, design: tuple, run_dir: Path) -> tuple:
+    """The grid and level set the history's pictures draw: the run folder's
+    ``levelset.npz`` where it has one (its own grid), else ``design``."""
     grid, phi = design
-    directions = np.array([t.direction for t in cfg.targets])
-    history = read_history(run_dir)
-    g_run, phi_run = grid, phi
-    if (run_dir / "levelset.npz").is_file():
-        g_run, phi_run = read_design(run_dir, cfg)
-        if g_run == grid:  # the design grid's own nodes: its membrane region drawn too
-            g_run = grid
-    snaps = read_snapshots(run_dir, g_run, phi_run, history)
-    half = cfg.half * 1e3
-    if "history" in parts:
-        t0 = time.perf_counter()
-        if history is None:
-            log.warning("no history.csv in %s: no history.png", run_dir)
-        else:
-            render.history_png(
-                history,
-                snaps,
-                g_run,
-                half,
-                out / "history.png",
-                area_target=cfg.area_fraction,
-                title=f"{cfg.name}: optimisation history",
-            )
-            files["history"] = ["history.png"]
-        times["history.png"] = time.perf_counter() - t0
-    if "animation" in parts:
-        t0 = time.perf_counter()
-        objective = {}
-        if history is not None:
-            its = history["iteration"].astype(int)
-            objective = dict(zip(its, history["objective_mm"], strict=True))
-        frames = []
-        for k, p in snaps:
-            label = f"{cfg.name}  iteration {k}"
-            if k in objective:
-                label += f"  J = {objective[k]:.3f} mm"
-            frames.append((label, p))
-        points = np.array([t.point for t in cfg.targets]) * 1e3
-        written = render.animation(
-            frames,
-            g_run,
-            half,
-            out / "evolution.gif",
-            out / "evolution.mp4",
-            targets=(points, directions),
-        )
-        files["animation"] = [p.name for p in written]
-        times["evolution"] = time.perf_counter() - t0
+    if not (run_dir / "levelset.npz").is_file():
+        return design
+    g_run, phi_run = read_design(run_dir, cfg)
+    if g_run == grid:  # the design grid's own nodes: its membrane region drawn too
+        g_run = grid
+    return g_run, phi_run
 
 
 def report(
@@ -453,13 +365,7 @@ def report(
         cfg = dataclasses.replace(cfg, mesh_n=mesh_n)
     memory.check(cfg, "optimize", force, comm)  # the pictures of optimize: its calibration
     if cfg.electrodes:
-        # several electrodes: their pattern, deformed and mask files (``app.electrodes``)
-        from dea_fenicsx.app import electrodes
-
-        opt, _ = electrodes.solve_electrodes(cfg, comm=comm)
-        phis = electrodes.read_levelsets(run_dir / electrodes.LEVELSETS, cfg, opt.grid)
-        electrodes.produce(opt, run_dir, phis, opt.intuitive())
-        return {"pattern": ["pattern.png"], "deformed": ["deformed.png"], "mask": MASKS}
+        return _report_electrodes(cfg, run_dir, tuple(PARTS if parts is None else parts), comm)
     grid, phi = read_design(run_dir, cfg)
     problem = Problem.build(cfg, comm)
     phi = on_grid(grid, phi, problem.grid)
@@ -471,6 +377,20 @@ def report(
         mask_configuration=mask_configuration,
         min_feature_mm=min_feature_mm,
     )
+
+
+def _report_electrodes(cfg: Config, run_dir: Path, parts: tuple, comm: MPI.Comm) -> dict:
+    """``report`` of a run with several electrodes: the ``parts`` of ``electrodes.PARTS``
+    (``app.electrodes.produce``); no field maps, which are one state's and each load case
+    is its own."""
+    from dea_fenicsx.app import electrodes
+
+    if "fields" in parts and comm.rank == 0:
+        log.warning("several electrodes: no fields.png (each load case has its own state)")
+    parts = tuple(p for p in parts if p in electrodes.PARTS)
+    opt, _ = electrodes.solve_electrodes(cfg, comm=comm)
+    phis = electrodes.read_levelsets(run_dir / electrodes.LEVELSETS, cfg, opt.grid)
+    return electrodes.produce(opt, run_dir, phis, opt.intuitive(), parts)[1]
 
 
 def cmd_report(args) -> int:
