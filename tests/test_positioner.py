@@ -136,6 +136,22 @@ def test_report_redraws_a_several_electrode_run(run):
     assert mask.dxf_min_gap(out / "mask.dxf") >= 1.0
 
 
+def test_report_draws_the_masks_in_the_reference_configuration_when_asked(run):
+    out, _ = run
+
+    def extent() -> float:
+        rings = mask.read_dxf_electrodes(out / "mask.dxf")
+        return max(float(np.abs(r).max()) for rs in rings.values() for r in rs)
+
+    try:
+        assert main(["report", str(out), "--only", "mask", "--reference", "-q"]) == 0
+        assert extent() <= 20.0 + 1e-6  # the 40 mm square
+        assert main(["report", str(out), "--only", "mask", "--min-feature", "1.5", "-q"]) == 0
+        assert 40.0 < extent() <= 60.0 + 1e-6  # prestretched 3 x 3
+    finally:
+        assert main(["report", str(out), "--only", "mask", "-q"]) == 0
+
+
 def test_report_only_draws_the_parts_asked_for_and_says_there_are_no_fields(run, capfd):
     out, _ = run
     (out / "history.png").unlink()

@@ -152,12 +152,18 @@ def cmd_solve(args, cfg: Config, comm) -> int:
 
 
 def produce(
-    opt: Optimizer, out: Path, phis, intuitive_phis, parts: tuple[str, ...] = PARTS
+    opt: Optimizer,
+    out: Path,
+    phis,
+    intuitive_phis,
+    parts: tuple[str, ...] = PARTS,
+    masking: tuple[str, float] = ("prestretched", 0.0),
 ) -> tuple[float | None, dict[str, list[str]]]:
     """The ``parts`` (of ``PARTS``): ``pattern.png``, ``deformed.png`` (the load cases'
     equilibria), ``history.png`` and ``evolution.gif``/``.mp4`` (from the folder's
-    ``history.csv`` and ``snapshots.npz``, ``app.evolution``) and the masks. Collective;
-    rank 0 writes.
+    ``history.csv`` and ``snapshots.npz``, ``app.evolution``) and the masks, in the
+    configuration and with the minimum feature (mm) of ``masking`` (``report
+    --reference``, ``--min-feature``). Collective; rank 0 writes.
 
     Returns:
         The smallest gap (mm) between electrodes in the DXF read back (None without the
@@ -167,6 +173,11 @@ def produce(
     pre_map = mask.prestretch_map(opt.problem.state)
     masks = mask.electrode_masks(grid, phis, cfg, mapping=pre_map)
     masks_int = mask.electrode_masks(grid, intuitive_phis, cfg, mapping=pre_map)
+    configuration, min_feature_mm = masking
+    drawn = masks
+    if configuration == "reference" or min_feature_mm > 0:
+        mapping = pre_map if configuration == "prestretched" else None
+        drawn = mask.electrode_masks(grid, phis, cfg, configuration, min_feature_mm, mapping)
     cases = LoadCaseSet(opt.problem, opt.adjoint)
     opt.problem.set_levelsets(list(phis))
     points = [t.point for t in cfg.targets]
@@ -194,8 +205,8 @@ def produce(
             files["deformed"] = ["deformed.png"]
         evolution.history_and_animation(cfg, (grid, phis), out, out, parts, (files, times))
         if "mask" in parts:
-            mask.write_electrodes_svg(masks, out / "mask.svg")
-            mask.write_electrodes_dxf(masks, out / "mask.dxf")
+            mask.write_electrodes_svg(drawn, out / "mask.svg")
+            mask.write_electrodes_dxf(drawn, out / "mask.dxf")
             gap = mask.dxf_min_gap(out / "mask.dxf")
             files["mask"] = ["mask.svg", "mask.dxf"]
         for part, t in times.items():

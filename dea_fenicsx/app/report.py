@@ -365,7 +365,8 @@ def report(
         cfg = dataclasses.replace(cfg, mesh_n=mesh_n)
     memory.check(cfg, "optimize", force, comm)  # the pictures of optimize: its calibration
     if cfg.electrodes:
-        return _report_electrodes(cfg, run_dir, tuple(PARTS if parts is None else parts), comm)
+        parts = tuple(PARTS if parts is None else parts)
+        return _report_electrodes(cfg, run_dir, parts, (mask_configuration, min_feature_mm), comm)
     grid, phi = read_design(run_dir, cfg)
     problem = Problem.build(cfg, comm)
     phi = on_grid(grid, phi, problem.grid)
@@ -379,10 +380,12 @@ def report(
     )
 
 
-def _report_electrodes(cfg: Config, run_dir: Path, parts: tuple, comm: MPI.Comm) -> dict:
+def _report_electrodes(
+    cfg: Config, run_dir: Path, parts: tuple, masking: tuple, comm: MPI.Comm
+) -> dict:
     """``report`` of a run with several electrodes: the ``parts`` of ``electrodes.PARTS``
-    (``app.electrodes.produce``); no field maps, which are one state's and each load case
-    is its own."""
+    with the masks' configuration and minimum feature ``masking`` (``app.electrodes.produce``);
+    no field maps, which are one state's and each load case is its own."""
     from dea_fenicsx.app import electrodes
 
     if "fields" in parts and comm.rank == 0:
@@ -390,7 +393,7 @@ def _report_electrodes(cfg: Config, run_dir: Path, parts: tuple, comm: MPI.Comm)
     parts = tuple(p for p in parts if p in electrodes.PARTS)
     opt, _ = electrodes.solve_electrodes(cfg, comm=comm)
     phis = electrodes.read_levelsets(run_dir / electrodes.LEVELSETS, cfg, opt.grid)
-    return electrodes.produce(opt, run_dir, phis, opt.intuitive(), parts)[1]
+    return electrodes.produce(opt, run_dir, phis, opt.intuitive(), parts, masking)[1]
 
 
 def cmd_report(args) -> int:
