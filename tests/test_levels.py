@@ -14,6 +14,7 @@ import pytest
 from mpi4py import MPI
 
 from dea_fenicsx import config, levelset
+from dea_fenicsx.app import evolution
 from dea_fenicsx.app.cli import main
 from dea_fenicsx.config import levels as config_levels
 from dea_fenicsx.optim import (
@@ -222,6 +223,13 @@ def test_the_command_writes_the_level_column_and_the_levels(tmp_path, capsys):
     record = json.loads((out / "result.json").read_text())
     assert [(s["n"], s["iterations"]) for s in record["levels"]] == [(10, 4), (20, 4)]
     assert record["iterations"] == 8
+    # each level's snapshot at its first row, numbered on over the levels (0 and 4, not the
+    # single run's 0 and 5), and the animation's frames so labelled
+    snapshots = np.load(out / "snapshots.npz")
+    assert list(snapshots["iteration"]) == [0, 4] and snapshots["phi"].shape == (2, 41, 41)
+    grid, phi = levelset.load_npz(out / "levelset.npz")
+    frames = evolution.read_snapshots(out, grid, phi, evolution.read_history(out))
+    assert [k for k, _ in frames] == [0, 4, 7]
 
 
 @pytest.mark.parametrize(

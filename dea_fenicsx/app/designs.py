@@ -131,7 +131,8 @@ class OneElectrode:
         if self.comm.rank == 0:
             checkpoint.write_text(out / "history.csv", history_csv(result.history))
             levelset.save_npz(out / self.design_file, result.grid, result.phi)
-            checkpoint.write_npz(out / "snapshots.npz", phi=np.array(result.snapshots))
+            snapshots = {"phi": np.array(result.snapshots), "iteration": result.snapshot_rows()}
+            checkpoint.write_npz(out / "snapshots.npz", **snapshots)
 
     def targets(self) -> dict:
         """The record's targets of the design: the area fraction and constraint."""
@@ -246,7 +247,8 @@ class SeveralElectrodes:
             names = [e.name for e in self.cfg.electrodes]
             electrodes.write_levelsets(out / self.design_file, result.grid, result.phi, names)
             checkpoint.write_text(out / "history.csv", electrodes.history_text(result.history))
-            checkpoint.write_npz(out / "snapshots.npz", phi=np.array(result.snapshots))
+            snapshots = {"phi": np.array(result.snapshots), "iteration": result.snapshot_rows()}
+            checkpoint.write_npz(out / "snapshots.npz", **snapshots)
 
     def targets(self) -> dict:
         """The record's targets of the design: each electrode's area fraction, the gap."""

@@ -23,11 +23,9 @@ from dea_fenicsx.app.mask import ELECTRODE_COLOURS
 from dea_fenicsx.app.render import ELECTRODE_COLOUR, MEMBRANE_COLOUR, _figure, _targets_on
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config
+from dea_fenicsx.optim.history import SNAPSHOT_EVERY
 
 log = logging.getLogger(__name__)
-
-#: One snapshot every this many iterations (``Optimizer.run``'s ``snapshot_every``).
-EVERY = 5
 
 
 def read_history(run_dir: Path) -> dict[str, np.ndarray] | None:
@@ -52,22 +50,26 @@ def read_history(run_dir: Path) -> dict[str, np.ndarray] | None:
 
 
 def read_snapshots(
-    run_dir: Path, grid: levelset.Grid, final: np.ndarray, history: dict | None, every: int = EVERY
+    run_dir: Path, grid: levelset.Grid, final: np.ndarray, history: dict | None
 ) -> list[tuple[int, np.ndarray]]:
-    """``(iteration, phi)`` of ``snapshots.npz`` (every ``every`` iterations from 0) plus
-    the final design at the last iteration; ``phi`` of the shape of ``final`` (one level
-    set on ``grid``, or several stacked)."""
+    """``(iteration, phi)`` of ``snapshots.npz`` (at its ``iteration`` array; a folder
+    without one: every ``SNAPSHOT_EVERY`` iterations from 0) plus the final design at the
+    last iteration; ``phi`` of the shape of ``final`` (one level set on ``grid``, or
+    several stacked)."""
     path = Path(run_dir) / "snapshots.npz"
     out: list[tuple[int, np.ndarray]] = []
     if path.is_file():
         try:
-            phis = checkpoint.read_npz(path).get("phi", np.zeros((0,)))
+            data = checkpoint.read_npz(path)
         except checkpoint.ReadError as err:
             # the animation's frames only: it shows the final design alone
             log.warning("%s; the animation shows the final design only", err)
-            phis = np.zeros((0,))
-        if final.shape[-2:] == grid.shape and phis.shape[1:] == final.shape:
-            out = [(every * i, p) for i, p in enumerate(phis)]
+            data = {}
+        phis = data.get("phi", np.zeros((0,)))
+        its = data.get("iteration", SNAPSHOT_EVERY * np.arange(len(phis)))
+        shapes = final.shape[-2:] == grid.shape and phis.shape[1:] == final.shape
+        if shapes and len(its) == len(phis):
+            out = [(int(k), p) for k, p in zip(its, phis, strict=True)]
     last = int(history["iteration"][-1]) if history is not None else (out[-1][0] if out else 0)
     if not out or out[-1][0] != last or not np.array_equal(out[-1][1], final):
         out.append((last, final))

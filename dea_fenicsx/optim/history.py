@@ -39,6 +39,8 @@ FINAL_REASONS = ("converged", "step below tolerance", "too many rejected steps")
 CONVERGED_REASONS = ("converged", "step below tolerance")
 #: Settings that may change between a run and its resume (they only decide when to stop).
 RESUMABLE_CHANGES = ("max_iter", "min_iter", "rel_tol", "stop_window", "starts")
+#: A snapshot of the design every this many iterations (``Optimizer.run``, the animation).
+SNAPSHOT_EVERY = 5
 #: Loop-state arrays of a checkpoint (besides the history and the snapshots).
 LOOP_KEYS = (
     *("phi", "lam", "xi", "step", "jref", "motion", "targets"),
@@ -77,6 +79,9 @@ class OptimizationResult:
     converged: bool = False
     reason: str = ""
     snapshots: list[np.ndarray] = field(default_factory=list)
+    # the iteration of each snapshot where it is not every SNAPSHOT_EVERY from 0 (levels:
+    # each level's from its first row)
+    snapshot_iterations: list[int] | None = None
     intuitive: dict | None = None
     rejected: int = 0  # rejected steps (failed state solve, non-finite values, no decrease)
     best_iteration: int = -1  # iteration of the best design meeting the area constraint
@@ -95,6 +100,12 @@ class OptimizationResult:
     def final_design(self, last: np.ndarray) -> np.ndarray:
         """The best feasible design if there is one, else ``last`` (the last accepted)."""
         return self.best_phi if self.best_phi is not None else last
+
+    def snapshot_rows(self) -> list[int]:
+        """The iteration of each snapshot."""
+        if self.snapshot_iterations is not None:
+            return list(self.snapshot_iterations)
+        return [SNAPSHOT_EVERY * i for i in range(len(self.snapshots))]
 
     @property
     def iterations(self) -> int:

@@ -32,7 +32,7 @@ import numpy as np
 from dea_fenicsx import levelset
 from dea_fenicsx.config import Config, levels, replace
 from dea_fenicsx.optim.analysis import Problem
-from dea_fenicsx.optim.history import OptimizationResult
+from dea_fenicsx.optim.history import SNAPSHOT_EVERY, OptimizationResult
 from dea_fenicsx.optim.loopstate import Carry
 from dea_fenicsx.optim.optimizer import Callback, Optimizer
 
@@ -142,6 +142,7 @@ class _Records:
     def __init__(self) -> None:
         self.history: list[dict] = []
         self.snapshots: list[tuple[levelset.Grid, np.ndarray]] = []  # on their grids
+        self.snapshot_iterations: list[int] = []  # numbered on over the levels
         self.rejected = 0
         self.summary: list[dict] = []
         self.offset = 0  # the first row of the last level added
@@ -169,6 +170,8 @@ class _Records:
             for row in result.history
         ]
         self.snapshots += [(result.grid, s) for s in result.snapshots]
+        every = args.get("snapshot_every", SNAPSHOT_EVERY)
+        self.snapshot_iterations += [self.offset + every * i for i in range(len(result.snapshots))]
         self.rejected += result.rejected
         self.summary.append(
             {
@@ -186,6 +189,7 @@ class _Records:
         iteration numbered on, the snapshots on the ``finest`` grid)."""
         result.history = self.history
         result.snapshots = [_resampled(g, s, finest) for g, s in self.snapshots]
+        result.snapshot_iterations = self.snapshot_iterations
         result.rejected, result.levels = self.rejected, self.summary
         if result.best_iteration >= 0:
             result.best_iteration += self.offset

@@ -82,6 +82,7 @@ from dea_fenicsx.optim.history import (
     CONVERGED_REASONS,
     FINAL_REASONS,
     HISTORY_CSV,
+    SNAPSHOT_EVERY,
     LiveHistory,
     OptimizationResult,
     area_ok,
@@ -162,7 +163,7 @@ class Optimizer:
         resume: bool = False,
         max_iter: int | None = None,
         callback: Callback | None = None,
-        snapshot_every: int = 5,
+        snapshot_every: int = SNAPSHOT_EVERY,
         should_stop: Callable[[], bool] | None = None,
         carry: Carry | None = None,
     ) -> OptimizationResult:
