@@ -32,3 +32,13 @@ def test_sweep_area_table_and_plot(tmp_path):
 def test_sweep_area_cli_rejects_bad_fractions(capsys):
     assert main(["sweep", "area", "case1", "--fractions", "0.2:1.2:0.5"]) == 2
     assert "--fractions" in capsys.readouterr().err
+
+
+def test_sweep_area_refuses_several_electrodes(tmp_path, capsys):
+    """Their fractions are per electrode: a sweep of optimization.area_fraction would run
+    the same optimisation at every fraction and tabulate it as different ones."""
+    out = tmp_path / "sweep"
+    assert main(["sweep", "area", "positioner", "--fractions", "0.2,0.3", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "several electrodes (A, B)" in err and "electrodes[i].area_fraction" in err
+    assert err.count("\n") == 1 and not out.exists()

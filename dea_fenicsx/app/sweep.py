@@ -554,6 +554,13 @@ def cmd_sweep_area(args) -> int:
 
     fractions = parse_fractions(args.fractions)
     cfg = config.load(args.case)
+    if cfg.electrodes:
+        # optimization.area_fraction is not theirs: every run would be the same one
+        names = ", ".join(e.name for e in cfg.electrodes)
+        raise ConfigError(
+            f"sweep area: {cfg.name} has several electrodes ({names}), each with its own "
+            "electrodes[i].area_fraction; optimize a config per set of fractions instead"
+        )
     if args.mesh is not None:
         cfg = config.replace(cfg, mesh_n=args.mesh)
     cfg = with_petsc(cfg, args.petsc, args.solver)
