@@ -152,9 +152,19 @@ def test_report_draws_the_masks_in_the_reference_configuration_when_asked(run):
         assert main(["report", str(out), "--only", "mask", "-q"]) == 0
 
 
-def test_report_only_draws_the_parts_asked_for_and_says_there_are_no_fields(run, capfd):
+def test_report_only_draws_the_parts_asked_for_and_says_there_are_no_fields(
+    run, capfd, monkeypatch
+):
+    """The course pictures read the folder's files: no problem built, no solve."""
+    from dea_fenicsx.app import electrodes
+
     out, _ = run
     (out / "history.png").unlink()
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("report --only history solved the design")
+
+    monkeypatch.setattr(electrodes, "solve_electrodes", no_solve)
     before = {n: (out / n).stat().st_mtime_ns for n in ("pattern.png", "mask.dxf", "deformed.png")}
     assert main(["report", str(out), "--only", "history", "fields"]) == 0
     err = capfd.readouterr().err

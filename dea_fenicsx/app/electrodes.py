@@ -170,14 +170,17 @@ def produce(
         masks), and part -> files written.
     """
     cfg, grid, comm = opt.cfg, opt.grid, opt.problem.state.comm
-    pre_map = mask.prestretch_map(opt.problem.state)
-    masks = mask.electrode_masks(grid, phis, cfg, mapping=pre_map)
-    masks_int = mask.electrode_masks(grid, intuitive_phis, cfg, mapping=pre_map)
-    configuration, min_feature_mm = masking
-    drawn = masks
-    if configuration == "reference" or min_feature_mm > 0:
-        mapping = pre_map if configuration == "prestretched" else None
-        drawn = mask.electrode_masks(grid, phis, cfg, configuration, min_feature_mm, mapping)
+    shown = intuitive = drawn = None  # the masks are collective: built where drawn
+    if "pattern" in parts or "mask" in parts:
+        pre_map = mask.prestretch_map(opt.problem.state)
+
+        def masks_of(design, configuration: str = "prestretched", min_feature_mm: float = 0.0):
+            mapping = pre_map if configuration == "prestretched" else None
+            return mask.electrode_masks(grid, design, cfg, configuration, min_feature_mm, mapping)
+
+        shown = masks_of(phis)  # prestretched, as designed: the pattern's
+        intuitive = masks_of(intuitive_phis) if "pattern" in parts else None
+        drawn = shown if masking == ("prestretched", 0.0) else masks_of(phis, *masking)
     cases = LoadCaseSet(opt.problem, opt.adjoint)
     opt.problem.set_levelsets(list(phis))
     points = [t.point for t in cfg.targets]
@@ -190,7 +193,7 @@ def produce(
         if "pattern" in parts:
             lp = cfg.prestretch * 1e3
             electrode_pictures.pattern_png(
-                [("intuitive", masks_int), ("optimized", masks)],
+                [("intuitive", intuitive), ("optimized", shown)],
                 np.array(points) * lp,
                 np.array([t.direction for t in cfg.targets]),
                 out / "pattern.png",

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dea_fenicsx import levelset
-from dea_fenicsx.app.mask import ELECTRODE_COLOURS
+from dea_fenicsx.app import electrode_pictures
 from dea_fenicsx.app.render import ELECTRODE_COLOUR, MEMBRANE_COLOUR, _figure, _targets_on
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config
@@ -143,7 +143,7 @@ def _coloured(phi: np.ndarray) -> list[tuple[np.ndarray, str]]:
     (stacked ``(n, ny, nx)``) each in its own, as their masks are drawn."""
     if np.ndim(phi) == 2:
         return [(phi, ELECTRODE_COLOUR)]
-    return [(p, ELECTRODE_COLOURS[i % len(ELECTRODE_COLOURS)]) for i, p in enumerate(phi)]
+    return [(p, electrode_pictures.colour(i)) for i, p in enumerate(phi)]
 
 
 def _pattern_ax(ax, grid, phi, half_mm: float, label: str = "") -> None:
@@ -276,7 +276,7 @@ def _mark_smoothing(ax, it: np.ndarray, eps, changes, annotate: bool) -> None:
 def _electrode_areas(ax, history: dict[str, np.ndarray], electrodes: dict[str, float]) -> None:
     """Each electrode's ``area_<name>`` against iteration in its colour, its target dashed."""
     for i, (name, target) in enumerate(electrodes.items()):
-        colour = ELECTRODE_COLOURS[i % len(ELECTRODE_COLOURS)]
+        colour = electrode_pictures.colour(i)
         ax.plot(history["iteration"], history[f"area_{name}"], color=colour, lw=1.5, label=name)
         ax.axhline(target, color=colour, ls="--", lw=0.8)
     ax.legend(fontsize=8, loc="best")

@@ -391,6 +391,17 @@ def _report_electrodes(
     if "fields" in parts and comm.rank == 0:
         log.warning("several electrodes: no fields.png (each load case has its own state)")
     parts = tuple(p for p in parts if p in electrodes.PARTS)
+    if set(parts) <= {"history", "animation"}:
+        # the course pictures read the folder's files only: no problem built, no solve
+        from dea_fenicsx.optim.analysis import design_grid
+
+        grid = design_grid(cfg)
+        phis = electrodes.read_levelsets(run_dir / electrodes.LEVELSETS, cfg, grid)
+        files: dict[str, list[str]] = {}
+        if comm.rank == 0:
+            evolution.history_and_animation(cfg, (grid, phis), run_dir, run_dir, parts, (files, {}))
+            log.info("wrote to %s/: %s", run_dir, " ".join(n for fs in files.values() for n in fs))
+        return comm.bcast(files, root=0)
     opt, _ = electrodes.solve_electrodes(cfg, comm=comm)
     phis = electrodes.read_levelsets(run_dir / electrodes.LEVELSETS, cfg, opt.grid)
     return electrodes.produce(opt, run_dir, phis, opt.intuitive(), parts, masking)[1]
