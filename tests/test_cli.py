@@ -201,3 +201,23 @@ def test_voltage_flags_read_the_bound_from_the_schema(monkeypatch, capsys, tmp_p
     assert "--critical-step 7.5: must lie in [0.02, 7] kV" in capsys.readouterr().err
     assert main(["sweep", "voltage", str(tmp_path), "--to", "7.5"]) == 2
     assert "--to 7.5: must lie in (0, 7] kV" in capsys.readouterr().err
+
+
+def test_a_square_membranes_solve_does_not_load_gmsh():
+    """gmsh (its module loads the OCC kernel: 0.6 s of a start-up) is imported only where a
+    gmsh mesh is built or read; Case I's square is DOLFINx's own rectangle."""
+    code = (
+        "import sys\n"
+        "from mpi4py import MPI\n"
+        "from dea_fenicsx import config\n"
+        "from dea_fenicsx.app import cli, report\n"
+        "from dea_fenicsx.optim.analysis import Problem\n"
+        "Problem.build(config.replace(config.load('case1'), mesh_n=4), MPI.COMM_SELF)\n"
+        "assert 'gmsh' not in sys.modules, 'gmsh imported'\n"
+        "print('ok')\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_"))}
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=300
+    )
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
