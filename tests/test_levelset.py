@@ -290,6 +290,27 @@ def test_exact_area_matches_contours_and_saddles(grid):
     assert ls.exact_area(c, g) == pytest.approx(1.0 - (1.0 - tt) ** 2)
 
 
+def test_cut_cell_areas_every_sign_pattern_against_contour_polygons():
+    """Each cut cell's area (Green's theorem on the crossings) against the area of the
+    polygons contourpy traces in that one cell, for all 14 sign patterns of the corners
+    with random magnitudes, saddles read both ways."""
+    rng = np.random.default_rng(3)
+    g = ls.Grid.over(0.0, 1.0, 0.0, 1.0, 2, 2)
+    checked = 0
+    for pattern in range(1, 15):
+        signs = np.array([1.0 if pattern >> k & 1 else -1.0 for k in range(4)])
+        for _ in range(20):
+            corners = signs * rng.uniform(0.05, 2.0, 4)  # counter-clockwise from (0, 0)
+            phi = np.array([[corners[0], corners[1]], [corners[3], corners[2]]])
+            _, _, a, _, separate, corner = geometry.cut_cell_areas(phi)
+            expected = sum(geometry._ring_area(r) for r in ls.contours(phi, g))
+            assert a[0] == pytest.approx(expected, rel=1e-12, abs=1e-15)
+            if separate[0]:
+                assert corner[0].sum() == pytest.approx(a[0], rel=1e-14)
+            checked += 1
+    assert checked == 280
+
+
 def test_contours_close_along_domain_boundary(grid):
     phi = ls.half_plane(grid, (0.0031, 0.0), (1.0, 0.0))  # electrode touches three sides
     rings = ls.contours(phi, grid)

@@ -10,6 +10,11 @@ from dea_fenicsx.base.roots import illinois
 from dea_fenicsx.levelset.grid import Grid
 
 _CORNERS = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+_NEXT = np.array([1, 2, 3, 0])  # corner k + 1, the end of edge k
+_PREV = np.array([3, 0, 1, 2])
+# the crossing of edge k at the fraction t: (_EDGE_X + _EDGE_DX t, _EDGE_Y + _EDGE_DY t)
+_EDGE_X, _EDGE_DX = np.array([0.0, 1.0, 1.0, 0.0]), np.array([1.0, 0.0, -1.0, 0.0])
+_EDGE_Y, _EDGE_DY = np.array([0.0, 0.0, 1.0, 1.0]), np.array([0.0, 1.0, 0.0, -1.0])
 
 
 # marching squares, shared with the reinitialisation's seeds
@@ -28,7 +33,9 @@ def _cut_cells(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     c0, c1, c2, c3 = pos[:-1, :-1], pos[:-1, 1:], pos[1:, 1:], pos[1:, :-1]
     cut = (c0 | c1 | c2 | c3) & ~(c0 & c1 & c2 & c3)
     jy, jx = np.nonzero(cut)
-    F = np.stack([phi[jy, jx], phi[jy, jx + 1], phi[jy + 1, jx + 1], phi[jy + 1, jx]], axis=1)
+    nx = phi.shape[1]
+    # the four corners in one gather of the flat array
+    F = phi.ravel()[(jy * nx + jx)[:, None] + np.array([0, 1, nx + 1, nx])]
     return jy, jx, F, F > 0
 
 
@@ -97,6 +104,15 @@ def cut_cell_areas(
     """The part of each cut cell inside ``{phi > 0}`` (in cells), as :func:`exact_area`
     sums it; the islands' areas (``features``) share it out by the corners.
 
+    The part is the polygon of the cell's positive corners and the contour's crossings;
+    its area is Green's half the integral of ``x dy - y dx`` around it, in cell units
+    (a few array operations on the cut cells instead of the polygon's vertices): edges 0
+    and 3 of the cell lie on the axes and add nothing, edges 1 and 2 their lengths inside
+    the part, and each contour segment, from the crossing where the part ends (corner
+    ``k`` inside, ``k + 1`` not) to the one where it begins, the cross product of its end
+    points. A saddle read as one region (centre inside) has two segments, each from edge
+    ``k`` to edge ``k + 1``; a saddle read as two corners is their two triangles.
+
     Returns:
         ``(jy, jx, a, P, separate, corner)``: the cut cells' lower-left nodes, their areas,
         the corners' signs ``P`` (m, 4), whether the cell is a saddle read as two corners,
@@ -106,25 +122,28 @@ def cut_cell_areas(
     if F.shape[0] == 0:
         empty = np.zeros((0, 4))
         return jy, jx, np.zeros(0), P, np.zeros(0, dtype=bool), empty
-    cross, t = _edge_fractions(F, P)  # crossing fraction along edge k -> k + 1
-    edge_pts = _CORNERS[None] + t[..., None] * (np.roll(_CORNERS, -1, axis=0) - _CORNERS)[None]
-    cand = np.empty((F.shape[0], 8, 2))
-    cand[:, 0::2] = _CORNERS[None]
-    cand[:, 1::2] = edge_pts
-    valid = np.empty((F.shape[0], 8), dtype=bool)
-    valid[:, 0::2] = P
-    valid[:, 1::2] = cross
-    # replace invalid vertices by the previous valid one (cyclically): zero-length edges
-    idx = np.where(valid, np.arange(8)[None], -1)
-    np.maximum.accumulate(idx, axis=1, out=idx)
-    idx = np.where(idx < 0, idx[:, -1:], idx)
-    pts = np.take_along_axis(cand, idx[..., None], axis=1)
-    nxt = np.roll(pts, -1, axis=1)
-    a = 0.5 * np.sum(pts[..., 0] * nxt[..., 1] - nxt[..., 0] * pts[..., 1], axis=1)
-    separate = cross.all(axis=1) & (F.mean(axis=1) <= 0)  # saddles read as two corners
-    # two corner triangles: legs t_k and 1 - t_{k-1} at each positive corner k
-    corner = np.where(P & separate[:, None], 0.5 * t * (1.0 - np.roll(t, 1, axis=1)), 0.0)
-    a = np.where(separate, np.sum(corner, axis=1), a)
+    Pn = P[:, _NEXT]
+    ends = P & ~Pn  # the region ends on edge k -> k + 1
+    begins = Pn & ~P  # and begins there
+    cross = ends | begins
+    t = np.divide(F, F - F[:, _NEXT], out=np.zeros_like(F), where=cross)
+    ex, ey = _EDGE_X + _EDGE_DX * t, _EDGE_Y + _EDGE_DY * t  # the crossings
+    inside = np.where(ends, t, np.where(begins, 1.0 - t, P & Pn))  # of each edge
+    x0, y0 = np.einsum("ij,ij->i", ends, ex), np.einsum("ij,ij->i", ends, ey)
+    x1, y1 = np.einsum("ij,ij->i", begins, ex), np.einsum("ij,ij->i", begins, ey)
+    contour = x0 * y1 - y0 * x1  # one segment, from where the region ends to where it begins
+    sad = cross.all(axis=1)
+    separate = np.zeros(sad.shape, dtype=bool)
+    corner = np.zeros(F.shape)
+    if np.any(sad):
+        xs, ys = ex[sad], ey[sad]
+        contour[sad] = np.einsum("ij,ij->i", ends[sad], xs * ys[:, _NEXT] - ys * xs[:, _NEXT])
+        # saddles read as two corners: legs t_k and 1 - t_{k-1} at each positive corner k
+        separate[sad] = F[sad].sum(axis=1) <= 0
+        corner = np.where(P & separate[:, None], t * (1.0 - t[:, _PREV]), 0.0)
+    a = np.where(separate, np.sum(corner, axis=1), inside[:, 1] + inside[:, 2] + contour)
+    a *= 0.5
+    corner *= 0.5
     return jy, jx, a, P, separate, corner
 
 
