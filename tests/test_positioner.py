@@ -152,9 +152,7 @@ def test_report_draws_the_masks_in_the_reference_configuration_when_asked(run):
         assert main(["report", str(out), "--only", "mask", "-q"]) == 0
 
 
-def test_report_only_draws_the_parts_asked_for_and_says_there_are_no_fields(
-    run, capfd, monkeypatch
-):
+def test_report_only_history_reads_the_folder_without_a_solve(run, capfd, monkeypatch):
     """The course pictures read the folder's files: no problem built, no solve."""
     from dea_fenicsx.app import electrodes
 
@@ -165,11 +163,45 @@ def test_report_only_draws_the_parts_asked_for_and_says_there_are_no_fields(
         raise AssertionError("report --only history solved the design")
 
     monkeypatch.setattr(electrodes, "solve_electrodes", no_solve)
-    before = {n: (out / n).stat().st_mtime_ns for n in ("pattern.png", "mask.dxf", "deformed.png")}
-    assert main(["report", str(out), "--only", "history", "fields"]) == 0
-    err = capfd.readouterr().err
-    assert "several electrodes: no fields.png" in err and "history.png" in err
-    assert (out / "history.png").stat().st_size > 0 and not (out / "fields.png").exists()
+    before = {n: (out / n).stat().st_mtime_ns for n in ("pattern.png", "mask.dxf", "fields_x.png")}
+    assert main(["report", str(out), "--only", "history"]) == 0
+    assert "history.png" in capfd.readouterr().err
+    assert (out / "history.png").stat().st_size > 0
+    assert before == {n: (out / n).stat().st_mtime_ns for n in before}
+
+
+def _cells_deep_in(h5, name: str) -> np.ndarray:
+    """The cells whose three nodes are all wholly in electrode ``name`` (indicator 1)."""
+    cells = h5["Mesh/mesh/topology"][()]
+    chi = h5[f"Function/chi_{name}/0"][()].ravel()
+    return np.all(chi[cells] >= 1.0 - 1e-12, axis=1)
+
+
+def test_each_load_case_has_its_field_maps_with_only_its_electrodes_driven(run):
+    """fields_<case>.png and .xdmf of each load case; the true field against the closed
+    form of a uniform membrane: V / (H lambda3) under the driven electrode, 0 under the
+    one at 0 V (the maps scale each electrode by its own voltage); report --only fields
+    redraws them alone."""
+    import h5py
+
+    out, _ = run
+    volts = {"x": {"A": 6.0, "B": 0.0}, "y": {"A": 0.0, "B": 6.0}}
+    for case, kv in volts.items():
+        for ext in ("png", "xdmf", "h5"):
+            assert (out / f"fields_{case}.{ext}").stat().st_size > 0, (case, ext)
+        with h5py.File(out / f"fields_{case}.h5", "r") as h5:
+            field = h5["Function/true_field_MV_m/0"][()].ravel()
+            lam3 = h5["Function/lambda3/0"][()].ravel()
+            for name, v in kv.items():
+                deep = _cells_deep_in(h5, name)
+                assert deep.sum() >= 10, (case, name)
+                expected = v * 1e3 / (1e-3 * lam3[deep]) * 1e-6  # 1 mm thick, MV/m
+                np.testing.assert_allclose(field[deep], expected, rtol=1e-10, atol=1e-12)
+    before = {n: (out / n).stat().st_mtime_ns for n in ("pattern.png", "mask.dxf", "fields_x.png")}
+    (out / "fields_y.png").unlink()
+    assert main(["report", str(out), "--only", "fields", "-q"]) == 0
+    assert (out / "fields_y.png").stat().st_size > 0
+    assert (out / "fields_x.png").stat().st_mtime_ns > before.pop("fields_x.png")
     assert before == {n: (out / n).stat().st_mtime_ns for n in before}
 
 

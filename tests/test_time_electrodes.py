@@ -77,6 +77,7 @@ def test_optimize_several_electrodes_for_a_time(tmp_path):
         runs[ranks] = json.loads((out / "result.json").read_text())
         assert (out / "response.png").stat().st_size > 0 and (out / "mask.dxf").is_file()
         assert not (out / "deformed.png").exists()  # an equilibrium, not the objective's
+        assert not list(out.glob("fields*"))  # so are the field maps
     one, two = runs[1], runs[2]
     assert [c["name"] for c in one["load_cases"]] == ["x", "y"]
     assert one["objective_mm"] > one["intuitive"]["objective_mm"]

@@ -275,8 +275,8 @@ class SeveralElectrodes:
                 )
 
     def pictures(self, out: Path, phis: np.ndarray, intuitive_phis: np.ndarray) -> dict:
-        """``pattern.png``, ``deformed.png`` and the masks; the smallest gap between the
-        electrodes in the DXF read back."""
+        """``pattern.png``, ``deformed.png``, each load case's field maps and the masks;
+        the smallest gap between the electrodes in the DXF read back."""
         gap, _ = electrodes.produce(self._optimizer, out, phis, intuitive_phis)
         return {"mask_min_gap_mm": gap}
 
@@ -362,12 +362,12 @@ class TimeElectrodes(SeveralElectrodes):
         return conforming_march_electrodes_steps(self.cfg, self.grid, phis)
 
     def pictures(self, out: Path, phis: np.ndarray, intuitive_phis: np.ndarray) -> dict:
-        """``pattern.png`` and the masks (no equilibrium ``deformed.png``), and
+        """``pattern.png`` and the masks (no equilibrium ``deformed.png`` nor field maps), and
         ``response.png``: each load case's summed target displacement against time, the
         optimised and the intuitive designs."""
         from dea_fenicsx.app.timeresponse import write_case_responses
 
-        still = tuple(p for p in electrodes.PARTS if p != "deformed")
+        still = tuple(p for p in electrodes.PARTS if p not in ("deformed", "fields"))
         gap, _ = electrodes.produce(self._optimizer, out, phis, intuitive_phis, still)
         objective = self._optimizer.objective
         curves = {}

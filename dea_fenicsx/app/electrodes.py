@@ -12,6 +12,8 @@ The run folder holds what a single-electrode run holds, per electrode where it m
                            (conforming mesh), for the optimised and the intuitive design
 ``pattern.png``            intuitive and optimised patterns, prestretched, one colour each
 ``deformed.png``           the actuated membrane of every load case
+``fields_<case>.png``      the Fig. 8 maps of each load case's equilibrium, with
+                           ``fields_<case>.xdmf`` (+ ``.h5``): the fields, ``chi_<name>``
 ``history.png``            the objective (total and per load case), each electrode's area
                            and the first electrode's multiplier, with a strip of patterns
 ``evolution.gif``, ``.mp4``  the patterns every 5 iterations (``snapshots.npz``: stacked)
@@ -33,7 +35,7 @@ import numpy as np
 from mpi4py import MPI
 
 from dea_fenicsx import levelset
-from dea_fenicsx.app import electrode_pictures, evolution, mask, runlock
+from dea_fenicsx.app import electrode_pictures, evolution, mask, render, runlock
 from dea_fenicsx.app.options import json_output
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config
@@ -44,8 +46,8 @@ from dea_fenicsx.optim.optimizer import Optimizer
 log = logging.getLogger(__name__)
 
 LEVELSETS = "levelsets.npz"
-#: What ``produce`` draws of a design (``report --only``): no field maps.
-PARTS = ("pattern", "deformed", "history", "animation", "mask")
+#: What ``produce`` draws of a design (``report --only``).
+PARTS = ("pattern", "deformed", "fields", "history", "animation", "mask")
 
 
 def write_levelsets(path: Path, grid: levelset.Grid, phis, names) -> None:
@@ -160,10 +162,11 @@ def produce(
     masking: tuple[str, float] = ("prestretched", 0.0),
 ) -> tuple[float | None, dict[str, list[str]]]:
     """The ``parts`` (of ``PARTS``): ``pattern.png``, ``deformed.png`` (the load cases'
-    equilibria), ``history.png`` and ``evolution.gif``/``.mp4`` (from the folder's
-    ``history.csv`` and ``snapshots.npz``, ``app.evolution``) and the masks, in the
-    configuration and with the minimum feature (mm) of ``masking`` (``report
-    --reference``, ``--min-feature``). Collective; rank 0 writes.
+    equilibria), ``fields_<case>.png`` and ``.xdmf`` (each load case's maps),
+    ``history.png`` and ``evolution.gif``/``.mp4`` (from the folder's ``history.csv`` and
+    ``snapshots.npz``, ``app.evolution``) and the masks, in the configuration and with the
+    minimum feature (mm) of ``masking`` (``report --reference``, ``--min-feature``).
+    Collective; rank 0 writes.
 
     Returns:
         The smallest gap (mm) between electrodes in the DXF read back (None without the
@@ -184,10 +187,13 @@ def produce(
     cases = LoadCaseSet(opt.problem, opt.adjoint)
     opt.problem.set_levelsets(list(phis))
     points = [t.point for t in cfg.targets]
-    panels = []
-    for k, case in enumerate(cfg.load_cases if "deformed" in parts else ()):
+    panels, maps = [], []
+    for k, case in enumerate(cfg.load_cases if {"deformed", "fields"} & set(parts) else ()):
         cases.solve_case(k)
-        panels.append(electrode_pictures.gather_actuated(opt.problem.state, case, points))
+        if "deformed" in parts:
+            panels.append(electrode_pictures.gather_actuated(opt.problem.state, case, points))
+        if "fields" in parts:
+            maps.append(_case_fields(opt.problem.state, case, out))
     gap, files, times = None, {}, {}
     if comm.rank == 0:
         if "pattern" in parts:
@@ -206,6 +212,11 @@ def produce(
                 panels, names, out / "deformed.png", f"{cfg.name}: optimized design"
             )
             files["deformed"] = ["deformed.png"]
+        for name, view, title in maps:
+            render.fields_png(view, out / f"fields_{name}.png", title)
+            files.setdefault("fields", []).extend(
+                f"fields_{name}.{ext}" for ext in ("png", "xdmf", "h5")
+            )
         evolution.history_and_animation(cfg, (grid, phis), out, out, parts, (files, times))
         if "mask" in parts:
             mask.write_electrodes_svg(drawn, out / "mask.svg")
@@ -216,3 +227,15 @@ def produce(
             log.debug("report: %s in %.2f s", part, t)
         log.info("wrote to %s/: %s", out, " ".join(n for fs in files.values() for n in fs))
     return comm.bcast((gap, files), root=0)
+
+
+def _case_fields(state, case, out: Path) -> tuple:
+    """``fields_<case>.xdmf`` of the load case solved last, and (rank 0) its view with the
+    Fig. 8 maps and the title for ``fields_<case>.png``. Collective."""
+    from dea_fenicsx.app import post
+
+    view = render.membrane_view(state, cell_fields=post.field_maps(state))
+    post.write_xdmf(state, out / f"fields_{case.name}.xdmf", fields=True)
+    names = [e.name for e in state.cfg.electrodes]
+    volts = ", ".join(f"{n} {v / 1e3:g} kV" for n, v in zip(names, case.voltages, strict=True))
+    return case.name, view, f"{state.cfg.name}, optimized design, load case {case.name} ({volts})"

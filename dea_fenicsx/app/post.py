@@ -107,7 +107,9 @@ def field_maps(state: MembraneState) -> dict[str, fem.Function]:
 
 
 def write_xdmf(state: MembraneState, path: Path, fields: bool = False) -> Path:
-    """Write ``u_mm`` (mm), ``u_induced_mm``, ``lambda3`` and ``chi`` (and the Fig. 8 maps).
+    """Write ``u_mm`` (mm), ``u_induced_mm``, ``lambda3`` and ``chi`` (and the Fig. 8 maps);
+    with several electrodes also ``chi_<name>``, each electrode's indicator (``chi`` is their
+    sum weighted by the squared voltage ratios, the electrical energy's).
 
     The mesh is the reference configuration (m); ``u_mm`` is the total displacement
     including the prestretch, so that ParaView's Warp By Vector (scale 1e-3) shows the
@@ -121,6 +123,9 @@ def write_xdmf(state: MembraneState, path: Path, fields: bool = False) -> Path:
         (u_pre, _), _ = prestretched_split(state)
         out.append(nodal(state, 1e3 * (u - u_pre), "u_induced_mm"))
     out += [cellwise(state, lam3, "lambda3"), nodal(state, state.chi, "chi")]
+    if len(state.indicators) > 1:  # several electrodes: each one's indicator too
+        names = [e.name for e in state.cfg.electrodes]
+        out += [nodal(state, c, f"chi_{n}") for n, c in zip(names, state.indicators, strict=True)]
     if fields:
         out += list(field_maps(state).values())
     path = Path(path)

@@ -121,13 +121,17 @@ def colour_field(state: MembraneState):
 def membrane_view(
     state: MembraneState, title: str = "", cell_fields: dict | None = None
 ) -> MembraneView | None:
-    """Gather the actuated membrane of the current state on rank 0 (None elsewhere).
+    """Gather the actuated membrane of the current state on rank 0 (None elsewhere). Its
+    ``chi`` outlines the electrodes: the state's indicator, with several electrodes the sum
+    of theirs (``state.chi`` weighs each by its voltage, and an electrode off in a load
+    case would have no outline).
 
     Collective.
     """
     u, _ = ufl.split(state.w)
     colour, label = colour_field(state)
-    data = gather_p1(state, {"u": u, "colour": colour, "chi": state.chi}, cell_fields)
+    chi = state.chi if len(state.indicators) == 1 else sum(state.indicators)
+    data = gather_p1(state, {"u": u, "colour": colour, "chi": chi}, cell_fields)
     points_ref = np.array([t.point for t in state.cfg.targets])
     targets = points_ref + state.targets.values(state.w.x.array)
     targets_pre = points_ref + state.u_pre_targets

@@ -384,13 +384,10 @@ def _report_electrodes(
     cfg: Config, run_dir: Path, parts: tuple, masking: tuple, comm: MPI.Comm
 ) -> dict:
     """``report`` of a run with several electrodes: the ``parts`` of ``electrodes.PARTS``
-    with the masks' configuration and minimum feature ``masking`` (``app.electrodes.produce``);
-    no field maps, which are one state's and each load case is its own."""
+    with the masks' configuration and minimum feature ``masking`` (``app.electrodes.produce``;
+    the field maps one set per load case)."""
     from dea_fenicsx.app import electrodes
 
-    if "fields" in parts and comm.rank == 0:
-        log.warning("several electrodes: no fields.png (each load case has its own state)")
-    parts = tuple(p for p in parts if p in electrodes.PARTS)
     if set(parts) <= {"history", "animation"}:
         # the course pictures read the folder's files only: no problem built, no solve
         from dea_fenicsx.optim.analysis import design_grid
