@@ -127,7 +127,14 @@ def test_serial_equals_mpirun_2_and_resume_reproduces_the_run(tmp_path):
             np.testing.assert_allclose(h[key], serial[key], rtol=1e-6, err_msg=f"{other} {key}")
 
 
-def test_report_redraws_a_several_electrode_run(run):
+def test_report_redraws_a_several_electrode_run(run, monkeypatch):
+    """Without solving the intuitive design first (the pictures solve what they draw)."""
+    from dea_fenicsx.app import electrodes
+
+    def no_record(*args, **kwargs):
+        raise AssertionError("report solved a design's record")
+
+    monkeypatch.setattr(electrodes, "cold_record", no_record)
     out, _ = run
     (out / "pattern.png").unlink()
     (out / "mask.dxf").unlink()
@@ -154,15 +161,15 @@ def test_report_draws_the_masks_in_the_reference_configuration_when_asked(run):
 
 def test_report_only_history_reads_the_folder_without_a_solve(run, capfd, monkeypatch):
     """The course pictures read the folder's files: no problem built, no solve."""
-    from dea_fenicsx.app import electrodes
+    from dea_fenicsx.optim.analysis import Problem
 
     out, _ = run
     (out / "history.png").unlink()
 
-    def no_solve(*args, **kwargs):
-        raise AssertionError("report --only history solved the design")
+    def no_problem(*args, **kwargs):
+        raise AssertionError("report --only history built the problem")
 
-    monkeypatch.setattr(electrodes, "solve_electrodes", no_solve)
+    monkeypatch.setattr(Problem, "build", no_problem)
     before = {n: (out / n).stat().st_mtime_ns for n in ("pattern.png", "mask.dxf", "fields_x.png")}
     assert main(["report", str(out), "--only", "history"]) == 0
     assert "history.png" in capfd.readouterr().err

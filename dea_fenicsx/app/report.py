@@ -387,6 +387,8 @@ def _report_electrodes(
     with the masks' configuration and minimum feature ``masking`` (``app.electrodes.produce``;
     the field maps one set per load case)."""
     from dea_fenicsx.app import electrodes
+    from dea_fenicsx.optim.analysis import Problem
+    from dea_fenicsx.optim.optimizer import Optimizer
 
     if set(parts) <= {"history", "animation"}:
         # the course pictures read the folder's files only: no problem built, no solve
@@ -399,7 +401,9 @@ def _report_electrodes(
             evolution.history_and_animation(cfg, (grid, phis), run_dir, run_dir, parts, (files, {}))
             log.info("wrote to %s/: %s", run_dir, " ".join(n for fs in files.values() for n in fs))
         return comm.bcast(files, root=0)
-    opt, _ = electrodes.solve_electrodes(cfg, comm=comm)
+    # the pictures solve what they draw (each load case, the prestretch for the masks):
+    # no solve of the intuitive design first
+    opt = Optimizer(Problem.build(cfg, comm))
     phis = electrodes.read_levelsets(run_dir / electrodes.LEVELSETS, cfg, opt.grid)
     return electrodes.produce(opt, run_dir, phis, opt.intuitive(), parts, masking)[1]
 
