@@ -221,3 +221,26 @@ def test_a_square_membranes_solve_does_not_load_gmsh():
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=300
     )
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
+
+
+def test_help_does_not_load_dolfinx():
+    """``--help`` (and every parser) reads the report's parts from ``app.options``: the
+    drawing modules, and DOLFINx with them, are imported only by the commands that draw."""
+    code = (
+        "import sys\n"
+        "from dea_fenicsx.app.cli import main\n"
+        "for args in (['--help'], ['report', '--help']):\n"
+        "    try:\n"
+        "        main(args)\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "loaded = [m for m in ('dolfinx', 'dea_fenicsx.app.report', 'dea_fenicsx.state')\n"
+        "          if m in sys.modules]\n"
+        "assert not loaded, loaded\n"
+        "print('ok')\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_"))}
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=300
+    )
+    assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr[-2000:]

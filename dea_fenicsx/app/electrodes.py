@@ -36,7 +36,7 @@ from mpi4py import MPI
 
 from dea_fenicsx import levelset
 from dea_fenicsx.app import electrode_pictures, evolution, mask, render, runlock
-from dea_fenicsx.app.options import json_output
+from dea_fenicsx.app.options import REPORT_PARTS, json_output
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config
 from dea_fenicsx.optim.analysis import Problem, describe_springs, describe_target
@@ -46,8 +46,8 @@ from dea_fenicsx.optim.optimizer import Optimizer
 log = logging.getLogger(__name__)
 
 LEVELSETS = "levelsets.npz"
-#: What ``produce`` draws of a design (``report --only``).
-PARTS = ("pattern", "deformed", "fields", "history", "animation", "mask")
+#: What ``produce`` draws of a design (``report --only``), as for one electrode.
+PARTS = REPORT_PARTS
 
 
 def write_levelsets(path: Path, grid: levelset.Grid, phis, names) -> None:

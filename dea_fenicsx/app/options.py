@@ -3,7 +3,8 @@ over the config's ``[solver.petsc]``, checked by PETSc: ``config.petsc``) and ``
 KEY=VALUE`` (the state solver's strategies over its ``[solver]`` keys), ``--force``, and
 ``solve --json``'s output.
 
-Imports: argparse and ``dea_fenicsx.config`` only (no DOLFINx).
+Imports: argparse and ``dea_fenicsx.config`` only (no DOLFINx), so that the parser (and
+``--help``) need not import the modules that draw; hence ``REPORT_PARTS`` here too.
 """
 
 from __future__ import annotations
@@ -11,6 +12,9 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+
+#: What ``report --only`` can draw of a run (``app.report``, ``app.electrodes``).
+REPORT_PARTS = ("pattern", "deformed", "fields", "history", "animation", "mask")
 
 
 def parse_options(items: list[str] | None, flag: str = "--petsc") -> dict:

@@ -281,7 +281,7 @@ def _comfort(parser: argparse.ArgumentParser) -> None:
 
 def _report_parser(sub) -> None:
     """``report``: the pictures, fields and masks of a run folder (``app.report``)."""
-    from dea_fenicsx.app.report import PARTS
+    from dea_fenicsx.app.options import REPORT_PARTS as PARTS
 
     fmt = argparse.RawDescriptionHelpFormatter
     r = sub.add_parser(
@@ -291,7 +291,8 @@ def _report_parser(sub) -> None:
         "(levelset.npz, history.csv, snapshots.npz, config.json): pattern.png (reference and "
         "prestretched configuration), deformed.png (optimised vs intuitive at the design "
         "voltage), fields.png + fields.xdmf (strain, stress, true field maps), history.png, "
-        "evolution.gif + evolution.mp4, mask.svg + mask.dxf (mm).",
+        "evolution.gif + evolution.mp4, mask.svg + mask.dxf (mm); with several electrodes "
+        "fields_<load case>.png + .xdmf per load case.",
         epilog="examples:\n  " + EXAMPLES["report"] + "\n  dea-fenicsx report runs/case1 "
         "--only mask --min-feature 0.5\n  dea-fenicsx report runs/case1 --only mask --reference",
         formatter_class=fmt,

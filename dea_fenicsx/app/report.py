@@ -31,6 +31,7 @@ from mpi4py import MPI
 
 from dea_fenicsx import geometry, levelset
 from dea_fenicsx.app import evolution, mask, memory, post, render, runlock
+from dea_fenicsx.app.options import REPORT_PARTS
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config, ConfigError, IntuitiveDesign, Target, petsc_files
 from dea_fenicsx.config.schema import Electrode, LoadCase
@@ -44,7 +45,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-PARTS = ("pattern", "deformed", "fields", "history", "animation", "mask")
+PARTS = REPORT_PARTS
 CONFIG_FILE = "config.json"
 MASKS = ["mask.svg", "mask.dxf"]
 
@@ -383,7 +384,7 @@ def report(
 def _report_electrodes(
     cfg: Config, run_dir: Path, parts: tuple, masking: tuple, comm: MPI.Comm
 ) -> dict:
-    """``report`` of a run with several electrodes: the ``parts`` of ``electrodes.PARTS``
+    """``report`` of a run with several electrodes: the ``parts`` of ``PARTS``
     with the masks' configuration and minimum feature ``masking`` (``app.electrodes.produce``;
     the field maps one set per load case)."""
     from dea_fenicsx.app import electrodes
