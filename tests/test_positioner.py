@@ -121,10 +121,35 @@ def test_serial_equals_mpirun_2_and_resume_reproduces_the_run(tmp_path):
     # every accepted iterate holds both areas (area_tol 0.5 %)
     for name in ("area_A", "area_B"):
         assert np.all(np.abs(serial[name] - 0.3) <= 0.005 * 0.3), serial[name]
+    # each electrode's multiplier: the first one's is lagrange_multiplier, the other its own
+    np.testing.assert_array_equal(serial["multiplier_A"], serial["lagrange_multiplier"])
+    assert np.any(serial["multiplier_B"] != serial["multiplier_A"])
+    keys = ("objective_mm", "area_A", "area_B", "objective_x_mm", "lagrange_multiplier")
     for other in ("parallel", "resumed"):
         h = _history(tmp_path / other)
-        for key in ("objective_mm", "area_A", "area_B", "objective_x_mm", "lagrange_multiplier"):
+        for key in (*keys, "multiplier_B"):
             np.testing.assert_allclose(h[key], serial[key], rtol=1e-6, err_msg=f"{other} {key}")
+
+
+def test_a_checkpoint_without_the_multiplier_columns_resumes(tmp_path):
+    """A checkpoint written before the per-electrode multipliers were recorded: its rows
+    read ``nan`` there, the resumed rows have them, and the run goes on as before."""
+    out = tmp_path / "old"
+    _optimize(out, "--max-iter", "6")
+    for name in ("checkpoint.npz", "checkpoint.prev.npz"):
+        data = dict(np.load(out / name))
+        names = [str(n) for n in data["extra_names"]]
+        keep = [i for i, n in enumerate(names) if not n.startswith("multiplier_")]
+        data["extra_names"] = np.array([names[i] for i in keep], dtype=str)
+        data["extra"] = data["extra"][:, keep]
+        np.savez(out / name, **data)
+    _optimize(out, "--max-iter", "9", "--resume")
+    h = _history(out)
+    assert len(h["objective_mm"]) == 9
+    assert np.all(np.isnan(h["multiplier_B"][:6])) and np.all(np.isfinite(h["multiplier_B"][6:]))
+    np.testing.assert_array_equal(h["multiplier_A"][6:], h["lagrange_multiplier"][6:])
+    assert main(["report", str(out), "--only", "history", "-q"]) == 0
+    assert (out / "history.png").stat().st_size > 0
 
 
 def test_report_redraws_a_several_electrode_run(run, monkeypatch):
@@ -173,6 +198,7 @@ def test_report_only_history_reads_the_folder_without_a_solve(run, capfd, monkey
     before = {n: (out / n).stat().st_mtime_ns for n in ("pattern.png", "mask.dxf", "fields_x.png")}
     assert main(["report", str(out), "--only", "history"]) == 0
     assert "history.png" in capfd.readouterr().err
+    assert main(["report", str(out), "--only", "history", "-q"]) == 0
     assert (out / "history.png").stat().st_size > 0
     assert before == {n: (out / n).stat().st_mtime_ns for n in before}
 

@@ -6,8 +6,8 @@ The run folder holds what a single-electrode run holds, per electrode where it m
 
 =========================  ================================================================
 ``levelsets.npz``          ``x``, ``y`` (m), ``phi`` (electrodes, ny, nx), ``names``
-``history.csv``            the optimiser's columns plus ``area_<name>`` and
-                           ``objective_<load case>_mm``
+``history.csv``            the optimiser's columns plus ``area_<name>``,
+                           ``multiplier_<name>`` and ``objective_<load case>_mm``
 ``result.json``            every load case's objective and targets, smoothed and sharp
                            (conforming mesh), for the optimised and the intuitive design
 ``pattern.png``            intuitive and optimised patterns, prestretched, one colour each
@@ -15,7 +15,7 @@ The run folder holds what a single-electrode run holds, per electrode where it m
 ``fields_<case>.png``      the Fig. 8 maps of each load case's equilibrium, with
                            ``fields_<case>.xdmf`` (+ ``.h5``): the fields, ``chi_<name>``
 ``history.png``            the objective (total and per load case), each electrode's area
-                           and the first electrode's multiplier, with a strip of patterns
+                           and multiplier, with a strip of patterns
 ``evolution.gif``, ``.mp4``  the patterns every 5 iterations (``snapshots.npz``: stacked)
 ``mask.svg``, ``mask.dxf``  one SVG group and one DXF layer per electrode; the gap between
                            electrodes read back from the DXF is in ``result.json``
@@ -95,10 +95,12 @@ def read_levelsets(path: Path, cfg: Config, grid: levelset.Grid) -> np.ndarray:
 
 
 def history_text(history: list[dict]) -> str:
-    """``history.csv`` of several electrodes: every column of the optimiser's rows."""
+    """``history.csv`` of several electrodes: every column of the optimiser's rows (``nan``
+    where a resumed run's older rows lack one)."""
     buf = io.StringIO()
     if history:
-        writer = csv.DictWriter(buf, fieldnames=list(history[0]), lineterminator="\n")
+        names = list(dict.fromkeys(k for r in history for k in r))
+        writer = csv.DictWriter(buf, fieldnames=names, restval="nan", lineterminator="\n")
         writer.writeheader()
         writer.writerows(history)
     return buf.getvalue()

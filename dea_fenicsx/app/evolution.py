@@ -195,8 +195,9 @@ def history_png(
             where the smoothing changes).
         snapshots: ``(iteration, phi)`` pairs to show in the strip (at most 6 are used).
         electrodes: Several electrodes: name -> area fraction target; each one's
-            ``area_<name>`` column is drawn in its colour with its target, the snapshots
-            are stacked, and the multiplier column is the first electrode's.
+            ``area_<name>`` column is drawn in its colour with its target and its
+            ``multiplier_<name>`` (a folder without them: ``lagrange_multiplier``, the first
+            electrode's), and the snapshots are stacked.
         load_cases: The load cases whose ``objective_<name>_mm`` columns are drawn beside
             the total.
     """
@@ -212,7 +213,8 @@ def history_png(
     nrows = 4 if nstrip else 3
     gs = fig.add_gridspec(nrows, max(nstrip, 1), height_ratios=[1, 1, 1, 1.05][:nrows])
     multiplier = "Lagrange multiplier"
-    if electrodes:
+    each = bool(electrodes) and all(f"multiplier_{n}" in history for n in electrodes)
+    if electrodes and not each:  # a folder of before the per-electrode columns
         multiplier += f" ({next(iter(electrodes))})"
     rows = [
         ("objective_mm", "objective J (mm)", "C0"),
@@ -226,7 +228,9 @@ def history_png(
         if r == 2:
             ax.set_xlabel("iteration")
         if key == "area_fraction" and electrodes:
-            _electrode_areas(ax, history, electrodes)
+            _electrode_columns(ax, history, electrodes, "area")
+        elif key == "lagrange_multiplier" and each:
+            _electrode_columns(ax, history, electrodes, "multiplier")
         else:
             ax.plot(it, history[key], color=colour, lw=1.5, label="total" if r == 0 else None)
         if key == "objective_mm" and load_cases:
@@ -273,12 +277,17 @@ def _mark_smoothing(ax, it: np.ndarray, eps, changes, annotate: bool) -> None:
             )
 
 
-def _electrode_areas(ax, history: dict[str, np.ndarray], electrodes: dict[str, float]) -> None:
-    """Each electrode's ``area_<name>`` against iteration in its colour, its target dashed."""
+def _electrode_columns(
+    ax, history: dict[str, np.ndarray], electrodes: dict[str, float], column: str
+) -> None:
+    """Each electrode's ``<column>_<name>`` against iteration in its colour; an area's
+    target dashed."""
     for i, (name, target) in enumerate(electrodes.items()):
         colour = electrode_pictures.colour(i)
-        ax.plot(history["iteration"], history[f"area_{name}"], color=colour, lw=1.5, label=name)
-        ax.axhline(target, color=colour, ls="--", lw=0.8)
+        values = history[f"{column}_{name}"]
+        ax.plot(history["iteration"], values, color=colour, lw=1.5, label=name)
+        if column == "area":
+            ax.axhline(target, color=colour, ls="--", lw=0.8)
     ax.legend(fontsize=8, loc="best")
 
 

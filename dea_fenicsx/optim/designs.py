@@ -63,11 +63,17 @@ class Designs:
             return np.stack(intuitive_electrodes(self.cfg, self.grid, stretch=self.stretch))
         return intuitive_levelset(self.cfg, self.grid.X, self.grid.Y)
 
-    def columns(self, fracs: list[float]) -> dict[str, float]:
-        """The history's per-electrode area columns (several electrodes)."""
+    def columns(self, fracs: list[float], lams) -> dict[str, float]:
+        """The history's per-electrode columns (several electrodes): each one's area
+        fraction ``area_<name>`` and area multiplier ``multiplier_<name>``
+        (``lagrange_multiplier`` is the first electrode's)."""
         if not self.several:
             return {}
-        return {f"area_{e.name}": f for e, f in zip(self.cfg.electrodes, fracs, strict=True)}
+        names = [e.name for e in self.cfg.electrodes]
+        return {
+            **{f"area_{n}": f for n, f in zip(names, fracs, strict=True)},
+            **{f"multiplier_{n}": float(m) for n, m in zip(names, lams, strict=True)},
+        }
 
     def within(self, fracs: list[float]) -> bool:
         """Whether every electrode holds its own area within ``area_tol`` (the total is

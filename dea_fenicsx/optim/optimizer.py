@@ -402,7 +402,7 @@ class Optimizer:
             "smoothing_mm": self.projection.smoothing * 1e3,
             "snes_iterations": int(ev.info.snes_iterations),
             "step_s": time.perf_counter() - self._clock,
-            **self.designs.columns(ev.fracs),
+            **self.designs.columns(ev.fracs, loop.lam),
             **self.objective.columns(),
         }
         self._clock = time.perf_counter()
