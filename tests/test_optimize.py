@@ -54,6 +54,13 @@ def test_short_run_improves_objective_and_holds_area(case1_run):
     assert all(r["move_mm"] <= 0.5 + 1e-12 for r in h)
 
 
+def test_snapshot_rows_follow_the_runs_snapshot_interval(case1_run):
+    run, _ = case1_run
+    assert run.snapshot_rows() == [0, 5, 10] and len(run.snapshots) == 3
+    other = Optimizer(Problem.build(_cfg())).run(max_iter=5, snapshot_every=2)
+    assert other.snapshot_rows() == [0, 2, 4] and len(other.snapshots) == 3
+
+
 def test_history_csv_grows_with_the_run(case1_run):
     run, out = case1_run
     assert (out / HISTORY_CSV).read_text() == history_csv(run.history)

@@ -79,8 +79,10 @@ class OptimizationResult:
     converged: bool = False
     reason: str = ""
     snapshots: list[np.ndarray] = field(default_factory=list)
-    # the iteration of each snapshot where it is not every SNAPSHOT_EVERY from 0 (levels:
-    # each level's from its first row)
+    # the run's snapshot interval (``Optimizer.run``'s ``snapshot_every``)
+    snapshot_every: int = SNAPSHOT_EVERY
+    # the iteration of each snapshot where it is not every ``snapshot_every`` from 0
+    # (levels: each level's from its first row)
     snapshot_iterations: list[int] | None = None
     intuitive: dict | None = None
     rejected: int = 0  # rejected steps (failed state solve, non-finite values, no decrease)
@@ -105,7 +107,7 @@ class OptimizationResult:
         """The iteration of each snapshot."""
         if self.snapshot_iterations is not None:
             return list(self.snapshot_iterations)
-        return [SNAPSHOT_EVERY * i for i in range(len(self.snapshots))]
+        return [self.snapshot_every * i for i in range(len(self.snapshots))]
 
     @property
     def iterations(self) -> int:

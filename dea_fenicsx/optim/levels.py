@@ -32,7 +32,7 @@ import numpy as np
 from dea_fenicsx import levelset
 from dea_fenicsx.config import Config, levels, replace
 from dea_fenicsx.optim.analysis import Problem
-from dea_fenicsx.optim.history import SNAPSHOT_EVERY, OptimizationResult
+from dea_fenicsx.optim.history import OptimizationResult
 from dea_fenicsx.optim.loopstate import Carry
 from dea_fenicsx.optim.optimizer import Callback, Optimizer
 
@@ -170,8 +170,7 @@ class _Records:
             for row in result.history
         ]
         self.snapshots += [(result.grid, s) for s in result.snapshots]
-        every = args.get("snapshot_every", SNAPSHOT_EVERY)
-        self.snapshot_iterations += [self.offset + every * i for i in range(len(result.snapshots))]
+        self.snapshot_iterations += [self.offset + k for k in result.snapshot_rows()]
         self.rejected += result.rejected
         self.summary.append(
             {

@@ -195,6 +195,7 @@ class Optimizer:
         path = Path(out) / CHECKPOINT if out is not None else None
         try:
             loop = self.loop = self._start(phi0, path if resume else None, carry)
+            loop.result.snapshot_every = snapshot_every
             if loop.result.reason in FINAL_REASONS:
                 return loop.result  # a finished run: nothing to continue
             if loop.jref is None:
