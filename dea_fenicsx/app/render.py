@@ -93,6 +93,7 @@ class MembraneView:
     directions: np.ndarray  # (M, 2)
     half_mm: float  # half side of the prestretched membrane (mm)
     cell_data: dict = field(default_factory=dict)
+    outlines: list = field(default_factory=list)  # (n,) indicator of each of several electrodes
 
     def triangles(self) -> tuple[np.ndarray, np.ndarray]:
         """Triangles (for matplotlib) and the cell of each triangle."""
@@ -121,17 +122,20 @@ def colour_field(state: MembraneState):
 def membrane_view(
     state: MembraneState, title: str = "", cell_fields: dict | None = None
 ) -> MembraneView | None:
-    """Gather the actuated membrane of the current state on rank 0 (None elsewhere). Its
-    ``chi`` outlines the electrodes: the state's indicator, with several electrodes the sum
-    of theirs (``state.chi`` weighs each by its voltage, and an electrode off in a load
-    case would have no outline).
+    """Gather the actuated membrane of the current state on rank 0 (None elsewhere); with
+    several electrodes each one's indicator too (``outlines``: ``state.chi`` weighs each by
+    its voltage, so an electrode off in a load case had no outline, and one level of their
+    sum or largest breaks up in a gap narrower than a cell, where both are above a half).
 
     Collective.
     """
     u, _ = ufl.split(state.w)
     colour, label = colour_field(state)
-    chi = state.chi if len(state.indicators) == 1 else sum(state.indicators)
-    data = gather_p1(state, {"u": u, "colour": colour, "chi": chi}, cell_fields)
+    fields = {"u": u, "colour": colour, "chi": state.chi}
+    several = len(state.indicators) > 1
+    if several:
+        fields.update({f"chi{i}": c for i, c in enumerate(state.indicators)})
+    data = gather_p1(state, fields, cell_fields)
     points_ref = np.array([t.point for t in state.cfg.targets])
     targets = points_ref + state.targets.values(state.w.x.array)
     targets_pre = points_ref + state.u_pre_targets
@@ -148,6 +152,7 @@ def membrane_view(
         colour=vals["colour"][:, 0] * 1e3,
         colour_label=label,
         chi=vals["chi"][:, 0],
+        outlines=[vals[f"chi{i}"][:, 0] for i in range(len(state.indicators))] if several else [],
         targets=targets * 1e3,
         targets_pre=targets_pre * 1e3,
         directions=np.array(state.directions, dtype=float),
@@ -305,7 +310,8 @@ def fields_png(view: MembraneView, path: Path, title: str = "") -> Path:
         values = view.cell_data[name][cell_of]
         cmap = "inferno" if name.startswith("true_field") else "viridis"
         pc = ax.tripcolor(t, facecolors=values, cmap=cmap, shading="flat", rasterized=True)
-        ax.tricontour(t, view.chi, levels=[0.5], colors="white", linewidths=0.8)
+        for chi in view.outlines or [view.chi]:
+            ax.tricontour(t, chi, levels=[0.5], colors="white", linewidths=0.8)
         fig.colorbar(pc, ax=ax, shrink=0.85)
         ax.set_title(FIELD_MAPS[name][0], fontsize=10)
         ax.set_aspect("equal")
