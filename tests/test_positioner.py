@@ -132,8 +132,8 @@ def test_serial_equals_mpirun_2_and_resume_reproduces_the_run(tmp_path):
 
 
 def test_a_checkpoint_without_the_multiplier_columns_resumes(tmp_path):
-    """A checkpoint written before the per-electrode multipliers were recorded: its rows
-    read ``nan`` there, the resumed rows have them, and the run goes on as before."""
+    """A checkpoint written before the per-electrode multipliers were recorded resumes
+    (twice) in its own format: no row without a value, history.png as then."""
     out = tmp_path / "old"
     _optimize(out, "--max-iter", "6")
     for name in ("checkpoint.npz", "checkpoint.prev.npz"):
@@ -144,10 +144,10 @@ def test_a_checkpoint_without_the_multiplier_columns_resumes(tmp_path):
         data["extra"] = data["extra"][:, keep]
         np.savez(out / name, **data)
     _optimize(out, "--max-iter", "9", "--resume")
+    _optimize(out, "--max-iter", "11", "--resume")
     h = _history(out)
-    assert len(h["objective_mm"]) == 9
-    assert np.all(np.isnan(h["multiplier_B"][:6])) and np.all(np.isfinite(h["multiplier_B"][6:]))
-    np.testing.assert_array_equal(h["multiplier_A"][6:], h["lagrange_multiplier"][6:])
+    assert len(h["objective_mm"]) == 11 and "area_B" in h and "multiplier_B" not in h
+    assert np.all(np.isfinite(h["area_B"]))
     assert main(["report", str(out), "--only", "history", "-q"]) == 0
     assert (out / "history.png").stat().st_size > 0
 

@@ -95,12 +95,10 @@ def read_levelsets(path: Path, cfg: Config, grid: levelset.Grid) -> np.ndarray:
 
 
 def history_text(history: list[dict]) -> str:
-    """``history.csv`` of several electrodes: every column of the optimiser's rows (``nan``
-    where a resumed run's older rows lack one)."""
+    """``history.csv`` of several electrodes: every column of the optimiser's rows."""
     buf = io.StringIO()
     if history:
-        names = list(dict.fromkeys(k for r in history for k in r))
-        writer = csv.DictWriter(buf, fieldnames=names, restval="nan", lineterminator="\n")
+        writer = csv.DictWriter(buf, fieldnames=list(history[0]), lineterminator="\n")
         writer.writeheader()
         writer.writerows(history)
     return buf.getvalue()

@@ -384,17 +384,15 @@ def report(
 def _report_electrodes(
     cfg: Config, run_dir: Path, parts: tuple, masking: tuple, comm: MPI.Comm
 ) -> dict:
-    """``report`` of a run with several electrodes: the ``parts`` of ``PARTS``
-    with the masks' configuration and minimum feature ``masking`` (``app.electrodes.produce``;
-    the field maps one set per load case)."""
+    """``report`` of a run with several electrodes: the ``parts`` of ``PARTS`` with the
+    masks' configuration and minimum feature ``masking`` (``app.electrodes.produce``; the
+    field maps one set per load case)."""
     from dea_fenicsx.app import electrodes
-    from dea_fenicsx.optim.analysis import Problem
+    from dea_fenicsx.optim.analysis import Problem, design_grid
     from dea_fenicsx.optim.optimizer import Optimizer
 
     if set(parts) <= {"history", "animation"}:
         # the course pictures read the folder's files only: no problem built, no solve
-        from dea_fenicsx.optim.analysis import design_grid
-
         grid = design_grid(cfg)
         phis = electrodes.read_levelsets(run_dir / electrodes.LEVELSETS, cfg, grid)
         files: dict[str, list[str]] = {}

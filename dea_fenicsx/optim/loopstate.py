@@ -105,9 +105,8 @@ class LoopState:
         maps a list of level sets to the shape written (``Designs.outside``)."""
         result = self.result
         phi = outside(self.phi)
-        # the extra columns of every row: a resumed run's older rows may lack some (the
-        # per-electrode multipliers came later), NaN there
-        extra = list(dict.fromkeys(k for r in result.history for k in r if k not in HISTORY_FIELDS))
+        first = result.history[0] if result.history else {}
+        extra = [k for k in first if k not in HISTORY_FIELDS]
         hist = np.array([[r[k] for k in HISTORY_FIELDS] for r in result.history], dtype=float)
         arrays = {
             "phi": phi,
@@ -124,9 +123,9 @@ class LoopState:
             "history": hist.reshape(-1, len(HISTORY_FIELDS)),
             # the per-electrode and per-load-case columns of several electrodes
             "extra_names": np.array(extra, dtype=str),
-            "extra": np.array(
-                [[r.get(k, np.nan) for k in extra] for r in result.history], dtype=float
-            ).reshape(len(result.history), len(extra)),
+            "extra": np.array([[r[k] for k in extra] for r in result.history], dtype=float).reshape(
+                len(result.history), len(extra)
+            ),
             "snapshots": np.array(result.snapshots).reshape(-1, *phi.shape),
             "rejected": np.int64(result.rejected),
             "reason": np.array(result.reason),
