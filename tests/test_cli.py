@@ -203,6 +203,16 @@ def test_voltage_flags_read_the_bound_from_the_schema(monkeypatch, capsys, tmp_p
     assert "--to 7.5: must lie in (0, 7] kV" in capsys.readouterr().err
 
 
+def _in_a_fresh_interpreter(code: str) -> None:
+    """Run ``code`` (which prints ``ok`` last) in a new Python without MPI's launcher
+    variables: what it imports is its own."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_"))}
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=300
+    )
+    assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr[-2000:]
+
+
 def test_a_square_membranes_solve_does_not_load_gmsh():
     """gmsh (its module loads the OCC kernel: 0.6 s of a start-up) is imported only where a
     gmsh mesh is built or read; Case I's square is DOLFINx's own rectangle."""
@@ -216,11 +226,7 @@ def test_a_square_membranes_solve_does_not_load_gmsh():
         "assert 'gmsh' not in sys.modules, 'gmsh imported'\n"
         "print('ok')\n"
     )
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_"))}
-    res = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=300
-    )
-    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
+    _in_a_fresh_interpreter(code)
 
 
 def test_help_does_not_load_dolfinx():
@@ -239,8 +245,4 @@ def test_help_does_not_load_dolfinx():
         "assert not loaded, loaded\n"
         "print('ok')\n"
     )
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_"))}
-    res = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, env=env, timeout=300
-    )
-    assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr[-2000:]
+    _in_a_fresh_interpreter(code)
