@@ -212,10 +212,7 @@ def history_png(
     fig = _figure(9.0, 7.2 if nstrip else 6.0)
     nrows = 4 if nstrip else 3
     gs = fig.add_gridspec(nrows, max(nstrip, 1), height_ratios=[1, 1, 1, 1.05][:nrows])
-    multiplier = "Lagrange multiplier"
-    each = bool(electrodes) and all(f"multiplier_{n}" in history for n in electrodes)
-    if electrodes and not each:  # a folder of before the per-electrode columns
-        multiplier += f" ({next(iter(electrodes))})"
+    multiplier, each = _multipliers(history, electrodes)
     rows = [
         ("objective_mm", "objective J (mm)", "C0"),
         ("area_fraction", "area fraction", "C1"),
@@ -257,6 +254,15 @@ def history_png(
     path = Path(path)
     fig.savefig(path)
     return path
+
+
+def _multipliers(history: dict, electrodes: dict[str, float] | None) -> tuple[str, bool]:
+    """The multiplier axis's label, and whether each electrode's ``multiplier_<name>``
+    is drawn (a folder of before those columns: ``lagrange_multiplier``, the first's)."""
+    each = bool(electrodes) and all(f"multiplier_{n}" in history for n in electrodes)
+    if electrodes and not each:
+        return f"Lagrange multiplier ({next(iter(electrodes))})", False
+    return "Lagrange multiplier", each
 
 
 def _mark_smoothing(ax, it: np.ndarray, eps, changes, annotate: bool) -> None:
