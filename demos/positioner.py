@@ -23,7 +23,8 @@
 #
 # Run: `python demos/positioner.py` (or under `mpirun -n 2`; `--small` for a quick check).
 # Output: `demos/output/positioner/` (`run/` is the run folder of `dea-fenicsx optimize
-# positioner`: `pattern.png`, `deformed.png`, `mask.svg`/`.dxf` with one layer per
+# positioner`: `pattern.png`, `deformed.png`, `fields_x.png`/`fields_y.png` (each load
+# case's strain, stress and field maps, with `.xdmf`), `mask.svg`/`.dxf` with one layer per
 # electrode; `workspace.png`, `workspace.json` beside it).
 
 # %%
@@ -119,4 +120,6 @@ _common.write_json(args.out / "workspace.json", {"areas_mm2": areas, "steps": st
 
 # %% [markdown]
 # The pictures: `run/pattern.png` (both designs, prestretched), `run/deformed.png` (each
-# load case of the optimised design, the driven electrode solid), `workspace.png`.
+# load case of the optimised design, the driven electrode solid), `run/fields_x.png` and
+# `run/fields_y.png` (the Fig. 8 maps of each load case: the true field
+# $E_t = V_e/(H\lambda_3)$ under the driven electrode only), `workspace.png`.
