@@ -27,7 +27,8 @@
 #
 # Run: `python demos/plate.py` (or under `mpirun -n 2`; `--small` for a quick check).
 # Output: `demos/output/plate/` (`run/` is the run folder of `dea-fenicsx optimize plate`:
-# `pattern.png`, `deformed.png`; `plate.json` beside it).
+# `pattern.png`, `deformed.png`, `fields_x.png`/`fields_y.png`, each load case's maps;
+# `plate.json` beside it).
 
 # %%
 import sys

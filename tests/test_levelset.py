@@ -296,7 +296,7 @@ def test_cut_cell_areas_every_sign_pattern_against_contour_polygons():
     with random magnitudes, saddles read both ways."""
     rng = np.random.default_rng(3)
     g = ls.Grid.over(0.0, 1.0, 0.0, 1.0, 2, 2)
-    checked = 0
+    readings = {True: 0, False: 0}  # saddles read as two corners, as one region
     for pattern in range(1, 15):
         signs = np.array([1.0 if pattern >> k & 1 else -1.0 for k in range(4)])
         for _ in range(20):
@@ -307,8 +307,9 @@ def test_cut_cell_areas_every_sign_pattern_against_contour_polygons():
             assert a[0] == pytest.approx(expected, rel=1e-12, abs=1e-15)
             if separate[0]:
                 assert corner[0].sum() == pytest.approx(a[0], rel=1e-14)
-            checked += 1
-    assert checked == 280
+            if pattern in (5, 10):  # corners 0 and 2, or 1 and 3, inside: a saddle
+                readings[bool(separate[0])] += 1
+    assert readings[True] > 0 and readings[False] > 0, readings
 
 
 def test_contours_close_along_domain_boundary(grid):

@@ -152,6 +152,19 @@ def test_a_checkpoint_without_the_multiplier_columns_resumes(tmp_path):
     assert (out / "history.png").stat().st_size > 0
 
 
+def test_history_csv_of_rows_with_other_columns_keeps_the_common_ones():
+    """A coarse level resumed from a checkpoint of before the multiplier columns, finer
+    levels with them: history.csv has the columns every row has, no empty cell."""
+    from dea_fenicsx.app import electrodes
+
+    rows = [
+        {"iteration": 0, "objective_mm": 1.0, "area_A": 0.3},
+        {"iteration": 1, "objective_mm": 2.0, "area_A": 0.3, "multiplier_A": 0.1},
+    ]
+    lines = electrodes.history_text(rows).splitlines()
+    assert lines == ["iteration,objective_mm,area_A", "0,1.0,0.3", "1,2.0,0.3"]
+
+
 def test_report_redraws_a_several_electrode_run(run, monkeypatch):
     """Without solving the intuitive design first (the pictures solve what they draw)."""
     from dea_fenicsx.app import electrodes

@@ -78,6 +78,12 @@ def test_optimize_several_electrodes_for_a_time(tmp_path):
         assert (out / "response.png").stat().st_size > 0 and (out / "mask.dxf").is_file()
         assert not (out / "deformed.png").exists()  # an equilibrium, not the objective's
         assert not list(out.glob("fields*"))  # so are the field maps
+    # report draws what optimize drew: no equilibrium pictures, a warning where asked for
+    out = tmp_path / "run1"
+    done = _run(["report", str(out), "--only", "fields", "mask"])
+    assert done.returncode == 0, done.stderr
+    assert "a design for a time ([time]): no field maps" in done.stderr
+    assert not list(out.glob("fields*")) and not (out / "deformed.png").exists()
     one, two = runs[1], runs[2]
     assert [c["name"] for c in one["load_cases"]] == ["x", "y"]
     assert one["objective_mm"] > one["intuitive"]["objective_mm"]

@@ -19,6 +19,7 @@ from mpi4py import MPI
 
 from dea_fenicsx import levelset
 from dea_fenicsx.app import electrodes, sharpcheck
+from dea_fenicsx.app.options import EQUILIBRIUM_PARTS
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.cases import intuitive_same_area
 from dea_fenicsx.config import Config, replace
@@ -367,7 +368,7 @@ class TimeElectrodes(SeveralElectrodes):
         optimised and the intuitive designs."""
         from dea_fenicsx.app.timeresponse import write_case_responses
 
-        still = tuple(p for p in electrodes.PARTS if p not in ("deformed", "fields"))
+        still = tuple(p for p in electrodes.PARTS if p not in EQUILIBRIUM_PARTS)
         gap, _ = electrodes.produce(self._optimizer, out, phis, intuitive_phis, still)
         objective = self._optimizer.objective
         curves = {}

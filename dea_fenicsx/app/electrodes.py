@@ -95,10 +95,13 @@ def read_levelsets(path: Path, cfg: Config, grid: levelset.Grid) -> np.ndarray:
 
 
 def history_text(history: list[dict]) -> str:
-    """``history.csv`` of several electrodes: every column of the optimiser's rows."""
+    """``history.csv`` of several electrodes: the columns every row of the optimiser has (a
+    coarse level resumed from a checkpoint of before the per-electrode multipliers has none,
+    the finer levels have them: left out, so that no cell is empty)."""
     buf = io.StringIO()
     if history:
-        writer = csv.DictWriter(buf, fieldnames=list(history[0]), lineterminator="\n")
+        names = [k for k in history[0] if all(k in r for r in history)]
+        writer = csv.DictWriter(buf, fieldnames=names, extrasaction="ignore", lineterminator="\n")
         writer.writeheader()
         writer.writerows(history)
     return buf.getvalue()

@@ -15,6 +15,8 @@ from pathlib import Path
 
 #: What ``report --only`` can draw of a run (``app.report``, ``app.electrodes``).
 REPORT_PARTS = ("pattern", "deformed", "fields", "history", "animation", "mask")
+#: The parts that show an equilibrium, which a design for a time (``[time]``) is not for.
+EQUILIBRIUM_PARTS = ("deformed", "fields")
 
 
 def parse_options(items: list[str] | None, flag: str = "--petsc") -> dict:

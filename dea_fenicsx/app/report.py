@@ -31,7 +31,7 @@ from mpi4py import MPI
 
 from dea_fenicsx import geometry, levelset
 from dea_fenicsx.app import evolution, mask, memory, post, render, runlock
-from dea_fenicsx.app.options import REPORT_PARTS
+from dea_fenicsx.app.options import EQUILIBRIUM_PARTS, REPORT_PARTS
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config, ConfigError, IntuitiveDesign, Target, petsc_files
 from dea_fenicsx.config.schema import Electrode, LoadCase
@@ -365,6 +365,7 @@ def report(
     if mesh_n is not None:
         cfg = dataclasses.replace(cfg, mesh_n=mesh_n)
     memory.check(cfg, "optimize", force, comm)  # the pictures of optimize: its calibration
+    parts = _time_design_parts(cfg, parts, comm)
     if cfg.electrodes:
         parts = tuple(PARTS if parts is None else parts)
         return _report_electrodes(cfg, run_dir, parts, (mask_configuration, min_feature_mm), comm)
@@ -379,6 +380,21 @@ def report(
         mask_configuration=mask_configuration,
         min_feature_mm=min_feature_mm,
     )
+
+
+def _time_design_parts(cfg: Config, parts: tuple | None, comm: MPI.Comm) -> tuple | None:
+    """``parts`` without ``EQUILIBRIUM_PARTS`` for a design for a time, as ``optimize``
+    draws it (a warning where they were asked for); ``parts`` itself otherwise."""
+    if cfg.time is None:
+        return parts
+    asked = [p for p in parts or () if p in EQUILIBRIUM_PARTS]
+    if asked and comm.rank == 0:
+        log.warning(
+            "a design for a time ([time]): no %s (they show an equilibrium; response.png "
+            "shows its march)",
+            " nor ".join("deformed.png" if p == "deformed" else "field maps" for p in asked),
+        )
+    return tuple(p for p in (PARTS if parts is None else parts) if p not in EQUILIBRIUM_PARTS)
 
 
 def _report_electrodes(

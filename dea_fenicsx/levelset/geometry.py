@@ -88,7 +88,7 @@ def exact_area(phi: np.ndarray, grid: Grid) -> float:
     vanishes and joins the crossings by straight segments; ambiguous (saddle) cells are
     resolved by the bilinear value at the cell centre (mean of the corners), as in
     :func:`contours`. The area is the exact area of that polygonal region, computed cell by
-    cell with the shoelace formula (vectorised over the cut cells). With the grid's
+    cell by Green's theorem (``cut_cell_areas``, vectorised over the cut cells). With the grid's
     ``region``, of the electrode cut to the membrane (``Grid.confine``).
     """
     phi = grid.confine(grid.check(phi))
@@ -118,7 +118,7 @@ def cut_cell_areas(
         the corners' signs ``P`` (m, 4), whether the cell is a saddle read as two corners,
         and for those the triangle at each positive corner (m, 4; they sum to ``a``).
     """
-    jy, jx, F, P = _cut_cells(phi)  # corners counter-clockwise from (x_i, y_j)
+    jy, jx, F, P = _cut_cells(np.asarray(phi, dtype=float))  # corners from (x_i, y_j)
     if F.shape[0] == 0:
         empty = np.zeros((0, 4))
         return jy, jx, np.zeros(0), P, np.zeros(0, dtype=bool), empty
@@ -139,7 +139,7 @@ def cut_cell_areas(
         xs, ys = ex[sad], ey[sad]
         contour[sad] = np.einsum("ij,ij->i", ends[sad], xs * ys[:, _NEXT] - ys * xs[:, _NEXT])
         # saddles read as two corners: legs t_k and 1 - t_{k-1} at each positive corner k
-        separate[sad] = F[sad].sum(axis=1) <= 0
+        separate[sad] = F[sad].mean(axis=1) <= 0  # as the contours read it (``_segments``)
         corner = np.where(P & separate[:, None], t * (1.0 - t[:, _PREV]), 0.0)
     a = np.where(separate, np.sum(corner, axis=1), inside[:, 1] + inside[:, 2] + contour)
     a *= 0.5
