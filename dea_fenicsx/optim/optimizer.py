@@ -185,11 +185,10 @@ class Optimizer:
                 iteration's and the intuitive design's): a coarser level's (``levels``),
                 whose design the run confirms by a shorter stop rule (``StopRule.carried``).
 
-        The result's ``phi`` has the shape of ``phi0``; with several electrodes each history
-        row also has ``area_<name>`` and ``multiplier_<name>`` per electrode and
-        ``objective_<load case>_mm`` per load case (kept in the checkpoint), and
-        ``intuitive`` is the intuitive designs' record (None where ``carry`` brought the
-        objective's scale: no solve of them).
+        The result's ``phi`` has the shape of ``phi0``; with several electrodes each row
+        also has ``area_<name>``, ``multiplier_<name>`` and ``objective_<load case>_mm``
+        (kept in the checkpoint), and ``intuitive`` is the intuitive designs' record (None
+        where ``carry`` brought the objective's scale: no solve of them).
         """
         max_iter = self.cfg.optimization["max_iter"] if max_iter is None else max_iter
         rank0 = out is not None and self.problem.state.comm.rank == 0
