@@ -61,6 +61,13 @@ def write_config(cfg, out: Path, comm: MPI.Comm) -> None:
         checkpoint.write_json(out / CONFIG_FILE, config_to_dict(cfg))
 
 
+def _write_snapshots(out: Path, result: OptimizationResult) -> None:
+    """``snapshots.npz``: the designs every ``snapshot_every`` iterations (stacked with
+    several electrodes) and the row of each (``iteration``)."""
+    phi, rows = np.array(result.snapshots), result.snapshot_rows()
+    checkpoint.write_npz(out / "snapshots.npz", phi=phi, iteration=rows)
+
+
 class OneElectrode:
     """A run of the single electrode of ``cfg.intuitive`` and ``cfg.area_fraction``."""
 
@@ -132,8 +139,7 @@ class OneElectrode:
         if self.comm.rank == 0:
             checkpoint.write_text(out / "history.csv", history_csv(result.history))
             levelset.save_npz(out / self.design_file, result.grid, result.phi)
-            snapshots = {"phi": np.array(result.snapshots), "iteration": result.snapshot_rows()}
-            checkpoint.write_npz(out / "snapshots.npz", **snapshots)
+            _write_snapshots(out, result)
 
     def targets(self) -> dict:
         """The record's targets of the design: the area fraction and constraint."""
@@ -248,8 +254,7 @@ class SeveralElectrodes:
             names = [e.name for e in self.cfg.electrodes]
             electrodes.write_levelsets(out / self.design_file, result.grid, result.phi, names)
             checkpoint.write_text(out / "history.csv", electrodes.history_text(result.history))
-            snapshots = {"phi": np.array(result.snapshots), "iteration": result.snapshot_rows()}
-            checkpoint.write_npz(out / "snapshots.npz", **snapshots)
+            _write_snapshots(out, result)
 
     def targets(self) -> dict:
         """The record's targets of the design: each electrode's area fraction, the gap."""

@@ -4,9 +4,9 @@ every 5 iterations, paper videos S1-S3), for one electrode or several.
 
 ``history.csv`` and ``snapshots.npz`` are the run's (``app.designs``); with several
 electrodes the snapshots are stacked ``(electrodes, ny, nx)`` per iteration, the history
-has ``area_<name>`` and ``objective_<load case>_mm`` columns, and each electrode is drawn
-in its own colour, as its mask is. ``history_and_animation`` reads the folder,
-``history_png`` and ``animation`` draw plain numpy data. Rank 0 only: no solve.
+has ``area_<name>``, ``multiplier_<name>`` and ``objective_<load case>_mm`` columns, and
+each electrode is drawn in its own colour, as its mask is. ``history_and_animation`` reads
+the folder, ``history_png`` and ``animation`` draw plain numpy data. Rank 0 only: no solve.
 """
 
 from __future__ import annotations
@@ -121,8 +121,8 @@ def history_and_animation(
 
 
 def _history_png(cfg: Config, history: dict, snaps: list, grid: levelset.Grid, path: Path) -> None:
-    """``history.png``: with several electrodes each one's area and target, and each load
-    case's objective beside the total (those of its columns the history has)."""
+    """``history.png``: with several electrodes each one's area, target and multiplier, and
+    each load case's objective beside the total (those of its columns the history has)."""
     electrodes = {e.name: e.area_fraction for e in cfg.electrodes} or None
     cases = tuple(c.name for c in cfg.load_cases if f"objective_{c.name}_mm" in history)
     history_png(

@@ -406,10 +406,6 @@ class Optimizer:
             **self.designs.columns(ev.fracs, loop.lam),
             **self.objective.columns(),
         }
-        if result.history and len(row) != len(result.history[0]):
-            # resumed from a checkpoint of before a column (the per-electrode multipliers):
-            # the run's rows keep its first row's columns, so that no row lacks a value
-            row = {k: row[k] for k in result.history[0]}
         self._clock = time.perf_counter()
         result.history.append(row)
         if io.live is not None:
