@@ -190,6 +190,7 @@ DAMAGE = {
     "missing key": lambda p: _rewrite(p, history=None),
     "NaN": lambda p: _rewrite(p, lam=np.float64(np.nan)),
     "wrong shape": lambda p: _rewrite(p, best_phi=np.zeros((3, 3))),
+    "a snapshot's row too many": lambda p: _rewrite(p, snapshot_iterations=np.arange(5)),
     "text for a number": lambda p: _rewrite(p, step=np.array("0.1")),
 }
 
@@ -295,6 +296,18 @@ def test_resume_before_the_first_feasible_design(tight, tmp_path):
     assert _optimize(tight, a, 3, "--resume") == 0
     assert _optimize(tight, b, 3) == 0
     _same_run(b, a)
+
+
+def test_a_checkpoint_of_before_the_snapshot_rows_resumes(run3, tight, tmp_path):
+    """A checkpoint without ``snapshot_iterations`` (older code) numbers its snapshots by
+    the CLI's interval, which it was written with; the resumed run writes the rows on."""
+    run = shutil.copytree(run3, tmp_path / "run")
+    for name in (CHECKPOINT, PREV):
+        assert list(checkpoint.read_npz(run / name)["snapshot_iterations"]) == [0]
+        _rewrite(run / name, snapshot_iterations=None)
+    assert _optimize(tight, run, 7, "--resume") == 0
+    assert list(checkpoint.read_npz(run / CHECKPOINT)["snapshot_iterations"]) == [0, 5]
+    assert list(np.load(run / "snapshots.npz")["iteration"]) == [0, 5]
 
 
 def test_several_electrodes_resume_from_the_previous_checkpoint(tmp_path, capsys):

@@ -54,11 +54,16 @@ def test_short_run_improves_objective_and_holds_area(case1_run):
     assert all(r["move_mm"] <= 0.5 + 1e-12 for r in h)
 
 
-def test_snapshot_rows_follow_the_runs_snapshot_interval(case1_run):
+def test_snapshot_rows_follow_the_runs_snapshot_interval(case1_run, tmp_path):
     run, _ = case1_run
     assert run.snapshot_rows() == [0, 5, 10] and len(run.snapshots) == 3
-    other = Optimizer(Problem.build(_cfg())).run(max_iter=5, snapshot_every=2)
+    opt = Optimizer(Problem.build(_cfg()))
+    other = opt.run(max_iter=5, snapshot_every=2, out=tmp_path)
     assert other.snapshot_rows() == [0, 2, 4] and len(other.snapshots) == 3
+    # resumed with another interval: the checkpoint keeps the earlier snapshots' rows
+    resumed = opt.run(max_iter=9, snapshot_every=3, out=tmp_path, resume=True)
+    assert resumed.snapshot_rows() == [0, 2, 4, 6] and len(resumed.snapshots) == 4
+    np.testing.assert_array_equal(resumed.snapshots[2], other.snapshots[2])
 
 
 def test_history_csv_grows_with_the_run(case1_run):

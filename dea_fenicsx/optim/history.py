@@ -79,11 +79,8 @@ class OptimizationResult:
     converged: bool = False
     reason: str = ""
     snapshots: list[np.ndarray] = field(default_factory=list)
-    # the run's snapshot interval (``Optimizer.run``'s ``snapshot_every``)
-    snapshot_every: int = SNAPSHOT_EVERY
-    # the iteration of each snapshot where it is not every ``snapshot_every`` from 0
-    # (levels: each level's from its first row)
-    snapshot_iterations: list[int] | None = None
+    # the iteration of each snapshot (levels: numbered on over the levels)
+    snapshot_iterations: list[int] = field(default_factory=list)
     intuitive: dict | None = None
     rejected: int = 0  # rejected steps (failed state solve, non-finite values, no decrease)
     best_iteration: int = -1  # iteration of the best design meeting the area constraint
@@ -105,9 +102,7 @@ class OptimizationResult:
 
     def snapshot_rows(self) -> list[int]:
         """The iteration of each snapshot."""
-        if self.snapshot_iterations is not None:
-            return list(self.snapshot_iterations)
-        return [self.snapshot_every * i for i in range(len(self.snapshots))]
+        return list(self.snapshot_iterations)
 
     @property
     def iterations(self) -> int:
@@ -223,6 +218,9 @@ def restore_records(data: dict[str, np.ndarray], result: OptimizationResult) -> 
         row.update(zip(extra, others.tolist(), strict=True))
         result.history.append(row)
     result.snapshots = list(data["snapshots"])
+    # a checkpoint of before the snapshots' iterations: the CLI's interval, the only one
+    default = SNAPSHOT_EVERY * np.arange(len(result.snapshots))
+    result.snapshot_iterations = [int(k) for k in data.get("snapshot_iterations", default)]
     result.rejected = int(data.get("rejected", 0))
     if int(data.get("best_iteration", -1)) >= 0:
         result.best_iteration = int(data["best_iteration"])
@@ -276,6 +274,9 @@ def _shape_problem(data: dict[str, np.ndarray]) -> str | None:
             return f"'{key}' has shape {data[key].shape}, expected (n, {width})"
     if data["snapshots"].shape[1:] != design:
         return f"'snapshots' has shape {data['snapshots'].shape}, expected (n, *{design})"
+    rows = data.get("snapshot_iterations")
+    if rows is not None and rows.shape != data["snapshots"].shape[:1]:
+        return f"'snapshot_iterations' has shape {rows.shape}, expected ({len(data['snapshots'])},)"
     if "extra" in data and len(data["extra"]) != len(data["history"]):
         return "'extra' and 'history' have different lengths"
     return None

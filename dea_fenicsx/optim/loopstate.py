@@ -127,6 +127,7 @@ class LoopState:
                 len(result.history), len(extra)
             ),
             "snapshots": np.array(result.snapshots).reshape(-1, *phi.shape),
+            "snapshot_iterations": np.array(result.snapshot_iterations, dtype=np.int64),
             "rejected": np.int64(result.rejected),
             "reason": np.array(result.reason),
             "best_iteration": np.int64(result.best_iteration),

@@ -195,7 +195,6 @@ class Optimizer:
         path = Path(out) / CHECKPOINT if out is not None else None
         try:
             loop = self.loop = self._start(phi0, path if resume else None, carry)
-            loop.result.snapshot_every = snapshot_every
             if loop.result.reason in FINAL_REASONS:
                 return loop.result  # a finished run: nothing to continue
             if loop.jref is None:
@@ -415,6 +414,7 @@ class Optimizer:
             io.callback(row, phi)
         if k % io.snapshot_every == 0:
             result.snapshots.append(phi.copy())
+            result.snapshot_iterations.append(k)
         best_before = result.best_objective_mm
         # the best within the margin of a state constraint, each electrode at its area
         if (margin is None or loop.feasible) and self.designs.within(ev.fracs):
