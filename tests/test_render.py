@@ -91,7 +91,7 @@ def test_field_maps_match_principal_values_of_a_general_state(problem):
 
 def test_xdmf_has_state_and_maps(problem, tmp_path):
     problem.solve(problem.intuitive(), warm=False)
-    post.write_xdmf(problem.state, tmp_path / "f.xdmf", fields=True)
+    post.write_xdmf(problem.state, tmp_path / "f.xdmf", post.field_maps(problem.state))
     attributes = ET.parse(tmp_path / "f.xdmf").iter("Attribute")
     names = {a.get("Name"): a.get("Center") for a in attributes}
     assert names["u_mm"] == "Node" and names["u_induced_mm"] == "Node" and names["chi"] == "Node"

@@ -237,8 +237,9 @@ def _case_fields(state, case, out: Path) -> tuple:
     Fig. 8 maps and the title for ``fields_<case>.png``. Collective."""
     from dea_fenicsx.app import post
 
-    view = render.membrane_view(state, cell_fields=post.field_maps(state))
-    post.write_xdmf(state, out / f"fields_{case.name}.xdmf", fields=True)
+    maps = post.field_maps(state)
+    view = render.membrane_view(state, cell_fields=maps)
+    post.write_xdmf(state, out / f"fields_{case.name}.xdmf", maps)
     names = [e.name for e in state.cfg.electrodes]
     volts = ", ".join(f"{n} {v / 1e3:g} kV" for n, v in zip(names, case.voltages, strict=True))
     return case.name, view, f"{state.cfg.name}, optimized design, load case {case.name} ({volts})"

@@ -106,7 +106,9 @@ def field_maps(state: MembraneState) -> dict[str, fem.Function]:
     return out
 
 
-def write_xdmf(state: MembraneState, path: Path, fields: bool = False) -> Path:
+def write_xdmf(
+    state: MembraneState, path: Path, maps: dict[str, fem.Function] | None = None
+) -> Path:
     """Write ``u_mm`` (mm), ``u_induced_mm``, ``lambda3`` and ``chi`` (and the Fig. 8 maps);
     with several electrodes also ``chi_<name>``, each electrode's indicator (``chi`` is their
     sum weighted by the squared voltage ratios, the electrical energy's).
@@ -115,7 +117,8 @@ def write_xdmf(state: MembraneState, path: Path, fields: bool = False) -> Path:
     including the prestretch, so that ParaView's Warp By Vector (scale 1e-3) shows the
     actuated membrane; ``u_induced_mm = u - u_pre`` is the voltage-induced part.
     ``lambda3`` and the field maps are cell data (DG0); the others are point data (P1).
-    With ``fields`` the maps of ``FIELD_MAPS`` are added. Collective.
+    ``maps``: the Fig. 8 maps to add (``field_maps`` of this state: the caller's, which
+    it draws too). Collective.
     """
     u, lam3 = ufl.split(state.w)
     out = [nodal(state, 1e3 * u, "u_mm")]
@@ -126,8 +129,8 @@ def write_xdmf(state: MembraneState, path: Path, fields: bool = False) -> Path:
     if len(state.indicators) > 1:  # several electrodes: each one's indicator too
         names = [e.name for e in state.cfg.electrodes]
         out += [nodal(state, c, f"chi_{n}") for n, c in zip(names, state.indicators, strict=True)]
-    if fields:
-        out += list(field_maps(state).values())
+    if maps:
+        out += list(maps.values())
     path = Path(path)
     with dolfinx.io.XDMFFile(state.comm, str(path), "w") as xdmf:
         xdmf.write_mesh(state.mesh)

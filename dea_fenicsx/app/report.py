@@ -307,7 +307,7 @@ def _deformed_and_fields(
     view_opt = render.membrane_view(problem.state, title_opt, cell_fields=maps)
     times["solves"] = time.perf_counter() - t0
     if "fields" in parts:
-        post.write_xdmf(problem.state, out / "fields.xdmf", fields=True)
+        post.write_xdmf(problem.state, out / "fields.xdmf", maps)
         files["fields"] = ["fields.png", "fields.xdmf", "fields.h5"]
     if rank0:
         t0 = time.perf_counter()
