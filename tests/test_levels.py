@@ -232,6 +232,27 @@ def test_the_command_writes_the_level_column_and_the_levels(tmp_path, capsys):
     assert [k for k, _ in frames] == [0, 4, 7]
 
 
+def test_the_default_lattice_follows_the_coarsest_levels_grid():
+    """Case I's default 8 x 8 holes are narrower than a coarse first level's grid spacing
+    (level 8: grid 17, 2.5 mm): the counts drop to what that level allows, as for a single
+    run on its grid (that level alone starts from the lattice); a lattice set by the user
+    is held to the rule."""
+    cfg = config.load("case1", overrides={"optimization.levels": [8, 16]})
+    single = config.load("case1", overrides={"mesh.n": 8, "levelset.grid": 17})
+    lattice = [c.optimization[k] for c in (cfg, single) for k in ("holes_x", "holes_y")]
+    assert lattice == [6, 6, 6, 6]
+    coarse = config.replace(config_levels.level_config(cfg, 0))
+    assert (coarse.grid_n, coarse.optimization["holes_x"]) == (17, 6)
+    # finer levels leave the default lattice alone
+    assert (
+        config.load("case1", overrides={"optimization.levels": [40, 80]}).optimization["holes_x"]
+        == 8
+    )
+    held = {"optimization.levels": [8, 16], "optimization.holes_x": 8, "optimization.holes_y": 8}
+    with pytest.raises(config.ConfigError, match=r"level 8 \(grid 17\).*holes_x"):
+        config.load("case1", overrides=held)
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [

@@ -130,6 +130,8 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
     _check_ranges(cfg, fail)
     _check_geometry(cfg, fail)
     cfg = _follow(cfg, given)
+    if cfg.optimization.get("levels") and given:
+        cfg = _lattice_of_the_coarsest(cfg, given)
     for rule in (
         zone_rules.check,
         _check_optimization,
@@ -141,6 +143,22 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
     cfg = _check_solver(cfg, fail)
     _check_levels(cfg, fail)
     return cfg
+
+
+def _lattice_of_the_coarsest(cfg: Config, given: dict[str, Any]) -> Config:
+    """``cfg`` with the initial lattice's defaults (``holes_x``, ``holes_y``) following the
+    coarsest level's grid: that level alone starts from the lattice (the finer ones carry
+    its design), so the rules on the holes' width are its grid's."""
+    coarse = levels.level_config(cfg, 0)
+    if coarse is cfg:
+        return cfg
+    at_level = {**given, "mesh.n": coarse.mesh_n, "levelset.grid": coarse.grid_n}
+    try:
+        followed = _follow(coarse, at_level).optimization
+    except ConfigError:
+        return cfg  # refused naming the level (``_check_levels``)
+    lattice = {k: followed[k] for k in ("holes_x", "holes_y")}
+    return dataclasses.replace(cfg, optimization={**cfg.optimization, **lattice})
 
 
 def _check_levels(cfg: Config, fail) -> None:
