@@ -98,6 +98,11 @@ def _defaults() -> dict:
 
 
 BAD = [
+    (  # an edge of no length: gmsh could not draw the outline (a traceback before)
+        {"shape": "polygon", "outline_mm": [[-20, -20], [20, -20], [20, -20], [20, 20]]},
+        "membrane.outline_mm",
+        "must not repeat a point: points 1 and 2 are the same",
+    ),
     (
         {"shape": "polygon", "outline_mm": [[0, 0], [10, 10], [10, 0], [0, 10]]},
         "membrane.outline_mm",

@@ -187,8 +187,19 @@ def ring_of_points(points, what: str, part: str = "outline") -> Ring:
     p = np.asarray(points, dtype=float)
     if p.ndim != 2 or p.shape[1] != 2 or not np.all(np.isfinite(p)):
         raise GeometryError(f"{what} must be a list of [x, y] points (finite numbers)", part)
-    if len(p) > 1 and np.allclose(p[0], p[-1], rtol=0, atol=1e-12 * np.ptp(p)):
+    tol = 1e-9 * np.ptp(p) if p.size else 0.0
+    if len(p) > 1 and np.abs(p[0] - p[-1]).max() <= tol:
         p = p[:-1]  # a closed list: the repeated first point is not an edge
+    # a doubled vertex would be an edge of no length (gmsh cannot draw it); not dropped,
+    # since the edges' indices (``clamped``) count the points as written
+    same = np.flatnonzero(np.abs(np.diff(p, axis=0)).max(axis=1) <= tol) if len(p) > 1 else []
+    if len(same):
+        k = int(same[0])
+        raise GeometryError(
+            f"{what} must not repeat a point: points {k} and {k + 1} are the same (an edge "
+            "of no length); remove one",
+            part,
+        )
     if len(p) < 3:
         raise GeometryError(f"{what} must have at least 3 distinct points, got {len(p)}", part)
     ring = Ring(points=tuple((float(x), float(y)) for x, y in p))
