@@ -298,6 +298,16 @@ def test_resume_before_the_first_feasible_design(tight, tmp_path):
     _same_run(b, a)
 
 
+def test_a_resumed_run_counts_its_progress_on(run3, tight, tmp_path, capsys):
+    """The progress of a resumed run counts from its checkpoint's rows (it began at 1)."""
+    run = shutil.copytree(run3, tmp_path / "run")
+    args = ["optimize", str(tight), "--out", str(run), "--max-iter", "4", "--resume"]
+    capsys.readouterr()
+    assert main([*args, "--no-verify", "--no-report"]) == 0
+    lines = [x for x in capsys.readouterr().err.splitlines() if x.startswith("optimize: ")]
+    assert lines and lines[-1].startswith("optimize: 4/4 it"), lines
+
+
 def test_a_checkpoint_of_before_the_snapshot_rows_resumes(run3, tight, tmp_path):
     """A checkpoint without ``snapshot_iterations`` (older code) numbers its snapshots by
     the CLI's interval, which it was written with; the resumed run writes the rows on."""

@@ -178,7 +178,7 @@ def _optimise(
         if callback is not None:
             callback(row, problem.state, phi)
         if bar is not None:
-            bar.update(1)
+            bar.update(row["iteration"] + 1 - bar.n)  # a resumed run counts on from its rows
             bar.set_postfix(
                 J=f"{row['objective_mm']:.4f} mm",
                 f=f"{row['area_fraction']:.3f}",
