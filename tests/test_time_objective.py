@@ -198,11 +198,13 @@ def test_optimize_for_a_time_improves_and_records_marches(tmp_path):
     runs = {}
     for ranks in (1, 2):
         out = tmp_path / f"run{ranks}"
-        args = ["optimize", str(path), "--out", str(out), "--max-iter", "6", "--quiet"]
-        done = _run(args, nproc=ranks)
+        args = ["optimize", str(path), "--out", str(out), "--max-iter", "6"]
+        done = _run(args + ["--quiet"] * (ranks == 2), nproc=ranks)
         assert done.returncode == 0, done.stderr
         runs[ranks] = json.loads((out / "result.json").read_text())
         assert (out / "response.png").stat().st_size > 0
+        if ranks == 1:  # the files written are listed, response.png among them
+            assert f"wrote to {out}/: response.png" in done.stderr, done.stderr
     one, two = runs[1], runs[2]
     assert one["time_objective"]["objective"] == "at"
     assert one["times_s"][-1] == pytest.approx(0.3)

@@ -11,6 +11,7 @@ several whose records are marches through the ``[time]`` history).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from pathlib import Path
 
@@ -34,6 +35,8 @@ from dea_fenicsx.optim.verify import (
     solve_all,
     solve_steps,
 )
+
+log = logging.getLogger(__name__)
 
 
 def improvement(new: float | None, ref: float | None) -> float | None:
@@ -348,6 +351,7 @@ class TimeDesign(OneElectrode):
             curves[name] = self.response.response
         if self.comm.rank == 0:
             write_responses(out / "response.png", curves, self.cfg)
+            log.info("wrote to %s/: response.png", out)
         return {}
 
 
@@ -382,6 +386,7 @@ class TimeElectrodes(SeveralElectrodes):
             curves[name] = [c[0] for c in objective.cases]
         if self.comm.rank == 0:
             write_case_responses(out / "response.png", curves, self.cfg)
+            log.info("wrote to %s/: response.png", out)
         return {"mask_min_gap_mm": gap}
 
 
