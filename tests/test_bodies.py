@@ -330,3 +330,29 @@ def test_a_dead_force_on_the_conforming_mesh_against_linear_plane_stress():
     reference = _linear_reference(cfg, data, force)
     assert np.abs(reference).max() > 1e-6
     assert moved == pytest.approx(reference, rel=1e-5)  # measured: 8e-7, serial and 2 ranks
+
+
+@pytest.mark.mpi
+def test_a_glued_body_is_prestretched_by_continuation_to_a_stable_state():
+    """The homogeneous guess stretches a glued body as the membrane: Newton from it
+    diverged at stretches of 2.38 to 2.6 with a body 1000 x stiffer (2.3 and 2.7 solved),
+    each halving restarting from it. The prestretch 2.5 solves in the configured steps,
+    each from the last state stretched, to the state of an 8-step ramp (another path to
+    the same equilibrium), where the tangent is positive definite: no limit point."""
+    from dea_fenicsx.state.stability import TangentSpectrum
+
+    raw = _raw(membrane={"prestretch": 2.5}, mesh={"n": 8})
+    raw["bodies"][0].update(center_mm=[8.0, 0.0], radius_mm=4.0)
+    states = []
+    for steps in (2, 8):
+        cfg = config.from_dict({**raw, "loading": {"prestretch_steps": steps}})
+        st = Problem.build(cfg).state
+        info = st.solve_prestretch()
+        assert (info.steps, info.halvings) == (steps, 0)
+        states.append(st)
+    coarse, fine = states
+    # measured: 9e-13 apart (the SNES's tolerance), serial and 2 ranks
+    np.testing.assert_allclose(coarse.w.x.array, fine.w.x.array, rtol=0, atol=1e-10)
+    moved = coarse.fields.bodies.means(coarse.w_pre)[0, 0]
+    assert moved == pytest.approx(1.5 * 8e-3, rel=0.1)  # the frame's map at its centre: +4 %
+    assert TangentSpectrum(coarse).smallest() > 0

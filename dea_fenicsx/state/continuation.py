@@ -92,26 +92,31 @@ class LoadPath:
         voltage: both stretches ramped from 1 together in ``prestretch_steps`` steps, each
         halved on failure up to ``max_halvings`` times.
 
-        With every part clamped each step starts from the homogeneous state (the solution
-        without a field), so the ramp is one step (halved on failure); with free parts
-        each starts from the last converged state, stretched. The
-        converged state is stored as the reference of voltage-induced displacements.
+        With every part clamped and nothing glued (``Config.homogeneous_prestretch``) each
+        step starts from the homogeneous state (the solution without a field), so the ramp
+        is one step (halved on failure); with free parts or glued bodies each starts from
+        the last converged state, stretched. The converged state is stored as the
+        reference of voltage-induced displacements.
         """
         t0 = time.perf_counter()
         self.fields.set_field(0.0)
         self.voltage = 0.0
         lx, ly = self.cfg.stretches
-        clamped = all(p.clamped for p in self.cfg.membrane.parts)
+        # the homogeneous state is the solution: each step starts from it, whatever the one
+        # before reached, so the steps before the last are not solved. Not with a glued
+        # body, which it stretches as the membrane: Newton from there at the default 1000 x
+        # diverged in a window of stretches (prestretches 2.4 to 2.6 at 2.38, 2.3 and 2.7
+        # solved; every halving restarted there), the steps from the last state stretched
+        # reach the same stable states (docs/decisions.md, "Glued bodies")
+        homogeneous = self.cfg.homogeneous_prestretch
         its = steps = halvings = 0
-        # every part clamped: each step starts from the homogeneous state, whatever the one
-        # before reached, so the steps before the last are not solved
-        t, dt = 0.0, 1.0 if clamped else 1.0 / self.cfg.prestretch_steps
+        t, dt = 0.0, 1.0 if homogeneous else 1.0 / self.cfg.prestretch_steps
         reached: tuple[float, float] | None = None  # stretches of the last converged state
         while t < 1.0:
             trial = min(t + dt, 1.0)
             stretch = (1 + (lx - 1) * trial, 1 + (ly - 1) * trial)
             self.fields.set_load_factor(trial)
-            if clamped or reached is None:
+            if homogeneous or reached is None:
                 self._homogeneous_guess(*stretch)
             else:
                 self._stretched_guess(reached, stretch)
@@ -119,7 +124,7 @@ class LoadPath:
             # for lambda3 (its guess the incompressible one), which chord steps on the first
             # factorisation converge (Case I: 7.6e-6 N after the Newton step at a distance
             # of 0.09, 1.3e-12 N after one chord step); after a failure, halved Newton steps
-            chord = self.cfg.homogeneous_prestretch and halvings == 0
+            chord = homogeneous and halvings == 0
             ok, n, reason = self.solver.snes_solve(lag_rtol=PRESTRETCH_LAG if chord else None)
             its += n
             steps += 1
