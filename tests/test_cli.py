@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dea_fenicsx import levelset
+from dea_fenicsx import config, levelset
 from dea_fenicsx.app.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -155,6 +155,8 @@ def test_console_script_and_help():
     assert res.returncode == 0 and "solve" in res.stdout
     res = _run(["solve", "--help"])
     assert res.returncode == 0 and "example" in res.stdout
+    # every built-in case is named (the help named three of seven)
+    assert all(case in " ".join(res.stdout.split()) for case in config.BUILTIN_CASES)
 
 
 @pytest.mark.parametrize("case", ["case1", "case3"])

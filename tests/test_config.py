@@ -319,6 +319,9 @@ def test_accepted_random_configs_build_and_solve(raw):
     [
         ({"membrane__prestrech": 3}, "membrane.prestrech", "did you mean 'prestretch'"),
         ({"meshh": {"n": 8}}, "meshh", "did you mean 'mesh'"),
+        # the sections by their TOML names ([[load_cases.targets]] is load_cases')
+        ({"foo": 1}, "foo", "time, solver"),
+        ({"foo": 1}, "foo", "load_cases, bodies"),
         ({"membrane__prestretch": 0.9}, "membrane.prestretch", "must lie in [1, 10]"),
         ({"material__shear_modulus_kPa": 0}, "material.shear_modulus_kPa", "must lie in (0"),
         ({"material__permittivity": -4e-11}, "material.permittivity", "must lie in (0"),

@@ -38,6 +38,9 @@ def _raw(time=None, material=None, **extra):
     ("time", "extra", "key", "words"),
     [
         ({"history": "step:4"}, {}, "time.time_s", "positive time"),
+        # the range says so too (it read [0, 1e+06], then refused 0)
+        ({"history": "step:4", "time_s": 0.0}, {}, "time.time_s", r"must lie in \(0, 1e\+06\]"),
+        ({"history": "step:4", "time_s": -1.0}, {}, "time.time_s", r"must lie in \(0, 1e\+06\]"),
         ({"history": "stp:4", "time_s": 1.0}, {}, "time.history", "step:KV"),
         ({"objective": "mean"}, {}, "time.objective", "only used with time.history"),
         ({"history": "step:4", "time_s": 0.1, "dt_s": 0.5}, {}, "time.dt_s", "must not exceed"),

@@ -7,8 +7,9 @@ from pathlib import Path
 
 from dea_fenicsx.app import sweep_electrodes
 from dea_fenicsx.app.options import petsc_arguments, solver_options
-from dea_fenicsx.config import SCHEMA
+from dea_fenicsx.config import BUILTIN_CASES, SCHEMA
 
+CASE_HELP = f"a built-in case ({', '.join(BUILTIN_CASES)}) or a TOML config file"
 EXAMPLES = {
     "solve": "dea-fenicsx solve case1 --voltage 6 --json\n"
     "  mpirun -n 2 dea-fenicsx solve my_case.toml --design run/levelset.npz --out run\n"
@@ -51,7 +52,7 @@ def _solve_parser(sub) -> None:
         epilog="examples:\n  " + EXAMPLES["solve"],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    s.add_argument("case", help="case1, case2, case3 or a TOML config file")
+    s.add_argument("case", help=CASE_HELP)
     s.add_argument(
         "--design",
         default="intuitive",
@@ -132,7 +133,7 @@ def _optimize_parser(sub) -> None:
         epilog="examples:\n  " + EXAMPLES["optimize"],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    o.add_argument("case", help="case1, case2, case3 or a TOML config file")
+    o.add_argument("case", help=CASE_HELP)
     o.add_argument("--out", type=Path, metavar="DIR", help="run folder (default runs/CASE)")
     o.add_argument("--max-iter", type=int, metavar="N", help="maximum iterations")
     o.add_argument("--mesh", type=int, metavar="N", help="elements per side")
@@ -213,7 +214,7 @@ def _bench_parser(sub) -> None:
         metavar="W",
         help="untimed iterations before them (default 2)",
     )
-    b.add_argument("--case", default="case1", help="case1, case2, case3 or a TOML config file")
+    b.add_argument("--case", default="case1", help=CASE_HELP)
     b.add_argument(
         "--time-steps",
         type=int,
@@ -355,7 +356,7 @@ def _sweep_parsers(sub) -> None:
         epilog="example:\n  dea-fenicsx sweep area case1 --fractions 0.2:0.5:0.05 --out runs/area",
         formatter_class=fmt,
     )
-    a.add_argument("case", help="case1, case2, case3 or a TOML config file")
+    a.add_argument("case", help=CASE_HELP)
     a.add_argument(
         "--fractions",
         default="0.2:0.5:0.05",

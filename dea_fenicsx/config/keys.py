@@ -382,7 +382,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
             "the 'track' objective's wanted displacements: a CSV of t in s and one column "
             "per target (mm, along its direction)",
         ),
-        "time_s": (float, 0.0, _range(0.0, 1e6), "time of the 'at' objective (s)"),
+        "time_s": (float, 0.0, _range(0.0, 1e6, lo_open=True), "time of the 'at' objective (s)"),
         "window_s": (list, [], None, "[start, end] of the 'mean' objective's window (s)"),
         "dt_s": (float, 0.05, _range(0.0, 1e5, lo_open=True), "backward-Euler time step (s)"),
         "hold_s": (

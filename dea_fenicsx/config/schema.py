@@ -389,7 +389,9 @@ def _section(raw: dict, section: str) -> dict[str, Any]:
         if key not in schema:
             if section:
                 _unknown(f"{where}{key}", value, f"in [{section}]", schema)
-            _unknown(str(key), value, "at the top level", list(schema) + list(SCHEMA))
+            # the sections by their TOML names ([[load_cases.targets]] is inside load_cases)
+            sections = [k for k in SCHEMA if k and "." not in k]
+            _unknown(str(key), value, "at the top level", list(schema) + sections)
         typ, _, check, help = schema[key]
         out[key] = _check_value(where + key, value, typ, check, help)
     for key, (typ, default, _, help) in schema.items():

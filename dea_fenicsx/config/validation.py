@@ -482,7 +482,7 @@ def _given(raw: dict[str, Any], raw_targets: list | None, name: str) -> dict[str
 
 
 def load(case_or_path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
-    """Load a built-in case (``case1``, ``case2``, ``case3``, ``positioner``) or a TOML file.
+    """Load a built-in case (``schema.BUILTIN_CASES``) or a TOML file.
 
     Args:
         case_or_path: Built-in case name or TOML path.
