@@ -51,6 +51,11 @@ BAD = [
         "design.keep_in",
         "keep-in zone 0 overlaps or touches keep-out zone 0",
     ),
+    (  # the circle's radius is 20 mm: the zone keeps nothing clear (accepted before)
+        {"design.keep_out": [{"center_mm": [50.0, 0.0], "radius_mm": 3.0}]},
+        "design.keep_out",
+        "keep-out zone 0 must meet the membrane",
+    ),
     (
         {"design.keep_out": [{"outline_mm": [[0, 0], [5, 5], [5, 0], [0, 5]]}]},
         "design.keep_out",

@@ -59,10 +59,19 @@ def check(m: Membrane, zones: tuple[Zone, ...]) -> None:
     """Refuse zones that cannot be met (``GeometryError``, ``part`` the zone's kind).
 
     A keep-in zone must lie in the membrane (outside it or over a hole it cannot be
-    electroded) and must not overlap or touch a keep-out zone (no electrode can be both).
+    electroded) and must not overlap or touch a keep-out zone (no electrode can be both);
+    a keep-out zone must meet the membrane (one outside it or within a hole keeps nothing
+    clear: a zone put where it was not meant).
     """
     membrane = membrane_polygon(m)
     keep_out = [(k, z) for k, z in enumerate(z for z in zones if z.kind == "keep_out")]
+    for k, z in keep_out:
+        if not z.ring.polygon.intersects(membrane):
+            raise GeometryError(
+                f"keep-out zone {k} must meet the membrane (it lies outside it or within a "
+                "hole, where it keeps nothing clear)",
+                "keep_out",
+            )
     for k, z in enumerate(z for z in zones if z.kind == "keep_in"):
         poly = z.ring.polygon
         if not poly.within(membrane):
