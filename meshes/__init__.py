@@ -17,6 +17,7 @@ from .membrane import (
     PASSIVE,
     MembraneMeshParams,
     MeshData,
+    MeshGenerationError,
     square_membrane,
 )
 from .outline import (
@@ -40,6 +41,7 @@ __all__ = [
     "ConformingMeshParams",
     "MembraneMeshParams",
     "MeshData",
+    "MeshGenerationError",
     "OutlineMeshParams",
     "clamped_facets",
     "conforming_membrane",

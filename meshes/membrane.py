@@ -37,6 +37,7 @@ __all__ = [
     "PASSIVE",
     "MembraneMeshParams",
     "MeshData",
+    "MeshGenerationError",
     "square_membrane",
 ]
 
@@ -242,13 +243,18 @@ def _build_model(gmsh, i: int, build: Callable, params: MembraneMeshParams) -> t
     return names, error, time.perf_counter() - t0
 
 
+class MeshGenerationError(RuntimeError):
+    """gmsh refused a model (its error, the same on every rank): e.g. the polygons of a
+    mask DXF it cannot mesh, which ``solve --mask`` reports as bad input."""
+
+
 def _distribute(
     comm: MPI.Comm, gmsh, i: int, root: int, built: tuple | None, params: MembraneMeshParams
-) -> MeshData | RuntimeError:
+) -> MeshData | MeshGenerationError:
     """The model ``i`` built on ``root`` (``_build_model``) as a mesh of ``comm``."""
     names, error, gmsh_s = comm.bcast(built, root=root)
     if error is not None:
-        return RuntimeError(f"gmsh mesh generation failed on rank {root}: {error}")
+        return MeshGenerationError(f"gmsh mesh generation failed on rank {root}: {error}")
     model = None
     if comm.rank == root:
         gmsh.model.setCurrent(_model_name(i))

@@ -99,13 +99,23 @@ def on_edge(points: np.ndarray, edge, tol: float) -> np.ndarray:
 
 def snap(ring: np.ndarray, edge, tol: float) -> np.ndarray:
     """``ring`` (k, 2) with its vertices within ``tol`` of ``edge`` moved onto it (the
-    nearest point of ``edge``; exact on an axis-parallel edge, as the frame's square)."""
-    near = on_edge(ring, edge, tol)
-    if not near.any():
+    nearest point of ``edge``; exact on an axis-parallel edge, as the frame's square).
+
+    Each vertex goes onto its nearest ring of ``edge`` (the outline or a hole), located
+    along that ring alone: the distance along the whole of an outline-and-holes edge puts
+    a hole's first vertex at the outline's length, which is the outline's last vertex.
+    """
+    near = np.flatnonzero(on_edge(ring, edge, tol))
+    if near.size == 0:
         return ring
     out = ring.copy()
-    where = shapely.line_locate_point(edge, shapely.points(ring[near]))
-    out[near] = shapely.get_coordinates(shapely.line_interpolate_point(edge, where))
+    points = shapely.points(ring[near])
+    parts = shapely.get_parts(edge)
+    nearest = np.array([shapely.distance(points, part) for part in parts]).argmin(axis=0)
+    for j, part in enumerate(parts):
+        on = nearest == j
+        where = shapely.line_locate_point(part, points[on])
+        out[near[on]] = shapely.get_coordinates(shapely.line_interpolate_point(part, where))
     return out
 
 

@@ -80,15 +80,20 @@ def mask_record(cfg: Config, path: Path, comm: MPI.Comm) -> dict:
     Collective.
 
     Raises:
-        ConfigError: the file is no mask DXF of this configuration (naming ``--mask``).
+        ConfigError: the file is no mask DXF of this configuration, or gmsh cannot mesh
+            its polygons (naming ``--mask`` and the file).
     """
     import ezdxf
+
+    from dea_fenicsx.meshes import MeshGenerationError
 
     score = maskcheck.score_electrodes_file if cfg.electrodes else maskcheck.score_file
     try:
         scored = score(cfg, path, comm)
     except (ValueError, ezdxf.DXFError) as err:
         raise ConfigError(f"--mask {path}: {err}") from None
+    except MeshGenerationError as err:  # the file's polygons, not the program, are at fault
+        raise ConfigError(f"--mask {path}: the mask's polygons cannot be meshed ({err})") from None
     record = {"case": cfg.name, "design": str(path)}
     if cfg.electrodes:
         record["load_cases"] = scored["load_cases"]
