@@ -195,3 +195,32 @@ def test_the_pictures_of_several_electrodes_draw_the_membrane_and_its_zones():
     (zone,) = ax.lines
     np.testing.assert_allclose(np.hypot(zone.get_xdata() - 4.0, zone.get_ydata()), 3.0, rtol=1e-3)
     plt.close(fig)
+
+
+def test_the_history_of_a_short_run_ticks_whole_iterations(tmp_path, monkeypatch):
+    """A run of 3 iterations: the shared iteration axis ticks 0, 1, 2 (matplotlib's own
+    choice put ticks at 0.25-steps); the strip shows the snapshots' iterations."""
+    from dea_fenicsx import levelset
+
+    figures = []
+
+    def keep(w, h):
+        figures.append(render._figure(w, h))
+        return figures[-1]
+
+    monkeypatch.setattr(evolution, "_figure", keep)
+    grid = levelset.Grid.square(0.02, 21)
+    x, y = np.meshgrid(grid.x, grid.y)
+    history = {
+        "iteration": np.arange(3.0),
+        "objective_mm": np.array([1.0, 1.5, 1.7]),
+        "area_fraction": np.array([0.5, 0.42, 0.4]),
+        "lagrange_multiplier": np.array([0.0, 0.1, 0.2]),
+    }
+    snapshots = [(k, np.hypot(x, y) - 0.005 - 0.001 * k) for k in range(3)]
+    evolution.history_png(history, snapshots, grid, 20.0, tmp_path / "history.png", 0.4)
+    (fig,) = figures
+    fig.canvas.draw()
+    ticks = [t for t in fig.axes[2].get_xticks() if 0 <= t <= 2]
+    assert len(ticks) >= 2 and all(float(t).is_integer() for t in ticks), ticks
+    assert (tmp_path / "history.png").stat().st_size > 1000

@@ -201,6 +201,8 @@ def history_png(
         load_cases: The load cases whose ``objective_<name>_mm`` columns are drawn beside
             the total.
     """
+    from matplotlib.ticker import MaxNLocator
+
     it = history["iteration"]
     # where the smoothing changes: the refinement phase (``smoothing_continuation``); its J
     # is that of a sharper electrode, a step up by construction
@@ -224,6 +226,8 @@ def history_png(
         first = first or ax
         if r == 2:
             ax.set_xlabel("iteration")
+            # whole iterations only: a short run's automatic ticks fall at 0.5 and 1.5
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         if key == "area_fraction" and electrodes:
             _electrode_columns(ax, history, electrodes, "area")
         elif key == "lagrange_multiplier" and each:
