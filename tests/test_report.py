@@ -76,6 +76,11 @@ def test_report_errors(tmp_path, capsys):
     assert "no such run folder" in capsys.readouterr().err
     assert main(["report", str(tmp_path)]) == 2  # empty folder: no config, no design
     assert "config" in capsys.readouterr().err
+    # a mask option with --only parts that draw no mask (it was dropped unseen)
+    for flag in (["--min-feature", "2"], ["--reference"]):
+        assert main(["report", str(tmp_path), "--only", "deformed", "pattern", *flag]) == 2
+        err = capsys.readouterr().err
+        assert f"{flag[0]} shapes the mask, which --only deformed pattern does not draw" in err
     logs.close_file()
 
 

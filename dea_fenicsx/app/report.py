@@ -433,6 +433,16 @@ def cmd_report(args) -> int:
         raise FileNotFoundError(f"{run_dir}: no such run folder")
     if args.min_feature < 0:
         raise ConfigError(f"--min-feature {args.min_feature}: must be >= 0 mm")
+    if args.only and "mask" not in args.only:  # else the option is dropped unseen
+        for given, flag in (
+            (args.min_feature > 0, "--min-feature"),
+            (args.reference, "--reference"),
+        ):
+            if given:
+                raise ConfigError(
+                    f"{flag} shapes the mask, which --only {' '.join(args.only)} does not "
+                    "draw: add 'mask' to --only"
+                )
     with runlock.hold(run_dir, comm):
         logs.log_to(run_dir, comm)
         report(
