@@ -395,7 +395,12 @@ def round_corners(mask, radius: float):
         return mask
     changed = float(rings_polygon(mask.rings).symmetric_difference(rings_polygon(out.rings)).area)
     changed += mask.repaired_mm2 or 0.0
-    log.info("mask corners rounded to %g mm: %.3g mm^2 changed", radius, changed)
+    log.info(
+        "mask (%s): corners rounded to %g mm, %.3g mm^2 changed",
+        mask.configuration,
+        radius,
+        changed,
+    )
     return replace(out, repaired_mm2=changed)
 
 
@@ -466,7 +471,8 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
     changed = float(electrode.symmetric_difference(rings_polygon(out.rings)).area)
     out = replace(out, repaired_mm2=changed)
     log.info(
-        "mask repaired: %.3g mm^2 changed (limits %g mm, %g mm^2)",
+        "mask (%s): repaired, %.3g mm^2 changed (limits %g mm, %g mm^2)",
+        mask.configuration,
         out.repaired_mm2,
         min_feature_mm,
         min_area_mm2,
