@@ -14,6 +14,7 @@ from dea_fenicsx.config import ConfigError
 from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem, design_grid
 from dea_fenicsx.optim.loadcases import LoadCaseSet
+from dea_fenicsx.state import margins
 
 TIGHT = {"snes_rtol": 1e-13, "snes_atol": 1e-11, "snes_stol": 0.0, "snes_max_it": 50}
 
@@ -219,12 +220,20 @@ def test_one_electrode_in_the_state_is_the_single_path():
     phi = intuitive_levelset(single, p1.grid.X, p1.grid.Y) - 1e-3 * p1.grid.Y / 0.02
     p1.solve(phi)
     g1 = Adjoint(p1.state).grid_gradient(p1.transfer)
+    at_six = margins.evaluate(p1.state)
     cases = LoadCaseSet(p2, Adjoint(p2.state))
     _, J2, (g2,) = cases.solve([phi])
     assert J2 == p1.state.objective()
     np.testing.assert_array_equal(g2, g1)
     p1.solve(phi, voltage=5e3)
     assert cases.objectives[1] == pytest.approx(p1.state.objective(), rel=1e-9)
+    # each load case's margins are those of its own state (the single path's)
+    records = cases.records()
+    for record, own in zip(records, (at_six, margins.evaluate(p1.state)), strict=True):
+        for key in ("breakdown_ratio_max", "min_principal_stress_kPa"):
+            assert record[key] == pytest.approx(own[key], rel=1e-9), (record["name"], key)
+    assert records[1]["breakdown_ratio_max"] < 0.9 * records[0]["breakdown_ratio_max"]
+    assert -cases.case_displacements(1).sum() == cases.objectives[1]  # the last state left
 
 
 @pytest.mark.mpi
@@ -266,6 +275,13 @@ def test_each_load_case_moves_the_centre_its_way():
     records = cases.records()
     assert records[0]["voltages_kV"] == {"A": 6.0, "B": 0.0}
     assert records[1]["objective_mm"] == pytest.approx(y * 1e3)
+    # mirror images: the same margins, the smallest stress at the mirrored point
+    a, b = records
+    assert 0.1 < a["breakdown_ratio_max"] == pytest.approx(b["breakdown_ratio_max"], rel=1e-6)
+    assert a["min_principal_stress_kPa"] == pytest.approx(b["min_principal_stress_kPa"], rel=1e-6)
+    np.testing.assert_allclose(
+        a["min_principal_stress_at_mm"][::-1], b["min_principal_stress_at_mm"]
+    )
 
 
 def test_outside_disk_electrodes_may_centre_on_the_frame_but_not_cover_the_membrane():

@@ -21,7 +21,7 @@ import numpy as np
 
 from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem, target_record
-from dea_fenicsx.state import SolveInfo
+from dea_fenicsx.state import SolveInfo, margins
 
 
 class LoadCaseSet:
@@ -105,10 +105,14 @@ class LoadCaseSet:
 
     def records(self) -> list[dict]:
         """Each load case of the last design solved: voltages (kV), objective and targets
-        (mm), for ``result.json``."""
-        cfg = self.problem.cfg
+        (mm), and its margins (``state.margins.evaluate``: breakdown, smallest principal
+        stress), for ``result.json``. Collective: each case's state is put back in turn,
+        the last one solved left as it was."""
+        cfg, state = self.problem.cfg, self.problem.state
         out = []
         for k, case in enumerate(self.cases):
+            state.set_electrode_voltages(case.voltages)
+            state.set_state(self._states[k], self._voltages[k])
             targets = [
                 target_record(cfg.targets[i], d)
                 for i, d in zip(case.targets, self.displacements[k], strict=True)
@@ -124,6 +128,7 @@ class LoadCaseSet:
                     "objective_mm": -self.objectives[k] * 1e3,
                     "targets": targets,
                     **bodies,
+                    **margins.evaluate(state),
                 }
             )
         return out

@@ -162,5 +162,7 @@ class LoadCaseObjective:
                 for e, p in zip(cfg.electrodes, phis, strict=True)
             },
             "snes_iterations": int(info.snes_iterations),
+            "dofs": cases.problem.state.ndofs(),
+            "cells": cases.problem.state.ncells(),
             "wall_s": wall_s,
         }
