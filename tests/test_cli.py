@@ -157,6 +157,9 @@ def test_console_script_and_help():
     assert res.returncode == 0 and "example" in res.stdout
     # every built-in case is named (the help named three of seven)
     assert all(case in " ".join(res.stdout.split()) for case in config.BUILTIN_CASES)
+    from dea_fenicsx import load_config  # and the API's loader's docstring
+
+    assert all(f"``{case}``" in load_config.__doc__ for case in config.BUILTIN_CASES)
 
 
 @pytest.mark.parametrize("case", ["case1", "case3"])

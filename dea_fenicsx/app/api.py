@@ -30,7 +30,8 @@ Callback = Callable[[dict, MembraneState, np.ndarray], None]
 
 
 def load_config(case_or_path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
-    """A built-in case (``case1``, ``case2``, ``case3``) or a TOML file, validated.
+    """A built-in case (``config.BUILTIN_CASES``: ``case1``, ``case2``, ``case3``,
+    ``positioner``, ``circle``, ``pure-shear``, ``plate``) or a TOML file, validated.
 
     Args:
         case_or_path: Case name or path of a TOML file.
