@@ -141,6 +141,43 @@ def test_a_viscoelastic_material_is_designed_for_its_equilibrium():
 
 
 @pytest.mark.mpi
+def test_the_response_picture_marks_what_the_objective_measures(tmp_path, monkeypatch):
+    """response.png: the tracking objective's window shaded and its wanted trajectory
+    drawn (the picture had a line at the window's end, labelled 'objective time'); the
+    title says what is measured when."""
+    from types import SimpleNamespace
+
+    from matplotlib.figure import Figure
+
+    from dea_fenicsx.app import timeresponse
+
+    drawn = []
+    monkeypatch.setattr(Figure, "savefig", lambda fig, path, **kw: drawn.append(fig))
+    (tmp_path / "r.csv").write_text("t_s,target_0_mm\n0,0\n1,2\n")
+    spec = {"history": "step:4", "objective": "track", "window_s": [0.5, 1.0], "dt_s": 0.25}
+    times = [0.0, 0.25, 0.5, 0.75, 1.0]
+    curves = {"optimized": SimpleNamespace(times=times, displacements=[[1e-3 * t] for t in times])}
+    for time, title in (
+        ({**spec, "trajectory": "r.csv"}, "objective: RMS error to the trajectory over 0.5-1 s"),
+        ({**spec, "objective": "mean"}, "objective: mean over 0.5-1 s"),
+        (None, "objective at 0.3 s"),
+    ):
+        cfg = config.from_dict(_raw(time), base=tmp_path)
+        timeresponse.write_responses(tmp_path / "response.png", curves, cfg)
+        ax = drawn[-1].axes[0]
+        assert ax.get_title().endswith(title)
+        labels = [a.get_label() for a in (*ax.get_lines(), *ax.patches)]
+        if time is None:
+            assert "objective time" in labels and "objective window" not in labels
+            continue
+        assert "objective window" in labels and "objective time" not in labels
+        wanted = [line for line in ax.get_lines() if line.get_label() == "wanted"]
+        if time["objective"] == "track":
+            np.testing.assert_allclose(wanted[0].get_ydata(), 2.0 * np.array(times))
+        else:
+            assert not wanted
+
+
 @pytest.mark.parametrize("objective", ["at", "mean", "track"])
 def test_time_objective_gradient_passes_the_taylor_test(tmp_path, objective):
     """The grid gradient of the loop's objective; the mean's and the tracking error's

@@ -191,16 +191,36 @@ def write_responses(path: Path, curves: dict, cfg) -> None:
     for name, response in curves.items():
         disp = 1e3 * np.array(response.displacements).sum(axis=1)
         ax.plot(response.times, disp, label=name)
-    spec = cfg.time
-    if spec.objective == "mean":
-        ax.axvspan(spec.start, spec.end, color="0.9", label="objective window")
-    else:
-        ax.axvline(spec.end, color="0.5", ls="--", lw=1, label="objective time")
+    _objective_marks(ax, cfg.time, range(len(cfg.targets)))
     ax.set_xlabel("time (s)")
     ax.set_ylabel("summed target displacement (mm)")
-    ax.set_title(f"{cfg.name}: {spec.spec}, objective {spec.objective}")
+    ax.set_title(f"{cfg.name}: {cfg.time.spec}, {objective_words(cfg.time)}")
     ax.legend(loc="lower right")
     fig.savefig(path)
+
+
+def objective_words(spec) -> str:
+    """What a ``TimeObjective`` measures, for a title: ``objective at 1 s``, ``objective:
+    mean over 0.5-1 s``, ``objective: RMS error to the trajectory over 0-1 s``."""
+    window = f"{spec.start:g}-{spec.end:g} s"
+    if spec.objective == "mean":
+        return f"objective: mean over {window}"
+    if spec.objective == "track":
+        return f"objective: RMS error to the trajectory over {window}"
+    return f"objective at {spec.end:g} s"
+
+
+def _objective_marks(ax, spec, targets) -> None:
+    """The objective's time (``at``) or window (``mean``, ``track``) on a response plot, and
+    the ``track`` objective's wanted trajectory summed over ``targets`` (dashed)."""
+    if spec.objective == "at":
+        ax.axvline(spec.end, color="0.5", ls="--", lw=1, label="objective time")
+        return
+    ax.axvspan(spec.start, spec.end, color="0.9", label="objective window")
+    if spec.objective == "track":
+        times = np.concatenate([[0.0], spec.times()])
+        wanted = 1e3 * spec.wanted()[:, list(targets)].sum(axis=1)
+        ax.plot(times, wanted, color="k", ls="--", lw=1, label="wanted")
 
 
 def write_case_responses(path: Path, curves: dict, cfg) -> None:
@@ -215,9 +235,13 @@ def write_case_responses(path: Path, curves: dict, cfg) -> None:
         for name, responses in curves.items():
             disp = 1e3 * np.array(responses[k].displacements)[:, list(case.targets)]
             ax.plot(responses[k].times, disp.sum(axis=1), label=name)
+        _objective_marks(ax, cfg.time, case.targets)
         ax.set_title(f"load case {case.name}")
         ax.set_xlabel("time (s)")
         ax.set_ylabel("summed target displacement (mm)")
         ax.legend(loc="lower right")
-    fig.suptitle(f"{cfg.name}: {cfg.time.spec} (each electrode to its load case's voltage)")
+    fig.suptitle(
+        f"{cfg.name}: {cfg.time.spec} (each electrode to its load case's voltage), "
+        f"{objective_words(cfg.time)}"
+    )
     fig.savefig(path)
