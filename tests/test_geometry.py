@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 
 from dea_fenicsx import config, geometry
 from dea_fenicsx.app.cli import main
@@ -160,8 +161,15 @@ def test_dxf_without_closed_polyline_on_the_layer_exits_2(tmp_path, capsys):
     )
     assert main(["solve", str(cfg)]) == 2  # the DXF path is relative to the config file
     err = capsys.readouterr().err
+    assert "membrane.dxf" in err and "has an open curve on layer 'FRAME'" in err
+    assert "LWPOLYLINE" in err and "Traceback" not in err
+    msp.delete_entity(msp.query("LWPOLYLINE[layer=='FRAME']").first)
+    msp.add_text("a label", dxfattribs={"layer": "FRAME"})
+    doc.saveas(tmp_path / "outline.dxf")
+    assert main(["solve", str(cfg)]) == 2
+    err = capsys.readouterr().err
     assert "membrane.dxf" in err and "no closed polyline on layer 'FRAME'" in err
-    assert "layers with polylines: FRAME, OTHER" in err and "Traceback" not in err
+    assert "(layers with curves: OTHER)" in err and "Traceback" not in err
 
 
 # -- DXF outlines ------------------------------------------------------------------------
@@ -189,6 +197,74 @@ def test_dxf_outline_round_trip(tmp_path):
         {**_defaults(), **raw["membrane"]}, raw["membrane"], base=tmp_path
     )
     assert table.area == pytest.approx(exact.area, rel=1e-6) and table.clamped == ("edge1",)
+
+
+def _cad_rounded_rectangle(path, primitives: bool, open_piece: bool = False):
+    """A CAD program's drawing (mm, layer FRAME): a 50 x 30 rectangle with corners of radius
+    5 as one closed polyline with arcs (bulges) or as LINEs and ARCs, a CIRCLE hole of
+    radius 3 at (-12, 0); ``open_piece``: a line that closes nothing."""
+    import ezdxf
+
+    doc = ezdxf.new("R2010")
+    msp = doc.modelspace()
+    on = {"layer": "FRAME"}
+    corners = [((20, -10), -90), ((20, 10), 0), ((-20, 10), 90), ((-20, -10), 180)]
+    if primitives:
+        for k, ((cx, cy), start) in enumerate(corners):
+            msp.add_arc((cx, cy), 5.0, start, start + 90, dxfattribs=on)
+            (nx, ny), nstart = corners[(k + 1) % 4]
+            a, b = math.radians(start + 90), math.radians(nstart)
+            line = (cx + 5 * math.cos(a), cy + 5 * math.sin(a))
+            msp.add_line(line, (nx + 5 * math.cos(b), ny + 5 * math.sin(b)), dxfattribs=on)
+    else:
+        bulge = math.tan(math.pi / 8)  # a quarter circle
+        points = [
+            (-20, -15, 0, 0, 0),
+            (20, -15, 0, 0, bulge),
+            (25, -10, 0, 0, 0),
+            (25, 10, 0, 0, bulge),
+            (20, 15, 0, 0, 0),
+            (-20, 15, 0, 0, bulge),
+            (-25, 10, 0, 0, 0),
+            (-25, -10, 0, 0, bulge),
+        ]
+        msp.add_lwpolyline(points, format="xyseb", close=True, dxfattribs=on)
+    msp.add_circle((-12, 0), 3.0, dxfattribs=on)
+    if open_piece:
+        msp.add_line((0, -5), (8, 2), dxfattribs=on)
+    msp.add_text("not the membrane", dxfattribs=on)
+    doc.saveas(path)
+    return path
+
+
+@pytest.mark.parametrize("primitives", [False, True], ids=["bulges", "lines-and-arcs"])
+def test_a_cad_outline_with_arcs_and_a_circle_hole(tmp_path, primitives):
+    """The arcs are cut into chords within FLATTEN_MM (they were read as straight: an
+    octagon of 1450 mm^2 for 1478.5), the circle is a hole (it was left out) and exact; lines and
+    arcs drawn end to end are the same outline."""
+    path = _cad_rounded_rectangle(tmp_path / "cad.dxf", primitives)
+    m = geometry.read_outline(path)
+    rounded = 50 * 30 - (4 - math.pi) * 25  # mm^2
+    hole = math.pi * 9
+    (circle,) = m.holes
+    assert circle.is_circle and circle.radius == pytest.approx(3e-3, rel=1e-12)
+    assert circle.center == pytest.approx((-12e-3, 0.0), abs=1e-15)
+    # a chord of a 5 mm arc within 0.01 mm of it cuts (2/3) 0.01 mm of its length off
+    cut = 4 * (2 / 3) * geometry.dxf.FLATTEN_MM * (math.pi / 2 * 5)
+    assert 0.0 < rounded - hole - m.area * 1e6 <= cut
+    sagitta = shapely.Polygon(m.outline.points).exterior.distance(
+        shapely.Point(-20e-3 - 5e-3 * math.cos(math.pi / 4), 10e-3 + 5e-3 * math.sin(math.pi / 4))
+    )
+    assert sagitta <= geometry.dxf.FLATTEN_MM * 1e-3
+    # the bounding box is the drawing's: the straight sides are kept
+    assert m.bounds == pytest.approx((-25e-3, -15e-3, 25e-3, 15e-3), abs=1e-12)
+
+
+def test_an_open_curve_on_the_outlines_layer_is_refused(tmp_path):
+    path = _cad_rounded_rectangle(tmp_path / "cad.dxf", True, open_piece=True)
+    with pytest.raises(geometry.GeometryError, match="has an open curve on layer 'FRAME'") as err:
+        geometry.read_outline(path)
+    assert "from (0, -5) mm, (8, 2) mm" in str(err.value) and "LINE" in str(err.value)
 
 
 def test_the_mask_writers_frame_reads_as_an_outline(tmp_path):

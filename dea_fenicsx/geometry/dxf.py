@@ -1,7 +1,13 @@
-"""Membrane outlines in DXF, the dialect of the mask writer (``dea_fenicsx.app.mask``):
-R2010, millimetres, closed LWPOLYLINEs on a named layer (default ``FRAME``).
+"""Membrane outlines in DXF (millimetres) on a named layer (default ``FRAME``): the dialect
+of the mask writer (``dea_fenicsx.app.mask``: R2010, closed LWPOLYLINEs), and what a CAD
+program draws.
 
-On the layer, the closed polyline of largest area is the outline; the others are holes.
+On the layer, the closed curve of largest area is the outline; the others are holes. A
+closed curve is a closed LWPOLYLINE or POLYLINE (its arcs, the bulges, cut into chords
+within ``FLATTEN_MM``), a CIRCLE (a hole: a circle, as ``center_mm`` and ``radius_mm``
+give one), a closed ELLIPSE or SPLINE (chords); LINEs, ARCs and open polylines whose ends
+meet within ``JOIN_MM`` are joined into closed curves, and a piece that closes none is
+refused, naming it (a hole left out unseen would be a membrane the lab did not build).
 """
 
 from __future__ import annotations
@@ -22,6 +28,14 @@ from dea_fenicsx.geometry.membrane import (
 
 #: Layer of the membrane's outline and holes, as the mask writer names the frame.
 LAYER = "FRAME"
+#: The largest distance (mm) of the chords of an arc, ellipse or spline from the curve: a
+#: laser cutter's resolution (a 5 mm radius in chords of 0.2 mm; each chord's ends are
+#: mesh nodes, so a finer cut refines the mesh along the curve for no shape a lab can cut)
+FLATTEN_MM = 1e-2
+#: Ends of lines, arcs and open polylines this close (mm) are one point of a closed curve.
+JOIN_MM = 1e-6
+#: The curves read; the others (text, dimensions, hatches) are not the membrane's.
+CURVES = ("LWPOLYLINE", "POLYLINE", "LINE", "ARC", "CIRCLE", "ELLIPSE", "SPLINE")
 # segments of a circle written as a polyline
 _CIRCLE_SEGMENTS = 256
 
@@ -53,11 +67,62 @@ def write_outline(membrane: Membrane, path: Path, layer: str = LAYER) -> Path:
     return path
 
 
-def read_rings(path: Path, layer: str = LAYER) -> list[np.ndarray]:
-    """The closed polylines (k, 2) in metres on ``layer``, largest area first.
+def _points_mm(e) -> np.ndarray:
+    """The curve of a DXF entity as points (k, 2) in mm, its arcs cut into chords within
+    ``FLATTEN_MM``; a polyline without arcs its vertices exactly."""
+    from ezdxf import path as dxfpath
+
+    if e.dxftype() == "LWPOLYLINE" and not e.has_arc:
+        pts = np.array([(p[0], p[1]) for p in e.get_points("xy")], dtype=float)
+        return np.vstack([pts, pts[:1]]) if e.closed else pts
+    try:
+        path = dxfpath.make_path(e)
+    except TypeError as err:  # a polyface or polygon mesh: no curve
+        raise GeometryError(f"a {e.dxftype()} of the DXF file is no curve: {err}", "dxf") from None
+    # a segment's end is the next one's start: flattened, each such point comes twice
+    return _distinct(np.array([(v.x, v.y) for v in path.flattening(FLATTEN_MM)]))
+
+
+def _distinct(pts: np.ndarray) -> np.ndarray:
+    """``pts`` without a point within ``JOIN_MM`` of the one before it."""
+    step = np.hypot(*np.diff(pts, axis=0).T) if len(pts) > 1 else np.zeros(0)
+    return pts[np.r_[True, step > JOIN_MM]]
+
+
+def _closed(pts: np.ndarray) -> bool:
+    return len(pts) > 3 and np.hypot(*(pts[0] - pts[-1])) <= JOIN_MM
+
+
+def _joined(pieces: list[tuple[str, np.ndarray]], path: Path, layer: str) -> list[np.ndarray]:
+    """The closed curves (mm, first point repeated) the open ``pieces`` (type, points) make
+    end to end; a piece in none is refused, naming its type and ends."""
+    lines = shapely.union_all([shapely.LineString(p) for _, p in pieces])
+    joined = shapely.line_merge(shapely.snap(lines, lines, JOIN_MM))
+    rings, loose = [], []
+    for line in shapely.get_parts(joined):
+        pts = _distinct(np.asarray(line.coords))
+        if np.hypot(*(pts[0] - pts[-1])) <= JOIN_MM:  # the join put the first point last
+            pts[-1] = pts[0]
+        (rings if _closed(pts) else loose).append(pts)
+    if loose:
+        ends = ", ".join(f"({x:.6g}, {y:.6g}) mm" for x, y in (loose[0][0], loose[0][-1]))
+        kinds = ", ".join(sorted({kind for kind, _ in pieces}))
+        raise GeometryError(
+            f"the DXF file '{path}' has an open curve on layer '{layer}' (of its {kinds} "
+            f"pieces) from {ends}: close it (each outline and hole one closed curve) or move "
+            "it to another layer",
+            "dxf",
+        )
+    return rings
+
+
+def read_rings(path: Path, layer: str = LAYER) -> list[np.ndarray | Ring]:
+    """The closed curves on ``layer``, largest area first: points (k, 2) in metres, or a
+    CIRCLE's ``Ring`` (centre and radius, m).
 
     Raises:
-        GeometryError: the file cannot be read as DXF, or has no closed polyline on the layer.
+        GeometryError: the file cannot be read as DXF, has no closed curve on the layer, or
+            has an open one there.
     """
     import ezdxf
 
@@ -65,25 +130,45 @@ def read_rings(path: Path, layer: str = LAYER) -> list[np.ndarray]:
         doc = ezdxf.readfile(str(path))
     except (OSError, ezdxf.DXFError) as err:
         raise GeometryError(f"the DXF file '{path}' must be readable DXF: {err}", "dxf") from None
-    rings, layers = [], set()
-    for e in doc.modelspace().query("LWPOLYLINE"):
+    rings: list[np.ndarray | Ring] = []
+    layers, pieces = set(), []
+    for e in doc.modelspace().query(" ".join(CURVES)):
         layers.add(e.dxf.layer)
-        if e.dxf.layer == layer and e.closed:
-            rings.append(np.array([(p[0], p[1]) for p in e.get_points("xy")]) * 1e-3)
+        if e.dxf.layer != layer:
+            continue
+        if e.dxftype() == "CIRCLE":
+            c, r = e.dxf.center, e.dxf.radius
+            rings.append(Ring(center=(c[0] * 1e-3, c[1] * 1e-3), radius=r * 1e-3))
+            continue
+        pts = _points_mm(e)
+        if _closed(pts):
+            rings.append(pts[:-1] * 1e-3)
+        elif len(pts) > 1:
+            pieces.append((e.dxftype(), pts))
+    rings += [ring[:-1] * 1e-3 for ring in _joined(pieces, path, layer)] if pieces else []
     if not rings:
         seen = ", ".join(sorted(layers)) or "none"
         raise GeometryError(
             f"the DXF file '{path}' has no closed polyline on layer '{layer}' "
-            f"(layers with polylines: {seen}); the outline must be one",
+            f"(layers with curves: {seen}); the outline must be one",
             "dxf",
         )
-    return sorted(rings, key=lambda r: -shapely.Polygon(r).area if len(r) > 2 else 0.0)
+
+    def area(ring) -> float:
+        if isinstance(ring, Ring):
+            return ring.area
+        return shapely.Polygon(ring).area if len(ring) > 2 else 0.0
+
+    return sorted(rings, key=lambda r: -area(r))
 
 
 def read_outline(path: Path, layer: str = LAYER, holes=(), **kw) -> Membrane:
     """A polygon membrane from a DXF: its holes and ``holes`` (``kw``: ``clamped``,
     ``prestretch`` of ``make``)."""
     outer, *inner = read_rings(path, layer)
+    if isinstance(outer, Ring):  # a polygon's outline: the circle's polygon, as written
+        outer = np.asarray(_ring_mm(outer)) * 1e-3
     outline = ring_of_points(outer, f"the outline on DXF layer '{layer}'", "dxf")
-    rings = [hole_ring({"points": h}) for h in inner] + list(holes)
+    rings = [h if isinstance(h, Ring) else hole_ring({"points": h}) for h in inner]
+    rings += list(holes)
     return make("polygon", outline, rings, **kw)
