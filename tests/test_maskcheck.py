@@ -162,3 +162,36 @@ def test_the_reach_test_of_many_pieces_is_each_pieces_distances():
         plain.append(float(np.max(shapely.distance(points, kept))) > polylines.REACH * r)
     assert got.tolist() == plain
     assert 10 < sum(plain) < len(plain)  # both answers among them
+
+
+def test_the_printed_verdict_is_the_records_and_the_curvature_a_note():
+    """A mask that passes with a corner sharper than half the feature reads 'passed' (it
+    read 'failed: curvature_radius_mm' beside "pass": true), the corner noted; a failed
+    limit still reads failed."""
+    from dea_fenicsx.app.sharpsolve import describe
+
+    entry = {"value": 2.0, "pass": True}
+    check = {
+        "configuration": "prestretched",
+        "min_feature_mm": 1.0,
+        "min_area_mm2": 10.0,
+        "feature_width_mm": dict(entry),
+        "curvature_radius_mm": {"value": 0.0107, "pass": False},
+        "islands": 1,
+        "holes": 0,
+        "unwired_islands": {"count": 0, "area_mm2": 0.0, "pass": True},
+        "pass": True,
+    }
+    record = {
+        "case": "c",
+        "design": "intuitive",
+        "voltage_kV": 6.0,
+        "objective_sharp_mm": 1.0,
+        "conforming": {"cells": 10},
+        "mask_check": check,
+    }
+    line = describe(record)[-1]
+    assert "passed; 1 islands" in line and "failed" not in line
+    assert "sharpest corner curves at 0.0107 mm" in line
+    check["feature_width_mm"]["pass"] = False
+    assert "failed: feature_width_mm; 1 islands" in describe(record)[-1]

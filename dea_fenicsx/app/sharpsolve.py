@@ -129,12 +129,25 @@ def describe(record: dict) -> list[str]:
     if "configuration" in checks:  # one electrode's
         checks = {"": checks}
     for name, check in checks.items():
-        failed = [k for k, v in check.items() if isinstance(v, dict) and not v["pass"]]
+        # the curvature says how clean the drawing is, not whether it can be made
+        # (``maskcheck.check``): a note beside the verdict, not a failure
+        curvature = check.get("curvature_radius_mm", {"pass": True})
+        failed = [
+            k
+            for k, v in check.items()
+            if isinstance(v, dict) and not v["pass"] and k != "curvature_radius_mm"
+        ]
         unwired = check["unwired_islands"]
         lines.append(
             f"mask check{f' of {name}' if name else ''} ({check['configuration']}, min feature "
             f"{check['min_feature_mm']:g} mm, min area {check['min_area_mm2']:g} mm^2): "
             + ("passed" if not failed else "failed: " + ", ".join(failed))
             + f"; {check['islands']} islands ({unwired['count']} unwired), {check['holes']} holes"
+            + (
+                ""
+                if curvature["pass"]
+                else f"; its sharpest corner curves at {curvature['value']:.3g} mm, under half "
+                "the min feature (the drawing's, not a limit)"
+            )
         )
     return lines
