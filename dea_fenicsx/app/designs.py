@@ -290,21 +290,27 @@ class SeveralElectrodes:
         return {"mask_min_gap_mm": gap}
 
     def summary(self, record: dict) -> str:
-        """The printed lines of a run: the total, then each load case."""
+        """The printed lines of a run: the total, then each load case; the smoothed values
+        when the optimised design has no sharp one (its sharp check failed: the warning
+        says why), as for one electrode. The gap is the level sets' (``min_gap_mm``; the
+        mask's, read back, is measured with the pictures: ``pictures``)."""
         sharp = record["improvement_basis"] == "sharp"
+        sharp = sharp and record.get("objective_sharp_mm") is not None
         key = "objective_sharp_mm" if sharp else "objective_mm"
+        gain_key = "improvement_percent" if sharp else "improvement_smoothed_percent"
         lines = []
         for case, ref in zip(record["load_cases"], record["intuitive"]["load_cases"], strict=True):
-            gain = case.get("improvement_percent" if sharp else "improvement_smoothed_percent")
             lines.append(
                 f"  load case {case['name']}: intuitive {mm_text(ref[key])}, optimized "
-                f"{mm_text(case[key])} ({percent_text(gain)})"
+                f"{mm_text(case[key])} ({percent_text(case.get(gain_key))})"
             )
+        what = "sharp electrodes" if sharp else "smoothed electrodes"
+        if not sharp and "improvement_error" in record:
+            what += " (no sharp check, see result.json)"
         head = (
-            f"{self.cfg.name}: {'sharp' if sharp else 'smoothed'} electrodes: intuitive "
-            f"{mm_text(record['intuitive'][key])}, optimized {mm_text(record[key])} "
-            f"({percent_text(record['improvement_percent'])}); {record['iterations']} "
-            f"iterations ({record['reason']}); gap {record['min_gap_mm']:.3f} mm"
+            f"{self.cfg.name}: {what}: intuitive {mm_text(record['intuitive'][key])}, optimized "
+            f"{mm_text(record[key])} ({percent_text(record[gain_key])}); {record['iterations']} "
+            f"iterations ({record['reason']}); level-set gap {record['min_gap_mm']:.3f} mm"
         )
         return "\n".join([head, *lines])
 
@@ -401,11 +407,17 @@ def kind_of(cfg: Config) -> type[RunKind]:
     return SeveralElectrodes if cfg.electrodes else OneElectrode
 
 
+#: What of a design a sharp check solves, in its warning (``sharpcheck.failed``): the
+#: level sets' own contours (``kind.conforming``) or the mask written and read back
+#: (``kind.score``); both checks are of the "optimized" design.
+CONTOUR, MASK = "its level-set contour", "its mask read back"
+
+
 def conforming_or_error(kind: RunKind, phi: np.ndarray, design: str) -> dict:
     """``kind.conforming`` of a design, or ``{"error": ...}`` with a warning when it fails
     (``sharpcheck``: a failed check never loses the finished run)."""
     return sharpcheck.checked(
-        lambda: solve_steps(kind.comm, kind.conforming(phi)), design, kind.comm
+        lambda: solve_steps(kind.comm, kind.conforming(phi)), design, kind.comm, CONTOUR
     )
 
 
@@ -413,16 +425,17 @@ def scored_or_error(kind: RunKind, out: Path, phi: np.ndarray, design: str) -> d
     """``kind.score`` of a design (its mask solved), or ``{"error": ...}`` with a warning
     when it fails (``sharpcheck``)."""
     return sharpcheck.checked(
-        lambda: solve_steps(kind.comm, kind.score(out, phi, design)), design, kind.comm
+        lambda: solve_steps(kind.comm, kind.score(out, phi, design)), design, kind.comm, MASK
     )
 
 
-def sharp_or_errors(kind: RunKind, checks: list[tuple[str, SharpSteps]]) -> list[dict]:
-    """The records of several sharp checks (``(design, steps)``: ``kind.conforming``,
-    ``kind.score``), their meshes made side by side (``verify.solve_all``), each one's
-    ``{"error": ...}`` with a warning when it fails (``sharpcheck.failed``)."""
-    done = solve_all(kind.comm, [steps for _, steps in checks])
+def sharp_or_errors(kind: RunKind, checks: list[tuple[str, str, SharpSteps]]) -> list[dict]:
+    """The records of several sharp checks (``(design, of, steps)``: ``kind.conforming``,
+    ``CONTOUR``; ``kind.score``, ``MASK``), their meshes made side by side
+    (``verify.solve_all``), each one's ``{"error": ...}`` with a warning when it fails
+    (``sharpcheck.failed``)."""
+    done = solve_all(kind.comm, [steps for _, _, steps in checks])
     return [
-        sharpcheck.failed(rec, design, kind.comm) if isinstance(rec, Exception) else rec
-        for (design, _), rec in zip(checks, done, strict=True)
+        sharpcheck.failed(rec, design, kind.comm, of) if isinstance(rec, Exception) else rec
+        for (design, of, _), rec in zip(checks, done, strict=True)
     ]

@@ -150,7 +150,7 @@ def cmd_solve(args, cfg: Config, comm) -> int:
             fracs = ", ".join(f"{k} {v:.3f}" for k, v in record["area_fractions"].items())
             print(
                 f"objective (weighted sum over load cases): {record['objective_mm']:.4f} mm; "
-                f"area fractions {fracs}; gap {record['min_gap_mm']:.3f} mm; "
+                f"area fractions {fracs}; level-set gap {record['min_gap_mm']:.3f} mm; "
                 f"{record['snes_iterations']} Newton iterations, {record['wall_s']:.2f} s"
             )
     return 0
@@ -226,6 +226,9 @@ def produce(
             mask.write_electrodes_dxf(drawn, out / "mask.dxf")
             gap = mask.dxf_min_gap(out / "mask.dxf")
             files["mask"] = ["mask.svg", "mask.dxf"]
+            # the drawn mask's own gap, measured: named apart from the summary's level-set
+            # gap (a bound from the level sets), which it need not equal
+            log.info("mask gap %.3f mm (between electrodes in mask.dxf, read back)", gap)
         for part, t in times.items():
             log.debug("report: %s in %.2f s", part, t)
         log.info("wrote to %s/: %s", out, " ".join(n for fs in files.values() for n in fs))

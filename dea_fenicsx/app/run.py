@@ -23,6 +23,8 @@ from mpi4py import MPI
 
 from dea_fenicsx.app import interrupt, runlock
 from dea_fenicsx.app.designs import (
+    CONTOUR,
+    MASK,
     RunKind,
     conforming_or_error,
     improvement,
@@ -499,13 +501,15 @@ def _verify(
     contours' marches (``conf`` if a start solved them)."""
     checks = []
     if kind.scores_masks:
-        checks += [("optimized", kind.conforming(result.phi))]
-        checks += [("optimized", kind.score(out, result.phi, "optimized"))]
+        checks += [("optimized", CONTOUR, kind.conforming(result.phi))]
+        checks += [("optimized", MASK, kind.score(out, result.phi, "optimized"))]
     elif conf is None:
-        checks += [("optimized", kind.conforming(result.phi))]
+        checks += [("optimized", CONTOUR, kind.conforming(result.phi))]
     for name, _, phi in designs:
-        steps = kind.score(out, phi, name) if kind.scores_masks else kind.conforming(phi)
-        checks.append((name, steps))
+        if kind.scores_masks:
+            checks.append((name, MASK, kind.score(out, phi, name)))
+        else:
+            checks.append((name, CONTOUR, kind.conforming(phi)))
     # the meshes side by side, each on its own rank: a run's four checks take the gmsh
     # time of two on two ranks
     sharp = iter(sharp_or_errors(kind, checks))

@@ -25,10 +25,58 @@ from mpi4py import MPI
 from dea_fenicsx import levelset
 from dea_fenicsx.config import Config
 from dea_fenicsx.meshes import ConformingMeshParams, MeshData, conforming_mesh, conforming_meshes
-from dea_fenicsx.state import MembraneState
+from dea_fenicsx.state import MembraneState, SolveInfo, SolverDivergedError, stability
 from dea_fenicsx.state.meshing import element_size
 
 SharpSteps = Generator[ConformingMeshParams, MeshData, Any]
+
+
+class SharpSolveDivergedError(SolverDivergedError):
+    """A sharp check's solve that diverged, told in its terms: the load case and voltage
+    asked, and either the limit point where the sharp electrodes lose stability
+    (``critical``, from ``stability.diagnose``) or SNES's failure.
+
+    Attributes:
+        load_case: The load case's name (None: one electrode).
+        voltage: The voltage (V) asked: the load case's highest.
+    """
+
+    def __init__(self, err: SolverDivergedError, load_case: str | None, voltage: float):
+        super().__init__(
+            err.voltage_reached, err.voltage_tried, err.reason, err.iterations, err.critical
+        )
+        self.load_case, self.voltage = load_case, voltage
+        asked = f"{voltage / 1e3:g} kV"
+        where = f"load case {load_case}, {asked}" if load_case is not None else f"at {asked}"
+        last = f"the last equilibrium is at {err.voltage_reached / 1e3:.4g} kV"
+        if err.critical is not None:
+            electrodes = "electrode loses" if load_case is None else "electrodes lose"
+            why = (
+                f"the sharp {electrodes} stability at about {err.critical / 1e3:.4g} kV (a limit "
+                f"point, pull-in: the smallest tangent eigenvalue falls to 0 there; {last})"
+            )
+        else:
+            why = (
+                f"SNES diverged at {err.voltage_tried / 1e3:.4g} kV ({err.reason} after "
+                f"{err.iterations} Newton iterations; {last}), where the stability check finds "
+                "no limit point"
+            )
+        self.args = (f"{where}: {why}",)
+
+
+def _sharp_solve(state: MembraneState, voltage: float, load_case: str | None) -> SolveInfo:
+    """A sharp check's cold solve at ``voltage`` (V; the state's electrode voltages set).
+
+    Raises:
+        SharpSolveDivergedError: naming the load case and the voltage, a limit point as such.
+    """
+    try:
+        return state.solve(voltage, warm=False)
+    except SolverDivergedError as err:
+        # the sharp electrode pulls a little harder than the smoothed one the optimiser
+        # solved, so near its limit the sharp branch can end first: said as that, in the
+        # user's terms, not as Newton's failure
+        raise SharpSolveDivergedError(stability.diagnose(state, err), load_case, voltage) from None
 
 
 def solve_steps(comm: MPI.Comm, steps: SharpSteps) -> Any:
@@ -132,7 +180,7 @@ def _cold_record(cfg: Config, state: MembraneState) -> dict:
     """A cold solve of a sharp-electrode ``state`` and its record (mm; the area fraction of
     the free membrane)."""
     t0 = time.perf_counter()
-    info = state.solve(warm=False)
+    info = _sharp_solve(state, cfg.voltage, None)
     directional = state.directional_displacements() * 1e3
     return {
         "targets_mm": [float(d) for d in directional],
@@ -262,7 +310,7 @@ def _load_cases_record(cfg: Config, state: MembraneState) -> dict:
     directions = np.array([t.direction for t in cfg.targets])
     cases, total, its = [], 0.0, 0
     for case in cfg.load_cases:
-        info = state.solve(state.set_electrode_voltages(case.voltages), warm=False)
+        info = _sharp_solve(state, state.set_electrode_voltages(case.voltages), case.name)
         its += info.snes_iterations
         d = np.sum(state.target_displacements() * directions, axis=1)[list(case.targets)] * 1e3
         record = {"name": case.name, "targets_mm": [float(v) for v in d]}
