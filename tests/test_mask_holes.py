@@ -124,3 +124,25 @@ def test_solve_mask_that_gmsh_cannot_mesh_is_an_error_naming_the_file(
     err = capsys.readouterr().err
     assert f"--mask {dxf}" in err and "cannot be meshed" in err
     assert "Line Loop is not closed" in err and "Traceback" not in err
+
+
+def test_solve_mask_whose_solve_diverges_names_the_file(tmp_path, monkeypatch, capsys):
+    """A mask's solve that diverges (driven past its limit) is exit 2 with the file named
+    before the solver's reason (the reason alone before)."""
+    from dea_fenicsx.app import sharpsolve
+    from dea_fenicsx.app.cli import main
+    from dea_fenicsx.state import SolverDivergedError
+
+    path, cfg = _config(tmp_path)
+    grid = design_grid(cfg)
+    phi = levelset.half_plane(grid, (0.0, 0.0), (1.0, 0.0))
+    dxf = mask.write_dxf(mask.electrode_mask(grid, phi, cfg, "reference"), tmp_path / "m.dxf")
+
+    def diverged(*args, **kwargs):
+        raise SolverDivergedError(6.968e3, 6.975e3, "DIVERGED_MAX_IT", 50)
+
+    monkeypatch.setattr(sharpsolve.maskcheck, "score_file", diverged)
+    assert main(["solve", str(path), "--mask", str(dxf)]) == 2
+    err = capsys.readouterr().err
+    assert f"--mask {dxf}: the mask's sharp solve failed, SNES diverged at 6.975 kV" in err
+    assert "Traceback" not in err

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import shapely
 from mpi4py import MPI
 
 from dea_fenicsx import config
@@ -119,6 +120,48 @@ def test_the_map_back_inverts_the_solved_prestretch():
     np.testing.assert_allclose(back, X, rtol=0, atol=1e-10)
     assert x[-4, 0] < 0.06 - 1e-3  # the middle of the free edge necks by millimetres
     assert not problem.cfg.homogeneous_prestretch and _small("circle").homogeneous_prestretch
+
+
+@pytest.mark.mpi
+def test_points_in_a_hole_go_onto_its_edge():
+    """A free hole (3 mm at (-6, 0) mm of the square) opens further on a finer mesh, so a
+    mask drawn with a coarser one has points within the hole as this mesh places it: no
+    reference point (a ValueError, the command's error, before). Each is put on the hole's
+    edge where the edge's image comes closest (against 20 000 mapped points of it), the
+    points within the membrane where they belong."""
+    from dea_fenicsx.geometry.zones import membrane_polygon
+
+    raw = {
+        "name": "holed",
+        "membrane": {"holes": [{"center_mm": [-6.0, 0.0], "radius_mm": 3.0}]},
+        "targets": [{"point_mm": [8.0, 0.0], "direction": [1.0, 0.0]}],
+        "mesh": {"n": 16},
+        "levelset": {"grid": 41},
+    }
+    cfg = config.from_dict(raw)
+    forward = mask.prestretch_map(Problem.build(cfg).state)
+    rng = np.random.default_rng(3)
+    inner = np.c_[rng.uniform(0.0, 0.018, 40), rng.uniform(-0.018, 0.018, 40)]
+    t = np.linspace(0.0, 2 * np.pi, 12, endpoint=False) + 0.1
+    rim = forward(np.c_[-6e-3 + 3e-3 * np.cos(t), 3e-3 * np.sin(t)])
+    centre = rim.mean(axis=0)
+    x = np.vstack([forward(inner), centre + 0.95 * (rim - centre), centre + 0.8 * (rim - centre)])
+    with pytest.raises(ValueError, match="not mapped back"):
+        maskcheck.invert(forward, x, cfg.stretches)
+    membrane = membrane_polygon(cfg.membrane)
+    back = maskcheck.invert(forward, x, cfg.stretches, membrane)
+    np.testing.assert_allclose(back[:40], inner, rtol=0, atol=1e-10)
+    onto, wanted = back[40:], x[40:]
+    radius = np.hypot(onto[:, 0] + 6e-3, onto[:, 1])
+    assert np.all(radius <= 3e-3 + 1e-12) and np.all(radius >= 3e-3 * (1 - 1e-4))
+    hole = shapely.get_parts(membrane.boundary)[1]
+    dense = shapely.get_coordinates(
+        shapely.line_interpolate_point(hole, np.linspace(0.0, hole.length, 20000))
+    )
+    images = forward(dense)
+    nearest = np.hypot(*(images[None, :, :] - wanted[:, None, :]).transpose(2, 0, 1)).min(axis=1)
+    mine = np.hypot(*(forward(onto) - wanted).T)
+    assert np.all(mine <= nearest + 1e-9) and np.all(mine > 1e-4)
 
 
 def test_solve_mask_of_a_run_gives_its_sharp_value(tmp_path):

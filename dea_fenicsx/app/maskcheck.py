@@ -273,28 +273,43 @@ def terminals(cfg, configuration: str) -> shapely.Geometry:
 INVERT_TOL = 1e-11
 INVERT_ITERATIONS = 30
 INVERT_STEP = 1e-8
+#: Points of the edge (per metre) ``invert`` maps to find where a point beyond it belongs,
+#: and the bisections along the edge that place it there (to 1e-13 of the edge's length).
+EDGE_SAMPLES = 1e5
+EDGE_BISECTIONS = 40
+#: A point mapped back this far (m) off the membrane is off it, not on its edge.
+ON_EDGE_M = 1e-9
 
 
-def invert(mapping, x: np.ndarray, stretches) -> np.ndarray:
+def invert(mapping, x: np.ndarray, stretches, membrane=None) -> np.ndarray:
     """The reference points ``X`` (m) with ``mapping(X) = x``: Newton's method from the
     frame's ``x / lambda``, the Jacobian by forward differences (``INVERT_STEP``; a step
     across a cell edge only slows the convergence). Collective like ``mapping``: every
     rank gets the same values, so all take the same branch.
 
+    A point beyond the membrane as ``mapping`` places it (``membrane``: the reference
+    configuration's shapely polygon, m) has no such ``X``: a mask drawn with another
+    mesh's prestretch, whose free edges sit where that mesh put them (a hole on 16 x 16
+    opens 0.8 mm less than on 40 x 40). Newton's method finds none (within a hole the
+    nearest cell's displacement it extrapolates changes from step to step) or one off the
+    membrane, an extrapolation's. It is put on the edge where the edge's image comes
+    closest to it, the mask clipped by the membrane as painting through it would be,
+    with a warning.
+
     Raises:
-        ValueError: a point not mapped back to ``INVERT_TOL`` in ``INVERT_ITERATIONS``.
+        ValueError: a point within the membrane not mapped back to ``INVERT_TOL`` in
+            ``INVERT_ITERATIONS`` (or any point, without ``membrane``).
     """
     x = np.asarray(x, dtype=float).reshape(-1, 2)
     X = x / np.asarray(stretches, dtype=float)
     n, h = len(x), INVERT_STEP
-    worst = np.inf
+    r = np.zeros_like(x)
     for _ in range(INVERT_ITERATIONS):
         # the three evaluations in one (collective) call
         f = mapping(np.vstack([X, X + [h, 0.0], X + [0.0, h]]))
         r = f[:n] - x
-        worst = float(np.max(np.abs(r), initial=0.0))
-        if worst <= INVERT_TOL:
-            return X
+        if np.max(np.abs(r), initial=0.0) <= INVERT_TOL:
+            break
         jx, jy = (f[n : 2 * n] - f[:n]) / h, (f[2 * n :] - f[:n]) / h  # dx/dX, dx/dY
         det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]
         X = (
@@ -304,10 +319,78 @@ def invert(mapping, x: np.ndarray, stretches) -> np.ndarray:
             ]
             / det[:, None]
         )
-    raise ValueError(
-        f"the mask's points not mapped back to the reference configuration: residual "
-        f"{worst:.3g} m after {INVERT_ITERATIONS} Newton iterations"
-    )
+    lost = np.max(np.abs(r), axis=1) > INVERT_TOL
+    if membrane is not None:
+        # off the membrane by more than round-off (the frame's vertices lie on its edge)
+        lost |= shapely.distance(membrane, shapely.points(X)) > ON_EDGE_M
+        moved = np.flatnonzero(lost)
+        if len(moved):  # the same points on every rank: the mapping's calls stay collective
+            X[moved], beyond = _onto_edge(mapping, x[moved], membrane.boundary)
+            lost[moved[beyond]] = False
+    if lost.any():
+        raise ValueError(
+            f"the mask's points not mapped back to the reference configuration: residual "
+            f"{np.abs(r[lost]).max():.3g} m after {INVERT_ITERATIONS} Newton iterations"
+        )
+    return X
+
+
+def _onto_edge(mapping, x: np.ndarray, edge) -> tuple[np.ndarray, np.ndarray]:
+    """For points ``x`` (m) Newton did not map back: the point of ``edge`` (each ring of
+    it, reference configuration) whose image is closest to each, and whether each lies
+    beyond the membrane's image (outside the outline's, or inside a hole's). Collective."""
+    import logging
+
+    rings = list(shapely.get_parts(edge))
+    lengths = shapely.length(rings)
+    samples = [np.linspace(0.0, L, max(int(L * EDGE_SAMPLES), 64)) for L in lengths]
+    coords = [
+        shapely.get_coordinates(shapely.line_interpolate_point(g, s))
+        for g, s in zip(rings, samples, strict=True)
+    ]
+    images = np.split(mapping(np.vstack(coords)), np.cumsum([len(c) for c in coords])[:-1])
+    drawn = [shapely.Polygon(im) for im in images]
+    inside = shapely.contains_xy(drawn[0], x[:, 0], x[:, 1])
+    for hole in drawn[1:]:
+        inside &= ~shapely.contains_xy(hole, x[:, 0], x[:, 1])
+    # the nearest sample's image, then bisection along its ring between its neighbours
+    best = np.full(len(x), np.inf)
+    ring = np.zeros(len(x), dtype=int)
+    at = np.zeros(len(x))
+    for k, (im, s) in enumerate(zip(images, samples, strict=True)):
+        d = np.hypot(x[:, None, 0] - im[None, :, 0], x[:, None, 1] - im[None, :, 1])
+        j = d.argmin(axis=1)
+        closer = d[np.arange(len(x)), j] < best
+        best[closer], ring[closer], at[closer] = d[np.arange(len(x)), j][closer], k, s[j][closer]
+    ds = np.array([s[1] - s[0] for s in samples])[ring]
+    lo, hi = at - ds, at + ds
+
+    def placed(t: np.ndarray) -> np.ndarray:
+        out = np.zeros((len(t), 2))
+        for k, g in enumerate(rings):
+            on = ring == k
+            out[on] = shapely.get_coordinates(shapely.line_interpolate_point(g, t[on] % lengths[k]))
+        return out
+
+    for _ in range(EDGE_BISECTIONS):
+        a, b = (2 * lo + hi) / 3, (lo + 2 * hi) / 3
+        f = mapping(np.vstack([placed(a), placed(b)]))
+        da = np.hypot(*(f[: len(x)] - x).T)
+        db = np.hypot(*(f[len(x) :] - x).T)
+        hi = np.where(da < db, b, hi)
+        lo = np.where(da < db, lo, a)
+    X = placed(0.5 * (lo + hi))
+    off = np.hypot(*(mapping(X) - x).T)
+    beyond = ~inside
+    if beyond.any() and off[beyond].max() > 1e-9:
+        logging.getLogger(__name__).warning(
+            "warning: %d of the mask's points lie beyond the membrane as this mesh "
+            "prestretches it (up to %.3g mm, at a free edge: drawn with another mesh?); "
+            "put on its edge",
+            int(beyond.sum()),
+            off[beyond].max() * 1e3,
+        )
+    return X, beyond
 
 
 def to_reference(electrode, configuration: str, cfg, mapping=None) -> shapely.Geometry:
@@ -331,7 +414,12 @@ def to_reference(electrode, configuration: str, cfg, mapping=None) -> shapely.Ge
         return affinity.scale(electrode, 1e-3 / sx, 1e-3 / sy, origin=(0.0, 0.0))
     if mapping is None:
         raise ValueError("a prestretched mask of this membrane needs its solved prestretch")
-    return shapely.transform(electrode, lambda pts: invert(mapping, pts * 1e-3, cfg.stretches))
+    from dea_fenicsx.geometry.zones import membrane_polygon
+
+    membrane = membrane_polygon(cfg.membrane)
+    return shapely.transform(
+        electrode, lambda pts: invert(mapping, pts * 1e-3, cfg.stretches, membrane)
+    )
 
 
 def solved_map(cfg, comm):

@@ -82,10 +82,12 @@ def mask_record(cfg: Config, path: Path, comm: MPI.Comm) -> dict:
     Raises:
         ConfigError: the file is no mask DXF of this configuration, or gmsh cannot mesh
             its polygons (naming ``--mask`` and the file).
+        SolverDivergedError: the mask's solve diverged (its message naming the file).
     """
     import ezdxf
 
     from dea_fenicsx.meshes import MeshGenerationError
+    from dea_fenicsx.state import SolverDivergedError
 
     score = maskcheck.score_electrodes_file if cfg.electrodes else maskcheck.score_file
     try:
@@ -94,6 +96,9 @@ def mask_record(cfg: Config, path: Path, comm: MPI.Comm) -> dict:
         raise ConfigError(f"--mask {path}: {err}") from None
     except MeshGenerationError as err:  # the file's polygons, not the program, are at fault
         raise ConfigError(f"--mask {path}: the mask's polygons cannot be meshed ({err})") from None
+    except SolverDivergedError as err:  # exit 2 with the message, the file named first
+        err.args = (f"--mask {path}: the mask's sharp solve failed, {err}",)
+        raise
     record = {"case": cfg.name, "design": str(path)}
     if cfg.electrodes:
         record["load_cases"] = scored["load_cases"]
