@@ -290,7 +290,7 @@ def invert(mapping, x: np.ndarray, stretches, membrane=None) -> np.ndarray:
     A point beyond the membrane as ``mapping`` places it (``membrane``: the reference
     configuration's shapely polygon, m) has no such ``X``: a mask drawn with another
     mesh's prestretch, whose free edges sit where that mesh put them (a hole on 16 x 16
-    opens 0.8 mm less than on 40 x 40). Newton's method finds none (within a hole the
+    opens 0.8-1.9 mm less than on 40 x 40). Newton's method finds none (within a hole the
     nearest cell's displacement it extrapolates changes from step to step) or one off the
     membrane, an extrapolation's. It is put on the edge where the edge's image comes
     closest to it, the mask clipped by the membrane as painting through it would be,
