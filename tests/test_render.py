@@ -224,3 +224,28 @@ def test_the_history_of_a_short_run_ticks_whole_iterations(tmp_path, monkeypatch
     ticks = [t for t in fig.axes[2].get_xticks() if 0 <= t <= 2]
     assert len(ticks) >= 2 and all(float(t).is_integer() for t in ticks), ticks
     assert (tmp_path / "history.png").stat().st_size > 1000
+
+
+def test_the_pictures_outline_a_glued_body():
+    """The plate's body (a disk of 5 mm, 1000 x stiffer: barely stretched when actuated)
+    outlined in the deformed and field pictures: its cells' outer edges, a closed curve of
+    the disk's perimeter around its centre; none without a body."""
+    cfg = config.replace(config.load("plate"), mesh_n=16)
+    problem = Problem.build(cfg)
+    problem.solve(problem.intuitive()[0])  # electrode A's design
+    view = render.membrane_view(problem.state)
+    square = Problem.build(CFG)
+    square.solve(square.intuitive())
+    plain = render.membrane_view(square.state)
+    if view is None:  # another rank
+        return
+    edges = view.body_outline()
+    assert view.body.sum() > 10 and len(edges) > 10
+    length = np.hypot(*(edges[:, 1] - edges[:, 0]).T).sum()
+    assert length == pytest.approx(2 * np.pi * 5.0, rel=0.03)
+    # every vertex of the outline is the end of exactly two of its edges: a closed curve
+    _, count = np.unique(edges.reshape(-1, 2).round(9), axis=0, return_counts=True)
+    assert np.all(count == 2)
+    radius = np.hypot(*(edges.reshape(-1, 2) - edges.reshape(-1, 2).mean(axis=0)).T)
+    assert radius.max() <= 5.0 * 1.02 and radius.min() >= 5.0 * 0.9
+    assert not plain.body.any() and plain.body_outline().shape == (0, 2, 2)

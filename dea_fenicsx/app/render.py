@@ -94,6 +94,18 @@ class MembraneView:
     half_mm: float  # half side of the prestretched membrane (mm)
     cell_data: dict = field(default_factory=dict)
     outlines: list = field(default_factory=list)  # (n,) indicator of each of several electrodes
+    body: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # (m,) glued
+
+    def body_outline(self) -> np.ndarray:
+        """The edges (k, 2, 2) between the glued bodies' cells and the others (or the
+        membrane's edge), actuated (mm): the bodies' outlines."""
+        if not self.body.any():
+            return np.zeros((0, 2, 2))
+        c = self.cells[self.body]
+        k = c.shape[1]
+        edges = np.sort(np.vstack([c[:, [i, (i + 1) % k]] for i in range(k)]), axis=1)
+        unique, count = np.unique(edges, axis=0, return_counts=True)
+        return self.x[unique[count == 1]][:, :, :2]
 
     def triangles(self) -> tuple[np.ndarray, np.ndarray]:
         """Triangles (for matplotlib) and the cell of each triangle."""
@@ -119,6 +131,10 @@ def colour_field(state: MembraneState):
     return ufl.sqrt(ufl.dot(du, du)), "|u - u_pre| (mm)"
 
 
+#: The bodies' cells among a view's gathered cell fields (``StateBodies.paintable``).
+_PAINTABLE = "_paintable"
+
+
 def membrane_view(
     state: MembraneState, title: str = "", cell_fields: dict | None = None
 ) -> MembraneView | None:
@@ -135,13 +151,18 @@ def membrane_view(
     several = len(state.indicators) > 1
     if several:
         fields.update({f"chi{i}": c for i, c in enumerate(state.indicators)})
-    data = gather_p1(state, fields, cell_fields)
+    bodies = state.fields.bodies
+    gathered = dict(cell_fields or {})
+    if bodies is not None:
+        gathered[_PAINTABLE] = bodies.paintable  # 0 on the bodies' cells
+    data = gather_p1(state, fields, gathered)
     points_ref = np.array([t.point for t in state.cfg.targets])
     targets = points_ref + state.targets.values(state.w.x.array)
     targets_pre = points_ref + state.u_pre_targets
     if state.comm.rank != 0:
         return None
     points, cells, cell_type, _, vals, cvals = data
+    paintable = cvals.pop(_PAINTABLE, None)
     x = points.copy()
     x[:, :2] += vals["u"][:, :2]
     return MembraneView(
@@ -158,6 +179,7 @@ def membrane_view(
         directions=np.array(state.directions, dtype=float),
         half_mm=state.cfg.membrane.framed_half * 1e3,
         cell_data=cvals,
+        body=np.zeros(len(cells), dtype=bool) if paintable is None else paintable == 0.0,
     )
 
 
@@ -189,8 +211,9 @@ def render_panel(view: MembraneView, clim: tuple[float, float], size: int = 800)
     """pyvista (off screen) picture of one actuated membrane, as an RGB array. Rank 0.
 
     The colour field on the actuated membrane, the actuated electrode boundary (chi = 1/2,
-    red), the targets (white: actuated, black: prestretched position) and their directions
-    (white arrows); the view spans ``1.05 x`` the prestretched membrane.
+    red), the glued bodies' outlines (black), the targets (white: actuated, black:
+    prestretched position) and their directions (white arrows); the view spans ``1.05 x``
+    the prestretched membrane.
     """
     import pyvista as pv
 
@@ -204,6 +227,12 @@ def render_panel(view: MembraneView, clim: tuple[float, float], size: int = 800)
     boundary = grid.contour([0.5], scalars="chi")
     if boundary.n_points:
         plotter.add_mesh(boundary, color="red", line_width=3)
+    outline = view.body_outline()
+    if len(outline):  # the glued bodies, outlined in black
+        ends = np.concatenate([outline, np.full((len(outline), 2, 1), 0.01)], axis=2)
+        plotter.add_mesh(
+            pv.line_segments_from_points(ends.reshape(-1, 3)), color="black", line_width=3
+        )
     z = np.zeros((len(view.targets), 1))
     pre = pv.PolyData(np.hstack([view.targets_pre, z + 0.02]))
     plotter.add_mesh(pre, color="black", point_size=10, render_points_as_spheres=True)
@@ -296,7 +325,9 @@ def _targets_on(ax, points_mm: np.ndarray, directions: np.ndarray, length: float
 
 
 def fields_png(view: MembraneView, path: Path, title: str = "") -> Path:
-    """The Fig. 8 maps (six panels of ``FIELD_MAPS``) on the actuated membrane. Rank 0."""
+    """The Fig. 8 maps (six panels of ``FIELD_MAPS``) on the actuated membrane, the
+    electrodes outlined in white, the glued bodies in black. Rank 0."""
+    from matplotlib.collections import LineCollection
     from matplotlib.tri import Triangulation
 
     tri, cell_of = view.triangles()
@@ -312,6 +343,7 @@ def fields_png(view: MembraneView, path: Path, title: str = "") -> Path:
         pc = ax.tripcolor(t, facecolors=values, cmap=cmap, shading="flat", rasterized=True)
         for chi in view.outlines or [view.chi]:
             ax.tricontour(t, chi, levels=[0.5], colors="white", linewidths=0.8)
+        ax.add_collection(LineCollection(view.body_outline(), colors="black", linewidths=1.0))
         fig.colorbar(pc, ax=ax, shrink=0.85)
         ax.set_title(FIELD_MAPS[name][0], fontsize=10)
         ax.set_aspect("equal")
