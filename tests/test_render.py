@@ -234,6 +234,10 @@ def test_the_pictures_outline_a_glued_body():
     problem = Problem.build(cfg)
     problem.solve(problem.intuitive()[0])  # electrode A's design
     view = render.membrane_view(problem.state)
+    from dea_fenicsx.app import electrode_pictures
+
+    points = np.array([t.point for t in cfg.targets])
+    panel = electrode_pictures.gather_actuated(problem.state, cfg.load_cases[0], points)
     square = Problem.build(CFG)
     square.solve(square.intuitive())
     plain = render.membrane_view(square.state)
@@ -248,4 +252,6 @@ def test_the_pictures_outline_a_glued_body():
     assert np.all(count == 2)
     radius = np.hypot(*(edges.reshape(-1, 2) - edges.reshape(-1, 2).mean(axis=0)).T)
     assert radius.max() <= 5.0 * 1.02 and radius.min() >= 5.0 * 0.9
+    # the several electrodes' deformed.png: the same outline
+    np.testing.assert_allclose(panel["bodies"], edges, rtol=0, atol=1e-12)
     assert not plain.body.any() and plain.body_outline().shape == (0, 2, 2)

@@ -13,7 +13,16 @@ from pathlib import Path
 import numpy as np
 
 from dea_fenicsx.app.mask import ELECTRODE_COLOURS, Mask
-from dea_fenicsx.app.render import MEMBRANE_COLOUR, _figure, _targets_on, draw_membrane, gather_p1
+from dea_fenicsx.app.render import (
+    MEMBRANE_COLOUR,
+    PAINTABLE,
+    _figure,
+    _targets_on,
+    body_cells,
+    cells_outline,
+    draw_membrane,
+    gather_p1,
+)
 
 
 def colour(i: int) -> str:
@@ -74,12 +83,13 @@ def gather_actuated(state, case, points) -> dict | None:
 
     u, _ = ufl.split(state.w)
     fields = {"u": u, **{f"chi{i}": c for i, c in enumerate(state.indicators)}}
-    data = gather_p1(state, fields)
+    data = gather_p1(state, fields, body_cells(state))
     moved = state.targets.values(state.w.x.array)
     if state.comm.rank != 0:
         return None
-    pts, cells, _, _, vals, _ = data
+    pts, cells, _, _, vals, cvals = data
     x = pts[:, :2] + vals["u"][:, :2]
+    body = cvals[PAINTABLE] == 0.0 if PAINTABLE in cvals else np.zeros(len(cells), dtype=bool)
     chis = [vals[f"chi{i}"][:, 0] for i in range(len(state.indicators))]
     ref = np.asarray(points)
     return {
@@ -92,11 +102,14 @@ def gather_actuated(state, case, points) -> dict | None:
         "targets": list(case.targets),
         "name": case.name,
         "half_mm": state.cfg.membrane.framed_half * 1e3,
+        "bodies": cells_outline(x * 1e3, cells, body),
     }
 
 
 def deformed_png(panels: list[dict], names: list[str], path: Path, title: str = "") -> Path:
-    """The actuated membrane of each load case (``gather_actuated`` panels). Rank 0."""
+    """The actuated membrane of each load case (``gather_actuated`` panels), the glued
+    bodies outlined in black. Rank 0."""
+    from matplotlib.collections import LineCollection
     from matplotlib.colors import to_rgba
     from matplotlib.tri import Triangulation
 
@@ -112,6 +125,7 @@ def deformed_png(panels: list[dict], names: list[str], path: Path, title: str = 
             if np.max(chi) > 0.5:
                 rgba = to_rgba(colour(i), 1.0 if p["driven"][i] else 0.35)
                 ax.tricontourf(tri, chi, levels=[0.5, 2.0], colors=[rgba])
+        ax.add_collection(LineCollection(p["bodies"], colors="black", linewidths=1.2))
         for k in p["targets"]:
             (x0, y0), (x1, y1) = p["pre"][k], p["actuated"][k]
             ax.annotate("", (x1, y1), (x0, y0), arrowprops={"arrowstyle": "->", "color": "k"})

@@ -97,15 +97,8 @@ class MembraneView:
     body: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # (m,) glued
 
     def body_outline(self) -> np.ndarray:
-        """The edges (k, 2, 2) between the glued bodies' cells and the others (or the
-        membrane's edge), actuated (mm): the bodies' outlines."""
-        if not self.body.any():
-            return np.zeros((0, 2, 2))
-        c = self.cells[self.body]
-        k = c.shape[1]
-        edges = np.sort(np.vstack([c[:, [i, (i + 1) % k]] for i in range(k)]), axis=1)
-        unique, count = np.unique(edges, axis=0, return_counts=True)
-        return self.x[unique[count == 1]][:, :, :2]
+        """The glued bodies' outlines, actuated (mm): ``cells_outline`` of their cells."""
+        return cells_outline(self.x, self.cells, self.body)
 
     def triangles(self) -> tuple[np.ndarray, np.ndarray]:
         """Triangles (for matplotlib) and the cell of each triangle."""
@@ -116,6 +109,25 @@ class MembraneView:
         c = self.cells
         tri = np.vstack([c[:, [0, 1, 2]], c[:, [0, 2, 3]]])
         return tri, np.concatenate([np.arange(len(c))] * 2)
+
+
+def cells_outline(x: np.ndarray, cells: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+    """The edges (k, 2, 2) between the ``chosen`` cells (a mask of ``cells``, (m, k) vertex
+    indices in the cell's order) and the others or the mesh's edge, at the points ``x``."""
+    if not chosen.any():
+        return np.zeros((0, 2, 2))
+    c = cells[chosen]
+    k = c.shape[1]
+    edges = np.sort(np.vstack([c[:, [i, (i + 1) % k]] for i in range(k)]), axis=1)
+    unique, count = np.unique(edges, axis=0, return_counts=True)
+    return x[unique[count == 1]][:, :, :2]
+
+
+def body_cells(state: MembraneState) -> dict:
+    """The DG0 field whose zeros are the glued bodies' cells, as a ``gather_p1`` cell field
+    (``PAINTABLE``; none without bodies)."""
+    bodies = state.fields.bodies
+    return {} if bodies is None else {PAINTABLE: bodies.paintable}
 
 
 def colour_field(state: MembraneState):
@@ -132,7 +144,7 @@ def colour_field(state: MembraneState):
 
 
 #: The bodies' cells among a view's gathered cell fields (``StateBodies.paintable``).
-_PAINTABLE = "_paintable"
+PAINTABLE = "_paintable"
 
 
 def membrane_view(
@@ -151,18 +163,14 @@ def membrane_view(
     several = len(state.indicators) > 1
     if several:
         fields.update({f"chi{i}": c for i, c in enumerate(state.indicators)})
-    bodies = state.fields.bodies
-    gathered = dict(cell_fields or {})
-    if bodies is not None:
-        gathered[_PAINTABLE] = bodies.paintable  # 0 on the bodies' cells
-    data = gather_p1(state, fields, gathered)
+    data = gather_p1(state, fields, {**(cell_fields or {}), **body_cells(state)})
     points_ref = np.array([t.point for t in state.cfg.targets])
     targets = points_ref + state.targets.values(state.w.x.array)
     targets_pre = points_ref + state.u_pre_targets
     if state.comm.rank != 0:
         return None
     points, cells, cell_type, _, vals, cvals = data
-    paintable = cvals.pop(_PAINTABLE, None)
+    paintable = cvals.pop(PAINTABLE, None)
     x = points.copy()
     x[:, :2] += vals["u"][:, :2]
     return MembraneView(
