@@ -251,3 +251,13 @@ def test_help_does_not_load_dolfinx():
         "print('ok')\n"
     )
     _in_a_fresh_interpreter(code)
+
+
+def test_usage_errors_and_help_print_once_under_mpirun():
+    """Every rank parses the command line: its error and its help come from rank 0 alone
+    (each rank printed them: the same lines twice on two ranks), every rank exits alike."""
+    bad = _run(["sweep", "voltage", "runs/x", "--voltages", "2:8:2"], nproc=2)
+    assert bad.returncode == 2
+    assert bad.stderr.count("unrecognized arguments: --voltages 2:8:2") == 1, bad.stderr
+    helped = _run(["solve", "--help"], nproc=2)
+    assert helped.returncode == 0 and helped.stdout.count("usage: dea-fenicsx solve") == 1

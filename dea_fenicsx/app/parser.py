@@ -24,9 +24,21 @@ EXAMPLES = {
 }
 
 
+class _RankZeroParser(argparse.ArgumentParser):
+    """An argument parser whose usage, help and errors only rank 0 prints: under ``mpirun``
+    every rank parses the same command line (each exits alike, with status 2 on an
+    error), and each printed them."""
+
+    def _print_message(self, message: str, file=None) -> None:
+        from mpi4py import MPI
+
+        if MPI.COMM_WORLD.rank == 0:
+            super()._print_message(message, file)
+
+
 def parser() -> argparse.ArgumentParser:
     """The command line's argument parser: every subcommand and its options."""
-    p = argparse.ArgumentParser(
+    p = _RankZeroParser(
         prog="dea-fenicsx",
         description="Electrode design of dielectric elastomer actuators on FEniCSx.",
         epilog="example: " + EXAMPLES["solve"],
