@@ -7,12 +7,12 @@ The hand-made drawing (Case I prestretched, frame half side 60 mm): a strip on t
 frame, a disk of radius 8 mm joined to it by a 0.6 mm neck 5.2 mm long, and a 0.6 mm spur
 4 mm long out of the disk. The neck is widened by the radius (0.5 mm) on each side, not
 cut (the disk would be unwired): ``2 x 0.5 x 5.2 = 5.2`` mm^2 added, and the fillets at its
-ends and less where it meets the disk; the spur is removed, ``0.6 x 4 = 2.4`` mm^2 (less
-its end in the disk), and so are the strip's two free corners off the frame,
-``2 (1 - pi / 4) r^2 = 0.107`` mm^2. The polylines within ``2 r`` of the changes are then
-cleaned at the radius (the seams), which rounds those corners and the fillets a little
-further: up to 0.2 mm^2 more removed, and no corner sharper than the radius is left
-(``curvature_radius_mm``).
+ends (``2 (1 - pi / 4) r^2`` at the strip, less where it meets the disk); the spur is
+removed, ``0.6 x 4 = 2.4`` mm^2 (less its end in the disk), and so are the strip's two free
+corners off the frame, ``2 (1 - pi / 4) r^2 = 0.107`` mm^2. The polylines within ``2 r``
+of the changes are then cleaned at the radius (the seams), which rounds those corners and
+the fillets a little further: up to 0.2 mm^2 more removed, and no corner sharper than the
+radius is left (``curvature_radius_mm``).
 """
 
 from __future__ import annotations
@@ -73,10 +73,13 @@ def test_a_drawn_part_of_0_6_mm_fails_and_passes_repaired(tmp_path, spur):
     e0, e1 = (maskcheck.rings_polygon(m.rings) for m in (drawn, repaired))
     corners = 2 * (1 - np.pi / 4) * 0.5**2
     spur_mm2 = 0.6 * 4.0 if spur else 0.0
-    assert e1.difference(e0).area == pytest.approx(5.2, abs=0.1)
+    # the neck's fillets at the strip are the size of its corners (at the disk, less)
+    assert e1.difference(e0).area == pytest.approx(5.2 + corners, abs=0.1)
     removed = e0.difference(e1).area
     assert corners + spur_mm2 - 0.05 <= removed <= corners + spur_mm2 + 0.2
-    assert repaired.repaired_mm2 == pytest.approx(e0.symmetric_difference(e1).area, rel=1e-9)
+    # the repair's overlays are on a grid of 5e-10 mm (``polylines.SNAP``): a floating one
+    # of the two counts its slivers along the outline too, 1e-8 mm^2
+    assert repaired.repaired_mm2 == pytest.approx(e0.symmetric_difference(e1).area, rel=1e-8)
 
 
 def test_a_passing_mask_is_drawn_bit_for_bit():

@@ -58,6 +58,15 @@ ROUND_PASSES = 4
 #: A change of ``open_close`` thinner than this fraction of the radius is the polygonal
 #: disks' approximation of a curve, left out.
 THIN = 0.02
+#: The grid, a fraction of the radius, ``open_close``'s drawing with its changes is
+#: snap-rounded to and ``repair`` compares the drawing with it on. Where a change's edge
+#: runs along the drawing's, the floating overlay nodes the two copies a round-off apart
+#: and draws, or not, by round-off, a needle out and back along them (1e-15 mm wide), a
+#: sliver between them or a hole touching the outline along them, which the repair then
+#: cleans a seam around or drops (a design of one rank or two: 1.3e-2 mm^2 of repair
+#: apart); on the grid the two copies are one edge. The thinnest change ``open_close``
+#: makes is 1e-7 mm wide at 1 mm.
+SNAP = 1e-9
 
 
 def _resample(run: np.ndarray, step: float, closed: bool) -> np.ndarray:
@@ -309,7 +318,12 @@ def open_close(electrode, membrane: shapely.Polygon, r: float):
     thick = [q.buffer(-THIN * r).is_empty is False for q in pieces]
     features = shapely.union_all([q for q, t in zip(pieces, thick, strict=True) if t])
     changed = [q for q, t in zip(pieces, thick, strict=True) if t or q.distance(features) <= tol]
-    out = electrode.symmetric_difference(shapely.union_all(changed)) if changed else electrode
+    out = electrode
+    if changed:  # the result rounded (SNAP), not the overlay: the shared edges of its two
+        # inputs would be noded on the grid at vertices there or not by round-off
+        out = shapely.set_precision(
+            electrode.symmetric_difference(shapely.union_all(changed)), SNAP * r
+        )
     # the seams' intersection points: vertices a round-off apart, a kink of no length
     try:
         return shapely.remove_repeated_points(out, THIN * r)
@@ -438,6 +452,9 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
     if not _narrows(electrode, membrane, r) and not small(electrode):
         return round_corners(mask, r)
     fixed = open_close(electrode, membrane, r) if r > 0 else electrode
+    # on open_close's grid (SNAP) the edges kept are the drawing's own: no slivers between
+    # the two (a floating overlay of them fails on a circle's design: non-noded intersection)
+    grid = SNAP * r if r > 0 else None
     kept = [  # the islands, and their holes, of at least the area
         orient(
             shapely.Polygon(
@@ -447,13 +464,15 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
         for p in polygons(fixed)
         if p.area >= min_area_mm2
     ]
-    changed = float(electrode.symmetric_difference(shapely.MultiPolygon(kept)).area)
+    lost = shapely.symmetric_difference(electrode, shapely.MultiPolygon(kept), grid_size=grid)
+    changed = float(lost.area)
     # a piece at the check's limit (REACH) is found or not by round-off (one rank or two:
     # 4e-16 mm^2 of area): one the repair leaves as it is keeps the drawing as it is
     if changed <= 1e-12 * membrane.area:
         return round_corners(mask, r)
     edge = shapely.MultiLineString([shapely.LineString(ring) for ring in mask.membrane_mm])
-    on_frame = lambda ring: snap_simple(np.asarray(ring.coords), edge, 1e-9 * r)  # noqa: E731
+    # the grid moved a vertex on the frame off it by up to 0.71 of its spacing
+    on_frame = lambda ring: snap_simple(np.asarray(ring.coords), edge, SNAP * r)  # noqa: E731
     out = replace(
         mask,
         outers=[on_frame(p.exterior) for p in kept],
@@ -464,11 +483,12 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
         # millimetre (a curvature radius of 0.04 mm on generated3): the polylines near the
         # changes cleaned at the repair's own scale, as the drawing was at the grid's,
         # unless that narrows a part again
-        seams = electrode.symmetric_difference(shapely.MultiPolygon(kept)).buffer(2 * r)
+        seams = lost.buffer(2 * r)
         smooth = clean_mask(out, r, only=seams)
         if not _narrows(rings_polygon(smooth.rings), membrane, r):
             out = smooth
-    changed = float(electrode.symmetric_difference(rings_polygon(out.rings)).area)
+    drawn = rings_polygon(out.rings)
+    changed = float(shapely.symmetric_difference(electrode, drawn, grid_size=grid).area)
     out = replace(out, repaired_mm2=changed)
     log.info(
         "mask (%s): repaired, %.3g mm^2 changed (limits %g mm, %g mm^2)",

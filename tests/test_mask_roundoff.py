@@ -1,0 +1,56 @@
+"""A design a round-off apart draws the same mask to round-off (``polylines.repair``).
+
+A run on one rank and on two gives level sets 1e-14 apart (relative) and a drawing 1e-11 mm
+apart; the repair's overlays of its changes with the drawing, in floating point, drew a
+needle out and back along an edge the two share, or a hole touching the outline along it,
+for one and not the other, and the seams' cleaning around it, or the dropping of it, set
+the two masks 1.3e-2 mm^2 of repair and 2 vertices apart (a 60 x 30 mm rectangle
+prestretched by 1.5 x 2.5 after 10 iterations). The designs here are a rectangle's
+periodic patterns whose repair widens necks and cuts spurs; each, with its level set
+perturbed by 1e-13 (relative, fixed seed), draws the same vertex counts and the same
+repaired area to 1e-9.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dea_fenicsx import config
+from dea_fenicsx.app import mask
+from dea_fenicsx.optim.analysis import design_grid
+
+RECT = """
+name = "rect"
+[membrane]
+shape = "rectangle"
+width_mm = 60.0
+height_mm = 30.0
+clamped = ["top", "bottom"]
+prestretch = [1.5, 2.5]
+[[targets]]
+point_mm = [10.0, 0.0]
+direction = [1.0, 0.0]
+"""
+
+
+@pytest.fixture(scope="module")
+def cfg(tmp_path_factory):
+    path = tmp_path_factory.mktemp("roundoff") / "rect.toml"
+    path.write_text(RECT)
+    return config.replace(config.load(path), mesh_n=16)
+
+
+@pytest.mark.parametrize("a, b, c", [(420.0, 470.0, 0.5), (550.0, 470.0, 0.2)])
+def test_a_design_a_round_off_apart_draws_the_same_mask(cfg, a, b, c):
+    grid = design_grid(cfg)
+    phi = np.sin(a * grid.X + 0.3) * np.sin(b * grid.Y + 0.1) + c * np.cos(0.35 * a * grid.X)
+    phi -= 0.1
+    drawn = mask.electrode_mask(grid, phi, cfg)
+    assert drawn.repaired_mm2 > 0.1  # repaired: parts and gaps of the drawing changed
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        noisy = phi * (1.0 + 1e-13 * rng.standard_normal(phi.shape))
+        again = mask.electrode_mask(grid, noisy, cfg)
+        assert [len(r) for r in again.rings] == [len(r) for r in drawn.rings]
+        assert again.repaired_mm2 == pytest.approx(drawn.repaired_mm2, rel=1e-9)
