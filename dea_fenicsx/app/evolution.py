@@ -201,8 +201,6 @@ def history_png(
         load_cases: The load cases whose ``objective_<name>_mm`` columns are drawn beside
             the total.
     """
-    from matplotlib.ticker import MaxNLocator
-
     it = history["iteration"]
     # where the smoothing changes: the refinement phase (``smoothing_continuation``); its J
     # is that of a sharper electrode, a step up by construction
@@ -225,9 +223,7 @@ def history_png(
         ax = fig.add_subplot(gs[r, :], sharex=first)
         first = first or ax
         if r == 2:
-            ax.set_xlabel("iteration")
-            # whole iterations only: a short run's automatic ticks fall at 0.5 and 1.5
-            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+            _iteration_axis(ax)
         if key == "area_fraction" and electrodes:
             _electrode_columns(ax, history, electrodes, "area")
         elif key == "lagrange_multiplier" and each:
@@ -258,6 +254,15 @@ def history_png(
     path = Path(path)
     fig.savefig(path)
     return path
+
+
+def _iteration_axis(ax) -> None:
+    """The shared iteration axis: labelled, ticked at whole iterations (a short run's
+    automatic ticks fall at quarter iterations)."""
+    from matplotlib.ticker import MaxNLocator
+
+    ax.set_xlabel("iteration")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
 
 
 def _multipliers(history: dict, electrodes: dict[str, float] | None) -> tuple[str, bool]:
