@@ -549,3 +549,18 @@ def test_nonlinear_preconditioner_options_are_the_snes_options():
     """``npc_snes_*`` are checked as the SNES options they are (accepted, values checked)."""
     cfg = config.load("case1", overrides={"solver.petsc": {"npc_snes_linesearch_type": "bt"}})
     assert cfg.petsc_options["npc_snes_linesearch_type"] == "bt"
+
+
+def test_a_dict_override_merges_into_the_files_table():
+    # {"optimization": {"max_iter": 5}} replaced case2's whole [optimization]: its area
+    # fraction 0.65 fell back silently to the default 0.45
+    dotted = config.load("case2", {"optimization.max_iter": 5})
+    nested = config.load("case2", {"optimization": {"max_iter": 5}})
+    assert nested.area_fraction == dotted.area_fraction == 0.65
+    assert nested.optimization == dotted.optimization
+    assert nested.optimization["max_iter"] == 5
+    # the levels rule sees a nested levels key as it sees a dotted one
+    fine = config.load("case1", {"optimization": {"levels": [10, 20]}})
+    assert (fine.mesh_n, fine.grid_n) == (20, 41)
+    with pytest.raises(ConfigError, match=r"optimization\.max_iter"):
+        config.load("case2", {"optimization": {"max_iter": -1}})

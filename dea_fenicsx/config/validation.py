@@ -481,6 +481,21 @@ def _given(raw: dict[str, Any], raw_targets: list | None, name: str) -> dict[str
     return given
 
 
+def _dotted(overrides: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """The overrides by dotted keys: a table given as a dict is merged key by key into the
+    file's (``{"optimization": {"max_iter": 5}}`` is ``{"optimization.max_iter": 5}``), as
+    its keys would be in TOML; replacing the whole table silently reset the file's other
+    keys of it to their defaults (case2's area fraction 0.65 to 0.45). An empty dict still
+    replaces the table, and arrays (``"targets"``) replace the file's."""
+    dotted: dict[str, Any] = {}
+    for key, value in overrides.items():
+        if isinstance(value, dict) and value:
+            dotted.update(_dotted(value, f"{prefix}{key}."))
+        else:
+            dotted[f"{prefix}{key}"] = value
+    return dotted
+
+
 def load(case_or_path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
     """Load a built-in case (``schema.BUILTIN_CASES``) or a TOML file.
 
@@ -488,7 +503,8 @@ def load(case_or_path: str | Path, overrides: dict[str, Any] | None = None) -> C
         case_or_path: Built-in case name or TOML path.
         overrides: Values that replace the file's, by their TOML keys in people's units
             (``{"mesh.n": 30, "loading.voltage_kV": 5, "optimization.max_iter": 50}``;
-            ``"targets"`` replaces the list of targets), validated like the file.
+            ``"targets"`` replaces the list of targets; a dict merges into the table it
+            names, ``{"optimization": {"max_iter": 50}}``), validated like the file.
 
     Raises:
         ConfigError: for a missing or unreadable file, malformed TOML or a bad value.
@@ -514,7 +530,7 @@ def load(case_or_path: str | Path, overrides: dict[str, Any] | None = None) -> C
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: malformed TOML: {err}") from err
-    overrides = overrides or {}
+    overrides = _dotted(overrides or {})
     if levels.KEY in overrides and not {"mesh.n", "levelset.grid"} & set(overrides):
         # levels given over a file set its mesh and grid, as an overridden mesh.n would
         for section, key in (("mesh", "n"), ("levelset", "grid")):
