@@ -42,3 +42,22 @@ def test_sweep_area_refuses_several_electrodes(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "several electrodes (A, B)" in err and "electrodes[i].area_fraction" in err
     assert err.count("\n") == 1 and not out.exists()
+
+
+def test_area_plot_legend_hides_no_point():
+    # the rectangle with a hole and free sides, 2 fractions: the legend fixed in the lower
+    # right covered the conforming mark at f = 0.30
+    from dea_fenicsx.app.sweep import area_figure
+
+    rows = [
+        {"area_fraction_target": 0.2, "displacement_mm": 0.486, "conforming_mm": 0.427},
+        {"area_fraction_target": 0.3, "displacement_mm": 0.518, "conforming_mm": 0.460},
+    ]
+    for r in rows:
+        r["intuitive_mm"] = 0.692
+    fig = area_figure(rows, "rect, 6 kV")
+    ax = fig.axes[0]
+    box = ax.get_legend().get_window_extent()
+    for r in rows:
+        for y in (r["displacement_mm"], r["conforming_mm"]):
+            assert not box.contains(*ax.transData.transform((r["area_fraction_target"], y)))

@@ -503,6 +503,16 @@ def _area_table(rows: list[dict], out: Path, cfg, comm: MPI.Comm) -> None:
 
 def area_png(rows: list[dict], path: Path, title: str) -> Path:
     """Displacement against area fraction (optimised, conforming check, intuitive)."""
+    import matplotlib.pyplot as plt
+
+    fig = area_figure(rows, title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def area_figure(rows: list[dict], title: str):
+    """The figure of ``area_png`` (a matplotlib ``Figure``, drawn, not saved)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -521,11 +531,12 @@ def area_png(rows: list[dict], path: Path, title: str) -> Path:
     ax.set_ylabel("objective: sum of directional displacements (mm)")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right")
+    # where the points leave room: fixed in the lower right it hid the conforming mark of
+    # the largest fraction, which lies below the optimised curve
+    ax.legend(loc="best")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    fig.canvas.draw()
+    return fig
 
 
 def parse_fractions(text: str) -> list[float]:
