@@ -539,3 +539,16 @@ def test_kill_9_at_ten_moments_then_resume_ends_at_the_uninterrupted_design(tigh
     for key in ("objective_sharp_mm", "objective_levelset_sharp_mm"):
         assert got[key] == pytest.approx(expected[key], rel=SHARP_RTOL), key
     assert not list(out.glob(".*.tmp")), "a partially written file was left behind"
+
+
+def test_another_configuration_is_named_by_toml_keys_in_the_files_units():
+    # the refusal named Config fields only ("differences in voltage"): now the TOML key
+    # and both values in the file's units, the run's first
+    from dea_fenicsx.optim.history import config_differences, config_fingerprint
+
+    cfg = config.load("case1", {"mesh.n": 12})
+    now = config.replace(cfg, voltage=5e3, mesh_n=14, petsc_options={"snes_rtol": 1e-9})
+    diff = config_differences(config_fingerprint(cfg), config_fingerprint(now))
+    assert "loading.voltage_kV 6 kV -> 5 kV" in diff
+    assert "mesh.n 12 -> 14" in diff
+    assert "solver.petsc.snes_rtol (unset) -> 1e-09" in diff

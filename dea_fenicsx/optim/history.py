@@ -60,6 +60,70 @@ def config_fingerprint(cfg: Config) -> dict:
     return data
 
 
+#: The TOML key of a ``Config`` field, with the factor and unit that show its SI value in
+#: the file's units (messages name keys as the file writes them, not the field names).
+FIELD_KEYS = {
+    "side": ("membrane.side_mm", 1e3, " mm"),
+    "thickness": ("membrane.thickness_mm", 1e3, " mm"),
+    "prestretch": ("membrane.prestretch", 1, ""),
+    "material": ("material.model", 1, ""),
+    "constants": ("material (moduli)", 1, ""),
+    "permittivity": ("material.permittivity", 1, " F/m"),
+    "voltage": ("loading.voltage_kV", 1e-3, " kV"),
+    "voltage_steps": ("loading.voltage_steps", 1, ""),
+    "prestretch_steps": ("loading.prestretch_steps", 1, ""),
+    "max_halvings": ("loading.max_halvings", 1, ""),
+    "mesh_n": ("mesh.n", 1, ""),
+    "cell_type": ("mesh.cell_type", 1, ""),
+    "structured": ("mesh.structured", 1, ""),
+    "degree": ("mesh.degree", 1, ""),
+    "diagonal": ("mesh.diagonal", 1, ""),
+    "grid_n": ("levelset.grid", 1, ""),
+    "smoothing": ("levelset.smoothing_mm", 1e3, " mm"),
+    "intuitive": ("design (the intuitive design)", 1, ""),
+    "area_fraction": ("optimization.area_fraction", 1, ""),
+    "petsc_prefix": ("solver.prefix", 1, ""),
+    "backend": ("solver.backend", 1, ""),
+    "min_gap": ("design.min_gap_mm", 1e3, " mm"),
+    "min_feature": ("design.min_feature_mm", 1e3, " mm"),
+    "min_area": ("design.min_area_mm2", 1e6, " mm^2"),
+    "zones": ("design.keep_out / design.keep_in", 1, ""),
+    "branches": ("material (viscous branches)", 1, ""),
+}
+#: Fields that hold a table of TOML keys (values in the file's units): their prefix.
+TABLE_FIELDS = {"optimization": "optimization.", "strategies": "solver.", "petsc_options": ""}
+
+
+def _shown(value, scale: float, unit: str) -> str:
+    """A scalar in the file's units (``6 kV``); anything else as ``...`` (too long)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return repr(value) if isinstance(value, (str, bool)) else "..."
+    return f"{value * scale:g}{unit}"
+
+
+def config_differences(then: dict, now: dict) -> list[str]:
+    """Where two ``config_fingerprint`` records differ, by TOML key with both values in
+    the file's units (``loading.voltage_kV 6 kV -> 5 kV``), ``then`` first."""
+    out = []
+    for key in sorted(set(then) | set(now)):
+        a, b = then.get(key), now.get(key)
+        if a == b:
+            continue
+        if key in TABLE_FIELDS and isinstance(a, dict) and isinstance(b, dict):
+            prefix = "solver.petsc." if key == "petsc_options" else TABLE_FIELDS[key]
+            for sub in sorted(set(a) | set(b)):
+                if a.get(sub) != b.get(sub):
+                    was, is_ = (t.get(sub, "(unset)") for t in (a, b))
+                    out.append(f"{prefix}{sub} {was} -> {is_}")
+            continue
+        name, scale, unit = FIELD_KEYS.get(key, (key.replace("_", "."), 1, ""))
+        if key == "name":
+            name = "name"
+        shown = (_shown(a, scale, unit), _shown(b, scale, unit))
+        out.append(name if shown == ("...", "...") else f"{name} {shown[0]} -> {shown[1]}")
+    return out
+
+
 def area_ok(frac: float, cfg: Config) -> bool:
     """Whether an area fraction meets the constraint within ``area_tol`` (relative to f)."""
     opt, f = cfg.optimization, cfg.area_fraction
@@ -331,12 +395,13 @@ def read_checkpoint(path: Path, cfg: Config, shape: tuple[int, ...]) -> dict[str
         )
     if "config" in data:
         then, now = json.loads(str(data["config"])), config_fingerprint(cfg)
-        changed = sorted(k for k in set(then) | set(now) if then.get(k) != now.get(k))
-        if changed:
+        fields = sorted(k for k in set(then) | set(now) if then.get(k) != now.get(k))
+        if fields:
             raise CheckpointError(
                 f"{path}: written with another configuration (differences in "
-                f"{', '.join(changed)}); resume with the configuration and options of the "
-                "run, or start again without --resume"
+                f"{', '.join(fields)}); the run's -> this one's: "
+                f"{'; '.join(config_differences(then, now))}; resume with the "
+                "configuration and options of the run, or start again without --resume"
             )
     return data
 
