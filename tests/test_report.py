@@ -84,6 +84,23 @@ def test_report_errors(tmp_path, capsys):
     logs.close_file()
 
 
+def test_report_with_another_config_warns_naming_the_keys(run_dir, tmp_path, capsys):
+    """--config of another case than the folder's config.json: drawn as asked, with a
+    warning naming what differs (the pictures of case2's target over case1's history were
+    drawn silently); the folder's own configuration draws without one."""
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    args = ["report", str(copy), "--only", "history"]
+    assert main([*args, "--config", "case2"]) == 0
+    err = capsys.readouterr().err
+    assert f"warning: --config case2 is not the configuration {copy} was run with" in err
+    assert "optimization.area_fraction 0.45 -> 0.65" in err and "name 'case1' -> 'case2'" in err
+    assert main(args) == 0 and "warning" not in capsys.readouterr().err
+    logs.close_file()
+
+
 def test_sweep_voltage_csv_and_alpha(run_dir, capsys):
     assert main(["sweep", "voltage", str(run_dir), "--to", "4", "--steps", "2", "-q"]) == 0
     with open(run_dir / "sweep_voltage.csv") as f:

@@ -111,17 +111,43 @@ def config_from_dict(raw: dict) -> Config:
         raise ConfigError(f"{CONFIG_FILE}: incomplete or malformed ({err})") from err
 
 
+def _warn_if_not_the_runs(run_dir: Path, config: str, given: Config) -> None:
+    """A warning when ``config`` differs from the configuration the folder was run with
+    (its ``config.json``, where readable), naming the keys: what is drawn from the run's
+    design and history is then drawn for another case (another case's area target over
+    this run's history, its masks over the run's), which may be meant, or not."""
+    from dea_fenicsx.optim.history import config_differences, config_fingerprint
+
+    try:
+        ran = config_from_dict(json.loads((run_dir / CONFIG_FILE).read_text()))
+    except (OSError, json.JSONDecodeError, ConfigError):
+        return  # no run configuration to hold it against
+    differ = config_differences(config_fingerprint(ran), config_fingerprint(given))
+    if differ:
+        shown = "; ".join(differ[:6]) + ("; ..." if len(differ) > 6 else "")
+        log.warning(
+            "warning: --config %s is not the configuration %s was run with (the run's -> "
+            "this one's: %s); what is drawn uses it",
+            config,
+            run_dir,
+            shown,
+        )
+
+
 def read_config(run_dir: Path, config: str | None = None) -> Config:
     """The configuration of a run folder.
 
-    ``config`` (a case name or TOML file) wins; otherwise ``config.json``; otherwise the
-    built-in case named in ``result.json``.
+    ``config`` (a case name or TOML file) wins, with a warning where it is not the
+    folder's ``config.json``; otherwise ``config.json``; otherwise the built-in case named
+    in ``result.json``.
     """
     from dea_fenicsx import config as config_mod
 
     run_dir = Path(run_dir)
     if config is not None:
-        return config_mod.load(config)
+        given = config_mod.load(config)
+        _warn_if_not_the_runs(run_dir, config, given)
+        return given
     if (run_dir / CONFIG_FILE).is_file():
         try:
             raw = json.loads((run_dir / CONFIG_FILE).read_text())
