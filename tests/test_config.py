@@ -335,6 +335,8 @@ def test_accepted_random_configs_build_and_solve(raw):
         ),
         ({"loading__voltage_kV": -1}, "loading.voltage_kV", "must lie in [0, 100]"),
         ({"loading__voltage_steps": 2.5}, "loading.voltage_steps", "must be an integer"),
+        # a boolean as TOML writes it (it read Python's True)
+        ({"loading__voltage_steps": True}, "loading.voltage_steps", "= true: must be an integer"),
         ({"optimization__area_fraction": 1.0}, "optimization.area_fraction", "(0, 1)"),
         (
             {"optimization__min_iter": 50, "optimization__max_iter": 10},

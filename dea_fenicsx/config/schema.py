@@ -279,9 +279,20 @@ def breakdown_si(section: dict[str, Any]) -> dict[str, float]:
 
 
 def _show(value: Any) -> str:
-    """The value as written in a message (long values shortened)."""
-    text = repr(value)
+    """The value as written in a message (long values shortened), its booleans as TOML
+    writes them (``true``, not Python's ``True``)."""
+    text = _written(value)
     return text if len(text) <= 200 else text[:197] + "..."
+
+
+def _written(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_written(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k!r}: {_written(v)}" for k, v in value.items()) + "}"
+    return repr(value)
 
 
 def _fail(key: str, value: Any, allowed: str) -> None:
