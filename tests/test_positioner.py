@@ -275,3 +275,27 @@ def test_several_electrodes_without_an_acceptable_step_end_after_one_restart():
     assert len(run.history) == 4 and run.reason == "step below tolerance"
     assert sum(unregularised) == 1
     assert run.rejected <= 3 * 7  # three ladders from at most 0.5 mm to 0.01 mm
+
+
+def test_hold_refuses_the_swept_electrode_a_name_twice_and_unknown_names():
+    """``--hold A=3`` with ``--electrode A`` ran the sweep silently (A swept anyway), ``--hold
+    B=3 B=4`` kept the last value, and unknown names were listed as ``['A', 'B']``."""
+    from dea_fenicsx import load_config
+    from dea_fenicsx.app.sweep_electrodes import held_voltages
+    from dea_fenicsx.config import ConfigError
+
+    cfg = load_config("positioner")
+    assert held_voltages(cfg, 0, ["B=3"]) == [0.0, 3e3]
+    with pytest.raises(ConfigError, match="A is the swept electrode"):
+        held_voltages(cfg, 0, ["A=3"])
+    with pytest.raises(ConfigError, match="B is held twice"):
+        held_voltages(cfg, 0, ["B=3", "B=4"])
+    with pytest.raises(ConfigError, match=r"one of A, B$"):
+        held_voltages(cfg, 0, ["C=3"])
+
+
+@pytest.mark.parametrize("flag", [["--hold", "B=3"], ["--hold"], ["--smoothed"]])
+def test_sweep_voltage_refuses_electrode_flags_without_electrode(tmp_path, flag, capsys):
+    """``sweep voltage RUN --hold B=3`` of a one-electrode run ignored the flag silently."""
+    assert main(["sweep", "voltage", str(tmp_path), *flag]) == 2
+    assert f"{flag[0]}: only with --electrode NAME" in capsys.readouterr().err

@@ -124,8 +124,38 @@ def _folder(args):
 def _index(cfg: Config, name: str, what: str) -> int:
     names = [e.name for e in cfg.electrodes]
     if name not in names:
-        raise ConfigError(f"{what} {name}: must name an electrode, one of {names}")
+        raise ConfigError(f"{what} {name}: must name an electrode, one of {', '.join(names)}")
     return names.index(name)
+
+
+def held_voltages(cfg: Config, swept: int, items: list[str]) -> list[float]:
+    """The electrodes' voltages (V) of ``sweep voltage --electrode``: ``--hold NAME=KV``
+    ``items`` (kV), 0 for the others; the swept electrode (index ``swept``) at 0 here.
+
+    Raises:
+        ConfigError: an item not NAME=KV, a voltage out of range, an unknown name, the swept
+            electrode or a name held twice (which value it ran at would be a guess).
+    """
+    held = [0.0] * len(cfg.electrodes)
+    seen = set()
+    for item in items:
+        name, _, value = item.partition("=")
+        try:
+            kv = float(value)
+        except ValueError:
+            raise ConfigError(f"--hold {item}: must be NAME=KV") from None
+        if not 0 <= kv <= max_voltage_kV():
+            raise ConfigError(
+                f"--hold {item}: the voltage must lie in [0, {max_voltage_kV():g}] kV"
+            )
+        i = _index(cfg, name, "--hold")
+        if i == swept:
+            raise ConfigError(f"--hold {item}: {name} is the swept electrode (--electrode)")
+        if i in seen:
+            raise ConfigError(f"--hold {item}: {name} is held twice")
+        seen.add(i)
+        held[i] = kv * 1e3
+    return held
 
 
 def _csv(header: list[str], rows: list[list]) -> str:
@@ -148,7 +178,9 @@ def cmd_sweep_workspace(args) -> int:
     names = [e.name for e in cfg.electrodes]
     chosen = args.electrodes.split(",") if args.electrodes else names[:2]
     if len(chosen) != 2 or len(set(chosen)) != 2:
-        raise ConfigError(f"--electrodes {args.electrodes}: must name two electrodes of {names}")
+        raise ConfigError(
+            f"--electrodes {args.electrodes}: must name two electrodes of {', '.join(names)}"
+        )
     pair = tuple(_index(cfg, c, "--electrodes") for c in chosen)
     top = [max(c.voltages[k] for c in cfg.load_cases) / 1e3 for k in pair]
     to = [args.to if args.to is not None else t for t in top]
@@ -204,20 +236,11 @@ def cmd_sweep_electrode(args) -> int:
     run_dir, cfg, opt, designs = _folder(args)
     out = Path(args.out or run_dir)
     k = _index(cfg, args.electrode, "--electrode")
-    held = [0.0] * len(cfg.electrodes)
-    for item in args.hold or []:
-        name, _, value = item.partition("=")
-        try:
-            kv = float(value)
-        except ValueError:
-            raise ConfigError(f"--hold {item}: must be NAME=KV") from None
-        if not 0 <= kv <= max_voltage_kV():
-            raise ConfigError(
-                f"--hold {item}: the voltage must lie in [0, {max_voltage_kV():g}] kV"
-            )
-        held[_index(cfg, name, "--hold")] = kv * 1e3
-    if args.steps < 1 or not 0 < args.to <= max_voltage_kV():
-        raise ConfigError(f"--steps must be >= 1 and --to in (0, {max_voltage_kV():g}] kV")
+    held = held_voltages(cfg, k, args.hold or [])
+    if args.steps < 1:
+        raise ConfigError(f"--steps {args.steps}: must be at least 1")
+    if not 0 < args.to <= max_voltage_kV():
+        raise ConfigError(f"--to {args.to}: must lie in (0, {max_voltage_kV():g}] kV")
     point = end_point(cfg, getattr(args, "point", None))
     volts = np.linspace(0.0, args.to, args.steps + 1)
     table = {}
@@ -297,6 +320,10 @@ def command(args, single: dict):
         return single[args.sweep_command]
     if args.electrode:
         return cmd_sweep_electrode
+    # without --electrode they would be ignored: the user would read a sweep they did not ask
+    for flag, given in (("--hold", args.hold is not None), ("--smoothed", args.smoothed)):
+        if given:
+            raise ConfigError(f"sweep voltage {flag}: only with --electrode NAME")
     if (Path(args.run_dir) / "levelsets.npz").is_file():
         raise ConfigError(
             f"{args.run_dir} holds a design of several electrodes: sweep one electrode's "
