@@ -44,6 +44,8 @@ def _raw(time=None, material=None, **extra):
         ({"history": "stp:4", "time_s": 1.0}, {}, "time.history", "step:KV"),
         ({"objective": "mean"}, {}, "time.objective", "only used with time.history"),
         ({"history": "step:4", "time_s": 0.1, "dt_s": 0.5}, {}, "time.dt_s", "must not exceed"),
+        # 1e11 steps: the march's times filled the memory (a numpy traceback) or ran for years
+        ({"history": "step:4", "time_s": 1e6, "dt_s": 1e-5}, {}, "time.dt_s", "at most 1e\\+06"),
         (
             {"history": "step:4", "objective": "mean", "window_s": [1.0, 0.5]},
             {},

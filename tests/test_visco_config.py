@@ -129,6 +129,9 @@ def test_time_grid_refusals_name_the_flag():
         time_grid(1.0, 2.0)
     with pytest.raises(ConfigError, match="--dt"):
         time_grid(1.0, math.nan)
+    # solve --history step:4 --until 1e9 --dt 0.2 died allocating 37 GiB of times
+    with pytest.raises(ConfigError, match=r"--until 1e\+09 with --dt 0.2: 5e\+09 time steps"):
+        time_grid(1e9, 0.2)
 
 
 def test_viscoelastic_config_round_trips_through_config_json():

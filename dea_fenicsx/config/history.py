@@ -18,6 +18,9 @@ import numpy as np
 from dea_fenicsx.config.schema import ConfigError
 
 KINDS = ("step", "ramp", "sine")
+#: The most backward-Euler steps of a march: a typo's ``--until 1e9`` (5e9 steps) must be
+#: refused, not fill the memory with its times or march for years; 1e6 steps is hours.
+MAX_TIME_STEPS = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -190,11 +193,17 @@ def time_grid(end: float, dt: float) -> np.ndarray:
     """The times ``dt, 2 dt, ..., end`` (s) of a march from 0.
 
     Raises:
-        ConfigError: for a non-positive ``end`` or ``dt`` (named ``--until``, ``--dt``).
+        ConfigError: for a non-positive ``end`` or ``dt``, or more than ``MAX_TIME_STEPS``
+            steps (named ``--until``, ``--dt``).
     """
     if not (math.isfinite(end) and end > 0):
         raise ConfigError(f"--until {end:g}: must be a positive time (s)")
     if not (math.isfinite(dt) and 0 < dt <= end):
         raise ConfigError(f"--dt {dt:g}: must lie in (0, --until = {end:g}] s")
     n = max(1, round(end / dt))
+    if n > MAX_TIME_STEPS:
+        raise ConfigError(
+            f"--until {end:g} with --dt {dt:g}: {n:.3g} time steps, at most "
+            f"{MAX_TIME_STEPS:g}: a larger --dt or a shorter --until"
+        )
     return end * np.arange(1, n + 1) / n

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from dea_fenicsx.config.history import (
+    MAX_TIME_STEPS,
     ElectrodeHistories,
     VoltageHistory,
     parse_history,
@@ -207,6 +208,13 @@ def parse(
         )
     if sec["dt_s"] > end:
         _fail("time.dt_s", sec["dt_s"], f"must not exceed the end of the march ({end:g} s)")
+    if round(end / sec["dt_s"]) > MAX_TIME_STEPS:
+        _fail(
+            "time.dt_s",
+            sec["dt_s"],
+            f"gives {end / sec['dt_s']:.3g} steps to the end of the march ({end:g} s), "
+            f"at most {MAX_TIME_STEPS:g}",
+        )
     hold = None if math.isinf(sec["hold_s"]) else sec["hold_s"]
     track = ()
     if sec["objective"] == "track":
