@@ -154,3 +154,21 @@ def test_time_steps_benchmark_small(tmp_path, capsys):
     assert two["snapshot_mib"] == pytest.approx(one["snapshot_mib"] * 3 / 2)
     assert main(["bench", "--mesh", "8", "--time-steps", "0"]) == 2
     assert "--time-steps" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flags", "words"),
+    [
+        (["--seed", "3"], "bench --seed: only with --quality"),
+        (["--modes", "equal"], "bench --modes: only with --quality"),
+        (["--cases", "case2"], "bench --cases: only with --quality"),
+        (["--generated", "1"], "bench --generated: only with --quality"),
+        (["--quality", "--startup"], "bench --startup: not with --quality"),
+        (["--quality", "--time-steps", "2"], "bench --time-steps: not with --quality"),
+    ],
+)
+def test_bench_refuses_the_other_modes_flags(flags, words, capsys):
+    """``bench --seed 3`` (or ``--modes``, ``--cases``, ``--generated``) timed Case I's
+    iteration as if the flag were not there; ``--quality --startup`` dropped ``--startup``."""
+    assert main(["bench", "--mesh", "6", "--iterations", "1", "--warmup", "0", *flags]) == 2
+    assert words in capsys.readouterr().err

@@ -430,6 +430,28 @@ def run(
     return record
 
 
+#: The settings of ``bench --quality`` alone (``quality.run``'s keywords, the flags' names).
+QUALITY_FLAGS = ("generated", "seed", "cases", "modes")
+
+
+def check_modes(args) -> None:
+    """Refuse flags of the other mode of ``bench``, which it would ignore silently.
+
+    Raises:
+        ConfigError: ``--cases``, ``--generated``, ``--seed`` or ``--modes`` without
+            ``--quality``, or ``--time-steps`` or ``--startup`` with it.
+    """
+    from dea_fenicsx.config import ConfigError
+
+    quality = getattr(args, "quality", False)
+    for k in QUALITY_FLAGS:
+        if not quality and getattr(args, k, None) is not None:
+            raise ConfigError(f"bench --{k}: only with --quality")
+    for k in ("time_steps", "startup"):
+        if quality and getattr(args, k, None):
+            raise ConfigError(f"bench --{k.replace('_', '-')}: not with --quality")
+
+
 def main(args) -> int:
     """The ``bench`` subcommand (arguments from ``cli``)."""
     from dea_fenicsx import config
@@ -476,14 +498,9 @@ def _quality(args, comm: MPI.Comm, petsc: dict | None = None, solver: dict | Non
         return maskcheck.score_design(problem, folder, phi, f"mask_{name}")
 
     try:
-        rows = quality.run(
-            generated=args.generated,
-            seed=args.seed,
-            cases=args.cases,
-            modes=args.modes,
-            score=score,
-            **changes,
-        )
+        # the flags left out keep quality.run's defaults (the parser's are None: given or not)
+        given = {k: getattr(args, k) for k in QUALITY_FLAGS if getattr(args, k) is not None}
+        rows = quality.run(score=score, **given, **changes)
     finally:
         comm.barrier()
         if comm.rank == 0:

@@ -216,6 +216,7 @@ def cmd_bench(args) -> int:
         from dea_fenicsx.config import ConfigError
 
         raise ConfigError("--iterations must be >= 1 and --warmup >= 0")
+    bench.check_modes(args)
     if args.time_steps:
         from dea_fenicsx.app import benchtime
 

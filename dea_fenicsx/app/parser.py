@@ -262,23 +262,20 @@ def _quality_arguments(b: argparse.ArgumentParser) -> None:
     b.add_argument(
         "--cases",
         nargs="*",
-        default=["case1", "case2", "case3"],
         metavar="CASE",
         help="--quality: built-in cases or TOML files (default case1 case2 case3)",
     )
     b.add_argument(
         "--generated",
         type=int,
-        default=6,
         metavar="N",
         help="--quality: seeded random cases (1-4 targets, f in [0.3, 0.6]; default 6)",
     )
-    b.add_argument("--seed", type=int, default=0, help="--quality: first seed (default 0)")
+    b.add_argument("--seed", type=int, help="--quality: first seed (default 0)")
     b.add_argument(
         "--modes",
         nargs="+",
         choices=SCHEMA["optimization"]["area_constraint"][2],
-        default=["equal", "at-most"],
         help="--quality: area-constraint modes (default both)",
     )
 
