@@ -251,6 +251,13 @@ def test_the_default_lattice_follows_the_coarsest_levels_grid():
     held = {"optimization.levels": [8, 16], "optimization.holes_x": 8, "optimization.holes_y": 8}
     with pytest.raises(config.ConfigError, match=r"level 8 \(grid 17\).*holes_x"):
         config.load("case1", overrides=held)
+    # a file's lattice too narrow for the coarsest level is named at that level, not at
+    # the finest's grid (pure-shear's 24 x 24: 'levelset.grid' = 49 was named)
+    with pytest.raises(config.ConfigError, match=r"levels' = \[12, 24\]: level 12 \(grid 25\)"):
+        config.load("pure-shear", overrides={"optimization.levels": [12, 24]})
+    # and one that the coarsest level holds is not held to the finest's
+    fine = config.load("pure-shear", overrides={"optimization.levels": [48, 96]})
+    assert fine.optimization["holes_x"] == 24 and fine.grid_n == 193
 
 
 @pytest.mark.parametrize(

@@ -138,6 +138,10 @@ def _disk_far_mm(v: Values) -> float:
     return max(math.hypot(x - cx, y - cy) for cx in (x0, x1) for cy in (y0, y1))
 
 
+#: The relation of the initial lattice to the level-set grid: with ``optimization.levels``
+#: the coarsest level's alone (it alone starts from the lattice).
+LATTICE = frozenset({"holes-width"})
+
 #: Every rule that compares configuration keys.
 RELATIONS: tuple[Relation, ...] = (
     _at_most("optimization.min_iter", "optimization.max_iter", "iterations"),
@@ -259,13 +263,17 @@ def _refuse(rel: Relation, v: Values, given: Values | None, note: str = "") -> N
     raise ConfigError(f"config key {shown(first)}: {rel.rule(v)} (with {others}){note}")
 
 
-def resolve(v: dict[str, Any], given: Values | None) -> dict[str, Any]:
+def resolve(
+    v: dict[str, Any], given: Values | None, skip: frozenset[str] = frozenset()
+) -> dict[str, Any]:
     """Check every relation; defaults that break one follow the keys the user set.
 
     Args:
         v: Values by dotted key (``values``), updated in place with the followed defaults.
         given: The values the user set, by dotted key, as written (None: every key is the
             user's, nothing follows).
+        skip: The names of relations not checked here (``LATTICE`` with
+            ``optimization.levels``: held on the coarsest level, the one the lattice is).
 
     Returns:
         The followed defaults, by key.
@@ -275,7 +283,7 @@ def resolve(v: dict[str, Any], given: Values | None) -> dict[str, Any]:
     """
     moved: dict[str, Any] = {}
     for rel in RELATIONS:
-        if rel.holds(v):
+        if rel.name in skip or rel.holds(v):
             continue
         free = frozenset(k for k in rel.followers if given is not None and k not in given)
         set_by_user = given is not None and any(k in given for k in rel.keys)

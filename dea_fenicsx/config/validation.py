@@ -58,8 +58,11 @@ def _defaults(section: str) -> dict[str, Any]:
 
 def _follow(cfg: Config, given: dict[str, Any]) -> Config:
     """``cfg`` with the defaults that break a relation following the keys the user set
-    (``config.relations``; ``given`` empty: every key is the user's)."""
-    moved = relations.resolve(relations.values(cfg), given or None)
+    (``config.relations``; ``given`` empty: every key is the user's). With levels the
+    lattice's width is the coarsest level's to hold (``_lattice_of_the_coarsest``,
+    ``_check_levels``), not the finest's."""
+    skip = relations.LATTICE if len(cfg.optimization.get("levels", [])) > 1 else frozenset()
+    moved = relations.resolve(relations.values(cfg), given or None, skip)
     opt = {k.split(".", 1)[1]: x for k, x in moved.items() if k.startswith("optimization.")}
     changes: dict[str, Any] = {"optimization": {**cfg.optimization, **opt}} if opt else {}
     if "levelset.smoothing_mm" in moved:
@@ -131,7 +134,7 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
     _check_geometry(cfg, fail)
     cfg = _follow(cfg, given)
     if cfg.optimization.get("levels") and given:
-        cfg = _lattice_of_the_coarsest(cfg, given)
+        cfg = _lattice_of_the_coarsest(cfg, given, fail)
     for rule in (
         zone_rules.check,
         _check_optimization,
@@ -145,18 +148,20 @@ def check(cfg: Config, given: dict[str, Any] | None = None) -> Config:
     return cfg
 
 
-def _lattice_of_the_coarsest(cfg: Config, given: dict[str, Any]) -> Config:
+def _lattice_of_the_coarsest(cfg: Config, given: dict[str, Any], fail) -> Config:
     """``cfg`` with the initial lattice's defaults (``holes_x``, ``holes_y``) following the
     coarsest level's grid: that level alone starts from the lattice (the finer ones carry
-    its design), so the rules on the holes' width are its grid's."""
+    its design), so the rules on the holes' width are its grid's, and a lattice that level
+    cannot hold is refused naming it (the finest level's grid was named)."""
     coarse = levels.level_config(cfg, 0)
     if coarse is cfg:
         return cfg
     at_level = {**given, "mesh.n": coarse.mesh_n, "levelset.grid": coarse.grid_n}
     try:
         followed = _follow(coarse, at_level).optimization
-    except ConfigError:
-        return cfg  # refused naming the level (``_check_levels``)
+    except ConfigError as err:
+        sizes = cfg.optimization["levels"]
+        fail(levels.KEY, sizes, f"level {sizes[0]} (grid {coarse.grid_n}): {err}")
     lattice = {k: followed[k] for k in ("holes_x", "holes_y")}
     return dataclasses.replace(cfg, optimization={**cfg.optimization, **lattice})
 
