@@ -123,7 +123,7 @@ def test_the_map_back_inverts_the_solved_prestretch():
 
 
 @pytest.mark.mpi
-def test_points_in_a_hole_go_onto_its_edge():
+def test_points_in_a_hole_go_onto_its_edge(caplog):
     """A free hole (3 mm at (-6, 0) mm of the square) opens further on a finer mesh, so a
     mask drawn with a coarser one has points within the hole as this mesh places it: no
     reference point (a ValueError, the command's error, before). Each is put on the hole's
@@ -162,6 +162,14 @@ def test_points_in_a_hole_go_onto_its_edge():
     nearest = np.hypot(*(images[None, :, :] - wanted[:, None, :]).transpose(2, 0, 1)).min(axis=1)
     mine = np.hypot(*(forward(onto) - wanted).T)
     assert np.all(mine <= nearest + 1e-9) and np.all(mine > 1e-4)
+    if MPI.COMM_WORLD.rank == 0:  # told, as from another mesh
+        assert "24 of the mask's points lie beyond the membrane" in caplog.text
+    # a few micrometres beyond (a curved edge's image drawn as chords): put on it untold
+    caplog.clear()
+    near = centre + (1 - 2e-6 / np.hypot(*(rim - centre).T))[:, None] * (rim - centre)
+    back = maskcheck.invert(forward, near, cfg.stretches, membrane)
+    radius = np.hypot(back[:, 0] + 6e-3, back[:, 1])
+    assert np.all(radius >= 3e-3 * (1 - 1e-4)) and "beyond" not in caplog.text
 
 
 def test_solve_mask_of_a_run_gives_its_sharp_value(tmp_path):

@@ -279,6 +279,10 @@ EDGE_SAMPLES = 1e5
 EDGE_BISECTIONS = 40
 #: A point mapped back this far (m) off the membrane is off it, not on its edge.
 ON_EDGE_M = 1e-9
+#: Points put on the edge from this far (m) beyond it are told (a warning): nearer, they
+#: are the mask's frame drawn as chords of a curved edge's image (a necked free edge's:
+#: 5.6e-6 m on the pure-shear strip at 60 x 60), not a mask drawn with another mesh.
+TOLD_BEYOND_M = 1e-5
 
 
 def invert(mapping, x: np.ndarray, stretches, membrane=None) -> np.ndarray:
@@ -382,7 +386,7 @@ def _onto_edge(mapping, x: np.ndarray, edge) -> tuple[np.ndarray, np.ndarray]:
     X = placed(0.5 * (lo + hi))
     off = np.hypot(*(mapping(X) - x).T)
     beyond = ~inside
-    if beyond.any() and off[beyond].max() > 1e-9:
+    if beyond.any() and off[beyond].max() > TOLD_BEYOND_M:
         logging.getLogger(__name__).warning(
             "warning: %d of the mask's points lie beyond the membrane as this mesh "
             "prestretches it (up to %.3g mm, at a free edge: drawn with another mesh?); "
