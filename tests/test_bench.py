@@ -165,10 +165,14 @@ def test_time_steps_benchmark_small(tmp_path, capsys):
         (["--generated", "1"], "bench --generated: only with --quality"),
         (["--quality", "--startup"], "bench --startup: not with --quality"),
         (["--quality", "--time-steps", "2"], "bench --time-steps: not with --quality"),
+        # the value named (it read '--iterations must be >= 1 and --warmup >= 0')
+        (["--iterations", "0"], "--iterations 0: must be at least 1"),
+        (["--warmup", "-1"], "--warmup -1: must be at least 0"),
     ],
 )
 def test_bench_refuses_the_other_modes_flags(flags, words, capsys):
     """``bench --seed 3`` (or ``--modes``, ``--cases``, ``--generated``) timed Case I's
-    iteration as if the flag were not there; ``--quality --startup`` dropped ``--startup``."""
+    iteration as if the flag were not there; ``--quality --startup`` dropped ``--startup``;
+    a count out of range is named with its value."""
     assert main(["bench", "--mesh", "6", "--iterations", "1", "--warmup", "0", *flags]) == 2
     assert words in capsys.readouterr().err

@@ -212,10 +212,12 @@ def cmd_bench(args) -> int:
 
     for n in args.mesh:
         check_key("mesh.n", n, "--mesh")
-    if args.iterations < 1 or args.warmup < 0:
-        from dea_fenicsx.config import ConfigError
+    from dea_fenicsx.config import ConfigError
 
-        raise ConfigError("--iterations must be >= 1 and --warmup >= 0")
+    if args.iterations < 1:
+        raise ConfigError(f"--iterations {args.iterations}: must be at least 1")
+    if args.warmup < 0:
+        raise ConfigError(f"--warmup {args.warmup}: must be at least 0")
     bench.check_modes(args)
     if args.time_steps:
         from dea_fenicsx.app import benchtime
