@@ -34,11 +34,14 @@ def _case(tmp_path, material=PRESET):
     return str(path)
 
 
-def test_step_history_creeps_and_writes_csv_and_plot(tmp_path):
+def test_step_history_creeps_and_writes_csv_and_plot(tmp_path, capsys):
     out = tmp_path / "run"
     rec_file = tmp_path / "r.json"
     args = ["solve", _case(tmp_path), "--history", "step:4", "--until", "2", "--dt", "0.5"]
     assert main([*args, "--out", str(out), "--json", str(rec_file)]) == 0
+    # each target named by its point and direction (two at one point were told apart by
+    # their index alone)
+    assert "target 0 at [0.0, 0.0] mm along [1.0, 0.0]: " in capsys.readouterr().out
     rows = list(csv.reader((out / "history.csv").open()))
     energies = ["stored_energy_mJ", "dissipated_energy_mJ", "gibbs_energy_mJ"]
     assert rows[0] == ["t_s", "voltage_kV", "target_0_mm", *energies]

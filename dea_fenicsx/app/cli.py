@@ -111,7 +111,8 @@ def _solve_history(args, cfg, comm) -> int:
             disp = record["displacements_mm"][i]
             print(
                 f"{cfg.name} ({name}, {' '.join(args.history)}): target {i} at "
-                f"{[round(float(c) * 1e3, 6) for c in t.point]} mm: {disp[-1]:.4f} mm at "
+                f"{[round(float(c) * 1e3, 6) for c in t.point]} mm along "
+                f"{[float(c) for c in t.direction]}: {disp[-1]:.4f} mm at "
                 f"t = {record['times_s'][-1]:g} s (max {max(disp, key=abs):.4f} mm)"
             )
     return 0
