@@ -8,6 +8,7 @@ and ``solve --mask`` of an optimize run's mask is the run's ``objective_sharp_mm
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -122,8 +123,20 @@ def test_the_map_back_inverts_the_solved_prestretch():
     assert not problem.cfg.homogeneous_prestretch and _small("circle").homogeneous_prestretch
 
 
+class _Told(logging.Handler):
+    """The messages a logger gives, whatever the handlers an earlier command configured
+    (``logs.configure`` stops them at the package's logger: caplog sees none)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.text = ""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.text += record.getMessage() + "\n"
+
+
 @pytest.mark.mpi
-def test_points_in_a_hole_go_onto_its_edge(caplog):
+def test_points_in_a_hole_go_onto_its_edge():
     """A free hole (3 mm at (-6, 0) mm of the square) opens further on a finer mesh, so a
     mask drawn with a coarser one has points within the hole as this mesh places it: no
     reference point (a ValueError, the command's error, before). Each is put on the hole's
@@ -149,6 +162,8 @@ def test_points_in_a_hole_go_onto_its_edge(caplog):
     with pytest.raises(ValueError, match="not mapped back"):
         maskcheck.invert(forward, x, cfg.stretches)
     membrane = membrane_polygon(cfg.membrane)
+    told = _Told()
+    logging.getLogger(maskcheck.__name__).addHandler(told)
     back = maskcheck.invert(forward, x, cfg.stretches, membrane)
     np.testing.assert_allclose(back[:40], inner, rtol=0, atol=1e-10)
     onto, wanted = back[40:], x[40:]
@@ -162,14 +177,14 @@ def test_points_in_a_hole_go_onto_its_edge(caplog):
     nearest = np.hypot(*(images[None, :, :] - wanted[:, None, :]).transpose(2, 0, 1)).min(axis=1)
     mine = np.hypot(*(forward(onto) - wanted).T)
     assert np.all(mine <= nearest + 1e-9) and np.all(mine > 1e-4)
-    if MPI.COMM_WORLD.rank == 0:  # told, as from another mesh
-        assert "24 of the mask's points lie beyond the membrane" in caplog.text
+    assert "24 of the mask's points lie beyond the membrane" in told.text  # another mesh's
     # a few micrometres beyond (a curved edge's image drawn as chords): put on it untold
-    caplog.clear()
+    told.text = ""
     near = centre + (1 - 2e-6 / np.hypot(*(rim - centre).T))[:, None] * (rim - centre)
     back = maskcheck.invert(forward, near, cfg.stretches, membrane)
+    logging.getLogger(maskcheck.__name__).removeHandler(told)
     radius = np.hypot(back[:, 0] + 6e-3, back[:, 1])
-    assert np.all(radius >= 3e-3 * (1 - 1e-4)) and "beyond" not in caplog.text
+    assert np.all(radius >= 3e-3 * (1 - 1e-4)) and "beyond" not in told.text
 
 
 def test_solve_mask_of_a_run_gives_its_sharp_value(tmp_path):
