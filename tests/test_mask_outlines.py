@@ -177,7 +177,10 @@ def test_points_in_a_hole_go_onto_its_edge():
     nearest = np.hypot(*(images[None, :, :] - wanted[:, None, :]).transpose(2, 0, 1)).min(axis=1)
     mine = np.hypot(*(forward(onto) - wanted).T)
     assert np.all(mine <= nearest + 1e-9) and np.all(mine > 1e-4)
-    assert "24 of the mask's points lie beyond the membrane" in told.text  # another mesh's
+    # told, as from another mesh, where the package logs (rank 0 once a command configured
+    # it: the other ranks log nothing)
+    logged = logging.getLogger(maskcheck.__name__).isEnabledFor(logging.WARNING)
+    assert not logged or "24 of the mask's points lie beyond the membrane" in told.text
     # a few micrometres beyond (a curved edge's image drawn as chords): put on it untold
     told.text = ""
     near = centre + (1 - 2e-6 / np.hypot(*(rim - centre).T))[:, None] * (rim - centre)
