@@ -143,6 +143,7 @@ def test_points_in_a_hole_go_onto_its_edge():
     edge where the edge's image comes closest (against 20 000 mapped points of it), the
     points within the membrane where they belong."""
     from dea_fenicsx.geometry.zones import membrane_polygon
+    from dea_fenicsx.state.meshing import element_size
 
     raw = {
         "name": "holed",
@@ -164,7 +165,8 @@ def test_points_in_a_hole_go_onto_its_edge():
     membrane = membrane_polygon(cfg.membrane)
     told = _Told()
     logging.getLogger(maskcheck.__name__).addHandler(told)
-    back = maskcheck.invert(forward, x, cfg.stretches, membrane)
+    told_m = maskcheck.TOLD_BEYOND_CELLS * element_size(cfg)  # to_reference's: 0.05 mm
+    back = maskcheck.invert(forward, x, cfg.stretches, membrane, told_m)
     np.testing.assert_allclose(back[:40], inner, rtol=0, atol=1e-10)
     onto, wanted = back[40:], x[40:]
     radius = np.hypot(onto[:, 0] + 6e-3, onto[:, 1])
@@ -184,7 +186,7 @@ def test_points_in_a_hole_go_onto_its_edge():
     # a few micrometres beyond (a curved edge's image drawn as chords): put on it untold
     told.text = ""
     near = centre + (1 - 2e-6 / np.hypot(*(rim - centre).T))[:, None] * (rim - centre)
-    back = maskcheck.invert(forward, near, cfg.stretches, membrane)
+    back = maskcheck.invert(forward, near, cfg.stretches, membrane, told_m)
     logging.getLogger(maskcheck.__name__).removeHandler(told)
     radius = np.hypot(back[:, 0] + 6e-3, back[:, 1])
     assert np.all(radius >= 3e-3 * (1 - 1e-4)) and "beyond" not in told.text

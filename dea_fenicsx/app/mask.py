@@ -32,6 +32,9 @@ from dea_fenicsx.config import Config
 log = logging.getLogger(__name__)
 
 CONFIGURATIONS = ("prestretched", "reference")
+#: The DXF header's custom property that records the mask's configuration: a frame with
+#: free edges is the solved state's, whose extent the reader cannot tell from the outline.
+CONFIGURATION_VAR = "DEA_CONFIGURATION"
 Mapping = Callable[[np.ndarray], np.ndarray]
 
 
@@ -417,12 +420,14 @@ def write_svg(mask: Mask, path: Path) -> Path:
 def _write_dxf(path: Path, layers, frame: Mask) -> Path:
     """DXF (R2010, millimetres): ``layers`` of ``(name, colour, closed rings)``, the
     layer ``BODIES`` (with bodies), then ``FRAME`` (the membrane's outline), ``FRAME_HOLES``
-    (its holes, if any) and ``TARGETS`` (crosses) of ``frame``."""
+    (its holes, if any) and ``TARGETS`` (crosses) of ``frame``; the header's
+    ``CONFIGURATION_VAR`` records ``frame``'s configuration."""
     import ezdxf
 
     doc = ezdxf.new("R2010", setup=False)
     doc.units = ezdxf.units.MM
     doc.header["$MEASUREMENT"] = 1
+    doc.header.custom_vars.append(CONFIGURATION_VAR, frame.configuration)
     bodies = [("BODIES", 2, frame.bodies_mm)] if frame.bodies_mm else []
     layers = [*layers, *bodies]
     a = frame.frame_half_mm

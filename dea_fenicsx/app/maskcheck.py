@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import shapely
 
+from dea_fenicsx.app.mask import CONFIGURATION_VAR
 from dea_fenicsx.app.polylines import TOUCH_MM, narrow_pieces, rings_polygon
 from dea_fenicsx.geometry import terminal_curves
 
@@ -68,27 +69,39 @@ ELECTRODE_LAYERS = ("ELECTRODE", "HOLES")
 #: fraction of the membrane's size: the clamped parts are placed by the frame exactly (a
 #: free edge necks inwards, inside the box of the clamped ones).
 FRAME_TOL = 1e-4
+#: The clamped parts of a recorded configuration lie on the frame's edge to this fraction of
+#: the membrane's size (a circle's edge as chords of the grid spacing, drawn with the
+#: geometry's 256 segments: 1e-4 apart).
+CLAMPED_TOL = 1e-3
 
 
-def _layers(path: Path) -> dict[str, list[np.ndarray]]:
-    """The closed polylines (mm, closed: last point = first) of a DXF, by layer."""
+def _layers(path: Path) -> tuple[dict[str, list[np.ndarray]], str | None]:
+    """The closed polylines (mm, closed: last point = first) of a DXF, by layer, and the
+    configuration its header records (``mask.CONFIGURATION_VAR``; None: a drawing of
+    another program)."""
     import ezdxf
 
+    doc = ezdxf.readfile(str(path))
     out: dict[str, list[np.ndarray]] = {}
-    for e in ezdxf.readfile(str(path)).modelspace().query("LWPOLYLINE"):
+    for e in doc.modelspace().query("LWPOLYLINE"):
         if e.closed:
             pts = np.array([(p[0], p[1]) for p in e.get_points("xy")])
             out.setdefault(e.dxf.layer, []).append(np.vstack([pts, pts[:1]]))
-    return out
+    return out, doc.header.custom_vars.get(CONFIGURATION_VAR)
 
 
-def _membrane(path: Path, layers: dict, cfg) -> tuple[shapely.Polygon, str]:
+def _membrane(
+    path: Path, layers: dict, cfg, recorded: str | None = None
+) -> tuple[shapely.Polygon, str]:
     """The membrane of a mask (``FRAME`` less ``FRAME_HOLES``, mm) and its configuration:
     the one whose placement of the membrane's outline (the reference, or the frame's
-    ``diag(lambda_x, lambda_y) X``) has the frame's bounding box (``FRAME_TOL``)."""
+    ``diag(lambda_x, lambda_y) X``) has the frame's bounding box (``FRAME_TOL``), else
+    the ``recorded`` one when the membrane's clamped parts lie on the frame's edge there
+    (``CLAMPED_TOL``: a free outline necks, so its extent is the solved state's)."""
     if not layers.get("FRAME"):
         raise ValueError(f"{path}: no closed polyline on layer FRAME (the membrane's edge)")
     frame = layers["FRAME"][0]
+    membrane = shapely.Polygon(frame, layers.get("FRAME_HOLES", []))
     outline = np.asarray(cfg.membrane.outline.polygon.exterior.coords) * 1e3
     placed = {"reference": outline, "prestretched": cfg.membrane.frame_map(outline)}
     box = np.r_[frame.min(axis=0), frame.max(axis=0)]
@@ -98,15 +111,28 @@ def _membrane(path: Path, layers: dict, cfg) -> tuple[shapely.Polygon, str]:
         for c, ring in placed.items()
         if np.max(np.abs(np.r_[ring.min(axis=0), ring.max(axis=0)] - box)) <= FRAME_TOL * size
     ]
+    if not found and recorded in placed:
+        clamped = shapely.segmentize(clamped_lines(cfg.membrane, recorded), 1e-2 * size)
+        far = shapely.distance(membrane.boundary, shapely.points(shapely.get_coordinates(clamped)))
+        found = [recorded] if np.max(far) <= CLAMPED_TOL * size else []
     if not found:
         extent = " x ".join(f"{v:.6g}" for v in np.ptp(frame, axis=0))
         sizes = {c: " x ".join(f"{v:.6g}" for v in np.ptp(r, axis=0)) for c, r in placed.items()}
+        clamped_parts = ", ".join(cfg.membrane.clamped)
+        why = (
+            f"its clamped parts ({clamped_parts}) do not lie on the frame in the {recorded} "
+            "configuration the file records"
+            if recorded
+            else f"the file records no configuration (the DXF header's {CONFIGURATION_VAR}, "
+            "which dea-fenicsx's masks carry) for a frame the clamped parts "
+            f"({clamped_parts}) do not fix"
+        )
         raise ValueError(
             f"{path}: the frame's extent {extent} mm is neither the reference "
             f"{sizes['reference']} mm nor the prestretched {sizes['prestretched']} mm "
-            "of this configuration's membrane"
+            f"of this configuration's membrane, and {why}"
         )
-    return shapely.Polygon(frame, layers.get("FRAME_HOLES", [])), found[-1]
+    return membrane, found[-1]
 
 
 def snapped(rings: list[np.ndarray], membrane: shapely.Polygon) -> list[np.ndarray]:
@@ -134,8 +160,8 @@ def read(path: Path, cfg) -> MaskPolygons:
     Raises:
         ValueError: no closed FRAME polyline, or a frame of neither configuration's size.
     """
-    layers = _layers(path)
-    membrane, configuration = _membrane(path, layers, cfg)
+    layers, recorded = _layers(path)
+    membrane, configuration = _membrane(path, layers, cfg, recorded)
     rings = [r for layer in ELECTRODE_LAYERS for r in layers.get(layer, [])]
     return MaskPolygons(rings_polygon(snapped(rings, membrane)), membrane, configuration)
 
@@ -148,8 +174,8 @@ def read_electrodes(path: Path, cfg) -> tuple[dict[str, MaskPolygons], str]:
     Raises:
         ValueError: as ``read``, or an electrode of the configuration missing.
     """
-    layers = _layers(path)
-    membrane, configuration = _membrane(path, layers, cfg)
+    layers, recorded = _layers(path)
+    membrane, configuration = _membrane(path, layers, cfg, recorded)
     out = {}
     for e in cfg.electrodes:
         rings = [r for kind in ELECTRODE_LAYERS for r in layers.get(f"{kind}_{e.name}", [])]
@@ -244,18 +270,14 @@ def check(mask: MaskPolygons, terminals, min_feature_mm: float, min_area_mm2: fl
     return out
 
 
-def terminals(cfg, configuration: str) -> shapely.Geometry:
-    """The terminals an electrode island must touch (mm, ``configuration``): the clamped
-    boundary parts of the membrane (the frame the wires are taken to), or those of
-    ``design.terminals`` (the ones the loop's wiring holds)."""
-    m = cfg.membrane
+def clamped_lines(m, configuration: str) -> shapely.MultiLineString:
+    """The clamped boundary parts of the membrane ``m`` (mm, ``configuration``): the frame
+    the wires are taken to."""
 
     def placed(points) -> np.ndarray:
         pts = np.asarray(points, dtype=float)
         return (m.frame_map(pts) if configuration == "prestretched" else pts) * 1e3
 
-    if cfg.terminals:
-        return shapely.transform(terminal_curves(m, cfg.terminals), placed)
     lines = []
     for part in m.parts:
         if not part.clamped:
@@ -266,6 +288,17 @@ def terminals(cfg, configuration: str) -> shapely.Geometry:
             ring = m.outline if part.ring < 0 else m.holes[part.ring]
             lines.append(shapely.LineString(placed(ring.polygon.exterior.coords)))
     return shapely.MultiLineString(lines)
+
+
+def terminals(cfg, configuration: str) -> shapely.Geometry:
+    """The terminals an electrode island must touch (mm, ``configuration``): the clamped
+    boundary parts of the membrane (``clamped_lines``), or those of ``design.terminals``
+    (the ones the loop's wiring holds)."""
+    m = cfg.membrane
+    if not cfg.terminals:
+        return clamped_lines(m, configuration)
+    scale = np.asarray(m.prestretch) if configuration == "prestretched" else np.ones(2)
+    return shapely.transform(terminal_curves(m, cfg.terminals), lambda p: p * scale * 1e3)
 
 
 #: Mapping a prestretched mask back (``invert``): the residual (m) every point reaches,
@@ -279,13 +312,15 @@ EDGE_SAMPLES = 1e5
 EDGE_BISECTIONS = 40
 #: A point mapped back this far (m) off the membrane is off it, not on its edge.
 ON_EDGE_M = 1e-9
-#: Points put on the edge from this far (m) beyond it are told (a warning): nearer, they
-#: are the mask's frame drawn as chords of a curved edge's image (a necked free edge's:
-#: 5.6e-6 m on the pure-shear strip at 60 x 60), not a mask drawn with another mesh.
-TOLD_BEYOND_M = 1e-5
+#: Points put on the edge from this fraction of the mesh's element size beyond it are told
+#: (a warning): nearer, they are the mesh's own: its image of a curved edge, between the
+#: facets' chords (0.011 mm on a circle at 16 x 16, where a cell is 2.5 mm; 5.6e-6 m on
+#: the pure-shear strip's necked edge at 60 x 60), not a mask drawn with another mesh (a
+#: hole's edge 0.8-1.9 mm away between 16 x 16 and 40 x 40).
+TOLD_BEYOND_CELLS = 0.02
 
 
-def invert(mapping, x: np.ndarray, stretches, membrane=None) -> np.ndarray:
+def invert(mapping, x: np.ndarray, stretches, membrane=None, told_m: float = 0.0) -> np.ndarray:
     """The reference points ``X`` (m) with ``mapping(X) = x``: Newton's method from the
     frame's ``x / lambda``, the Jacobian by forward differences (``INVERT_STEP``; a step
     across a cell edge only slows the convergence). Collective like ``mapping``: every
@@ -298,7 +333,7 @@ def invert(mapping, x: np.ndarray, stretches, membrane=None) -> np.ndarray:
     nearest cell's displacement it extrapolates changes from step to step) or one off the
     membrane, an extrapolation's. It is put on the edge where the edge's image comes
     closest to it, the mask clipped by the membrane as painting through it would be,
-    with a warning.
+    with a warning when one lies farther than ``told_m`` (m) beyond the edge's image.
 
     Raises:
         ValueError: a point within the membrane not mapped back to ``INVERT_TOL`` in
@@ -329,7 +364,7 @@ def invert(mapping, x: np.ndarray, stretches, membrane=None) -> np.ndarray:
         lost |= shapely.distance(membrane, shapely.points(X)) > ON_EDGE_M
         moved = np.flatnonzero(lost)
         if len(moved):  # the same points on every rank: the mapping's calls stay collective
-            X[moved], beyond = _onto_edge(mapping, x[moved], membrane.boundary)
+            X[moved], beyond = _onto_edge(mapping, x[moved], membrane.boundary, told_m)
             lost[moved[beyond]] = False
     if lost.any():
         raise ValueError(
@@ -339,10 +374,11 @@ def invert(mapping, x: np.ndarray, stretches, membrane=None) -> np.ndarray:
     return X
 
 
-def _onto_edge(mapping, x: np.ndarray, edge) -> tuple[np.ndarray, np.ndarray]:
+def _onto_edge(mapping, x: np.ndarray, edge, told_m: float) -> tuple[np.ndarray, np.ndarray]:
     """For points ``x`` (m) Newton did not map back: the point of ``edge`` (each ring of
     it, reference configuration) whose image is closest to each, and whether each lies
-    beyond the membrane's image (outside the outline's, or inside a hole's). Collective."""
+    beyond the membrane's image (outside the outline's, or inside a hole's), told when one
+    lies farther than ``told_m`` (m) from it. Collective."""
     import logging
 
     rings = list(shapely.get_parts(edge))
@@ -386,7 +422,7 @@ def _onto_edge(mapping, x: np.ndarray, edge) -> tuple[np.ndarray, np.ndarray]:
     X = placed(0.5 * (lo + hi))
     off = np.hypot(*(mapping(X) - x).T)
     beyond = ~inside
-    if beyond.any() and off[beyond].max() > TOLD_BEYOND_M:
+    if beyond.any() and off[beyond].max() > told_m:
         logging.getLogger(__name__).warning(
             "warning: %d of the mask's points lie beyond the membrane as this mesh "
             "prestretches it (up to %.3g mm, at a free edge: drawn with another mesh?); "
@@ -419,10 +455,12 @@ def to_reference(electrode, configuration: str, cfg, mapping=None) -> shapely.Ge
     if mapping is None:
         raise ValueError("a prestretched mask of this membrane needs its solved prestretch")
     from dea_fenicsx.geometry.zones import membrane_polygon
+    from dea_fenicsx.state.meshing import element_size
 
     membrane = membrane_polygon(cfg.membrane)
+    told = TOLD_BEYOND_CELLS * element_size(cfg)
     return shapely.transform(
-        electrode, lambda pts: invert(mapping, pts * 1e-3, cfg.stretches, membrane)
+        electrode, lambda pts: invert(mapping, pts * 1e-3, cfg.stretches, membrane, told)
     )
 
 
