@@ -43,7 +43,7 @@ except NameError:  # in a notebook: run from the demos folder
 import _common  # noqa: E402  (imports dea_fenicsx first: VTK/DOLFINx load order)
 
 from dea_fenicsx import load_config, optimize  # noqa: E402
-from dea_fenicsx.app.mask import read_dxf_area  # noqa: E402
+from dea_fenicsx.app.maskfile import read_dxf_area  # noqa: E402
 
 args, overrides, max_iter = _common.case_args("circle")
 

@@ -295,7 +295,7 @@ def test_a_smaller_membrane_that_leaves_a_body_outside_is_refused():
 def test_masks_carry_the_bodies_on_their_own_layer(tmp_path):
     import ezdxf
 
-    from dea_fenicsx.app import mask
+    from dea_fenicsx.app import mask, maskfile
     from dea_fenicsx.cases import membrane_grid
 
     cfg = config.from_dict(_raw())
@@ -307,7 +307,7 @@ def test_masks_carry_the_bodies_on_their_own_layer(tmp_path):
     bodies = [e for e in ezdxf.readfile(path).modelspace() if e.dxf.layer == "BODIES"]
     assert len(bodies) == 1 and bodies[0].closed
     # the electrode's area read back is unchanged by the layer
-    assert mask.read_dxf_area(path) == pytest.approx(m.area_mm2, rel=1e-9)
+    assert maskfile.read_dxf_area(path) == pytest.approx(m.area_mm2, rel=1e-9)
 
 
 @pytest.mark.mpi

@@ -67,7 +67,7 @@ def test_optimize_on_the_circle_writes_sharp_values_and_masks(tmp_path):
     import json
 
     from dea_fenicsx.app.cli import main
-    from dea_fenicsx.app.mask import read_dxf_area
+    from dea_fenicsx.app.maskfile import read_dxf_area
 
     out = MPI.COMM_WORLD.bcast(str(tmp_path / "run"), root=0)
     args = ["--mesh", "12", "--grid", "41", "--max-iter", "4"]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from dea_fenicsx import config, levelset
-from dea_fenicsx.app import mask
+from dea_fenicsx.app import mask, maskfile
 
 # the drawing as it is: no fabrication limits (the designs carry parts under them on
 # purpose); the repair of a drawing under them is tests/test_mask_repair.py's
@@ -44,7 +44,7 @@ def test_dxf_area_matches_design_area_times_prestretch_squared(grid, tmp_path):
         raw = mask.electrode_mask(grid, phi, CFG, configuration, clean=False)
         assert raw.area_mm2 == pytest.approx(area_ref_mm2 * ratio, rel=1e-9)
         path = mask.write_dxf(m, tmp_path / f"{configuration}.dxf")
-        area = mask.read_dxf_area(path)
+        area = maskfile.read_dxf_area(path)
         assert area == pytest.approx(m.area_mm2, rel=1e-9)
         doc = ezdxf.readfile(path)
         assert doc.units == ezdxf.units.MM

@@ -54,3 +54,40 @@ def test_a_design_a_round_off_apart_draws_the_same_mask(cfg, a, b, c):
         again = mask.electrode_mask(grid, noisy, cfg)
         assert [len(r) for r in again.rings] == [len(r) for r in drawn.rings]
         assert again.repaired_mm2 == pytest.approx(drawn.repaired_mm2, rel=1e-9)
+
+
+def test_a_repair_among_several_electrodes_names_the_electrode():
+    """The positioner's electrodes drawn with a periodic pattern the repair widens: each
+    mask carries its electrode's name and its repair's message says it (all read 'mask
+    (prestretched): repaired' before, whichever electrode it was)."""
+    import logging
+
+    from dea_fenicsx.app import polylines
+
+    cfg = config.replace(config.load("positioner"), mesh_n=16)
+    grid = design_grid(cfg)
+    phi = np.sin(1200.0 * grid.X + 0.3) * np.sin(1300.0 * grid.Y + 0.1)
+    phi += 0.3 * np.cos(420.0 * grid.X) - 0.1
+    lines = []
+
+    class Lines(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            lines.append(record.getMessage())
+
+    handler = Lines(logging.INFO)
+    logger = logging.getLogger(polylines.__name__)
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        masks = mask.electrode_masks(grid, [phi, -phi], cfg)
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+    assert [m.name for m in masks.values()] == ["A", "B"]
+    assert all(m.repaired_mm2 > 10.0 for m in masks.values())  # 31 and 14 mm^2
+    repaired = [line for line in lines if "repaired" in line]
+    assert [line.split(":")[0] for line in repaired] == [
+        "mask 'A' (prestretched)",
+        "mask 'B' (prestretched)",
+    ], lines

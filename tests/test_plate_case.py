@@ -75,7 +75,7 @@ def test_the_intuitive_design_sharp_on_the_conforming_mesh():
 
 
 def test_optimize_plate_reports_the_springs(tmp_path):
-    from dea_fenicsx.app import mask, report
+    from dea_fenicsx.app import maskfile, report
     from dea_fenicsx.app.cli import main
 
     out = tmp_path / "run"
@@ -94,7 +94,7 @@ def test_optimize_plate_reports_the_springs(tmp_path):
     # (with the frame's bound the default settings gave 0.81 mm there; these coarse ones hold
     # it either way: the grid's margin is wider)
     assert result["min_gap_mm"] >= 1.0
-    assert mask.dxf_min_gap(out / "mask.dxf") >= 1.0
+    assert maskfile.dxf_min_gap(out / "mask.dxf") >= 1.0
 
 
 def test_a_body_outside_the_membrane_exits_2(tmp_path, capsys):

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dea_fenicsx.app import mask
+from dea_fenicsx.app import mask, maskfile
 from dea_fenicsx.app.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,9 +43,9 @@ def test_optimised_positioner_beats_the_intuitive_one_in_every_load_case(run):
 
 def test_mask_has_a_layer_per_electrode_and_holds_the_gap(run):
     out, r = run
-    rings = mask.read_dxf_electrodes(out / "mask.dxf")
+    rings = maskfile.read_dxf_electrodes(out / "mask.dxf")
     assert sorted(rings) == ["A", "B"] and all(rings.values())
-    gap = mask.dxf_min_gap(out / "mask.dxf")
+    gap = maskfile.dxf_min_gap(out / "mask.dxf")
     assert gap >= 1.0 and gap == pytest.approx(r["mask_min_gap_mm"])
     svg = (out / "mask.svg").read_text()
     assert 'id="electrode_A"' in svg and 'id="electrode_B"' in svg
@@ -74,8 +74,8 @@ def test_history_and_evolution_show_both_electrodes(run):
 
 def test_ring_gap_measures_the_distance_of_two_outlines():
     square = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]], dtype=float)
-    assert mask.ring_gap([square], [square + [2.5, 0.5]]) == pytest.approx(1.5)
-    assert mask.ring_gap([square], [square + [1.3, 1.4]]) == pytest.approx(np.hypot(0.3, 0.4))
+    assert maskfile.ring_gap([square], [square + [2.5, 0.5]]) == pytest.approx(1.5)
+    assert maskfile.ring_gap([square], [square + [1.3, 1.4]]) == pytest.approx(np.hypot(0.3, 0.4))
 
 
 def test_workspace_sweep_and_electrode_voltage_sweep(run):
@@ -178,14 +178,14 @@ def test_report_redraws_a_several_electrode_run(run, monkeypatch):
     (out / "mask.dxf").unlink()
     assert main(["report", str(out), "-q"]) == 0
     assert (out / "pattern.png").stat().st_size > 0
-    assert mask.dxf_min_gap(out / "mask.dxf") >= 1.0
+    assert maskfile.dxf_min_gap(out / "mask.dxf") >= 1.0
 
 
 def test_report_draws_the_masks_in_the_reference_configuration_when_asked(run):
     out, _ = run
 
     def extent() -> float:
-        rings = mask.read_dxf_electrodes(out / "mask.dxf")
+        rings = maskfile.read_dxf_electrodes(out / "mask.dxf")
         return max(float(np.abs(r).max()) for rs in rings.values() for r in rs)
 
     try:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dea_fenicsx import levelset
-from dea_fenicsx.app import mask
+from dea_fenicsx.app import maskfile
 from dea_fenicsx.app.cli import main
 from dea_fenicsx.base import logs
 
@@ -62,11 +62,11 @@ def test_report_regenerates_and_mask_options(run_dir, capsys):
     assert "mask.dxf" in capsys.readouterr().err  # "wrote to DIR/: ..." (log, stderr)
     grid, phi = levelset.load_npz(run_dir / "levelset.npz")
     area = levelset.exact_area(phi, grid) * 1e6
-    assert mask.read_dxf_area(run_dir / "mask.dxf") == pytest.approx(area, rel=0.01)
+    assert maskfile.read_dxf_area(run_dir / "mask.dxf") == pytest.approx(area, rel=0.01)
     # prestretched (default) with a minimum feature size, quietly
     assert main(["report", str(run_dir), "--only", "mask", "--min-feature", "0.5", "-q"]) == 0
     assert capsys.readouterr() == ("", "")
-    pre = mask.read_dxf_area(run_dir / "mask.dxf")
+    pre = maskfile.read_dxf_area(run_dir / "mask.dxf")
     assert pre == pytest.approx(9 * area, rel=0.05)
     logs.close_file()
 
@@ -157,10 +157,10 @@ def test_report_under_mpirun_2_matches_serial(run_dir, tmp_path):
     assert res.returncode == 0, res.stderr
     for name in ("deformed.png", "fields.png", "fields.xdmf", "mask.dxf", "run.log"):
         assert (par / name).is_file(), name
-    a_par = mask.read_dxf_area(par / "mask.dxf")
+    a_par = maskfile.read_dxf_area(par / "mask.dxf")
     assert main(["report", str(run_dir), "--only", "mask", "-q"]) == 0
     logs.close_file()
-    assert a_par == pytest.approx(mask.read_dxf_area(run_dir / "mask.dxf"), rel=1e-12)
+    assert a_par == pytest.approx(maskfile.read_dxf_area(run_dir / "mask.dxf"), rel=1e-12)
     log = (par / "run.log").read_text()
     assert "2 process(es)" in log and log.count("dea-fenicsx 0.1.0") == 1
     h5py = pytest.importorskip("h5py")  # Debian's python3-h5py; not a hard dependency

@@ -197,7 +197,7 @@ def test_summary_with_sharp_values_names_the_level_set_gap():
 def test_mask_gap_is_logged_by_its_name(tmp_path, caplog):
     """The gap of the mask drawn (read back from mask.dxf) is told as the mask's, apart from
     the summary's level-set gap."""
-    from dea_fenicsx.app import electrodes, mask
+    from dea_fenicsx.app import electrodes, maskfile
 
     cfg = _positioner(6.0)
     opt = Optimizer(Problem.build(cfg, MPI.COMM_SELF))
@@ -210,5 +210,5 @@ def test_mask_gap_is_logged_by_its_name(tmp_path, caplog):
             gap, _ = electrodes.produce(opt, tmp_path, phis, phis, parts=("mask",))
     finally:
         logger.removeHandler(caplog.handler)
-    assert gap == pytest.approx(mask.dxf_min_gap(tmp_path / "mask.dxf")) and gap >= 1.0
+    assert gap == pytest.approx(maskfile.dxf_min_gap(tmp_path / "mask.dxf")) and gap >= 1.0
     assert f"mask gap {gap:.3f} mm (between electrodes in mask.dxf, read back)" in caplog.messages

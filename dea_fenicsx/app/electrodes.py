@@ -35,7 +35,7 @@ import numpy as np
 from mpi4py import MPI
 
 from dea_fenicsx import levelset
-from dea_fenicsx.app import electrode_pictures, evolution, mask, render, runlock
+from dea_fenicsx.app import electrode_pictures, evolution, mask, maskfile, render, runlock
 from dea_fenicsx.app.options import REPORT_PARTS, json_output
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config
@@ -224,7 +224,7 @@ def produce(
         if "mask" in parts:
             mask.write_electrodes_svg(drawn, out / "mask.svg")
             mask.write_electrodes_dxf(drawn, out / "mask.dxf")
-            gap = mask.dxf_min_gap(out / "mask.dxf")
+            gap = maskfile.dxf_min_gap(out / "mask.dxf")
             files["mask"] = ["mask.svg", "mask.dxf"]
             # the drawn mask's own gap, measured: named apart from the summary's level-set
             # gap (a bound from the level sets), which it need not equal

@@ -124,6 +124,15 @@ class Mask:
     zones_mm: list[tuple[str, np.ndarray]] = field(default_factory=list)
     # the area (mm^2) ``polylines.repair`` changed (removed plus added); None: as drawn
     repaired_mm2: float | None = None
+    # the electrode's name among several (``[[electrodes]]``), for the messages; "": one
+    name: str = ""
+
+    @property
+    def what(self) -> str:
+        """The mask as messages name it: ``mask (prestretched)``, or with the electrode's
+        name among several, ``mask 'left' (prestretched)``."""
+        named = f" {self.name!r}" if self.name else ""
+        return f"mask{named} ({self.configuration})"
 
     @property
     def membrane_area_mm2(self) -> float:
@@ -246,6 +255,7 @@ def electrode_mask(
     min_feature_mm: float = 0.0,
     mapping: Mapping | None = None,
     clean: bool = True,
+    name: str = "",
 ) -> Mask:
     """The electrode ``{phi > 0}`` as closed polylines (mm) in ``configuration``.
 
@@ -262,13 +272,11 @@ def electrode_mask(
         clean: No grid-scale zig-zag (``polylines.clean_mask``), and, where the drawing has
             a part, gap, island or hole under the loop's limits (``Config.feature_limits``),
             repaired (``polylines.repair``); False: the contour's vertices.
+        name: The electrode's name among several (``Mask.name``: its messages say it).
     """
-    if clean:  # the polylines drawn, then cleaned at the grid spacing of the configuration
-        stretch = min(cfg.stretches) if configuration == "prestretched" else 1.0
-        drawn = electrode_mask(grid, phi, cfg, configuration, min_feature_mm, mapping, False)
-        cleaned = polylines.clean_mask(drawn, min(grid.dx, grid.dy) * 1e3 * stretch)
-        min_feature, min_area = cfg.feature_limits(configuration)
-        return polylines.repair(cleaned, min_feature * 1e3, min_area * 1e6)
+    if clean:  # the polylines drawn, then cleaned
+        drawn = electrode_mask(grid, phi, cfg, configuration, min_feature_mm, mapping, False, name)
+        return _cleaned(drawn, grid, cfg)
     if configuration not in CONFIGURATIONS:
         raise ValueError(f"configuration must be one of {CONFIGURATIONS}, not {configuration!r}")
     if min_feature_mm < 0:
@@ -309,6 +317,7 @@ def electrode_mask(
         targets_mm=targets * scale * 1e3 if square_frame else targets_mm,
         min_feature_mm=min_feature_mm,
         square_frame=square_frame,
+        name=name,
     )
     mapped_bodies = _pop_last(mapped_rings, len(bodies))
     out.bodies_mm = [b if ring_area(b) > 0 else b[::-1] for b in mapped_bodies]
@@ -318,6 +327,16 @@ def electrode_mask(
     if not square_frame:
         clip_to_membrane(out)
     return out
+
+
+def _cleaned(drawn: Mask, grid: levelset.Grid, cfg: Config) -> Mask:
+    """``drawn`` cleaned at the grid spacing of its configuration (``polylines.clean_mask``)
+    and, where it has a part, gap, island or hole under the loop's limits
+    (``Config.feature_limits``), repaired (``polylines.repair``)."""
+    stretch = min(cfg.stretches) if drawn.configuration == "prestretched" else 1.0
+    cleaned = polylines.clean_mask(drawn, min(grid.dx, grid.dy) * 1e3 * stretch)
+    min_feature, min_area = cfg.feature_limits(drawn.configuration)
+    return polylines.repair(cleaned, min_feature * 1e3, min_area * 1e6)
 
 
 def _set_membrane(out: Mask, rings: list[np.ndarray]) -> None:
@@ -457,21 +476,6 @@ def write_dxf(mask: Mask, path: Path) -> Path:
     return _write_dxf(path, [("ELECTRODE", 7, mask.outers), ("HOLES", 1, mask.holes)], mask)
 
 
-def read_dxf_area(path: Path) -> float:
-    """Electrode area (mm^2) of a mask DXF: closed ELECTRODE polylines minus HOLES."""
-    import ezdxf
-
-    doc = ezdxf.readfile(str(path))
-    total = 0.0
-    for e in doc.modelspace().query("LWPOLYLINE"):
-        if e.dxf.layer not in ("ELECTRODE", "HOLES") or not e.closed:
-            continue
-        pts = np.array([(p[0], p[1]) for p in e.get_points("xy")])
-        area = abs(ring_area(np.vstack([pts, pts[:1]])))
-        total += area if e.dxf.layer == "ELECTRODE" else -area
-    return total
-
-
 def write_masks(mask: Mask, folder: Path, stem: str = "mask") -> list[Path]:
     """``stem.svg`` and ``stem.dxf`` in ``folder`` (call on one rank)."""
     folder = Path(folder)
@@ -493,7 +497,7 @@ def electrode_masks(
 ) -> dict[str, Mask]:
     """``electrode_mask`` of each electrode of ``cfg.electrodes``, by name."""
     return {
-        e.name: electrode_mask(grid, phi, cfg, configuration, min_feature_mm, mapping)
+        e.name: electrode_mask(grid, phi, cfg, configuration, min_feature_mm, mapping, name=e.name)
         for e, phi in zip(cfg.electrodes, phis, strict=True)
     }
 
@@ -536,54 +540,3 @@ def write_electrodes_dxf(masks: dict[str, Mask], path: Path) -> Path:
     for i, (name, m) in enumerate(masks.items()):
         layers += [(f"ELECTRODE_{name}", 5 + i, m.outers), (f"HOLES_{name}", 1, m.holes)]
     return _write_dxf(path, layers, next(iter(masks.values())))
-
-
-def read_dxf_electrodes(path: Path) -> dict[str, list[np.ndarray]]:
-    """The closed rings (mm, closed: last point = first) of each ``ELECTRODE_<name>`` and
-    ``HOLES_<name>`` layer of a DXF, by electrode name."""
-    import ezdxf
-
-    out: dict[str, list[np.ndarray]] = {}
-    for e in ezdxf.readfile(str(path)).modelspace().query("LWPOLYLINE"):
-        layer = e.dxf.layer
-        for prefix in ("ELECTRODE_", "HOLES_"):
-            if layer.startswith(prefix) and e.closed:
-                pts = np.array([(p[0], p[1]) for p in e.get_points("xy")])
-                out.setdefault(layer[len(prefix) :], []).append(np.vstack([pts, pts[:1]]))
-    return out
-
-
-def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    """Smallest distance of the points ``p`` (k, 2) to the segments ``a -> b`` (m, 2)."""
-    best = np.inf
-    ab = b - a
-    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)
-    for chunk in np.array_split(p, max(1, len(p) // 256)):
-        ap = chunk[:, None, :] - a[None, :, :]
-        t = np.clip(np.sum(ap * ab[None], axis=2) / length2[None], 0.0, 1.0)
-        d = ap - t[..., None] * ab[None]
-        best = min(best, float(np.sqrt(np.min(np.sum(d * d, axis=2)))))
-    return best
-
-
-def ring_gap(rings_a: list[np.ndarray], rings_b: list[np.ndarray]) -> float:
-    """Smallest distance between two sets of closed rings that do not cross (mm)."""
-    if not rings_a or not rings_b:
-        return np.inf
-    pa, pb = np.vstack(rings_a), np.vstack(rings_b)
-    seg = [
-        (np.vstack([r[:-1] for r in rs]), np.vstack([r[1:] for r in rs]))
-        for rs in (rings_a, rings_b)
-    ]
-    # separated segment sets are closest at an end point of one of them
-    return min(_point_segment_distance(pa, *seg[1]), _point_segment_distance(pb, *seg[0]))
-
-
-def dxf_min_gap(path: Path) -> float:
-    """The smallest gap (mm) between different electrodes of a DXF (``inf``: one)."""
-    rings = read_dxf_electrodes(path)
-    names = sorted(rings)
-    return min(
-        (ring_gap(rings[a], rings[b]) for i, a in enumerate(names) for b in names[i + 1 :]),
-        default=np.inf,
-    )

@@ -410,8 +410,8 @@ def round_corners(mask, radius: float):
     changed = float(rings_polygon(mask.rings).symmetric_difference(rings_polygon(out.rings)).area)
     changed += mask.repaired_mm2 or 0.0
     log.info(
-        "mask (%s): corners rounded to %g mm, %.3g mm^2 changed",
-        mask.configuration,
+        "%s: corners rounded to %g mm, %.3g mm^2 changed",
+        mask.what,
         radius,
         changed,
     )
@@ -491,8 +491,8 @@ def repair(mask, min_feature_mm: float, min_area_mm2: float):
     changed = float(shapely.symmetric_difference(electrode, drawn, grid_size=grid).area)
     out = replace(out, repaired_mm2=changed)
     log.info(
-        "mask (%s): repaired, %.3g mm^2 changed (limits %g mm, %g mm^2)",
-        mask.configuration,
+        "%s: repaired, %.3g mm^2 changed (limits %g mm, %g mm^2)",
+        mask.what,
         out.repaired_mm2,
         min_feature_mm,
         min_area_mm2,
