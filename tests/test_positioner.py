@@ -94,6 +94,13 @@ def test_workspace_sweep_and_electrode_voltage_sweep(run):
     rows = list(csv.DictReader((out / "sweep_voltage_B.csv").open()))
     uy = [float(r["optimized_uy_mm"]) for r in rows]
     assert uy[0] == pytest.approx(0.0, abs=1e-6) and np.all(np.diff(uy) > 0)
+    assert [r["V_A_kV"] for r in rows] == ["0.0"] * 4  # the held electrode, recorded
+    # A held at 3 kV: recorded in each row, and its first row is A's own push at 3 kV
+    assert main([*args, "--hold", "A=3"]) == 0
+    held = list(csv.DictReader((out / "sweep_voltage_B.csv").open()))
+    assert [r["V_A_kV"] for r in held] == ["3.0"] * 4
+    a_only = last[("optimized", "3.0", "0.0")]
+    assert float(held[0]["optimized_ux_mm"]) == pytest.approx(float(a_only["ux_mm"]), rel=1e-6)
     assert main(["sweep", "voltage", str(out), "-q"]) == 2  # several electrodes: --electrode
 
 

@@ -257,16 +257,20 @@ def cmd_sweep_electrode(args) -> int:
                     break
                 reached.append(state.target_displacements()[point] * 1e3)
             table[label] = reached
+        # the held electrodes' voltages in every row: the file is named by the swept one
+        # alone, and another --hold writes the same file
+        others = [(e.name, held[i] * 1e-3) for i, e in enumerate(cfg.electrodes) if i != k]
         rows = []
         for i, v in enumerate(volts):
-            cells = [v]
+            cells = [v, *(kv for _, kv in others)]
             for label in designs:
                 r = table[label]
                 cells += list(r[i]) if i < len(r) else ["", ""]
             rows.append(cells)
         if comm.rank == 0:
             out.mkdir(parents=True, exist_ok=True)
-            header = ["voltage_kV"] + [f"{d}_{c}_mm" for d in designs for c in ("ux", "uy")]
+            header = ["voltage_kV"] + [f"V_{name}_kV" for name, _ in others]
+            header += [f"{d}_{c}_mm" for d in designs for c in ("ux", "uy")]
             path = out / ELECTRODE_CSV.format(args.electrode)
             checkpoint.write_text(path, _csv(header, rows))
             if not args.quiet:
