@@ -152,8 +152,13 @@ def test_time_steps_benchmark_small(tmp_path, capsys):
         )
     # one more step stored: the initial state and every step (displacement, C_v per branch)
     assert two["snapshot_mib"] == pytest.approx(one["snapshot_mib"] * 3 / 2)
-    assert main(["bench", "--mesh", "8", "--time-steps", "0"]) == 2
-    assert "--time-steps" in capsys.readouterr().err
+    for steps, bad in ((["0"], "0"), (["4", "2000000"], "2000000")):
+        assert main(["bench", "--mesh", "8", "--time-steps", *steps]) == 2
+        assert (
+            f"--time-steps {bad}: each must be an integer in [1, 1e+06]" in capsys.readouterr().err
+        )
+    assert main(["bench", "--grid", "2"]) == 2  # named as typed, not as the config key
+    assert "--grid 2: must lie in [11, 4097]" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

@@ -101,8 +101,13 @@ def main(args) -> int:
     from dea_fenicsx.config import ConfigError
 
     comm = MPI.COMM_WORLD
-    if any(k < 1 for k in args.time_steps):
-        raise ConfigError(f"--time-steps {args.time_steps}: each must be a positive integer")
+    from dea_fenicsx.config.history import MAX_TIME_STEPS
+
+    bad = [k for k in args.time_steps if not 1 <= k <= MAX_TIME_STEPS]
+    if bad:
+        raise ConfigError(
+            f"--time-steps {bad[0]}: each must be an integer in [1, {MAX_TIME_STEPS:g}]"
+        )
     from dea_fenicsx.app.bench import emit
 
     emit(run(args.mesh[0], list(args.time_steps), comm=comm), args.json, comm)

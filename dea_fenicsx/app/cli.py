@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 from mpi4py import MPI
@@ -25,6 +26,8 @@ _OVERRIDES = (
     ("--voltage", "loading.voltage_kV", "voltage", 1e3),
     ("--starts", "optimization.starts", "optimization", 1),
 )
+
+log = logging.getLogger(__name__)
 
 
 def _config(args):
@@ -95,6 +98,27 @@ def _electrode_designs(args, cfg):
     return read_levelsets(args.design, cfg, design_grid(cfg)), str(args.design)
 
 
+@contextlib.contextmanager
+def _run_folder(out: Path | None, comm) -> Iterator[None]:
+    """``solve --out DIR``: the folder locked and its ``run.log`` begun before the solves
+    (their details go there); nothing without ``--out``."""
+    if out is None:
+        yield
+        return
+    from dea_fenicsx.base import logs
+
+    with runlock.hold(out, comm):
+        logs.log_to(out, comm)
+        yield
+
+
+def _wrote(out: Path | None, names: list[str], comm) -> None:
+    """Log the files a ``solve --out`` wrote (the console, and ``run.log``), as ``optimize``
+    and ``report`` do."""
+    if out is not None and comm.rank == 0:
+        log.info("wrote to %s/: %s", out, " ".join(names))
+
+
 def _solve_history(args, cfg, comm) -> int:
     """``solve --history``: the time response of one design (``app.timeresponse``)."""
     from dea_fenicsx.app import timeresponse
@@ -104,8 +128,10 @@ def _solve_history(args, cfg, comm) -> int:
         phi, name = _electrode_designs(args, cfg)
     else:
         phi, name = _design(args, cfg)
-    with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
+    with _run_folder(args.out, comm):
         record, _ = timeresponse.run(args, cfg, phi, name, comm)
+    fields = ["fields.xdmf", "fields.h5"] if args.fields_at is not None else []
+    _wrote(args.out, ["history.csv", "history.png", *fields], comm)
     if comm.rank == 0 and json_output(args, record):
         for i, t in enumerate(cfg.targets):
             disp = record["displacements_mm"][i]
@@ -127,8 +153,9 @@ def _solve_sharp(args, cfg, comm) -> int:
         record = sharpsolve.mask_record(cfg, args.mask, comm)
     else:
         phi, name = _design(args, cfg)
-        with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
+        with _run_folder(args.out, comm):
             record = sharpsolve.sharp_record(cfg, phi, name, args.out, comm)
+        _wrote(args.out, ["mask.dxf"], comm)
     if comm.rank == 0 and json_output(args, record):
         print("\n".join(sharpsolve.describe(record)))
     return 0
@@ -153,11 +180,7 @@ def cmd_solve(args) -> int:
 
         return electrodes.cmd_solve(args, cfg, comm)
     phi, name = _design(args, cfg)
-    with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
-        if args.out is not None:
-            from dea_fenicsx.base import logs
-
-            logs.log_to(args.out, comm)  # before the solve: its details go to run.log
+    with _run_folder(args.out, comm):
         problem, record = analyse(cfg, phi, name, comm=comm)
         if args.out is not None:
             from dea_fenicsx.app import post, render
@@ -167,6 +190,7 @@ def cmd_solve(args) -> int:
                 f"{cfg.name} {name}: {record['objective_mm']:.3f} mm at {record['voltage_kV']} kV"
             )
             render.deformed_membrane_png(problem.state, args.out / "deformed.png", title)
+            _wrote(args.out, ["state.xdmf", "state.h5", "deformed.png"], comm)
         if args.critical:
             from dea_fenicsx.state import stability
 
@@ -213,6 +237,8 @@ def cmd_bench(args) -> int:
 
     for n in args.mesh:
         check_key("mesh.n", n, "--mesh")
+    if args.grid is not None:
+        check_key("levelset.grid", args.grid, "--grid")
     from dea_fenicsx.config import ConfigError
 
     if args.iterations < 1:
