@@ -77,6 +77,22 @@ def test_solve_levelset_file_and_out_dir(tmp_path):
     assert (tmp_path / "run" / "state.xdmf").exists() and (tmp_path / "run" / "state.h5").exists()
     png = tmp_path / "run" / "deformed.png"
     assert png.exists() and png.stat().st_size > 10_000
+    log = (tmp_path / "run" / "run.log").read_text()
+    assert "wrote to" in log and "state.xdmf state.h5 deformed.png" in log
+
+
+def test_solve_out_of_several_electrodes_writes_the_pictures_and_fields(tmp_path):
+    """``solve --out`` of a design of several electrodes writes what the help promises
+    (it left the folder empty, without even its run.log): every load case's actuated
+    membrane, its field maps and their XDMF, named in run.log."""
+    small = ROOT / "tests" / "data" / "small_positioner.toml"
+    run = tmp_path / "run"
+    assert main(["solve", str(small), "--out", str(run), "-q"]) == 0
+    names = ["deformed.png"] + [f"fields_{c}.{e}" for c in ("x", "y") for e in ("png", "xdmf")]
+    for name in names:
+        assert (run / name).stat().st_size > 1000, name
+    log = (run / "run.log").read_text()
+    assert "solve" in log and "wrote to" in log and "fields_y.xdmf" in log
 
 
 def test_voltage_zero_gives_no_displacement(tmp_path):

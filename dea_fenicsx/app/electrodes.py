@@ -137,7 +137,15 @@ def cmd_solve(args, cfg: Config, comm) -> int:
         phis = read_levelsets(args.design, cfg, design_grid(cfg))
         name = str(args.design)
     with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
-        _, record = solve_electrodes(cfg, phis, name, comm)
+        if args.out is not None:
+            from dea_fenicsx.base import logs
+
+            logs.log_to(args.out, comm)  # before the solves: their details go to run.log
+        opt, record = solve_electrodes(cfg, phis, name, comm)
+        if args.out is not None:
+            files = equilibria(opt, args.out, ("deformed", "fields"), f"{name} design")
+            if comm.rank == 0:
+                log.info("wrote to %s/: %s", args.out, " ".join(sum(files.values(), [])))
     if comm.rank == 0:
         if json_output(args, record):
             for case in record["load_cases"]:
@@ -187,39 +195,20 @@ def produce(
         shown = masks_of(phis)  # prestretched, as designed: the pattern's
         intuitive = masks_of(intuitive_phis) if "pattern" in parts else None
         drawn = shown if masking == ("prestretched", 0.0) else masks_of(phis, *masking)
-    cases = LoadCaseSet(opt.problem, opt.adjoint)
     opt.problem.set_levelsets(list(phis))
-    points = [t.point for t in cfg.targets]
-    panels, maps = [], []
-    for k, case in enumerate(cfg.load_cases if {"deformed", "fields"} & set(parts) else ()):
-        cases.solve_case(k)
-        if "deformed" in parts:
-            panels.append(electrode_pictures.gather_actuated(opt.problem.state, case, points))
-        if "fields" in parts:
-            maps.append(_case_fields(opt.problem.state, case, out))
-    gap, files, times = None, {}, {}
+    files = equilibria(opt, out, parts, "optimized design")
+    gap, times = None, {}
     if comm.rank == 0:
         if "pattern" in parts:
             lp = cfg.prestretch * 1e3
             electrode_pictures.pattern_png(
                 [("intuitive", intuitive), ("optimized", shown)],
-                np.array(points) * lp,
+                np.array([t.point for t in cfg.targets]) * lp,
                 np.array([t.direction for t in cfg.targets]),
                 out / "pattern.png",
                 f"{cfg.name}: electrode patterns (prestretched configuration)",
             )
             files["pattern"] = ["pattern.png"]
-        if "deformed" in parts:
-            names = [e.name for e in cfg.electrodes]
-            electrode_pictures.deformed_png(
-                panels, names, out / "deformed.png", f"{cfg.name}: optimized design"
-            )
-            files["deformed"] = ["deformed.png"]
-        for name, view, title in maps:
-            render.fields_png(view, out / f"fields_{name}.png", title)
-            files.setdefault("fields", []).extend(
-                f"fields_{name}.{ext}" for ext in ("png", "xdmf", "h5")
-            )
         evolution.history_and_animation(cfg, (grid, phis), out, out, parts, (files, times))
         if "mask" in parts:
             mask.write_electrodes_svg(drawn, out / "mask.svg")
@@ -235,9 +224,46 @@ def produce(
     return comm.bcast((gap, files), root=0)
 
 
-def _case_fields(state, case, out: Path) -> tuple:
+def equilibria(
+    opt: Optimizer, out: Path, parts: tuple[str, ...], design: str
+) -> dict[str, list[str]]:
+    """Of ``parts``, ``deformed.png`` (every load case's equilibrium) and each load case's
+    ``fields_<case>.png`` and ``.xdmf`` of the design set on ``opt``'s problem, ``design``
+    naming it in the titles (``produce``; ``solve --out``). Collective; rank 0 draws.
+
+    Returns:
+        Part -> files written (on rank 0; empty on the others).
+    """
+    cfg, state = opt.cfg, opt.problem.state
+    cases = LoadCaseSet(opt.problem, opt.adjoint)
+    points = [t.point for t in cfg.targets]
+    panels, maps = [], []
+    for k, case in enumerate(cfg.load_cases if {"deformed", "fields"} & set(parts) else ()):
+        cases.solve_case(k)
+        if "deformed" in parts:
+            panels.append(electrode_pictures.gather_actuated(state, case, points))
+        if "fields" in parts:
+            maps.append(_case_fields(state, case, out, design))
+    files: dict[str, list[str]] = {}
+    if state.comm.rank == 0:
+        if "deformed" in parts:
+            names = [e.name for e in cfg.electrodes]
+            electrode_pictures.deformed_png(
+                panels, names, out / "deformed.png", f"{cfg.name}: {design}"
+            )
+            files["deformed"] = ["deformed.png"]
+        for name, view, title in maps:
+            render.fields_png(view, out / f"fields_{name}.png", title)
+            files.setdefault("fields", []).extend(
+                f"fields_{name}.{ext}" for ext in ("png", "xdmf", "h5")
+            )
+    return files
+
+
+def _case_fields(state, case, out: Path, design: str) -> tuple:
     """``fields_<case>.xdmf`` of the load case solved last, and (rank 0) its view with the
-    Fig. 8 maps and the title for ``fields_<case>.png``. Collective."""
+    Fig. 8 maps and the title for ``fields_<case>.png`` (``design`` names the design).
+    Collective."""
     from dea_fenicsx.app import post
 
     maps = post.field_maps(state)
@@ -245,4 +271,4 @@ def _case_fields(state, case, out: Path) -> tuple:
     post.write_xdmf(state, out / f"fields_{case.name}.xdmf", maps)
     names = [e.name for e in state.cfg.electrodes]
     volts = ", ".join(f"{n} {v / 1e3:g} kV" for n, v in zip(names, case.voltages, strict=True))
-    return case.name, view, f"{state.cfg.name}, optimized design, load case {case.name} ({volts})"
+    return case.name, view, f"{state.cfg.name}, {design}, load case {case.name} ({volts})"
