@@ -106,3 +106,25 @@ def test_the_command_line_option_is_taken_as_typed(tmp_path, monkeypatch):
     assert main([*args, f"ksp_monitor=ascii:{outside}"]) == 0
     assert "SNES Function norm" in (tmp_path / "cli.txt").read_text()
     assert "KSP Residual norm" in outside.read_text()
+
+
+def test_sweeps_of_several_electrodes_write_the_config_monitor_in_their_folder(tmp_path):
+    """``sweep workspace`` and ``sweep voltage --electrode`` place a config's PETSc file in
+    their output folder and log to its run.log, as the single electrode's ``sweep voltage``
+    (they refused the file: 'this command writes none', and left run.log without them)."""
+    import json
+    from pathlib import Path
+
+    small = Path(__file__).parent / "data" / "small_positioner.toml"
+    run = tmp_path / "run"
+    argv = ["optimize", str(small), "--out", str(run), "--max-iter", "1", "-q"]
+    assert main([*argv, "--no-report", "--no-verify"]) == 0
+    record = json.loads((run / "config.json").read_text())
+    record["petsc_options"] = {"snes_monitor": "ascii:snes.txt"}
+    (run / "config.json").write_text(json.dumps(record))
+    sweeps = (["workspace", "--steps", "1"], ["voltage", "--electrode", "A", "--steps", "1"])
+    for i, sweep in enumerate(sweeps):
+        out = tmp_path / f"sweep{i}"
+        assert main(["sweep", *sweep, str(run), "--smoothed", "--out", str(out), "-q"]) == 0
+        assert "SNES Function norm" in (out / "snes.txt").read_text()
+        assert f"sweep {sweep[0]}" in (out / "run.log").read_text()

@@ -25,8 +25,8 @@ import numpy as np
 from mpi4py import MPI
 
 from dea_fenicsx.app import runlock
-from dea_fenicsx.base import checkpoint
-from dea_fenicsx.config import Config, ConfigError, max_voltage_kV
+from dea_fenicsx.base import checkpoint, logs
+from dea_fenicsx.config import Config, ConfigError, max_voltage_kV, petsc_files
 
 # the state, the optimiser and the pictures (DOLFINx, matplotlib) are imported where they
 # are used: the command line imports this module for its parsers
@@ -110,7 +110,13 @@ def _folder(args):
             f"{run_dir / electrodes.LEVELSETS}: no design of several electrodes here (run "
             "'dea-fenicsx optimize' with a config that has [[electrodes]])"
         )
-    cfg = with_petsc(read_config(run_dir, args.config), args.petsc, args.solver)
+    # the config's PETSc files go to the output folder, as the single electrode's sweep's;
+    # PETSc opens them as the problem is built, before the command locks the folder
+    out = Path(args.out or run_dir)
+    if MPI.COMM_WORLD.rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    cfg = read_config(run_dir, args.config)
+    cfg = with_petsc(petsc_files.placed(cfg, out), args.petsc, args.solver)
     if not cfg.electrodes:
         raise ConfigError(f"{run_dir}: its configuration has no [[electrodes]]")
     opt = Optimizer(Problem.build(cfg, MPI.COMM_WORLD))
@@ -188,6 +194,7 @@ def cmd_sweep_workspace(args) -> int:
         raise ConfigError(f"--to {args.to}: the voltages must lie in (0, {max_voltage_kV():g}] kV")
     point = end_point(cfg, args.point)
     with runlock.hold(out, comm):
+        logs.log_to(out, comm)
         result = {"electrodes": chosen, "to_kV": to, "steps": args.steps}
         result["electrode_model"] = "smoothed" if args.smoothed else "sharp"
         rows = []
@@ -245,6 +252,7 @@ def cmd_sweep_electrode(args) -> int:
     volts = np.linspace(0.0, args.to, args.steps + 1)
     table = {}
     with runlock.hold(out, comm):
+        logs.log_to(out, comm)
         for label, phis in designs.items():
             state = design_state(opt, phis, not args.smoothed)
             reached = []
