@@ -7,6 +7,7 @@ same compiled objects.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 
@@ -20,7 +21,15 @@ from dea_fenicsx.meshes import MembraneMeshParams, MeshData, square_membrane
 from dea_fenicsx.optim.features import FeatureFilter
 from dea_fenicsx.optim.transfer import GridTransfer
 from dea_fenicsx.state import MembraneState, SolveInfo, SolverDivergedError, margins, stability
-from dea_fenicsx.state.meshing import outline_mesh
+from dea_fenicsx.state.meshing import element_size, outline_mesh
+
+#: The mesh resolves a design when the electrode area it integrates (the smoothed indicator
+#: of the level set's values at its nodes) is the level set's own (marching squares) to
+#: this fraction of the membrane: Case I's holes lattice on the 81 x 81 grid is 0.4 % off at
+#: 40 x 40 and 1.5 % at 20 x 20, 10-12 % at 16, 14 and 12 x 12, where holes fall between the
+#: nodes (and at 12 x 12 the design does not move: the gradient misses them too); the
+#: two-triangle mesh 7.5 % at 30 x 30, a circle's gmsh mesh 8 % at 20 (grid 41).
+RESOLVED_AREA = 0.05
 
 
 def mesh_params(cfg: Config) -> MembraneMeshParams:
@@ -176,3 +185,37 @@ def analyse(
         # past the critical voltage: said as a loss of stability, not as Newton's failure
         raise stability.diagnose(problem.state, err) from None
     return problem, problem.record(phi, design, info, time.perf_counter() - t0)
+
+
+def warn_if_unresolved(problem: Problem, phis: list[np.ndarray]) -> bool:
+    """Warn (rank 0) where the mesh does not resolve the design ``phis`` (one level set per
+    electrode): the electrode area the state integrates differs from the level set's by more
+    than ``RESOLVED_AREA`` of the membrane. Collective; sets the mesh's design fields.
+
+    Returns:
+        Whether it warned.
+    """
+    cfg, grid, state = problem.cfg, problem.grid, problem.state
+    problem.set_levelsets(phis)
+    membrane = cfg.membrane.area
+    seen = [state.area(e) / membrane for e in range(len(phis))]
+    own = [levelset.exact_area(grid.hold(p, e), grid) / membrane for e, p in enumerate(phis)]
+    off = [e for e in range(len(phis)) if abs(seen[e] - own[e]) > RESOLVED_AREA]
+    if off and state.comm.rank == 0:
+        e = off[0]
+        name = f" {cfg.electrodes[e].name!r}" if cfg.electrodes else ""
+        logging.getLogger(__name__).warning(
+            "warning: the mesh (mesh.n = %d, %.3g mm elements) does not resolve the "
+            "design: it integrates an electrode%s area fraction of %.3f where the level "
+            "set's own is %.3f (features of the level-set grid's %.3g mm fall between its "
+            "nodes, and their gradient with them: the design may not move); a finer mesh, "
+            "or a grid of 2 mesh.n + 1 nodes (--grid %d)",
+            cfg.mesh_n,
+            element_size(cfg) * 1e3,
+            name,
+            seen[e],
+            own[e],
+            min(grid.dx, grid.dy) * 1e3,
+            2 * cfg.mesh_n + 1,
+        )
+    return bool(off)

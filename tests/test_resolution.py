@@ -1,0 +1,55 @@
+"""A mesh too coarse for its level-set grid is told before the run: Case I's holes lattice
+on the 81 x 81 grid, at 12 x 12 elements, is an electrode area fraction of 0.514 to the
+state and 0.457 to the level set (its holes fall between the mesh's nodes), and optimize
+ran 15 iterations at J ~ 1e-9 mm to "-100 %" without a word."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+from mpi4py import MPI
+
+from dea_fenicsx import config, levelset
+from dea_fenicsx.optim import analysis
+from dea_fenicsx.optim.analysis import Problem
+from dea_fenicsx.optim.history import initial_design
+
+
+class _Told(logging.Handler):
+    """The package's warnings, read by a handler of its own."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.text = ""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.text += record.getMessage() + "\n"
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize(
+    ("mesh", "grid", "smoothing", "told"),
+    [(12, 81, 5e-4, True), (12, 25, 1e-3, False), (40, 81, 5e-4, False)],
+)
+def test_a_mesh_that_misses_the_design_is_told(mesh, grid, smoothing, told):
+    """Told at 12 x 12 with the 81-node grid, not with the 25-node grid the message names
+    (the smoothing at least half its spacing), nor at the default 40 x 40."""
+    cfg = config.replace(config.load("case1"), mesh_n=mesh, grid_n=grid, smoothing=smoothing)
+    problem = Problem.build(cfg)
+    phi = initial_design(cfg, problem.grid)
+    words = _Told()
+    logger = logging.getLogger(analysis.__name__)
+    logger.addHandler(words)
+    try:
+        assert analysis.warn_if_unresolved(problem, [phi]) is told
+    finally:
+        logger.removeHandler(words)
+    # the two areas the test compares, independently: the state's integral of the
+    # indicator and the marching squares' polygon
+    seen = problem.state.area() / cfg.membrane.area
+    own = levelset.exact_area(phi, problem.grid) / cfg.membrane.area
+    assert (abs(seen - own) > analysis.RESOLVED_AREA) is told
+    if told and MPI.COMM_WORLD.rank == 0 and logger.isEnabledFor(logging.WARNING):
+        assert f"integrates an electrode area fraction of {seen:.3f}" in words.text
+        assert f"--grid {2 * mesh + 1}" in words.text
