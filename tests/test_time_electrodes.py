@@ -84,6 +84,10 @@ def test_optimize_several_electrodes_for_a_time(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "a design for a time ([time]): no field maps" in done.stderr
     assert not list(out.glob("fields*")) and not (out / "deformed.png").exists()
+    # nothing left to draw: refused (it printed "wrote to DIR/: " and nothing, status 0)
+    done = _run(["report", str(out), "--only", "deformed", "fields"])
+    assert done.returncode == 2, done.stderr
+    assert "no deformed.png nor field maps" in done.stderr and "ask for pattern" in done.stderr
     one, two = runs[1], runs[2]
     assert [c["name"] for c in one["load_cases"]] == ["x", "y"]
     assert one["objective_mm"] > one["intuitive"]["objective_mm"]

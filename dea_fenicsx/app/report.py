@@ -410,17 +410,26 @@ def report(
 
 def _time_design_parts(cfg: Config, parts: tuple | None, comm: MPI.Comm) -> tuple | None:
     """``parts`` without ``EQUILIBRIUM_PARTS`` for a design for a time, as ``optimize``
-    draws it (a warning where they were asked for); ``parts`` itself otherwise."""
+    draws it (a warning where they were asked for); ``parts`` itself otherwise.
+
+    Raises:
+        ConfigError: ``--only`` asked for equilibrium parts alone (nothing left to draw).
+    """
     if cfg.time is None:
         return parts
     asked = [p for p in parts or () if p in EQUILIBRIUM_PARTS]
+    kept = tuple(p for p in (PARTS if parts is None else parts) if p not in EQUILIBRIUM_PARTS)
+    names = " nor ".join("deformed.png" if p == "deformed" else "field maps" for p in asked)
+    why = (
+        f"a design for a time ([time]): no {names} (they show an equilibrium; response.png "
+        "shows its march)"
+    )
+    if not kept:
+        others = ", ".join(p for p in PARTS if p not in EQUILIBRIUM_PARTS)
+        raise ConfigError(f"report --only {' '.join(parts or ())}: {why}; ask for {others}")
     if asked and comm.rank == 0:
-        log.warning(
-            "a design for a time ([time]): no %s (they show an equilibrium; response.png "
-            "shows its march)",
-            " nor ".join("deformed.png" if p == "deformed" else "field maps" for p in asked),
-        )
-    return tuple(p for p in (PARTS if parts is None else parts) if p not in EQUILIBRIUM_PARTS)
+        log.warning("%s", why)
+    return kept
 
 
 def _report_electrodes(
