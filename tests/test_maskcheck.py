@@ -191,7 +191,9 @@ def test_the_printed_verdict_is_the_records_and_the_curvature_a_note():
         "mask_check": check,
     }
     line = describe(record)[-1]
-    assert "passed; 1 islands" in line and "failed" not in line
+    assert "passed; 1 island (0 unwired), 0 holes" in line and "failed" not in line
     assert "sharpest corner curves at 0.0107 mm" in line
     check["feature_width_mm"]["pass"] = False
-    assert "failed: feature_width_mm; 1 islands" in describe(record)[-1]
+    assert "failed: feature_width_mm; 1 island" in describe(record)[-1]
+    check.update(islands=3, holes=1)
+    assert "; 3 islands (0 unwired), 1 hole" in describe(record)[-1]

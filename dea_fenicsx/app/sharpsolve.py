@@ -112,6 +112,11 @@ def mask_record(cfg: Config, path: Path, comm: MPI.Comm) -> dict:
     }
 
 
+def _counted(n: int, noun: str) -> str:
+    """``n noun`` in the plural but for one ("1 island", "14 holes")."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def describe(record: dict) -> list[str]:
     """The printed lines of a sharp record: the value (each load case's with several
     electrodes), the mask check's verdict (each electrode's)."""
@@ -147,7 +152,8 @@ def describe(record: dict) -> list[str]:
             f"mask check{f' of {name}' if name else ''} ({check['configuration']}, min feature "
             f"{check['min_feature_mm']:g} mm, min area {check['min_area_mm2']:g} mm^2): "
             + ("passed" if not failed else "failed: " + ", ".join(failed))
-            + f"; {check['islands']} islands ({unwired['count']} unwired), {check['holes']} holes"
+            + f"; {_counted(check['islands'], 'island')} ({unwired['count']} unwired), "
+            + _counted(check["holes"], "hole")
             + (
                 ""
                 if curvature["pass"]
