@@ -172,6 +172,8 @@ def test_old_names_in_the_petsc_table_move_to_the_solver_keys():
         logger.removeHandler(records)
     assert cfg.strategies["warm_atol"] == 1e-10 and "warm_atol" not in cfg.petsc_options
     assert "deprecated" in records.text and "--solver warm_atol" in records.text
+    # read from the file here: not told as if typed as --petsc
+    assert "solver.petsc.warm_atol (or --petsc warm_atol=...) is deprecated" in records.text
     with pytest.raises(config.ConfigError, match="'solver.petsc.warm_full_steps' = 'often'"):
         config.load("case1", overrides={"solver.petsc": {"warm_full_steps": "often"}})
     # a run folder's config.json from before the [solver] keys

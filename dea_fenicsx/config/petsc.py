@@ -95,7 +95,7 @@ def split_strategies(options: dict[str, Any]) -> tuple[dict[str, Any], dict[str,
     old = {k: v for k, v in options.items() if k in STRATEGIES}
     for name in old:
         logging.getLogger(__name__).warning(
-            "solver.petsc.%s (--petsc %s) is deprecated: it is the [solver] key %s "
+            "solver.petsc.%s (or --petsc %s=...) is deprecated: it is the [solver] key %s "
             "(--solver %s=...), the state's own strategy, not a PETSc option",
             name,
             name,
