@@ -178,6 +178,28 @@ def test_console_script_and_help():
     assert all(f"``{case}``" in load_config.__doc__ for case in config.BUILTIN_CASES)
 
 
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["solve"],
+        ["optimize"],
+        ["report"],
+        ["sweep", "voltage"],
+        ["sweep", "area"],
+        ["sweep", "workspace"],
+        ["bench"],
+    ],
+)
+def test_help_is_plain_text(command, capsys):
+    """No reST markup in a command's help (sweep workspace printed its module docstring's
+    ``--steps N`` and :math:`u(p) - u_{pre}(p)`)."""
+    with pytest.raises(SystemExit):
+        main([*command, "--help"])
+    text = capsys.readouterr().out
+    assert "usage:" in text
+    assert not any(mark in text for mark in ("``", ":math:", ":func:", ":class:")), text
+
+
 @pytest.mark.parametrize("case", ["case1", "case3"])
 def test_serial_equals_mpirun_2(case):
     args = ["solve", case, "--mesh", "16", "--json"]

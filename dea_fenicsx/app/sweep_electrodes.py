@@ -35,6 +35,16 @@ WORKSPACE_CSV = "sweep_workspace.csv"
 WORKSPACE_PNG = "sweep_workspace.png"
 WORKSPACE_JSON = "sweep_workspace.json"
 ELECTRODE_CSV = "sweep_voltage_{}.csv"
+#: ``sweep workspace --help``: the module's first paragraph as a terminal reads it.
+WORKSPACE_HELP = (
+    "For the optimised and the intuitive design (sharp electrodes on a mesh conforming to "
+    "them; --smoothed: the optimiser's own), the end point's voltage-induced displacement "
+    "u(p) - u_pre(p) at every (V_a, V_b) of the (N + 1) x (N + 1) grid over [0, V] x [0, V] "
+    "(N: --steps; V: --to, default each electrode's largest load-case voltage), the other "
+    "electrodes at 0. The workspace is the set of positions reached; its area is that of "
+    "the image of the grid's boundary (the shoelace formula). The states are continued "
+    "along the grid in a serpentine, each from its neighbour."
+)
 
 
 def end_point(cfg: Config, point_mm=None) -> int:
@@ -303,7 +313,7 @@ def add_parsers(sweeps, voltage, solver_options, comfort) -> None:
     w = sweeps.add_parser(
         "workspace",
         help="end-point workspace over the voltage grid of two electrodes",
-        description=__doc__.split("\n\n")[1],
+        description=WORKSPACE_HELP,
         epilog="example:\n  dea-fenicsx sweep workspace runs/positioner --steps 6",
     )
     w.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="run folder of 'optimize'")
