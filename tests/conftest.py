@@ -1,5 +1,7 @@
-"""Shared test set-up: import the package first (it fixes the VTK/DOLFINx load order), and
-states that several test modules solve."""
+"""Shared test set-up: import the package first (it fixes the VTK/DOLFINx load order),
+states that several test modules solve, and a log handler of the tests' own."""
+
+import logging
 
 import pytest
 from hypothesis import settings
@@ -23,6 +25,23 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "fast_path" in item.keywords:
             item.add_marker(skip)
+
+
+class Told(logging.Handler):
+    """The package's log records from ``level`` on, read by a handler of the test's own:
+    once a command run in-process configured the package's logging, caplog sees none of
+    them (``text``: their messages, one a line; ``messages``: the list)."""
+
+    def __init__(self, level: int = logging.WARNING) -> None:
+        super().__init__(level)
+        self.messages: list[str] = []
+
+    @property
+    def text(self) -> str:
+        return "".join(m + "\n" for m in self.messages)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
 
 
 def loaded_state(diagonal: str, n: int, seed: int = 4):

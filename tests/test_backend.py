@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import Told
 from mpi4py import MPI
 
 from dea_fenicsx import config
@@ -84,21 +85,12 @@ def test_backend_key_is_validated():
     assert config.load(SMALL_CASE1).backend == "auto"
 
 
-class _Records(logging.Handler):
-    def __init__(self) -> None:
-        super().__init__(logging.WARNING)
-        self.messages: list[str] = []
-
-    def emit(self, record: logging.LogRecord) -> None:
-        self.messages.append(record.getMessage())
-
-
 def test_disabled_c_build_falls_back_with_one_warning(monkeypatch):
     """With ``DEA_FENICSX_NO_C=1``: ``auto`` takes the petsc backend and warns once,
     ``fast`` fails naming the cause, and the C helpers refuse to load."""
     monkeypatch.setenv(clib.DISABLE_ENV, "1")
     monkeypatch.setattr(backend, "_warned", False)
-    records = _Records()
+    records = Told()
     logger = logging.getLogger(backend.__name__)
     logger.addHandler(records)
     try:

@@ -13,6 +13,7 @@ import ezdxf
 import numpy as np
 import pytest
 import shapely
+from conftest import Told
 from mpi4py import MPI
 
 from dea_fenicsx import config, levelset
@@ -33,18 +34,6 @@ RING = {
     "mesh": {"n": 16},
     "levelset": {"grid": 33},
 }
-
-
-class _Told(logging.Handler):
-    """The package's warnings, read by a handler of its own (a command run in-process
-    before leaves caplog without them)."""
-
-    def __init__(self) -> None:
-        super().__init__(logging.WARNING)
-        self.text = ""
-
-    def emit(self, record: logging.LogRecord) -> None:
-        self.text += record.getMessage() + "\n"
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +101,7 @@ def test_the_sharp_check_of_the_free_outline_mask(ring):
     curved free edge (its facets' chords) go onto it untold, and the value is the
     smoothed design's to the smoothing's difference."""
     cfg, forward, path, smoothed = ring
-    told = _Told()
+    told = Told()
     logging.getLogger(maskcheck.__name__).addHandler(told)
     try:
         out = maskcheck.score_file(cfg, path, MPI.COMM_WORLD, forward)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
+from conftest import Told
 from mpi4py import MPI
 
 from dea_fenicsx import config
@@ -123,18 +124,6 @@ def test_the_map_back_inverts_the_solved_prestretch():
     assert not problem.cfg.homogeneous_prestretch and _small("circle").homogeneous_prestretch
 
 
-class _Told(logging.Handler):
-    """The messages a logger gives, whatever the handlers an earlier command configured
-    (``logs.configure`` stops them at the package's logger: caplog sees none)."""
-
-    def __init__(self) -> None:
-        super().__init__(logging.WARNING)
-        self.text = ""
-
-    def emit(self, record: logging.LogRecord) -> None:
-        self.text += record.getMessage() + "\n"
-
-
 @pytest.mark.mpi
 def test_points_in_a_hole_go_onto_its_edge():
     """A free hole (3 mm at (-6, 0) mm of the square) opens further on a finer mesh, so a
@@ -163,7 +152,7 @@ def test_points_in_a_hole_go_onto_its_edge():
     with pytest.raises(ValueError, match="not mapped back"):
         maskcheck.invert(forward, x, cfg.stretches)
     membrane = membrane_polygon(cfg.membrane)
-    told = _Told()
+    told = Told()
     logging.getLogger(maskcheck.__name__).addHandler(told)
     told_m = maskcheck.TOLD_BEYOND_CELLS * element_size(cfg)  # to_reference's: 0.05 mm
     back = maskcheck.invert(forward, x, cfg.stretches, membrane, told_m)
@@ -184,7 +173,7 @@ def test_points_in_a_hole_go_onto_its_edge():
     logged = logging.getLogger(maskcheck.__name__).isEnabledFor(logging.WARNING)
     assert not logged or "24 of the mask's points lie beyond the membrane" in told.text
     # a few micrometres beyond (a curved edge's image drawn as chords): put on it untold
-    told.text = ""
+    told.messages.clear()
     near = centre + (1 - 2e-6 / np.hypot(*(rim - centre).T))[:, None] * (rim - centre)
     back = maskcheck.invert(forward, near, cfg.stretches, membrane, told_m)
     logging.getLogger(maskcheck.__name__).removeHandler(told)

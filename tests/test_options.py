@@ -10,6 +10,7 @@ import logging
 
 import numpy as np
 import pytest
+from conftest import Told
 from mpi4py import MPI
 
 from dea_fenicsx import config
@@ -152,19 +153,10 @@ def test_strategies_are_typed_solver_keys_read_by_the_state():
     assert state.solver.option("predictor") is False and state.solver.option("lag_rtol") == 0.0
 
 
-class _Records(logging.Handler):
-    def __init__(self):
-        super().__init__(logging.WARNING)
-        self.text = ""
-
-    def emit(self, record):
-        self.text += self.format(record) + "\n"
-
-
 def test_old_names_in_the_petsc_table_move_to_the_solver_keys():
     # a handler of its own: the command line's logging set-up (other tests) may stop the
     # package's records from reaching the root logger
-    logger, records = logging.getLogger("dea_fenicsx.config.petsc"), _Records()
+    logger, records = logging.getLogger("dea_fenicsx.config.petsc"), Told()
     logger.addHandler(records)
     try:
         cfg = config.load("case1", overrides={"solver.petsc": {"warm_atol": "1e-10"}})

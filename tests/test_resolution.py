@@ -8,23 +8,13 @@ from __future__ import annotations
 import logging
 
 import pytest
+from conftest import Told
 from mpi4py import MPI
 
 from dea_fenicsx import config, levelset
 from dea_fenicsx.optim import analysis
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.history import initial_design
-
-
-class _Told(logging.Handler):
-    """The package's warnings, read by a handler of its own."""
-
-    def __init__(self) -> None:
-        super().__init__(logging.WARNING)
-        self.text = ""
-
-    def emit(self, record: logging.LogRecord) -> None:
-        self.text += record.getMessage() + "\n"
 
 
 @pytest.mark.mpi
@@ -38,7 +28,7 @@ def test_a_mesh_that_misses_the_design_is_told(mesh, grid, smoothing, told):
     cfg = config.replace(config.load("case1"), mesh_n=mesh, grid_n=grid, smoothing=smoothing)
     problem = Problem.build(cfg)
     phi = initial_design(cfg, problem.grid)
-    words = _Told()
+    words = Told()
     logger = logging.getLogger(analysis.__name__)
     logger.addHandler(words)
     try:
