@@ -158,7 +158,8 @@ def read(path: Path, cfg) -> MaskPolygons:
     frame (``_membrane``).
 
     Raises:
-        ValueError: no closed FRAME polyline, or a frame of neither configuration's size.
+        ValueError: no closed FRAME polyline, or a frame of neither configuration
+            (``_membrane``).
     """
     layers, recorded = _layers(path)
     membrane, configuration = _membrane(path, layers, cfg, recorded)
