@@ -321,9 +321,19 @@ def _membrane_surface(occ, membrane: Membrane) -> int:
     if membrane.shape in ("square", "rectangle") and not membrane.holes:
         x0, y0, x1, y1 = membrane.bounds
         return occ.addRectangle(x0, y0, 0.0, x1 - x0, y1 - y0)
-    loops = [occ.addCurveLoop(_ring_curves(occ, membrane.outline, split=False)[0])]
-    loops += [occ.addCurveLoop(_ring_curves(occ, h, split=False)[0]) for h in membrane.holes]
+    rings = [_counter_clockwise(r) for r in (membrane.outline, *membrane.holes)]
+    loops = [occ.addCurveLoop(_ring_curves(occ, r, split=False)[0]) for r in rings]
     return occ.addPlaneSurface(loops)
+
+
+def _counter_clockwise(ring: Ring) -> Ring:
+    """``ring`` traversed counter-clockwise, as OCC draws a circle: OCC's booleans read the
+    loops of a face that turn different ways as a face of the hole (a clockwise CAD outline
+    with a circular hole clipped the electrode to the hole). The boundary parts are told by
+    position (``_part_curves``), so the reversed edges keep their names."""
+    if ring.is_circle or shapely.LinearRing(ring.points).is_ccw:
+        return ring
+    return Ring(points=ring.points[::-1])
 
 
 def _conforming_model(

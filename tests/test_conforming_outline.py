@@ -209,3 +209,23 @@ def test_bad_parameters_are_refused():
         ConformingMeshParams(m, 1e-3, electrodes=[[], []])
     with pytest.raises(ValueError, match="size"):
         ConformingMeshParams(m, 0.0)
+
+
+@pytest.mark.mpi
+def test_a_clockwise_outline_with_a_circular_hole():
+    """A CAD drawing's outline may run clockwise; a circular hole is always an OCC circle,
+    counter-clockwise. OCC's booleans read the loops of a face turning different ways as a
+    face of the hole: the electrode clipped to the membrane came out inside the hole and the
+    hole was meshed as membrane (a lab's DXF: the sharp value 1.7e-15 mm for 0.26 mm, and a
+    segfault in DOLFINx when a target was fragmented off the mesh). The electrode here is
+    the left half with the hole's contour as its hole, as a mask read back draws it."""
+    outline = [(-0.03, -0.015), (-0.03, 0.015), (0.03, 0.015), (0.03, -0.015)]  # clockwise
+    hole = geometry.Ring(center=(-0.012, 0.0), radius=0.004)
+    m = geometry.polygon(outline, holes=[hole], clamped=[1, 3])
+    half = [(-0.03, -0.015), (0.0, -0.015), (0.0, 0.015), (-0.03, 0.015)]
+    ring = _circle_ring(0.00399, 64, hole.center)
+    data = conforming_mesh(COMM, ConformingMeshParams(m, 2e-3, electrodes=[[half, ring]]))
+    hole_area = np.pi * 0.004**2  # the mesh's chords take 4 % of it
+    assert _integral(data, data.dx) == pytest.approx(0.06 * 0.03 - hole_area, rel=2e-3)
+    assert _integral(data, data.dx(data.tag("passive"))) == pytest.approx(0.03**2, rel=1e-9)
+    assert _integral(data, data.ds(data.tag("hole0"))) == pytest.approx(0.008 * np.pi, rel=0.02)
