@@ -9,7 +9,7 @@ import pytest
 from conftest import taylor_rates
 
 from dea_fenicsx import config, levelset
-from dea_fenicsx.cases import design_gap, intuitive_electrodes, intuitive_levelset
+from dea_fenicsx.cases import design_gap, domain_area, intuitive_electrodes, intuitive_levelset
 from dea_fenicsx.config import ConfigError
 from dea_fenicsx.optim.adjoint import Adjoint
 from dea_fenicsx.optim.analysis import Problem, design_grid
@@ -136,6 +136,52 @@ def test_intuitive_electrodes_hold_their_area_and_the_gap():
     # the crossing strips are split along the diagonal: the corner node below it is B's
     i, j = grid.shape[0] // 20, grid.shape[1] // 10  # y small, x a little larger
     assert phis[1][i, j] > 0 > phis[0][i, j]
+
+
+def test_intuitive_electrodes_step_over_a_jump_of_their_area(tmp_path):
+    """A CAD outline (LINEs and ARCs) with a circular hole and a glued disk, necked by its
+    free sides to a gap stretch of 0.44: B's area jumps by 1.7e-4 of the membrane between
+    two adjacent offsets (-1.8965 mm, where its contour meets the disk's hold; no jump
+    without the disk), over its 0.2 (0.19993 -> 0.20010). The bisection ran its 200
+    halvings on the two floats and refused the design ('no intuitive design of area 0.2',
+    a traceback from optimize); the nearer side of the jump is the design."""
+    import ezdxf
+
+    doc = ezdxf.new("R2010")
+    msp, layer = doc.modelspace(), {"layer": "FRAME"}
+    msp.add_line((-30, -15), (-30, 15), dxfattribs=layer)
+    msp.add_line((-30, 15), (25, 15), dxfattribs=layer)
+    msp.add_arc((25, 10), 5, 0, 90, dxfattribs=layer)
+    msp.add_line((30, 10), (30, -10), dxfattribs=layer)
+    msp.add_arc((25, -10), 5, 270, 360, dxfattribs=layer)
+    msp.add_line((25, -15), (-30, -15), dxfattribs=layer)
+    msp.add_circle((-12, 0), 4, dxfattribs=layer)
+    doc.saveas(tmp_path / "outline.dxf")
+    box = [[-31.0, 14.9, 25.1, 15.1], [-31.0, -15.1, 25.1, -14.9]]
+    cfg = config.from_dict(
+        {
+            "name": "lab",
+            "membrane": {
+                "shape": "polygon",
+                "dxf": str(tmp_path / "outline.dxf"),
+                "prestretch": [1.5, 2.5],
+                "clamped": [{"box_mm": b} for b in box],
+            },
+            "bodies": [{"name": "puck", "center_mm": [12.0, 0.0], "radius_mm": 4.0}],
+            "design": {"min_gap_mm": 1.5},
+            "electrodes": [
+                {"name": "A", "area_fraction": 0.25, "point_mm": [-5.0, 0.0], "normal": [1, 0]},
+                {"name": "B", "area_fraction": 0.2, "point_mm": [0.0, -5.0], "normal": [0, 1]},
+            ],
+            "targets": [{"body": "puck", "direction": [1.0, 0.0]}],
+        }
+    )
+    grid = design_grid(cfg)
+    phis = intuitive_electrodes(cfg, grid, stretch=0.44)
+    free = domain_area(cfg, grid)
+    for k, (e, phi) in enumerate(zip(cfg.electrodes, phis, strict=True)):
+        area = levelset.exact_area(grid.hold(phi, k), grid) / free
+        assert area == pytest.approx(e.area_fraction, rel=1e-3), e.name
 
 
 def test_separation_keeps_signed_distances_apart_by_the_gap():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from dea_fenicsx.config import Config
@@ -188,14 +190,8 @@ def intuitive_electrodes(
 
             if abs(area(offsets[i]) - target) <= rtol * target:
                 continue
-            lo, hi = -span, span
-            for _ in range(200):
-                mid = 0.5 * (lo + hi)
-                a = area(mid)
-                if abs(a - target) <= rtol * target:
-                    break
-                lo, hi = (mid, hi) if a < target else (lo, mid)
-            else:
+            mid = _bisect_area(area, target, span, rtol)
+            if mid is None:
                 raise ValueError(
                     f"electrode {e.name}: no intuitive design of area {e.area_fraction}"
                 )
@@ -203,6 +199,30 @@ def intuitive_electrodes(
         if not moved:
             break
     return designs(offsets)
+
+
+def _bisect_area(
+    area: Callable[[float], float], target: float, span: float, rtol: float
+) -> float | None:
+    """The offset in ``[-span, span]`` at which ``area`` (growing with it) is ``target`` to
+    ``rtol``, or None where it never reaches it.
+
+    The sharp area of a held, separated design can jump between two adjacent offsets (by
+    1.7e-4 of the membrane where the contour meets a glued disk's hold on a CAD outline):
+    once the bracket is 1e-12 of the span (40 halvings, far below a grid spacing) the
+    nearer side of the jump is the design.
+    """
+    lo, hi = -span, span
+    a_lo, a_hi = area(lo), area(hi)
+    if not a_lo <= target <= a_hi:
+        return None
+    while hi - lo > 1e-12 * span:
+        mid = 0.5 * (lo + hi)
+        a = area(mid)
+        if abs(a - target) <= rtol * target:
+            return mid
+        lo, a_lo, hi, a_hi = (mid, a, hi, a_hi) if a < target else (lo, a_lo, mid, a)
+    return lo if target - a_lo <= a_hi - target else hi
 
 
 def intuitive_same_area(cfg: Config, grid, rtol: float = 1e-6) -> np.ndarray:
