@@ -181,6 +181,31 @@ def test_points_in_a_hole_go_onto_its_edge():
     assert np.all(radius >= 3e-3 * (1 - 1e-4)) and "beyond" not in told.text
 
 
+def test_a_point_on_a_holes_image_that_newton_ends_in_the_hole_is_mapped_back():
+    """A mask's contour along a free hole: Newton's iterates for a point on the hole's
+    image entered the hole, where the prestretch map extrapolates the nearest cell's
+    displacement, and cycled or stopped there (a lab's two-electrode mask at mesh 16:
+    residual 7.05 mm, every sharp check and solve --mask refused). The edge point whose
+    image it is (3e-13 m away) is its reference point. Here the map extrapolates the
+    hole's 1 mm outward displacement into it (x 1.5 stretched), and Newton from the frame's
+    1.6 ends 1 mm from the centre."""
+    hole = shapely.Point(0.0, 0.0).buffer(3e-3, quad_segs=64)
+    membrane = shapely.box(-0.01, -0.01, 0.01, 0.01).difference(hole)
+
+    def forward(X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=float).reshape(-1, 2)
+        r = np.hypot(X[:, 0], X[:, 1])
+        out = 1.5 * X
+        within = r < 2.99e-3  # inside the hole, clear of its polygon's chords
+        out[within] += 3e-3 * X[within] / r[within, None]
+        return out
+
+    edge = np.asarray(hole.exterior.coords)[5]
+    x = forward(edge)
+    back = maskcheck.invert(forward, x, (1.6, 1.6), membrane)
+    np.testing.assert_allclose(back[0], edge, rtol=0, atol=1e-10)
+
+
 def test_solve_mask_of_a_run_gives_its_sharp_value(tmp_path):
     """A short optimize of the pure-shear strip scores its mask; ``solve --mask`` of that
     file solves its own prestretch to map it back: the run's value to solver round-off."""

@@ -365,8 +365,8 @@ def invert(mapping, x: np.ndarray, stretches, membrane=None, told_m: float = 0.0
         lost |= shapely.distance(membrane, shapely.points(X)) > ON_EDGE_M
         moved = np.flatnonzero(lost)
         if len(moved):  # the same points on every rank: the mapping's calls stay collective
-            X[moved], beyond = _onto_edge(mapping, x[moved], membrane.boundary, told_m)
-            lost[moved[beyond]] = False
+            X[moved], placed = _onto_edge(mapping, x[moved], membrane.boundary, told_m)
+            lost[moved[placed]] = False
     if lost.any():
         raise ValueError(
             f"the mask's points not mapped back to the reference configuration: residual "
@@ -377,9 +377,11 @@ def invert(mapping, x: np.ndarray, stretches, membrane=None, told_m: float = 0.0
 
 def _onto_edge(mapping, x: np.ndarray, edge, told_m: float) -> tuple[np.ndarray, np.ndarray]:
     """For points ``x`` (m) Newton did not map back: the point of ``edge`` (each ring of
-    it, reference configuration) whose image is closest to each, and whether each lies
-    beyond the membrane's image (outside the outline's, or inside a hole's), told when one
-    lies farther than ``told_m`` (m) from it. Collective."""
+    it, reference configuration) whose image is closest to each, and whether that places
+    each: it lies beyond the membrane's image (outside the outline's, or inside a hole's;
+    told when one lies farther than ``told_m`` (m) from it) or on the edge's image to
+    ``INVERT_TOL`` (a mask's contour along a free hole, where Newton's iterates cycle
+    through the hole's extrapolated displacements or end in it). Collective."""
     import logging
 
     rings = list(shapely.get_parts(edge))
@@ -431,7 +433,7 @@ def _onto_edge(mapping, x: np.ndarray, edge, told_m: float) -> tuple[np.ndarray,
             int(beyond.sum()),
             off[beyond].max() * 1e3,
         )
-    return X, beyond
+    return X, beyond | (off <= INVERT_TOL)
 
 
 def to_reference(electrode, configuration: str, cfg, mapping=None) -> shapely.Geometry:
