@@ -197,3 +197,30 @@ def test_the_printed_verdict_is_the_records_and_the_curvature_a_note():
     assert "failed: feature_width_mm; 1 island" in describe(record)[-1]
     check.update(islands=3, holes=1)
     assert "; 3 islands (0 unwired), 1 hole" in describe(record)[-1]
+
+
+def test_a_vertex_snapped_near_a_corner_of_the_edge_is_no_feature():
+    """A lab's mask (a hole of a CAD outline, prestretched): the electrode's vertex on the
+    hole's edge 2.2e-4 mm from the edge polygon's vertex left a wedge the opening cut off
+    at every radius up to 1e-3 mm, so the width read 1.3e-4 mm beside a check that passed
+    at 1 mm. The drawing's own tolerance (``TOUCH_MM``) is held beside ``REACH r``: no
+    narrow piece, no width, at any radius (the piece, clipped from the mask, as it was)."""
+    from dea_fenicsx.app import polylines
+
+    electrode = shapely.from_wkt(
+        "POLYGON ((-21.109593481043646 11.481682527509907, -21.23763789684684 "
+        "11.664711991265293, -21.2918738539911 11.782204091900578, -21.041353461050672 "
+        "11.782204091900578, -21.109593481043646 11.481682527509907))"
+    )
+    membrane = shapely.from_wkt(
+        "POLYGON ((-21.031492370808497 11.825631251895423, -21.109643323777775 "
+        "11.481463025574888, -21.186654537517114 11.132642815711977, -21.240409352871506 "
+        "10.882204091900578, -21.709695786140852 10.882204091900578, -21.709695786140852 "
+        "12.082204091900577, -20.9715712837326 12.082204091900577, -21.031492370808497 "
+        "11.825631251895423))"
+    )
+    corner = shapely.Point(-21.109593481043646, 11.481682527509907)
+    assert shapely.distance(corner, membrane.boundary) < 1e-12  # on the edge
+    for r in (1e-4, 5e-4, 1e-3, 0.5):
+        assert polylines.narrow_pieces(electrode, membrane, r) == []
+    assert maskcheck.smallest_width(shapely.MultiPolygon([electrode]), membrane) is None

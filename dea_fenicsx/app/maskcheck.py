@@ -15,7 +15,8 @@ membrane conforming to its polygons.
 Widths (millimetres, in the mask's configuration). A set has no feature narrower than
 ``2 r`` when its morphological opening by a disk of radius ``r`` (shapely: ``buffer(-r)``
 then ``buffer(r)``) removes no more than corner rounding: every connected piece of the
-set minus its opening lies within ``REACH * r`` of what the opening keeps. A convex
+set minus its opening lies within ``REACH * r`` of what the opening keeps (plus the
+drawing's ``TOUCH_MM``: a sub-micrometre wedge where a vertex was snapped is no feature). A convex
 corner of angle ``theta`` loses a piece reaching ``(1 / sin(theta / 2) - 1) r`` from the
 rounded boundary (0.41 r at 90 degrees, 1.0 r at 60), a strip of width ``w < 2 r`` and
 length ``L`` one reaching ``L``, a speck or an island narrower than ``2 r`` one reaching

@@ -43,7 +43,8 @@ TAUBIN = (0.5, -0.53)
 #: The simplification tolerance in grid spacings (mask configuration).
 SIMPLIFY = 0.02
 #: A piece an opening by ``r`` removes is a narrow feature when it reaches further than
-#: ``REACH r`` from what the opening keeps (``app.maskcheck``'s module docstring).
+#: ``REACH r`` (plus the drawing's ``TOUCH_MM``) from what the opening keeps
+#: (``app.maskcheck``'s module docstring).
 REACH = 1.0
 #: The points of a piece's boundary the reach test tries first (``_reaching``).
 SAMPLE = 4096
@@ -258,8 +259,11 @@ def _reaching(boundaries: np.ndarray, kept, r: float) -> np.ndarray:
     """Per boundary of ``boundaries``, whether one of its points lies farther than ``REACH
     r`` from ``kept``, on points ``r / 8`` apart; first on ``SAMPLE`` points along it (a long
     piece a small radius cuts off has millions at ``r / 8``: minutes of distances), which
-    settle it when one of them reaches that far."""
-    reach, fine = REACH * r, r / 8
+    settle it when one of them reaches that far. The reach holds the drawing's own
+    tolerance ``TOUCH_MM`` beside ``REACH r``: a vertex on a hole's edge 2.2e-4 mm from the
+    edge polygon's vertex left a wedge the opening cut off at every radius up to 1e-3 mm
+    (a width of 1.3e-4 mm beside a check that passed at 1 mm)."""
+    reach, fine = REACH * r + TOUCH_MM, r / 8
     # kept as the prepared first argument of dwithin (a facet index): each point's query
     # is logarithmic in kept's vertices, not linear (13 s of a circle's mask check)
     shapely.prepare(kept)
