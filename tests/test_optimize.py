@@ -431,3 +431,30 @@ def test_final_phase_sharpens_the_smoothing_holds_the_area_and_resumes(tmp_path)
     for key in ("objective_mm", "area_fraction", "lagrange_multiplier", "move_mm"):
         a, b = (np.array([r[key] for r in rows]) for rows in (again.history, h))
         assert np.abs(a - b).max() <= 1e-6 * np.abs(b).max(), key
+
+
+def test_every_rejected_trial_is_logged_with_its_reason():
+    """run.log (the package's debug log) says why a trial was rejected and at which step:
+    a run that stopped at "step below tolerance" after 18 rejections said nothing of them,
+    and a trial with no decrease was a SolverDivergedError reading 'non-finite objective or
+    gradient'. Case I at 16 x 16 rejects one trial in 30 iterations."""
+    import logging
+
+    from conftest import Told
+
+    cfg = config.replace(config.load("case1"), mesh_n=16, grid_n=33, smoothing=1.25e-3)
+    told = Told(logging.DEBUG)
+    logger = logging.getLogger("dea_fenicsx.optim.optimizer")
+    level = logger.level
+    logger.addHandler(told)
+    logger.setLevel(logging.DEBUG)
+    try:
+        result = Optimizer(Problem.build(cfg)).run(max_iter=30)
+    finally:
+        logger.removeHandler(told)
+        logger.setLevel(level)
+    lines = [m for m in told.messages if "rejected:" in m]
+    assert result.rejected >= 1 and len(lines) == result.rejected
+    assert all(
+        "trial at a step of" in m and "no decrease of the Lagrangian (objective" in m for m in lines
+    )

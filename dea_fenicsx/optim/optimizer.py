@@ -64,6 +64,7 @@ in the package docstring (``dea_fenicsx.optim``).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -97,6 +98,18 @@ from dea_fenicsx.optim.trial import TrialStep
 from dea_fenicsx.state import SolveInfo, SolverDivergedError
 
 Callback = Callable[[dict, np.ndarray], None]
+
+
+log = logging.getLogger(__name__)
+
+
+class TrialRejected(SolverDivergedError):
+    """A trial design the test rejected although its state was solved: a non-finite
+    objective or gradient, the state's margin, or no decrease; the message says which."""
+
+    def __init__(self, voltage: float, reason: str, iterations: int) -> None:
+        super().__init__(voltage, voltage, reason, iterations)
+        self.args = (reason,)
 
 
 @dataclass
@@ -304,19 +317,21 @@ class Optimizer:
             return err
         fracs, c, gJ = self._measure(loop.phi, g, jref)
         ok = bool(np.isfinite(J) and np.all(np.isfinite(fracs)) and _finite(gJ))
+        why = "non-finite objective or gradient"
         if ok and loop.prev is not None:
-            ok = (margin is None or margin.admits(loop.feasible)) and self.acceptance.accept(
-                loop.prev, loop.phi, J / jref, c, loop.lam, loop.recent, jref
-            )
+            ok = margin is None or margin.admits(loop.feasible)
+            why = "beyond the state's margin"
+            if ok:
+                ok = self.acceptance.accept(
+                    loop.prev, loop.phi, J / jref, c, loop.lam, loop.recent, jref
+                )
+                why = f"no decrease of the Lagrangian (objective {-J * 1e3:.6g} mm)"
         if ok and objective.deferred:
             # the adjoint of an accepted design only: a rejected one needs J alone
             gJ = [x / jref for x in objective.gradient()]
-            ok = _finite(gJ)
+            ok, why = _finite(gJ), "non-finite gradient"
         if not ok:
-            v = self.problem.state.voltage
-            return SolverDivergedError(
-                v, v, "non-finite objective or gradient", int(info.snes_iterations)
-            )
+            return TrialRejected(self.problem.state.voltage, why, int(info.snes_iterations))
         return Evaluation(info, J, fracs, c, gJ)
 
     def _measure(
@@ -345,6 +360,11 @@ class Optimizer:
             raise failure
         loop.ladder.rejections += 1
         loop.result.rejected += 1
+        # why the run halves its step (run.log): a stop at "step below tolerance" after
+        # rejections is read from these
+        log.debug(
+            "iteration %d: trial at a step of %.3g mm rejected: %s", k, loop.step * 1e3, failure
+        )
         if loop.dropped > 0.0 and not loop.rejoin:
             # the clean-up dropped a part the step cut off at a neck and left unwired: at
             # any step the neck would go again (a stall, docs/quality.md), so the same
