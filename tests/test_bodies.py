@@ -308,6 +308,13 @@ def test_masks_carry_the_bodies_on_their_own_layer(tmp_path):
     assert len(bodies) == 1 and bodies[0].closed
     # the electrode's area read back is unchanged by the layer
     assert maskfile.read_dxf_area(path) == pytest.approx(m.area_mm2, rel=1e-9)
+    # pattern.png's fraction is of the free area, result.json's (the body left out; it was
+    # of the whole membrane: 0.388 beside 0.400)
+    free = m.membrane_area_mm2 - mask.ring_area(plate)
+    assert m.free_area_mm2 == pytest.approx(free, rel=1e-12)
+    assert m.free_area_mm2 * 1e-6 == pytest.approx(
+        cfg.membrane.area - sum(b.area for b in cfg.bodies), rel=1e-3
+    )
 
 
 @pytest.mark.mpi

@@ -143,6 +143,12 @@ class Mask:
         return abs(ring_area(outline)) - sum(abs(ring_area(h)) for h in holes)
 
     @property
+    def free_area_mm2(self) -> float:
+        """The area the electrode's fraction is of (mm^2): the membrane's less its glued
+        bodies' (never electrode), as the optimiser's and ``result.json``'s fractions."""
+        return self.membrane_area_mm2 - sum(abs(ring_area(b)) for b in self.bodies_mm)
+
+    @property
     def area_mm2(self) -> float:
         """Enclosed electrode area (mm^2): outer areas minus hole areas."""
         return sum(abs(ring_area(r)) for r in self.outers) - sum(

@@ -431,7 +431,7 @@ def pattern_png(masks: list, directions: np.ndarray, path: Path, title: str = ""
     for ax, m in zip(axes, masks, strict=True):
         _draw_mask(ax, m)
         _targets_on(ax, m.targets_mm, directions, 0.2 * m.frame_half_mm)
-        frac = m.area_mm2 / m.membrane_area_mm2
+        frac = m.area_mm2 / m.free_area_mm2
         ax.set_title(
             f"{m.configuration} configuration\narea {m.area_mm2:.1f} mm² (fraction {frac:.3f})",
             fontsize=10,
