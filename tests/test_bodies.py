@@ -363,3 +363,34 @@ def test_a_glued_body_is_prestretched_by_continuation_to_a_stable_state():
     moved = coarse.fields.bodies.means(coarse.w_pre)[0, 0]
     assert moved == pytest.approx(1.5 * 8e-3, rel=0.1)  # the frame's map at its centre: +4 %
     assert TangentSpectrum(coarse).smallest() > 0
+
+
+@pytest.mark.mpi
+def test_a_stiff_bodys_outline_is_drawn_round_on_the_prestretched_mask():
+    """A plate of radius 4 mm on a 60 x 30 mm strip clamped at its long sides, prestretched
+    1.5 x 2.5, at 16 x 16: the mask's BODIES outline is the plate's, barely stretched (the
+    plate is 1000 times stiffer) and round. Its points on the true circle lay, between the
+    mesh's vertices on it, in the membrane's cells and took the membrane's stretch: the
+    outline was scalloped (a lab's puck at 18 x 18: 0.75 mm)."""
+    from dea_fenicsx.app import mask
+    from dea_fenicsx.cases import membrane_grid
+
+    raw = _raw(
+        membrane={
+            "shape": "rectangle",
+            "width_mm": 60.0,
+            "height_mm": 30.0,
+            "clamped": ["top", "bottom"],
+            "prestretch": [1.5, 2.5],
+        },
+        bodies=[{"name": "plate", "center_mm": [12.0, 0.0], "radius_mm": 4.0}],
+    )
+    cfg = config.from_dict(raw)
+    forward = mask.prestretch_map(Problem.build(cfg).state)
+    grid = membrane_grid(cfg)
+    m = mask.electrode_mask(grid, -(grid.X + 2e-3), cfg, mapping=forward)
+    (plate,) = m.bodies_mm
+    centre = plate[:-1].mean(axis=0)
+    radius = np.hypot(*(plate[:-1] - centre).T)
+    assert np.ptp(radius) < 0.02 * 4.0, np.ptp(radius)  # round to 2 % of its radius
+    assert radius.mean() == pytest.approx(4.0, rel=0.02)  # a stiff plate, barely stretched

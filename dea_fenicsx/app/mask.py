@@ -289,7 +289,7 @@ def electrode_mask(
         raise ValueError(f"minimum feature size must be >= 0 mm, got {min_feature_mm}")
     pre = configuration == "prestretched"
     scale = cfg.prestretch if pre else 1.0
-    square_frame = cfg.is_default_membrane
+    square_frame, solved = cfg.is_default_membrane, pre and mapping is not None
     if not pre:
         mapping = homogeneous_map(1.0)
     elif mapping is None:  # the frame's diag(lambda_x, lambda_y) X
@@ -303,12 +303,12 @@ def electrode_mask(
     # an outline membrane's edges every grid spacing, so that they follow the map
     spacing = 0.0 if square_frame else min(grid.dx, grid.dy)
     membrane = [membrane_ring(r, spacing) for r in (cfg.membrane.outline, *cfg.membrane.holes)]
-    bodies = [membrane_ring(b.ring, spacing) for b in cfg.bodies]
+    bodies, inside = _body_rings(cfg, spacing, solved)
     zones = [membrane_ring(z.ring, min(grid.dx, grid.dy)) for z in cfg.zones]
     # one call of the (possibly collective) mapping for all points
     targets = np.array([t.point for t in cfg.targets]).reshape(-1, 2)
     # an outline membrane's targets move with it (its free edges, the solved state)
-    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane + bodies + zones
+    rings = [r for outer, hs in polys for r in [outer, *hs]] + membrane + inside + zones
     rings += [] if square_frame else [targets]
     sizes = [len(r) for r in rings]
     pts = np.vstack(rings) if rings else np.zeros((0, 2))
@@ -325,14 +325,45 @@ def electrode_mask(
         square_frame=square_frame,
         name=name,
     )
-    mapped_bodies = _pop_last(mapped_rings, len(bodies))
-    out.bodies_mm = [b if ring_area(b) > 0 else b[::-1] for b in mapped_bodies]
+    out.bodies_mm = _bodies_mm(bodies, inside, _pop_last(mapped_rings, len(bodies)))
     _set_membrane(out, mapped_rings[len(mapped_rings) - len(membrane) :])
     out.zones_mm = [(z.kind, r) for z, r in zip(cfg.zones, zones_mm, strict=True)]
     _add_electrode(out, polys, mapped_rings, min_area)
     if not square_frame:
         clip_to_membrane(out)
     return out
+
+
+def _body_rings(cfg: Config, spacing: float, solved: bool) -> tuple[list, list]:
+    """The glued bodies' outlines (m) and the points whose displacement places them: with
+    the ``solved`` prestretch a circle's points moved inwards by twice the sagitta of the
+    mesh's chords of it (``h^2 / 8 R``, at most ``R / 4``), in the body's own cells. On the
+    true circle, between the mesh's vertices, they lay in the membrane's cells and took its
+    stretch: a puck of radius 4 mm at 18 x 18 was drawn scalloped by 0.75 mm."""
+    x0, y0, x1, y1 = cfg.membrane.bounds
+    h = max(x1 - x0, y1 - y0) / cfg.mesh_n  # ``state.meshing.element_size``
+    bodies, inside = [], []
+    for b in cfg.bodies:
+        ring = membrane_ring(b.ring, spacing)
+        bodies.append(ring)
+        if not (solved and b.ring.is_circle):
+            inside.append(ring)  # a polygon's vertices are the mesh's: its edges its own
+            continue
+        c, r = np.asarray(b.ring.center, dtype=float), b.ring.radius
+        depth = min(h**2 / (4 * r), 0.25 * r)
+        inside.append(c + (ring - c) * (1.0 - depth / r))
+    return bodies, inside
+
+
+def _bodies_mm(bodies: list, inside: list, mapped: list) -> list[np.ndarray]:
+    """The bodies' outlines placed (mm): each point moved by its ``inside`` point's mapped
+    displacement (the mapped points themselves where they are the outline's),
+    counter-clockwise."""
+    out = [
+        m if i is b else b * 1e3 + (m - i * 1e3)
+        for b, i, m in zip(bodies, inside, mapped, strict=True)
+    ]
+    return [b if ring_area(b) > 0 else b[::-1] for b in out]
 
 
 def _cleaned(drawn: Mask, grid: levelset.Grid, cfg: Config) -> Mask:
