@@ -323,6 +323,9 @@ def test_divergence_writes_last_converged_state(shared_tmp, no_report):
     assert err.voltage_reached < err.voltage_tried <= 40e3
     assert f"last converged voltage {err.voltage_reached / 1e3:.4g} kV" in msg
     assert err.reason in msg and LAST_CONVERGED in msg and FAILURE_JSON in msg
+    # what would start: the ramp's end, of the voltage asked
+    reached = f"{err.voltage_reached / 1e3:.4g}"
+    assert f"no equilibrium beyond {reached} kV of the 40 kV asked (a lower --voltage)" in msg
     comm.barrier()
     details = json.loads((out / FAILURE_JSON).read_text())
     assert details["voltage_reached_kV"] == pytest.approx(err.voltage_reached / 1e3)

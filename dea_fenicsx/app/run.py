@@ -100,6 +100,13 @@ def save_failure(problem: Problem, out: Path, err: SolverDivergedError, stage: s
     return err
 
 
+def _cannot_start(cfg: Config, err: SolverDivergedError) -> str:
+    """Why the optimisation cannot start, and what would (a ramp that ended below)."""
+    reached, asked = err.voltage_reached / 1e3, cfg.voltage / 1e3
+    more = f": no equilibrium beyond {reached:.4g} kV of the {asked:g} kV asked (a lower --voltage)"
+    return "the optimisation cannot start" + (more if asked - reached > 1e-3 else "")
+
+
 #: Hole lattices (holes per row = per column) of the further starts, in the order tried.
 START_DENSITIES = (4, 6, 10, 12, 5, 7, 9, 11, 3, 13, 14, 15, 16, 2, *range(17, 65))
 
@@ -203,7 +210,7 @@ def _optimise(
             should_stop=lambda: bool(interrupt.requested(comm)),
         )
     except SolverDivergedError as err:
-        raise save_failure(problem, out, err, "the optimisation cannot start") from None
+        raise save_failure(problem, out, err, _cannot_start(problem.cfg, err)) from None
     finally:
         if bar is not None:
             bar.close()
