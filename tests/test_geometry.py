@@ -277,3 +277,43 @@ def test_the_mask_writers_frame_reads_as_an_outline(tmp_path):
     assert geometry.read_outline(path, layer="ELECTRODE").area == pytest.approx(1e-4, rel=1e-12)
     with pytest.raises(geometry.GeometryError, match="no closed polyline on layer 'X'"):
         geometry.read_outline(path, layer="X")
+
+
+@pytest.mark.parametrize(
+    ("units", "scale", "mm_per_unit"),
+    [
+        (1, 1 / 25.4, 25.4),  # inches: a 60 x 30 mm plate drawn as 2.362 x 1.181 in
+        (5, 0.1, 10.0),  # centimetres
+        (6, 1e-3, 1000.0),  # metres, as its coordinates say (0.06 m across)
+        (6, 1.0, 1.0),  # metres by ezdxf's default, the coordinates in mm (60 across)
+        (4, 1.0, 1.0),  # millimetres
+        (0, 1.0, 1.0),  # unitless: millimetres
+    ],
+)
+def test_a_dxf_outline_is_read_in_its_units(tmp_path, units, scale, mm_per_unit):
+    """A CAD drawing in inches or centimetres ($INSUNITS) is the membrane it draws, not one
+    25.4 or 10 times smaller; its arcs are cut within FLATTEN_MM in millimetres. A rounded
+    60 x 30 mm rectangle (5 mm corners) with a 3 mm hole (a CIRCLE)."""
+    import ezdxf
+
+    doc = ezdxf.new("R2010")
+    doc.units = units
+    msp = doc.modelspace()
+    on = {"layer": "FRAME"}
+    corners = [(25, -10, 270), (25, 10, 0), (-25, 10, 90), (-25, -10, 180)]
+    for cx, cy, start in corners:
+        msp.add_arc((cx * scale, cy * scale), 5 * scale, start, start + 90, dxfattribs=on)
+    for a, b in [((30, -10), (30, 10)), ((25, 15), (-25, 15)), ((-30, 10), (-30, -10))]:
+        msp.add_line(np.multiply(a, scale), np.multiply(b, scale), dxfattribs=on)
+    msp.add_line((-25 * scale, -15 * scale), (25 * scale, -15 * scale), dxfattribs=on)
+    msp.add_circle((10 * scale, 0.0), 3 * scale, dxfattribs=on)
+    path = tmp_path / "outline.dxf"
+    doc.saveas(path)
+    saved = ezdxf.readfile(str(path))
+    assert geometry.dxf.mm_per_unit(saved, 60 * scale) == pytest.approx(mm_per_unit, rel=1e-9)
+    m = geometry.read_outline(path)
+    x0, y0, x1, y1 = m.bounds
+    assert (x1 - x0, y1 - y0) == (pytest.approx(0.060, rel=1e-9), pytest.approx(0.030, rel=1e-9))
+    rounded = 60 * 30 - (4 - np.pi) * 5**2 - np.pi * 3**2  # mm^2
+    assert m.area * 1e6 == pytest.approx(rounded, rel=1e-4)  # chords within 0.01 mm
+    assert m.holes[0].radius == pytest.approx(3e-3, rel=1e-9)
