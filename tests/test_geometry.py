@@ -169,6 +169,7 @@ def test_dxf_without_closed_polyline_on_the_layer_exits_2(tmp_path, capsys):
     assert main(["solve", str(cfg)]) == 2
     err = capsys.readouterr().err
     assert "membrane.dxf" in err and "no closed polyline on layer 'FRAME'" in err
+    assert "(layers with curves: OTHER)" in err and "membrane.dxf_layer names the layer" in err
     assert "(layers with curves: OTHER)" in err and "Traceback" not in err
 
 

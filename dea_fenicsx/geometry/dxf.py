@@ -206,7 +206,8 @@ def read_rings(path: Path, layer: str = LAYER) -> list[np.ndarray | Ring]:
         seen = ", ".join(sorted({e.dxf.layer for e in curves})) or "none"
         raise GeometryError(
             f"the DXF file '{path}' has no closed polyline on layer '{layer}' "
-            f"(layers with curves: {seen}); the outline must be one",
+            f"(layers with curves: {seen}); the outline must be one (membrane.dxf_layer "
+            "names the layer)",
             "dxf",
         )
 
