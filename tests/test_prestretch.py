@@ -171,3 +171,40 @@ def test_clamped_frame_prestretch_factorises_once():
     assert newton.snes_iterations == chord.snes_iterations == 2
     assert (n_newton, n_chord) == (2, 1)
     np.testing.assert_allclose(w_chord, w_newton, rtol=0, atol=1e-12)
+
+
+@pytest.mark.mpi
+def test_a_nearly_incompressible_strip_with_free_edges_is_prestretched_on_a_conforming_mesh():
+    """The VHB preset (bulk modulus 1000 G0) on a 44 x 30 mm strip clamped top and bottom
+    at [1.8, 2.4], its equilibrium (branches off) on the sharp check's conforming mesh: the
+    halved steps after the first failure are Newton steps. The chord steps of
+    ``solver.lag_rtol`` reused the tangent on every small step and contracted too slowly
+    to reach snes_atol in snes_max_it (stuck at [1.2, 1.36]: every sharp check of a lab's
+    two-electrode run failed)."""
+    from dea_fenicsx.optim.analysis import Problem
+    from dea_fenicsx.optim.verify import conforming_state
+
+    cfg = config.from_dict(
+        {
+            "name": "strip",
+            "membrane": {
+                "shape": "rectangle",
+                "width_mm": 44.0,
+                "height_mm": 30.0,
+                "clamped": ["top", "bottom"],
+                "prestretch": [1.8, 2.4],
+            },
+            "material": {"preset": "vhb4910-wang2016"},
+            "targets": TARGETS,
+            "mesh": {"n": 12},
+        }
+    )
+    grid = Problem.build(cfg).grid
+    state = conforming_state(cfg, grid, -(grid.X + 10e-3))  # the electrode left of -10 mm
+    state.fields.viscous.switch.value = 0.0  # the equilibrium branch alone, as solve's
+    info = state.solve_prestretch()
+    assert info.halvings > 0  # the case of the halved steps
+    x = state.V.tabulate_dof_coordinates()[:, :2]
+    u = state.w_pre[state.V_to_W].reshape(-1, 2)
+    top = np.isclose(x[:, 1], 15e-3)
+    np.testing.assert_allclose(u[top], x[top] * [0.8, 1.4], rtol=0, atol=1e-12)  # the frame's

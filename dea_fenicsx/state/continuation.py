@@ -123,9 +123,13 @@ class LoadPath:
             # every part clamped, nothing glued: the homogeneous state is the solution but
             # for lambda3 (its guess the incompressible one), which chord steps on the first
             # factorisation converge (Case I: 7.6e-6 N after the Newton step at a distance
-            # of 0.09, 1.3e-12 N after one chord step); after a failure, halved Newton steps
-            chord = homogeneous and halvings == 0
-            ok, n, reason = self.solver.snes_solve(lag_rtol=PRESTRETCH_LAG if chord else None)
+            # of 0.09, 1.3e-12 N after one chord step). After a failure, halved Newton steps:
+            # the chord steps of ``solver.lag_rtol`` reuse the tangent on every small step,
+            # and on a nearly incompressible membrane with free edges (the VHB preset's
+            # bulk modulus 1000 G0) they contract so slowly that no step reached snes_atol
+            # within snes_max_it (a 44 x 30 mm strip at [1.8, 2.4]: stuck at [1.2, 1.36])
+            lag = PRESTRETCH_LAG if homogeneous and halvings == 0 else 0.0 if halvings else None
+            ok, n, reason = self.solver.snes_solve(lag_rtol=lag)
             its += n
             steps += 1
             if ok:
