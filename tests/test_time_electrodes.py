@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from test_cli import _run
 
-from dea_fenicsx import config
+from dea_fenicsx import config, levelset
+from dea_fenicsx.cases import intuitive_electrodes
 from dea_fenicsx.config.history import VoltageHistory
 from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.optim.timeloadcases import TimeLoadCaseObjective
@@ -96,3 +97,22 @@ def test_optimize_several_electrodes_for_a_time(tmp_path):
     assert len(case["displacements_mm"]) == 4 and case["displacement_mm"] > 0
     assert one["conforming"]["objective_mm"] > 0
     assert two["objective_mm"] == pytest.approx(one["objective_mm"], rel=1e-6)
+
+
+@pytest.mark.mpi
+def test_the_level_set_gap_of_a_time_record_is_opened_by_the_smaller_prestretch(tmp_path):
+    """``min_gap_mm`` is what the reference gap is at least once prestretched, as in the
+    equilibrium record: the frame's smaller stretch (2 of [3, 2]), not lambda_x (3: a strip
+    with free sides read 42.3 mm beside its mask's 29.2 mm)."""
+    path = tmp_path / "p.toml"
+    text = _positioner_text(AT).replace("prestretch = 3.0", "prestretch = [3.0, 2.0]")
+    path.write_text(text)
+    cfg = config.load(path)
+    assert cfg.stretches == (3.0, 2.0)
+    obj = TimeLoadCaseObjective(Problem.build(cfg))
+    phis = np.stack(intuitive_electrodes(cfg, obj.problem.grid))  # the corner split
+    info, J = obj.march(phis)
+    record = obj.record(phis, "intuitive", info, J)
+    gap = levelset.min_gap(list(phis)) * 2.0 * 1e3
+    assert gap > 1.0
+    assert record["min_gap_mm"] == pytest.approx(gap, rel=1e-12)

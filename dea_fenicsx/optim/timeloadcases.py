@@ -111,6 +111,10 @@ class TimeLoadCaseObjective:
         cfg, grid = self.cfg, self.problem.grid
         spec = cfg.time
         area = domain_area(cfg, grid)
+        # the gap a reference gap is at least once prestretched, as the equilibrium record's
+        # (``LoadCaseObjective.record``): not lambda_x, which overstated it on a strip with
+        # free sides (42.3 mm beside its mask's 29.2 mm)
+        stretch = self.problem.gap_stretch() or cfg.gap_stretch
         return {
             "case": cfg.name,
             "design": design,
@@ -131,7 +135,7 @@ class TimeLoadCaseObjective:
                 e.name: levelset.exact_area(p, grid) / area
                 for e, p in zip(cfg.electrodes, phis, strict=True)
             },
-            "min_gap_mm": levelset.min_gap(list(phis)) * cfg.prestretch * 1e3,
+            "min_gap_mm": levelset.min_gap(list(phis)) * stretch * 1e3,
             "snes_iterations": int(info.snes_iterations),
             "wall_s": info.wall_s,
         }
