@@ -43,3 +43,29 @@ def test_a_mesh_that_misses_the_design_is_told(mesh, grid, smoothing, told):
     if told and MPI.COMM_WORLD.rank == 0 and logger.isEnabledFor(logging.WARNING):
         assert f"integrates an electrode area fraction of {seen:.3f}" in words.text
         assert f"--grid {2 * mesh + 1}" in words.text
+
+
+@pytest.mark.mpi
+def test_a_grid_already_matched_to_the_mesh_is_not_named_again():
+    """A 50 x 24 mm strip at 16 elements with the 33-node grid (2 mesh.n + 1) is told, and
+    the way out is a finer mesh: it was told '--grid 33', the grid it had."""
+    raw = {
+        "name": "strip",
+        "membrane": {"shape": "rectangle", "width_mm": 50.0, "height_mm": 24.0},
+        "targets": [{"point_mm": [20.0, 0.0], "direction": [1.0, 0.0]}],
+        "mesh": {"n": 16},
+        "levelset": {"grid": 33},
+        "optimization": {"area_fraction": 0.3},
+    }
+    cfg = config.from_dict(raw)
+    problem = Problem.build(cfg)
+    words = Told()
+    logger = logging.getLogger(analysis.__name__)
+    logger.addHandler(words)
+    try:
+        assert analysis.warn_if_unresolved(problem, [initial_design(cfg, problem.grid)])
+    finally:
+        logger.removeHandler(words)
+    if MPI.COMM_WORLD.rank == 0 and logger.isEnabledFor(logging.WARNING):
+        assert "--grid" not in words.text
+        assert "a finer mesh (the grid's 33 nodes are already at most 2 mesh.n + 1)" in words.text

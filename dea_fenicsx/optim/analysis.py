@@ -204,18 +204,25 @@ def warn_if_unresolved(problem: Problem, phis: list[np.ndarray]) -> bool:
     if off and state.comm.rank == 0:
         e = off[0]
         name = f" {cfg.electrodes[e].name!r}" if cfg.electrodes else ""
+        matched = 2 * cfg.mesh_n + 1
+        # a grid already that coarse is no way out (a 50 x 24 mm strip at --mesh 16 --grid
+        # 33 was told '--grid 33'): its features are two spacings wide, the mesh must refine
+        advice = (
+            f"a finer mesh, or a grid of 2 mesh.n + 1 nodes (--grid {matched})"
+            if cfg.grid_n > matched
+            else f"a finer mesh (the grid's {cfg.grid_n} nodes are already at most 2 mesh.n + 1)"
+        )
         logging.getLogger(__name__).warning(
             "warning: the mesh (mesh.n = %d, %.3g mm elements) does not resolve the "
             "design: it integrates an electrode%s area fraction of %.3f where the level "
             "set's own is %.3f (features of the level-set grid's %.3g mm fall between its "
-            "nodes, and their gradient with them: the design may not move); a finer mesh, "
-            "or a grid of 2 mesh.n + 1 nodes (--grid %d)",
+            "nodes, and their gradient with them: the design may not move); %s",
             cfg.mesh_n,
             element_size(cfg) * 1e3,
             name,
             seen[e],
             own[e],
             min(grid.dx, grid.dy) * 1e3,
-            2 * cfg.mesh_n + 1,
+            advice,
         )
     return bool(off)
