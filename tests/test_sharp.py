@@ -1,12 +1,16 @@
 """Sharp-electrode comparison of a run, the same-area intuitive design and multi-start."""
 
 import dataclasses
+import json
+import os
+import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from dea_fenicsx import config, levelset
-from dea_fenicsx.app import run
+from dea_fenicsx.app import interrupt, starts
 from dea_fenicsx.app.cli import _config, _parser
 from dea_fenicsx.app.run import optimize_case
 from dea_fenicsx.cases import intuitive_same_area
@@ -132,6 +136,37 @@ def test_two_starts_keep_the_best_sharp(tmp_path):
     assert [s["objective_sharp_mm"] for s in again["starts"]] == pytest.approx(sharp, rel=1e-9)
 
 
+@pytest.mark.mpi
+def test_a_multi_start_run_interrupted_keeps_the_best_finished_start(tmp_path):
+    """Interrupted in start 1, the run's design is start 0's, which finished: it was start
+    1's unfinished one (stopped at once: its initial design, 'the best design so far')."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    out = Path(comm.bcast(str(tmp_path), root=0)) / "run"
+    rows = []
+
+    def signal_in_start_1(row, state, phi):
+        rows.append(row["iteration"])
+        if len(rows) == 4 and comm.rank == 0:  # start 0 ran 3 rows: start 1's first
+            os.kill(os.getpid(), signal.SIGINT)
+
+    cfg = _cfg(starts=2)
+    with pytest.raises(interrupt.Interrupted) as info:
+        optimize_case(cfg, out, max_iter=3, quiet=True, verify=False, callback=signal_in_start_1)
+    assert "in start 1 after" in str(info.value) and "(start 0's)" in str(info.value)
+    comm.barrier()
+    _, phi = levelset.load_npz(out / "levelset.npz")
+    _, phi_0 = levelset.load_npz(out / "starts" / "0" / "levelset.npz")
+    assert np.array_equal(phi, phi_0)
+    result = json.loads((out / "result.json").read_text())
+    assert result["reason"] == "interrupted" and (result["start"], result["best_start"]) == (1, 0)
+    history = (out / "starts" / "0" / "history.csv").read_text()
+    assert (out / "history.csv").read_text() == history
+    best_row = history.splitlines()[1 + result["best_iteration"]]  # the saved design's
+    assert result["objective_mm"] == pytest.approx(float(best_row.split(",")[1]))
+
+
 def test_start_designs_pass_the_checks():
     cfg = _cfg()
     from dea_fenicsx.optim.analysis import Problem
@@ -139,7 +174,7 @@ def test_start_designs_pass_the_checks():
     problem = Problem.build(cfg)
     # no minimum feature (set off): no coarse-first start
     free = config.replace(cfg, min_feature=0.0)
-    designs = run.start_designs(free, problem, 6)
+    designs = starts.start_designs(free, problem, 6)
     labels = [d[0] for d in designs]
     assert labels == [
         "holes 8 x 8",
@@ -155,9 +190,9 @@ def test_start_designs_pass_the_checks():
         assert frac == pytest.approx(0.45, abs=0.05)  # holes of ~1 grid spacing: coarse
     # with one (the default 1 mm), start 2 is the holes lattice with the coarse first phase
     assert cfg.min_feature == pytest.approx(1e-3)
-    coarse = run.start_designs(cfg, problem, 4)
+    coarse = starts.start_designs(cfg, problem, 4)
     assert [d[0] for d in coarse] == [*labels[:2], "holes 8 x 8, coarse first (x 8)", labels[2]]
-    assert [d[2] for d in coarse] == [1.0, 1.0, run.COARSE_START, 1.0]
+    assert [d[2] for d in coarse] == [1.0, 1.0, starts.COARSE_START, 1.0]
     assert coarse[2][1] is None  # the configured lattice
 
 

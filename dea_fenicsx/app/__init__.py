@@ -1,6 +1,7 @@
 """The application: the command line (``cli``, its arguments in ``parser``) and what its
 commands do: run folders (``run``: one run path for one or several electrodes, what differs
-between them in ``designs``; the several electrodes' files and pictures in ``electrodes``,
+between them in ``designs``, a multi-start run's initial designs and best start in
+``starts``; the several electrodes' files and pictures in ``electrodes``,
 ``electrode_pictures``), reports (``report``, ``render``, ``post``, ``mask``), sweeps
 (``sweep``, ``sweep_electrodes``), benchmarks (``bench``), the solver options of the
 commands that solve (``options``: ``--petsc``, ``--solver``), run locks, memory estimates,

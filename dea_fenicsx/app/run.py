@@ -33,8 +33,8 @@ from dea_fenicsx.app.designs import (
     scored_or_error,
     sharp_or_errors,
 )
+from dea_fenicsx.app.starts import Start, best_start, start_designs
 from dea_fenicsx.base import checkpoint
-from dea_fenicsx.cases import intuitive_same_area
 from dea_fenicsx.config import Config, petsc_files
 from dea_fenicsx.optim import OptimizationResult, levels
 from dea_fenicsx.optim.analysis import Problem, warn_if_unresolved
@@ -107,60 +107,6 @@ def _cannot_start(cfg: Config, err: SolverDivergedError) -> str:
     return "the optimisation cannot start" + (more if asked - reached > 1e-3 else "")
 
 
-#: Hole lattices (holes per row = per column) of the further starts, in the order tried.
-START_DENSITIES = (4, 6, 10, 12, 5, 7, 9, 11, 3, 13, 14, 15, 16, 2, *range(17, 65))
-
-#: ``design.feature_continuation`` of the coarse-first start (Case III: the slits of the
-#: holes start close, four clean trapezoids; Case I loses its corner strips with it)
-COARSE_START = 8.0
-
-#: A start: its label, its initial design (None: the configured one) and its
-#: ``design.feature_continuation``.
-Start = tuple[str, np.ndarray | None, float]
-
-
-def start_designs(cfg: Config, problem: Problem, count: int) -> list[Start]:
-    """The initial designs of a multi-start run: (label, phi0, continuation), phi0 None =
-    the default.
-
-    Start 0 is the configured holes lattice, start 1 the intuitive design moved to the area
-    fraction f (``cases.intuitive_same_area``; the intuitive design itself for a ``full``
-    one), start 2 (with a minimum feature and no continuation of its own) the holes
-    lattice again with a coarse first phase (``COARSE_START`` times the minimum feature),
-    then hole lattices of other densities (``START_DENSITIES``) whose configuration
-    passes the checks (the holes at least one grid spacing wide, not merging).
-    """
-    from dea_fenicsx.config import ConfigError, replace
-    from dea_fenicsx.optim import initial_design
-
-    opt, own = cfg.optimization, cfg.feature_continuation
-    lattice = f"holes {opt['holes_x']} x {opt['holes_y']}"
-    designs: list[Start] = [(lattice, None, own)]
-    if count > 1:
-        try:
-            same = intuitive_same_area(cfg, problem.grid)
-            designs.append(("intuitive (same area)", same, own))
-        except ValueError:
-            designs.append(("intuitive", problem.intuitive(), own))
-    if count > 2 and cfg.min_feature > 0.0 and own == 1.0:
-        try:
-            replace(cfg, feature_continuation=COARSE_START)
-            designs.append((f"{lattice}, coarse first (x {COARSE_START:g})", None, COARSE_START))
-        except ConfigError:
-            pass  # the coarse feature would not fit the membrane
-    for n in START_DENSITIES:
-        if len(designs) >= count:
-            break
-        if (n, n) == (opt["holes_x"], opt["holes_y"]):
-            continue
-        try:
-            c = replace(cfg, optimization={**opt, "holes_x": n, "holes_y": n})
-        except ConfigError:
-            continue
-        designs.append((f"holes {n} x {n}", initial_design(c, problem.grid), own))
-    return designs[:count]
-
-
 def _optimise(
     kind: RunKind,
     out: Path,
@@ -220,15 +166,24 @@ def _optimise(
 
 
 def _interrupted(
-    kind: RunKind, out: Path, result: OptimizationResult, start: int | None = None
+    kind: RunKind,
+    out: Path,
+    result: OptimizationResult,
+    start: int | None = None,
+    best: tuple[int, OptimizationResult] | None = None,
 ) -> interrupt.Interrupted:
     """``result.json`` of an interrupted run (``"reason": "interrupted"``, the best design so
-    far) and the error that says how to resume. Collective; the design files are written."""
+    far) and the error that says how to resume. Collective; the design files are written.
+
+    ``start``: the start of a multi-start run ``result`` is, interrupted; ``best``: the
+    index and result of the start whose design was written as the best so far.
+    """
     cfg, comm = kind.cfg, kind.comm
     signum = interrupt.requested(comm) or 2  # no signal: the loop was told to stop (SIGINT)
     name = signal.Signals(signum).name
-    hist = result.history
-    row = hist[result.best_iteration] if result.best_iteration >= 0 else (hist or [None])[-1]
+    saved = result if best is None else best[1]
+    hist = saved.history
+    row = hist[saved.best_iteration] if saved.best_iteration >= 0 else (hist or [None])[-1]
     command = interrupt.resume_command(["dea-fenicsx", "optimize", cfg.name, "--out", str(out)])
     record = {
         "case": cfg.name,
@@ -236,29 +191,50 @@ def _interrupted(
         "signal": name,
         "converged": False,
         "iterations": result.iterations,
-        "best_iteration": result.best_iteration,
+        "best_iteration": saved.best_iteration,
         "objective_mm": None if row is None else row["objective_mm"],
         "area_fraction": None if row is None else row["area_fraction"],
         **kind.targets(),
         "resume": command,
     }
+    where = whose = ""
     if start is not None:
         record["start"] = start
+        where = f" in start {start}"
+    if best is not None:
+        record["best_start"] = best[0]
+        whose = f" (start {best[0]}'s)"
     if comm.rank == 0:
         checkpoint.write_json(out / "result.json", finite(record))
     return interrupt.Interrupted(
         signum,
-        f"interrupted by {name} after {result.iterations} iterations; the best design so far "
-        f"is in {out / kind.design_file} (history.csv, result.json, checkpoint.npz beside "
-        f"it); continue with: {command}",
+        f"interrupted by {name}{where} after {result.iterations} iterations; the best design so "
+        f"far{whose} is in {out / kind.design_file} (history.csv, result.json, checkpoint.npz "
+        f"beside it); continue with: {command}",
     )
 
 
+def _start_interrupted(
+    kind: RunKind, out: Path, i: int, result: OptimizationResult, done: list
+) -> interrupt.Interrupted:
+    """Start ``i`` of a multi-start run interrupted (``result`` its own): the best design so
+    far written to ``out`` and ``_interrupted``'s error. That is the best finished start's
+    (``done``: the earlier starts' ``_run_start`` triples), scored as ``_multi_start``
+    scores them, when one finished: start i's unfinished design, not scored, replaced the
+    better finished ones (a run stopped early in start 2 saved its initial design)."""
+    ran = [k for k, (res, _, _) in enumerate(done) if res is not None]
+    b = best_start([summary for _, _, summary in done], ran) if ran else i
+    saved = done[b][0] if ran else result
+    kind.write_design(out, saved)
+    return _interrupted(kind, out, result, start=i, best=(b, saved))
+
+
 def _run_start(
-    kind: RunKind, out: Path, i: int, start: Start, args: tuple, verify: bool
+    kind: RunKind, out: Path, i: int, start: Start, args: tuple, verify: bool, done: list
 ) -> tuple[OptimizationResult | None, dict | None, dict]:
     """Start ``i`` of a multi-start run in ``out/starts/<i>``: its result (None if it
-    cannot run), its conforming solve (None without ``verify``) and its summary."""
+    cannot run), its conforming solve (None without ``verify``) and its summary; ``done``:
+    the earlier starts' (for the best design so far, should it be interrupted)."""
     label, phi0, continuation = start
     comm = kind.comm
     sub = out / "starts" / f"{i}"
@@ -273,8 +249,7 @@ def _run_start(
             kind, sub, resume, max_iter, quiet, phi0, f"start {i}", callback, continuation
         )
         if res.reason == "interrupted":
-            kind.write_design(out, res)
-            raise _interrupted(kind, out, res, start=i)
+            raise _start_interrupted(kind, out, i, res, done)
         rec = kind.cold_record(res.phi, f"start {i}")
     except SolverDivergedError as err:
         # one start that cannot run does not end the others
@@ -328,18 +303,16 @@ def _multi_start(
             len(designs),
             count,
         )
-    runs = [_run_start(kind, out, i, start, args, verify) for i, start in enumerate(designs)]
+    runs: list = []
+    for i, start in enumerate(designs):
+        runs.append(_run_start(kind, out, i, start, args, verify, runs))
     results, sharps, summaries = (list(column) for column in zip(*runs, strict=True))
     ok = [i for i, r in enumerate(results) if r is not None]
     if not ok:
         raise SolverDivergedError(
             kind.cfg.voltage, kind.cfg.voltage, f"none of the {len(designs)} starts could run", 0
         )
-    sharp_ok = [i for i in ok if summaries[i]["objective_sharp_mm"] is not None]
-    if sharp_ok:
-        best = max(sharp_ok, key=lambda i: summaries[i]["objective_sharp_mm"])
-    else:
-        best = max(ok, key=lambda i: summaries[i]["objective_mm"])
+    best = best_start(summaries, ok)
     result = results[best]
     assert result is not None
     kind.write_design(out, result)
