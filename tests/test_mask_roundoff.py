@@ -91,3 +91,27 @@ def test_a_repair_among_several_electrodes_names_the_electrode():
         "mask 'A' (prestretched)",
         "mask 'B' (prestretched)",
     ], lines
+
+
+@pytest.mark.mpi
+def test_the_pure_shear_strips_mask_is_drawn_alike_on_one_rank_and_two():
+    """The strip's intuitive mask at 20 x 20, drawn with its solved prestretch: the map's
+    round-off between rank counts (1e-15 mm) made GEOS's opening find a narrow gap at a
+    frame corner on two ranks only (repaired 0.27 mm^2; the sharp value 0.93961 against
+    0.94031 mm). Drawn to a nanometre (``mask.MM_DECIMALS``), the two are one drawing."""
+    from mpi4py import MPI
+
+    from dea_fenicsx.optim.analysis import Problem
+
+    cfg = config.replace(config.load("pure-shear"), mesh_n=20)
+    comms = (MPI.COMM_WORLD,) + ((MPI.COMM_SELF,) if MPI.COMM_WORLD.size > 1 else ())
+    drawn = []
+    for comm in comms:
+        problem = Problem.build(cfg, comm)
+        forward = mask.prestretch_map(problem.state)
+        drawn.append(mask.electrode_mask(problem.grid, problem.intuitive(), cfg, mapping=forward))
+    first, last = drawn[0], drawn[-1]
+    assert first.repaired_mm2 == last.repaired_mm2
+    assert [len(r) for r in first.rings] == [len(r) for r in last.rings]
+    for a, b in zip(first.rings, last.rings, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)

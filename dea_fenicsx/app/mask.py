@@ -35,6 +35,11 @@ CONFIGURATIONS = ("prestretched", "reference")
 #: The DXF header's custom property that records the mask's configuration: a frame with
 #: free edges is the solved state's, whose extent the reader cannot tell from the outline.
 CONFIGURATION_VAR = "DEA_CONFIGURATION"
+#: The mask's coordinates (mm) are drawn to this many decimals (``electrode_mask``): the
+#: solved map's round-off (1e-15 mm, one rank count or another) does not reach GEOS's
+#: buffers of the mask's checks and repair, which made it a narrow gap at a frame corner on
+#: two ranks only (pure-shear's intuitive mask at 20 x 20: sharp 0.93961 against 0.94031 mm).
+MM_DECIMALS = 9
 Mapping = Callable[[np.ndarray], np.ndarray]
 
 
@@ -312,7 +317,7 @@ def electrode_mask(
     rings += [] if square_frame else [targets]
     sizes = [len(r) for r in rings]
     pts = np.vstack(rings) if rings else np.zeros((0, 2))
-    mapped = mapping(pts) * 1e3 if len(pts) else pts
+    mapped = np.round(mapping(pts) * 1e3, MM_DECIMALS) if len(pts) else pts
     mapped_rings = np.split(mapped, np.cumsum(sizes)[:-1]) if rings else []
     if not square_frame:
         targets_mm = mapped_rings.pop()

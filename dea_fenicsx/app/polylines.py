@@ -238,9 +238,8 @@ def narrow_pieces(region, membrane: shapely.Polygon, r: float) -> list[float]:
     in): empty when no feature of ``region`` is narrower than ``2 r``."""
     if region.is_empty or r <= 0:
         return []
-    opened = region.union(outside_band(membrane, r)).buffer(-r).buffer(r)
-    if not opened.is_valid:  # GEOS's buffer can self-intersect (a pure-shear mask at 4 mm)
-        opened = shapely.make_valid(opened)
+    # made valid (GEOS's buffer can self-intersect: a pure-shear mask at 4 mm)
+    opened = _opening(region.union(outside_band(membrane, r)), r)
     lost = region.difference(opened)
     # the polygonal disks (16 segments a quarter) leave slivers of the band in the frame's
     # corners, within 2 r (1 - cos(pi / 64)) of its edge: not a part the opening kept
@@ -287,7 +286,14 @@ def _opened(region, membrane: shapely.Polygon, r: float):
     """The opening of ``region`` by a round disk of radius ``r``, the outside of the
     membrane counted in (a part bounded by the frame keeps its contact), in the membrane."""
     grown = region.union(outside_band(membrane, r))
-    return shapely.make_valid(grown.buffer(-r).buffer(r)).intersection(membrane)
+    return _opening(grown, r).intersection(membrane)
+
+
+def _opening(grown, r: float):
+    """``grown`` eroded and dilated by ``r``, within ``grown`` itself as an opening is:
+    GEOS's negative buffer can drop a ring (a pure-shear mask's gaps lost the electrode, its
+    hole, and the dilation covered it: the repair removed the whole electrode)."""
+    return shapely.make_valid(grown.buffer(-r).buffer(r)).intersection(grown)
 
 
 def polygons(region) -> list[shapely.Polygon]:
