@@ -61,3 +61,35 @@ def test_area_plot_legend_hides_no_point():
     for r in rows:
         for y in (r["displacement_mm"], r["conforming_mm"]):
             assert not box.contains(*ax.transData.transform((r["area_fraction_target"], y)))
+
+
+def test_the_area_plot_of_a_design_for_a_time_names_its_objective(tmp_path, monkeypatch):
+    """A design for a time is scored by its march: the plot says which (the history, the
+    time), not the equilibrium's voltage ('rect-step, 3 kV' over the displacement at 1 s)."""
+    from mpi4py import MPI
+
+    from dea_fenicsx.app import sweep
+
+    raw = {
+        "name": "rect-step",
+        "material": {"preset": "vhb4910-wang2016"},
+        "loading": {"voltage_kV": 3.0},
+        "targets": [{"point_mm": [10.0, 0.0], "direction": [1.0, 0.0]}],
+        "time": {"history": "step:3", "time_s": 1.0, "dt_s": 0.25},
+    }
+    cfg = config.from_dict(raw)
+    drawn = {}
+    monkeypatch.setattr(sweep, "area_png", lambda rows, path, *labels: drawn.update(a=labels))
+    row = dict.fromkeys(AREA_FIELDS, 0.1)
+    sweep._area_table([row], tmp_path, cfg, MPI.COMM_SELF)
+    assert drawn["a"] == (
+        "rect-step: step:3, objective at 1 s",
+        "objective: summed directional displacement (mm)",
+    )
+    mean = config.from_dict(
+        {**raw, "time": {"history": "step:3", "objective": "mean", "window_s": [0.5, 1.0]}}
+    )
+    sweep._area_table([row], tmp_path, mean, MPI.COMM_SELF)
+    assert drawn["a"][0] == "rect-step: step:3, objective: mean over 0.5-1 s"
+    sweep._area_table([row], tmp_path, config.load("case1"), MPI.COMM_SELF)  # an equilibrium
+    assert drawn["a"] == ("case1, 6 kV", sweep.AREA_YLABEL)

@@ -391,6 +391,7 @@ def cmd_sweep_voltage(args) -> int:
 
 AREA_CSV = "area_fraction.csv"
 AREA_PNG = "area_fraction.png"
+AREA_YLABEL = "objective: sum of directional displacements (mm)"
 AREA_FIELDS = (
     "area_fraction_target",
     "area_fraction",
@@ -498,20 +499,25 @@ def _area_table(rows: list[dict], out: Path, cfg, comm: MPI.Comm) -> None:
         writer.writeheader()
         writer.writerows(rows)
         checkpoint.write_text(out / AREA_CSV, buf.getvalue())
-        area_png(rows, out / AREA_PNG, f"{cfg.name}, {cfg.voltage / 1e3:g} kV")
+        title, ylabel = f"{cfg.name}, {cfg.voltage / 1e3:g} kV", AREA_YLABEL
+        if cfg.time is not None:  # the march's objective, not the equilibrium's at the voltage
+            from dea_fenicsx.app.timeresponse import time_labels
+
+            title, ylabel = time_labels(cfg)
+        area_png(rows, out / AREA_PNG, title, ylabel)
 
 
-def area_png(rows: list[dict], path: Path, title: str) -> Path:
+def area_png(rows: list[dict], path: Path, title: str, ylabel: str = AREA_YLABEL) -> Path:
     """Displacement against area fraction (optimised, conforming check, intuitive)."""
     import matplotlib.pyplot as plt
 
-    fig = area_figure(rows, title)
+    fig = area_figure(rows, title, ylabel)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
 
 
-def area_figure(rows: list[dict], title: str):
+def area_figure(rows: list[dict], title: str, ylabel: str = AREA_YLABEL):
     """The figure of ``area_png`` (a matplotlib ``Figure``, drawn, not saved)."""
     import matplotlib
 
@@ -528,7 +534,7 @@ def area_figure(rows: list[dict], title: str):
     j_int = rows[0]["intuitive_mm"]
     ax.axhline(j_int, color="k", ls="--", lw=1, label=f"intuitive ({j_int:.2f} mm)")
     ax.set_xlabel("area fraction f")
-    ax.set_ylabel("objective: sum of directional displacements (mm)")
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     # where the points leave room: fixed in the lower right it hid the conforming mark of

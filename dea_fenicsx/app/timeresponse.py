@@ -210,6 +210,20 @@ def objective_words(spec) -> str:
     return f"objective at {spec.end:g} s"
 
 
+def time_labels(cfg) -> tuple[str, str]:
+    """The title and the objective's axis label of a plot of a design for a time's objective
+    (``sweep area``): its history and what it measures, not the voltage's equilibrium (the
+    area sweep of a step:3 design at 1 s read 'rect-step, 3 kV' and 'sum of directional
+    displacements', a track objective's minus an RMS error so too)."""
+    spec = cfg.time
+    what = (
+        "minus the RMS error to the trajectory"
+        if spec.objective == "track"
+        else "summed directional displacement"
+    )
+    return f"{cfg.name}: {spec.spec}, {objective_words(spec)}", f"objective: {what} (mm)"
+
+
 def _objective_marks(ax, spec, targets) -> None:
     """The objective's time (``at``) or window (``mean``, ``track``) on a response plot, and
     the ``track`` objective's wanted trajectory summed over ``targets`` (dashed)."""
