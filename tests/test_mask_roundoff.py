@@ -13,6 +13,8 @@ repaired area to 1e-9.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -115,3 +117,34 @@ def test_the_pure_shear_strips_mask_is_drawn_alike_on_one_rank_and_two():
     assert [len(r) for r in first.rings] == [len(r) for r in last.rings]
     for a, b in zip(first.rings, last.rings, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+
+
+@pytest.mark.mpi
+def test_a_rectangles_intuitive_mask_scores_alike_on_one_rank_and_two(tmp_path):
+    """The free-sided rectangle's intuitive mask at 16 x 16, read back and mapped to the
+    reference configuration by the inverse of its solved prestretch: that inverse's
+    round-off between rank counts (1e-15 m) changed gmsh's conforming mesh (746 against
+    744 cells, the sharp value 2e-5 apart). Mapped back to a nanometre, one mesh."""
+    from mpi4py import MPI
+
+    from dea_fenicsx.app import maskcheck
+    from dea_fenicsx.optim.analysis import Problem
+
+    world = MPI.COMM_WORLD
+    path = Path(world.bcast(str(tmp_path / "rect.toml"), root=0))
+    if world.rank == 0:
+        path.write_text(RECT)
+    world.barrier()
+    cfg = config.replace(config.load(path), mesh_n=16)
+    comms = (world,) + ((MPI.COMM_SELF,) if world.size > 1 else ())
+    scored = []
+    for comm in comms:
+        problem = Problem.build(cfg, comm)
+        folder = path.parent / f"n{comm.size}_{world.rank * (comm.size == 1)}"
+        if comm.rank == 0:
+            folder.mkdir(exist_ok=True)
+        comm.barrier()
+        scored.append(maskcheck.score_design(problem, folder, problem.intuitive(), "mask"))
+    first, last = scored[0], scored[-1]
+    assert first["cells"] == last["cells"]
+    assert first["objective_mm"] == pytest.approx(last["objective_mm"], rel=1e-12)

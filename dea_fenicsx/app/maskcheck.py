@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import shapely
 
-from dea_fenicsx.app.mask import CONFIGURATION_VAR
+from dea_fenicsx.app.mask import CONFIGURATION_VAR, MM_DECIMALS
 from dea_fenicsx.app.polylines import TOUCH_MM, narrow_pieces, rings_polygon
 from dea_fenicsx.geometry import terminal_curves
 
@@ -463,9 +463,15 @@ def to_reference(electrode, configuration: str, cfg, mapping=None) -> shapely.Ge
 
     membrane = membrane_polygon(cfg.membrane)
     told = TOLD_BEYOND_CELLS * element_size(cfg)
-    return shapely.transform(
-        electrode, lambda pts: invert(mapping, pts * 1e-3, cfg.stretches, membrane, told)
-    )
+
+    def back(pts: np.ndarray) -> np.ndarray:
+        # to a nanometre, as the mask is drawn (``mask.MM_DECIMALS``): the inverse's
+        # round-off from one rank count to the next (1e-15 m) changed gmsh's mesh of it
+        # (an intuitive mask: 746 against 744 cells)
+        X = invert(mapping, pts * 1e-3, cfg.stretches, membrane, told)
+        return np.round(X, MM_DECIMALS + 3)
+
+    return shapely.transform(electrode, back)
 
 
 def solved_map(cfg, comm):
