@@ -85,6 +85,11 @@ def test_optimize_several_electrodes_for_a_time(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "a design for a time ([time]): no field maps" in done.stderr
     assert not list(out.glob("fields*")) and not (out / "deformed.png").exists()
+    # a whole report draws response.png again, every load case marched
+    (out / "response.png").unlink()
+    done = _run(["report", str(out)])
+    assert done.returncode == 0, done.stderr
+    assert (out / "response.png").stat().st_size > 0
     # nothing left to draw: refused (it printed "wrote to DIR/: " and nothing, status 0)
     done = _run(["report", str(out), "--only", "deformed", "fields"])
     assert done.returncode == 2, done.stderr

@@ -247,6 +247,11 @@ def test_optimize_for_a_time_improves_and_records_marches(tmp_path):
         assert (out / "response.png").stat().st_size > 0
         if ranks == 1:  # the files written are listed, response.png among them
             assert f"wrote to {out}/: response.png" in done.stderr, done.stderr
+    # a whole report draws response.png again, as optimize drew it (it kept the old one)
+    (tmp_path / "run1" / "response.png").unlink()
+    done = _run(["report", str(tmp_path / "run1")])
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "run1" / "response.png").stat().st_size > 0
     one, two = runs[1], runs[2]
     assert one["time_objective"]["objective"] == "at"
     assert one["times_s"][-1] == pytest.approx(0.3)

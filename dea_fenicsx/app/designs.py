@@ -347,18 +347,17 @@ class TimeDesign(OneElectrode):
         state and fields are not the objective's), and ``response.png``: the optimised and
         the intuitive designs' displacements against time (smoothed electrodes)."""
         from dea_fenicsx.app.report import produce
-        from dea_fenicsx.app.timeresponse import write_responses
 
         self.comm.barrier()
         produce(self.problem, out, phi=phi, parts=("pattern", "mask", "history", "animation"))
-        curves = {}
-        for name, p in (("optimized", phi), ("intuitive", intuitive_phi)):
-            self.response.march(p)
-            curves[name] = self.response.response
-        if self.comm.rank == 0:
-            write_responses(out / "response.png", curves, self.cfg)
-            log.info("wrote to %s/: response.png", out)
+        self.response_png(out, phi, intuitive_phi)
         return {}
+
+    def response_png(self, out: Path, phi: np.ndarray, intuitive_phi: np.ndarray) -> None:
+        """``response.png``: the two designs marched. Collective."""
+        from dea_fenicsx.app.timeresponse import marched_responses
+
+        marched_responses(self.response, out, phi, intuitive_phi, self.cfg, self.comm)
 
 
 class TimeElectrodes(SeveralElectrodes):
@@ -381,19 +380,17 @@ class TimeElectrodes(SeveralElectrodes):
         """``pattern.png`` and the masks (no equilibrium ``deformed.png`` nor field maps), and
         ``response.png``: each load case's summed target displacement against time, the
         optimised and the intuitive designs."""
-        from dea_fenicsx.app.timeresponse import write_case_responses
-
         still = tuple(p for p in electrodes.PARTS if p not in EQUILIBRIUM_PARTS)
         gap, _ = electrodes.produce(self._optimizer, out, phis, intuitive_phis, still)
-        objective = self._optimizer.objective
-        curves = {}
-        for name, p in (("optimized", phis), ("intuitive", intuitive_phis)):
-            objective.march(p)
-            curves[name] = [c[0] for c in objective.cases]
-        if self.comm.rank == 0:
-            write_case_responses(out / "response.png", curves, self.cfg)
-            log.info("wrote to %s/: response.png", out)
+        self.response_png(out, phis, intuitive_phis)
         return {"mask_min_gap_mm": gap}
+
+    def response_png(self, out: Path, phis: np.ndarray, intuitive_phis: np.ndarray) -> None:
+        """``response.png``: every load case of the two designs marched. Collective."""
+        from dea_fenicsx.app.timeresponse import marched_case_responses
+
+        objective = self._optimizer.objective
+        marched_case_responses(objective, out, phis, intuitive_phis, self.cfg, self.comm)
 
 
 RunKind = OneElectrode | SeveralElectrodes | TimeDesign | TimeElectrodes

@@ -391,14 +391,17 @@ def report(
     if mesh_n is not None:
         cfg = dataclasses.replace(cfg, mesh_n=mesh_n)
     memory.check(cfg, "optimize", force, comm)  # the pictures of optimize: its calibration
+    # a whole report of a design for a time draws its response.png too, as optimize does
+    response = parts is None and cfg.time is not None
     parts = _time_design_parts(cfg, parts, comm)
     if cfg.electrodes:
         parts = tuple(PARTS if parts is None else parts)
-        return _report_electrodes(cfg, run_dir, parts, (mask_configuration, min_feature_mm), comm)
+        masking = (mask_configuration, min_feature_mm)
+        return _report_electrodes(cfg, run_dir, parts, masking, comm, response)
     grid, phi = read_design(run_dir, cfg)
     problem = Problem.build(cfg, comm)
     phi = on_grid(grid, phi, problem.grid)
-    return produce(
+    files = produce(
         problem,
         run_dir,
         phi,
@@ -406,6 +409,14 @@ def report(
         mask_configuration=mask_configuration,
         min_feature_mm=min_feature_mm,
     )
+    if response:
+        from dea_fenicsx.app.timeresponse import marched_responses
+        from dea_fenicsx.optim.timeobjective import TimeResponseObjective
+
+        marched = TimeResponseObjective(problem)
+        marched_responses(marched, run_dir, phi, problem.intuitive(), cfg, comm)
+        files["response"] = ["response.png"]
+    return files
 
 
 def _time_design_parts(cfg: Config, parts: tuple | None, comm: MPI.Comm) -> tuple | None:
@@ -433,11 +444,11 @@ def _time_design_parts(cfg: Config, parts: tuple | None, comm: MPI.Comm) -> tupl
 
 
 def _report_electrodes(
-    cfg: Config, run_dir: Path, parts: tuple, masking: tuple, comm: MPI.Comm
+    cfg: Config, run_dir: Path, parts: tuple, masking: tuple, comm: MPI.Comm, response: bool
 ) -> dict:
     """``report`` of a run with several electrodes: the ``parts`` of ``PARTS`` with the
     masks' configuration and minimum feature ``masking`` (``app.electrodes.produce``; the
-    field maps one set per load case)."""
+    field maps one set per load case), and with ``response`` the time response."""
     from dea_fenicsx.app import electrodes
     from dea_fenicsx.optim.analysis import Problem, design_grid
     from dea_fenicsx.optim.optimizer import Optimizer
@@ -455,7 +466,13 @@ def _report_electrodes(
     # no solve of the intuitive design first
     opt = Optimizer(Problem.build(cfg, comm))
     phis = electrodes.read_levelsets(run_dir / electrodes.LEVELSETS, cfg, opt.grid)
-    return electrodes.produce(opt, run_dir, phis, opt.intuitive(), parts, masking)[1]
+    files = electrodes.produce(opt, run_dir, phis, opt.intuitive(), parts, masking)[1]
+    if response:  # a design for a time: its load cases marched, as optimize draws them
+        from dea_fenicsx.app.timeresponse import marched_case_responses
+
+        marched_case_responses(opt.objective, run_dir, phis, opt.intuitive(), cfg, comm)
+        files["response"] = ["response.png"]
+    return files
 
 
 def cmd_report(args) -> int:

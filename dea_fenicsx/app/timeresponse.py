@@ -259,3 +259,32 @@ def write_case_responses(path: Path, curves: dict, cfg) -> None:
         f"{objective_words(cfg.time)}"
     )
     fig.savefig(path)
+
+
+def marched_responses(response, out: Path, phi, intuitive_phi, cfg, comm) -> None:
+    """``response.png`` of one electrode: the optimised design ``phi`` and the intuitive
+    one marched by ``response`` (``optim.timeobjective.TimeResponseObjective``), as
+    ``optimize`` and ``report`` draw it. Collective; rank 0 writes."""
+    import logging
+
+    curves = {}
+    for name, p in (("optimized", phi), ("intuitive", intuitive_phi)):
+        response.march(p)
+        curves[name] = response.response
+    if comm.rank == 0:
+        write_responses(Path(out) / "response.png", curves, cfg)
+        logging.getLogger(__name__).info("wrote to %s/: response.png", out)
+
+
+def marched_case_responses(objective, out: Path, phis, intuitive_phis, cfg, comm) -> None:
+    """``response.png`` of several electrodes: every load case of the two designs marched
+    by the optimiser's ``objective``. Collective; rank 0 writes."""
+    import logging
+
+    curves = {}
+    for name, p in (("optimized", phis), ("intuitive", intuitive_phis)):
+        objective.march(p)
+        curves[name] = [c[0] for c in objective.cases]
+    if comm.rank == 0:
+        write_case_responses(Path(out) / "response.png", curves, cfg)
+        logging.getLogger(__name__).info("wrote to %s/: response.png", out)
