@@ -264,3 +264,37 @@ def test_optimize_for_a_time_improves_and_records_marches(tmp_path):
     assert two["objective_mm"] == pytest.approx(one["objective_mm"], rel=1e-6)
     # the run folder's config.json gives back the time objective (report, resume)
     assert read_config(tmp_path / "run1") == config.load(path)
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("hold_s", [None, 30.0])
+def test_a_viscoelastic_masks_prestretch_is_the_marchs(hold_s):
+    """The map a mask is drawn with (and the smallest stretch the gap closes by) on a fresh
+    state is the march's prestretched state at t = 0 (relaxed, or held): it was the virgin
+    membrane's instantaneous stretch, so report drew another mask than optimize (a
+    two-electrode VHB strip: gap 29.11 against 29.21 mm). A strip with free sides."""
+    from dea_fenicsx.app import mask
+
+    time = {"history": "step:4", "time_s": 0.2, "dt_s": 0.1}
+    if hold_s is not None:
+        time["hold_s"] = hold_s
+    membrane = {
+        "shape": "rectangle",
+        "width_mm": 40.0,
+        "height_mm": 24.0,
+        "clamped": ["top", "bottom"],
+        "prestretch": [1.6, 2.2],
+    }
+    cfg = config.from_dict(_raw(time=time, membrane=membrane))
+    points = np.array([[0.0, 0.0], [0.015, 0.004], [0.0199, -0.002], [-0.01, 0.011]])
+    problem = Problem.build(cfg)
+    fresh = mask.prestretch_map(problem.state)(points)
+    response = TimeResponseObjective(problem)
+    response.march(problem.intuitive())
+    marched = mask.prestretch_map(problem.state)(points)
+    np.testing.assert_allclose(fresh, marched, rtol=0, atol=1e-12)
+    # and not the virgin membrane's instantaneous stretch (what it was: 0.1 mm off)
+    virgin = Problem.build(cfg)
+    virgin.state.fields.viscous.virgin()
+    virgin.state.solve_prestretch()
+    assert np.abs(mask.prestretch_map(virgin.state)(points) - marched).max() > 1e-5

@@ -235,8 +235,7 @@ def prestretch_map(state) -> Mapping:
     frame = np.asarray(state.cfg.stretches)
     if state.cfg.homogeneous_prestretch:
         return lambda X: np.asarray(X, dtype=float) * frame
-    if state.w_pre is None:
-        state.solve_prestretch()
+    state.reference_prestretch()  # a march's at t = 0 for a viscoelastic membrane
     u_pre = fem.Function(state.V)
     u_pre.x.array[:] = state.w_pre[state.V_to_W]
     membrane = state.cfg.membrane

@@ -77,8 +77,7 @@ def principal_nominal_stresses(state: MembraneState, eps2: float = 0.0):
 def prestress(state: MembraneState) -> float:
     """The equibiaxial principal nominal stress of the prestretched state (Pa): the same
     in every cell. Collective."""
-    if state.w_pre is None:
-        state.solve_prestretch()
+    state.reference_prestretch()
     now, field = state.w.x.array.copy(), float(state.E.value)
     state.w.x.array[:] = state.w_pre
     state.E.value = 0.0
@@ -120,8 +119,7 @@ def smallest_prestretch(state: MembraneState) -> float:
     clamped: a free edge necks below ``min(lambda_x, lambda_y)``, and a gap drawn in the
     reference configuration closes by this stretch in the prestretched one.
     """
-    if state.w_pre is None:
-        state.solve_prestretch()
+    state.reference_prestretch()
     u_pre = fem.Function(state.V)
     u_pre.x.array[:] = state.w_pre[state.V_to_W]
     F = ufl.Identity(2) + ufl.grad(u_pre)

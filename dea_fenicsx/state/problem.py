@@ -125,6 +125,21 @@ class MembraneState:
         """
         return self.path.solve(voltage, warm, ramp)
 
+    def reference_prestretch(self) -> None:
+        """The prestretched reference (``w_pre``), solved where there is none yet: a
+        viscoelastic membrane's as a march starts it (``timestep.prestretch``: relaxed, or
+        held for ``[time]``'s hold), not the virgin membrane's instantaneous stretch, which
+        the maps of its masks and its smallest stretch read before (a VHB strip's mask 0.11
+        mm off, its gap 29.11 against 29.21 mm). Collective."""
+        if self.w_pre is not None:
+            return
+        if self.fields.viscous is None:
+            self.solve_prestretch()
+            return
+        from dea_fenicsx.state.timestep import prestretch
+
+        prestretch(self, self.cfg.time.hold if self.cfg.time is not None else None)
+
     def set_design_values(self, values: np.ndarray) -> None:
         """Set the local (owned + ghost) values of the design field."""
         self.fields.design.x.array[:] = values

@@ -68,6 +68,16 @@ def relaxed_prestretch(state) -> None:
     viscous.switch.value = 1.0
 
 
+def prestretch(state, hold: float | None, tol: float = 1e-10) -> None:
+    """The prestretched state at ``t = 0`` of a march (the reference of its displacements,
+    and the membrane a mask is painted on): fully relaxed (``hold`` None,
+    ``relaxed_prestretch``) or held ``hold`` s (``held_prestretch``)."""
+    if hold is None:
+        relaxed_prestretch(state)
+    else:
+        held_prestretch(state, hold, tol=tol)
+
+
 def held_prestretch(state, hold: float, steps: int = HOLD_STEPS, tol: float = 1e-10) -> None:
     """The frame's prestretch applied at ``t = -hold`` to the virgin membrane (``C_v = I``:
     the branches carry their share at once), then held at zero voltage for ``hold`` s in
@@ -215,10 +225,7 @@ def march(
     times = np.asarray(times, dtype=float)
     if times.size == 0 or times[0] <= 0 or np.any(np.diff(times) <= 0):
         raise ValueError("times must increase from t > 0")
-    if hold is None:
-        relaxed_prestretch(state)
-    else:
-        held_prestretch(state, hold, tol=tol)
+    prestretch(state, hold, tol)
     out = TimeResponse()
     v0, shown = drive(state, history, 0.0)
     if v0 != 0.0:
