@@ -247,6 +247,12 @@ def test_optimize_for_a_time_improves_and_records_marches(tmp_path):
         assert (out / "response.png").stat().st_size > 0
         if ranks == 1:  # the files written are listed, response.png among them
             assert f"wrote to {out}/: response.png" in done.stderr, done.stderr
+    # the voltage sweep of a design for a time is of equilibria, and says so
+    done = _run(["sweep", "voltage", str(tmp_path / "run1"), "--to", "4", "--steps", "2"])
+    assert done.returncode == 0, done.stderr
+    swept = json.loads((tmp_path / "run1" / "sweep_voltage.json").read_text())
+    assert swept["response"] == "equilibrium (branches relaxed)"
+    assert "equilibrium (branches relaxed), not a march through time" in done.stdout
     # a whole report draws response.png again, as optimize drew it (it kept the old one)
     (tmp_path / "run1" / "response.png").unlink()
     done = _run(["report", str(tmp_path / "run1")])

@@ -306,8 +306,10 @@ def _write_voltage_sweep(
     that says what was written; ``asked``: the last voltage (kV) and the steps."""
     to_kV, steps = asked
     stopped = {s.name: s.last_converged_kV for s in sweeps if s.stopped}
+    relaxed = bool(cfg.branches)  # its equilibria: a design for a time's objective is not
     summary = {
         "case": cfg.name,
+        "response": "equilibrium (branches relaxed)" if relaxed else "equilibrium",
         "to_kV": to_kV,
         "steps": steps,
         "rows": rows,
@@ -327,7 +329,8 @@ def _write_voltage_sweep(
         checkpoint.write_text(out / VOLTAGE_CSV, rows_csv(rows))
         checkpoint.write_json(out / VOLTAGE_JSON, summary)
         critical = {s.name: s.critical for s in sweeps if s.critical is not None}
-        voltage_png(rows, out / VOLTAGE_PNG, f"{cfg.name}: voltage sweep", stopped, critical)
+        title = f"{cfg.name}: voltage sweep" + (", equilibria (branches relaxed)" * relaxed)
+        voltage_png(rows, out / VOLTAGE_PNG, title, stopped, critical)
         log.info("wrote to %s/: %s %s %s", out, VOLTAGE_CSV, VOLTAGE_PNG, VOLTAGE_JSON)
     if signum:
         # a sweep has no checkpoint: its solves are cheap next to an optimisation
@@ -380,13 +383,13 @@ def cmd_sweep_voltage(args) -> int:
                 print(f"{name}: converged up to {d['last_converged_kV']:g} kV")
             if d["critical"] is not None:
                 print(f"{name}: {stability.describe(d['critical'])}")
+        if summary["response"] != "equilibrium":
+            print(f"the sweep's states: {summary['response']}, not a march through time")
         print(f"files in {args.out or run_dir}/: {VOLTAGE_CSV} {VOLTAGE_PNG} {VOLTAGE_JSON}")
     return 0
 
 
-# --------------------------------------------------------------------------------------
-# Area sweep (paper Fig. 5): implemented by another module owner
-# --------------------------------------------------------------------------------------
+# -- area sweep (paper Fig. 5) ------------------------------------------------------------
 
 
 AREA_CSV = "area_fraction.csv"
