@@ -69,3 +69,20 @@ def test_a_grid_already_matched_to_the_mesh_is_not_named_again():
     if MPI.COMM_WORLD.rank == 0 and logger.isEnabledFor(logging.WARNING):
         assert "--grid" not in words.text
         assert "a finer mesh (the grid's 33 nodes are already at most 2 mesh.n + 1)" in words.text
+
+
+def test_a_new_run_warns_once_from_its_start():
+    """The optimiser tells it as a new run starts (its first phase's design), the run's own
+    Designs: not a resumed or a carried level's start."""
+    from dea_fenicsx.optim.optimizer import Optimizer
+
+    cfg = config.replace(config.load("case1"), mesh_n=12, grid_n=81, smoothing=5e-4)
+    words = Told()
+    logger = logging.getLogger(analysis.__name__)
+    logger.addHandler(words)
+    try:
+        Optimizer(Problem.build(cfg)).run(max_iter=1)
+    finally:
+        logger.removeHandler(words)
+    if logger.isEnabledFor(logging.WARNING):
+        assert sum("does not resolve the design" in m for m in words.messages) == 1

@@ -37,8 +37,7 @@ from dea_fenicsx.app.starts import Start, best_start, start_designs
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.config import Config, petsc_files
 from dea_fenicsx.optim import OptimizationResult, levels
-from dea_fenicsx.optim.analysis import Problem, warn_if_unresolved
-from dea_fenicsx.optim.designs import Designs
+from dea_fenicsx.optim.analysis import Problem
 from dea_fenicsx.state import MembraneState, SolverDivergedError
 
 
@@ -386,8 +385,6 @@ def _optimize_case(
         (out / FAILURE_JSON).unlink(missing_ok=True)
     t0 = time.perf_counter()
     kind = kind_of(cfg)(Problem.build(cfg, comm))
-    problem = kind.problem
-    warn_if_unresolved(problem, Designs(cfg, problem.grid, problem.gap_stretch()).initial(None))
     kind.start(out)
     count = int(cfg.optimization["starts"])
     starts = conf = None

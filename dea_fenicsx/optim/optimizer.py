@@ -76,7 +76,7 @@ from dea_fenicsx import levelset
 from dea_fenicsx.base import checkpoint
 from dea_fenicsx.optim.acceptance import Acceptance
 from dea_fenicsx.optim.adjoint import Adjoint
-from dea_fenicsx.optim.analysis import Problem
+from dea_fenicsx.optim.analysis import Problem, warn_if_unresolved
 from dea_fenicsx.optim.designs import Designs
 from dea_fenicsx.optim.history import (
     CHECKPOINT,
@@ -249,6 +249,8 @@ class Optimizer:
         if data is None:
             self.projection.scale = None if carry is None else carry.scale
             self.phases.apply(0, 0)
+            if carry is None:  # a carried design is on a finer mesh than the one it left
+                warn_if_unresolved(self.problem, phi)
             result.phi = designs.outside(phi)
             lam, step = np.full(designs.n, float(opt["lagrange_init"])), opt["step_mm"] * 1e-3
             if carry is not None:
