@@ -6,10 +6,8 @@ Bad input (config, files) exits with status 2 and one message naming the problem
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 from mpi4py import MPI
@@ -98,20 +96,6 @@ def _electrode_designs(args, cfg):
     return read_levelsets(args.design, cfg, design_grid(cfg)), str(args.design)
 
 
-@contextlib.contextmanager
-def _run_folder(out: Path | None, comm) -> Iterator[None]:
-    """``solve --out DIR``: the folder locked and its ``run.log`` begun before the solves
-    (their details go there); nothing without ``--out``."""
-    if out is None:
-        yield
-        return
-    from dea_fenicsx.base import logs
-
-    with runlock.hold(out, comm):
-        logs.log_to(out, comm)
-        yield
-
-
 def _wrote(out: Path | None, names: list[str], comm) -> None:
     """Log the files a ``solve --out`` wrote (the console, and ``run.log``), as ``optimize``
     and ``report`` do."""
@@ -128,7 +112,7 @@ def _solve_history(args, cfg, comm) -> int:
         phi, name = _electrode_designs(args, cfg)
     else:
         phi, name = _design(args, cfg)
-    with _run_folder(args.out, comm):
+    with runlock.logged(args.out, comm):
         record, _ = timeresponse.run(args, cfg, phi, name, comm)
     fields = ["fields.xdmf", "fields.h5"] if args.fields_at is not None else []
     _wrote(args.out, ["history.csv", "history.png", *fields], comm)
@@ -153,7 +137,7 @@ def _solve_sharp(args, cfg, comm) -> int:
         record = sharpsolve.mask_record(cfg, args.mask, comm)
     else:
         phi, name = _design(args, cfg)
-        with _run_folder(args.out, comm):
+        with runlock.logged(args.out, comm):
             record = sharpsolve.sharp_record(cfg, phi, name, args.out, comm)
         _wrote(args.out, ["mask.dxf"], comm)
     if comm.rank == 0 and json_output(args, record):
@@ -180,7 +164,7 @@ def cmd_solve(args) -> int:
 
         return electrodes.cmd_solve(args, cfg, comm)
     phi, name = _design(args, cfg)
-    with _run_folder(args.out, comm):
+    with runlock.logged(args.out, comm):
         problem, record = analyse(cfg, phi, name, comm=comm)
         if args.out is not None:
             from dea_fenicsx.app import post, render

@@ -24,7 +24,6 @@ The run folder holds what a single-electrode run holds, per electrode where it m
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import logging
@@ -136,11 +135,7 @@ def cmd_solve(args, cfg: Config, comm) -> int:
 
         phis = read_levelsets(args.design, cfg, design_grid(cfg))
         name = str(args.design)
-    with runlock.hold(args.out, comm) if args.out is not None else contextlib.nullcontext():
-        if args.out is not None:
-            from dea_fenicsx.base import logs
-
-            logs.log_to(args.out, comm)  # before the solves: their details go to run.log
+    with runlock.logged(args.out, comm):
         opt, record = solve_electrodes(cfg, phis, name, comm)
         if args.out is not None:
             files = equilibria(opt, args.out, ("deformed", "fields"), f"{name} design")

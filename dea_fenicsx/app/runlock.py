@@ -189,3 +189,18 @@ def hold(folder: str | os.PathLike, comm: MPI.Comm = MPI.COMM_WORLD) -> Iterator
     finally:
         if comm.rank == 0:
             _release(folder)
+
+
+@contextlib.contextmanager
+def logged(folder: str | os.PathLike | None, comm: MPI.Comm = MPI.COMM_WORLD) -> Iterator[None]:
+    """An output folder of ``solve --out``: locked (``hold``) and its ``run.log`` begun for
+    the ``with`` block, before the solves (their details go there); nothing for ``folder``
+    None. Collective."""
+    if folder is None:
+        yield
+        return
+    from dea_fenicsx.base import logs
+
+    with hold(folder, comm):
+        logs.log_to(Path(folder), comm)
+        yield
